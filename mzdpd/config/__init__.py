@@ -1,0 +1,1 @@
+"""mzdpd.config"""
