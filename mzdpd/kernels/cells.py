@@ -23,25 +23,27 @@ def cell_grid(box: np.ndarray, r_min: float) -> np.ndarray:
 
 
 @nb.njit(cache=True)
-def cell_neighbor_table(n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The distinct cells adjacent to each cell (itself included), periodic.
+def cell_neighbor_table(n_cells: np.ndarray, reach: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct cells within ``reach`` cells of each cell (itself included), periodic.
 
-    Returns ``neighbors`` of shape (n_total, 27), padded with -1, and ``n_neighbors`` (n_total,).
-    With fewer than 3 cells along a dimension the periodic images coincide; each neighbour cell
-    is then listed once, so no pair is counted twice.
+    Returns ``neighbors`` of shape (n_total, (2 reach + 1)³), padded with -1, and
+    ``n_neighbors`` (n_total,). With fewer than 2 reach + 1 cells along a dimension the periodic
+    images coincide; each neighbour cell is then listed once, so no pair is counted twice. With
+    cells of edge ≥ r/reach, every particle closer than r lies in the stencil.
     """
     nx, ny, nz = n_cells[0], n_cells[1], n_cells[2]
     n_total = nx * ny * nz
-    neighbors = -np.ones((n_total, 27), dtype=np.int64)
+    width = 2 * reach + 1
+    neighbors = -np.ones((n_total, width * width * width), dtype=np.int64)
     n_neighbors = np.zeros(n_total, dtype=np.int64)
     for cx in range(nx):
         for cy in range(ny):
             for cz in range(nz):
                 c = (cx * ny + cy) * nz + cz
                 k = 0
-                for dx in range(-1, 2):
-                    for dy in range(-1, 2):
-                        for dz in range(-1, 2):
+                for dx in range(-reach, reach + 1):
+                    for dy in range(-reach, reach + 1):
+                        for dz in range(-reach, reach + 1):
                             ox = (cx + dx) % nx
                             oy = (cy + dy) % ny
                             oz = (cz + dz) % nz

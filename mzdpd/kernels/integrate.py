@@ -165,6 +165,11 @@ def shardlow_sweep(
                     xx = uniform_unit_variance(key, _C1)
                     xy = uniform_unit_variance(key, _C2)
                     xz = uniform_unit_variance(key, _C3)
+                    # ξ_ji = −ξ_ij: antisymmetric vector noise, whichever particle owns the pair
+                    if i > j:
+                        xx = -xx
+                        xy = -xy
+                        xz = -xz
                     e_dot_xi = ex * xx + ey * xy + ez * xz
                     du_par += math.sqrt(kT / mu * (1.0 - decay_par * decay_par)) * e_dot_xi
                     amp_perp = math.sqrt(kT / mu * (1.0 - decay_perp * decay_perp))

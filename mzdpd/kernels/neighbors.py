@@ -1,8 +1,8 @@
 """Verlet neighbour lists built from cell lists (numba kernels).
 
-A half list holds each pair {i, j} with r_ij < r_list = r_c + skin once, owned by the lower
-index i (``start[i]:start[i + 1]`` of ``partner``); the reverse list gives, for each particle j,
-the pair slots k in which it is the partner. Forces computed per pair slot and gathered through
+A half list holds each pair {i, j} with r_ij < r_list = r_c + skin once, owned by the one of
+the two that comes first in cell order (``start[i]:start[i + 1]`` of ``partner``); the reverse
+list gives, for each particle j, the pair slots k in which it is the partner. Forces computed per pair slot and gathered through
 both lists are summed in a fixed order, so results are bit-identical for any thread count.
 """
 
@@ -18,6 +18,37 @@ def minimum_image(d: float, edge: float, inv_edge: float) -> float:
     return d - edge * np.rint(d * inv_edge)
 
 
+@nb.njit(cache=True)
+def forward_cell_ranges(
+    cell_neighbors: np.ndarray, n_cell_neighbors: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each cell c, its neighbour cells of index ≥ c merged into runs of consecutive cell
+    indices. Particles sorted by cell occupy consecutive slots per run, so a candidate loop over
+    a run streams through memory with no per-cell overhead.
+
+    Returns ``runs`` (n_total, R, 2) of [first cell, last cell + 1) and ``n_runs`` (n_total,).
+    The first run of cell c starts at c itself.
+    """
+    n_total, width = cell_neighbors.shape
+    runs = np.zeros((n_total, width, 2), dtype=np.int64)
+    n_runs = np.zeros(n_total, dtype=np.int64)
+    for c in range(n_total):
+        forward = np.sort(cell_neighbors[c, : n_cell_neighbors[c]])
+        k = 0
+        for q in range(forward.shape[0]):
+            other = forward[q]
+            if other < c:
+                continue
+            if k > 0 and runs[c, k - 1, 1] == other:
+                runs[c, k - 1, 1] = other + 1
+            else:
+                runs[c, k, 0] = other
+                runs[c, k, 1] = other + 1
+                k += 1
+        n_runs[c] = k
+    return runs, n_runs
+
+
 @nb.njit(cache=True, parallel=True)
 def build_half_list(
     positions: np.ndarray,
@@ -26,52 +57,70 @@ def build_half_list(
     cell_of: np.ndarray,
     cell_start: np.ndarray,
     cell_members: np.ndarray,
-    cell_neighbors: np.ndarray,
-    n_cell_neighbors: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Half neighbour list of pairs (i < j) closer than ``r_list`` (nm), minimum image.
+    runs: np.ndarray,
+    n_runs: np.ndarray,
+    capacity: int,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Half neighbour list of the pairs closer than ``r_list`` (nm), minimum image.
 
-    Returns ``start`` (N + 1,) and ``partner`` (M,). The cell edge must be at least ``r_list``.
+    Each pair is listed once, owned by the particle that comes first in cell order (the order
+    of ``cell_members``): only neighbour cells of index ≥ c are scanned (``runs`` of
+    :func:`forward_cell_ranges`), and in the own cell only later members. The cells must be
+    wide enough for the stencil the runs were made from to hold every pair within ``r_list``.
+
+    One pass over the candidates writes at most ``capacity`` partners per particle into a
+    scratch buffer, which is then compacted. Returns ``start`` (N + 1,), ``partner`` (M,) and
+    the largest partner count; if that exceeds ``capacity`` the list is incomplete and the
+    caller must call again with a larger capacity. The partners of i are
+    ``partner[start[i]:start[i + 1]]``, in run then cell-member order (deterministic).
     """
     n = positions.shape[0]
     r_list2 = r_list * r_list
-    inv_box = 1.0 / box
+    bx, by, bz = box[0], box[1], box[2]
+    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    # positions in cell order: the candidate loop then streams through memory
+    sorted_pos = np.empty((n, 3))
+    for p in nb.prange(n):
+        i = cell_members[p]
+        sorted_pos[p, 0] = positions[i, 0]
+        sorted_pos[p, 1] = positions[i, 1]
+        sorted_pos[p, 2] = positions[i, 2]
+    scratch = np.empty((n, capacity), dtype=np.int32)
     counts = np.zeros(n + 1, dtype=np.int64)
-    for i in nb.prange(n):
+    for p in nb.prange(n):
+        i = cell_members[p]
         c = cell_of[i]
-        xi, yi, zi = positions[i, 0], positions[i, 1], positions[i, 2]
+        xi, yi, zi = sorted_pos[p, 0], sorted_pos[p, 1], sorted_pos[p, 2]
         m = 0
-        for q in range(n_cell_neighbors[c]):
-            other = cell_neighbors[c, q]
-            for s in range(cell_start[other], cell_start[other + 1]):
-                j = cell_members[s]
-                if j <= i:
-                    continue
-                dx = minimum_image(xi - positions[j, 0], box[0], inv_box[0])
-                dy = minimum_image(yi - positions[j, 1], box[1], inv_box[1])
-                dz = minimum_image(zi - positions[j, 2], box[2], inv_box[2])
+        for q in range(n_runs[c]):
+            first = p + 1 if q == 0 else cell_start[runs[c, q, 0]]
+            last = cell_start[runs[c, q, 1]]
+            for s in range(first, last):
+                dx = xi - sorted_pos[s, 0]
+                dy = yi - sorted_pos[s, 1]
+                dz = zi - sorted_pos[s, 2]
+                dx -= bx * np.rint(dx * ibx)
+                dy -= by * np.rint(dy * iby)
+                dz -= bz * np.rint(dz * ibz)
                 if dx * dx + dy * dy + dz * dz < r_list2:
+                    if m < capacity:
+                        scratch[p, m] = s
                     m += 1
         counts[i + 1] = m
+    largest = 0
+    for i in range(n):
+        if counts[i + 1] > largest:
+            largest = counts[i + 1]
+    if largest > capacity:
+        return counts, np.empty(0, dtype=np.int64), largest
     start = np.cumsum(counts)
     partner = np.empty(start[n], dtype=np.int64)
-    for i in nb.prange(n):
-        c = cell_of[i]
-        xi, yi, zi = positions[i, 0], positions[i, 1], positions[i, 2]
-        m = start[i]
-        for q in range(n_cell_neighbors[c]):
-            other = cell_neighbors[c, q]
-            for s in range(cell_start[other], cell_start[other + 1]):
-                j = cell_members[s]
-                if j <= i:
-                    continue
-                dx = minimum_image(xi - positions[j, 0], box[0], inv_box[0])
-                dy = minimum_image(yi - positions[j, 1], box[1], inv_box[1])
-                dz = minimum_image(zi - positions[j, 2], box[2], inv_box[2])
-                if dx * dx + dy * dy + dz * dz < r_list2:
-                    partner[m] = j
-                    m += 1
-    return start, partner
+    for p in nb.prange(n):
+        i = cell_members[p]
+        base = start[i]
+        for m in range(start[i + 1] - base):
+            partner[base + m] = cell_members[scratch[p, m]]
+    return start, partner, largest
 
 
 @nb.njit(cache=True)

@@ -140,9 +140,7 @@ def dpd_pair_forces(
                     if noise_key is not None:
                         key = pair_key(noise_key, i, j)
                         f_radial += (
-                            noise_scale
-                            * math.sqrt(gamma_par)
-                            * uniform_unit_variance(key, _C0)
+                            noise_scale * math.sqrt(gamma_par) * uniform_unit_variance(key, _C0)
                         )
                 else:
                     gamma_perp = table_lookup(friction_perpendicular, t, s)
@@ -158,6 +156,11 @@ def dpd_pair_forces(
                         xx = uniform_unit_variance(key, _C1)
                         xy = uniform_unit_variance(key, _C2)
                         xz = uniform_unit_variance(key, _C3)
+                        # ξ_ji = −ξ_ij: antisymmetric vector noise, whichever particle owns the pair
+                        if i > j:
+                            xx = -xx
+                            xy = -xy
+                            xz = -xz
                         e_dot_xi = ex * xx + ey * xy + ez * xz
                         f_radial += noise_scale * math.sqrt(gamma_par) * e_dot_xi
                         amp_perp = noise_scale * math.sqrt(gamma_perp)

@@ -1,1 +1,27 @@
-"""mzdpd.model"""
+"""The CG model: bead types, pair forces, friction and bonds (DESIGN §6)."""
+
+from mzdpd.model.cgmodel import (
+    BondType,
+    CGModel,
+    GrootWarrenForce,
+    ModelError,
+    ModelFileError,
+    ModelTables,
+    PairInteraction,
+    TabulatedForce,
+    TabulatedFriction,
+    WeightFriction,
+)
+
+__all__ = [
+    "BondType",
+    "CGModel",
+    "GrootWarrenForce",
+    "ModelError",
+    "ModelFileError",
+    "ModelTables",
+    "PairInteraction",
+    "TabulatedForce",
+    "TabulatedFriction",
+    "WeightFriction",
+]

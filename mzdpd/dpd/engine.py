@@ -1,0 +1,639 @@
+"""The built-in DPD engine (DESIGN §6): configure a :class:`DPDEngine`, then :meth:`~DPDEngine.run`.
+
+Equations of motion, per pair within its cutoff (e = r_ij/r_ij, v_ij = v_i − v_j):
+
+    F^C = f(r) e
+    F^D = −γ∥(r) (e·v_ij) e − γ⊥(r) (1 − ee)·v_ij
+    F^R = [√(2k_BTγ∥(r)) ee + √(2k_BTγ⊥(r)) (1 − ee)]·ξ_ij / √Δt
+
+Integrators:
+
+* ``vv`` — Groot–Warren velocity Verlet: the dissipative force sees the predicted velocity
+  ṽ = v + λΔt F/m (λ = 0.5 is plain velocity Verlet with a lagged friction).
+* ``shardlow`` — the dissipative–random part is advanced exactly, pair by pair, in a fixed
+  sweep order (an Ornstein–Uhlenbeck update of each pair's relative velocity), then velocity
+  Verlet advances the conservative part. Stable for any γΔt/m.
+* ``nve`` — velocity Verlet with conservative (and bond) forces only.
+
+Random numbers are counter based: ξ_ij at step s is hash(seed, s, min(i, j), max(i, j)), so a
+run is bit-identical for any number of numba threads, and a rerun with the same seed is
+bit-identical. Terms a model lacks are compiled out of the kernels.
+
+Units: nm, ps, amu, kJ/mol; kT in kJ/mol, pressure in kJ mol⁻¹ nm⁻³.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Protocol
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from mzdpd.kernels.bonds import bond_forces
+from mzdpd.kernels.cells import assign_cells, cell_grid, cell_neighbor_table
+from mzdpd.kernels.integrate import kick, kick_drift, predict_velocity, shardlow_sweep
+from mzdpd.kernels.neighbors import (
+    build_half_list,
+    build_reverse_list,
+    forward_cell_ranges,
+    max_displacement2,
+)
+from mzdpd.kernels.pair_forces import conservative_observables, dpd_pair_forces
+from mzdpd.kernels.rng import step_key
+from mzdpd.model.cgmodel import CGModel
+
+INTEGRATORS = ("vv", "shardlow", "nve")
+
+
+class EngineError(ValueError):
+    """The engine cannot run this model on this state (bad shapes, cutoff too large...)."""
+
+
+class SimulationBlowUp(RuntimeError):
+    """The run became unphysical; the message names the step, the quantity and the fix."""
+
+    def __init__(self, step: int, quantity: str, detail: str, fix: str) -> None:
+        self.step = step
+        self.quantity = quantity
+        super().__init__(f"DPD run blew up at step {step}: {quantity} — {detail}. Fix: {fix}")
+
+
+# --------------------------------------------------------------------------------------------
+# State
+
+
+@dataclass
+class State:
+    """Positions (N, 3) nm, unwrapped (any periodic image); velocities (N, 3) nm/ps; box edges
+    (3,) nm; bead type index per particle; bonds (M, 2) with their bond type index (M,); the step
+    counter and time (ps). ``forces`` (N, 3), when present, are the total forces of this state,
+    carried over so that a continued run is the same as an uninterrupted one."""
+
+    positions: np.ndarray
+    velocities: np.ndarray
+    box: np.ndarray
+    types: np.ndarray
+    bonds: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+    bond_types: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    step: int = 0
+    time: float = 0.0
+    forces: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.positions = np.ascontiguousarray(self.positions, dtype=np.float64)
+        self.velocities = np.ascontiguousarray(self.velocities, dtype=np.float64)
+        self.box = np.ascontiguousarray(np.broadcast_to(self.box, (3,)), dtype=np.float64)
+        self.types = np.ascontiguousarray(self.types, dtype=np.int64)
+        self.bonds = np.ascontiguousarray(self.bonds, dtype=np.int64).reshape(-1, 2)
+        self.bond_types = np.ascontiguousarray(self.bond_types, dtype=np.int64).reshape(-1)
+        n = self.positions.shape[0]
+        if self.positions.shape != (n, 3) or n == 0:
+            raise EngineError(
+                f"positions must have shape (N, 3) with N >= 1, got {self.positions.shape}"
+            )
+        if self.velocities.shape != (n, 3):
+            raise EngineError(f"velocities must have shape ({n}, 3), got {self.velocities.shape}")
+        if self.types.shape != (n,):
+            raise EngineError(f"types must have shape ({n},), got {self.types.shape}")
+        if not (np.all(np.isfinite(self.box)) and np.all(self.box > 0.0)):
+            raise EngineError(f"box edges must be finite and > 0 nm, got {self.box}")
+        if not (np.all(np.isfinite(self.positions)) and np.all(np.isfinite(self.velocities))):
+            raise EngineError("positions and velocities must be finite")
+        if self.bond_types.shape[0] != self.bonds.shape[0]:
+            raise EngineError(
+                f"{self.bonds.shape[0]} bonds but {self.bond_types.shape[0]} bond types: one each"
+            )
+        if self.bonds.size and (self.bonds.min() < 0 or self.bonds.max() >= n):
+            raise EngineError(f"bond atom indices must lie in [0, {n})")
+
+    @property
+    def n_particles(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def volume(self) -> float:
+        return float(np.prod(self.box))
+
+    def copy(self) -> State:
+        return replace(
+            self,
+            positions=self.positions.copy(),
+            velocities=self.velocities.copy(),
+            box=self.box.copy(),
+            types=self.types.copy(),
+            bonds=self.bonds.copy(),
+            bond_types=self.bond_types.copy(),
+            forces=None if self.forces is None else self.forces.copy(),
+        )
+
+    @classmethod
+    def random(
+        cls,
+        model: CGModel,
+        counts: Sequence[int],
+        box: Sequence[float] | float,
+        kT: float,
+        seed: int,
+    ) -> State:
+        """Ideal-gas start: uniform positions, Maxwell–Boltzmann velocities at ``kT`` (kJ/mol)
+        with the centre-of-mass velocity removed; ``counts[t]`` particles of bead type t."""
+        counts = [int(c) for c in counts]
+        if len(counts) != len(model.bead_types) or min(counts) < 0 or sum(counts) == 0:
+            raise EngineError(
+                f"counts {counts}: need one non-negative count per bead type "
+                f"{model.bead_types}, not all zero"
+            )
+        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), 0x5EED])))
+        box_arr = np.broadcast_to(np.asarray(box, dtype=np.float64), (3,)).copy()
+        types = np.repeat(np.arange(len(counts), dtype=np.int64), counts)
+        n = types.size
+        positions = rng.random((n, 3)) * box_arr
+        masses = np.asarray(model.masses)[types]
+        velocities = rng.standard_normal((n, 3)) * np.sqrt(max(kT, 0.0) / masses)[:, None]
+        if n > 1:
+            velocities -= (masses[:, None] * velocities).sum(0) / masses.sum()
+        return cls(positions, velocities, box_arr, types)
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+
+
+@dataclass(frozen=True, eq=False)
+class ThermoSeries:
+    """Thermodynamic observables every ``thermo_interval`` steps.
+
+    kT_kinetic = Σ m v² / (3N − 3) (kJ/mol; centre-of-mass degrees of freedom removed),
+    kT_configurational = Σ|∇U|² / Σ∇²U (kJ/mol; NaN without conservative forces),
+    pressure = (Σ m v² + Σ_pairs r_ij·F_ij) / (3V) with all force parts (kJ mol⁻¹ nm⁻³),
+    potential and kinetic energy (kJ/mol), total momentum (amu nm/ps).
+    """
+
+    step: np.ndarray
+    time: np.ndarray
+    kT_kinetic: np.ndarray
+    kT_configurational: np.ndarray
+    pressure: np.ndarray
+    pressure_tensor: np.ndarray  # (T, 6): xx, yy, zz, xy, xz, yz
+    potential_energy: np.ndarray
+    kinetic_energy: np.ndarray
+    momentum: np.ndarray  # (T, 3)
+
+    @property
+    def total_energy(self) -> np.ndarray:
+        return self.potential_energy + self.kinetic_energy
+
+    def as_dict(self) -> dict[str, np.ndarray]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True, eq=False)
+class RunResult:
+    """What :meth:`DPDEngine.run` returns: the final state, the thermo series and run figures."""
+
+    state: State
+    thermo: ThermoSeries
+    steps: int
+    wall_time: float  # s
+    n_list_builds: int
+    mean_pairs_per_particle: float
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps / self.wall_time if self.wall_time > 0 else math.inf
+
+
+class Sampler(Protocol):
+    """Anything with an ``interval`` (steps) and ``sample(state)``, called after every
+    ``interval``-th step with the live state (copy what you keep)."""
+
+    interval: int
+
+    def sample(self, state: State) -> None: ...
+
+
+# --------------------------------------------------------------------------------------------
+# Engine
+
+
+class DPDEngine:
+    """DPD dynamics of a :class:`~mzdpd.model.CGModel`.
+
+    Parameters: ``integrator`` in ``vv | shardlow | nve``; ``dt`` (ps); ``kT`` (kJ/mol); ``seed``
+    of the pair noise; ``lambda_`` of Groot–Warren velocity Verlet; ``skin`` (nm) of the Verlet
+    list; ``table_points`` of the pair tables; ``max_temperature_ratio``: a kinetic temperature
+    above this multiple of kT (or of the starting kinetic temperature when kT = 0) stops the run.
+    """
+
+    def __init__(
+        self,
+        model: CGModel,
+        *,
+        integrator: str = "shardlow",
+        dt: float,
+        kT: float,
+        seed: int,
+        lambda_: float = 0.5,
+        skin: float = 0.3,
+        table_points: int = 2001,
+        max_temperature_ratio: float = 10.0,
+    ) -> None:
+        if integrator not in INTEGRATORS:
+            raise EngineError(f"integrator {integrator!r}: must be one of {INTEGRATORS}")
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise EngineError(f"dt = {dt} ps: must be finite and > 0")
+        if not (math.isfinite(kT) and kT >= 0.0):
+            raise EngineError(f"kT = {kT} kJ/mol: must be finite and >= 0")
+        if not 0.0 <= lambda_ <= 1.0:
+            raise EngineError(f"lambda = {lambda_}: must lie in [0, 1]")
+        if not (math.isfinite(skin) and skin >= 0.0):
+            raise EngineError(f"skin = {skin} nm: must be >= 0")
+        if integrator == "nve" and model.has_friction:
+            raise EngineError(
+                "integrator 'nve' has no friction: the model has friction; use 'vv' or "
+                "'shardlow', or set the friction to zero"
+            )
+        if not 0 <= seed < 2**64:
+            raise EngineError(f"seed = {seed}: must lie in [0, 2**64)")
+        self.model = model
+        self.integrator = integrator
+        self.dt = float(dt)
+        self.kT = float(kT)
+        self.seed = int(seed)
+        self.lambda_ = float(lambda_)
+        self.skin = float(skin)
+        self.max_temperature_ratio = float(max_temperature_ratio)
+        self.tables = model.tabulate(table_points)
+        self.bond_tables = model.tabulate_bonds(table_points) if model.bond_types else None
+        self.masses = np.asarray(model.masses, dtype=np.float64)
+        has_friction = integrator != "nve" and model.has_friction
+        self._noise = has_friction and self.kT > 0.0
+        # friction tables as each integrator hands them to the pair kernel (None: compiled out)
+        if integrator == "vv" and has_friction:
+            self._pair_par = self.tables.friction_parallel
+            self._pair_perp = self.tables.friction_perpendicular
+        else:
+            self._pair_par = None
+            self._pair_perp = None
+        self._sweep = integrator == "shardlow" and has_friction
+        self.r_list = self.tables.max_cutoff + self.skin
+
+    # ---- neighbour list --------------------------------------------------------------------
+    def _check_box(self, box: np.ndarray) -> None:
+        if self.tables.max_cutoff >= 0.5 * box.min():
+            raise EngineError(
+                f"the pair cutoff {self.tables.max_cutoff:g} nm must be below half the smallest "
+                f"box edge ({0.5 * box.min():g} nm): use a larger box or a shorter cutoff"
+            )
+
+    def _build_list(self, positions: np.ndarray, box: np.ndarray) -> None:
+        # cells of half the list radius with a 5×5×5 stencil: 42% fewer candidates than r_list
+        n_cells = cell_grid(box, 0.5 * self.r_list)
+        if self._n_cells is None or not np.array_equal(n_cells, self._n_cells):
+            self._n_cells = n_cells
+            self._runs, self._n_runs = forward_cell_ranges(*cell_neighbor_table(n_cells, 2))
+        cell_of, cell_start, members = assign_cells(positions, box, n_cells)
+        while True:
+            self._start, self._partner, largest = build_half_list(
+                positions,
+                box,
+                self.r_list,
+                cell_of,
+                cell_start,
+                members,
+                self._runs,
+                self._n_runs,
+                self._capacity,
+            )
+            if largest <= self._capacity:
+                break
+            self._capacity = int(1.5 * largest) + 8
+        self._reverse_start, self._reverse_slot = build_reverse_list(
+            positions.shape[0], self._start, self._partner
+        )
+        if self._pair_force is None or self._pair_force.shape[0] < self._partner.shape[0]:
+            self._pair_force = np.empty((int(1.2 * self._partner.shape[0]) + 16, 3))
+        self._reference = positions.copy()
+        self._n_builds += 1
+        self._pairs_total += self._partner.shape[0]
+
+    def _maybe_rebuild(self, positions: np.ndarray, box: np.ndarray) -> None:
+        d2, _ = max_displacement2(positions, self._reference)
+        if 4.0 * d2 > self.skin * self.skin:
+            self._build_list(positions, box)
+
+    # ---- forces ----------------------------------------------------------------------------
+    def _noise_key(self, counter: int) -> np.uint64 | None:
+        if not self._noise:
+            return None
+        return np.uint64(step_key(np.uint64(self.seed), np.int64(counter)))
+
+    def _forces(self, state: State, dissipation_velocities: np.ndarray, counter: int) -> None:
+        t = self.tables
+        dpd_pair_forces(
+            state.positions,
+            dissipation_velocities,
+            state.types,
+            state.box,
+            self._start,
+            self._partner,
+            self._reverse_start,
+            self._reverse_slot,
+            t.pair_table_index,
+            t.cutoff2,
+            t.inv_dr,
+            t.force,
+            t.energy,
+            self._pair_par,
+            self._pair_perp,
+            self._noise_key(counter) if self._pair_par is not None else None,
+            math.sqrt(2.0 * self.kT / self.dt),
+            self._pair_force,
+            self._force,
+            self._energy,
+            self._virial,
+        )
+        if state.bonds.shape[0]:
+            b = self.bond_tables
+            broken = bond_forces(
+                state.positions,
+                state.box,
+                state.bonds,
+                state.bond_types,
+                b.kind,
+                b.params,
+                b.force,
+                b.energy,
+                self._force,
+                self._energy,
+                self._virial,
+            )
+            if broken >= 0:
+                i, j = state.bonds[broken]
+                raise SimulationBlowUp(
+                    counter,
+                    "bond length",
+                    f"bond {broken} ({i}-{j}) stretched beyond its maximum extension",
+                    self._fix_advice(),
+                )
+
+    def _fix_advice(self) -> str:
+        if self.integrator == "vv":
+            return (
+                f"reduce dpd.dt (now {self.dt:g} ps), or use dpd.integrator = 'shardlow' "
+                "(stable at high friction)"
+            )
+        return (
+            f"reduce dpd.dt (now {self.dt:g} ps); check the initial state for overlaps and the "
+            "conservative force for a too steep core"
+        )
+
+    # ---- observables -----------------------------------------------------------------------
+    def _thermo(self, state: State, sweep_virial: np.ndarray | None) -> tuple:
+        m = self.masses[state.types]
+        v = state.velocities
+        mv2 = (m[:, None] * v * v).sum(0)
+        kinetic = 0.5 * float(mv2.sum())
+        dof = max(3 * state.n_particles - 3, 1)
+        kT_kin = float(mv2.sum()) / dof
+        virial = self._virial.sum(0)
+        if sweep_virial is not None:
+            virial = virial + sweep_virial.sum(0)
+        volume = state.volume
+        tensor = virial.copy()
+        tensor[:3] += mv2
+        tensor /= volume
+        pressure = float(tensor[:3].sum() / 3.0)
+        kT_conf = math.nan
+        if np.any(self.tables.force != 0.0):
+            lap = np.empty(state.n_particles)
+            fc = np.empty_like(state.positions)
+            t = self.tables
+            conservative_observables(
+                state.positions,
+                state.types,
+                state.box,
+                self._start,
+                self._partner,
+                self._reverse_start,
+                self._reverse_slot,
+                t.pair_table_index,
+                t.cutoff2,
+                t.inv_dr,
+                t.force,
+                self._pair_force,
+                fc,
+                lap,
+            )
+            denominator = float(lap.sum())
+            if denominator != 0.0:
+                kT_conf = float((fc * fc).sum()) / denominator
+        momentum = (m[:, None] * v).sum(0)
+        return (
+            state.step,
+            state.time,
+            kT_kin,
+            kT_conf,
+            pressure,
+            tensor,
+            float(self._energy.sum()),
+            kinetic,
+            momentum,
+        )
+
+    def forces(self, state: State, step: int | None = None) -> np.ndarray:
+        """Total force (N, 3) in kJ mol⁻¹ nm⁻¹ on every particle of ``state``, with the noise of
+        force evaluation ``step`` (default: the state's step). With ``shardlow`` only the
+        conservative and bonded parts act as forces (friction and noise are pair updates)."""
+        self._setup(state)
+        self._forces(state, state.velocities, state.step if step is None else int(step))
+        return self._force.copy()
+
+    def _setup(self, state: State) -> None:
+        if state.types.max() >= len(self.model.bead_types):
+            raise EngineError(
+                f"state has bead type index {state.types.max()}, the model only "
+                f"{len(self.model.bead_types)} types"
+            )
+        if state.bonds.shape[0] and (
+            self.bond_tables is None or state.bond_types.max() >= len(self.model.bond_types)
+        ):
+            raise EngineError("state has bonds whose bond type the model does not define")
+        self._check_box(state.box)
+        n = state.n_particles
+        self._n_cells = None
+        self._pair_force = None
+        # expected partners per owner, ½ (4π/3) ρ r_list³, with room for fluctuations
+        density = n / state.volume
+        self._capacity = int(2.0 * math.pi / 3.0 * density * self.r_list**3 * 1.6) + 16
+        self._n_builds = 0
+        self._pairs_total = 0
+        self._force = np.zeros((n, 3))
+        self._energy = np.zeros(n)
+        self._virial = np.zeros((n, 6))
+        self._build_list(state.positions, state.box)
+
+    # ---- run -------------------------------------------------------------------------------
+    def run(
+        self,
+        state: State,
+        steps: int,
+        *,
+        thermo_interval: int = 10,
+        samplers: Sequence[Sampler] = (),
+        progress: bool = False,
+        description: str = "dpd",
+    ) -> RunResult:
+        """Advance a copy of ``state`` by ``steps`` steps; the input state is not modified.
+
+        Thermo is recorded at the start and after every ``thermo_interval``-th step (by the
+        absolute step counter). Raises :class:`SimulationBlowUp` when the run becomes unphysical.
+        """
+        if steps < 0:
+            raise EngineError(f"steps = {steps}: must be >= 0")
+        if thermo_interval < 1:
+            raise EngineError(f"thermo_interval = {thermo_interval}: must be >= 1")
+        state = state.copy()
+        self._setup(state)
+        n = state.n_particles
+        sweep_virial = np.zeros((n, 6)) if self._sweep else None
+        particle_masses = self.masses[state.types]
+        inv_mass = 1.0 / particle_masses
+        half_dt = 0.5 * self.dt
+        dt = self.dt
+        predicted = np.empty_like(state.velocities) if self._pair_par is not None else None
+        t = self.tables
+
+        carried = state.forces
+        self._forces(state, state.velocities, state.step)
+        if carried is not None and carried.shape == self._force.shape:
+            # keep the dissipative and random parts of the step that produced this state
+            self._force[:] = carried
+        records = [self._thermo(state, sweep_virial)]
+        if self.kT > 0.0:
+            kT_reference = self.kT
+        else:
+            # no heat bath: the kinetic energy can at most take up the energy there is at start
+            dof = max(3 * n - 3, 1)
+            kT_reference = max(records[0][2], 2.0 * abs(records[0][6]) / dof, 1e-12)
+        kT_limit = self.max_temperature_ratio * kT_reference
+        max_step = float((state.box / cell_grid(state.box, 0.5 * self.r_list)).min())
+
+        started = _time.perf_counter()
+        bar = tqdm(
+            total=steps,
+            disable=not progress,
+            desc=description,
+            unit="step",
+            mininterval=0.5,
+            leave=False,
+        )
+        try:
+            for _ in range(steps):
+                step = state.step + 1
+                if self._sweep:
+                    sweep_virial.fill(0.0)
+                    shardlow_sweep(
+                        state.positions,
+                        state.velocities,
+                        state.types,
+                        particle_masses,
+                        state.box,
+                        self._start,
+                        self._partner,
+                        t.pair_table_index,
+                        t.cutoff2,
+                        t.inv_dr,
+                        t.friction_parallel,
+                        t.friction_perpendicular,
+                        self._noise_key(step),
+                        self.kT,
+                        dt,
+                        sweep_virial,
+                    )
+                step2 = kick_drift(
+                    state.positions, state.velocities, self._force, inv_mass, half_dt, dt
+                )
+                if not step2 < max_step * max_step:
+                    self._raise_jump(step, step2, max_step)
+                self._maybe_rebuild(state.positions, state.box)
+                if predicted is not None:
+                    predict_velocity(
+                        state.velocities,
+                        self._force,
+                        inv_mass,
+                        (self.lambda_ - 0.5) * dt,
+                        predicted,
+                    )
+                    self._forces(state, predicted, step)
+                else:
+                    self._forces(state, state.velocities, step)
+                kick(state.velocities, self._force, inv_mass, half_dt)
+                state.step = step
+                state.time += dt
+                if step % thermo_interval == 0:
+                    rec = self._thermo(state, sweep_virial)
+                    if not math.isfinite(rec[2]) or not math.isfinite(rec[4]):
+                        raise SimulationBlowUp(
+                            step,
+                            "kinetic temperature",
+                            "velocities or forces became non-finite",
+                            self._fix_advice(),
+                        )
+                    if rec[2] > kT_limit:
+                        raise SimulationBlowUp(
+                            step,
+                            "kinetic temperature",
+                            f"k_BT = {rec[2]:.4g} kJ/mol, above {self.max_temperature_ratio:g}× "
+                            f"the reference {kT_reference:.4g}",
+                            self._fix_advice(),
+                        )
+                    records.append(rec)
+                for sampler in samplers:
+                    if step % sampler.interval == 0:
+                        sampler.sample(state)
+                bar.update(1)
+        finally:
+            bar.close()
+        wall = _time.perf_counter() - started
+        state.forces = self._force.copy()
+        return RunResult(
+            state=state,
+            thermo=_stack(records),
+            steps=steps,
+            wall_time=wall,
+            n_list_builds=self._n_builds,
+            mean_pairs_per_particle=self._pairs_total / max(self._n_builds, 1) / n,
+        )
+
+    def _raise_jump(self, step: int, step2: float, max_step: float) -> None:
+        if math.isnan(step2):
+            raise SimulationBlowUp(
+                step, "position", "a coordinate became NaN or infinite", self._fix_advice()
+            )
+        raise SimulationBlowUp(
+            step,
+            "displacement",
+            f"a particle moved {math.sqrt(step2):.3g} nm in one step, more than a cell "
+            f"({max_step:.3g} nm)",
+            self._fix_advice(),
+        )
+
+
+def _stack(records: list[tuple]) -> ThermoSeries:
+    cols = list(zip(*records, strict=True))
+    return ThermoSeries(
+        step=np.array(cols[0], dtype=np.int64),
+        time=np.array(cols[1]),
+        kT_kinetic=np.array(cols[2]),
+        kT_configurational=np.array(cols[3]),
+        pressure=np.array(cols[4]),
+        pressure_tensor=np.array(cols[5]).reshape(-1, 6),
+        potential_energy=np.array(cols[6]),
+        kinetic_energy=np.array(cols[7]),
+        momentum=np.array(cols[8]).reshape(-1, 3),
+    )

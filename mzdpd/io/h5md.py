@@ -1,0 +1,543 @@
+"""H5MD 1.1 trajectories: an atomic writer and a reader (DESIGN §2).
+
+Layout written by :class:`H5MDWriter` (units of :mod:`mzdpd.units`: nm, ps, amu, kJ/mol)::
+
+    h5md/                    attrs version=[1, 1]; author/ and creator/ with name (and version)
+    particles/<group>/
+        box/                 attrs dimension=3, boundary=["periodic"]*3
+            edges/           time-dependent: step (T,) int64, time (T,) ps, value (T, 3) nm
+        position/            step, time (hard links to box/edges/), value (T, N, 3) nm
+        velocity/            ... value (T, N, 3) nm ps-1
+        force/               ... value (T, N, 3) kJ mol-1 nm-1
+        species              (N,) int, attr ``names`` (species names) if given
+        mass                 (N,) amu
+    observables/<name>/      step (T,), time (T,) ps, value (T, ...) with a ``unit`` attribute
+    parameters/mzdpd         group, attrs version (mzdpd) and provenance (JSON string)
+    <extra paths>            fixed datasets of :meth:`H5MDWriter.write_extra` (e.g. ``rdf/g``)
+
+Reading with MDAnalysis (checked with 2.11, :mod:`MDAnalysis.coordinates.H5MD`):
+
+* ``mda.Universe(path)`` builds a minimal topology (N atoms, no names) only for a ``.h5md``
+  file whose group is named ``trajectory`` (MDAnalysis hard-codes ``particles/trajectory`` in
+  ``parse_n_atoms``). For any group name or file suffix, pass the atom count and format::
+
+      u = mda.Universe(path, n_atoms=n, topology_format="MINIMAL", format="H5MD")
+
+  or ``mda.Universe.empty(n, trajectory=True)`` and ``u.load_new(path, format="H5MD")``.
+  :func:`open_universe` does this for you.
+* MDAnalysis reads the *first* group under ``particles`` (alphabetical order) only.
+* With the default ``convert_units=True`` positions and box come in Å, velocities in Å/ps and
+  forces in kJ/(mol Å); ``convert_units=False`` gives the stored nm values.
+* Every ``observables/<name>`` is read into ``ts.data[name]`` indexed by the *trajectory frame*,
+  so an observable must have one row per trajectory frame, or MDAnalysis fails on later frames.
+  Extra datasets therefore never go under ``observables/``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import h5py
+import numpy as np
+
+from mzdpd import __version__, units
+from mzdpd.io.atomic import AtomicOutput, dumps_json
+from mzdpd.io.errors import H5MDError
+
+__all__ = [
+    "H5MDTrajectory",
+    "H5MDWriter",
+    "open_universe",
+    "read_extra",
+    "read_h5md",
+    "read_observable",
+]
+
+_ELEMENTS = ("position", "velocity", "force")
+_UNITS = {"position": units.LENGTH, "velocity": units.VELOCITY, "force": units.FORCE}
+_RESERVED = ("h5md", "particles", "observables", "parameters")
+
+
+def _finite(file: Path, what: str, array: np.ndarray) -> None:
+    """Raise :class:`H5MDError` if a floating ``array`` holds NaN or an infinity."""
+    if np.issubdtype(array.dtype, np.inexact) and not np.all(np.isfinite(array)):
+        bad = int(array.size - np.count_nonzero(np.isfinite(array)))
+        raise H5MDError(
+            f"{file}: refusing to write {what}: {bad} of {array.size} values are NaN or "
+            "infinite; fix the data (e.g. a blown-up simulation) before writing it"
+        )
+
+
+def _as_float(name: str, array: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``array`` as float32 (if given so) or float64, checked against ``shape``."""
+    a = np.asarray(array)
+    if a.dtype != np.float32:
+        a = a.astype(np.float64)
+    if a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    return a
+
+
+def _append(ds: h5py.Dataset, row: np.ndarray | float | int) -> None:
+    n = ds.shape[0]
+    ds.resize(n + 1, axis=0)
+    ds[n] = row
+
+
+def _series(parent: h5py.Group, name: str, shape: tuple[int, ...], dtype: Any, **kw: Any):
+    """A resizable dataset of rows of ``shape``; chunked by frame."""
+    chunks = (1, *shape) if shape else (1024,)
+    return parent.create_dataset(
+        name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype, chunks=chunks, **kw
+    )
+
+
+class H5MDWriter:
+    """Write an H5MD 1.1 trajectory of one particle group, atomically.
+
+    The file is written under a temporary name next to ``path`` and renamed onto ``path`` by
+    :meth:`close` (or on normal exit of a ``with`` block); :meth:`abort` (or an exception in the
+    ``with`` block) deletes it, leaving any older file at ``path`` untouched.
+
+    Parameters
+    ----------
+    path
+        Final file name (``.h5md`` lets ``MDAnalysis`` guess the format).
+    n_particles
+        Number of particles N.
+    box
+        Orthorhombic box edge lengths (3,) in nm, used for frames appended without a box.
+    group
+        Name of the particle group under ``particles/``.
+    species, masses, species_names
+        Per-particle species indices (N,) int, masses (N,) in amu and the species names.
+    store
+        Time-dependent elements to write; must include ``"position"``.
+    provenance
+        JSON-serialisable dict stored in ``parameters/mzdpd`` (with the mzdpd version).
+    author
+        ``h5md/author`` name.
+    compression
+        ``None`` or ``"gzip"`` for the particle datasets.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        n_particles: int,
+        box: Sequence[float] | np.ndarray,
+        group: str = "all",
+        species: np.ndarray | None = None,
+        masses: np.ndarray | None = None,
+        species_names: Sequence[str] | None = None,
+        store: Sequence[str] = _ELEMENTS,
+        provenance: Mapping[str, Any] | None = None,
+        author: str = "mzdpd",
+        compression: str | None = None,
+    ) -> None:
+        self.path = Path(os.path.abspath(path))
+        if int(n_particles) < 1:
+            raise ValueError(f"n_particles must be at least 1, got {n_particles}")
+        self.n_particles = n = int(n_particles)
+        self.store = tuple(store)
+        if "position" not in self.store or not set(self.store) <= set(_ELEMENTS):
+            raise ValueError(f"store must include 'position' and only {_ELEMENTS}, got {store}")
+        if compression not in (None, "gzip"):
+            raise ValueError(f"compression must be None or 'gzip', got {compression!r}")
+        if not group or "/" in group:
+            raise ValueError(f"group must be a non-empty name without '/', got {group!r}")
+        self._box = self._check_box(box)
+        prov_json = dumps_json(dict(provenance or {}), indent=None)
+        arrays: dict[str, np.ndarray] = {}
+        if species is not None:
+            arrays["species"] = np.asarray(species)
+            if arrays["species"].shape != (n,) or arrays["species"].dtype.kind not in "iu":
+                raise ValueError(f"species must be an int array of shape ({n},)")
+        if masses is not None:
+            arrays["mass"] = _as_float("masses", masses, (n,)).astype(np.float64)
+            _finite(self.path, "masses", arrays["mass"])
+        if species_names is not None and species is None:
+            raise ValueError("species_names needs species (the per-particle indices)")
+        self._out = AtomicOutput(self.path)
+        self._compression = compression
+        self._last_step: dict[str, int] = {}
+        try:
+            self._file = h5py.File(self._out.tmp, "w")
+            f = self._file
+            h5 = f.create_group("h5md")
+            h5.attrs["version"] = np.array([1, 1], dtype=np.int32)
+            h5.create_group("author").attrs["name"] = author
+            creator = h5.create_group("creator")
+            creator.attrs["name"] = "mzdpd"
+            creator.attrs["version"] = __version__
+            params = f.create_group("parameters/mzdpd")
+            params.attrs["version"] = __version__
+            params.attrs["provenance"] = prov_json
+            self._group = g = f.create_group(f"particles/{group}")
+            box_group = g.create_group("box")
+            box_group.attrs["dimension"] = 3
+            box_group.attrs["boundary"] = ["periodic"] * 3
+            edges = box_group.create_group("edges")
+            self._step = _series(edges, "step", (), np.int64)
+            self._time = _series(edges, "time", (), np.float64)
+            self._time.attrs["unit"] = units.TIME
+            self._edges = _series(edges, "value", (3,), np.float64)
+            self._edges.attrs["unit"] = units.LENGTH
+            for name, array in arrays.items():
+                g[name] = array
+            if "mass" in arrays:
+                g["mass"].attrs["unit"] = units.MASS
+            if species_names is not None:
+                g["species"].attrs["names"] = [str(s) for s in species_names]
+        except BaseException:
+            self.abort()
+            raise
+        self._values: dict[str, h5py.Dataset] = {}
+
+    def _check_box(self, box: Any) -> np.ndarray:
+        b = _as_float("box", box, (3,)).astype(np.float64)
+        _finite(self.path, "box", b)
+        if np.any(b <= 0):
+            raise ValueError(f"box edges must be positive (nm), got {b.tolist()}")
+        return b
+
+    def append(
+        self,
+        step: int,
+        time: float,
+        position: np.ndarray,
+        velocity: np.ndarray | None = None,
+        force: np.ndarray | None = None,
+        box: np.ndarray | None = None,
+    ) -> None:
+        """Append one frame: integration ``step``, ``time`` in ps, arrays (N, 3) in nm,
+        nm/ps and kJ/(mol nm), ``box`` (3,) in nm (default: the previous box).
+
+        Nothing is written if any check fails: ``ValueError`` for a wrong shape, a missing or
+        unexpected element or a non-increasing step; :class:`H5MDError` for NaN/inf data.
+        """
+        shape = (self.n_particles, 3)
+        given = {"position": position, "velocity": velocity, "force": force}
+        frame: dict[str, np.ndarray] = {}
+        for name, value in given.items():
+            if (value is None) == (name in self.store):
+                need = "is required" if value is None else "was given but is not"
+                raise ValueError(f"{name} {need} in store={self.store} of {self.path}")
+            if value is not None:
+                frame[name] = _as_float(name, value, shape)
+                _finite(self.path, f"{name} at step {step}", frame[name])
+        b = self._box if box is None else self._check_box(box)
+        step = self._check_step("particles", step, time)
+        for name, value in frame.items():
+            if name not in self._values:
+                sub = self._group.create_group(name)
+                ds = _series(sub, "value", shape, value.dtype, compression=self._compression)
+                ds.attrs["unit"] = _UNITS[name]
+                sub["step"], sub["time"] = self._step, self._time
+                self._values[name] = ds
+            _append(self._values[name], value)
+        _append(self._edges, b)
+        _append(self._step, step)
+        _append(self._time, float(time))
+        self._box = b
+
+    def _check_step(self, key: str, step: int, time: float) -> int:
+        step = int(step)
+        if key in self._last_step and step <= self._last_step[key]:
+            raise ValueError(f"{key} steps must increase: step {step} after {self._last_step[key]}")
+        _finite(self.path, f"time at step {step}", np.asarray(float(time)))
+        self._last_step[key] = step
+        return step
+
+    def write_observable(
+        self, name: str, step: int, time: float, value: Any, unit: str | None
+    ) -> None:
+        """Append ``value`` (scalar or array of fixed shape) at ``step``, ``time`` (ps) to the
+        time series ``observables/<name>``; ``unit`` is an H5MD unit string or None.
+
+        To stay readable by MDAnalysis, write one row per trajectory frame.
+        """
+        v = np.asarray(value)
+        if v.dtype.kind not in "biuf":
+            raise ValueError(f"observable {name} must be numeric, got dtype {v.dtype}")
+        _finite(self.path, f"observable {name} at step {step}", v)
+        obs = self._file.require_group("observables")
+        if name in obs and (v.shape != obs[name]["value"].shape[1:]):
+            raise ValueError(
+                f"observable {name} must have shape {obs[name]['value'].shape[1:]}, got {v.shape}"
+            )
+        step = self._check_step(f"observables/{name}", step, time)
+        if name not in obs:
+            sub = obs.create_group(name)
+            _series(sub, "step", (), np.int64)
+            _series(sub, "time", (), np.float64).attrs["unit"] = units.TIME
+            ds = _series(sub, "value", v.shape, v.dtype)
+            if unit is not None:
+                ds.attrs["unit"] = unit
+        sub = obs[name]
+        _append(sub["value"], v)
+        _append(sub["step"], step)
+        _append(sub["time"], float(time))
+
+    def write_extra(
+        self,
+        path_in_file: str,
+        array: Any,
+        unit: str | None = None,
+        attrs: Mapping[str, Any] | None = None,
+    ) -> None:
+        """Write a fixed dataset (e.g. ``rdf/g``, ``pairs/force``) with a ``unit`` attribute.
+
+        The path must be outside ``h5md``, ``particles``, ``observables`` and ``parameters``.
+        """
+        top = path_in_file.strip("/").split("/")[0]
+        if top in _RESERVED or not top:
+            raise ValueError(
+                f"extra dataset {path_in_file!r} must not be under {_RESERVED}; "
+                "use a group of its own, e.g. 'rdf/g'"
+            )
+        a = np.asarray(array)
+        _finite(self.path, f"extra dataset {path_in_file}", a)
+        ds = self._file.create_dataset(path_in_file, data=a)
+        if unit is not None:
+            ds.attrs["unit"] = unit
+        for key, value in (attrs or {}).items():
+            ds.attrs[key] = value
+
+    def close(self) -> None:
+        """Flush, close and move the file onto :attr:`path`."""
+        if self._out.finished:
+            return
+        if "position" not in self._values:
+            self.abort()
+            raise H5MDError(
+                f"{self.path}: no frame was appended, so nothing was written; "
+                "append at least one frame before closing"
+            )
+        try:
+            self._file.flush()
+            self._file.close()
+        except BaseException:
+            self.abort()
+            raise
+        self._out.commit()
+
+    def abort(self) -> None:
+        """Close and delete the temporary file; an older file at :attr:`path` stays."""
+        file = getattr(self, "_file", None)
+        if file is not None and file.id.valid:
+            file.close()
+        self._out.discard()
+
+    def __enter__(self) -> H5MDWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+@dataclass(frozen=True, eq=False)
+class H5MDTrajectory:
+    """Frames of one particle group: step (T,) int64, time (T,) ps, box (T, 3) nm, position
+    (T, N, 3) nm, velocity nm/ps and force kJ/(mol nm) (or None), species (N,), masses (N,) amu,
+    species_names, ``units`` by element name and ``provenance`` (with ``mzdpd_version``)."""
+
+    step: np.ndarray
+    time: np.ndarray
+    box: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray | None
+    force: np.ndarray | None
+    species: np.ndarray | None
+    masses: np.ndarray | None
+    species_names: list[str] | None
+    units: dict[str, str]
+    provenance: dict[str, Any]
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.step.shape[0])
+
+
+def _open(path: str | os.PathLike[str]) -> h5py.File:
+    p = Path(path)
+    if not p.is_file():
+        raise H5MDError(f"{p}: no such file; check the path or run the stage that writes it")
+    if not h5py.is_hdf5(p):
+        raise H5MDError(f"{p}: not an HDF5 file; pass an H5MD trajectory written by mzdpd")
+    try:
+        f = h5py.File(p, "r")
+    except OSError as exc:
+        raise H5MDError(
+            f"{p}: cannot be opened as HDF5 ({exc}); the file is truncated or corrupt, "
+            "regenerate it"
+        ) from exc
+    if "h5md" not in f:
+        f.close()
+        raise H5MDError(f"{p}: has no /h5md group, so it is not an H5MD file; check the path")
+    return f
+
+
+def _unit(ds: h5py.Dataset | h5py.Group) -> str | None:
+    u = ds.attrs.get("unit")
+    return u.decode() if isinstance(u, bytes) else (None if u is None else str(u))
+
+
+def _frames(n: int, frames: Any) -> np.ndarray:
+    if isinstance(frames, list | tuple):
+        frames = np.asarray(frames, dtype=np.int64)
+    try:
+        return np.atleast_1d(np.arange(n)[slice(None) if frames is None else frames])
+    except IndexError as exc:
+        raise ValueError(f"frames {frames!r} out of range for {n} frames") from exc
+
+
+def _take(ds: h5py.Dataset, idx: np.ndarray) -> np.ndarray:
+    uniq, inverse = np.unique(idx, return_inverse=True)
+    if uniq.size == 0:
+        return ds[0:0]
+    if uniq[-1] - uniq[0] + 1 == uniq.size:
+        return ds[int(uniq[0]) : int(uniq[-1]) + 1][inverse]
+    return ds[uniq][inverse]
+
+
+def read_h5md(
+    path: str | os.PathLike[str], group: str = "all", frames: Any = None
+) -> H5MDTrajectory:
+    """Read particle group ``group`` of an H5MD file (units as stored, see ``units``).
+
+    ``frames`` selects frames like a NumPy index (int, slice, or array of ints).
+
+    Raises
+    ------
+    H5MDError
+        For a missing, non-HDF5, truncated or non-H5MD file, a missing group or element.
+    """
+    p = Path(path)
+    with _open(p) as f:
+        try:
+            if f"particles/{group}" not in f:
+                have = sorted(f["particles"]) if "particles" in f else []
+                raise H5MDError(
+                    f"{p}: no particle group particles/{group} (groups: {have}); "
+                    "pass group= one of those"
+                )
+            g = f[f"particles/{group}"]
+            if "position/value" not in g:
+                raise H5MDError(f"{p}: particles/{group} has no position; not a trajectory")
+            pos = g["position/value"]
+            idx = _frames(pos.shape[0], frames)
+            data = {name: _take(g[f"{name}/value"], idx) for name in _ELEMENTS if name in g}
+            for name in data:
+                if g[f"{name}/value"].shape[0] != pos.shape[0]:
+                    raise H5MDError(f"{p}: {name} and position have different frame counts")
+            step = _take(g["position/step"], idx).astype(np.int64)
+            time = _take(g["position/time"], idx).astype(np.float64)
+            if "box/edges" not in g:
+                raise H5MDError(f"{p}: particles/{group} has no box edges; need a periodic box")
+            edges = g["box/edges"]
+            if isinstance(edges, h5py.Group):
+                box = _take(edges["value"], idx)
+                edge_unit = _unit(edges["value"])
+            else:
+                box, edge_unit = np.broadcast_to(edges[()], (idx.size, 3)).copy(), _unit(edges)
+            found = {name: _unit(g[f"{name}/value"]) for name in data}
+            found |= {"time": _unit(g["position/time"]), "box": edge_unit}
+            species = g["species"][()] if "species" in g else None
+            names = None
+            if species is not None and "names" in g["species"].attrs:
+                names = [str(s) for s in g["species"].attrs["names"]]
+            masses = g["mass"][()] if "mass" in g else None
+            if masses is not None:
+                found["mass"] = _unit(g["mass"])
+            prov: dict[str, Any] = {}
+            if "parameters/mzdpd" in f:
+                attrs = f["parameters/mzdpd"].attrs
+                prov = json.loads(attrs.get("provenance", "{}"))
+                prov["mzdpd_version"] = str(attrs.get("version", ""))
+        except (OSError, KeyError) as exc:
+            raise H5MDError(
+                f"{p}: cannot read particles/{group} ({exc}); the file is truncated or "
+                "malformed, regenerate it"
+            ) from exc
+    return H5MDTrajectory(
+        step=step,
+        time=time,
+        box=np.asarray(box),
+        position=data["position"],
+        velocity=data.get("velocity"),
+        force=data.get("force"),
+        species=species,
+        masses=masses,
+        species_names=names,
+        units={k: v for k, v in found.items() if v is not None},
+        provenance=prov,
+    )
+
+
+def read_observable(
+    path: str | os.PathLike[str], name: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, str | None]:
+    """Return ``(step, time, value, unit)`` of ``observables/<name>`` (time in ps)."""
+    p = Path(path)
+    with _open(p) as f:
+        key = f"observables/{name}"
+        if f"{key}/value" not in f:
+            have = sorted(f["observables"]) if "observables" in f else []
+            raise H5MDError(f"{p}: no observable {name} (observables: {have}); check the name")
+        try:
+            g = f[key]
+            return g["step"][()], g["time"][()], g["value"][()], _unit(g["value"])
+        except (OSError, KeyError) as exc:
+            raise H5MDError(f"{p}: cannot read {key} ({exc}); regenerate the file") from exc
+
+
+def read_extra(path: str | os.PathLike[str], path_in_file: str) -> tuple[np.ndarray, str | None]:
+    """Return ``(array, unit)`` of a dataset written by :meth:`H5MDWriter.write_extra`."""
+    p = Path(path)
+    with _open(p) as f:
+        if not isinstance(f.get(path_in_file), h5py.Dataset):
+            raise H5MDError(f"{p}: no dataset {path_in_file}; check the name")
+        try:
+            return f[path_in_file][()], _unit(f[path_in_file])
+        except OSError as exc:
+            raise H5MDError(f"{p}: cannot read {path_in_file} ({exc}); regenerate it") from exc
+
+
+def open_universe(path: str | os.PathLike[str], convert_units: bool = True) -> Any:
+    """An ``MDAnalysis.Universe`` of the file (minimal topology, any group name or suffix).
+
+    MDAnalysis reads the first particle group; with ``convert_units`` (its default) lengths
+    come in Å and forces in kJ/(mol Å), otherwise in the stored nm units.
+    """
+    import MDAnalysis as mda  # heavy import, needed only here
+
+    p = Path(path)
+    with _open(p) as f:
+        groups = list(f["particles"]) if "particles" in f else []  # MDAnalysis order
+        if not groups or "position/value" not in f["particles"][groups[0]]:
+            raise H5MDError(f"{p}: no particles/<group>/position for MDAnalysis to read")
+        n_atoms = int(f["particles"][groups[0]]["position/value"].shape[1])
+    return mda.Universe(
+        str(p),
+        n_atoms=n_atoms,
+        topology_format="MINIMAL",
+        format="H5MD",
+        convert_units=convert_units,
+        to_guess=(),
+    )

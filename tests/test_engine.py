@@ -1,0 +1,286 @@
+"""Physics of the DPD engine on tiny systems: forces against the formulas, conservation laws,
+the thermostat, determinism and blow-up detection."""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import pytest
+
+from mzdpd.dpd.engine import DPDEngine, EngineError, SimulationBlowUp, State
+from mzdpd.model import (
+    BondType,
+    CGModel,
+    GrootWarrenForce,
+    PairInteraction,
+    TabulatedFriction,
+    WeightFriction,
+)
+
+A, GAMMA, RC = 25.0, 4.5, 1.0
+
+
+def gw_model(gamma: float = GAMMA, gamma_perp: float = 0.0, a: float = A) -> CGModel:
+    return CGModel(
+        ("A",),
+        (1.0,),
+        (
+            PairInteraction(
+                "A",
+                "A",
+                RC,
+                GrootWarrenForce(a),
+                WeightFriction(gamma) if gamma > 0 else None,
+                WeightFriction(gamma_perp) if gamma_perp > 0 else None,
+            ),
+        ),
+    )
+
+
+def fluid(box: float = 4.0, density: float = 3.0, seed: int = 3, kT: float = 1.0) -> State:
+    n = round(density * box**3)
+    return State.random(gw_model(), [n], box, kT, seed)
+
+
+def two_particles(r: float, dv: np.ndarray) -> State:
+    positions = np.array([[2.0, 2.0, 2.0], [2.0 + r, 2.0, 2.0]])
+    velocities = np.array([0.5 * dv, -0.5 * dv])
+    return State(positions, velocities, 4.0, [0, 0])
+
+
+# ---- forces against the formulas -----------------------------------------------------------
+
+
+def test_conservative_force_is_groot_warren():
+    for r in (0.1, 0.37, 0.8, 0.999):
+        engine = DPDEngine(gw_model(gamma=0.0), integrator="nve", dt=0.01, kT=0.0, seed=1)
+        f = engine.forces(two_particles(r, np.zeros(3)))
+        # particle 0 sits at smaller x: the repulsion pushes it towards −x
+        np.testing.assert_allclose(f[0], [-A * (1 - r / RC), 0, 0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(f[0], -f[1])
+    engine = DPDEngine(gw_model(gamma=0.0), integrator="nve", dt=0.01, kT=0.0, seed=1)
+    f = engine.forces(two_particles(1.2, np.zeros(3)))
+    np.testing.assert_array_equal(f, 0.0)
+
+
+def test_dissipative_force_parallel_and_perpendicular():
+    r, gamma_perp = 0.6, 2.0
+    dv = np.array([0.3, -0.7, 0.4])  # v_0 − v_1
+    engine = DPDEngine(
+        gw_model(a=0.0, gamma_perp=gamma_perp), integrator="vv", dt=0.01, kT=0.0, seed=1
+    )
+    f = engine.forces(two_particles(r, dv))
+    e = np.array([-1.0, 0.0, 0.0])  # r_01 = r_0 − r_1 points along −x
+    w_d = (1 - r / RC) ** 2
+    expected = -GAMMA * w_d * (e @ dv) * e - gamma_perp * w_d * (dv - (e @ dv) * e)
+    np.testing.assert_allclose(f[0], expected, rtol=1e-9)
+    np.testing.assert_allclose(f[1], -expected, rtol=1e-9)
+
+
+@pytest.mark.parametrize("gamma_perp", [0.0, 2.0])
+def test_random_force_variance(gamma_perp):
+    """⟨(F^R·e)²⟩ = 2 k_BT γ∥ w_D / Δt and, per transverse component, 2 k_BT γ⊥ w_D / Δt."""
+    r, kT, dt = 0.5, 1.3, 0.02
+    model = gw_model(a=0.0, gamma_perp=gamma_perp)
+    state = two_particles(r, np.zeros(3))  # no relative velocity: the force is all noise
+    engine = DPDEngine(model, integrator="vv", dt=dt, kT=kT, seed=12)
+    samples = np.array([engine.forces(state, step)[0] for step in range(4000)])
+    w_d = (1 - r / RC) ** 2
+    var_par = 2 * kT * GAMMA * w_d / dt
+    # the relative standard error of a variance from n samples of a uniform deviate is ~√(0.8/n)
+    tol = 5 * math.sqrt(0.8 / len(samples))
+    assert abs(samples[:, 0].var() / var_par - 1) < tol
+    assert abs(samples[:, 0].mean()) < 5 * math.sqrt(var_par / len(samples))
+    if gamma_perp:
+        var_perp = 2 * kT * gamma_perp * w_d / dt
+        for k in (1, 2):
+            assert abs(samples[:, k].var() / var_perp - 1) < tol
+    else:
+        np.testing.assert_array_equal(samples[:, 1:], 0.0)
+
+
+# ---- conservation laws and the thermostat --------------------------------------------------
+
+
+@pytest.mark.parametrize("integrator", ["vv", "shardlow"])
+def test_momentum_conserved_to_round_off(integrator):
+    engine = DPDEngine(gw_model(gamma_perp=1.5), integrator=integrator, dt=0.04, kT=1.0, seed=5)
+    result = engine.run(fluid(), 200, thermo_interval=10)
+    p = result.thermo.momentum
+    n = result.state.n_particles
+    # round-off of N terms of size ~√(m kT) each
+    assert np.abs(p).max() < 1e-10 * n
+    assert np.abs(p[-1] - p[0]).max() < 1e-10 * n
+
+
+def test_nve_energy_drift_shrinks_as_dt_squared():
+    state = fluid(box=4.0, kT=1.0)
+    model = gw_model(gamma=0.0)
+    fluctuation = {}
+    for dt in (0.02, 0.01):
+        engine = DPDEngine(model, integrator="nve", dt=dt, kT=1.0, seed=1)
+        steps = round(4.0 / dt)
+        e = engine.run(state, steps, thermo_interval=max(1, steps // 100)).thermo.total_energy
+        fluctuation[dt] = np.sqrt(np.mean((e - e[0]) ** 2))
+    ratio = fluctuation[0.02] / fluctuation[0.01]
+    assert 3.0 < ratio < 5.0, ratio
+
+
+def test_shardlow_holds_temperature_at_dt_004():
+    engine = DPDEngine(gw_model(), integrator="shardlow", dt=0.04, kT=1.0, seed=11)
+    state = fluid(box=5.0)
+    warm = engine.run(state, 300, thermo_interval=10).state
+    thermo = engine.run(warm, 1500, thermo_interval=5).thermo
+    assert abs(thermo.kT_kinetic.mean() - 1.0) < 0.02
+
+
+def test_maxwell_boltzmann_velocities_held():
+    class Snapshots:
+        interval = 25
+
+        def __init__(self):
+            self.velocities = []
+
+        def sample(self, state):
+            self.velocities.append(state.velocities.copy())
+
+    engine = DPDEngine(gw_model(), integrator="shardlow", dt=0.04, kT=1.0, seed=2)
+    warm = engine.run(fluid(box=5.0), 200).state
+    snapshots = Snapshots()
+    engine.run(warm, 1000, samplers=[snapshots])
+    v = np.concatenate(snapshots.velocities).ravel()  # 40 snapshots × 1125 components
+    # unit variance (k_BT/m = 1), zero mean and the zero excess kurtosis of a Gaussian
+    assert abs(v.var() - 1.0) < 0.03
+    assert abs(v.mean()) < 0.02
+    kurtosis = np.mean(v**4) / v.var() ** 2 - 3.0
+    assert abs(kurtosis) < 0.1
+
+
+def test_zero_friction_zero_noise_is_nve():
+    state = fluid(box=4.0)
+    reference = DPDEngine(gw_model(gamma=0.0), integrator="nve", dt=0.02, kT=1.0, seed=1)
+    ref = reference.run(state, 50).state
+    zero_table = TabulatedFriction(np.array([0.0, RC]), np.array([0.0, 0.0]))
+    model = CGModel(
+        ("A",), (1.0,), (PairInteraction("A", "A", RC, GrootWarrenForce(A), zero_table),)
+    )
+    for integrator in ("vv", "shardlow"):
+        got = DPDEngine(model, integrator=integrator, dt=0.02, kT=1.0, seed=9).run(state, 50).state
+        np.testing.assert_array_equal(got.positions, ref.positions)
+        np.testing.assert_array_equal(got.velocities, ref.velocities)
+    # friction but k_BT = 0: no noise, the system cools and nothing random enters
+    cold = DPDEngine(gw_model(), integrator="vv", dt=0.02, kT=0.0, seed=1)
+    a = cold.run(state, 30).state
+    b = DPDEngine(gw_model(), integrator="vv", dt=0.02, kT=0.0, seed=2).run(state, 30).state
+    np.testing.assert_array_equal(a.velocities, b.velocities)
+
+
+# ---- determinism ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("integrator", ["vv", "shardlow"])
+def test_bit_identical_reruns_and_thread_counts(integrator):
+    state = fluid(box=4.0)
+    model = gw_model(gamma_perp=1.0)
+    runs = []
+    threads = numba.get_num_threads()
+    try:
+        for n_threads in (1, max(2, threads), 1):
+            numba.set_num_threads(min(n_threads, numba.config.NUMBA_NUM_THREADS))
+            engine = DPDEngine(model, integrator=integrator, dt=0.04, kT=1.0, seed=77)
+            runs.append(engine.run(state, 60).state)
+    finally:
+        numba.set_num_threads(threads)
+    for other in runs[1:]:
+        np.testing.assert_array_equal(other.positions, runs[0].positions)
+        np.testing.assert_array_equal(other.velocities, runs[0].velocities)
+
+
+def test_continued_run_equals_uninterrupted():
+    state = fluid(box=4.0)
+    for integrator in ("vv", "shardlow"):
+        engine = DPDEngine(gw_model(), integrator=integrator, dt=0.04, kT=1.0, seed=4)
+        whole = engine.run(state, 40).state
+        half = engine.run(engine.run(state, 20).state, 20).state
+        np.testing.assert_array_equal(half.positions, whole.positions)
+        np.testing.assert_array_equal(half.velocities, whole.velocities)
+
+
+def test_different_seeds_differ():
+    state = fluid(box=4.0)
+    a = DPDEngine(gw_model(), integrator="vv", dt=0.04, kT=1.0, seed=1).run(state, 5).state
+    b = DPDEngine(gw_model(), integrator="vv", dt=0.04, kT=1.0, seed=2).run(state, 5).state
+    assert not np.array_equal(a.velocities, b.velocities)
+
+
+# ---- bonds, observables, blow-up -----------------------------------------------------------
+
+
+def test_harmonic_dimer_oscillates_with_its_frequency():
+    k, r0, m = 400.0, 0.5, 1.0
+    model = CGModel(
+        ("A",),
+        (m,),
+        (PairInteraction("A", "A", RC),),
+        (BondType("b", "harmonic", k=k, r0=r0),),
+    )
+    state = State(
+        [[1.0, 1.0, 1.0], [1.0 + r0 + 0.05, 1.0, 1.0]],
+        np.zeros((2, 3)),
+        4.0,
+        [0, 0],
+        bonds=[[0, 1]],
+        bond_types=[0],
+    )
+    omega = math.sqrt(k / (m / 2))  # reduced mass m/2
+    period = 2 * math.pi / omega
+    dt = period / 200
+    engine = DPDEngine(model, integrator="nve", dt=dt, kT=0.0, seed=0)
+    end = engine.run(state, 200).state  # one period later the dimer is back where it started
+    np.testing.assert_allclose(end.positions, state.positions, atol=2e-4)
+
+
+def test_pressure_of_ideal_gas():
+    model = CGModel(("A",), (1.0,), (PairInteraction("A", "A", RC),))
+    n, box, kT = 1200, 6.0, 1.0
+    state = State.random(model, [n], box, kT, 1)
+    thermo = DPDEngine(model, integrator="nve", dt=0.01, kT=kT, seed=0).run(state, 0).thermo
+    expected = float((state.velocities**2).sum()) / (3 * box**3)
+    assert thermo.pressure[0] == pytest.approx(expected, rel=1e-12)
+    assert math.isnan(thermo.kT_configurational[0])
+
+
+def test_configurational_temperature_matches_kinetic():
+    engine = DPDEngine(gw_model(), integrator="shardlow", dt=0.02, kT=1.0, seed=8)
+    warm = engine.run(fluid(box=5.0), 400).state
+    thermo = engine.run(warm, 400, thermo_interval=20).thermo
+    assert abs(np.nanmean(thermo.kT_configurational) - 1.0) < 0.05
+
+
+def test_blow_up_is_detected_and_named():
+    engine = DPDEngine(gw_model(a=2000.0), integrator="vv", dt=0.2, kT=1.0, seed=1)
+    with pytest.raises(SimulationBlowUp) as info:
+        engine.run(fluid(box=4.0), 500, thermo_interval=1)
+    message = str(info.value)
+    assert "step" in message and "dpd.dt" in message and "shardlow" in message
+
+
+def test_overlapping_particles_give_no_nan():
+    positions = np.array([[1.0, 1.0, 1.0], [1.0, 1.0, 1.0], [1.5, 1.0, 1.0]])
+    state = State(positions, np.zeros((3, 3)), 4.0, [0, 0, 0])
+    result = DPDEngine(gw_model(), integrator="shardlow", dt=0.01, kT=1.0, seed=1).run(state, 10)
+    assert np.all(np.isfinite(result.state.positions))
+
+
+def test_cutoff_above_half_box_is_refused():
+    with pytest.raises(EngineError, match="half the smallest box edge"):
+        DPDEngine(gw_model(), integrator="vv", dt=0.01, kT=1.0, seed=1).run(
+            State.random(gw_model(), [20], 1.9, 1.0, 1), 1
+        )
+
+
+def test_nve_with_friction_is_refused():
+    with pytest.raises(EngineError, match="nve"):
+        DPDEngine(gw_model(), integrator="nve", dt=0.01, kT=1.0, seed=1)

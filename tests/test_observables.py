@@ -1,0 +1,345 @@
+"""Tests of mzdpd.dpd.observables: RDF, MSD, VACF and diffusion coefficients."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numba
+import numpy as np
+import pytest
+
+from mzdpd.dpd.observables import (
+    MeanSquaredDisplacement,
+    RadialDistribution,
+    VelocityAutocorrelation,
+    diffusion_coefficient,
+    green_kubo_diffusion,
+)
+
+# ---------------------------------------------------------------------------------------------
+# RDF
+# ---------------------------------------------------------------------------------------------
+
+
+def test_ideal_gas_rdf_is_one_with_consistent_errors_and_varying_box():
+    rng = np.random.default_rng(1)
+    n = 2000
+    rdf = RadialDistribution(n_types=1, r_max=4.5, n_bins=45)
+    types = np.zeros(n, dtype=np.int64)
+    for frame in range(10):
+        edge = 10.0 if frame % 2 == 0 else 11.0  # per-frame volume must be used
+        box = np.full(3, edge)
+        rdf.accumulate(rng.uniform(0.0, edge, (n, 3)), box, types)
+    res = rdf.result(n_blocks=5)
+    assert res.n_frames == 10 and res.n_blocks == 5
+    assert res.g.shape == (1, 1, 45) and res.r.shape == (45,) and res.edges.shape == (46,)
+    far = res.r > 0.5
+    g = res.g[0, 0, far]
+    err = res.g_error[0, 0, far]
+    assert np.all(np.abs(g - 1.0) < 0.05)
+    assert np.all(err > 0.0)
+    # block errors agree with the scatter of g about 1: for a t-distribution with 4 degrees of
+    # freedom the median |z| is 0.74
+    z = np.abs(g - 1.0) / err
+    assert 0.4 < np.median(z) < 1.3
+    # and with Poisson counting: σ_g ≈ 1 / √(expected pairs over all frames)
+    density_pairs = 0.5 * n * (n - 1) * np.mean([1 / 1000.0, 1 / 1331.0])
+    expected = 10 * density_pairs * (4 * np.pi / 3) * np.diff(res.edges**3)[far]
+    ratio = np.median(err * np.sqrt(expected))
+    assert 0.5 < ratio < 1.5
+    # running coordination: ρ 4π r³/3 for an ideal gas
+    rho = (n - 1) * np.mean([1 / 1000.0, 1 / 1331.0])
+    np.testing.assert_allclose(res.coordination[0, 0, -1], rho * 4 * np.pi / 3 * 4.5**3, rtol=0.02)
+
+
+def test_two_type_ideal_gas_cross_rdf_is_one():
+    rng = np.random.default_rng(2)
+    n = 2000
+    box = np.full(3, 10.0)
+    types = (rng.random(n) < 0.3).astype(np.int64)  # 30% B, unequal numbers
+    rdf = RadialDistribution(n_types=2, r_max=4.5, n_bins=45)
+    for _ in range(10):
+        rdf.accumulate(rng.uniform(0.0, 10.0, (n, 3)), box, types)
+    res = rdf.result()
+    far = res.r > 0.5
+    np.testing.assert_array_equal(res.g[0, 1], res.g[1, 0])
+    for a, b, tol in [(0, 1, 0.05), (0, 0, 0.05), (1, 1, 0.1)]:
+        assert np.all(np.abs(res.g[a, b, far] - 1.0) < tol), (a, b)
+    # coordination is per a-particle: N_a n_ab = N_b n_ba
+    n_a, n_b = np.bincount(types)
+    np.testing.assert_allclose(n_a * res.coordination[0, 1], n_b * res.coordination[1, 0])
+
+
+def test_simple_cubic_lattice_shells_and_coordination():
+    a, m = 1.0, 8
+    grid = np.arange(m) * a
+    positions = np.stack(np.meshgrid(grid, grid, grid, indexing="ij"), -1).reshape(-1, 3)
+    box = np.full(3, m * a)
+    rdf = RadialDistribution(n_types=1, r_max=3.5, n_bins=50)  # Δr = 0.07 nm
+    rdf.accumulate(positions + 0.3, box, np.zeros(len(positions), dtype=np.int64))
+    res = rdf.result()
+    g = res.g[0, 0]
+    assert res.n_blocks == 0 and np.all(res.g_error == 0.0)  # one frame: no error estimate
+    below = res.edges[1:] <= a
+    assert np.all(g[below] == 0.0)
+    k_first = int(np.flatnonzero(g)[0])  # the first peak: first occupied bin, a local maximum
+    assert res.edges[k_first] <= a < res.edges[k_first + 1]
+    assert g[k_first] > 5.0 and g[k_first - 1] == g[k_first + 1] == 0.0
+    # between the shells at a, √2 a and √3 a: 6, then 6 + 12, then 6 + 12 + 8 neighbours
+    for r_between, expected in [(1.2, 6.0), (1.6, 18.0), (1.9, 26.0)]:
+        k = np.searchsorted(res.edges, r_between) - 1
+        assert res.coordination[0, 0, k] == pytest.approx(expected, rel=1e-12)
+    # and 4πρ ∫ g r² dr over the shells gives the same number
+    rho = len(positions) / np.prod(box)
+    k = np.searchsorted(res.edges, 1.2) - 1
+    assert rho * np.sum(g[: k + 1] * rdf.shell_volume[: k + 1]) == pytest.approx(6.0, abs=0.02)
+
+
+def _dimers(rng, n_dimers, edge, bond):
+    centres = rng.uniform(0.0, edge, (n_dimers, 3))
+    u = rng.normal(size=(n_dimers, 3))
+    u *= 0.5 * bond / np.linalg.norm(u, axis=1, keepdims=True)
+    return np.concatenate([centres + u, centres - u]), np.tile(np.arange(n_dimers), 2)
+
+
+def test_molecule_exclusion_removes_intramolecular_peak():
+    rng = np.random.default_rng(3)
+    edge, bond = 10.0, 0.3
+    box = np.full(3, edge)
+    molecule_ids = np.tile(np.arange(1000), 2)
+    with_ids = RadialDistribution(1, 2.0, 20, molecule=molecule_ids)
+    without = RadialDistribution(1, 2.0, 20)
+    for _ in range(10):
+        positions, _ = _dimers(rng, 1000, edge, bond)
+        types = np.zeros(len(positions), dtype=np.int64)
+        with_ids.accumulate(positions, box, types)
+        without.accumulate(positions, box, types)
+    g_in, g_out = with_ids.result(), without.result()
+    k_bond = np.searchsorted(g_in.edges, bond) - 1
+    assert g_out.g[0, 0, k_bond] > 3.0  # the bond shows up without exclusion
+    assert abs(g_in.g[0, 0, k_bond] - 1.0) < 0.1  # and is gone with it
+    assert np.all(np.abs(g_in.g[0, 0, g_in.r > 0.2] - 1.0) < 0.1)
+
+
+def test_molecule_normalisation_counts_intermolecular_pairs():
+    # Four big "molecules" of mixed types, all particles uniform: only a quarter of the pairs are
+    # intramolecular per molecule, so a reference without the correction would give g ≈ 0.75.
+    rng = np.random.default_rng(4)
+    n = 2000
+    box = np.full(3, 10.0)
+    molecule = rng.choice(np.array([11, 3, 7, 40]), size=n)  # arbitrary, unsorted ids
+    types = rng.integers(0, 2, n)
+    rdf = RadialDistribution(2, 4.0, 20, molecule=molecule)
+    for _ in range(8):
+        rdf.accumulate(rng.uniform(0.0, 10.0, (n, 3)), box, types)
+    res = rdf.result()
+    far = res.r > 0.5
+    for a, b in [(0, 0), (0, 1), (1, 1)]:
+        assert np.all(np.abs(res.g[a, b, far] - 1.0) < 0.06), (a, b)
+    # P_ab by direct enumeration of the pairs
+    same_mol = molecule[:, None] == molecule[None, :]
+    iu = np.triu_indices(n, 1)
+    inter = ~same_mol[iu]
+    ta, tb = types[iu[0]][inter], types[iu[1]][inter]
+    pairs = rdf.reference_pairs(types)
+    assert pairs[0, 0] == np.sum((ta == 0) & (tb == 0))
+    assert pairs[1, 1] == np.sum((ta == 1) & (tb == 1))
+    assert pairs[0, 1] == pairs[1, 0] == np.sum(ta != tb)
+
+
+def test_rdf_result_is_frozen_and_validates():
+    rdf = RadialDistribution(1, 1.0, 10)
+    with pytest.raises(ValueError, match="no frames"):
+        rdf.result()
+    rdf.accumulate(np.random.default_rng(0).uniform(0, 3, (50, 3)), np.full(3, 3.0), [0] * 50)
+    res = rdf.result()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        res.g = None
+    with pytest.raises(ValueError):
+        res.g[0, 0, 0] = 1.0
+    with pytest.raises(ValueError, match="r_max"):
+        rdf.accumulate(np.zeros((50, 3)), np.full(3, 1.5), [0] * 50)
+
+
+# ---------------------------------------------------------------------------------------------
+# MSD and VACF
+# ---------------------------------------------------------------------------------------------
+
+
+def test_ballistic_msd_is_exact():
+    rng = np.random.default_rng(5)
+    n, dt, n_frames, n_lags = 20, 0.5, 30, 10
+    x0 = rng.uniform(-5, 5, (n, 3))
+    v = rng.normal(size=(n, 3))
+    msd = MeanSquaredDisplacement(n, n_lags, dt)
+    for k in range(n_frames):
+        msd.accumulate(x0 + v * (k * dt))
+    res = msd.result()
+    np.testing.assert_allclose(res.lag_time, np.arange(n_lags) * dt)
+    np.testing.assert_allclose(res.msd, np.mean(np.sum(v**2, 1)) * res.lag_time**2, rtol=1e-10)
+    np.testing.assert_array_equal(res.n_origins, n_frames - np.arange(n_lags))
+
+
+def test_short_run_reports_only_lags_with_origins():
+    msd = MeanSquaredDisplacement(3, 10, 1.0)
+    for k in range(4):
+        msd.accumulate(np.full((3, 3), float(k)))
+    res = msd.result()
+    assert res.lag_time.size == 4
+    np.testing.assert_allclose(res.msd, 3.0 * np.arange(4) ** 2)
+    np.testing.assert_array_equal(res.n_origins, [4, 3, 2, 1])
+
+
+def test_random_walk_msd_and_diffusion_coefficient():
+    rng = np.random.default_rng(6)
+    n, dt, s, n_lags = 500, 0.2, 0.1, 40
+    types = np.arange(n) % 2
+    msd = MeanSquaredDisplacement(n, n_lags, dt, types=types)
+    x = np.zeros((n, 3))
+    for _ in range(1500):
+        msd.accumulate(x)
+        x = x + rng.normal(0.0, s, (n, 3))
+    res = msd.result()
+    lags = np.arange(n_lags)
+    np.testing.assert_allclose(res.msd[1:], 3 * s**2 * lags[1:], rtol=0.03)
+    assert res.msd_by_type.shape == (2, n_lags)
+    assert res.subset_msd.shape == (2, 5, n_lags)
+    assert res.subset_size.sum() == n
+    d_true = s**2 / (2 * dt)
+    d = diffusion_coefficient(res)
+    assert d.method == "einstein" and d.error_method == "particle subsets"
+    assert d.fit_range == pytest.approx((8 * dt, 31 * dt))
+    assert d.D == pytest.approx(d_true, rel=0.05)
+    assert 0.0 < d.D_error < 0.05 * d_true
+    assert abs(d.D - d_true) < 5 * d.D_error
+    d1 = diffusion_coefficient(res, fit_range=(1.0, 6.0), type_index=1)
+    assert d1.D == pytest.approx(d_true, rel=0.05)
+    with pytest.raises(ValueError, match="at least 3"):
+        diffusion_coefficient(res, fit_range=(1.0, 1.3))
+
+
+def test_constant_velocity_vacf_is_flat():
+    rng = np.random.default_rng(7)
+    v = rng.normal(size=(15, 3))
+    vacf = VelocityAutocorrelation(15, 8, 0.1)
+    for _ in range(20):
+        vacf.accumulate(v)
+    res = vacf.result()
+    np.testing.assert_allclose(res.vacf, np.mean(np.sum(v**2, 1)), rtol=1e-12)
+    np.testing.assert_allclose(res.normalized, 1.0, rtol=1e-12)
+
+
+def test_ornstein_uhlenbeck_vacf_and_green_kubo():
+    rng = np.random.default_rng(8)
+    n, dt, n_lags, n_frames = 400, 0.05, 60, 4000
+    kt, mass, gamma = 2.5, 10.0, 2.0  # kJ/mol, amu, 1/ps: kT/m = 0.25 nm²/ps²
+    sigma = np.sqrt(kt / mass)
+    decay = np.exp(-gamma * dt)
+    kick = sigma * np.sqrt(1.0 - decay**2)  # exact discretisation
+    vacf = VelocityAutocorrelation(n, n_lags, dt)
+    v = rng.normal(0.0, sigma, (n, 3))  # start in equilibrium
+    for _ in range(n_frames):
+        vacf.accumulate(v)
+        v = decay * v + kick * rng.normal(size=(n, 3))
+    res = vacf.result()
+    assert res.vacf[0] == pytest.approx(3 * kt / mass, rel=0.01)
+    np.testing.assert_allclose(res.normalized, np.exp(-gamma * res.lag_time), atol=0.015)
+    gk = green_kubo_diffusion(res)
+    d_true = kt / (mass * gamma)
+    assert gk.method == "green-kubo" and gk.fit_range == pytest.approx((0.0, (n_lags - 1) * dt))
+    assert gk.D == pytest.approx(d_true, rel=0.05)
+    assert 0.0 < gk.D_error < 0.05 * d_true
+    # the truncated integral is below by the tail e^{-γ t_max} / γ, plus noise
+    assert abs(gk.D - d_true * (1 - np.exp(-gamma * (n_lags - 1) * dt))) < 5 * gk.D_error
+
+
+def test_correlators_bit_identical_across_thread_counts():
+    rng = np.random.default_rng(9)
+    frames = rng.normal(size=(50, 301, 3))
+    types = rng.integers(0, 3, 301)
+    before = numba.get_num_threads()
+    results = []
+    try:
+        for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(threads)
+            msd = MeanSquaredDisplacement(301, 17, 0.1, types=types)
+            vacf = VelocityAutocorrelation(301, 17, 0.1, types=types)
+            for x, v in zip(np.cumsum(frames, axis=0), frames, strict=True):
+                msd.accumulate(x)
+                vacf.accumulate(v)
+            results.append((msd.result(), vacf.result()))
+    finally:
+        numba.set_num_threads(before)
+    (m1, v1), (m2, v2) = results
+    for name in ("msd", "msd_by_type", "subset_msd"):
+        np.testing.assert_array_equal(getattr(m1, name), getattr(m2, name))
+    for name in ("vacf", "normalized", "vacf_by_type", "subset_vacf"):
+        np.testing.assert_array_equal(getattr(v1, name), getattr(v2, name))
+
+
+def test_memory_bounded_beyond_n_lags():
+    n, n_lags = 30, 7
+    msd = MeanSquaredDisplacement(n, n_lags, 1.0)
+    nbytes = msd.state_nbytes
+    rng = np.random.default_rng(10)
+    x = np.zeros((n, 3))
+    for _ in range(10 * n_lags):
+        x = x + rng.normal(size=(n, 3))
+        msd.accumulate(x)
+    assert msd.state_nbytes == nbytes
+    assert msd._ring.shape == (n_lags, n, 3)
+    res = msd.result()
+    assert res.msd.shape == (n_lags,)
+    np.testing.assert_array_equal(res.n_origins, 10 * n_lags - np.arange(n_lags))
+
+
+def test_ring_buffer_matches_direct_multiple_origin_average():
+    rng = np.random.default_rng(11)
+    n, n_lags, n_frames = 12, 5, 23
+    traj = np.cumsum(rng.normal(size=(n_frames, n, 3)), axis=0)
+    msd = MeanSquaredDisplacement(n, n_lags, 0.5)
+    vacf = VelocityAutocorrelation(n, n_lags, 0.5)
+    for f in traj:
+        msd.accumulate(f)
+        vacf.accumulate(f)
+    direct_msd = [np.mean(np.sum((traj[k:] - traj[: n_frames - k]) ** 2, -1)) for k in range(5)]
+    direct_vacf = [np.mean(np.sum(traj[k:] * traj[: n_frames - k], -1)) for k in range(5)]
+    np.testing.assert_allclose(msd.result().msd, direct_msd, rtol=1e-12)
+    np.testing.assert_allclose(vacf.result().vacf, direct_vacf, rtol=1e-12)
+
+
+def test_correlator_validation():
+    msd = MeanSquaredDisplacement(4, 3, 0.1)
+    with pytest.raises(ValueError, match="no frames"):
+        msd.result()
+    with pytest.raises(ValueError, match="shape"):
+        msd.accumulate(np.zeros((5, 3)))
+    with pytest.raises(ValueError, match="NaN"):
+        msd.accumulate(np.full((4, 3), np.nan))
+    with pytest.raises(ValueError, match="sample_dt"):
+        VelocityAutocorrelation(4, 3, 0.0)
+
+
+def test_rdf_blocks_stay_bounded_and_contiguous():
+    # 128 frames: the sub-blocks merge twice (64 -> 32 of 2 -> ... 32 of 4 frames); 4 blocks
+    # are then exactly the 4 contiguous quarters of the run.
+    rng = np.random.default_rng(12)
+    n, box = 60, np.full(3, 4.0)
+    types = np.zeros(n, dtype=np.int64)
+    rdf = RadialDistribution(1, 1.5, 6)
+    per_frame = []
+    sizes = []
+    for _ in range(128):
+        x = rng.uniform(0.0, 4.0, (n, 3))
+        rdf.accumulate(x, box, types)
+        one = RadialDistribution(1, 1.5, 6)
+        one.accumulate(x, box, types)
+        per_frame.append(one.result().g[0, 0])
+        sizes.append(rdf._blocks.nbytes)
+    assert max(sizes[64:]) <= max(sizes[:64])  # bounded: the sub-blocks merge instead of growing
+    res = rdf.result(n_blocks=4)
+    per_frame = np.array(per_frame)
+    np.testing.assert_allclose(res.g[0, 0], per_frame.mean(0), rtol=1e-12)
+    quarters = per_frame.reshape(4, 32, -1).mean(1)
+    expected = np.std(quarters, axis=0, ddof=1) / 2.0
+    np.testing.assert_allclose(res.g_error[0, 0], expected, rtol=1e-10)
