@@ -453,6 +453,11 @@ class DPDEngine:
         self._forces(state, state.velocities, state.step if step is None else int(step))
         return self._force.copy()
 
+    def current_forces(self) -> np.ndarray:
+        """The forces (N, 3) of the latest step of the running (or last) run, kJ mol⁻¹ nm⁻¹:
+        all parts for ``vv``, the conservative and bonded parts for ``shardlow``."""
+        return self._force.copy()
+
     def _setup(self, state: State) -> None:
         if state.types.max() >= len(self.model.bead_types):
             raise EngineError(

@@ -2,8 +2,9 @@
 
 A half list holds each pair {i, j} with r_ij < r_list = r_c + skin once, owned by the one of
 the two that comes first in cell order (``start[i]:start[i + 1]`` of ``partner``); the reverse
-list gives, for each particle j, the pair slots k in which it is the partner. Forces computed per pair slot and gathered through
-both lists are summed in a fixed order, so results are bit-identical for any thread count.
+list gives, for each particle j, the pair slots k in which it is the partner. Forces computed
+per pair slot and gathered through both lists are summed in a fixed order, so results are
+bit-identical for any thread count.
 """
 
 from __future__ import annotations

@@ -1,0 +1,794 @@
+"""The scene schema: typed, frozen pydantic models of a scene TOML file (DESIGN §8).
+
+A scene has one table per concern; the ``[scene]`` table names the workflow, and
+:data:`WORKFLOW_TABLES` says which other tables that workflow needs. To add a table: write a
+``_Table`` subclass, add it as an optional field of :class:`Scene` (the field name is the TOML
+table name), list it in :data:`WORKFLOW_TABLES` for the workflows that need it, and put the
+cross-table checks in :meth:`Scene._cross_checks`. Error messages, the list of allowed keys and
+:meth:`Scene.slice` follow from the field definitions.
+
+Conventions of this module:
+
+* every model is frozen and refuses unknown keys;
+* numbers are strict: a bool or a string is never a number, a float is never an integer (an
+  integer is accepted where a float is expected) and NaN/inf are refused;
+* a field's ``description`` says what the value means and its unit; it ends every error message
+  about that field;
+* a validator that finds a problem raises :class:`_Problem` (or :class:`_Problems`) with the key
+  path relative to the model it validates; :mod:`mzdpd.config.loader` turns them into
+  :class:`~mzdpd.config.errors.ConfigError` lines.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    AllowInfNan,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    Strict,
+    StrictBool,
+    StrictInt,
+    StrictStr,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from mzdpd.units import BOLTZMANN_KJ_PER_MOL_K
+
+__all__ = [
+    "BEAD_NAME_PATTERN",
+    "MAX_PARTICLES",
+    "SCENE_NAME_PATTERN",
+    "WORKFLOW_TABLES",
+    "BeadSpec",
+    "DpdTable",
+    "ModelTable",
+    "ObservablesTable",
+    "PairSpec",
+    "Scene",
+    "SceneTable",
+    "SystemTable",
+    "Workflow",
+]
+
+#: Allowed characters of a scene name (it becomes a directory name).
+SCENE_NAME_PATTERN = r"[A-Za-z0-9_.-]+"
+#: Allowed characters of a bead type name (``-`` separates the two names of a pair key).
+BEAD_NAME_PATTERN = r"[A-Za-z0-9_]+"
+#: Largest number of particles a scene may ask for.
+MAX_PARTICLES = 10**9
+#: Largest integer any key accepts (TOML integers are signed 64-bit).
+_INT_MAX = 2**63 - 1
+
+#: Workflows a scene may name in ``scene.workflow``.
+Workflow = Literal["dpd"]
+#: The top-level tables (besides ``[scene]``) each workflow needs.
+WORKFLOW_TABLES: dict[str, tuple[str, ...]] = {
+    "dpd": ("system", "model", "dpd"),
+}
+
+# A strict finite float: ints are accepted (and stored as float), bools, strings, NaN and inf are
+# not.
+Real = Annotated[float, Strict(), AllowInfNan(False)]
+
+
+class _Problem(ValueError):
+    """One problem at ``path`` (relative to the model being validated).
+
+    ``text`` says what is wrong and what is allowed; ``value`` is the offending value, shown in
+    the message unless ``show`` is false (missing keys, bad key names).
+    """
+
+    def __init__(self, path: Sequence[str | int], text: str, value: Any = None, *, show=True):
+        super().__init__(text)
+        self.path = tuple(path)
+        self.text = text
+        self.value = value
+        self.show_value = show
+
+
+class _Problems(ValueError):
+    """Several :class:`_Problem` found by one validator."""
+
+    def __init__(self, problems: Iterable[_Problem]):
+        self.problems = list(problems)
+        super().__init__("; ".join(p.text for p in self.problems))
+
+
+def _raise(problems: list[_Problem]) -> None:
+    if len(problems) == 1:
+        raise problems[0]
+    if problems:
+        raise _Problems(problems)
+
+
+def _finite_number(value: Any) -> float | None:
+    """``value`` as a float if it is a finite int or float (not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    try:
+        x = float(value)
+    except OverflowError:
+        return None
+    return x if math.isfinite(x) else None
+
+
+def _path_string(value: Any) -> Any:
+    if not isinstance(value, str) or not value.strip() or "\x00" in value:
+        raise _Problem((), "must be a non-empty string (a file path)", value)
+    return value
+
+
+#: A path given as a non-empty string; relative paths are relative to the current directory.
+PathString = Annotated[Path, BeforeValidator(_path_string)]
+
+
+class _Table(BaseModel):
+    """Base of every scene model: frozen, unknown keys refused."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    def canonical(self) -> dict[str, Any]:
+        """The table as a JSON-able dict under its TOML keys, defaults filled in."""
+        return self.model_dump(mode="json", by_alias=True, exclude_none=True)
+
+
+# --------------------------------------------------------------------------------------------
+# [scene]
+
+
+class SceneTable(_Table):
+    """``[scene]``: what the scene is called, which workflow it runs, its seed."""
+
+    name: StrictStr = Field(
+        pattern=f"^{SCENE_NAME_PATTERN}$", description="scene name, used for the output directory"
+    )
+    workflow: Workflow = Field(description="the stage graph the scene runs")
+    seed: StrictInt = Field(ge=0, le=_INT_MAX, description="seed of every random number stream")
+    output_dir: PathString = Field(
+        description="output directory, default runs/<name>, relative to the current directory"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_output_dir(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "output_dir" not in data:
+            name = data.get("name")
+            if not isinstance(name, str) or not re.fullmatch(SCENE_NAME_PATTERN, name):
+                name = "_"  # placeholder: the error about the name is what gets reported
+            data = {**data, "output_dir": f"runs/{name}"}
+        return data
+
+    @field_validator("name")
+    @classmethod
+    def _not_dots(cls, name: str) -> str:
+        if set(name) == {"."}:
+            raise _Problem((), "must not consist of dots only (it names a directory)", name)
+        return name
+
+
+# --------------------------------------------------------------------------------------------
+# [system]
+
+
+class BeadSpec(_Table):
+    """``[system.beads.<name>]``: one bead type."""
+
+    mass: Real = Field(gt=0, description="bead mass in amu")
+    count: StrictInt | None = Field(
+        None, ge=1, le=MAX_PARTICLES, description="number of beads of this type"
+    )
+    density: Real | None = Field(None, gt=0, description="number of beads of this type per nm^3")
+
+    @model_validator(mode="after")
+    def _count_or_density(self) -> BeadSpec:
+        if self.count is not None and self.density is not None:
+            raise _Problem(
+                ("density",),
+                "give exactly one of count (number of beads) or density (beads per nm^3), not both",
+                self.density,
+            )
+        if self.count is None and self.density is None:
+            raise _Problem(
+                ("count",),
+                "missing; give exactly one of count (number of beads, an integer >= 1) or "
+                "density (beads per nm^3, a number > 0)",
+                show=False,
+            )
+        return self
+
+    def expected_particles(self, box: float | Sequence[float]) -> float:
+        """``count``, or ``density * volume`` before rounding (may be huge or inf)."""
+        if self.count is not None:
+            return float(self.count)
+        assert self.density is not None
+        return self.density * _volume(box)
+
+    def n_particles(self, box: float | Sequence[float]) -> int:
+        """Number of beads of this type in ``box`` (nm): ``count`` or round(density * volume)."""
+        if self.count is not None:
+            return self.count
+        return round(self.expected_particles(box))
+
+
+def _volume(box: float | Sequence[float]) -> float:
+    if isinstance(box, int | float):
+        return float(box) ** 3
+    edges = [float(x) for x in box]
+    if len(edges) != 3:
+        raise ValueError(f"box must have 3 edges, got {len(edges)}")
+    return edges[0] * edges[1] * edges[2]
+
+
+class SystemTable(_Table):
+    """``[system]``: temperature, box, initial state and bead types."""
+
+    kT_given: Real | None = Field(
+        None, alias="kT", ge=0, description="thermal energy k_B T in kJ/mol"
+    )
+    temperature: Real | None = Field(None, ge=0, description="temperature in K")
+    box: tuple[float, float, float] = Field(
+        description="3 box edges in nm, or one number for a cubic box"
+    )
+    initial_state: PathString | None = Field(
+        None, description="H5MD file with the initial positions (and velocities)"
+    )
+    beads: dict[str, BeadSpec] = Field(description="bead types, one table per type")
+
+    @field_validator("box", mode="before")
+    @classmethod
+    def _box(cls, value: Any) -> Any:
+        if not isinstance(value, bool) and isinstance(value, int | float):
+            value = [value] * 3
+        if not isinstance(value, list | tuple) or len(value) != 3:
+            raise _Problem(
+                (),
+                "must be 3 box edges in nm, e.g. [10.0, 10.0, 10.0], or one number for a cubic box",
+                value,
+            )
+        edges = []
+        for i, edge in enumerate(value):
+            x = _finite_number(edge)
+            if x is None or x <= 0:
+                raise _Problem((i,), "must be a positive finite number (box edge in nm)", edge)
+            edges.append(x)
+        return tuple(edges)
+
+    @field_validator("beads", mode="before")
+    @classmethod
+    def _bead_names(cls, value: Any) -> Any:
+        if not isinstance(value, dict):
+            return value  # pydantic reports "must be a table"
+        if not value:
+            raise _Problem(
+                (),
+                "must define at least one bead type, e.g. [system.beads.A] with mass and count",
+                show=False,
+            )
+        for name in value:
+            if not isinstance(name, str) or not re.fullmatch(BEAD_NAME_PATTERN, name):
+                raise _Problem(
+                    (name,),
+                    f"invalid bead type name; names must match {BEAD_NAME_PATTERN}",
+                    show=False,
+                )
+        return value
+
+    @model_validator(mode="after")
+    def _checks(self) -> SystemTable:
+        problems = []
+        if self.kT_given is not None and self.temperature is not None:
+            problems.append(
+                _Problem(
+                    ("temperature",),
+                    "give exactly one of kT (kJ/mol) or temperature (K), not both",
+                    self.temperature,
+                )
+            )
+        elif self.kT_given is None and self.temperature is None:
+            problems.append(
+                _Problem(
+                    ("kT",),
+                    "missing; give exactly one of kT (thermal energy in kJ/mol, >= 0) or "
+                    "temperature (K, >= 0)",
+                    show=False,
+                )
+            )
+        expected = [spec.expected_particles(self.box) for spec in self.beads.values()]
+        total = sum(expected)
+        if not math.isfinite(total) or total > MAX_PARTICLES:
+            problems.append(
+                _Problem(
+                    ("beads",),
+                    f"asks for {total:.3g} particles in a box of {_volume(self.box):.6g} nm^3; "
+                    f"at most {MAX_PARTICLES} are allowed",
+                    show=False,
+                )
+            )
+        elif sum(round(x) for x in expected) == 0:
+            name = next(iter(self.beads))
+            problems.append(
+                _Problem(
+                    ("beads", name, "density"),
+                    f"gives 0 particles in a box of {_volume(self.box):.6g} nm^3 "
+                    "(round(density * volume), summed over bead types); the scene needs at "
+                    "least one particle",
+                    self.beads[name].density,
+                )
+            )
+        _raise(problems)
+        return self
+
+    @property
+    def kT(self) -> float:
+        """Thermal energy k_B T in kJ/mol (from ``kT`` or ``temperature``)."""
+        if self.kT_given is not None:
+            return self.kT_given
+        assert self.temperature is not None
+        return BOLTZMANN_KJ_PER_MOL_K * self.temperature
+
+    @property
+    def temperature_K(self) -> float:
+        """Temperature in K (from ``kT`` or ``temperature``)."""
+        if self.temperature is not None:
+            return self.temperature
+        assert self.kT_given is not None
+        return self.kT_given / BOLTZMANN_KJ_PER_MOL_K
+
+    @property
+    def volume(self) -> float:
+        """Box volume in nm^3."""
+        return _volume(self.box)
+
+    @property
+    def bead_types(self) -> tuple[str, ...]:
+        """Bead type names in the order of the file."""
+        return tuple(self.beads)
+
+    @property
+    def particle_counts(self) -> dict[str, int]:
+        """Number of particles of each bead type in the box."""
+        return {name: spec.n_particles(self.box) for name, spec in self.beads.items()}
+
+    @property
+    def n_particles(self) -> int:
+        """Total number of particles in the box."""
+        return sum(self.particle_counts.values())
+
+
+# --------------------------------------------------------------------------------------------
+# [model]
+
+
+def _split_pair_key(key: Any) -> tuple[str, str] | None:
+    """``("X", "Y")`` for a pair key ``"X-Y"`` of two valid bead names, else None."""
+    if not isinstance(key, str):
+        return None
+    parts = key.split("-")
+    if len(parts) != 2 or not all(re.fullmatch(BEAD_NAME_PATTERN, p) for p in parts):
+        return None
+    return parts[0], parts[1]
+
+
+def _pair_key(value: Any) -> tuple[str, str]:
+    parts = _split_pair_key(value)
+    if parts is None:
+        raise _Problem(
+            (),
+            'invalid pair key; write "X-Y" with X and Y bead type names '
+            f"(each matching {BEAD_NAME_PATTERN})",
+            show=False,
+        )
+    return (parts[0], parts[1]) if parts[0] <= parts[1] else (parts[1], parts[0])
+
+
+#: A pair key ``"X-Y"`` read as the sorted tuple of the two bead names.
+PairKey = Annotated[tuple[str, str], BeforeValidator(_pair_key)]
+
+
+def pair_key_text(pair: tuple[str, str]) -> str:
+    """The TOML key ``"X-Y"`` of a pair."""
+    return f"{pair[0]}-{pair[1]}"
+
+
+class PairSpec(_Table):
+    """``[model.pairs."X-Y"]``: the DPD interaction of one unordered pair of bead types.
+
+    ``a`` is None unless ``conservative = "groot_warren"``; ``gamma`` is None unless
+    ``friction = "groot_warren"``. After loading, ``cutoff`` is always set (the model's default
+    cutoff when the pair gives none).
+    """
+
+    conservative: Literal["groot_warren", "none"] = Field(
+        description="conservative force: groot_warren f(r) = a (1 - r/rc), or none"
+    )
+    a: Real | None = Field(
+        None, ge=0, description="Groot-Warren repulsion in kJ/mol/nm, f(r) = a (1 - r/rc)"
+    )
+    friction: Literal["groot_warren", "none"] = Field(
+        description="friction kernel: groot_warren gamma(r) = gamma (1 - r/rc)^2, or none"
+    )
+    gamma: Real | None = Field(
+        None, ge=0, description="parallel friction in amu/ps, gamma (1 - r/rc)^2"
+    )
+    gamma_perpendicular: Real = Field(
+        0.0, ge=0, description="perpendicular friction in amu/ps, same (1 - r/rc)^2 weight"
+    )
+    cutoff: Real | None = Field(None, gt=0, description="cutoff of this pair in nm")
+
+    @model_validator(mode="after")
+    def _parameters(self) -> PairSpec:
+        problems = []
+        if self.conservative == "groot_warren" and self.a is None:
+            problems.append(
+                _Problem(
+                    ("a",),
+                    'missing; required with conservative = "groot_warren": a number >= 0 '
+                    "(repulsion in kJ/mol/nm)",
+                    show=False,
+                )
+            )
+        if self.conservative == "none" and self.a is not None:
+            problems.append(
+                _Problem(("a",), 'only allowed with conservative = "groot_warren"', self.a)
+            )
+        if self.friction == "groot_warren" and self.gamma is None:
+            problems.append(
+                _Problem(
+                    ("gamma",),
+                    'missing; required with friction = "groot_warren": a number >= 0 '
+                    "(parallel friction in amu/ps)",
+                    show=False,
+                )
+            )
+        if self.friction == "none":
+            for key in ("gamma", "gamma_perpendicular"):
+                if key in self.model_fields_set:
+                    problems.append(
+                        _Problem(
+                            (key,),
+                            'only allowed with friction = "groot_warren"',
+                            getattr(self, key),
+                        )
+                    )
+        _raise(problems)
+        return self
+
+    @property
+    def has_friction(self) -> bool:
+        """True if the pair has a friction (and so a random force) that is not zero."""
+        return self.friction == "groot_warren" and (
+            (self.gamma or 0.0) > 0 or self.gamma_perpendicular > 0
+        )
+
+
+class ModelTable(_Table):
+    """``[model]``: the pair interactions, inline or from a saved CGModel file."""
+
+    file: PathString | None = Field(None, description="a saved CGModel file")
+    cutoff: Real | None = Field(None, gt=0, description="default pair cutoff in nm")
+    table_points: StrictInt = Field(
+        2001, ge=3, le=10**6, description="number of points of the tabulated forces"
+    )
+    pairs: dict[PairKey, PairSpec] = Field(
+        default_factory=dict, description='one table per unordered pair of bead types, "X-Y"'
+    )
+
+    @field_validator("pairs", mode="before")
+    @classmethod
+    def _unique_pairs(cls, value: Any, info: ValidationInfo) -> Any:
+        if not isinstance(value, dict):
+            return value
+        written: dict[tuple[str, str], str] = {}
+        for key in value:
+            parts = _split_pair_key(key)
+            if parts is None:
+                continue  # the key validator reports it
+            pair = tuple(sorted(parts))
+            if pair in written:
+                raise _Problem(
+                    (key,),
+                    f'duplicate of "{written[pair]}": give each unordered pair of bead types once',
+                    show=False,
+                )
+            written[pair] = key
+        if isinstance(info.context, dict):
+            info.context["pair_keys"] = written  # lets Scene name keys as they were written
+        return value
+
+    @model_validator(mode="after")
+    def _file_or_pairs(self) -> ModelTable:
+        problems = []
+        if self.file is not None and "pairs" in self.model_fields_set:
+            problems.append(
+                _Problem(
+                    ("pairs",),
+                    "must be absent when model.file is given (the saved model defines the pairs)",
+                    show=False,
+                )
+            )
+        if self.file is None and self.cutoff is None:
+            problems.append(
+                _Problem(
+                    ("cutoff",),
+                    "missing; required unless model.file is given: a number > 0 "
+                    "(default pair cutoff in nm)",
+                    show=False,
+                )
+            )
+        _raise(problems)
+        if self.cutoff is not None:
+            resolved = {
+                key: pair
+                if pair.cutoff is not None
+                else pair.model_copy(update={"cutoff": self.cutoff})
+                for key, pair in self.pairs.items()
+            }
+            object.__setattr__(self, "pairs", resolved)  # still being built: fill defaults
+        return self
+
+    def canonical(self) -> dict[str, Any]:
+        out = self.model_dump(mode="json", by_alias=True, exclude_none=True, exclude={"pairs"})
+        if self.pairs:
+            out["pairs"] = {pair_key_text(k): v.canonical() for k, v in sorted(self.pairs.items())}
+        return out
+
+    def pair(self, a: str, b: str) -> PairSpec:
+        """The interaction of bead types ``a`` and ``b``, in either order (KeyError if none)."""
+        return self.pairs[(a, b) if a <= b else (b, a)]
+
+    @property
+    def max_cutoff(self) -> float | None:
+        """Largest pair cutoff in nm (``cutoff`` if no pairs are given; None if neither)."""
+        cutoffs = [p.cutoff for p in self.pairs.values() if p.cutoff is not None]
+        if self.cutoff is not None:
+            cutoffs.append(self.cutoff)
+        return max(cutoffs) if cutoffs else None
+
+
+# --------------------------------------------------------------------------------------------
+# [dpd]
+
+
+class ObservablesTable(_Table):
+    """``[dpd.observables]``: what the engine measures during production."""
+
+    rdf: StrictBool = Field(True, description="measure the radial distribution functions")
+    rdf_bins: StrictInt = Field(100, ge=1, le=_INT_MAX, description="number of RDF bins")
+    rdf_r_max: Real | None = Field(
+        None,
+        gt=0,
+        description="RDF range in nm, default min(3 cutoff, 0.49 smallest box edge)",
+    )
+    rdf_interval: StrictInt = Field(10, ge=1, le=_INT_MAX, description="steps between RDF samples")
+    msd: StrictBool = Field(True, description="measure the mean squared displacement")
+    vacf: StrictBool = Field(True, description="measure the velocity autocorrelation")
+    correlation_interval: StrictInt = Field(
+        1, ge=1, le=_INT_MAX, description="steps between MSD/VACF samples"
+    )
+    correlation_lags: StrictInt = Field(
+        200, ge=2, le=_INT_MAX, description="number of MSD/VACF lags stored"
+    )
+
+
+TrajectoryField = Literal["position", "velocity", "force"]
+
+
+class DpdTable(_Table):
+    """``[dpd]``: integrator and run lengths of the DPD engine."""
+
+    integrator: Literal["vv", "shardlow", "nve"] = Field(
+        description="vv = Groot-Warren velocity Verlet, shardlow = Shardlow splitting, "
+        "nve = no thermostat"
+    )
+    dt: Real = Field(gt=0, description="time step in ps")
+    lambda_: Real = Field(
+        0.5, alias="lambda", ge=0, le=1, description="Groot-Warren velocity-Verlet lambda"
+    )
+    steps: StrictInt = Field(ge=0, le=_INT_MAX, description="production steps")
+    equilibration_steps: StrictInt = Field(
+        0, ge=0, le=_INT_MAX, description="steps run and discarded before production"
+    )
+    skin: Real = Field(0.3, ge=0, description="neighbour-list skin in nm")
+    threads: StrictInt = Field(0, ge=0, le=_INT_MAX, description="threads, 0 = all cores")
+    thermo_interval: StrictInt = Field(
+        10, ge=1, le=_INT_MAX, description="steps between thermodynamic samples"
+    )
+    trajectory_interval: StrictInt = Field(
+        100, ge=0, le=_INT_MAX, description="steps between trajectory frames, 0 = no trajectory"
+    )
+    trajectory_store: tuple[TrajectoryField, ...] = Field(
+        ("position", "velocity"),
+        min_length=1,
+        description="per-particle arrays written to the trajectory: position, velocity, force",
+    )
+    max_temperature_ratio: Real = Field(
+        10.0,
+        gt=1,
+        description="runaway detection: stop when the kinetic kT exceeds this ratio times kT",
+    )
+    observables: ObservablesTable = Field(
+        default_factory=ObservablesTable, description="observables measured in production"
+    )
+
+    @field_validator("trajectory_store")
+    @classmethod
+    def _distinct(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        for i, item in enumerate(value):
+            if item in value[:i]:
+                raise _Problem(
+                    (i,),
+                    "duplicate entry; list each of position, velocity, force at most once",
+                    item,
+                )
+        return value
+
+
+# --------------------------------------------------------------------------------------------
+# the scene
+
+
+def _quote(pair: str) -> str:
+    return f'"{pair}"'
+
+
+class Scene(_Table):
+    """A validated scene. Tables a workflow does not need may be None.
+
+    ``source`` is the file the scene was read from. :meth:`slice` gives the canonical JSON-able
+    dict of one table (for cache keys and provenance).
+    """
+
+    scene: SceneTable = Field(description="[scene] table: name, workflow and seed")
+    system: SystemTable | None = Field(None, description="[system] table: box and bead types")
+    model: ModelTable | None = Field(None, description="[model] table: pair interactions")
+    dpd: DpdTable | None = Field(None, description="[dpd] table: the DPD engine run")
+
+    _source: str = PrivateAttr("<memory>")
+
+    @model_validator(mode="after")
+    def _cross_checks(self, info: ValidationInfo) -> Scene:
+        needed = WORKFLOW_TABLES[self.scene.workflow]
+        missing = [t for t in needed if getattr(self, t) is None]
+        if missing:
+            tables = ", ".join(f"[{t}]" for t in needed)
+            raise _Problems(
+                _Problem(
+                    (t,),
+                    f'missing; workflow "{self.scene.workflow}" needs the tables {tables}',
+                    show=False,
+                )
+                for t in missing
+            )
+        context = info.context if isinstance(info.context, dict) else {}
+        written: dict[tuple[str, str], str] = context.get("pair_keys", {})
+        problems: list[_Problem] = []
+        if self.system is not None and self.model is not None:
+            problems += self._check_pairs(self.system, self.model, written)
+        if self.system is not None and self.dpd is not None:
+            half = min(self.system.box) / 2
+            r_max = self.dpd.observables.rdf_r_max
+            if r_max is not None and r_max >= half:
+                problems.append(
+                    _Problem(
+                        ("dpd", "observables", "rdf_r_max"),
+                        f"must be < half the smallest box edge ({half:g} nm = "
+                        f"{min(self.system.box):g} / 2)",
+                        r_max,
+                    )
+                )
+        if self.model is not None and self.dpd is not None and self.dpd.integrator == "nve":
+            for key, pair in self.model.pairs.items():
+                if pair.has_friction:
+                    name = written.get(key, pair_key_text(key))
+                    problems.append(
+                        _Problem(
+                            ("dpd", "integrator"),
+                            f"nve has no thermostat but model.pairs.{_quote(name)} has friction "
+                            f"(gamma = {pair.gamma:g}, gamma_perpendicular = "
+                            f"{pair.gamma_perpendicular:g}); set gamma = 0 or use vv/shardlow",
+                            "nve",
+                        )
+                    )
+                    break
+        _raise(problems)
+        self._fill_defaults()
+        return self
+
+    @staticmethod
+    def _check_pairs(
+        system: SystemTable, model: ModelTable, written: dict[tuple[str, str], str]
+    ) -> list[_Problem]:
+        problems = []
+        types = system.bead_types
+        for key in model.pairs:
+            name = written.get(key, pair_key_text(key))
+            undefined = [t for t in dict.fromkeys(key) if t not in system.beads]
+            if undefined:
+                problems.append(
+                    _Problem(
+                        ("model", "pairs", name),
+                        f'bead type "{undefined[0]}" is not defined in [system.beads]; '
+                        f"defined bead types: {', '.join(types)}",
+                        show=False,
+                    )
+                )
+        if model.file is None:
+            for i, a in enumerate(types):
+                for b in types[i:]:
+                    pair = (a, b) if a <= b else (b, a)
+                    if pair not in model.pairs:
+                        problems.append(
+                            _Problem(
+                                ("model", "pairs", pair_key_text(pair)),
+                                "missing; every unordered pair of bead types needs a "
+                                f"[model.pairs.{_quote(pair_key_text(pair))}] table "
+                                "(or give model.file)",
+                                show=False,
+                            )
+                        )
+        half = min(system.box) / 2
+        edges = f"({half:g} nm = {min(system.box):g} / 2)"
+        if model.cutoff is not None and model.cutoff >= half:
+            problems.append(
+                _Problem(
+                    ("model", "cutoff"),
+                    f"must be < half the smallest box edge {edges}",
+                    model.cutoff,
+                )
+            )
+        for key, pair in model.pairs.items():
+            if pair.cutoff is not None and pair.cutoff != model.cutoff and pair.cutoff >= half:
+                problems.append(
+                    _Problem(
+                        ("model", "pairs", written.get(key, pair_key_text(key)), "cutoff"),
+                        f"must be < half the smallest box edge {edges}",
+                        pair.cutoff,
+                    )
+                )
+        return problems
+
+    def _fill_defaults(self) -> None:
+        """Resolve defaults that depend on several tables (the scene is still being built)."""
+        if self.dpd is not None and self.dpd.observables.rdf_r_max is None and self.system:
+            r_max = 0.49 * min(self.system.box)
+            if self.model is not None and self.model.max_cutoff is not None:
+                r_max = min(3.0 * self.model.max_cutoff, r_max)
+            observables = self.dpd.observables.model_copy(update={"rdf_r_max": r_max})
+            dpd = self.dpd.model_copy(update={"observables": observables})
+            object.__setattr__(self, "dpd", dpd)
+
+    @property
+    def source(self) -> str:
+        """The file the scene was read from (``"<memory>"`` if it was built from a dict)."""
+        return self._source
+
+    @property
+    def tables(self) -> tuple[str, ...]:
+        """Names of the top-level tables present in the scene."""
+        return tuple(name for name in type(self).model_fields if getattr(self, name) is not None)
+
+    def slice(self, name: str) -> dict[str, Any]:
+        """The canonical JSON-able dict of top-level table ``name`` (keys as in TOML, sorted;
+        defaults filled in, including those that depend on other tables).
+
+        Feeding the slices back to :func:`~mzdpd.config.loader.parse_scene` gives the same scene.
+        Raises KeyError if the scene has no such table.
+        """
+        if name not in type(self).model_fields:
+            raise KeyError(f"no top-level table {name!r}; tables: {', '.join(self.tables)}")
+        table = getattr(self, name)
+        if table is None:
+            raise KeyError(f"this scene has no [{name}] table")
+        return json.loads(json.dumps(table.canonical(), sort_keys=True, allow_nan=False))

@@ -1,0 +1,91 @@
+"""From a validated scene to the engine's inputs: the CG model and the initial state."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mzdpd.config.errors import ConfigError
+from mzdpd.dpd.engine import State
+from mzdpd.io.h5md import read_h5md
+from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
+
+
+def build_model(scene) -> CGModel:
+    """The :class:`CGModel` a scene describes: ``[model].file`` or its ``[model.pairs]``."""
+    system, model_table = scene.system, scene.model
+    bead_types = system.bead_types
+    masses = tuple(float(system.beads[name].mass) for name in bead_types)
+    if model_table.file is not None:
+        model = CGModel.load(_resolve(scene, model_table.file))
+        if tuple(model.bead_types) != tuple(bead_types):
+            raise ConfigError(
+                f"{scene.source}: model.file = {model_table.file!r}: its bead types "
+                f"{model.bead_types} differ from system.beads {bead_types}; make them agree"
+            )
+        return model
+    pairs = []
+    for (a, b), spec in model_table.pairs.items():
+        conservative = (
+            GrootWarrenForce(float(spec.a)) if spec.conservative == "groot_warren" else None
+        )
+        parallel = perpendicular = None
+        if spec.friction == "groot_warren":
+            if spec.gamma:
+                parallel = WeightFriction(float(spec.gamma))
+            if spec.gamma_perpendicular:
+                perpendicular = WeightFriction(float(spec.gamma_perpendicular))
+        pairs.append(
+            PairInteraction(a, b, float(spec.cutoff), conservative, parallel, perpendicular)
+        )
+    provenance = {"scene": scene.scene.name, "model": scene.slice("model")}
+    return CGModel(bead_types, masses, tuple(pairs), (), provenance)
+
+
+def build_state(scene, model: CGModel) -> State:
+    """The initial state: ``system.initial_state`` (last frame of an H5MD file) or an ideal-gas
+    start with Maxwell–Boltzmann velocities from the scene seed."""
+    system = scene.system
+    counts = [system.particle_counts[name] for name in model.bead_types]
+    if system.initial_state is None:
+        return State.random(model, counts, system.box, system.kT, scene.scene.seed)
+    path = _resolve(scene, system.initial_state)
+    trajectory = read_h5md(path, group=_first_group(path), frames=[-1])
+    positions = trajectory.position[-1]
+    key = f"{scene.source}: system.initial_state = {str(system.initial_state)!r}"
+    if positions.shape[0] != sum(counts):
+        raise ConfigError(
+            f"{key}: the file has {positions.shape[0]} particles, system.beads gives "
+            f"{sum(counts)}; make the counts agree"
+        )
+    if not np.allclose(trajectory.box[-1], system.box, rtol=1e-6):
+        raise ConfigError(
+            f"{key}: the file's box {tuple(trajectory.box[-1])} differs from system.box "
+            f"{tuple(system.box)}; make them agree"
+        )
+    if trajectory.species is not None:
+        types = np.asarray(trajectory.species, dtype=np.int64)
+    else:
+        types = np.repeat(np.arange(len(counts)), counts)
+    if trajectory.velocity is not None:
+        velocities = trajectory.velocity[-1]
+    else:
+        velocities = State.random(model, counts, system.box, system.kT, scene.scene.seed).velocities
+    return State(positions, velocities, system.box, types, step=0, time=0.0)
+
+
+def _first_group(path: Path) -> str:
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        groups = list(f.get("particles", {}))
+    return groups[0] if groups else "trajectory"
+
+
+def _resolve(scene, path) -> Path:
+    """A path from the scene: as given if absolute or present, else next to the scene file."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    return Path(scene.source).parent / p

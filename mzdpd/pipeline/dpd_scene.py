@@ -1,0 +1,314 @@
+"""The ``dpd`` workflow: run the built-in engine on a scene's CG model and write its outputs.
+
+Outputs in the run folder, each written under a temporary name and renamed when complete:
+
+* ``model.h5``         the CG model (:meth:`mzdpd.model.CGModel.save`)
+* ``trajectory.h5md``  H5MD trajectory of the production run (group ``trajectory``, so
+                       ``MDAnalysis.Universe("trajectory.h5md")`` opens it), unwrapped positions
+* ``observables.h5``   thermo series, RDF, MSD, VACF, each dataset with a ``unit`` attribute
+* ``summary.json``     averages with block errors, diffusion coefficients and run speed
+* ``manifest.json``    written last: the files above with their SHA-256, the scene, the seed
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numba
+import numpy as np
+
+from mzdpd import __version__
+from mzdpd.dpd.engine import DPDEngine, RunResult, State
+from mzdpd.dpd.observables import (
+    MeanSquaredDisplacement,
+    RadialDistribution,
+    VelocityAutocorrelation,
+    diffusion_coefficient,
+    green_kubo_diffusion,
+)
+from mzdpd.dpd.statistics import block_average
+from mzdpd.io.atomic import atomic_output, atomic_write_json
+from mzdpd.io.h5md import H5MDWriter
+from mzdpd.pipeline.builders import build_model, build_state
+
+TRAJECTORY_GROUP = "trajectory"
+
+
+class _TrajectorySampler:
+    def __init__(self, writer: H5MDWriter, interval: int, store: tuple[str, ...], engine):
+        self.writer, self.interval, self.store, self.engine = writer, interval, store, engine
+
+    def sample(self, state: State) -> None:
+        self.writer.append(
+            state.step,
+            state.time,
+            state.positions,
+            velocity=state.velocities if "velocity" in self.store else None,
+            force=self.engine.current_forces() if "force" in self.store else None,
+            box=state.box,
+        )
+
+
+class _RDFSampler:
+    def __init__(self, rdf: RadialDistribution, interval: int):
+        self.rdf, self.interval = rdf, interval
+
+    def sample(self, state: State) -> None:
+        self.rdf.accumulate(state.positions, state.box, state.types)
+
+
+class _CorrelationSampler:
+    def __init__(self, msd, vacf, interval: int):
+        self.msd, self.vacf, self.interval = msd, vacf, interval
+
+    def sample(self, state: State) -> None:
+        if self.msd is not None:
+            self.msd.accumulate(state.positions)
+        if self.vacf is not None:
+            self.vacf.accumulate(state.velocities)
+
+
+@dataclass(frozen=True)
+class DPDSceneResult:
+    out_dir: Path
+    summary: dict[str, Any]
+
+
+def run_dpd_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> DPDSceneResult:
+    """Run the ``dpd`` workflow of ``scene`` into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    dpd = scene.dpd
+    obs = dpd.observables
+    threads = dpd.threads or numba.config.NUMBA_NUM_THREADS
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+
+    model = build_model(scene)
+    model.save(out_dir / "model.h5")
+    state = build_state(scene, model)
+    kT = scene.system.kT
+    engine = DPDEngine(
+        model,
+        integrator=dpd.integrator,
+        dt=dpd.dt,
+        kT=kT,
+        seed=scene.scene.seed,
+        lambda_=dpd.lambda_,
+        skin=dpd.skin,
+        table_points=scene.model.table_points,
+        max_temperature_ratio=dpd.max_temperature_ratio,
+    )
+    log(
+        f"mzdpd {__version__}: {scene.scene.name}: {state.n_particles} beads, "
+        f"box {' x '.join(f'{x:g}' for x in state.box)} nm, {dpd.integrator} dt = {dpd.dt:g} ps, "
+        f"kT = {kT:g} kJ/mol, {numba.get_num_threads()} threads"
+    )
+    started = time.perf_counter()
+    if dpd.equilibration_steps:
+        equilibrated = engine.run(
+            state,
+            dpd.equilibration_steps,
+            thermo_interval=dpd.thermo_interval,
+            progress=progress,
+            description="equilibrate",
+        )
+        state = equilibrated.state
+        state.step, state.time = 0, 0.0
+        state.forces = equilibrated.state.forces
+
+    n_types = len(model.bead_types)
+    samplers: list[Any] = []
+    rdf = msd = vacf = None
+    if obs.rdf:
+        rdf = RadialDistribution(n_types, obs.rdf_r_max, obs.rdf_bins)
+        samplers.append(_RDFSampler(rdf, obs.rdf_interval))
+    sample_dt = obs.correlation_interval * dpd.dt
+    if obs.msd:
+        msd = MeanSquaredDisplacement(
+            state.n_particles, obs.correlation_lags, sample_dt, types=state.types
+        )
+    if obs.vacf:
+        vacf = VelocityAutocorrelation(
+            state.n_particles, obs.correlation_lags, sample_dt, types=state.types
+        )
+    if msd is not None or vacf is not None:
+        samplers.append(_CorrelationSampler(msd, vacf, obs.correlation_interval))
+
+    provenance = {
+        "scene": scene.source,
+        "seed": scene.scene.seed,
+        "config": {name: scene.slice(name) for name in scene.tables},
+    }
+    production: RunResult
+    if dpd.trajectory_interval:
+        with H5MDWriter(
+            out_dir / "trajectory.h5md",
+            n_particles=state.n_particles,
+            box=state.box,
+            group=TRAJECTORY_GROUP,
+            species=state.types,
+            masses=np.asarray(model.masses)[state.types],
+            species_names=list(model.bead_types),
+            store=("position", *[s for s in dpd.trajectory_store if s != "position"]),
+            provenance=provenance,
+        ) as writer:
+            trajectory = _TrajectorySampler(
+                writer, dpd.trajectory_interval, tuple(dpd.trajectory_store), engine
+            )
+            trajectory.sample(state)
+            production = engine.run(
+                state,
+                dpd.steps,
+                thermo_interval=dpd.thermo_interval,
+                samplers=[trajectory, *samplers],
+                progress=progress,
+                description="production",
+            )
+    else:
+        production = engine.run(
+            state,
+            dpd.steps,
+            thermo_interval=dpd.thermo_interval,
+            samplers=samplers,
+            progress=progress,
+            description="production",
+        )
+    wall = time.perf_counter() - started
+
+    summary = _summary(scene, engine, production, rdf, msd, vacf, wall)
+    _write_observables(out_dir / "observables.h5", production, rdf, msd, vacf, provenance)
+    atomic_write_json(out_dir / "summary.json", summary)
+    files = [p for p in ("model.h5", "trajectory.h5md", "observables.h5", "summary.json")]
+    manifest = {
+        "stage": "dpd",
+        "mzdpd_version": __version__,
+        "python": sys.version.split()[0],
+        "numba": numba.__version__,
+        "machine": platform.machine(),
+        "provenance": provenance,
+        "files": {name: _sha256(out_dir / name) for name in files if (out_dir / name).exists()},
+    }
+    atomic_write_json(out_dir / "manifest.json", manifest)
+    return DPDSceneResult(out_dir, summary)
+
+
+def _summary(scene, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
+    th = production.thermo
+    # drop the first record (the start of production): it is not a sample of the step average
+    samples = slice(1, None) if th.step.size > 1 else slice(None)
+    out: dict[str, Any] = {"scene": scene.scene.name, "integrator": engine.integrator}
+    out["dt"] = engine.dt
+    out["n_particles"] = int(production.state.n_particles)
+    out["steps"] = int(production.steps)
+    for name in ("kT_kinetic", "kT_configurational", "pressure", "potential_energy"):
+        mean, err = block_average(getattr(th, name)[samples])
+        out[name] = {"mean": mean, "error": err}
+    out["kT_target"] = engine.kT
+    out["momentum_max_abs"] = float(np.abs(th.momentum).max())
+    if msd is not None and msd.n_frames >= 4:
+        d = diffusion_coefficient(msd.result())
+        out["diffusion_msd"] = {"D": d.D, "error": d.D_error, "fit_range_ps": list(d.fit_range)}
+    if vacf is not None and vacf.n_frames >= 2:
+        d = green_kubo_diffusion(vacf.result())
+        out["diffusion_green_kubo"] = {"D": d.D, "error": d.D_error}
+    if rdf is not None and rdf.n_frames:
+        res = rdf.result()
+        out["rdf_frames"] = int(res.n_frames)
+    out["wall_time_s"] = wall
+    out["production_steps_per_s"] = production.steps_per_second
+    out["particle_steps_per_s"] = production.steps_per_second * production.state.n_particles
+    out["neighbour_list_builds"] = int(production.n_list_builds)
+    out["units"] = {
+        "kT": "kJ mol-1",
+        "pressure": "kJ mol-1 nm-3",
+        "energy": "kJ mol-1",
+        "D": "nm2 ps-1",
+        "dt": "ps",
+    }
+    return out
+
+
+def _write_observables(path: Path, production: RunResult, rdf, msd, vacf, provenance) -> None:
+    units = {
+        "step": None,
+        "time": "ps",
+        "kT_kinetic": "kJ mol-1",
+        "kT_configurational": "kJ mol-1",
+        "pressure": "kJ mol-1 nm-3",
+        "pressure_tensor": "kJ mol-1 nm-3",
+        "potential_energy": "kJ mol-1",
+        "kinetic_energy": "kJ mol-1",
+        "momentum": "amu nm ps-1",
+    }
+    with atomic_output(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs["mzdpd_version"] = __version__
+        f.attrs["provenance"] = json.dumps(provenance, default=str)
+        g = f.create_group("thermo")
+        for name, values in production.thermo.as_dict().items():
+            ds = g.create_dataset(name, data=values)
+            if units.get(name):
+                ds.attrs["unit"] = units[name]
+        if rdf is not None and rdf.n_frames:
+            res = rdf.result()
+            g = f.create_group("rdf")
+            g.create_dataset("r", data=res.r).attrs["unit"] = "nm"
+            g.create_dataset("g", data=res.g)
+            g.create_dataset("g_error", data=res.g_error)
+            g.attrs["n_frames"] = res.n_frames
+        if msd is not None and msd.n_frames:
+            res = msd.result()
+            g = f.create_group("msd")
+            g.create_dataset("lag_time", data=res.lag_time).attrs["unit"] = "ps"
+            g.create_dataset("msd", data=res.msd).attrs["unit"] = "nm2"
+        if vacf is not None and vacf.n_frames:
+            res = vacf.result()
+            g = f.create_group("vacf")
+            g.create_dataset("lag_time", data=res.lag_time).attrs["unit"] = "ps"
+            g.create_dataset("vacf", data=res.vacf).attrs["unit"] = "nm2 ps-2"
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    """A few lines for the terminal."""
+
+    def pm(entry: dict[str, float], digits: int = 4) -> str:
+        mean, err = entry["mean"], entry["error"]
+        if isinstance(err, float) and math.isfinite(err):
+            return f"{mean:.{digits}f} ± {err:.{digits}f}"
+        return f"{mean:.{digits}f}"
+
+    lines = [
+        f"{summary['scene']}: {summary['n_particles']} beads, {summary['steps']} steps of "
+        f"{summary['dt']:g} ps ({summary['integrator']})",
+        f"  k_BT kinetic        {pm(summary['kT_kinetic'])} kJ/mol "
+        f"(target {summary['kT_target']:g})",
+        f"  k_BT configurational {pm(summary['kT_configurational'])} kJ/mol",
+        f"  pressure            {pm(summary['pressure'], 3)} kJ/mol/nm^3",
+    ]
+    if "diffusion_msd" in summary:
+        d = summary["diffusion_msd"]
+        lines.append(f"  D (MSD)             {d['D']:.4g} ± {d['error']:.2g} nm^2/ps")
+    if "diffusion_green_kubo" in summary:
+        d = summary["diffusion_green_kubo"]
+        lines.append(f"  D (Green-Kubo)      {d['D']:.4g} nm^2/ps")
+    lines.append(
+        f"  speed               {summary['particle_steps_per_s'] / 1e6:.3g} M particle-steps/s "
+        f"({summary['wall_time_s']:.1f} s wall)"
+    )
+    return "\n".join(lines)
