@@ -135,7 +135,7 @@ def test_defaults_and_alternative_spellings(base):
     assert scene.model.pairs[("B", "B")].cutoff == 1.0  # filled from model.cutoff
     assert scene.model.max_cutoff == 1.5
     dpd = scene.dpd
-    assert dpd.lambda_ == 0.5 and dpd.equilibration_steps == 0 and dpd.skin == 0.3
+    assert dpd.lambda_ == 0.5 and dpd.equilibration_steps == 0
     assert dpd.threads == 0 and dpd.thermo_interval == 10 and dpd.trajectory_interval == 100
     assert dpd.max_temperature_ratio == 10.0
     assert dpd.observables.rdf_r_max == pytest.approx(min(3 * 1.5, 0.49 * 12))

@@ -600,7 +600,6 @@ class DpdTable(_Table):
     equilibration_steps: StrictInt = Field(
         0, ge=0, le=_INT_MAX, description="steps run and discarded before production"
     )
-    skin: Real = Field(0.3, ge=0, description="neighbour-list skin in nm")
     threads: StrictInt = Field(0, ge=0, le=_INT_MAX, description="threads, 0 = all cores")
     thermo_interval: StrictInt = Field(
         10, ge=1, le=_INT_MAX, description="steps between thermodynamic samples"

@@ -34,15 +34,15 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from mzdpd.kernels.bonds import bond_forces
-from mzdpd.kernels.cells import assign_cells, cell_grid, cell_neighbor_table
-from mzdpd.kernels.integrate import kick, kick_drift, predict_velocity, shardlow_sweep
-from mzdpd.kernels.neighbors import (
-    build_half_list,
-    build_reverse_list,
-    forward_cell_ranges,
-    max_displacement2,
+from mzdpd.kernels.cells import assign_cells, cell_grid
+from mzdpd.kernels.integrate import cell_shardlow_sweep, kick, kick_drift, predict_velocity
+from mzdpd.kernels.pair_forces import (
+    cell_conservative_observables,
+    cell_pair_forces,
+    gather_rows,
+    layered_cell_runs,
+    scatter_rows,
 )
-from mzdpd.kernels.pair_forces import conservative_observables, dpd_pair_forces
 from mzdpd.kernels.rng import step_key
 from mzdpd.model.cgmodel import CGModel
 
@@ -199,8 +199,6 @@ class RunResult:
     thermo: ThermoSeries
     steps: int
     wall_time: float  # s
-    n_list_builds: int
-    mean_pairs_per_particle: float
 
     @property
     def steps_per_second(self) -> float:
@@ -223,10 +221,12 @@ class Sampler(Protocol):
 class DPDEngine:
     """DPD dynamics of a :class:`~mzdpd.model.CGModel`.
 
-    Parameters: ``integrator`` in ``vv | shardlow | nve``; ``dt`` (ps); ``kT`` (kJ/mol); ``seed``
-    of the pair noise; ``lambda_`` of Groot–Warren velocity Verlet; ``skin`` (nm) of the Verlet
-    list; ``table_points`` of the pair tables; ``max_temperature_ratio``: a kinetic temperature
-    above this multiple of kT (or of the starting kinetic temperature when kT = 0) stops the run.
+    Parameters: ``integrator`` in ``vv | shardlow | nve``; ``dt`` (ps); ``kT`` (kJ/mol);
+    ``seed`` of the pair noise; ``lambda_`` of Groot–Warren velocity Verlet; ``table_points`` of
+    the pair tables; ``max_temperature_ratio``: a kinetic temperature above this multiple of kT
+    (or of the starting kinetic temperature when kT = 0) stops the run.
+
+    Pairs are found from cell lists rebuilt every step (no Verlet list, so no skin to tune).
     """
 
     def __init__(
@@ -238,7 +238,6 @@ class DPDEngine:
         kT: float,
         seed: int,
         lambda_: float = 0.5,
-        skin: float = 0.3,
         table_points: int = 2001,
         max_temperature_ratio: float = 10.0,
     ) -> None:
@@ -250,8 +249,6 @@ class DPDEngine:
             raise EngineError(f"kT = {kT} kJ/mol: must be finite and >= 0")
         if not 0.0 <= lambda_ <= 1.0:
             raise EngineError(f"lambda = {lambda_}: must lie in [0, 1]")
-        if not (math.isfinite(skin) and skin >= 0.0):
-            raise EngineError(f"skin = {skin} nm: must be >= 0")
         if integrator == "nve" and model.has_friction:
             raise EngineError(
                 "integrator 'nve' has no friction: the model has friction; use 'vv' or "
@@ -265,7 +262,6 @@ class DPDEngine:
         self.kT = float(kT)
         self.seed = int(seed)
         self.lambda_ = float(lambda_)
-        self.skin = float(skin)
         self.max_temperature_ratio = float(max_temperature_ratio)
         self.tables = model.tabulate(table_points)
         self.bond_tables = model.tabulate_bonds(table_points) if model.bond_types else None
@@ -280,9 +276,25 @@ class DPDEngine:
             self._pair_par = None
             self._pair_perp = None
         self._sweep = integrator == "shardlow" and has_friction
-        self.r_list = self.tables.max_cutoff + self.skin
+        if self._sweep:
+            # exact Ornstein–Uhlenbeck decay a(r) = exp(−γ(r) Δt/μ) of each pair over one step
+            t = self.tables
+            index = t.pair_table_index
+            mu = np.empty(t.cutoff.shape[0])
+            for a in range(len(model.bead_types)):
+                for b in range(len(model.bead_types)):
+                    ma, mb = self.masses[a], self.masses[b]
+                    mu[index[a, b]] = ma * mb / (ma + mb)
+            self._reduced_mass = mu
+            self._decay_par = np.exp(-t.friction_parallel * self.dt / mu[:, None])
+            self._decay_perp = (
+                None
+                if t.friction_perpendicular is None
+                else np.exp(-t.friction_perpendicular * self.dt / mu[:, None])
+            )
+        self._has_conservative = bool(np.any(self.tables.force != 0.0))
 
-    # ---- neighbour list --------------------------------------------------------------------
+    # ---- cells -----------------------------------------------------------------------------
     def _check_box(self, box: np.ndarray) -> None:
         if self.tables.max_cutoff >= 0.5 * box.min():
             raise EngineError(
@@ -290,41 +302,41 @@ class DPDEngine:
                 f"box edge ({0.5 * box.min():g} nm): use a larger box or a shorter cutoff"
             )
 
-    def _build_list(self, positions: np.ndarray, box: np.ndarray) -> None:
-        # cells of half the list radius with a 5×5×5 stencil: 42% fewer candidates than r_list
-        n_cells = cell_grid(box, 0.5 * self.r_list)
-        if self._n_cells is None or not np.array_equal(n_cells, self._n_cells):
-            self._n_cells = n_cells
-            self._runs, self._n_runs = forward_cell_ranges(*cell_neighbor_table(n_cells, 2))
-        cell_of, cell_start, members = assign_cells(positions, box, n_cells)
-        while True:
-            self._start, self._partner, largest = build_half_list(
-                positions,
-                box,
-                self.r_list,
-                cell_of,
-                cell_start,
-                members,
-                self._runs,
-                self._n_runs,
-                self._capacity,
+    def _setup(self, state: State) -> None:
+        if state.types.max() >= len(self.model.bead_types):
+            raise EngineError(
+                f"state has bead type index {state.types.max()}, the model only "
+                f"{len(self.model.bead_types)} types"
             )
-            if largest <= self._capacity:
-                break
-            self._capacity = int(1.5 * largest) + 8
-        self._reverse_start, self._reverse_slot = build_reverse_list(
-            positions.shape[0], self._start, self._partner
-        )
-        if self._pair_force is None or self._pair_force.shape[0] < self._partner.shape[0]:
-            self._pair_force = np.empty((int(1.2 * self._partner.shape[0]) + 16, 3))
-        self._reference = positions.copy()
-        self._n_builds += 1
-        self._pairs_total += self._partner.shape[0]
+        if state.bonds.shape[0] and (
+            self.bond_tables is None or state.bond_types.max() >= len(self.model.bond_types)
+        ):
+            raise EngineError("state has bonds whose bond type the model does not define")
+        self._check_box(state.box)
+        n = state.n_particles
+        n_cells = cell_grid(state.box, self.tables.max_cutoff)
+        if n_cells[0] >= 5 and n_cells[0] % 2:
+            n_cells[0] -= 1  # an even number of layers lets the two parities run in parallel
+        self._n_cells = n_cells
+        self._runs, self._n_runs, self._parallel_layers = layered_cell_runs(n_cells)
+        self._cell_edge = float((state.box / n_cells).min())
+        self._sorted_pos = np.empty((n, 3))
+        self._sorted_vel = np.empty((n, 3))
+        self._sorted_force = np.empty((n, 3))
+        self._force = np.zeros((n, 3))
+        self._energy = np.zeros(n)
+        self._virial = np.zeros((n, 6))
+        self._sweep_virial = np.zeros((n, 6)) if self._sweep else None
+        self._particle_masses = self.masses[state.types]
+        self._sort(state)
 
-    def _maybe_rebuild(self, positions: np.ndarray, box: np.ndarray) -> None:
-        d2, _ = max_displacement2(positions, self._reference)
-        if 4.0 * d2 > self.skin * self.skin:
-            self._build_list(positions, box)
+    def _sort(self, state: State) -> None:
+        """Sort particles into cells and gather positions (and types) into cell order."""
+        _, self._cell_start, self._order = assign_cells(state.positions, state.box, self._n_cells)
+        gather_rows(state.positions, self._order, self._sorted_pos)
+        self._sorted_types = state.types[self._order]
+        if self._sweep:
+            self._sorted_masses = self._particle_masses[self._order]
 
     # ---- forces ----------------------------------------------------------------------------
     def _noise_key(self, counter: int) -> np.uint64 | None:
@@ -332,17 +344,26 @@ class DPDEngine:
             return None
         return np.uint64(step_key(np.uint64(self.seed), np.int64(counter)))
 
-    def _forces(self, state: State, dissipation_velocities: np.ndarray, counter: int) -> None:
+    def _forces(
+        self, state: State, dissipation_velocities: np.ndarray, counter: int, observe: bool = True
+    ) -> None:
+        """Total force into ``self._force`` (original order); the state is sorted already.
+        With ``observe``, also the pair energies and virials of this step."""
         t = self.tables
-        dpd_pair_forces(
-            state.positions,
-            dissipation_velocities,
-            state.types,
+        if self._pair_par is not None:
+            gather_rows(dissipation_velocities, self._order, self._sorted_vel)
+        cell_pair_forces(
+            self._sorted_pos,
+            self._sorted_vel,
+            self._sorted_types,
+            self._order,
             state.box,
-            self._start,
-            self._partner,
-            self._reverse_start,
-            self._reverse_slot,
+            self._n_cells[0],
+            self._n_cells[1] * self._n_cells[2],
+            self._parallel_layers,
+            self._cell_start,
+            self._runs,
+            self._n_runs,
             t.pair_table_index,
             t.cutoff2,
             t.inv_dr,
@@ -352,11 +373,11 @@ class DPDEngine:
             self._pair_perp,
             self._noise_key(counter) if self._pair_par is not None else None,
             math.sqrt(2.0 * self.kT / self.dt),
-            self._pair_force,
-            self._force,
-            self._energy,
-            self._virial,
+            self._sorted_force,
+            self._energy if observe else None,
+            self._virial if observe else None,
         )
+        scatter_rows(self._sorted_force, self._order, self._force)
         if state.bonds.shape[0]:
             b = self.bond_tables
             broken = bond_forces(
@@ -369,8 +390,8 @@ class DPDEngine:
                 b.force,
                 b.energy,
                 self._force,
-                self._energy,
-                self._virial,
+                self._bond_energy,
+                self._bond_virial,
             )
             if broken >= 0:
                 i, j = state.bonds[broken]
@@ -380,6 +401,36 @@ class DPDEngine:
                     f"bond {broken} ({i}-{j}) stretched beyond its maximum extension",
                     self._fix_advice(),
                 )
+
+    def _shardlow(self, state: State, counter: int, observe: bool = True) -> None:
+        """Exact dissipative–random pair update over Δt (the state is sorted already)."""
+        t = self.tables
+        gather_rows(state.velocities, self._order, self._sorted_vel)
+        cell_shardlow_sweep(
+            self._sorted_pos,
+            self._sorted_vel,
+            self._sorted_types,
+            self._order,
+            self._sorted_masses,
+            state.box,
+            self._n_cells[0],
+            self._n_cells[1] * self._n_cells[2],
+            self._parallel_layers,
+            self._cell_start,
+            self._runs,
+            self._n_runs,
+            t.pair_table_index,
+            t.cutoff2,
+            t.inv_dr,
+            self._decay_par,
+            self._decay_perp,
+            self._reduced_mass,
+            self._noise_key(counter),
+            self.kT,
+            self.dt,
+            self._sweep_virial if observe else None,
+        )
+        scatter_rows(self._sorted_vel, self._order, state.velocities)
 
     def _fix_advice(self) -> str:
         if self.integrator == "vv":
@@ -392,40 +443,67 @@ class DPDEngine:
             "conservative force for a too steep core"
         )
 
+    def forces(self, state: State, step: int | None = None) -> np.ndarray:
+        """Total force (N, 3) in kJ mol⁻¹ nm⁻¹ on every particle of ``state``, with the noise of
+        force evaluation ``step`` (default: the state's step). With ``shardlow`` only the
+        conservative and bonded parts act as forces (friction and noise are pair updates)."""
+        self._setup(state)
+        self._reset_bond_accumulators(state)
+        self._forces(state, state.velocities, state.step if step is None else int(step))
+        return self._force.copy()
+
+    def current_forces(self) -> np.ndarray:
+        """The forces (N, 3) of the latest step of the running (or last) run, kJ mol⁻¹ nm⁻¹:
+        all parts for ``vv``, the conservative and bonded parts for ``shardlow``."""
+        return self._force.copy()
+
+    def _reset_bond_accumulators(self, state: State) -> None:
+        n = state.n_particles
+        if not hasattr(self, "_bond_energy") or self._bond_energy.shape[0] != n:
+            self._bond_energy = np.zeros(n)
+            self._bond_virial = np.zeros((n, 6))
+        else:
+            self._bond_energy.fill(0.0)
+            self._bond_virial.fill(0.0)
+
     # ---- observables -----------------------------------------------------------------------
-    def _thermo(self, state: State, sweep_virial: np.ndarray | None) -> tuple:
-        m = self.masses[state.types]
+    def _thermo(self, state: State) -> tuple:
+        m = self._particle_masses
         v = state.velocities
         mv2 = (m[:, None] * v * v).sum(0)
         kinetic = 0.5 * float(mv2.sum())
         dof = max(3 * state.n_particles - 3, 1)
         kT_kin = float(mv2.sum()) / dof
         virial = self._virial.sum(0)
-        if sweep_virial is not None:
-            virial = virial + sweep_virial.sum(0)
-        volume = state.volume
+        potential = float(self._energy.sum())
+        if state.bonds.shape[0]:
+            virial = virial + self._bond_virial.sum(0)
+            potential += float(self._bond_energy.sum())
+        if self._sweep_virial is not None:
+            virial = virial + self._sweep_virial.sum(0)
         tensor = virial.copy()
         tensor[:3] += mv2
-        tensor /= volume
+        tensor /= state.volume
         pressure = float(tensor[:3].sum() / 3.0)
         kT_conf = math.nan
-        if np.any(self.tables.force != 0.0):
+        if self._has_conservative:
+            t = self.tables
             lap = np.empty(state.n_particles)
             fc = np.empty_like(state.positions)
-            t = self.tables
-            conservative_observables(
-                state.positions,
-                state.types,
+            cell_conservative_observables(
+                self._sorted_pos,
+                self._sorted_types,
                 state.box,
-                self._start,
-                self._partner,
-                self._reverse_start,
-                self._reverse_slot,
+                self._n_cells[0],
+                self._n_cells[1] * self._n_cells[2],
+                self._parallel_layers,
+                self._cell_start,
+                self._runs,
+                self._n_runs,
                 t.pair_table_index,
                 t.cutoff2,
                 t.inv_dr,
                 t.force,
-                self._pair_force,
                 fc,
                 lap,
             )
@@ -440,47 +518,10 @@ class DPDEngine:
             kT_conf,
             pressure,
             tensor,
-            float(self._energy.sum()),
+            potential,
             kinetic,
             momentum,
         )
-
-    def forces(self, state: State, step: int | None = None) -> np.ndarray:
-        """Total force (N, 3) in kJ mol⁻¹ nm⁻¹ on every particle of ``state``, with the noise of
-        force evaluation ``step`` (default: the state's step). With ``shardlow`` only the
-        conservative and bonded parts act as forces (friction and noise are pair updates)."""
-        self._setup(state)
-        self._forces(state, state.velocities, state.step if step is None else int(step))
-        return self._force.copy()
-
-    def current_forces(self) -> np.ndarray:
-        """The forces (N, 3) of the latest step of the running (or last) run, kJ mol⁻¹ nm⁻¹:
-        all parts for ``vv``, the conservative and bonded parts for ``shardlow``."""
-        return self._force.copy()
-
-    def _setup(self, state: State) -> None:
-        if state.types.max() >= len(self.model.bead_types):
-            raise EngineError(
-                f"state has bead type index {state.types.max()}, the model only "
-                f"{len(self.model.bead_types)} types"
-            )
-        if state.bonds.shape[0] and (
-            self.bond_tables is None or state.bond_types.max() >= len(self.model.bond_types)
-        ):
-            raise EngineError("state has bonds whose bond type the model does not define")
-        self._check_box(state.box)
-        n = state.n_particles
-        self._n_cells = None
-        self._pair_force = None
-        # expected partners per owner, ½ (4π/3) ρ r_list³, with room for fluctuations
-        density = n / state.volume
-        self._capacity = int(2.0 * math.pi / 3.0 * density * self.r_list**3 * 1.6) + 16
-        self._n_builds = 0
-        self._pairs_total = 0
-        self._force = np.zeros((n, 3))
-        self._energy = np.zeros(n)
-        self._virial = np.zeros((n, 6))
-        self._build_list(state.positions, state.box)
 
     # ---- run -------------------------------------------------------------------------------
     def run(
@@ -505,20 +546,20 @@ class DPDEngine:
         state = state.copy()
         self._setup(state)
         n = state.n_particles
-        sweep_virial = np.zeros((n, 6)) if self._sweep else None
-        particle_masses = self.masses[state.types]
-        inv_mass = 1.0 / particle_masses
+        inv_mass = 1.0 / self._particle_masses
         half_dt = 0.5 * self.dt
         dt = self.dt
         predicted = np.empty_like(state.velocities) if self._pair_par is not None else None
-        t = self.tables
 
+        self._reset_bond_accumulators(state)
         carried = state.forces
         self._forces(state, state.velocities, state.step)
         if carried is not None and carried.shape == self._force.shape:
             # keep the dissipative and random parts of the step that produced this state
             self._force[:] = carried
-        records = [self._thermo(state, sweep_virial)]
+        if self._sweep_virial is not None:
+            self._sweep_virial.fill(0.0)
+        records = [self._thermo(state)]
         if self.kT > 0.0:
             kT_reference = self.kT
         else:
@@ -526,7 +567,7 @@ class DPDEngine:
             dof = max(3 * n - 3, 1)
             kT_reference = max(records[0][2], 2.0 * abs(records[0][6]) / dof, 1e-12)
         kT_limit = self.max_temperature_ratio * kT_reference
-        max_step = float((state.box / cell_grid(state.box, 0.5 * self.r_list)).min())
+        max_step2 = self._cell_edge**2
 
         started = _time.perf_counter()
         bar = tqdm(
@@ -540,32 +581,17 @@ class DPDEngine:
         try:
             for _ in range(steps):
                 step = state.step + 1
+                observe = step % thermo_interval == 0
                 if self._sweep:
-                    sweep_virial.fill(0.0)
-                    shardlow_sweep(
-                        state.positions,
-                        state.velocities,
-                        state.types,
-                        particle_masses,
-                        state.box,
-                        self._start,
-                        self._partner,
-                        t.pair_table_index,
-                        t.cutoff2,
-                        t.inv_dr,
-                        t.friction_parallel,
-                        t.friction_perpendicular,
-                        self._noise_key(step),
-                        self.kT,
-                        dt,
-                        sweep_virial,
-                    )
+                    self._shardlow(state, step, observe)
                 step2 = kick_drift(
                     state.positions, state.velocities, self._force, inv_mass, half_dt, dt
                 )
-                if not step2 < max_step * max_step:
-                    self._raise_jump(step, step2, max_step)
-                self._maybe_rebuild(state.positions, state.box)
+                if not step2 < max_step2:
+                    self._raise_jump(step, step2)
+                self._sort(state)
+                if state.bonds.shape[0]:
+                    self._reset_bond_accumulators(state)
                 if predicted is not None:
                     predict_velocity(
                         state.velocities,
@@ -574,14 +600,14 @@ class DPDEngine:
                         (self.lambda_ - 0.5) * dt,
                         predicted,
                     )
-                    self._forces(state, predicted, step)
+                    self._forces(state, predicted, step, observe)
                 else:
-                    self._forces(state, state.velocities, step)
+                    self._forces(state, state.velocities, step, observe)
                 kick(state.velocities, self._force, inv_mass, half_dt)
                 state.step = step
                 state.time += dt
-                if step % thermo_interval == 0:
-                    rec = self._thermo(state, sweep_virial)
+                if observe:
+                    rec = self._thermo(state)
                     if not math.isfinite(rec[2]) or not math.isfinite(rec[4]):
                         raise SimulationBlowUp(
                             step,
@@ -611,11 +637,9 @@ class DPDEngine:
             thermo=_stack(records),
             steps=steps,
             wall_time=wall,
-            n_list_builds=self._n_builds,
-            mean_pairs_per_particle=self._pairs_total / max(self._n_builds, 1) / n,
         )
 
-    def _raise_jump(self, step: int, step2: float, max_step: float) -> None:
+    def _raise_jump(self, step: int, step2: float) -> None:
         if math.isnan(step2):
             raise SimulationBlowUp(
                 step, "position", "a coordinate became NaN or infinite", self._fix_advice()
@@ -624,7 +648,7 @@ class DPDEngine:
             step,
             "displacement",
             f"a particle moved {math.sqrt(step2):.3g} nm in one step, more than a cell "
-            f"({max_step:.3g} nm)",
+            f"({self._cell_edge:.3g} nm)",
             self._fix_advice(),
         )
 

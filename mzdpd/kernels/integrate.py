@@ -5,7 +5,8 @@ Velocity-Verlet (Groot & Warren 1997, with λ):
     F ← F(x, ṽ);       v ← v + ½Δt F/m.
 Shardlow splitting (Shardlow 2003; exact pair update as in Lowe 1999 / De Fabritiis 2006): the
 dissipative–random part is integrated pair by pair, exactly, for one full Δt; then velocity
-Verlet advances the conservative part.
+Verlet advances the conservative part. The pair sweep runs over the layered cell stencil of
+:mod:`mzdpd.kernels.pair_forces` (arrays in cell order).
 """
 
 from __future__ import annotations
@@ -15,8 +16,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .neighbors import minimum_image
-from .pair_forces import table_lookup
+from .pair_forces import layer_of_task, layer_phases, table_lookup
 from .rng import pair_key, uniform_unit_variance
 
 _C0 = np.uint64(0)
@@ -87,111 +87,139 @@ def predict_velocity(
         out[i, 2] = velocities[i, 2] + a * force[i, 2]
 
 
-@nb.njit(cache=True)
-def shardlow_sweep(
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def cell_shardlow_sweep(
     positions: np.ndarray,
     velocities: np.ndarray,
     types: np.ndarray,
+    ids: np.ndarray,
     masses: np.ndarray,
     box: np.ndarray,
-    start: np.ndarray,
-    partner: np.ndarray,
+    n_layers: int,
+    cells_per_layer: int,
+    parallel_layers: bool,
+    cell_start: np.ndarray,
+    runs: np.ndarray,
+    n_runs: np.ndarray,
     pair_table_index: np.ndarray,
     cutoff2: np.ndarray,
     inv_dr: np.ndarray,
-    friction_parallel: np.ndarray,
-    friction_perpendicular,
+    decay_parallel: np.ndarray,
+    decay_perpendicular,
+    reduced_mass: np.ndarray,
     noise_key,
     kT: float,
     dt: float,
-    virial: np.ndarray,
+    virial,
 ) -> None:
-    """Exact dissipative–random update of every pair over Δt, swept in list order.
+    """Exact dissipative–random update of every pair over Δt, swept in a fixed order (arrays
+    in cell order; layers of one parity in parallel, see the module docstring).
 
-    For a pair with reduced mass μ = m_i m_j/(m_i + m_j), the relative velocity along e obeys
-    du∥ = −(γ∥/μ) u∥ dt + (√(2 k_BT γ∥)/μ) dW: an Ornstein–Uhlenbeck process, advanced exactly,
+    For a pair with reduced mass μ, the relative velocity along e is an Ornstein–Uhlenbeck
+    process du∥ = −(γ∥/μ) u∥ dt + (√(2 k_BT γ∥)/μ) dW, advanced exactly:
         u∥' = a u∥ + √(k_BT/μ (1 − a²)) ξ,   a = exp(−γ∥ Δt/μ),
-    and likewise the two components across e with γ⊥. The change Δu is shared as
-    Δv_i = (μ/m_i) Δu, Δv_j = −(μ/m_j) Δu: momentum is conserved pair by pair and the update is
-    stable for any γΔt/m. The sweep is sequential (pairs share particles), in fixed list order.
-    ``virial[i]`` gets r_ij ⊗ (μ Δu)/Δt of the pairs i owns (the D+R virial over the step).
+    likewise across e with γ⊥. The decay factors a∥(r), a⊥(r) are tabulated per type pair for
+    this Δt (``decay_parallel``, ``decay_perpendicular``, same grid as the force tables, with the
+    pair's reduced mass ``reduced_mass[t]``); the noise amplitude is computed from the
+    interpolated a, so every pair update keeps k_BT/μ as its stationary variance exactly.
+    The change Δu is shared as Δv_i = (μ/m_i) Δu, Δv_j = −(μ/m_j) Δu,
+    conserving momentum pair by pair; stable for any γΔt/m. ``virial[p]`` gets
+    r_ij ⊗ (μ Δu)/Δt of the pairs p owns (the dissipative–random virial over the step), unless
+    it is ``None``.
     """
-    n = positions.shape[0]
-    inv_box = 1.0 / box
+    bx, by, bz = box[0], box[1], box[2]
+    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    max_cutoff2 = cutoff2.max()
     inv_dt = 1.0 / dt
-    for i in range(n):
-        ti = types[i]
-        mi = masses[i]
-        for k in range(start[i], start[i + 1]):
-            j = partner[k]
-            t = pair_table_index[ti, types[j]]
-            dx = minimum_image(positions[i, 0] - positions[j, 0], box[0], inv_box[0])
-            dy = minimum_image(positions[i, 1] - positions[j, 1], box[1], inv_box[1])
-            dz = minimum_image(positions[i, 2] - positions[j, 2], box[2], inv_box[2])
-            r2 = dx * dx + dy * dy + dz * dz
-            if r2 >= cutoff2[t] or r2 == 0.0:
-                continue
-            r = math.sqrt(r2)
-            ex = dx / r
-            ey = dy / r
-            ez = dz / r
-            s = r * inv_dr[t]
-            mj = masses[j]
-            mu = mi * mj / (mi + mj)
-            ux = velocities[i, 0] - velocities[j, 0]
-            uy = velocities[i, 1] - velocities[j, 1]
-            uz = velocities[i, 2] - velocities[j, 2]
-            u_par = ex * ux + ey * uy + ez * uz
-            decay_par = math.exp(-table_lookup(friction_parallel, t, s) * dt / mu)
-            du_par = (decay_par - 1.0) * u_par
-            dux = 0.0
-            duy = 0.0
-            duz = 0.0
-            if friction_perpendicular is None:
-                if noise_key is not None:
-                    key = pair_key(noise_key, i, j)
-                    amp = math.sqrt(kT / mu * (1.0 - decay_par * decay_par))
-                    du_par += amp * uniform_unit_variance(key, _C0)
-            else:
-                decay_perp = math.exp(-table_lookup(friction_perpendicular, t, s) * dt / mu)
-                px = ux - u_par * ex
-                py = uy - u_par * ey
-                pz = uz - u_par * ez
-                dux = (decay_perp - 1.0) * px
-                duy = (decay_perp - 1.0) * py
-                duz = (decay_perp - 1.0) * pz
-                if noise_key is not None:
-                    key = pair_key(noise_key, i, j)
-                    xx = uniform_unit_variance(key, _C1)
-                    xy = uniform_unit_variance(key, _C2)
-                    xz = uniform_unit_variance(key, _C3)
-                    # ξ_ji = −ξ_ij: antisymmetric vector noise, whichever particle owns the pair
-                    if i > j:
-                        xx = -xx
-                        xy = -xy
-                        xz = -xz
-                    e_dot_xi = ex * xx + ey * xy + ez * xz
-                    du_par += math.sqrt(kT / mu * (1.0 - decay_par * decay_par)) * e_dot_xi
-                    amp_perp = math.sqrt(kT / mu * (1.0 - decay_perp * decay_perp))
-                    dux += amp_perp * (xx - e_dot_xi * ex)
-                    duy += amp_perp * (xy - e_dot_xi * ey)
-                    duz += amp_perp * (xz - e_dot_xi * ez)
-            dux += du_par * ex
-            duy += du_par * ey
-            duz += du_par * ez
-            # impulse on i; −impulse on j
-            jx = mu * dux
-            jy = mu * duy
-            jz = mu * duz
-            velocities[i, 0] += jx / mi
-            velocities[i, 1] += jy / mi
-            velocities[i, 2] += jz / mi
-            velocities[j, 0] -= jx / mj
-            velocities[j, 1] -= jy / mj
-            velocities[j, 2] -= jz / mj
-            virial[i, 0] += dx * jx * inv_dt
-            virial[i, 1] += dy * jy * inv_dt
-            virial[i, 2] += dz * jz * inv_dt
-            virial[i, 3] += dx * jy * inv_dt
-            virial[i, 4] += dx * jz * inv_dt
-            virial[i, 5] += dy * jz * inv_dt
+    n_phases, n_tasks = layer_phases(n_layers, parallel_layers)
+    for phase in range(n_phases):
+        for task in nb.prange(n_tasks):
+            layer = layer_of_task(phase, task, parallel_layers)
+            first_cell = layer * cells_per_layer
+            for p in range(cell_start[first_cell], cell_start[first_cell + cells_per_layer]):
+                c = first_cell
+                while cell_start[c + 1] <= p:
+                    c += 1
+                ti = types[p]
+                mi = masses[p]
+                idi = ids[p]
+                if virial is not None:
+                    for w in range(6):
+                        virial[p, w] = 0.0
+                for q in range(n_runs[c]):
+                    first = p + 1 if q == 0 else cell_start[runs[c, q, 0]]
+                    for s in range(first, cell_start[runs[c, q, 1]]):
+                        dx = positions[p, 0] - positions[s, 0]
+                        dy = positions[p, 1] - positions[s, 1]
+                        dz = positions[p, 2] - positions[s, 2]
+                        dx -= bx * np.rint(dx * ibx)
+                        dy -= by * np.rint(dy * iby)
+                        dz -= bz * np.rint(dz * ibz)
+                        r2 = dx * dx + dy * dy + dz * dz
+                        # most candidates fail this register-only test: no table loads for them
+                        if r2 >= max_cutoff2 or r2 == 0.0:
+                            continue
+                        t = pair_table_index[ti, types[s]]
+                        if r2 >= cutoff2[t]:
+                            continue
+                        r = math.sqrt(r2)
+                        ex = dx / r
+                        ey = dy / r
+                        ez = dz / r
+                        sg = r * inv_dr[t]
+                        mj = masses[s]
+                        mu = reduced_mass[t]
+                        ux = velocities[p, 0] - velocities[s, 0]
+                        uy = velocities[p, 1] - velocities[s, 1]
+                        uz = velocities[p, 2] - velocities[s, 2]
+                        u_par = ex * ux + ey * uy + ez * uz
+                        decay_par = table_lookup(decay_parallel, t, sg)
+                        du_par = (decay_par - 1.0) * u_par
+                        dux = 0.0
+                        duy = 0.0
+                        duz = 0.0
+                        if decay_perpendicular is None:
+                            if noise_key is not None:
+                                key = pair_key(noise_key, idi, ids[s])
+                                amp = math.sqrt(kT / mu * (1.0 - decay_par * decay_par))
+                                du_par += amp * uniform_unit_variance(key, _C0)
+                        else:
+                            decay_perp = table_lookup(decay_perpendicular, t, sg)
+                            dux = (decay_perp - 1.0) * (ux - u_par * ex)
+                            duy = (decay_perp - 1.0) * (uy - u_par * ey)
+                            duz = (decay_perp - 1.0) * (uz - u_par * ez)
+                            if noise_key is not None:
+                                key = pair_key(noise_key, idi, ids[s])
+                                xx = uniform_unit_variance(key, _C1)
+                                xy = uniform_unit_variance(key, _C2)
+                                xz = uniform_unit_variance(key, _C3)
+                                if idi > ids[s]:
+                                    xx = -xx
+                                    xy = -xy
+                                    xz = -xz
+                                e_dot_xi = ex * xx + ey * xy + ez * xz
+                                amp_par = math.sqrt(kT / mu * (1.0 - decay_par * decay_par))
+                                du_par += amp_par * e_dot_xi
+                                amp_perp = math.sqrt(kT / mu * (1.0 - decay_perp * decay_perp))
+                                dux += amp_perp * (xx - e_dot_xi * ex)
+                                duy += amp_perp * (xy - e_dot_xi * ey)
+                                duz += amp_perp * (xz - e_dot_xi * ez)
+                        dux += du_par * ex
+                        duy += du_par * ey
+                        duz += du_par * ez
+                        jx = mu * dux
+                        jy = mu * duy
+                        jz = mu * duz
+                        velocities[p, 0] += jx / mi
+                        velocities[p, 1] += jy / mi
+                        velocities[p, 2] += jz / mi
+                        velocities[s, 0] -= jx / mj
+                        velocities[s, 1] -= jy / mj
+                        velocities[s, 2] -= jz / mj
+                        if virial is not None:
+                            virial[p, 0] += dx * jx * inv_dt
+                            virial[p, 1] += dy * jy * inv_dt
+                            virial[p, 2] += dz * jz * inv_dt
+                            virial[p, 3] += dx * jy * inv_dt
+                            virial[p, 4] += dx * jz * inv_dt
+                            virial[p, 5] += dy * jz * inv_dt

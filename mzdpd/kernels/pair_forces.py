@@ -1,4 +1,18 @@
-"""DPD pair forces (numba kernels), DESIGN §6.
+"""DPD pair forces straight from cell lists (numba kernels), DESIGN §6.
+
+Particles are sorted by cell every step (:func:`mzdpd.kernels.cells.assign_cells`) and their
+positions and velocities gathered into cell order, so the candidates of a particle, the members
+of its neighbour cells, lie in a few contiguous runs of memory. No Verlet list is kept: at DPD
+time steps a list would be rebuilt nearly every step anyway.
+
+Each pair is visited once (Newton's third law), with a *layered* half stencil: cells are
+ordered with x slowest, so an x-layer of cells is a contiguous range; a cell owns its pairs with
+the cells of its own layer of index ≥ its own (and, in its own cell, with the later members),
+and all its pairs with the next layer (k + 1 mod n_x). Processing a layer therefore writes only
+to that layer and the next. With an even number of layers ≥ 4, all even layers are processed
+at once (they touch disjoint particles), then all odd layers: the work is parallel, free of
+races, and every particle's force is summed in the same order whatever the number of threads.
+Otherwise the layers are processed one after another in the same order.
 
 For each pair within its cutoff r_c (e = r_ij / r_ij, v_ij = v_i − v_j):
 
@@ -6,16 +20,12 @@ For each pair within its cutoff r_c (e = r_ij / r_ij, v_ij = v_i − v_j):
     F^D = −γ∥(r) (e·v_ij) e − γ⊥(r) (1 − ee)·v_ij
     F^R = [√(2 k_BT γ∥(r)) ee + √(2 k_BT γ⊥(r)) (1 − ee)]·ξ_ij / √Δt
 
-f (kJ mol⁻¹ nm⁻¹), γ∥ and γ⊥ (amu ps⁻¹) are tabulated per type pair on a uniform grid
-r_k = k Δr, k = 0 … n − 1, Δr = r_c / (n − 1), and interpolated linearly. The pair energy
-is the exact integral of that piecewise-linear force, so energy and force are consistent.
+The random numbers are keyed by the particles' original indices ``ids``, never by their place
+in cell order. Pass ``None`` for a term the model lacks and numba compiles it out.
 
-Terms a model lacks are compiled out: pass ``None`` for ``friction_parallel``,
-``friction_perpendicular`` or ``noise_key`` and numba prunes the branch at compile time
-(no runtime test in the pair loop, one specialisation per combination).
-
-Thread safety and determinism: each pair slot k is written by its owner i only; a second
-loop gathers −F_ij onto each partner j through the reverse list in a fixed order.
+Tables: f (kJ mol⁻¹ nm⁻¹), γ∥ and γ⊥ (amu ps⁻¹) are tabulated per type pair on a uniform grid
+r_k = k Δr, k = 0 … n − 1, Δr = r_c / (n − 1), and interpolated linearly; the pair energy is the
+exact integral of that piecewise-linear force, so energy and force are consistent.
 """
 
 from __future__ import annotations
@@ -25,7 +35,6 @@ import math
 import numba as nb
 import numpy as np
 
-from .neighbors import minimum_image
 from .rng import pair_key, uniform_unit_variance
 
 _C0 = np.uint64(0)
@@ -34,7 +43,7 @@ _C2 = np.uint64(2)
 _C3 = np.uint64(3)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def table_lookup(table: np.ndarray, t: int, s: float) -> float:
     """Linear interpolation of row ``t`` at grid coordinate ``s = r / Δr`` (0 ≤ s < n − 1)."""
     b = int(s)
@@ -42,7 +51,7 @@ def table_lookup(table: np.ndarray, t: int, s: float) -> float:
     return table[t, b] + (table[t, b + 1] - table[t, b]) * frac
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def table_energy(
     force_table: np.ndarray, energy_table: np.ndarray, t: int, s: float, dr: float
 ) -> float:
@@ -58,16 +67,116 @@ def table_energy(
     return energy_table[t, b + 1] + dr * (1.0 - frac) * (fb + 0.5 * df * (1.0 + frac))
 
 
-@nb.njit(cache=True, parallel=True)
-def dpd_pair_forces(
+@nb.njit(cache=True)
+def layered_cell_runs(n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The layered half stencil of every cell as runs of consecutive cell indices.
+
+    Returns ``runs`` (n_total, 18, 2) of [first cell, last cell + 1), ``n_runs`` (n_total,) and
+    whether layers of one parity may be processed in parallel (n_x even and ≥ 4). Run 0 of cell
+    c starts at c itself (the kernels start it after the particle at hand). With fewer than three
+    cells along y or z the periodic images coincide and each neighbour cell is listed once; with
+    n_x = 2 only layer 0 owns the pairs between the two layers.
+    """
+    nx, ny, nz = n_cells[0], n_cells[1], n_cells[2]
+    n_total = nx * ny * nz
+    runs = np.zeros((n_total, 18, 2), dtype=np.int64)
+    n_runs = np.zeros(n_total, dtype=np.int64)
+    own = np.empty(9, dtype=np.int64)
+    nxt = np.empty(9, dtype=np.int64)
+    for cx in range(nx):
+        for cy in range(ny):
+            for cz in range(nz):
+                c = (cx * ny + cy) * nz + cz
+                n_own = 0
+                n_next = 0
+                with_next = nx > 2 or (nx == 2 and cx == 0)
+                ox = (cx + 1) % nx
+                for dy in range(-1, 2):
+                    for dz in range(-1, 2):
+                        oy = (cy + dy) % ny
+                        oz = (cz + dz) % nz
+                        same = (cx * ny + oy) * nz + oz
+                        if same >= c:
+                            seen = False
+                            for m in range(n_own):
+                                if own[m] == same:
+                                    seen = True
+                            if not seen:
+                                own[n_own] = same
+                                n_own += 1
+                        if with_next:
+                            other = (ox * ny + oy) * nz + oz
+                            seen = False
+                            for m in range(n_next):
+                                if nxt[m] == other:
+                                    seen = True
+                            if not seen:
+                                nxt[n_next] = other
+                                n_next += 1
+                k = 0
+                for group in range(2):
+                    cells = np.sort(own[:n_own]) if group == 0 else np.sort(nxt[:n_next])
+                    first_of_group = k
+                    for q in range(cells.shape[0]):
+                        other = cells[q]
+                        if k > first_of_group and runs[c, k - 1, 1] == other:
+                            runs[c, k - 1, 1] = other + 1
+                        else:
+                            runs[c, k, 0] = other
+                            runs[c, k, 1] = other + 1
+                            k += 1
+                n_runs[c] = k
+    return runs, n_runs, nx >= 4 and nx % 2 == 0
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def gather_rows(source: np.ndarray, order: np.ndarray, out: np.ndarray) -> None:
+    """out[p] = source[order[p]] for (N, 3) arrays."""
+    for p in nb.prange(order.shape[0]):
+        i = order[p]
+        out[p, 0] = source[i, 0]
+        out[p, 1] = source[i, 1]
+        out[p, 2] = source[i, 2]
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def scatter_rows(source: np.ndarray, order: np.ndarray, out: np.ndarray) -> None:
+    """out[order[p]] = source[p] for (N, 3) arrays (the inverse of :func:`gather_rows`)."""
+    for p in nb.prange(order.shape[0]):
+        i = order[p]
+        out[i, 0] = source[p, 0]
+        out[i, 1] = source[p, 1]
+        out[i, 2] = source[p, 2]
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def layer_of_task(phase: int, task: int, parallel_layers: bool) -> int:
+    # prange indices may be unsigned: mixing them with signed ints would promote to float
+    t = np.int64(task)
+    return np.int64(phase) + np.int64(2) * t if parallel_layers else t
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def layer_phases(n_layers: int, parallel_layers: bool) -> tuple[int, int]:
+    """(number of phases, tasks per phase): two parities of n/2 layers, or one of n layers."""
+    if parallel_layers:
+        return 2, n_layers // 2
+    return 1, n_layers
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def cell_pair_forces(
     positions: np.ndarray,
     velocities: np.ndarray,
     types: np.ndarray,
+    ids: np.ndarray,
     box: np.ndarray,
-    start: np.ndarray,
-    partner: np.ndarray,
-    reverse_start: np.ndarray,
-    reverse_slot: np.ndarray,
+    n_layers: int,
+    cells_per_layer: int,
+    parallel_layers: bool,
+    cell_start: np.ndarray,
+    runs: np.ndarray,
+    n_runs: np.ndarray,
     pair_table_index: np.ndarray,
     cutoff2: np.ndarray,
     inv_dr: np.ndarray,
@@ -77,203 +186,210 @@ def dpd_pair_forces(
     friction_perpendicular,
     noise_key,
     noise_scale: float,
-    pair_force: np.ndarray,
     force: np.ndarray,
-    energy: np.ndarray,
-    virial: np.ndarray,
+    energy,
+    virial,
 ) -> None:
-    """Total DPD pair force on every particle (kJ mol⁻¹ nm⁻¹), written into ``force``.
+    """Total DPD pair force on every particle (kJ mol⁻¹ nm⁻¹), all arrays in cell order.
 
-    ``noise_scale`` = √(2 k_BT / Δt) so that F^R = noise_scale √γ ξ. ``energy[i]`` gets the
-    conservative energy of the pairs i owns (kJ/mol), ``virial[i]`` the six components
-    (xx, yy, zz, xy, xz, yz) of Σ_owned r_ij ⊗ F_ij (kJ/mol) of all three forces.
-    ``pair_force`` (M, 3) is scratch for the slot forces. A pair at r = 0 exerts no force
-    (its direction is undefined): no division by zero.
+    ``runs``/``n_runs``/``parallel_layers`` from :func:`layered_cell_runs`. ``noise_scale`` =
+    √(2 k_BT / Δt), so F^R = noise_scale √γ ξ. ``energy[p]`` gets the conservative energy of
+    the pairs p owns (kJ/mol), ``virial[p]`` their r_ij ⊗ F_ij (xx, yy, zz, xy, xz, yz;
+    kJ/mol), so sums over particles count every pair once; pass ``None`` for either on steps
+    that do not record them (compiled out). A pair at r = 0 exerts no force.
     """
     n = positions.shape[0]
-    inv_box = 1.0 / box
-    for i in nb.prange(n):
-        ti = types[i]
-        xi, yi, zi = positions[i, 0], positions[i, 1], positions[i, 2]
-        vxi, vyi, vzi = velocities[i, 0], velocities[i, 1], velocities[i, 2]
-        fxi = 0.0
-        fyi = 0.0
-        fzi = 0.0
-        ei = 0.0
-        wxx = 0.0
-        wyy = 0.0
-        wzz = 0.0
-        wxy = 0.0
-        wxz = 0.0
-        wyz = 0.0
-        for k in range(start[i], start[i + 1]):
-            j = partner[k]
-            t = pair_table_index[ti, types[j]]
-            dx = minimum_image(xi - positions[j, 0], box[0], inv_box[0])
-            dy = minimum_image(yi - positions[j, 1], box[1], inv_box[1])
-            dz = minimum_image(zi - positions[j, 2], box[2], inv_box[2])
-            r2 = dx * dx + dy * dy + dz * dz
-            if r2 >= cutoff2[t] or r2 == 0.0:
-                pair_force[k, 0] = 0.0
-                pair_force[k, 1] = 0.0
-                pair_force[k, 2] = 0.0
-                continue
-            r = math.sqrt(r2)
-            inv_r = 1.0 / r
-            ex = dx * inv_r
-            ey = dy * inv_r
-            ez = dz * inv_r
-            s = r * inv_dr[t]
-            f_radial = table_lookup(force_table, t, s)
-            ei += table_energy(force_table, energy_table, t, s, 1.0 / inv_dr[t])
-            fx = 0.0
-            fy = 0.0
-            fz = 0.0
-            if friction_parallel is not None:
-                dvx = vxi - velocities[j, 0]
-                dvy = vyi - velocities[j, 1]
-                dvz = vzi - velocities[j, 2]
-                e_dot_v = ex * dvx + ey * dvy + ez * dvz
-                gamma_par = table_lookup(friction_parallel, t, s)
-                f_radial -= gamma_par * e_dot_v
-                if friction_perpendicular is None:
-                    if noise_key is not None:
-                        key = pair_key(noise_key, i, j)
-                        f_radial += (
-                            noise_scale * math.sqrt(gamma_par) * uniform_unit_variance(key, _C0)
-                        )
-                else:
-                    gamma_perp = table_lookup(friction_perpendicular, t, s)
-                    # (1 − ee)·v_ij
-                    px = dvx - e_dot_v * ex
-                    py = dvy - e_dot_v * ey
-                    pz = dvz - e_dot_v * ez
-                    fx -= gamma_perp * px
-                    fy -= gamma_perp * py
-                    fz -= gamma_perp * pz
-                    if noise_key is not None:
-                        key = pair_key(noise_key, i, j)
-                        xx = uniform_unit_variance(key, _C1)
-                        xy = uniform_unit_variance(key, _C2)
-                        xz = uniform_unit_variance(key, _C3)
-                        # ξ_ji = −ξ_ij: antisymmetric vector noise, whichever particle owns the pair
-                        if i > j:
-                            xx = -xx
-                            xy = -xy
-                            xz = -xz
-                        e_dot_xi = ex * xx + ey * xy + ez * xz
-                        f_radial += noise_scale * math.sqrt(gamma_par) * e_dot_xi
-                        amp_perp = noise_scale * math.sqrt(gamma_perp)
-                        fx += amp_perp * (xx - e_dot_xi * ex)
-                        fy += amp_perp * (xy - e_dot_xi * ey)
-                        fz += amp_perp * (xz - e_dot_xi * ez)
-            fx += f_radial * ex
-            fy += f_radial * ey
-            fz += f_radial * ez
-            pair_force[k, 0] = fx
-            pair_force[k, 1] = fy
-            pair_force[k, 2] = fz
-            fxi += fx
-            fyi += fy
-            fzi += fz
-            wxx += dx * fx
-            wyy += dy * fy
-            wzz += dz * fz
-            wxy += dx * fy
-            wxz += dx * fz
-            wyz += dy * fz
-        force[i, 0] = fxi
-        force[i, 1] = fyi
-        force[i, 2] = fzi
-        energy[i] = ei
-        virial[i, 0] = wxx
-        virial[i, 1] = wyy
-        virial[i, 2] = wzz
-        virial[i, 3] = wxy
-        virial[i, 4] = wxz
-        virial[i, 5] = wyz
-    gather_partner_forces(reverse_start, reverse_slot, pair_force, force)
+    bx, by, bz = box[0], box[1], box[2]
+    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    max_cutoff2 = cutoff2.max()
+    for p in nb.prange(n):
+        force[p, 0] = 0.0
+        force[p, 1] = 0.0
+        force[p, 2] = 0.0
+    n_phases, n_tasks = layer_phases(n_layers, parallel_layers)
+    for phase in range(n_phases):
+        for task in nb.prange(n_tasks):
+            layer = layer_of_task(phase, task, parallel_layers)
+            first_cell = layer * cells_per_layer
+            for p in range(cell_start[first_cell], cell_start[first_cell + cells_per_layer]):
+                # the cell of slot p: advance through the layer's cells
+                c = first_cell
+                while cell_start[c + 1] <= p:
+                    c += 1
+                ti = types[p]
+                idi = ids[p]
+                xi, yi, zi = positions[p, 0], positions[p, 1], positions[p, 2]
+                vxi, vyi, vzi = velocities[p, 0], velocities[p, 1], velocities[p, 2]
+                fxi = 0.0
+                fyi = 0.0
+                fzi = 0.0
+                ei = 0.0
+                wxx = 0.0
+                wyy = 0.0
+                wzz = 0.0
+                wxy = 0.0
+                wxz = 0.0
+                wyz = 0.0
+                for q in range(n_runs[c]):
+                    first = p + 1 if q == 0 else cell_start[runs[c, q, 0]]
+                    for s in range(first, cell_start[runs[c, q, 1]]):
+                        dx = xi - positions[s, 0]
+                        dy = yi - positions[s, 1]
+                        dz = zi - positions[s, 2]
+                        dx -= bx * np.rint(dx * ibx)
+                        dy -= by * np.rint(dy * iby)
+                        dz -= bz * np.rint(dz * ibz)
+                        r2 = dx * dx + dy * dy + dz * dz
+                        # most candidates fail this register-only test: no table loads for them
+                        if r2 >= max_cutoff2 or r2 == 0.0:
+                            continue
+                        t = pair_table_index[ti, types[s]]
+                        if r2 >= cutoff2[t]:
+                            continue
+                        r = math.sqrt(r2)
+                        inv_r = 1.0 / r
+                        ex = dx * inv_r
+                        ey = dy * inv_r
+                        ez = dz * inv_r
+                        sg = r * inv_dr[t]
+                        f_radial = table_lookup(force_table, t, sg)
+                        if energy is not None:
+                            ei += table_energy(force_table, energy_table, t, sg, 1.0 / inv_dr[t])
+                        fx = 0.0
+                        fy = 0.0
+                        fz = 0.0
+                        if friction_parallel is not None:
+                            dvx = vxi - velocities[s, 0]
+                            dvy = vyi - velocities[s, 1]
+                            dvz = vzi - velocities[s, 2]
+                            e_dot_v = ex * dvx + ey * dvy + ez * dvz
+                            gamma_par = table_lookup(friction_parallel, t, sg)
+                            f_radial -= gamma_par * e_dot_v
+                            if friction_perpendicular is None:
+                                if noise_key is not None:
+                                    key = pair_key(noise_key, idi, ids[s])
+                                    xi_par = uniform_unit_variance(key, _C0)
+                                    f_radial += noise_scale * math.sqrt(gamma_par) * xi_par
+                            else:
+                                gamma_perp = table_lookup(friction_perpendicular, t, sg)
+                                fx -= gamma_perp * (dvx - e_dot_v * ex)
+                                fy -= gamma_perp * (dvy - e_dot_v * ey)
+                                fz -= gamma_perp * (dvz - e_dot_v * ez)
+                                if noise_key is not None:
+                                    key = pair_key(noise_key, idi, ids[s])
+                                    xx = uniform_unit_variance(key, _C1)
+                                    xy = uniform_unit_variance(key, _C2)
+                                    xz = uniform_unit_variance(key, _C3)
+                                    # ξ_ji = −ξ_ij: the vector noise is antisymmetric
+                                    if idi > ids[s]:
+                                        xx = -xx
+                                        xy = -xy
+                                        xz = -xz
+                                    e_dot_xi = ex * xx + ey * xy + ez * xz
+                                    f_radial += noise_scale * math.sqrt(gamma_par) * e_dot_xi
+                                    amp_perp = noise_scale * math.sqrt(gamma_perp)
+                                    fx += amp_perp * (xx - e_dot_xi * ex)
+                                    fy += amp_perp * (xy - e_dot_xi * ey)
+                                    fz += amp_perp * (xz - e_dot_xi * ez)
+                        fx += f_radial * ex
+                        fy += f_radial * ey
+                        fz += f_radial * ez
+                        fxi += fx
+                        fyi += fy
+                        fzi += fz
+                        force[s, 0] -= fx
+                        force[s, 1] -= fy
+                        force[s, 2] -= fz
+                        if virial is not None:
+                            wxx += dx * fx
+                            wyy += dy * fy
+                            wzz += dz * fz
+                            wxy += dx * fy
+                            wxz += dx * fz
+                            wyz += dy * fz
+                force[p, 0] += fxi
+                force[p, 1] += fyi
+                force[p, 2] += fzi
+                if energy is not None:
+                    energy[p] = ei
+                if virial is not None:
+                    virial[p, 0] = wxx
+                    virial[p, 1] = wyy
+                    virial[p, 2] = wzz
+                    virial[p, 3] = wxy
+                    virial[p, 4] = wxz
+                    virial[p, 5] = wyz
 
 
-@nb.njit(cache=True, parallel=True)
-def gather_partner_forces(
-    reverse_start: np.ndarray, reverse_slot: np.ndarray, pair_force: np.ndarray, force: np.ndarray
-) -> None:
-    """force[j] −= Σ_k pair_force[k] over the slots where j is the partner (Newton's third law)."""
-    n = force.shape[0]
-    for j in nb.prange(n):
-        gx = 0.0
-        gy = 0.0
-        gz = 0.0
-        for q in range(reverse_start[j], reverse_start[j + 1]):
-            k = reverse_slot[q]
-            gx += pair_force[k, 0]
-            gy += pair_force[k, 1]
-            gz += pair_force[k, 2]
-        force[j, 0] -= gx
-        force[j, 1] -= gy
-        force[j, 2] -= gz
-
-
-@nb.njit(cache=True, parallel=True)
-def conservative_observables(
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def cell_conservative_observables(
     positions: np.ndarray,
     types: np.ndarray,
     box: np.ndarray,
-    start: np.ndarray,
-    partner: np.ndarray,
-    reverse_start: np.ndarray,
-    reverse_slot: np.ndarray,
+    n_layers: int,
+    cells_per_layer: int,
+    parallel_layers: bool,
+    cell_start: np.ndarray,
+    runs: np.ndarray,
+    n_runs: np.ndarray,
     pair_table_index: np.ndarray,
     cutoff2: np.ndarray,
     inv_dr: np.ndarray,
     force_table: np.ndarray,
-    pair_force: np.ndarray,
     force: np.ndarray,
     laplacian: np.ndarray,
 ) -> None:
-    """Conservative force F^C_i and the Laplacian of the pair energy, for the configurational
-    temperature k_BT_conf = Σ_i |∇_i U|² / Σ_i ∇_i² U.
-
-    Per pair, ∇_i² u(r) = u''(r) + 2 u'(r) / r with u' = −f and u'' = −f' (slope of the table
-    segment); both partners get the same value, so ``laplacian[i]`` holds twice the owned sum.
-    """
+    """Conservative force F^C_p = −∇_p U and ∇_p² U per particle (cell order), for the
+    configurational temperature k_BT_conf = Σ|∇U|² / Σ∇²U. Per pair ∇_i² u = ∇_j² u =
+    u'' + 2u'/r with u' = −f and u'' = −f' (the slope of the table segment)."""
     n = positions.shape[0]
-    inv_box = 1.0 / box
-    for i in nb.prange(n):
-        ti = types[i]
-        xi, yi, zi = positions[i, 0], positions[i, 1], positions[i, 2]
-        fxi = 0.0
-        fyi = 0.0
-        fzi = 0.0
-        lap = 0.0
-        for k in range(start[i], start[i + 1]):
-            j = partner[k]
-            t = pair_table_index[ti, types[j]]
-            dx = minimum_image(xi - positions[j, 0], box[0], inv_box[0])
-            dy = minimum_image(yi - positions[j, 1], box[1], inv_box[1])
-            dz = minimum_image(zi - positions[j, 2], box[2], inv_box[2])
-            r2 = dx * dx + dy * dy + dz * dz
-            if r2 >= cutoff2[t] or r2 == 0.0:
-                pair_force[k, 0] = 0.0
-                pair_force[k, 1] = 0.0
-                pair_force[k, 2] = 0.0
-                continue
-            r = math.sqrt(r2)
-            s = r * inv_dr[t]
-            b = int(s)
-            f_radial = table_lookup(force_table, t, s)
-            slope = (force_table[t, b + 1] - force_table[t, b]) * inv_dr[t]
-            lap += 2.0 * (-slope - 2.0 * f_radial / r)
-            scale = f_radial / r
-            pair_force[k, 0] = scale * dx
-            pair_force[k, 1] = scale * dy
-            pair_force[k, 2] = scale * dz
-            fxi += scale * dx
-            fyi += scale * dy
-            fzi += scale * dz
-        force[i, 0] = fxi
-        force[i, 1] = fyi
-        force[i, 2] = fzi
-        laplacian[i] = lap
-    gather_partner_forces(reverse_start, reverse_slot, pair_force, force)
+    bx, by, bz = box[0], box[1], box[2]
+    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    max_cutoff2 = cutoff2.max()
+    for p in nb.prange(n):
+        force[p, 0] = 0.0
+        force[p, 1] = 0.0
+        force[p, 2] = 0.0
+        laplacian[p] = 0.0
+    n_phases, n_tasks = layer_phases(n_layers, parallel_layers)
+    for phase in range(n_phases):
+        for task in nb.prange(n_tasks):
+            layer = layer_of_task(phase, task, parallel_layers)
+            first_cell = layer * cells_per_layer
+            for p in range(cell_start[first_cell], cell_start[first_cell + cells_per_layer]):
+                c = first_cell
+                while cell_start[c + 1] <= p:
+                    c += 1
+                ti = types[p]
+                xi, yi, zi = positions[p, 0], positions[p, 1], positions[p, 2]
+                for q in range(n_runs[c]):
+                    first = p + 1 if q == 0 else cell_start[runs[c, q, 0]]
+                    for s in range(first, cell_start[runs[c, q, 1]]):
+                        dx = xi - positions[s, 0]
+                        dy = yi - positions[s, 1]
+                        dz = zi - positions[s, 2]
+                        dx -= bx * np.rint(dx * ibx)
+                        dy -= by * np.rint(dy * iby)
+                        dz -= bz * np.rint(dz * ibz)
+                        r2 = dx * dx + dy * dy + dz * dz
+                        # most candidates fail this register-only test: no table loads for them
+                        if r2 >= max_cutoff2 or r2 == 0.0:
+                            continue
+                        t = pair_table_index[ti, types[s]]
+                        if r2 >= cutoff2[t]:
+                            continue
+                        r = math.sqrt(r2)
+                        sg = r * inv_dr[t]
+                        b = int(sg)
+                        f_radial = table_lookup(force_table, t, sg)
+                        slope = (force_table[t, b + 1] - force_table[t, b]) * inv_dr[t]
+                        lap = -slope - 2.0 * f_radial / r
+                        scale = f_radial / r
+                        force[p, 0] += scale * dx
+                        force[p, 1] += scale * dy
+                        force[p, 2] += scale * dz
+                        force[s, 0] -= scale * dx
+                        force[s, 1] -= scale * dy
+                        force[s, 2] -= scale * dz
+                        laplacian[p] += lap
+                        laplacian[s] += lap

@@ -103,7 +103,6 @@ def run_dpd_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> 
         kT=kT,
         seed=scene.scene.seed,
         lambda_=dpd.lambda_,
-        skin=dpd.skin,
         table_points=scene.model.table_points,
         max_temperature_ratio=dpd.max_temperature_ratio,
     )
@@ -226,7 +225,6 @@ def _summary(scene, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
     out["wall_time_s"] = wall
     out["production_steps_per_s"] = production.steps_per_second
     out["particle_steps_per_s"] = production.steps_per_second * production.state.n_particles
-    out["neighbour_list_builds"] = int(production.n_list_builds)
     out["units"] = {
         "kT": "kJ mol-1",
         "pressure": "kJ mol-1 nm-3",
