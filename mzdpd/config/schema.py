@@ -617,9 +617,30 @@ class DpdTable(_Table):
         gt=1,
         description="runaway detection: stop when the kinetic kT exceeds this ratio times kT",
     )
+    conservative_substeps: StrictInt = Field(
+        1,
+        ge=1,
+        le=1000,
+        description="velocity-Verlet substeps of the conservative force per step (shardlow, nve)",
+    )
     observables: ObservablesTable = Field(
         default_factory=ObservablesTable, description="observables measured in production"
     )
+
+    @model_validator(mode="after")
+    def _substeps_need_splitting(self) -> DpdTable:
+        if self.conservative_substeps > 1 and self.integrator == "vv":
+            raise _Problems(
+                [
+                    _Problem(
+                        ("conservative_substeps",),
+                        'must be 1 with integrator = "vv" (its friction acts inside the '
+                        'velocity-Verlet step); use integrator = "shardlow" to substep',
+                        self.conservative_substeps,
+                    )
+                ]
+            )
+        return self
 
     @field_validator("trajectory_store")
     @classmethod

@@ -40,6 +40,7 @@ from mzdpd.kernels.pair_forces import (
     cell_conservative_observables,
     cell_pair_forces,
     gather_rows,
+    gather_wrapped,
     layered_cell_runs,
     scatter_rows,
 )
@@ -224,7 +225,10 @@ class DPDEngine:
     Parameters: ``integrator`` in ``vv | shardlow | nve``; ``dt`` (ps); ``kT`` (kJ/mol);
     ``seed`` of the pair noise; ``lambda_`` of Groot–Warren velocity Verlet; ``table_points`` of
     the pair tables; ``max_temperature_ratio``: a kinetic temperature above this multiple of kT
-    (or of the starting kinetic temperature when kT = 0) stops the run.
+    (or of the starting kinetic temperature when kT = 0) stops the run;
+    ``conservative_substeps`` n: with ``shardlow`` or ``nve``, the conservative part is advanced
+    by n velocity-Verlet substeps of Δt/n per step (n force evaluations), which cuts its O(Δt²)
+    error, the whole time-step bias of ``shardlow`` (the pair thermostat is exact), by n².
 
     Pairs are found from cell lists rebuilt every step (no Verlet list, so no skin to tune).
     """
@@ -240,6 +244,7 @@ class DPDEngine:
         lambda_: float = 0.5,
         table_points: int = 2001,
         max_temperature_ratio: float = 10.0,
+        conservative_substeps: int = 1,
     ) -> None:
         if integrator not in INTEGRATORS:
             raise EngineError(f"integrator {integrator!r}: must be one of {INTEGRATORS}")
@@ -254,6 +259,11 @@ class DPDEngine:
                 "integrator 'nve' has no friction: the model has friction; use 'vv' or "
                 "'shardlow', or set the friction to zero"
             )
+        if conservative_substeps < 1 or (conservative_substeps > 1 and integrator == "vv"):
+            raise EngineError(
+                f"conservative_substeps = {conservative_substeps}: must be >= 1, and 1 with "
+                "'vv' (its friction acts inside the velocity-Verlet step)"
+            )
         if not 0 <= seed < 2**64:
             raise EngineError(f"seed = {seed}: must lie in [0, 2**64)")
         self.model = model
@@ -263,6 +273,7 @@ class DPDEngine:
         self.seed = int(seed)
         self.lambda_ = float(lambda_)
         self.max_temperature_ratio = float(max_temperature_ratio)
+        self.conservative_substeps = int(conservative_substeps)
         self.tables = model.tabulate(table_points)
         self.bond_tables = model.tabulate_bonds(table_points) if model.bond_types else None
         self.masses = np.asarray(model.masses, dtype=np.float64)
@@ -275,6 +286,8 @@ class DPDEngine:
         else:
             self._pair_par = None
             self._pair_perp = None
+        self._root_par = None if self._pair_par is None else np.sqrt(self._pair_par)
+        self._root_perp = None if self._pair_perp is None else np.sqrt(self._pair_perp)
         self._sweep = integrator == "shardlow" and has_friction
         if self._sweep:
             # exact Ornstein–Uhlenbeck decay a(r) = exp(−γ(r) Δt/μ) of each pair over one step
@@ -318,7 +331,14 @@ class DPDEngine:
         if n_cells[0] >= 5 and n_cells[0] % 2:
             n_cells[0] -= 1  # an even number of layers lets the two parities run in parallel
         self._n_cells = n_cells
-        self._runs, self._n_runs, self._parallel_layers = layered_cell_runs(n_cells)
+        (
+            self._runs,
+            self._n_runs,
+            shifts,
+            unique_images,
+            self._parallel_layers,
+        ) = layered_cell_runs(n_cells)
+        self._image_shifts = shifts if unique_images else None
         self._cell_edge = float((state.box / n_cells).min())
         self._sorted_pos = np.empty((n, 3))
         self._sorted_vel = np.empty((n, 3))
@@ -333,7 +353,7 @@ class DPDEngine:
     def _sort(self, state: State) -> None:
         """Sort particles into cells and gather positions (and types) into cell order."""
         _, self._cell_start, self._order = assign_cells(state.positions, state.box, self._n_cells)
-        gather_rows(state.positions, self._order, self._sorted_pos)
+        gather_wrapped(state.positions, self._order, state.box, self._sorted_pos)
         self._sorted_types = state.types[self._order]
         if self._sweep:
             self._sorted_masses = self._particle_masses[self._order]
@@ -364,6 +384,7 @@ class DPDEngine:
             self._cell_start,
             self._runs,
             self._n_runs,
+            self._image_shifts,
             t.pair_table_index,
             t.cutoff2,
             t.inv_dr,
@@ -371,6 +392,8 @@ class DPDEngine:
             t.energy,
             self._pair_par,
             self._pair_perp,
+            self._root_par,
+            self._root_perp,
             self._noise_key(counter) if self._pair_par is not None else None,
             math.sqrt(2.0 * self.kT / self.dt),
             self._sorted_force,
@@ -419,6 +442,7 @@ class DPDEngine:
             self._cell_start,
             self._runs,
             self._n_runs,
+            self._image_shifts,
             t.pair_table_index,
             t.cutoff2,
             t.inv_dr,
@@ -500,6 +524,7 @@ class DPDEngine:
                 self._cell_start,
                 self._runs,
                 self._n_runs,
+                self._image_shifts,
                 t.pair_table_index,
                 t.cutoff2,
                 t.inv_dr,
@@ -547,7 +572,6 @@ class DPDEngine:
         self._setup(state)
         n = state.n_particles
         inv_mass = 1.0 / self._particle_masses
-        half_dt = 0.5 * self.dt
         dt = self.dt
         predicted = np.empty_like(state.velocities) if self._pair_par is not None else None
 
@@ -568,6 +592,10 @@ class DPDEngine:
             kT_reference = max(records[0][2], 2.0 * abs(records[0][6]) / dof, 1e-12)
         kT_limit = self.max_temperature_ratio * kT_reference
         max_step2 = self._cell_edge**2
+        # conservative substeps h = Δt/n inside each step (shardlow and nve only)
+        n_sub = self.conservative_substeps
+        h = dt / n_sub
+        half_h = 0.5 * h
 
         started = _time.perf_counter()
         bar = tqdm(
@@ -584,26 +612,28 @@ class DPDEngine:
                 observe = step % thermo_interval == 0
                 if self._sweep:
                     self._shardlow(state, step, observe)
-                step2 = kick_drift(
-                    state.positions, state.velocities, self._force, inv_mass, half_dt, dt
-                )
-                if not step2 < max_step2:
-                    self._raise_jump(step, step2)
-                self._sort(state)
-                if state.bonds.shape[0]:
-                    self._reset_bond_accumulators(state)
-                if predicted is not None:
-                    predict_velocity(
-                        state.velocities,
-                        self._force,
-                        inv_mass,
-                        (self.lambda_ - 0.5) * dt,
-                        predicted,
+                for sub in range(n_sub):
+                    step2 = kick_drift(
+                        state.positions, state.velocities, self._force, inv_mass, half_h, h
                     )
-                    self._forces(state, predicted, step, observe)
-                else:
-                    self._forces(state, state.velocities, step, observe)
-                kick(state.velocities, self._force, inv_mass, half_dt)
+                    if not step2 < max_step2:
+                        self._raise_jump(step, step2)
+                    self._sort(state)
+                    if state.bonds.shape[0]:
+                        self._reset_bond_accumulators(state)
+                    last = sub == n_sub - 1
+                    if predicted is not None:
+                        predict_velocity(
+                            state.velocities,
+                            self._force,
+                            inv_mass,
+                            (self.lambda_ - 0.5) * dt,
+                            predicted,
+                        )
+                        self._forces(state, predicted, step, observe)
+                    else:
+                        self._forces(state, state.velocities, step, observe and last)
+                    kick(state.velocities, self._force, inv_mass, half_h)
                 state.step = step
                 state.time += dt
                 if observe:

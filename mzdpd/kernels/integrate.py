@@ -17,9 +17,8 @@ import numba as nb
 import numpy as np
 
 from .pair_forces import layer_of_task, layer_phases, table_lookup
-from .rng import pair_key, uniform_unit_variance
+from .rng import pair_key, uniform_unit_variance, unit_uniform
 
-_C0 = np.uint64(0)
 _C1 = np.uint64(1)
 _C2 = np.uint64(2)
 _C3 = np.uint64(3)
@@ -101,6 +100,7 @@ def cell_shardlow_sweep(
     cell_start: np.ndarray,
     runs: np.ndarray,
     n_runs: np.ndarray,
+    image_shifts,
     pair_table_index: np.ndarray,
     cutoff2: np.ndarray,
     inv_dr: np.ndarray,
@@ -148,13 +148,20 @@ def cell_shardlow_sweep(
                         virial[p, w] = 0.0
                 for q in range(n_runs[c]):
                     first = p + 1 if q == 0 else cell_start[runs[c, q, 0]]
+                    if image_shifts is not None:
+                        xq = positions[p, 0] - bx * image_shifts[c, q, 0]
+                        yq = positions[p, 1] - by * image_shifts[c, q, 1]
+                        zq = positions[p, 2] - bz * image_shifts[c, q, 2]
+                    else:
+                        xq, yq, zq = positions[p, 0], positions[p, 1], positions[p, 2]
                     for s in range(first, cell_start[runs[c, q, 1]]):
-                        dx = positions[p, 0] - positions[s, 0]
-                        dy = positions[p, 1] - positions[s, 1]
-                        dz = positions[p, 2] - positions[s, 2]
-                        dx -= bx * np.rint(dx * ibx)
-                        dy -= by * np.rint(dy * iby)
-                        dz -= bz * np.rint(dz * ibz)
+                        dx = xq - positions[s, 0]
+                        dy = yq - positions[s, 1]
+                        dz = zq - positions[s, 2]
+                        if image_shifts is None:
+                            dx -= bx * np.rint(dx * ibx)
+                            dy -= by * np.rint(dy * iby)
+                            dz -= bz * np.rint(dz * ibz)
                         r2 = dx * dx + dy * dy + dz * dz
                         # most candidates fail this register-only test: no table loads for them
                         if r2 >= max_cutoff2 or r2 == 0.0:
@@ -182,7 +189,7 @@ def cell_shardlow_sweep(
                             if noise_key is not None:
                                 key = pair_key(noise_key, idi, ids[s])
                                 amp = math.sqrt(kT / mu * (1.0 - decay_par * decay_par))
-                                du_par += amp * uniform_unit_variance(key, _C0)
+                                du_par += amp * unit_uniform(key)
                         else:
                             decay_perp = table_lookup(decay_perpendicular, t, sg)
                             dux = (decay_perp - 1.0) * (ux - u_par * ex)

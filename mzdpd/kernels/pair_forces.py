@@ -35,9 +35,8 @@ import math
 import numba as nb
 import numpy as np
 
-from .rng import pair_key, uniform_unit_variance
+from .rng import pair_key, uniform_unit_variance, unit_uniform
 
-_C0 = np.uint64(0)
 _C1 = np.uint64(1)
 _C2 = np.uint64(2)
 _C3 = np.uint64(3)
@@ -68,65 +67,102 @@ def table_energy(
 
 
 @nb.njit(cache=True)
-def layered_cell_runs(n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+def layered_cell_runs(n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, bool]:
     """The layered half stencil of every cell as runs of consecutive cell indices.
 
-    Returns ``runs`` (n_total, 18, 2) of [first cell, last cell + 1), ``n_runs`` (n_total,) and
-    whether layers of one parity may be processed in parallel (n_x even and ≥ 4). Run 0 of cell
-    c starts at c itself (the kernels start it after the particle at hand). With fewer than three
-    cells along y or z the periodic images coincide and each neighbour cell is listed once; with
-    n_x = 2 only layer 0 owns the pairs between the two layers.
+    Returns ``runs`` (n_total, 18, 2) of [first cell, last cell + 1), ``n_runs`` (n_total,),
+    ``shifts`` (n_total, 18, 3): the periodic image of each run's cells, in box edges, as seen
+    from the cell; whether the shifts are unique (three or more cells along every edge: then a
+    wrapped position plus its run's shift is the nearest image and the pair loop needs no
+    minimum-image rounding); and whether layers of one parity may be processed in parallel
+    (n_x even and ≥ 4). Run 0 of cell c starts at c itself (the kernels start it after the
+    particle at hand). With fewer than three cells along y or z the periodic images coincide and
+    each neighbour cell is listed once; with n_x = 2 only layer 0 owns the pairs between the two
+    layers.
     """
     nx, ny, nz = n_cells[0], n_cells[1], n_cells[2]
     n_total = nx * ny * nz
     runs = np.zeros((n_total, 18, 2), dtype=np.int64)
+    shifts = np.zeros((n_total, 18, 3))
     n_runs = np.zeros(n_total, dtype=np.int64)
-    own = np.empty(9, dtype=np.int64)
-    nxt = np.empty(9, dtype=np.int64)
+    cand = np.empty(18, dtype=np.int64)
+    cand_shift = np.empty((18, 3))
+    group_of = np.empty(18, dtype=np.int64)
     for cx in range(nx):
         for cy in range(ny):
             for cz in range(nz):
                 c = (cx * ny + cy) * nz + cz
-                n_own = 0
-                n_next = 0
+                n_cand = 0
                 with_next = nx > 2 or (nx == 2 and cx == 0)
-                ox = (cx + 1) % nx
-                for dy in range(-1, 2):
-                    for dz in range(-1, 2):
-                        oy = (cy + dy) % ny
-                        oz = (cz + dz) % nz
-                        same = (cx * ny + oy) * nz + oz
-                        if same >= c:
-                            seen = False
-                            for m in range(n_own):
-                                if own[m] == same:
-                                    seen = True
-                            if not seen:
-                                own[n_own] = same
-                                n_own += 1
-                        if with_next:
+                for group in range(2):
+                    if group == 1 and not with_next:
+                        continue
+                    for dy in range(-1, 2):
+                        for dz in range(-1, 2):
+                            oy = (cy + dy) % ny
+                            oz = (cz + dz) % nz
+                            ox = cx if group == 0 else (cx + 1) % nx
                             other = (ox * ny + oy) * nz + oz
+                            if group == 0 and other < c:
+                                continue
                             seen = False
-                            for m in range(n_next):
-                                if nxt[m] == other:
+                            for m in range(n_cand):
+                                if cand[m] == other and group_of[m] == group:
                                     seen = True
-                            if not seen:
-                                nxt[n_next] = other
-                                n_next += 1
+                            if seen:
+                                continue
+                            cand[n_cand] = other
+                            group_of[n_cand] = group
+                            cand_shift[n_cand, 0] = 1.0 if group == 1 and cx + 1 >= nx else 0.0
+                            cand_shift[n_cand, 1] = (
+                                -1.0 if cy + dy < 0 else (1.0 if cy + dy >= ny else 0.0)
+                            )
+                            cand_shift[n_cand, 2] = (
+                                -1.0 if cz + dz < 0 else (1.0 if cz + dz >= nz else 0.0)
+                            )
+                            n_cand += 1
                 k = 0
                 for group in range(2):
-                    cells = np.sort(own[:n_own]) if group == 0 else np.sort(nxt[:n_next])
+                    idx = np.empty(0, dtype=np.int64)
+                    members = np.array([m for m in range(n_cand) if group_of[m] == group])
+                    if members.shape[0] == 0:
+                        continue
+                    idx = members[np.argsort(cand[members], kind="mergesort")]
                     first_of_group = k
-                    for q in range(cells.shape[0]):
-                        other = cells[q]
-                        if k > first_of_group and runs[c, k - 1, 1] == other:
+                    for q in range(idx.shape[0]):
+                        m = idx[q]
+                        other = cand[m]
+                        same_shift = (
+                            k > first_of_group
+                            and shifts[c, k - 1, 0] == cand_shift[m, 0]
+                            and shifts[c, k - 1, 1] == cand_shift[m, 1]
+                            and shifts[c, k - 1, 2] == cand_shift[m, 2]
+                        )
+                        if same_shift and runs[c, k - 1, 1] == other:
                             runs[c, k - 1, 1] = other + 1
                         else:
                             runs[c, k, 0] = other
                             runs[c, k, 1] = other + 1
+                            shifts[c, k, 0] = cand_shift[m, 0]
+                            shifts[c, k, 1] = cand_shift[m, 1]
+                            shifts[c, k, 2] = cand_shift[m, 2]
                             k += 1
                 n_runs[c] = k
-    return runs, n_runs, nx >= 4 and nx % 2 == 0
+    unique_images = nx >= 3 and ny >= 3 and nz >= 3
+    return runs, n_runs, shifts, unique_images, nx >= 4 and nx % 2 == 0
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def gather_wrapped(source: np.ndarray, order: np.ndarray, box: np.ndarray, out: np.ndarray) -> None:
+    """out[p] = source[order[p]] wrapped into the box [0, L) (positions in cell order)."""
+    for p in nb.prange(order.shape[0]):
+        i = order[p]
+        for d in range(3):
+            x = source[i, d]
+            x -= box[d] * np.floor(x / box[d])
+            if x >= box[d]:  # x/L rounds up for a tiny negative x
+                x -= box[d]
+            out[p, d] = x
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -177,6 +213,7 @@ def cell_pair_forces(
     cell_start: np.ndarray,
     runs: np.ndarray,
     n_runs: np.ndarray,
+    image_shifts,
     pair_table_index: np.ndarray,
     cutoff2: np.ndarray,
     inv_dr: np.ndarray,
@@ -184,6 +221,8 @@ def cell_pair_forces(
     energy_table: np.ndarray,
     friction_parallel,
     friction_perpendicular,
+    root_friction_parallel,
+    root_friction_perpendicular,
     noise_key,
     noise_scale: float,
     force: np.ndarray,
@@ -193,7 +232,10 @@ def cell_pair_forces(
     """Total DPD pair force on every particle (kJ mol⁻¹ nm⁻¹), all arrays in cell order.
 
     ``runs``/``n_runs``/``parallel_layers`` from :func:`layered_cell_runs`. ``noise_scale`` =
-    √(2 k_BT / Δt), so F^R = noise_scale √γ ξ. ``energy[p]`` gets the conservative energy of
+    √(2 k_BT / Δt), so F^R = noise_scale √γ ξ, with √γ from the ``root_friction_*`` tables
+    (the square roots of the friction tables' grid values: for the Groot–Warren weight
+    √γ(r) ∝ 1 − r/r_c is exact under linear interpolation, and no square root is taken per
+    pair). ``energy[p]`` gets the conservative energy of
     the pairs p owns (kJ/mol), ``virial[p]`` their r_ij ⊗ F_ij (xx, yy, zz, xy, xz, yz;
     kJ/mol), so sums over particles count every pair once; pass ``None`` for either on steps
     that do not record them (compiled out). A pair at r = 0 exerts no force.
@@ -232,13 +274,21 @@ def cell_pair_forces(
                 wyz = 0.0
                 for q in range(n_runs[c]):
                     first = p + 1 if q == 0 else cell_start[runs[c, q, 0]]
+                    if image_shifts is not None:
+                        # the run's periodic image, once per run: no rounding per candidate
+                        xq = xi - bx * image_shifts[c, q, 0]
+                        yq = yi - by * image_shifts[c, q, 1]
+                        zq = zi - bz * image_shifts[c, q, 2]
+                    else:
+                        xq, yq, zq = xi, yi, zi
                     for s in range(first, cell_start[runs[c, q, 1]]):
-                        dx = xi - positions[s, 0]
-                        dy = yi - positions[s, 1]
-                        dz = zi - positions[s, 2]
-                        dx -= bx * np.rint(dx * ibx)
-                        dy -= by * np.rint(dy * iby)
-                        dz -= bz * np.rint(dz * ibz)
+                        dx = xq - positions[s, 0]
+                        dy = yq - positions[s, 1]
+                        dz = zq - positions[s, 2]
+                        if image_shifts is None:
+                            dx -= bx * np.rint(dx * ibx)
+                            dy -= by * np.rint(dy * iby)
+                            dz -= bz * np.rint(dz * ibz)
                         r2 = dx * dx + dy * dy + dz * dz
                         # most candidates fail this register-only test: no table loads for them
                         if r2 >= max_cutoff2 or r2 == 0.0:
@@ -268,8 +318,8 @@ def cell_pair_forces(
                             if friction_perpendicular is None:
                                 if noise_key is not None:
                                     key = pair_key(noise_key, idi, ids[s])
-                                    xi_par = uniform_unit_variance(key, _C0)
-                                    f_radial += noise_scale * math.sqrt(gamma_par) * xi_par
+                                    root_par = table_lookup(root_friction_parallel, t, sg)
+                                    f_radial += noise_scale * root_par * unit_uniform(key)
                             else:
                                 gamma_perp = table_lookup(friction_perpendicular, t, sg)
                                 fx -= gamma_perp * (dvx - e_dot_v * ex)
@@ -286,8 +336,10 @@ def cell_pair_forces(
                                         xy = -xy
                                         xz = -xz
                                     e_dot_xi = ex * xx + ey * xy + ez * xz
-                                    f_radial += noise_scale * math.sqrt(gamma_par) * e_dot_xi
-                                    amp_perp = noise_scale * math.sqrt(gamma_perp)
+                                    root_par = table_lookup(root_friction_parallel, t, sg)
+                                    root_perp = table_lookup(root_friction_perpendicular, t, sg)
+                                    f_radial += noise_scale * root_par * e_dot_xi
+                                    amp_perp = noise_scale * root_perp
                                     fx += amp_perp * (xx - e_dot_xi * ex)
                                     fy += amp_perp * (xy - e_dot_xi * ey)
                                     fz += amp_perp * (xz - e_dot_xi * ez)
@@ -332,6 +384,7 @@ def cell_conservative_observables(
     cell_start: np.ndarray,
     runs: np.ndarray,
     n_runs: np.ndarray,
+    image_shifts,
     pair_table_index: np.ndarray,
     cutoff2: np.ndarray,
     inv_dr: np.ndarray,
@@ -364,13 +417,21 @@ def cell_conservative_observables(
                 xi, yi, zi = positions[p, 0], positions[p, 1], positions[p, 2]
                 for q in range(n_runs[c]):
                     first = p + 1 if q == 0 else cell_start[runs[c, q, 0]]
+                    if image_shifts is not None:
+                        # the run's periodic image, once per run: no rounding per candidate
+                        xq = xi - bx * image_shifts[c, q, 0]
+                        yq = yi - by * image_shifts[c, q, 1]
+                        zq = zi - bz * image_shifts[c, q, 2]
+                    else:
+                        xq, yq, zq = xi, yi, zi
                     for s in range(first, cell_start[runs[c, q, 1]]):
-                        dx = xi - positions[s, 0]
-                        dy = yi - positions[s, 1]
-                        dz = zi - positions[s, 2]
-                        dx -= bx * np.rint(dx * ibx)
-                        dy -= by * np.rint(dy * iby)
-                        dz -= bz * np.rint(dz * ibz)
+                        dx = xq - positions[s, 0]
+                        dy = yq - positions[s, 1]
+                        dz = zq - positions[s, 2]
+                        if image_shifts is None:
+                            dx -= bx * np.rint(dx * ibx)
+                            dy -= by * np.rint(dy * iby)
+                            dz -= bz * np.rint(dz * ibz)
                         r2 = dx * dx + dy * dy + dz * dz
                         # most candidates fail this register-only test: no table loads for them
                         if r2 >= max_cutoff2 or r2 == 0.0:

@@ -57,3 +57,11 @@ def uniform_unit_variance(key: np.uint64, component: np.uint64) -> float:
     h = mix64(key + component * _GOLDEN)
     u = np.float64(h >> _S11) * _TWO_M53
     return _SQRT3 * (2.0 * u - 1.0)
+
+
+@nb.njit(cache=True, inline="always")
+def unit_uniform(key: np.uint64) -> float:
+    """Uniform deviate on [−√3, √3) from the bits of ``key`` itself (a pair key is already the
+    output of the SplitMix64 finaliser): the one random number of a pair, no second hash."""
+    u = np.float64(key >> _S11) * _TWO_M53
+    return _SQRT3 * (2.0 * u - 1.0)

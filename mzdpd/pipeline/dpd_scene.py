@@ -105,6 +105,7 @@ def run_dpd_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> 
         lambda_=dpd.lambda_,
         table_points=scene.model.table_points,
         max_temperature_ratio=dpd.max_temperature_ratio,
+        conservative_substeps=dpd.conservative_substeps,
     )
     log(
         f"mzdpd {__version__}: {scene.scene.name}: {state.n_particles} beads, "
