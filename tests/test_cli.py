@@ -43,7 +43,7 @@ def _dumps(data: dict, prefix: str = "") -> str:
             lines.append(f"{key} = {json.dumps(value)}")
     out = "\n".join(lines) + "\n"
     for key, value in tables:
-        name = f'{prefix}.{json.dumps(key)}' if prefix else json.dumps(key)
+        name = f"{prefix}.{json.dumps(key)}" if prefix else json.dumps(key)
         out += f"\n[{name}]\n" + _dumps(value, name)
     return out
 
@@ -66,22 +66,29 @@ def test_run_writes_outputs_that_mdanalysis_reads(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert np.isfinite(summary["kT_kinetic"]["mean"]) and np.isfinite(summary["pressure"]["mean"])
     manifest = json.loads((out / "manifest.json").read_text())
-    assert set(manifest["files"]) == {"model.h5", "trajectory.h5md", "observables.h5", "summary.json"}
+    assert set(manifest["files"]) == {
+        "model.h5",
+        "trajectory.h5md",
+        "observables.h5",
+        "summary.json",
+    }
 
 
 def test_rerun_gives_bit_identical_trajectory(tmp_path):
     scene = tiny_scene(tmp_path)
     for name in ("a", "b"):
         assert main(["run", str(scene), "--out", str(tmp_path / name), "--quiet"]) == 0
-    with h5py.File(tmp_path / "a" / "trajectory.h5md") as fa, h5py.File(
-        tmp_path / "b" / "trajectory.h5md"
-    ) as fb:
+    with (
+        h5py.File(tmp_path / "a" / "trajectory.h5md") as fa,
+        h5py.File(tmp_path / "b" / "trajectory.h5md") as fb,
+    ):
         for element in ("position", "velocity"):
             path = f"particles/trajectory/{element}/value"
             np.testing.assert_array_equal(fa[path][()], fb[path][()])
-    with h5py.File(tmp_path / "a" / "observables.h5") as fa, h5py.File(
-        tmp_path / "b" / "observables.h5"
-    ) as fb:
+    with (
+        h5py.File(tmp_path / "a" / "observables.h5") as fa,
+        h5py.File(tmp_path / "b" / "observables.h5") as fb,
+    ):
         np.testing.assert_array_equal(fa["thermo/pressure"][()], fb["thermo/pressure"][()])
 
 

@@ -34,13 +34,17 @@ class _RDFSampler:
 def test_gw_fluid_matches_lammps(dt):
     ref = json.loads(REFERENCE.read_text())[f"{dt:g}"]
     model = CGModel(
-        ("A",), (1.0,), (PairInteraction("A", "A", 1.0, GrootWarrenForce(25.0), WeightFriction(4.5)),)
+        ("A",),
+        (1.0,),
+        (PairInteraction("A", "A", 1.0, GrootWarrenForce(25.0), WeightFriction(4.5)),),
     )
     engine = DPDEngine(model, integrator="vv", dt=dt, kT=1.0, seed=31)
     state = State.random(model, [3000], 10.0, 1.0, 5)
     warm = engine.run(state, round(8.0 / dt), thermo_interval=50).state
     rdf = RadialDistribution(1, 2.0, 100)
-    thermo = engine.run(warm, round(16.0 / dt), thermo_interval=5, samplers=[_RDFSampler(rdf)]).thermo
+    thermo = engine.run(
+        warm, round(16.0 / dt), thermo_interval=5, samplers=[_RDFSampler(rdf)]
+    ).thermo
     # errors of the means over 16 ps of 3000 beads: ~0.002 in k_BT, ~0.02 in P
     assert thermo.kT_kinetic[1:].mean() == pytest.approx(ref["T_kin"], abs=0.008)
     assert thermo.pressure[1:].mean() == pytest.approx(ref["pressure_total_virial"], abs=0.08)
