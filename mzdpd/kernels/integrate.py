@@ -136,8 +136,8 @@ def cell_shardlow_sweep(
         for task in nb.prange(n_tasks):
             layer = layer_of_task(phase, task, parallel_layers)
             first_cell = layer * cells_per_layer
+            c = first_cell
             for p in range(cell_start[first_cell], cell_start[first_cell + cells_per_layer]):
-                c = first_cell
                 while cell_start[c + 1] <= p:
                     c += 1
                 ti = types[p]

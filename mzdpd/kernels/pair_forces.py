@@ -253,9 +253,9 @@ def cell_pair_forces(
         for task in nb.prange(n_tasks):
             layer = layer_of_task(phase, task, parallel_layers)
             first_cell = layer * cells_per_layer
+            c = first_cell
             for p in range(cell_start[first_cell], cell_start[first_cell + cells_per_layer]):
-                # the cell of slot p: advance through the layer's cells
-                c = first_cell
+                # the cell of slot p: slots run through the layer's cells in order
                 while cell_start[c + 1] <= p:
                     c += 1
                 ti = types[p]
@@ -409,8 +409,8 @@ def cell_conservative_observables(
         for task in nb.prange(n_tasks):
             layer = layer_of_task(phase, task, parallel_layers)
             first_cell = layer * cells_per_layer
+            c = first_cell
             for p in range(cell_start[first_cell], cell_start[first_cell + cells_per_layer]):
-                c = first_cell
                 while cell_start[c + 1] <= p:
                     c += 1
                 ti = types[p]
