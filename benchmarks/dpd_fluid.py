@@ -1,7 +1,8 @@
 """Benchmark of the built-in DPD engine on the Groot–Warren fluid (issue #2).
 
 The standard fluid (ρ = 3, a = 25, γ = 4.5, k_BT = 1, r_c = 1, m = 1) with N = 24000 (L = 20):
-for each integrator and time step, 200 equilibration and 1000 timed steps on 2 threads. Each run
+for each integrator and time step, max(200, 20 ps/Δt) equilibration and 1000 timed steps on
+2 threads. Each run
 is a fresh process, so peak memory and start-up (imports, numba cache load or compile) are its
 own. Prints one JSON object per run:
 
@@ -61,7 +62,10 @@ def one_run(args: argparse.Namespace) -> dict:
     state = State.random(model, [args.n_particles], box, 1.0, 1)
     warm = engine.run(state, 1, thermo_interval=1)  # compile / load every kernel
     startup = time.perf_counter() - started
-    warm = engine.run(warm.state, args.equilibration, thermo_interval=10)
+    equilibration = args.equilibration
+    if equilibration is None:
+        equilibration = max(200, round(20.0 / args.dt))
+    warm = engine.run(warm.state, equilibration, thermo_interval=10)
     timed = engine.run(warm.state, args.steps, thermo_interval=10)
     th = timed.thermo
     T, T_err = block_average(th.kT_kinetic[1:])
@@ -74,6 +78,7 @@ def one_run(args: argparse.Namespace) -> dict:
         "threads": numba.get_num_threads(),
         "n_particles": args.n_particles,
         "steps": args.steps,
+        "equilibration_steps": equilibration,
         "steps_per_s": round(timed.steps_per_second, 2),
         "particle_steps_per_s": round(timed.steps_per_second * args.n_particles),
         "T_kin": round(T, 5),
@@ -91,7 +96,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n-particles", type=int, default=24000)
     parser.add_argument("--steps", type=int, default=1000)
-    parser.add_argument("--equilibration", type=int, default=200)
+    parser.add_argument(
+        "--equilibration",
+        type=int,
+        default=None,
+        help="equilibration steps (default: max(200, 20 ps / dt); 200 steps at dt = 0.01 leave "
+        "the random start's heat in the averages)",
+    )
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--integrators", default="vv,shardlow")
     parser.add_argument("--dts", default="0.01,0.04,0.06")
@@ -141,11 +152,11 @@ def main() -> None:
             str(args.n_particles),
             "--steps",
             str(args.steps),
-            "--equilibration",
-            str(args.equilibration),
             "--threads",
             str(args.threads),
         ]
+        if args.equilibration is not None:
+            cmd += ["--equilibration", str(args.equilibration)]
         out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
         if out.returncode != 0:
             print(json.dumps({"integrator": integrator, "dt": dt, "error": out.stderr[-500:]}))
