@@ -10,7 +10,7 @@ own. Prints one JSON object per run:
     particle_steps_per_s, T_kin, T_kin_error, T_conf, pressure, pressure_error,
     startup_s, peak_rss_mb
 
-and, where LAMMPS numbers exist (../shared/reference/gw_fluid_lammps.json, velocity Verlet),
+and, where LAMMPS numbers exist (data/reference/gw_fluid_lammps.json, velocity Verlet),
 their T and P beside ours.
 
 Reproduce:
@@ -31,8 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
-REFERENCE = Path(__file__).resolve().parents[1] / ".." / "shared" / "reference"
-REFERENCE_FILE = REFERENCE / "gw_fluid_lammps.json"
+REFERENCE_FILE = Path(__file__).resolve().parents[1] / "data" / "reference" / "gw_fluid_lammps.json"
 
 
 def one_run(args: argparse.Namespace) -> dict:

@@ -1,4 +1,4 @@
-"""The Groot–Warren fluid against LAMMPS (../shared/reference/gw_fluid_lammps.json).
+"""The Groot–Warren fluid against LAMMPS (data/reference/gw_fluid_lammps.json).
 
 LAMMPS ran N = 24000 with velocity Verlet (`pair_style dpd`); here N = 3000 with `vv`, which
 should agree within the statistical errors of this short run (finite-size effects on T, P and
@@ -16,7 +16,7 @@ from mzdpd.dpd.engine import DPDEngine, State
 from mzdpd.dpd.observables import RadialDistribution
 from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 
-REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference" / "gw_fluid_lammps.json"
+REFERENCE = Path(__file__).resolve().parents[1] / "data" / "reference" / "gw_fluid_lammps.json"
 
 
 class _RDFSampler:
@@ -29,7 +29,6 @@ class _RDFSampler:
         self.rdf.accumulate(state.positions, state.box, state.types)
 
 
-@pytest.mark.skipif(not REFERENCE.exists(), reason="LAMMPS reference data not present")
 @pytest.mark.parametrize("dt", [0.01, 0.04])
 def test_gw_fluid_matches_lammps(dt):
     ref = json.loads(REFERENCE.read_text())[f"{dt:g}"]
