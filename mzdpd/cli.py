@@ -51,10 +51,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{scene.source}: ok ({scene.scene.workflow} workflow, tables {scene.tables})")
             return 0
         out_dir = args.out if args.out is not None else Path(scene.scene.output_dir)
-        from mzdpd.pipeline.dpd_scene import format_summary, run_dpd_scene
-
         progress = not args.quiet and sys.stderr.isatty()
         log = (lambda *a, **k: None) if args.quiet else (lambda *a: print(*a, flush=True))
+        if scene.scene.workflow == "md":
+            from mzdpd.pipeline.md_scene import format_md_summary, run_md_scene
+
+            summary = run_md_scene(scene, out_dir, progress=progress, log=log)
+            if not args.quiet:
+                print(format_md_summary(summary))
+                print(f"outputs in {out_dir / 'md'}")
+            return 0
+        from mzdpd.pipeline.dpd_scene import format_summary, run_dpd_scene
+
         result = run_dpd_scene(scene, out_dir, progress=progress, log=log)
         if not args.quiet:
             print(format_summary(result.summary))

@@ -220,7 +220,11 @@ def test_workflow_registry_matches_the_literal():
         (("dpd", "observables", "correlation_lags"), 1, "correlation_lags = 1: must be >= 2"),
         (("scene", "seed"), -1, f"{SRC}: scene.seed = -1: must be >= 0"),
         (("scene", "name"), "a/b", f'{SRC}: scene.name = "a/b": must be a string matching'),
-        (("scene", "workflow"), "md", f'{SRC}: scene.workflow = "md": must be "dpd"'),
+        (
+            ("scene", "workflow"),
+            "mzdpd",
+            f'{SRC}: scene.workflow = "mzdpd": must be one of "dpd", "md"',
+        ),
         (("model", "table_points"), 2, f"{SRC}: model.table_points = 2: must be >= 3"),
         (("dpd", "dtt"), 0.04, f"{SRC}: dpd.dtt: unknown key; allowed keys here: integrator, dt,"),
         (("bogus",), {}, f"{SRC}: bogus: unknown key; allowed keys here: scene, system, model"),

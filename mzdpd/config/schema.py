@@ -53,6 +53,8 @@ __all__ = [
     "WORKFLOW_TABLES",
     "BeadSpec",
     "DpdTable",
+    "MappingTable",
+    "MdTable",
     "ModelTable",
     "ObservablesTable",
     "PairSpec",
@@ -72,10 +74,11 @@ MAX_PARTICLES = 10**9
 _INT_MAX = 2**63 - 1
 
 #: Workflows a scene may name in ``scene.workflow``.
-Workflow = Literal["dpd"]
+Workflow = Literal["dpd", "md"]
 #: The top-level tables (besides ``[scene]``) each workflow needs.
 WORKFLOW_TABLES: dict[str, tuple[str, ...]] = {
     "dpd": ("system", "model", "dpd"),
+    "md": ("md", "mapping"),
 }
 
 # A strict finite float: ints are accepted (and stored as float), bools, strings, NaN and inf are
@@ -656,6 +659,99 @@ class DpdTable(_Table):
 
 
 # --------------------------------------------------------------------------------------------
+# [md] and [mapping]
+
+
+class StarMeltTable(_Table):
+    """``[md.star_melt]``: a Grest–Kremer star melt in reduced LJ units (σ = 1 nm,
+    ε = 1 kJ/mol, m = 1 amu, so τ = 1 ps): WCA between all beads, FENE bonds."""
+
+    n_stars: StrictInt = Field(ge=1, le=10**6, description="number of stars")
+    arms: StrictInt = Field(12, ge=1, le=1000, description="arms per star (functionality f)")
+    beads_per_arm: StrictInt = Field(5, ge=1, le=10**4, description="beads per arm n")
+    density: Real = Field(0.85, gt=0, le=1.5, description="monomer number density rho sigma^3")
+    kT: Real = Field(1.0, gt=0, description="thermal energy k_B T in kJ/mol (= epsilon)")
+
+
+class NeopentaneTable(_Table):
+    """``[md.neopentane]``: TraPPE-UA neopentane at a liquid state point."""
+
+    n_molecules: StrictInt = Field(ge=2, le=10**6, description="number of molecules")
+    temperature: Real = Field(gt=0, description="temperature in K")
+    density_kg_m3: Real = Field(gt=0, le=2000, description="mass density in kg/m^3")
+    cutoff: Real = Field(1.4, gt=0, description="Lennard-Jones cutoff in nm")
+
+
+class MdTable(_Table):
+    """``[md]``: the OpenMM run (minimise, Langevin equilibration, momentum-conserving
+    production) of one system, ``[md.star_melt]`` or ``[md.neopentane]``."""
+
+    system: Literal["star_melt", "neopentane"] = Field(description="which system to build")
+    star_melt: StarMeltTable | None = Field(None, description="star melt parameters")
+    neopentane: NeopentaneTable | None = Field(None, description="neopentane parameters")
+    dt: Real = Field(gt=0, description="MD time step in ps")
+    equilibration_steps: StrictInt = Field(ge=0, le=_INT_MAX, description="Langevin steps")
+    production_steps: StrictInt = Field(ge=1, le=_INT_MAX, description="production steps")
+    friction: Real = Field(1.0, gt=0, description="Langevin friction of equilibration in 1/ps")
+    production: Literal["nve", "nose_hoover"] = Field(
+        "nve", description="production dynamics: nve (velocity Verlet) or nose_hoover"
+    )
+    collision_frequency: Real = Field(
+        1.0, gt=0, description="Nose-Hoover collision frequency in 1/ps"
+    )
+    minimize: StrictBool = Field(True, description="minimise the energy before equilibration")
+    cg_interval: StrictInt = Field(10, ge=1, le=_INT_MAX, description="steps between CG frames")
+    atom_interval: StrictInt = Field(
+        1000, ge=1, le=_INT_MAX, description="steps between atomistic frames"
+    )
+    thermo_interval: StrictInt = Field(
+        100, ge=1, le=_INT_MAX, description="steps between energy/pressure samples"
+    )
+    checkpoint_interval: StrictInt = Field(
+        10000, ge=1, le=_INT_MAX, description="production steps between checkpoints"
+    )
+    platform: Literal["CPU", "Reference", "CUDA", "OpenCL", "HIP"] = Field(
+        "CPU", description="OpenMM platform"
+    )
+    threads: StrictInt = Field(0, ge=0, le=1024, description="CPU threads, 0 = OpenMM's default")
+    precision: Literal["single", "mixed", "double"] = Field(
+        "mixed", description="precision on GPU platforms"
+    )
+    drift_warning: Real = Field(
+        0.01, gt=0, description="warn above this NVE energy drift in k_BT per atom per ns"
+    )
+
+    @model_validator(mode="after")
+    def _system_table(self) -> MdTable:
+        chosen = getattr(self, self.system)
+        other = "neopentane" if self.system == "star_melt" else "star_melt"
+        if chosen is None:
+            raise _Problem(
+                (self.system,),
+                f'missing; md.system = "{self.system}" needs a [md.{self.system}] table',
+                show=False,
+            )
+        if getattr(self, other) is not None:
+            raise _Problem(
+                (other,),
+                f'must be absent with md.system = "{self.system}"',
+                show=False,
+            )
+        return self
+
+
+class MappingTable(_Table):
+    """``[mapping]``: atoms to beads and the bead pair forces kept for Green–Kubo."""
+
+    scheme: StrictStr = Field(
+        "molecule",
+        description='"molecule" (one bead per molecule), "star_arms" (one bead per arm and '
+        "one per core), or a scheme JSON file",
+    )
+    cg_cutoff: Real = Field(gt=0, description="bead pair distance in nm up to which F_IJ is kept")
+
+
+# --------------------------------------------------------------------------------------------
 # the scene
 
 
@@ -674,6 +770,8 @@ class Scene(_Table):
     system: SystemTable | None = Field(None, description="[system] table: box and bead types")
     model: ModelTable | None = Field(None, description="[model] table: pair interactions")
     dpd: DpdTable | None = Field(None, description="[dpd] table: the DPD engine run")
+    md: MdTable | None = Field(None, description="[md] table: the OpenMM run")
+    mapping: MappingTable | None = Field(None, description="[mapping] table: atoms to beads")
 
     _source: str = PrivateAttr("<memory>")
 

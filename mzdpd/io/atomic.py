@@ -32,6 +32,7 @@ __all__ = [
     "atomic_write_json",
     "atomic_write_text",
     "dumps_json",
+    "finite_or_none",
 ]
 
 
@@ -145,6 +146,18 @@ def atomic_write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     except ValueError as exc:
         raise ValueError(f"cannot write {path}: {exc}") from None
     return atomic_write_text(path, text + "\n")
+
+
+def finite_or_none(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite float (also in nested dicts, lists and tuples) replaced
+    by None, for JSON summaries where a value could not be estimated (JSON has no NaN)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite_or_none(v) for v in obj]
+    return obj
 
 
 def dumps_json(obj: Any, *, indent: int | None = 2) -> str:

@@ -13,6 +13,15 @@ Layout written by :class:`H5MDWriter` (units of :mod:`mzdpd.units`: nm, ps, amu,
         mass                 (N,) amu
     observables/<name>/      step (T,), time (T,) ps, value (T, ...) with a ``unit`` attribute
     parameters/mzdpd         group, attrs version (mzdpd) and provenance (JSON string)
+    pair_forces/             CG bead-pair forces F_IJ (DESIGN §4), written by
+                             :meth:`H5MDWriter.append_pair_forces`, read by
+                             :func:`read_pair_forces`; frames in increasing step:
+        step                 (T,) int64
+        time                 (T,) ps
+        offset               (T + 1,) int64: frame t's pairs are rows offset[t]:offset[t + 1]
+        pairs                (P_total, 2) int32 (int64 beyond 2^31 particles): bead indices I < J
+        value                (P_total, 3) kJ mol-1 nm-1: the force on I from J
+        distance             (P_total,) nm: |R_IJ| (minimum image)
     <extra paths>            fixed datasets of :meth:`H5MDWriter.write_extra` (e.g. ``rdf/g``)
 
 Reading with MDAnalysis (checked with 2.11, :mod:`MDAnalysis.coordinates.H5MD`):
@@ -28,6 +37,8 @@ Reading with MDAnalysis (checked with 2.11, :mod:`MDAnalysis.coordinates.H5MD`):
 * MDAnalysis reads the *first* group under ``particles`` (alphabetical order) only.
 * With the default ``convert_units=True`` positions and box come in Å, velocities in Å/ps and
   forces in kJ/(mol Å); ``convert_units=False`` gives the stored nm values.
+* ``pair_forces/`` is a top-level group of its own, which MDAnalysis ignores: a frame holds a
+  varying number of pairs, which ``observables/`` (one fixed-shape row per frame) cannot hold.
 * Every ``observables/<name>`` is read into ``ts.data[name]`` indexed by the *trajectory frame*,
   so an observable must have one row per trajectory frame, or MDAnalysis fails on later frames.
   Extra datasets therefore never go under ``observables/``.
@@ -53,15 +64,20 @@ from mzdpd.io.errors import H5MDError
 __all__ = [
     "H5MDTrajectory",
     "H5MDWriter",
+    "PairForceFrame",
+    "PairForceSeries",
     "open_universe",
     "read_extra",
     "read_h5md",
     "read_observable",
+    "read_pair_forces",
 ]
 
 _ELEMENTS = ("position", "velocity", "force")
 _UNITS = {"position": units.LENGTH, "velocity": units.VELOCITY, "force": units.FORCE}
 _RESERVED = ("h5md", "particles", "observables", "parameters")
+_PAIRS = "pair_forces"
+_PAIR_CHUNK = 16384  # rows per chunk of the flat pair arrays
 
 
 def _finite(file: Path, what: str, array: np.ndarray) -> None:
@@ -285,6 +301,86 @@ class H5MDWriter:
         _append(sub["value"], v)
         _append(sub["step"], step)
         _append(sub["time"], float(time))
+
+    def append_pair_forces(
+        self,
+        step: int,
+        time: float,
+        pairs: np.ndarray,
+        values: np.ndarray,
+        distances: np.ndarray,
+    ) -> None:
+        """Append one frame of bead-pair forces to ``pair_forces/`` (layout in the module doc).
+
+        ``pairs`` (P, 2) ints I < J (particle indices of this file), ``values`` (P, 3) force on
+        I from J in kJ/(mol nm), ``distances`` (P,) nm; P may be 0. Frames must come in
+        increasing ``step`` (independently of :meth:`append`).
+
+        Nothing is written if any check fails: ``ValueError`` for a wrong shape or pair index or
+        a non-increasing step; :class:`H5MDError` for NaN/inf values or distances.
+        """
+        p = np.asarray(pairs)
+        if p.size == 0:
+            p = p.reshape(0, 2).astype(np.int64)
+        if p.ndim != 2 or p.shape[1] != 2 or p.dtype.kind not in "iu":
+            raise ValueError(f"pairs must be a (P, 2) int array, got shape {p.shape} {p.dtype}")
+        n_pairs = p.shape[0]
+        v = _as_float("pair force values", values, (n_pairs, 3))
+        d = _as_float("pair distances", distances, (n_pairs,))
+        _finite(self.path, f"pair forces at step {step}", v)
+        _finite(self.path, f"pair distances at step {step}", d)
+        if n_pairs:
+            if p.min() < 0 or p.max() >= self.n_particles:
+                raise ValueError(
+                    f"pairs must index particles 0..{self.n_particles - 1} of {self.path}"
+                )
+            if np.any(p[:, 0] >= p[:, 1]):
+                raise ValueError("pairs must be ordered I < J (force on I from J)")
+            if np.any(d < 0):
+                raise ValueError("pair distances must be >= 0 (nm)")
+        step = self._check_step(_PAIRS, step, time)
+        if _PAIRS not in self._file:
+            g = self._file.create_group(_PAIRS)
+            _series(g, "step", (), np.int64)
+            _series(g, "time", (), np.float64).attrs["unit"] = units.TIME
+            offset = _series(g, "offset", (), np.int64)
+            _append(offset, 0)
+            index_type = np.int32 if self.n_particles < 2**31 else np.int64
+            kw = {"compression": self._compression}
+            g.create_dataset(
+                "pairs",
+                (0, 2),
+                maxshape=(None, 2),
+                dtype=index_type,
+                chunks=(_PAIR_CHUNK, 2),
+                **kw,
+            )
+            g.create_dataset(
+                "value",
+                (0, 3),
+                maxshape=(None, 3),
+                dtype=v.dtype,
+                chunks=(_PAIR_CHUNK, 3),
+                **kw,
+            ).attrs["unit"] = units.FORCE
+            g.create_dataset(
+                "distance",
+                (0,),
+                maxshape=(None,),
+                dtype=d.dtype,
+                chunks=(_PAIR_CHUNK,),
+                **kw,
+            ).attrs["unit"] = units.LENGTH
+        g = self._file[_PAIRS]
+        n0 = int(g["offset"][-1])
+        for name, data in (("pairs", p), ("value", v), ("distance", d)):
+            ds = g[name]
+            ds.resize(n0 + n_pairs, axis=0)
+            if n_pairs:
+                ds[n0:] = data
+        _append(g["offset"], n0 + n_pairs)
+        _append(g["step"], step)
+        _append(g["time"], float(time))
 
     def write_extra(
         self,
@@ -517,6 +613,128 @@ def read_extra(path: str | os.PathLike[str], path_in_file: str) -> tuple[np.ndar
             return f[path_in_file][()], _unit(f[path_in_file])
         except OSError as exc:
             raise H5MDError(f"{p}: cannot read {path_in_file} ({exc}); regenerate it") from exc
+
+
+@dataclass(frozen=True, eq=False)
+class PairForceFrame:
+    """Bead-pair forces of one frame (the arguments of :meth:`H5MDWriter.append_pair_forces`):
+    ``pairs`` (P, 2) int64 I < J, ``values`` (P, 3) force on I from J in kJ/(mol nm),
+    ``distances`` (P,) nm."""
+
+    step: int
+    time: float
+    pairs: np.ndarray
+    values: np.ndarray
+    distances: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class PairForceSeries:
+    """Bead-pair forces of T frames in flat arrays (the ``pair_forces/`` layout).
+
+    ``step`` (T,) int64, ``time`` (T,) ps, ``offset`` (T + 1,) int64 (frame t is rows
+    ``offset[t]:offset[t + 1]``, starting at 0), ``pairs`` (P, 2) int64, ``values`` (P, 3)
+    kJ/(mol nm) (dataset ``value``), ``distances`` (P,) nm (dataset ``distance``), ``units``
+    by field name. Index or iterate it for :class:`PairForceFrame` objects.
+    """
+
+    step: np.ndarray
+    time: np.ndarray
+    offset: np.ndarray
+    pairs: np.ndarray
+    values: np.ndarray
+    distances: np.ndarray
+    units: dict[str, str]
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.step.shape[0])
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def frame(self, t: int) -> PairForceFrame:
+        """Frame ``t`` (negative counts from the end); arrays are views."""
+        n = self.n_frames
+        if not -n <= t < n:
+            raise IndexError(f"frame {t} out of range for {n} frames")
+        t %= n
+        a, b = int(self.offset[t]), int(self.offset[t + 1])
+        return PairForceFrame(
+            step=int(self.step[t]),
+            time=float(self.time[t]),
+            pairs=self.pairs[a:b],
+            values=self.values[a:b],
+            distances=self.distances[a:b],
+        )
+
+    def __getitem__(self, t: int) -> PairForceFrame:
+        return self.frame(t)
+
+    def __iter__(self):
+        return (self.frame(t) for t in range(self.n_frames))
+
+
+def read_pair_forces(path: str | os.PathLike[str], frames: Any = None) -> PairForceSeries:
+    """Read ``pair_forces/`` of an H5MD file; ``frames`` selects frames like a NumPy index.
+
+    Raises
+    ------
+    H5MDError
+        For a missing or malformed file, or a file without pair forces.
+    """
+    p = Path(path)
+    with _open(p) as f:
+        if _PAIRS not in f:
+            raise H5MDError(
+                f"{p}: has no {_PAIRS}/ group; map the trajectory with the System's non-bonded "
+                "parameters (a System XML) to store pair forces"
+            )
+        try:
+            g = f[_PAIRS]
+            offset = g["offset"][()].astype(np.int64)
+            n = int(g["step"].shape[0])
+            if offset.shape != (n + 1,) or int(offset[-1]) != g["pairs"].shape[0]:
+                raise H5MDError(
+                    f"{p}: {_PAIRS}/offset does not match the {n} frames and "
+                    f"{g['pairs'].shape[0]} pairs; the file is truncated, regenerate it"
+                )
+            idx = _frames(n, frames)
+            step = _take(g["step"], idx).astype(np.int64)
+            time = _take(g["time"], idx).astype(np.float64)
+            counts = offset[idx + 1] - offset[idx]
+            new_offset = np.zeros(idx.size + 1, dtype=np.int64)
+            np.cumsum(counts, out=new_offset[1:])
+            data = {}
+            contiguous = idx.size == 0 or np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size))
+            for name in ("pairs", "value", "distance"):
+                ds = g[name]
+                if contiguous:
+                    a = int(offset[idx[0]]) if idx.size else 0
+                    data[name] = ds[a : a + int(new_offset[-1])]
+                else:
+                    data[name] = np.concatenate(
+                        [ds[int(offset[t]) : int(offset[t + 1])] for t in idx]
+                    )
+            found = {
+                "time": _unit(g["time"]),
+                "values": _unit(g["value"]),
+                "distances": _unit(g["distance"]),
+            }
+        except (OSError, KeyError) as exc:
+            raise H5MDError(
+                f"{p}: cannot read {_PAIRS}/ ({exc}); the file is truncated or malformed, "
+                "regenerate it"
+            ) from exc
+    return PairForceSeries(
+        step=step,
+        time=time,
+        offset=new_offset,
+        pairs=data["pairs"].astype(np.int64).reshape(-1, 2),
+        values=data["value"].reshape(-1, 3),
+        distances=data["distance"].reshape(-1),
+        units={k: v for k, v in found.items() if v is not None},
+    )
 
 
 def open_universe(path: str | os.PathLike[str], convert_units: bool = True) -> Any:

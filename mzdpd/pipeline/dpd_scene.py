@@ -36,7 +36,7 @@ from mzdpd.dpd.observables import (
     green_kubo_diffusion,
 )
 from mzdpd.dpd.statistics import block_average
-from mzdpd.io.atomic import atomic_output, atomic_write_json
+from mzdpd.io.atomic import atomic_output, atomic_write_json, finite_or_none
 from mzdpd.io.h5md import H5MDWriter
 from mzdpd.pipeline.builders import build_model, build_state
 
@@ -186,7 +186,7 @@ def run_dpd_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> 
 
     summary = _summary(scene, engine, production, rdf, msd, vacf, wall)
     _write_observables(out_dir / "observables.h5", production, rdf, msd, vacf, provenance)
-    atomic_write_json(out_dir / "summary.json", summary)
+    atomic_write_json(out_dir / "summary.json", finite_or_none(summary))
     files = [p for p in ("model.h5", "trajectory.h5md", "observables.h5", "summary.json")]
     manifest = {
         "stage": "dpd",

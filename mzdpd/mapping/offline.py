@@ -1,0 +1,457 @@
+"""Offline mapping of an atomistic trajectory that MDAnalysis reads (DESIGN §4).
+
+:func:`map_trajectory` reads any trajectory MDAnalysis reads (H5MD, GROMACS TRR, LAMMPS dump,
+...) with ``MDAnalysis.Universe(topology, trajectory)``, maps every ``stride``-th frame with a
+:class:`~mzdpd.mapping.mapper.Mapper` (the kernels of the on-the-fly OpenMM reporter) and writes
+a CG H5MD file with :class:`~mzdpd.io.h5md.H5MDWriter`:
+
+* ``particles/trajectory``: bead positions, velocities and forces where the input has them,
+  ``species`` = bead type (with names) and ``mass``;
+* ``pair_forces/``: the bead-pair forces F_IJ for pairs within ``cg_cutoff``, if the System's
+  non-bonded parameters are given (``system_xml``);
+* ``mapping/bead_of_atom``, ``mapping/molecule_of_bead``: the scheme used.
+
+MDAnalysis works in Å, Å/ps and kJ/(mol Å) (``convert_units=True``); they are converted back to
+nm, nm/ps and kJ/(mol nm). MDAnalysis holds frames in single precision, so the mapped values
+carry float32 input rounding.
+
+The scheme is a :class:`~mzdpd.mapping.scheme.MappingScheme`, a JSON scheme file, or a name:
+
+* ``"molecule"``: one bead per molecule; molecules are the connected components of the bonds
+  (from the System XML, else from the topology), else the topology's residues; the bead type is
+  the molecule's residue name if the topology has residue names, else ``"A"``;
+* ``"star_arms"``: a core bead and one bead per arm, arms found from the bonds
+  (:func:`~mzdpd.mapping.scheme.arms_from_bonds`).
+
+Atom masses come from the scheme if it has them, else from the System XML, else from the
+topology.
+"""
+
+from __future__ import annotations
+
+import os
+import time as _time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mzdpd.io.h5md import H5MDWriter
+from mzdpd.mapping.mapper import Mapper
+from mzdpd.mapping.nonbonded import load_system_xml, nonbonded_from_openmm
+from mzdpd.mapping.scheme import (
+    SCHEME_NAMES,
+    MappingError,
+    MappingScheme,
+    MappingWarning,
+    arms_from_bonds,
+    molecules_from_bonds,
+)
+
+__all__ = ["MapResult", "map_trajectory"]
+
+_ANGSTROM = 0.1  # nm per Å
+
+
+@dataclass(frozen=True, eq=False)
+class MapResult:
+    """What :func:`map_trajectory` wrote.
+
+    ``path`` of the CG H5MD file, ``n_frames`` mapped, ``n_atoms``, ``n_beads``, whether
+    velocities, forces and pair forces were stored, ``n_pairs`` (pair-force rows in all
+    frames), the ``warnings`` issued and the wall-clock ``seconds``.
+    """
+
+    path: Path
+    n_frames: int
+    n_atoms: int
+    n_beads: int
+    has_velocities: bool
+    has_forces: bool
+    has_pair_forces: bool
+    n_pairs: int
+    warnings: tuple[str, ...]
+    seconds: float
+
+
+def _err(exc: BaseException) -> str:
+    """An exception's message on one line."""
+    return " ".join(str(exc).split())
+
+
+def _check_file(path: str | os.PathLike[str], what: str) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise MappingError(f"{p}: no such {what} file; check the path")
+    return p
+
+
+def _universe(trajectory: Path, topology: Path | None, n_atoms: int | None, fmt: str | None) -> Any:
+    import MDAnalysis as mda
+    from MDAnalysis.coordinates.core import get_reader_for
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # MDAnalysis guessing chatter
+        if topology is not None:
+            try:
+                kw = {"format": fmt} if fmt else {}
+                return mda.Universe(str(topology), str(trajectory), **kw)
+            except Exception as exc:
+                raise MappingError(
+                    f"{trajectory}: MDAnalysis cannot read it with the topology {topology} "
+                    f"({_err(exc)})"
+                ) from exc
+        try:
+            reader = get_reader_for(str(trajectory), format=fmt)
+        except Exception as exc:
+            raise MappingError(
+                f"{trajectory}: MDAnalysis has no reader for this file ({_err(exc)}); pass "
+                "trajectory_format="
+            ) from exc
+        n_file = _n_atoms_in(trajectory, reader)
+        n = n_file if n_file is not None else n_atoms  # a wrong guess fails in load_new
+        if n is None:
+            raise MappingError(
+                f"{trajectory}: cannot tell the number of atoms; give a topology or a "
+                "mapping scheme file"
+            )
+        try:
+            u = mda.Universe.empty(n, trajectory=False)
+            u.load_new(str(trajectory), format=reader)
+        except Exception as exc:
+            raise MappingError(f"{trajectory}: MDAnalysis cannot read it ({_err(exc)})") from exc
+        return u
+
+
+def _n_atoms_in(trajectory: Path, reader: Any) -> int | None:
+    """Atom count of a trajectory file, or None if the reader cannot tell without a topology."""
+    try:
+        return int(reader.parse_n_atoms(str(trajectory)))
+    except Exception:
+        pass
+    import h5py  # MDAnalysis parses only particles/trajectory of H5MD files
+
+    try:
+        with h5py.File(trajectory, "r") as f:
+            first = sorted(f["particles"])[0]  # the group MDAnalysis reads
+            return int(f["particles"][first]["position/value"].shape[1])
+    except Exception:
+        return None
+
+
+def _bonds_of_system(system: Any) -> np.ndarray:
+    import openmm
+
+    pairs = [system.getConstraintParameters(k)[:2] for k in range(system.getNumConstraints())]
+    for k in range(system.getNumForces()):
+        f = system.getForce(k)
+        if isinstance(f, openmm.HarmonicBondForce | openmm.CustomBondForce):
+            pairs.extend(f.getBondParameters(b)[:2] for b in range(f.getNumBonds()))
+    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+def _bonds_of_topology(u: Any) -> np.ndarray | None:
+    try:
+        bonds = u.atoms.bonds.indices
+    except Exception:  # no bonds in this topology (MDAnalysis NoDataError)
+        return None
+    return np.asarray(bonds, dtype=np.int64).reshape(-1, 2) if len(bonds) else None
+
+
+def _topology_masses(u: Any, where: Path | None) -> np.ndarray:
+    try:
+        m = np.asarray(u.atoms.masses, dtype=np.float64)
+    except Exception:
+        m = None
+    if m is None or not np.all(m > 0):
+        raise MappingError(
+            f"{where or 'the trajectory'}: the atoms have no (or zero) masses; give a System "
+            "XML or a mapping scheme with masses"
+        )
+    return m
+
+
+def _resolve_scheme(
+    scheme: Any, u: Any, topology: Path | None, system: Any, xml: Path | None
+) -> tuple[MappingScheme, str]:
+    """The scheme to use and how to name it in provenance."""
+    n = u.atoms.n_atoms
+
+    def masses() -> np.ndarray:
+        if system is not None:
+            from openmm import unit
+
+            return np.array(
+                [system.getParticleMass(i).value_in_unit(unit.dalton) for i in range(n)]
+            )
+        return _topology_masses(u, topology)
+
+    if isinstance(scheme, MappingScheme):
+        return scheme, "custom"
+    if isinstance(scheme, str) and scheme in SCHEME_NAMES:
+        bonds = _bonds_of_system(system) if system is not None else None
+        if bonds is None or bonds.size == 0:
+            bonds = _bonds_of_topology(u)
+        if bonds is not None and bonds.size:
+            molecule = molecules_from_bonds(n, bonds)
+        elif topology is not None:
+            molecule = np.asarray(u.atoms.resindices, dtype=np.int64)
+        else:
+            raise MappingError(
+                f"the {scheme!r} scheme needs the molecules: give a topology (residues or "
+                "bonds) or a System XML with bonds"
+            )
+        if scheme == "star_arms":
+            if bonds is None or bonds.size == 0:
+                raise MappingError(
+                    "the 'star_arms' scheme finds the arms from the bonds; give a System XML or "
+                    "a topology with bonds"
+                )
+            return MappingScheme.star_arms(molecule, arms_from_bonds(bonds, molecule), masses()), (
+                scheme
+            )
+        names = None
+        if topology is not None and hasattr(u.atoms, "resnames"):
+            _, first = np.unique(molecule, return_index=True)
+            names = [str(r) for r in np.asarray(u.atoms.resnames)[first]]
+        return MappingScheme.per_molecule(molecule, masses(), names), scheme
+    path = Path(scheme)
+    if not path.is_file():
+        raise MappingError(
+            f"{path}: no such mapping scheme file (named schemes: {', '.join(SCHEME_NAMES)})"
+        )
+    try:
+        file_masses = masses()
+    except MappingError:
+        file_masses = None
+    loaded = MappingScheme.load(path, file_masses)
+    return loaded, str(path)
+
+
+def map_trajectory(
+    trajectory: str | os.PathLike[str],
+    topology: str | os.PathLike[str] | None,
+    scheme: MappingScheme | str | os.PathLike[str],
+    out_path: str | os.PathLike[str],
+    *,
+    system_xml: str | os.PathLike[str] | None = None,
+    nonbonded: Any | None = None,
+    cg_cutoff: float,
+    stride: int = 1,
+    progress: bool = False,
+    trajectory_format: str | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> MapResult:
+    """Map an atomistic trajectory to a CG H5MD file (see the module docstring).
+
+    Parameters
+    ----------
+    trajectory, topology
+        Files for ``MDAnalysis.Universe(topology, trajectory)``; ``topology`` may be None if
+        ``scheme`` fixes the atoms (a scheme object or file), the atom count then comes from the
+        trajectory.
+    scheme
+        A :class:`MappingScheme`, a JSON scheme file, or ``"molecule"`` / ``"star_arms"``.
+    out_path
+        The CG H5MD file (written atomically; group ``trajectory``).
+    system_xml
+        A serialised ``openmm.System`` of the atomistic run: its NonbondedForce gives the pair
+        forces (none without it), its bonds the molecules and its masses the atom masses.
+    nonbonded
+        Instead of ``system_xml``: the :class:`~mzdpd.mapping.nonbonded.NonbondedParameters`
+        (or those of :mod:`mzdpd.md.systems`) for the pair forces.
+    cg_cutoff
+        Bead pairs closer than this (nm) get pair forces.
+    stride
+        Map every ``stride``-th frame.
+    progress
+        Show a progress bar.
+    trajectory_format
+        MDAnalysis format name if the suffix does not tell it.
+    provenance
+        Extra provenance stored in the output (config slice, input hashes...).
+
+    Raises
+    ------
+    MappingError
+        One line naming the file and the problem: a missing file, a trajectory MDAnalysis cannot
+        read, atom counts of topology, trajectory, scheme or System that differ, a scheme that
+        does not cover the atoms, a triclinic box, or non-increasing steps.
+    """
+    t0 = _time.perf_counter()
+    stride = int(stride)
+    if stride < 1:
+        raise MappingError(f"stride must be >= 1, got {stride}")
+    if system_xml is not None and nonbonded is not None:
+        raise MappingError("give the pair-force parameters once: system_xml or nonbonded")
+    traj = _check_file(trajectory, "trajectory")
+    top = _check_file(topology, "topology") if topology is not None else None
+    xml = _check_file(system_xml, "System XML") if system_xml is not None else None
+    system = load_system_xml(xml) if xml is not None else None
+    n_hint = None  # the atom count, for trajectories that do not tell it without a topology
+    if isinstance(scheme, MappingScheme):
+        n_hint = scheme.n_atoms
+    elif top is None and not (isinstance(scheme, str) and scheme in SCHEME_NAMES):
+        n_hint = _scheme_file_atoms(Path(scheme))
+    if n_hint is None and system is not None:
+        n_hint = system.getNumParticles()
+    u = _universe(traj, top, n_hint, trajectory_format)
+    n_atoms = int(u.atoms.n_atoms)
+    if system is not None and system.getNumParticles() != n_atoms:
+        raise MappingError(
+            f"{xml}: the System has {system.getNumParticles()} particles but the trajectory "
+            f"{traj} has {n_atoms} atoms; use the System of this run"
+        )
+    cg, scheme_name = _resolve_scheme(scheme, u, top, system, xml)
+    if cg.n_atoms != n_atoms:
+        where = "" if isinstance(scheme, MappingScheme) else f" {scheme}"
+        raise MappingError(
+            f"{traj}: has {n_atoms} atoms but the mapping scheme{where} has {cg.n_atoms}; "
+            "use the scheme of this system"
+        )
+    if system is not None:
+        nonbonded = nonbonded_from_openmm(system, source=str(xml))
+    mapper = Mapper(cg, nonbonded, cg_cutoff)
+
+    frames = u.trajectory[::stride]
+    n_frames = len(frames)
+    if n_frames == 0:
+        raise MappingError(f"{traj}: has no frames to map")
+    ts0 = u.trajectory[0]
+    has_vel, has_frc = bool(ts0.has_velocities), bool(ts0.has_forces)
+    notes: list[str] = []
+    if not has_frc:
+        if nonbonded is not None:
+            notes.append(
+                f"{traj}: has no forces; the CG file {out_path} gets no bead forces, so force "
+                "matching will not be possible from it (pair forces for Green-Kubo are still "
+                "computed from the positions)"
+            )
+        else:
+            notes.append(
+                f"{traj}: has no forces; the CG file {out_path} gets no bead forces, so force "
+                "matching and Green-Kubo will not be possible from it"
+            )
+    if not has_vel:
+        notes.append(
+            f"{traj}: has no velocities; the CG file {out_path} gets no bead velocities, so "
+            "the velocity autocorrelation, diffusion and friction checks will not be possible "
+            "from it"
+        )
+    if nonbonded is None:
+        notes.append(
+            f"no System XML (non-bonded parameters) given: the CG file {out_path} gets no "
+            "pair forces, so Green-Kubo friction will not be possible from it"
+        )
+    for note in notes:
+        warnings.warn(note, MappingWarning, stacklevel=2)
+
+    store = ["position"] + (["velocity"] if has_vel else []) + (["force"] if has_frc else [])
+    prov = {
+        "stage": "map",
+        "trajectory": str(traj),
+        "topology": None if top is None else str(top),
+        "system_xml": None if xml is None else str(xml),
+        "scheme": scheme_name,
+        "cg_cutoff": mapper.cg_cutoff,
+        "stride": stride,
+        "n_atoms": n_atoms,
+        "nonbonded": None
+        if nonbonded is None
+        else {"kind": nonbonded.kind, "cutoff": nonbonded.cutoff, "shifted": nonbonded.shifted},
+        **(provenance or {}),
+    }
+    box0 = _box(ts0, traj)
+    n_pairs = 0
+    writer = H5MDWriter(
+        out_path,
+        n_particles=cg.n_beads,
+        box=box0,
+        group="trajectory",
+        species=cg.bead_type,
+        masses=cg.bead_masses,
+        species_names=cg.bead_type_names,
+        store=store,
+        provenance=prov,
+    )
+    with writer:
+        writer.write_extra("mapping/bead_of_atom", cg.bead_of_atom)
+        writer.write_extra("mapping/molecule_of_bead", cg.molecule_of_bead)
+        iterator: Any = frames
+        if progress:
+            from tqdm import tqdm
+
+            iterator = tqdm(frames, total=n_frames, desc="map", unit="frame")
+        last_step: int | None = None
+        for ts in iterator:
+            step = int(ts.data.get("step", ts.frame))
+            if last_step is not None and step <= last_step:
+                raise MappingError(
+                    f"{traj}: frame {ts.frame} has step {step} after step {last_step}; steps "
+                    "must increase (concatenated or restarted runs: map the parts separately)"
+                )
+            last_step = step
+            box = _box(ts, traj)
+            pos = ts.positions.astype(np.float64) * _ANGSTROM
+            vel = _element(ts, "velocities", traj) * _ANGSTROM if has_vel else None
+            frc = _element(ts, "forces", traj) / _ANGSTROM if has_frc else None
+            cgf = mapper.map_frame(pos, box, vel, frc)
+            t = float(ts.time)
+            writer.append(step, t, cgf.positions, cgf.velocities, cgf.forces, box=cgf.box)
+            if cgf.pair_force is not None:
+                writer.append_pair_forces(
+                    step, t, cgf.pair_index, cgf.pair_force, cgf.pair_distance
+                )
+                n_pairs += cgf.n_pairs
+    return MapResult(
+        path=writer.path,
+        n_frames=n_frames,
+        n_atoms=n_atoms,
+        n_beads=cg.n_beads,
+        has_velocities=has_vel,
+        has_forces=has_frc,
+        has_pair_forces=nonbonded is not None,
+        n_pairs=n_pairs,
+        warnings=tuple(notes),
+        seconds=_time.perf_counter() - t0,
+    )
+
+
+def _scheme_file_atoms(path: Path) -> int | None:
+    """The atom count a scheme file implies (n_atoms, its masses, or its largest atom index),
+    or None if unreadable; only a fallback for trajectories that do not tell their atom count."""
+    import json
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if "n_atoms" in data:
+            return int(data["n_atoms"])
+        if "masses" in data:
+            return len(data["masses"])
+        return 1 + max(int(a) for g in data["beads"] for a in g)
+    except Exception:
+        return None
+
+
+def _box(ts: Any, traj: Path) -> np.ndarray:
+    dims = ts.dimensions
+    if dims is None:
+        raise MappingError(f"{traj}: frame {ts.frame} has no periodic box; the mapper needs one")
+    dims = np.asarray(dims, dtype=np.float64)
+    if np.any(np.abs(dims[3:] - 90.0) > 1e-3):
+        raise MappingError(
+            f"{traj}: frame {ts.frame} has a triclinic box (angles {dims[3:].tolist()}); the "
+            "mapper supports orthorhombic boxes only"
+        )
+    return dims[:3] * _ANGSTROM
+
+
+def _element(ts: Any, name: str, traj: Path) -> np.ndarray:
+    try:
+        return np.asarray(getattr(ts, name), dtype=np.float64)
+    except Exception as exc:
+        raise MappingError(
+            f"{traj}: frame {ts.frame} has no {name} although the first frame has them"
+        ) from exc

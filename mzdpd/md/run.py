@@ -1,0 +1,483 @@
+"""The MD stage: minimise, equilibrate (Langevin), produce (momentum conserving), map on the fly.
+
+Protocol (DESIGN §3):
+
+1. local energy minimisation of the built configuration;
+2. Langevin equilibration (``LangevinMiddleIntegrator``) at the state point;
+3. production with momentum-conserving dynamics: velocity Verlet (NVE, a ``CustomIntegrator``
+   whose velocities are on-step, unlike OpenMM's leapfrog ``VerletIntegrator``) or a
+   Nosé–Hoover chain; friction and velocity autocorrelations are meaningless under Langevin.
+
+During production a :class:`~mzdpd.md.reporters.CGMappingReporter` maps every ``cg_interval``
+steps (bead positions, velocities, forces and bead pair forces F_IJ) and an
+:class:`~mzdpd.md.reporters.AtomTrajectoryReporter` stores the atoms every ``atom_interval``.
+
+Checkpoints and resume: every ``checkpoint_interval`` production steps the open H5MD segments
+are committed (each segment is a complete file), then an OpenMM checkpoint and a progress
+record are written, each atomically. A killed run, rerun, loads the last checkpoint, drops any
+segment written after it and continues; at the end the segments are joined into the final
+files. On a deterministic platform (CPU with a fixed thread count, Reference) the result is
+bit-identical to an uninterrupted run of the same seed.
+
+Outputs (in the MD stage folder): ``cg.h5md`` (CG trajectory and pair forces), ``atoms.h5md``
+(sparse atomistic trajectory), ``md_thermo.h5`` and ``md_summary.json`` (energies, temperature,
+pressure, the NVE energy drift).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import openmm
+from openmm import app, unit
+
+from mzdpd import __version__
+from mzdpd.io.atomic import atomic_output, atomic_write_json, finite_or_none
+from mzdpd.io.h5md import H5MDWriter, read_h5md, read_pair_forces
+from mzdpd.md.reporters import AtomTrajectoryReporter, CGMappingReporter, ThermoReporter
+from mzdpd.units import BOLTZMANN_KJ_PER_MOL_K
+
+log = logging.getLogger("mzdpd.md")
+
+PRODUCTION_KINDS = ("nve", "nose_hoover")
+
+
+class MDError(RuntimeError):
+    """The MD stage cannot run (platform missing, a broken bond, a failed resume...)."""
+
+
+@dataclass(frozen=True)
+class MDSettings:
+    """How to run the MD stage. Times in ps, friction and collision frequency in ps⁻¹."""
+
+    dt: float
+    equilibration_steps: int
+    production_steps: int
+    friction: float = 1.0
+    production: str = "nve"
+    collision_frequency: float = 1.0
+    minimize: bool = True
+    minimize_tolerance: float = 10.0  # kJ mol⁻¹ nm⁻¹
+    cg_interval: int = 10
+    atom_interval: int = 1000
+    thermo_interval: int = 100
+    checkpoint_interval: int = 10000
+    platform: str = "CPU"
+    threads: int = 0
+    precision: str = "mixed"
+    seed: int = 0
+    drift_warning: float = 0.01  # k_BT per atom per ns
+
+    def __post_init__(self) -> None:
+        if self.production not in PRODUCTION_KINDS:
+            raise MDError(f"production {self.production!r}: must be one of {PRODUCTION_KINDS}")
+
+
+# --------------------------------------------------------------------------------------------
+# OpenMM plumbing
+
+
+def velocity_verlet_integrator(dt: float) -> openmm.CustomIntegrator:
+    """Velocity Verlet with constraints (OpenMM user guide): on-step velocities, NVE."""
+    integrator = openmm.CustomIntegrator(dt)
+    integrator.addPerDofVariable("x1", 0.0)
+    integrator.addUpdateContextState()
+    integrator.addComputePerDof("v", "v + 0.5*dt*f/m")
+    integrator.addComputePerDof("x", "x + dt*v")
+    integrator.addComputePerDof("x1", "x")
+    integrator.addConstrainPositions()
+    integrator.addComputePerDof("v", "v + 0.5*dt*f/m + (x - x1)/dt")
+    integrator.addConstrainVelocities()
+    return integrator
+
+
+def make_platform(name: str, threads: int, precision: str) -> tuple[openmm.Platform, dict]:
+    try:
+        platform = openmm.Platform.getPlatformByName(name)
+    except Exception:
+        available = [
+            openmm.Platform.getPlatform(i).getName()
+            for i in range(openmm.Platform.getNumPlatforms())
+        ]
+        raise MDError(
+            f"md.platform = {name!r}: not available here; available: {', '.join(available)}"
+        ) from None
+    properties: dict[str, str] = {}
+    if name == "CPU" and threads:
+        properties["Threads"] = str(threads)
+    if name in ("CUDA", "OpenCL", "HIP"):
+        properties["Precision"] = precision
+    return platform, properties
+
+
+def degrees_of_freedom(system: openmm.System) -> int:
+    """3N − constraints − 3 (the centre of mass is fixed by momentum-conserving dynamics)."""
+    n_virtual = sum(system.isVirtualSite(i) for i in range(system.getNumParticles()))
+    return 3 * (system.getNumParticles() - n_virtual) - system.getNumConstraints() - 3
+
+
+# --------------------------------------------------------------------------------------------
+# segments: committed pieces of the output between checkpoints
+
+
+class _Segments:
+    """H5MD segment writers opened lazily per checkpoint block of production steps."""
+
+    def __init__(self, folder: Path, prefix: str, make_writer, block: int):
+        self.folder, self.prefix, self.make_writer, self.block = folder, prefix, make_writer, block
+        self.current: tuple[int, H5MDWriter] | None = None
+
+    def path(self, index: int) -> Path:
+        return self.folder / f"{self.prefix}.{index:05d}.h5md"
+
+    def writer_for_step(self, step: int) -> H5MDWriter:
+        # step s > 0 of production goes to block (s − 1) // block; step 0 to block 0
+        index = max(step - 1, 0) // self.block
+        if self.current is not None and self.current[0] != index:
+            self.commit()
+        if self.current is None:
+            self.current = (index, self.make_writer(self.path(index)))
+        return self.current[1]
+
+    def commit(self) -> None:
+        if self.current is not None:
+            self.current[1].close()
+            self.current = None
+
+    def abort(self) -> None:
+        if self.current is not None:
+            self.current[1].abort()
+            self.current = None
+
+    def existing(self) -> list[Path]:
+        return sorted(self.folder.glob(f"{self.prefix}.*.h5md"))
+
+
+def _join_segments(segments: list[Path], out_path: Path, make_writer, with_pairs: bool) -> int:
+    """Concatenate segment files (in order) into one H5MD file; returns the frame count."""
+    frames = 0
+    writer = make_writer(out_path)
+    try:
+        for segment in segments:
+            traj = read_h5md(segment, group="trajectory")
+            pairs = read_pair_forces(segment) if with_pairs else None
+            for k in range(traj.n_frames):
+                writer.append(
+                    int(traj.step[k]),
+                    float(traj.time[k]),
+                    traj.position[k],
+                    velocity=None if traj.velocity is None else traj.velocity[k],
+                    force=None if traj.force is None else traj.force[k],
+                    box=traj.box[k],
+                )
+                if pairs is not None:
+                    frame = pairs.frame(k)
+                    writer.append_pair_forces(
+                        frame.step, frame.time, frame.pairs, frame.values, frame.distances
+                    )
+                frames += 1
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    return frames
+
+
+# --------------------------------------------------------------------------------------------
+# the stage
+
+
+@dataclass(frozen=True)
+class MDRunResult:
+    out_dir: Path
+    summary: dict[str, Any]
+
+
+def run_md(
+    md_system,
+    settings: MDSettings,
+    mapper,
+    out_dir: Path,
+    *,
+    progress: bool = False,
+    pressure=None,
+    energy_shift=None,
+) -> MDRunResult:
+    """Run the MD protocol of ``md_system`` (an :class:`mzdpd.md.systems.MDSystem`) into
+    ``out_dir``, mapping on the fly with ``mapper`` (a :class:`mzdpd.mapping.Mapper`).
+
+    ``pressure(context, kinetic_energy)`` (default: the finite-difference virial pressure of
+    :class:`mzdpd.md.pressure.VirialPressure`) and ``energy_shift(positions, box)`` (default:
+    the cut-and-shift correction of a shifted LJ) feed the thermo log. Resumes from the last
+    checkpoint in ``out_dir``.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    work = out_dir / "work"
+    work.mkdir(exist_ok=True)
+    progress_file = work / "progress.json"
+    checkpoint_file = work / "production.chk"
+    equilibrated_file = work / "equilibrated.xml"
+    settings_record = asdict(settings)
+
+    temperature = md_system.kT / BOLTZMANN_KJ_PER_MOL_K
+    platform, properties = make_platform(settings.platform, settings.threads, settings.precision)
+    state_record: dict[str, Any] = {}
+    if progress_file.exists():
+        state_record = json.loads(progress_file.read_text())
+        if state_record.get("settings") != settings_record:
+            raise MDError(
+                f"{out_dir}: holds a run with other MD settings; use another output folder "
+                "or remove it to start again"
+            )
+
+    # ---- minimise and equilibrate (done once; the equilibrated state is kept) ------------
+    if not equilibrated_file.exists():
+        integrator = openmm.LangevinMiddleIntegrator(
+            temperature * unit.kelvin, settings.friction / unit.picosecond, settings.dt
+        )
+        integrator.setRandomNumberSeed(_openmm_seed(settings.seed, 1))
+        context = openmm.Context(md_system.system, integrator, platform, properties)
+        context.setPositions(md_system.positions)
+        if settings.minimize:
+            openmm.LocalEnergyMinimizer.minimize(context, settings.minimize_tolerance)
+        context.setVelocitiesToTemperature(temperature, _openmm_seed(settings.seed, 2))
+        _step_with_bar(integrator, settings.equilibration_steps, progress, "MD equilibrate")
+        state = context.getState(getPositions=True, getVelocities=True)
+        with atomic_output(equilibrated_file) as tmp:
+            tmp.write_text(openmm.XmlSerializer.serialize(state))
+        del context, integrator
+
+    # ---- production ----------------------------------------------------------------------
+    if settings.production == "nve":
+        integrator = velocity_verlet_integrator(settings.dt)
+    else:
+        integrator = openmm.NoseHooverIntegrator(
+            temperature * unit.kelvin, settings.collision_frequency / unit.picosecond, settings.dt
+        )
+    simulation = app.Simulation(
+        md_system.topology, md_system.system, integrator, platform, properties
+    )
+    done_steps = int(state_record.get("production_step", 0))
+    if done_steps and checkpoint_file.exists():
+        simulation.loadCheckpoint(str(checkpoint_file))
+        if simulation.currentStep != done_steps:
+            raise MDError(
+                f"{checkpoint_file}: holds step {simulation.currentStep}, expected {done_steps}"
+            )
+    else:
+        done_steps = 0
+        equilibrated = openmm.XmlSerializer.deserialize(equilibrated_file.read_text())
+        simulation.context.setState(equilibrated)
+        simulation.currentStep = 0
+        simulation.context.setTime(0.0)
+        # Langevin leaves the centre of mass drifting; the production conserves whatever
+        # momentum it starts with, so start it at zero (else MSD and VACF see the drift)
+        v = equilibrated.getVelocities(asNumpy=True).value_in_unit(unit.nanometer / unit.picosecond)
+        m = np.asarray(md_system.masses)[:, None]
+        v = np.asarray(v) - (m * v).sum(axis=0) / m.sum()
+        simulation.context.setVelocities(v)
+        if md_system.system.getNumConstraints():
+            simulation.context.applyVelocityConstraints(1e-6)
+
+    block = max(settings.checkpoint_interval, 1)
+    n_beads = mapper.scheme.n_beads
+    bead_masses = np.asarray(mapper.scheme.bead_masses)
+    provenance = {
+        "stage": "md",
+        "mzdpd_version": __version__,
+        "system": md_system.description,
+        "settings": settings_record,
+    }
+
+    def cg_writer(path: Path) -> H5MDWriter:
+        return H5MDWriter(
+            path,
+            n_particles=n_beads,
+            box=md_system.box,
+            group="trajectory",
+            species=np.asarray(mapper.scheme.bead_type),
+            masses=bead_masses,
+            species_names=list(mapper.scheme.bead_type_names),
+            provenance=provenance,
+        )
+
+    def atom_writer(path: Path) -> H5MDWriter:
+        return H5MDWriter(
+            path,
+            n_particles=md_system.positions.shape[0],
+            box=md_system.box,
+            group="trajectory",
+            masses=np.asarray(md_system.masses),
+            provenance=provenance,
+        )
+
+    cg_segments = _Segments(work, "cg", cg_writer, block)
+    atom_segments = _Segments(work, "atoms", atom_writer, block)
+    # drop segments past the checkpoint (written by a run killed before its next checkpoint)
+    kept = done_steps // block
+    for seg in (cg_segments, atom_segments):
+        for path in seg.existing():
+            if int(path.stem.split(".")[-1]) >= kept:
+                path.unlink()
+
+    if pressure is None:
+        from mzdpd.md.pressure import VirialPressure
+
+        estimator = VirialPressure.for_system(md_system)
+
+        def pressure(context, kinetic_energy):
+            return estimator.from_context(context)
+
+    if energy_shift is None and md_system.nonbonded.shifted:
+        # OpenMM's NonbondedForce energy lacks the shift of a cut-and-shifted LJ (WCA: +ε per
+        # pair inside the cutoff); without it the NVE energy jumps whenever a pair crosses r_c
+        from mzdpd.md.systems import lj_shift_energy
+
+        def energy_shift(positions, box):
+            return lj_shift_energy(positions, box, md_system.nonbonded)
+
+    thermo = ThermoReporter(
+        settings.thermo_interval, degrees_of_freedom(md_system.system), pressure, energy_shift
+    )
+    thermo.rows = [
+        tuple(math.nan if x is None else x for x in row) for row in state_record.get("thermo", [])
+    ]
+    simulation.reporters.append(
+        CGMappingReporter(mapper, settings.cg_interval, cg_segments.writer_for_step, settings.dt)
+    )
+    simulation.reporters.append(
+        AtomTrajectoryReporter(settings.atom_interval, atom_segments.writer_for_step, settings.dt)
+    )
+    simulation.reporters.append(thermo)
+
+    try:
+        while done_steps < settings.production_steps:
+            chunk = min(block - done_steps % block, settings.production_steps - done_steps)
+            _simulate_with_bar(simulation, chunk, progress, done_steps, settings.production_steps)
+            done_steps += chunk
+            # a block is complete: commit its segments, then the checkpoint, then the record
+            cg_segments.commit()
+            atom_segments.commit()
+            with atomic_output(checkpoint_file) as tmp:
+                simulation.saveCheckpoint(str(tmp))
+            atomic_write_json(
+                progress_file,
+                {
+                    "settings": settings_record,
+                    "production_step": done_steps,
+                    # JSON has no NaN: a missing value (no pressure estimator) is null
+                    "thermo": [
+                        [x if math.isfinite(x) else None for x in row] for row in thermo.rows
+                    ],
+                },
+            )
+    except BaseException:
+        cg_segments.abort()
+        atom_segments.abort()
+        raise
+
+    # ---- join segments and summarise -------------------------------------------------------
+    cg_frames = _join_segments(cg_segments.existing(), out_dir / "cg.h5md", cg_writer, True)
+    atom_frames = _join_segments(
+        atom_segments.existing(), out_dir / "atoms.h5md", atom_writer, False
+    )
+    series = thermo.as_arrays()
+    summary = _md_summary(md_system, settings, series, cg_frames, atom_frames)
+    with atomic_output(out_dir / "md_thermo.h5") as tmp:
+        import h5py
+
+        with h5py.File(tmp, "w") as f:
+            units = {
+                "kinetic_energy": "kJ mol-1",
+                "potential_energy": "kJ mol-1",
+                "total_energy": "kJ mol-1",
+                "temperature": "K",
+                "pressure": "kJ mol-1 nm-3",
+            }
+            for name, values in series.items():
+                ds = f.create_dataset(name, data=values)
+                if name in units:
+                    ds.attrs["unit"] = units[name]
+    atomic_write_json(out_dir / "md_summary.json", finite_or_none(summary))
+    shutil.rmtree(work, ignore_errors=True)
+    return MDRunResult(out_dir, summary)
+
+
+def _md_summary(md_system, settings, series, cg_frames, atom_frames) -> dict[str, Any]:
+    from mzdpd.dpd.statistics import block_average
+
+    n_atoms = md_system.positions.shape[0]
+    t_ps = series["step"] * settings.dt
+    out: dict[str, Any] = {
+        "n_atoms": int(n_atoms),
+        "production_steps": settings.production_steps,
+        "dt_ps": settings.dt,
+        "cg_frames": cg_frames,
+        "atom_frames": atom_frames,
+    }
+    for name in ("temperature", "pressure", "potential_energy"):
+        mean, err = block_average(series[name])
+        out[name] = {"mean": mean, "error": err}
+    if settings.production == "nve" and t_ps.size >= 4:
+        # least-squares slope of E(t) and its standard error, in k_BT per atom per ns
+        coef, cov = np.polyfit(t_ps, series["total_energy"], 1, cov=True)
+        scale = 1000.0 / n_atoms / md_system.kT
+        drift, drift_error = float(coef[0]) * scale, float(np.sqrt(cov[0, 0])) * scale
+        out["energy_drift_kT_per_atom_per_ns"] = drift
+        out["energy_drift_error"] = drift_error
+        significant = abs(drift) > 3.0 * drift_error
+        if math.isfinite(drift) and abs(drift) > settings.drift_warning and significant:
+            message = (
+                f"NVE energy drift {drift:.3g} k_BT per atom per ns exceeds md.drift_warning = "
+                f"{settings.drift_warning:g}: reduce md.dt (now {settings.dt:g} ps)"
+            )
+            log.warning(message)
+            out["warnings"] = [message]
+    return out
+
+
+def _openmm_seed(seed: int, stream: int) -> int:
+    """A positive 31-bit seed per random stream (OpenMM treats 0 as 'pick one at random')."""
+    rng = np.random.default_rng([int(seed), stream])
+    return int(rng.integers(1, 2**31 - 1))
+
+
+def _step_with_bar(integrator, steps: int, progress: bool, description: str) -> None:
+    from tqdm.auto import tqdm
+
+    chunk = max(1, min(1000, steps // 100 or 1))
+    with tqdm(total=steps, disable=not progress, desc=description, unit="step", leave=False) as bar:
+        done = 0
+        while done < steps:
+            n = min(chunk, steps - done)
+            integrator.step(n)
+            done += n
+            bar.update(n)
+
+
+def _simulate_with_bar(simulation, steps: int, progress: bool, start: int, total: int) -> None:
+    from tqdm.auto import tqdm
+
+    chunk = max(1, min(1000, total // 100 or 1))
+    with tqdm(
+        total=total,
+        initial=start,
+        disable=not progress,
+        desc="MD production",
+        unit="step",
+        leave=False,
+    ) as bar:
+        done = 0
+        while done < steps:
+            n = min(chunk, steps - done)
+            simulation.step(n)
+            done += n
+            bar.update(n)

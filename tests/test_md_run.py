@@ -1,0 +1,126 @@
+"""The MD stage end to end on a tiny star melt: outputs, on-the-fly vs offline mapping, and a
+killed run that resumes to the same files as an uninterrupted one."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+from mzdpd.io.h5md import read_h5md, read_pair_forces
+from mzdpd.mapping import Mapper, MappingScheme, map_trajectory
+from mzdpd.md import run as md_run
+from mzdpd.md.run import MDSettings, run_md
+from mzdpd.md.systems import build_star_melt
+
+
+@pytest.fixture(scope="module")
+def melt():
+    return build_star_melt(n_stars=4, arms=3, beads_per_arm=3, density=0.85, seed=11)
+
+
+def settings(**kw) -> MDSettings:
+    base = dict(
+        dt=0.005,
+        equilibration_steps=200,
+        production_steps=300,
+        cg_interval=10,
+        atom_interval=50,
+        thermo_interval=50,
+        checkpoint_interval=100,
+        platform="CPU",
+        threads=1,
+        seed=3,
+    )
+    base.update(kw)
+    return MDSettings(**base)
+
+
+def mapper_for(melt) -> Mapper:
+    scheme = MappingScheme.per_molecule(melt.molecule_of_atom, melt.masses)
+    return Mapper(scheme, melt.nonbonded, 1.7)
+
+
+def test_md_stage_writes_cg_and_atom_trajectories(melt, tmp_path):
+    result = run_md(melt, settings(), mapper_for(melt), tmp_path / "md")
+    cg = read_h5md(tmp_path / "md" / "cg.h5md", group="trajectory")
+    assert cg.n_frames == 30 and cg.position.shape == (30, 4, 3)
+    assert cg.velocity is not None and cg.force is not None
+    np.testing.assert_array_equal(cg.step, np.arange(10, 301, 10))
+    # momentum-conserving production: total bead momentum stays at its (zero) start value
+    momentum = (cg.velocity * cg.masses[None, :, None]).sum(axis=1)
+    assert np.abs(momentum).max() < 1e-3
+    atoms = read_h5md(tmp_path / "md" / "atoms.h5md", group="trajectory")
+    assert atoms.n_frames == 6
+    summary = result.summary
+    assert np.isfinite(summary["temperature"]["mean"]) and np.isfinite(summary["pressure"]["mean"])
+    assert "energy_drift_kT_per_atom_per_ns" in summary
+    assert not (tmp_path / "md" / "work").exists()
+
+
+def test_on_the_fly_and_offline_mapping_agree(melt, tmp_path):
+    mapper = mapper_for(melt)
+    run_md(melt, settings(), mapper, tmp_path / "md")
+    offline = tmp_path / "offline.h5md"
+    map_trajectory(
+        tmp_path / "md" / "atoms.h5md",
+        None,
+        mapper.scheme,
+        offline,
+        nonbonded=melt.nonbonded,
+        cg_cutoff=1.7,
+    )
+    live = read_h5md(tmp_path / "md" / "cg.h5md", group="trajectory")
+    off = read_h5md(offline, group="trajectory")
+    for k, step in enumerate(off.step):
+        j = int(np.flatnonzero(live.step == step)[0])
+        np.testing.assert_allclose(off.position[k], live.position[j], atol=1e-5)
+        np.testing.assert_allclose(off.velocity[k], live.velocity[j], atol=1e-5)
+        np.testing.assert_allclose(off.force[k], live.force[j], rtol=1e-4, atol=1e-3)
+    live_pairs = read_pair_forces(tmp_path / "md" / "cg.h5md")
+    off_pairs = read_pair_forces(offline)
+    j = int(np.flatnonzero(live.step == off.step[-1])[0])
+    np.testing.assert_array_equal(
+        off_pairs.frame(off.n_frames - 1).pairs, live_pairs.frame(j).pairs
+    )
+
+
+def _kill_after_first_checkpoint(monkeypatch):
+    calls = {"n": 0}
+    original = md_run._simulate_with_bar
+
+    def interrupted(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:  # after the first checkpoint, half way through the second block
+            original(args[0], 50, *args[2:], **kwargs)
+            raise KeyboardInterrupt
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(md_run, "_simulate_with_bar", interrupted)
+    return original
+
+
+@pytest.mark.parametrize("platform", ["Reference", "CPU"])
+def test_killed_run_resumes_to_the_same_files(melt, tmp_path, monkeypatch, platform):
+    """Reference: bit-identical. CPU: the checkpoint restores the state exactly, but the CPU
+    platform's single-precision force kernels reorder work after a reload, so the resumed
+    trajectory leaves the uninterrupted one at round-off level (measured: ~1e-6 nm after
+    200 steps) and, the dynamics being chaotic, would diverge slowly beyond that."""
+    run_md(melt, settings(platform=platform), mapper_for(melt), tmp_path / "whole")
+    original = _kill_after_first_checkpoint(monkeypatch)
+    with pytest.raises(KeyboardInterrupt):
+        run_md(melt, settings(platform=platform), mapper_for(melt), tmp_path / "resumed")
+    assert not (tmp_path / "resumed" / "cg.h5md").exists()
+    assert (tmp_path / "resumed" / "work" / "production.chk").exists()
+    monkeypatch.setattr(md_run, "_simulate_with_bar", original)
+    run_md(melt, settings(platform=platform), mapper_for(melt), tmp_path / "resumed")
+    for name in ("cg.h5md", "atoms.h5md"):
+        with h5py.File(tmp_path / "whole" / name) as a, h5py.File(tmp_path / "resumed" / name) as b:
+            for element in ("position", "velocity", "force"):
+                path = f"particles/trajectory/{element}/value"
+                assert a[path].shape == b[path].shape
+                if platform == "Reference":
+                    np.testing.assert_array_equal(a[path][()], b[path][()])
+                else:
+                    x, y = a[path][()], b[path][()]
+                    np.testing.assert_allclose(x, y, rtol=0, atol=1e-4 * np.abs(x).max())
