@@ -1,6 +1,6 @@
 """Benchmark: the Grest–Kremer star melt in OpenMM against LAMMPS (issue 3, DESIGN §3).
 
-The reference state of ../shared/reference/star_melt_f12_n5_lammps.json: 27 stars of a core
+The reference state of data/reference/star_melt_f12_n5_lammps.json: 27 stars of a core
 and f = 12 arms of n = 5 beads (1647 beads), ρσ³ = 0.85, k_BT = ε, WCA between all pairs and
 FENE bonds (k = 30, R0 = 1.5), Langevin thermostat with damping 2 τ (friction 0.5 ps⁻¹),
 Δt = 0.005 τ, as in.star_melt.lammps: 40000 equilibration steps, then 200000 production steps
@@ -37,11 +37,7 @@ from pathlib import Path
 import numpy as np
 
 REFERENCE_FILE = (
-    Path(__file__).resolve().parents[1]
-    / ".."
-    / "shared"
-    / "reference"
-    / "star_melt_f12_n5_lammps.json"
+    Path(__file__).resolve().parents[1] / "data" / "reference" / "star_melt_f12_n5_lammps.json"
 )
 KEYS = (
     "T",
@@ -142,11 +138,13 @@ def main(argv=None) -> dict:
 
     samples: dict[str, list[float]] = {k: [] for k in KEYS}
     sample_time = [0.0]
+    sample_steps: list[int] = []
 
     def sample(done: int) -> None:
         if done <= discard:
             return
         t = time.perf_counter()
+        sample_steps.append(done)
         state = context.getState(getPositions=True, getEnergy=True)
         x = state.getPositions(asNumpy=True)._value
         samples["T"].append(2.0 * state.getKineticEnergy().value_in_unit(kj) / (3 * n) / md.kT)
@@ -237,8 +235,7 @@ def main(argv=None) -> dict:
 
     result["openmm_version"] = _openmm.__version__
     if args.series is not None:
-        first = discard + args.sample_every
-        series = {"step": list(range(first, args.steps + 1, args.sample_every)), **samples}
+        series = {"production_step": sample_steps, **samples}
         args.series.write_text(json.dumps(series))
         result["series_file"] = str(args.series)
     print(json.dumps(result, indent=1))

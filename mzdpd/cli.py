@@ -1,4 +1,4 @@
-"""The ``mzdpd`` command line: ``mzdpd run SCENE``.
+"""The ``mzdpd`` command line: ``mzdpd run SCENE``, ``mzdpd check SCENE``, ``mzdpd map TRAJ``.
 
 Exit status: 0 success, 2 bad input (config, files), 3 the simulation blew up, 130 interrupted.
 """
@@ -31,7 +31,53 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bars, only errors")
     check = sub.add_parser("check", help="validate a scene and print what it would run")
     check.add_argument("scene", type=Path)
+    mapping = sub.add_parser(
+        "map",
+        help="map an atomistic trajectory (any format MDAnalysis reads) to a CG H5MD file",
+    )
+    mapping.add_argument(
+        "trajectory", type=Path, help="trajectory with positions (velocities, forces)"
+    )
+    mapping.add_argument("--topology", type=Path, default=None, help="topology MDAnalysis reads")
+    mapping.add_argument(
+        "--scheme",
+        default="molecule",
+        help='"molecule", "star_arms" or a scheme JSON file (default: molecule)',
+    )
+    mapping.add_argument(
+        "--system",
+        type=Path,
+        default=None,
+        help="serialized OpenMM System XML with the non-bonded parameters (for pair forces)",
+    )
+    mapping.add_argument("--cg-cutoff", type=float, required=True, help="bead pair cutoff, nm")
+    mapping.add_argument("--stride", type=int, default=1, help="map every n-th frame")
+    mapping.add_argument("--out", type=Path, required=True, help="the CG H5MD file to write")
+    mapping.add_argument("--quiet", action="store_true")
     return parser
+
+
+def _map(args) -> int:
+    from mzdpd.mapping import map_trajectory
+
+    result = map_trajectory(
+        args.trajectory,
+        args.topology,
+        args.scheme,
+        args.out,
+        system_xml=args.system,
+        cg_cutoff=args.cg_cutoff,
+        stride=args.stride,
+        progress=not args.quiet and sys.stderr.isatty(),
+    )
+    for warning in result.warnings:
+        print(f"mzdpd: warning: {warning}", file=sys.stderr)
+    if not args.quiet:
+        print(
+            f"{args.out}: {result.n_frames} frames of {result.n_beads} beads from "
+            f"{result.n_atoms} atoms ({result.seconds:.1f} s)"
+        )
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,7 +91,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mzdpd: error: {message}", file=sys.stderr)
         return code
 
+    from mzdpd.mapping import MappingError
+    from mzdpd.md.errors import MDError
+
     try:
+        if args.command == "map":
+            return _map(args)
         scene = load_scene(args.scene)
         if args.command == "check":
             print(f"{scene.source}: ok ({scene.scene.workflow} workflow, tables {scene.tables})")
@@ -70,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     except ConfigError as exc:
         return fail(str(exc), EXIT_BAD_INPUT)
-    except (MzdpdIOError, ModelError, EngineError) as exc:
+    except (MzdpdIOError, ModelError, EngineError, MappingError, MDError) as exc:
         return fail(str(exc), EXIT_BAD_INPUT)
     except SimulationBlowUp as exc:
         return fail(f"{exc} (no output of the failed run was kept)", EXIT_BLOW_UP)

@@ -122,3 +122,43 @@ def test_blow_up_stops_with_exit_3_and_no_trajectory(tmp_path, capsys, store):
     assert "blew up at step" in err and "dpd.dt" in err
     assert not (out / "trajectory.h5md").exists()
     assert not list(out.glob(".*partial*"))  # no temporary left behind
+
+
+def test_md_scene_and_offline_map_from_the_command_line(tmp_path):
+    scene = tmp_path / "md.toml"
+    scene.write_text(
+        """
+[scene]
+name = "tiny_melt"
+workflow = "md"
+seed = 5
+[md]
+system = "star_melt"
+dt = 0.005
+equilibration_steps = 100
+production_steps = 200
+cg_interval = 10
+atom_interval = 50
+thermo_interval = 50
+checkpoint_interval = 100
+threads = 1
+[md.star_melt]
+n_stars = 4
+arms = 3
+beads_per_arm = 3
+[mapping]
+scheme = "molecule"
+cg_cutoff = 1.7
+"""
+    )
+    out = tmp_path / "run"
+    assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 0
+    md = out / "md"
+    for name in ("cg.h5md", "atoms.h5md", "md_summary.json", "scheme.json", "system.xml"):
+        assert (md / name).is_file(), name
+    mapped = tmp_path / "mapped.h5md"
+    args = ["map", str(md / "atoms.h5md"), "--system", str(md / "system.xml")]
+    assert main([*args, "--cg-cutoff", "1.7", "--out", str(mapped), "--quiet"]) == 0
+    with h5py.File(mapped) as f:
+        assert f["particles/trajectory/position/value"].shape == (4, 4, 3)
+        assert f["pair_forces/offset"].shape == (5,)

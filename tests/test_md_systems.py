@@ -4,6 +4,7 @@ platform."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -66,6 +67,7 @@ def test_star_melt_topology_and_counts(melt):
     np.testing.assert_array_equal(melt.masses, 1.0)
     np.testing.assert_allclose(melt.box, (melt.n_atoms / 0.85) ** (1 / 3), rtol=1e-14)
     assert melt.kT == 1.0 and melt.kind == "star_melt" and melt.pressure_scaling == "atomic"
+    assert json.loads(json.dumps(melt.description))["n_atoms"] == melt.n_atoms
     # bonds: core - first bead of each arm, then along the arm; all within one molecule
     assert np.all(
         melt.molecule_of_atom[melt.bonds[:, 0]] == melt.molecule_of_atom[melt.bonds[:, 1]]
@@ -137,6 +139,7 @@ def test_forces_are_minus_energy_gradient(which, request):
 def test_neopentane_geometry_masses_density(neo):
     n = NEO["n_molecules"]
     assert neo.n_atoms == 5 * n and neo.n_molecules == n and neo.kind == "neopentane"
+    assert json.loads(json.dumps(neo.description))["n_molecules"] == n
     np.testing.assert_allclose(neo.masses[:5], [12.011, 15.035, 15.035, 15.035, 15.035])
     masses = [neo.system.getParticleMass(i).value_in_unit(openmm.unit.dalton) for i in range(5)]
     np.testing.assert_allclose(masses, neo.masses[:5])

@@ -91,6 +91,19 @@ class NonbondedParameters:
     def n_atoms(self) -> int:
         return int(self.sigma.shape[0])
 
+    def mixed(self, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Lorentz–Berthelot pair parameters (σ_ij in nm, ε_ij in kJ/mol) of atom pairs i, j."""
+        return (
+            0.5 * (self.sigma[i] + self.sigma[j]),
+            np.sqrt(self.epsilon[i] * self.epsilon[j]),
+        )
+
+    def pair_energy_at_cutoff(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """U_ij(r_c) = 4 ε_ij [(σ_ij/r_c)^12 − (σ_ij/r_c)^6] in kJ/mol (−ε_ij for WCA)."""
+        s, e = self.mixed(i, j)
+        x6 = (s / self.cutoff) ** 6
+        return 4.0 * e * (x6 * x6 - x6)
+
 
 def _value(quantity: Any, unit: Any) -> float:
     return (

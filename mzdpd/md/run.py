@@ -41,16 +41,13 @@ from openmm import app, unit
 from mzdpd import __version__
 from mzdpd.io.atomic import atomic_output, atomic_write_json, finite_or_none
 from mzdpd.io.h5md import H5MDWriter, read_h5md, read_pair_forces
+from mzdpd.md.errors import MDError
 from mzdpd.md.reporters import AtomTrajectoryReporter, CGMappingReporter, ThermoReporter
 from mzdpd.units import BOLTZMANN_KJ_PER_MOL_K
 
 log = logging.getLogger("mzdpd.md")
 
 PRODUCTION_KINDS = ("nve", "nose_hoover")
-
-
-class MDError(RuntimeError):
-    """The MD stage cannot run (platform missing, a broken bond, a failed resume...)."""
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ import openmm.app
 from scipy.spatial import cKDTree
 
 from mzdpd import __version__
+from mzdpd.mapping.nonbonded import NonbondedParameters, nonbonded_from_openmm
 from mzdpd.units import BOLTZMANN_KJ_PER_MOL_K
 
 __all__ = [
@@ -74,53 +75,6 @@ _AVOGADRO = 6.02214076e23
 
 
 # ---- parameters and containers -------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class NonbondedParameters:
-    """What the mapping stage needs to compute atom pair forces f_ij of a System itself.
-
-    Pair parameters follow Lorentz–Berthelot: σ_ij = (σ_i + σ_j)/2, ε_ij = √(ε_i ε_j), and
-    U_ij(r) = 4 ε_ij [(σ_ij/r)^12 − (σ_ij/r)^6] for r < ``cutoff`` (minimum image), zero beyond
-    and for the ``exclusions``. The forces are f_ij = −∂U_ij/∂r e_ij whether or not the energy
-    is shifted.
-
-    Attributes:
-        kind: ``"wca"`` when every interacting atom has the same σ and the cutoff is 2^(1/6) σ
-            (the purely repulsive Weeks–Chandler–Andersen potential, cut and shifted, so
-            ``shifted`` is True); otherwise ``"lj"``, cut at ``cutoff`` and **not** shifted
-            (OpenMM's ``NonbondedForce`` never shifts).
-        sigma: (N,) σ_i in nm.
-        epsilon: (N,) ε_i in kJ/mol.
-        cutoff: the one global cutoff in nm (for ``"wca"``: OpenMM's, = 2^(1/6) σ).
-        exclusions: (K, 2) int64 atom pairs i < j without a non-bonded interaction, sorted.
-        shifted: whether the model's energy is U_ij(r) − U_ij(r_c) inside the cutoff. OpenMM's
-            reported energy is always unshifted; :func:`lj_shift_energy` is the difference.
-    """
-
-    kind: str
-    sigma: np.ndarray
-    epsilon: np.ndarray
-    cutoff: float
-    exclusions: np.ndarray
-    shifted: bool
-
-    @property
-    def n_atoms(self) -> int:
-        return int(self.sigma.shape[0])
-
-    def mixed(self, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Lorentz–Berthelot pair parameters (σ_ij in nm, ε_ij in kJ/mol) of atom pairs i, j."""
-        return (
-            0.5 * (self.sigma[i] + self.sigma[j]),
-            np.sqrt(self.epsilon[i] * self.epsilon[j]),
-        )
-
-    def pair_energy_at_cutoff(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
-        """U_ij(r_c) = 4 ε_ij [(σ_ij/r_c)^12 − (σ_ij/r_c)^6] in kJ/mol (−ε_ij for WCA)."""
-        s, e = self.mixed(i, j)
-        x6 = (s / self.cutoff) ** 6
-        return 4.0 * e * (x6 * x6 - x6)
 
 
 @dataclass(frozen=True, eq=False)
@@ -277,69 +231,12 @@ def model_potential_energy(context: openmm.Context, nonbonded: NonbondedParamete
 
 
 def nonbonded_parameters(system: openmm.System | str) -> NonbondedParameters:
-    """The LJ parameters of a System's ``NonbondedForce`` (an ``openmm.System`` or its XML).
-
-    Requirements, checked: exactly one ``NonbondedForce`` and no ``CustomNonbondedForce``
-    (its pair forces would be missed); all charges zero (Ewald/PME are then plain cut LJ);
-    a periodic method; no switching function, LJ-PME or parameter offsets; every exception
-    with zero ε and zero charge product (these become ``exclusions``). Anything else raises
-    ``ValueError`` naming the problem.
-    """
+    """The LJ parameters of a System's ``NonbondedForce`` (an ``openmm.System`` or its XML):
+    :func:`mzdpd.mapping.nonbonded.nonbonded_from_openmm`, which checks that the System is an
+    uncharged, periodic, cut LJ (or WCA) without switching and with exclusions only."""
     if isinstance(system, str):
         system = openmm.XmlSerializer.deserialize(system)
-    forces = [system.getForce(k) for k in range(system.getNumForces())]
-    custom = [f for f in forces if isinstance(f, openmm.CustomNonbondedForce)]
-    if custom:
-        raise ValueError("the System has a CustomNonbondedForce: its pair forces are not read")
-    nbs = [f for f in forces if isinstance(f, openmm.NonbondedForce)]
-    if len(nbs) != 1:
-        raise ValueError(f"need exactly one NonbondedForce, the System has {len(nbs)}")
-    nb = nbs[0]
-    method = nb.getNonbondedMethod()
-    if method not in (openmm.NonbondedForce.CutoffPeriodic, openmm.NonbondedForce.Ewald,
-                      openmm.NonbondedForce.PME):  # fmt: skip
-        raise ValueError(f"NonbondedForce method {method} is not a periodic cut LJ")
-    if nb.getUseSwitchingFunction():
-        raise ValueError("switching functions are not supported (the pair force differs)")
-    if nb.getNumParticleParameterOffsets() or nb.getNumExceptionParameterOffsets():
-        raise ValueError("NonbondedForce parameter offsets are not supported")
-    n = nb.getNumParticles()
-    if n != system.getNumParticles():
-        raise ValueError("NonbondedForce and System disagree on the number of particles")
-    sigma = np.empty(n)
-    epsilon = np.empty(n)
-    for k in range(n):
-        q, s, e = nb.getParticleParameters(k)
-        if q.value_in_unit(openmm.unit.elementary_charge) != 0.0:
-            raise ValueError(f"particle {k} has a charge: only uncharged LJ systems are read")
-        sigma[k] = s.value_in_unit(_NM)
-        epsilon[k] = e.value_in_unit(_KJ)
-    exclusions = []
-    for k in range(nb.getNumExceptions()):
-        i, j, qq, _s, e = nb.getExceptionParameters(k)
-        if e.value_in_unit(_KJ) != 0.0 or qq.value_in_unit(openmm.unit.elementary_charge**2):
-            raise ValueError(
-                f"exception {k} ({i}, {j}) has non-zero epsilon or charge: only exclusions "
-                "(zero epsilon) are supported"
-            )
-        exclusions.append((min(i, j), max(i, j)))
-    ex = np.array(sorted(set(exclusions)), dtype=np.int64).reshape(-1, 2)
-    cutoff = nb.getCutoffDistance().value_in_unit(_NM)
-    interacting = epsilon > 0.0
-    s_int = sigma[interacting]
-    is_wca = bool(
-        s_int.size
-        and np.all(np.abs(s_int - s_int[0]) <= 1e-12 * s_int[0])
-        and abs(cutoff - WCA_CUTOFF * s_int[0]) <= 1e-9 * cutoff
-    )
-    return NonbondedParameters(
-        kind="wca" if is_wca else "lj",
-        sigma=sigma,
-        epsilon=epsilon,
-        cutoff=float(cutoff),
-        exclusions=ex,
-        shifted=is_wca,
-    )
+    return nonbonded_from_openmm(system)
 
 
 # ---- star melt -----------------------------------------------------------------------------

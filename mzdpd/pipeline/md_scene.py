@@ -1,5 +1,7 @@
 """The ``md`` workflow: build an OpenMM system from the scene, run the MD protocol and map it
-on the fly to CG beads (DESIGN §3, §4). Outputs go to ``<run>/md/`` (see :mod:`mzdpd.md.run`).
+on the fly to CG beads (DESIGN §3, §4). Outputs go to ``<run>/md/`` (see :mod:`mzdpd.md.run`),
+with ``scheme.json`` (the mapping) and ``system.xml`` (the serialized OpenMM System, for
+``mzdpd map md/atoms.h5md --system md/system.xml``).
 """
 
 from __future__ import annotations
@@ -103,6 +105,12 @@ def run_md_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> d
     stage_dir = Path(out_dir) / "md"
     result = run_md(md_system, settings, mapper, stage_dir, progress=progress)
     scheme.save(stage_dir / "scheme.json")
+    # the System itself, so `mzdpd map` can recompute pair forces from the stored atoms
+    import openmm
+
+    from mzdpd.io.atomic import atomic_write_text
+
+    atomic_write_text(stage_dir / "system.xml", openmm.XmlSerializer.serialize(md_system.system))
     summary = dict(result.summary)
     summary["scene"] = scene.scene.name
     atomic_write_json(stage_dir / "md_summary.json", finite_or_none(summary))
