@@ -31,6 +31,13 @@ def main() -> None:
     parser.add_argument("--cg-interval", type=int, default=10)
     parser.add_argument("--cg-cutoff", type=float, default=7.0)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--mapper-threads",
+        type=int,
+        default=1,
+        help="numba threads of the mapper (OpenMM's idle CPU threads still spin for a while "
+        "after each step, so a second mapper thread competes with them)",
+    )
     args = parser.parse_args()
 
     import numba
@@ -44,7 +51,7 @@ def main() -> None:
     from mzdpd.md.run import make_platform, velocity_verlet_integrator
     from mzdpd.md.systems import build_star_melt
 
-    numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(min(args.mapper_threads, numba.config.NUMBA_NUM_THREADS))
     print(
         json.dumps({"benchmark": "md_throughput", "command": " ".join([sys.executable, *sys.argv])})
     )
@@ -105,6 +112,7 @@ def main() -> None:
                     "steps": args.steps,
                     "cg_interval": args.cg_interval if pair_forces is not None else None,
                     "threads": args.threads,
+                    "mapper_threads": args.mapper_threads,
                     "wall_s": round(wall, 3),
                     "atom_steps_per_s": round(n_atoms * args.steps / wall),
                 }

@@ -100,10 +100,27 @@ def _as_float(name: str, array: Any, shape: tuple[int, ...]) -> np.ndarray:
     return a
 
 
-def _append(ds: h5py.Dataset, row: np.ndarray | float | int) -> None:
-    n = ds.shape[0]
-    ds.resize(n + 1, axis=0)
-    ds[n] = row
+#: Frames are kept in memory and written in blocks: one resize and one write per dataset per
+#: block instead of per frame (a per-frame write costs ~0.2 ms per dataset in h5py).
+_FLUSH_FRAMES = 64
+_FLUSH_BYTES = 16 * 2**20
+
+
+class _Pending:
+    """Rows (or blocks of rows) waiting to be appended to one resizable dataset."""
+
+    def __init__(self, ds: h5py.Dataset):
+        self.ds = ds
+        self.blocks: list[np.ndarray] = []
+
+    def flush(self) -> None:
+        if not self.blocks:
+            return
+        data = np.concatenate(self.blocks, axis=0)
+        n = self.ds.shape[0]
+        self.ds.resize(n + data.shape[0], axis=0)
+        self.ds[n:] = data
+        self.blocks.clear()
 
 
 def _series(parent: h5py.Group, name: str, shape: tuple[int, ...], dtype: Any, **kw: Any):
@@ -184,6 +201,10 @@ class H5MDWriter:
         self._out = AtomicOutput(self.path)
         self._compression = compression
         self._last_step: dict[str, int] = {}
+        self._pending: dict[str, _Pending] = {}
+        self._pending_frames = 0
+        self._pending_bytes = 0
+        self._pair_rows = 0
         try:
             self._file = h5py.File(self._out.tmp, "w")
             f = self._file
@@ -258,11 +279,33 @@ class H5MDWriter:
                 ds.attrs["unit"] = _UNITS[name]
                 sub["step"], sub["time"] = self._step, self._time
                 self._values[name] = ds
-            _append(self._values[name], value)
-        _append(self._edges, b)
-        _append(self._step, step)
-        _append(self._time, float(time))
+            self._push(self._values[name], value)
+        self._push(self._edges, b)
+        self._push(self._step, step)
+        self._push(self._time, float(time))
         self._box = b
+        self._frame_done()
+
+    # ---- buffered appends ------------------------------------------------------------------
+    def _push(self, ds: h5py.Dataset, row: Any, *, block: bool = False) -> None:
+        """Queue one row (or, with ``block``, a block of rows) for ``ds``; copies the data."""
+        pending = self._pending.get(ds.name)
+        if pending is None:
+            pending = self._pending[ds.name] = _Pending(ds)
+        a = np.array(row, dtype=ds.dtype)
+        pending.blocks.append(a if block else a[None])
+        self._pending_bytes += a.nbytes
+
+    def _frame_done(self) -> None:
+        self._pending_frames += 1
+        if self._pending_frames >= _FLUSH_FRAMES or self._pending_bytes >= _FLUSH_BYTES:
+            self._flush()
+
+    def _flush(self) -> None:
+        for pending in self._pending.values():
+            pending.flush()
+        self._pending_frames = 0
+        self._pending_bytes = 0
 
     def _check_step(self, key: str, step: int, time: float) -> int:
         step = int(step)
@@ -298,9 +341,10 @@ class H5MDWriter:
             if unit is not None:
                 ds.attrs["unit"] = unit
         sub = obs[name]
-        _append(sub["value"], v)
-        _append(sub["step"], step)
-        _append(sub["time"], float(time))
+        self._push(sub["value"], v)
+        self._push(sub["step"], step)
+        self._push(sub["time"], float(time))
+        self._frame_done()
 
     def append_pair_forces(
         self,
@@ -344,7 +388,8 @@ class H5MDWriter:
             _series(g, "step", (), np.int64)
             _series(g, "time", (), np.float64).attrs["unit"] = units.TIME
             offset = _series(g, "offset", (), np.int64)
-            _append(offset, 0)
+            self._push(offset, 0)
+            self._pair_rows = 0
             index_type = np.int32 if self.n_particles < 2**31 else np.int64
             kw = {"compression": self._compression}
             g.create_dataset(
@@ -372,15 +417,13 @@ class H5MDWriter:
                 **kw,
             ).attrs["unit"] = units.LENGTH
         g = self._file[_PAIRS]
-        n0 = int(g["offset"][-1])
         for name, data in (("pairs", p), ("value", v), ("distance", d)):
-            ds = g[name]
-            ds.resize(n0 + n_pairs, axis=0)
-            if n_pairs:
-                ds[n0:] = data
-        _append(g["offset"], n0 + n_pairs)
-        _append(g["step"], step)
-        _append(g["time"], float(time))
+            self._push(g[name], data, block=True)
+        self._pair_rows += n_pairs
+        self._push(g["offset"], self._pair_rows)
+        self._push(g["step"], step)
+        self._push(g["time"], float(time))
+        self._frame_done()
 
     def write_extra(
         self,
@@ -418,6 +461,7 @@ class H5MDWriter:
                 "append at least one frame before closing"
             )
         try:
+            self._flush()
             self._file.flush()
             self._file.close()
         except BaseException:
