@@ -158,8 +158,11 @@ class _Segments:
 
 
 def _join_segments(segments: list[Path], out_path: Path, make_writer, with_pairs: bool) -> int:
-    """Concatenate segment files (in order) into one H5MD file; returns the frame count."""
+    """Concatenate segment files (in order) into one H5MD file; returns the frame count (0,
+    and no file, when no segment was written: e.g. an interval longer than the run)."""
     frames = 0
+    if not segments:
+        return 0
     writer = make_writer(out_path)
     try:
         for segment in segments:
