@@ -2,7 +2,8 @@
 
 The production scene's melt (100 stars, f = 12, n = 5: 6100 beads, ρσ³ = 0.85, WCA + FENE,
 Δt = 0.005 τ) on the OpenMM CPU platform with 2 threads, velocity-Verlet NVE. Three runs of the
-same length from the same state: plain MD; MD with the CG mapping reporter (bead positions,
+same length from the same state, repeated and interleaved (the fastest of each is kept):
+plain MD; MD with the CG mapping reporter (bead positions,
 velocities, forces) every ``cg_interval`` steps; and MD with the mapping and the bead pair
 forces F_IJ (DESIGN §4). Prints one JSON object per run and the mapping overhead,
 (t_mapped − t_plain) / t_plain; the target is below 15 % at the default cg_interval (10).
@@ -31,6 +32,13 @@ def main() -> None:
     parser.add_argument("--cg-interval", type=int, default=10)
     parser.add_argument("--cg-cutoff", type=float, default=7.0)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="interleaved repeats of the three runs; the fastest of each is reported (this "
+        "machine's timings vary by tens of percent from one run to the next)",
+    )
     parser.add_argument(
         "--mapper-threads",
         type=int,
@@ -73,50 +81,57 @@ def main() -> None:
     del context, integrator
 
     scheme = MappingScheme.per_molecule(melt.molecule_of_atom, melt.masses)
-    rows = []
+    configurations = (("plain", None), ("mapped", False), ("mapped+pair_forces", True))
+    best: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for label, pair_forces in (
-            ("plain", None),
-            ("mapped", False),
-            ("mapped+pair_forces", True),
-        ):
-            simulation = app.Simulation(
-                melt.topology, melt.system, velocity_verlet_integrator(0.005), platform, properties
-            )
-            simulation.context.setState(start)
-            writer = None
-            if pair_forces is not None:
-                mapper = Mapper(scheme, melt.nonbonded if pair_forces else None, args.cg_cutoff)
-                writer = H5MDWriter(
-                    Path(tmp) / f"{label}.h5md",
-                    n_particles=scheme.n_beads,
-                    box=melt.box,
-                    group="trajectory",
-                    masses=np.asarray(scheme.bead_masses),
+        for repeat in range(args.repeats):
+            for label, pair_forces in configurations:
+                simulation = app.Simulation(
+                    melt.topology,
+                    melt.system,
+                    velocity_verlet_integrator(0.005),
+                    platform,
+                    properties,
                 )
-                mapper.map_frame(melt.positions, melt.box)  # compile before timing
-                simulation.reporters.append(
-                    CGMappingReporter(mapper, args.cg_interval, lambda _step, w=writer: w, 0.005)
-                )
-            simulation.step(100)  # warm-up (kernels, neighbour lists)
-            started = time.perf_counter()
-            simulation.step(args.steps)
-            wall = time.perf_counter() - started
-            if writer is not None:
-                writer.close()
-            rows.append(
-                {
-                    "run": label,
-                    "n_atoms": n_atoms,
-                    "n_beads": scheme.n_beads,
-                    "steps": args.steps,
-                    "cg_interval": args.cg_interval if pair_forces is not None else None,
-                    "threads": args.threads,
-                    "mapper_threads": args.mapper_threads,
-                    "wall_s": round(wall, 3),
-                    "atom_steps_per_s": round(n_atoms * args.steps / wall),
-                }
-            )
+                simulation.context.setState(start)
+                writer = None
+                if pair_forces is not None:
+                    mapper = Mapper(scheme, melt.nonbonded if pair_forces else None, args.cg_cutoff)
+                    writer = H5MDWriter(
+                        Path(tmp) / f"{label}-{repeat}.h5md",
+                        n_particles=scheme.n_beads,
+                        box=melt.box,
+                        group="trajectory",
+                        masses=np.asarray(scheme.bead_masses),
+                    )
+                    mapper.map_frame(melt.positions, melt.box)  # compile before timing
+                    simulation.reporters.append(
+                        CGMappingReporter(mapper, args.cg_interval, lambda _s, w=writer: w, 0.005)
+                    )
+                simulation.step(100)  # warm-up (kernels, neighbour lists)
+                started = time.perf_counter()
+                simulation.step(args.steps)
+                wall = time.perf_counter() - started
+                if writer is not None:
+                    writer.close()
+                best[label] = min(best.get(label, float("inf")), wall)
+    rows = []
+    for label, pair_forces in configurations:
+        wall = best[label]
+        rows.append(
+            {
+                "run": label,
+                "n_atoms": n_atoms,
+                "n_beads": scheme.n_beads,
+                "steps": args.steps,
+                "cg_interval": args.cg_interval if pair_forces is not None else None,
+                "threads": args.threads,
+                "mapper_threads": args.mapper_threads,
+                "repeats": args.repeats,
+                "wall_s": round(wall, 3),
+                "atom_steps_per_s": round(n_atoms * args.steps / wall),
+            }
+        )
     plain = rows[0]["wall_s"]
     for row in rows:
         row["overhead_vs_plain"] = round((row["wall_s"] - plain) / plain, 4)
