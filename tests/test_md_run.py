@@ -7,7 +7,7 @@ import h5py
 import numpy as np
 import pytest
 
-from mzdpd.io.h5md import read_h5md, read_pair_forces
+from mzdpd.io.h5md import open_universe, read_h5md, read_pair_forces
 from mzdpd.mapping import Mapper, MappingScheme, map_trajectory
 from mzdpd.md import run as md_run
 from mzdpd.md.run import MDSettings, run_md
@@ -52,6 +52,10 @@ def test_md_stage_writes_cg_and_atom_trajectories(melt, tmp_path):
     assert np.abs(momentum).max() < 1e-3
     atoms = read_h5md(tmp_path / "md" / "atoms.h5md", group="trajectory")
     assert atoms.n_frames == 6
+    for name, n in (("cg.h5md", 4), ("atoms.h5md", melt.n_atoms)):
+        u = open_universe(tmp_path / "md" / name, convert_units=False)
+        ts = u.trajectory[-1]
+        assert u.atoms.n_atoms == n and ts.has_velocities and ts.has_forces
     summary = result.summary
     assert np.isfinite(summary["temperature"]["mean"]) and np.isfinite(summary["pressure"]["mean"])
     assert "energy_drift_kT_per_atom_per_ns" in summary
