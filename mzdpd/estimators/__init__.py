@@ -1,1 +1,44 @@
-"""mzdpd.estimators"""
+"""Estimators of the CG model from mapped data (DESIGN §5).
+
+* :mod:`mzdpd.estimators.rdf` — RDF per bead-type pair from a CG H5MD file
+  (:func:`rdf_from_h5md`), and the estimators' :class:`EstimatorError` / :class:`EstimatorWarning`;
+* :mod:`mzdpd.estimators.boltzmann` — Boltzmann inversion U = −k_BT ln g with a repulsive core
+  (:func:`boltzmann_inversion`, :class:`PotentialTable`, :func:`to_pair_interaction`);
+* :mod:`mzdpd.estimators.force_matching` — MS-CG force matching with B-splines
+  (:class:`ForceMatching`, :func:`force_matching_from_h5md`);
+* :mod:`mzdpd.estimators.green_kubo` — Green–Kubo friction.
+"""
+
+from mzdpd.estimators.boltzmann import (
+    PotentialTable,
+    boltzmann_inversion,
+    repulsive_core,
+    to_pair_interaction,
+)
+from mzdpd.estimators.force_matching import (
+    FMPairResult,
+    ForceMatching,
+    ForceMatchingResult,
+    force_matching_from_h5md,
+)
+from mzdpd.estimators.rdf import EstimatorError, EstimatorWarning, RDFEstimate, rdf_from_h5md
+
+__all__ = [
+    "EstimatorError",
+    "EstimatorWarning",
+    "FMPairResult",
+    "ForceMatching",
+    "ForceMatchingResult",
+    "PotentialTable",
+    "RDFEstimate",
+    "boltzmann_inversion",
+    "force_matching_from_h5md",
+    "rdf_from_h5md",
+    "repulsive_core",
+    "to_pair_interaction",
+]
+
+# ---- Green–Kubo friction (mzdpd/estimators/green_kubo.py, maintained separately) ------------
+# Add its import here and its names to __all__ above, e.g.:
+#     from mzdpd.estimators.green_kubo import ...
+#     __all__ += [...]
