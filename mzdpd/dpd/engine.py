@@ -44,6 +44,7 @@ from mzdpd.kernels.pair_forces import (
     layered_cell_runs,
     scatter_rows,
 )
+from mzdpd.kernels.pair_list import cell_pair_counts, cell_pair_list
 from mzdpd.kernels.rng import step_key
 from mzdpd.model.cgmodel import CGModel
 
@@ -480,6 +481,99 @@ class DPDEngine:
         """The forces (N, 3) of the latest step of the running (or last) run, kJ mol⁻¹ nm⁻¹:
         all parts for ``vv``, the conservative and bonded parts for ``shardlow``."""
         return self._force.copy()
+
+    def pair_forces(
+        self, state: State, step: int | None = None, velocities: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The DPD force of every pair within its cutoff, for Green–Kubo friction estimates.
+
+        Returns ``pairs`` (P, 2) int64 of original particle indices I < J, sorted by (I, J),
+        ``forces`` (P, 3) the total pair force on I from J (conservative, dissipative and
+        random parts, kJ mol⁻¹ nm⁻¹; the force on J from I is its negative) and ``distances``
+        (P,) |r_I − r_J| (minimum image, nm). The noise is that of force evaluation ``step``
+        (default: the state's step) and the friction sees ``velocities`` (default: the state's),
+        so Σ_J F_IJ is :meth:`forces` without the bond forces. With ``shardlow`` (and ``nve``) the
+        pair force is the conservative one only, as in :meth:`forces`.
+
+        With ``vv`` the force the engine applies at step s sees the predicted velocities
+        ṽ = v(s − ½) + (λ − ½) Δt F(s − 1)/m: from a sampler called after step s (λ = ½) pass
+        ``velocities = state.velocities − ½ Δt current_forces() / m``. Safe to call during a
+        run (from a sampler): it uses buffers of its own, not those of the run.
+        """
+        n = state.n_particles
+        if state.types.max() >= len(self.model.bead_types):
+            raise EngineError(
+                f"state has bead type index {state.types.max()}, the model only "
+                f"{len(self.model.bead_types)} types"
+            )
+        self._check_box(state.box)
+        n_cells = cell_grid(state.box, self.tables.max_cutoff)
+        if n_cells[0] >= 5 and n_cells[0] % 2:
+            n_cells[0] -= 1  # the engine's grid (see _setup)
+        runs, n_runs, shifts, unique_images, _ = layered_cell_runs(n_cells)
+        _, cell_start, order = assign_cells(state.positions, state.box, n_cells)
+        sorted_pos = np.empty((n, 3))
+        gather_wrapped(state.positions, order, state.box, sorted_pos)
+        sorted_types = state.types[order]
+        sorted_vel = np.zeros((n, 3))
+        if self._pair_par is not None:
+            v = state.velocities if velocities is None else np.asarray(velocities, np.float64)
+            if v.shape != (n, 3):
+                raise EngineError(f"velocities must have shape ({n}, 3), got {v.shape}")
+            gather_rows(np.ascontiguousarray(v), order, sorted_vel)
+        cell_of_slot = np.repeat(np.arange(cell_start.shape[0] - 1), np.diff(cell_start))
+        t = self.tables
+        image_shifts = shifts if unique_images else None
+        counts = cell_pair_counts(
+            sorted_pos,
+            sorted_types,
+            state.box,
+            cell_of_slot,
+            cell_start,
+            runs,
+            n_runs,
+            image_shifts,
+            t.pair_table_index,
+            t.cutoff2,
+        )
+        offsets = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets[1:])
+        n_pairs = int(offsets[-1])
+        ids = np.empty((n_pairs, 2), dtype=np.int64)
+        forces = np.empty((n_pairs, 3))
+        distances = np.empty(n_pairs)
+        counter = state.step if step is None else int(step)
+        cell_pair_list(
+            sorted_pos,
+            sorted_vel,
+            sorted_types,
+            order,
+            state.box,
+            cell_of_slot,
+            cell_start,
+            runs,
+            n_runs,
+            image_shifts,
+            t.pair_table_index,
+            t.cutoff2,
+            t.inv_dr,
+            t.force,
+            self._pair_par,
+            self._pair_perp,
+            self._root_par,
+            self._root_perp,
+            self._noise_key(counter) if self._pair_par is not None else None,
+            math.sqrt(2.0 * self.kT / self.dt),
+            offsets,
+            ids,
+            forces,
+            distances,
+        )
+        swap = ids[:, 0] > ids[:, 1]
+        ids[swap] = ids[swap][:, ::-1]
+        forces[swap] = -forces[swap]
+        rank = np.lexsort((ids[:, 1], ids[:, 0]))
+        return ids[rank], forces[rank], distances[rank]
 
     def _reset_bond_accumulators(self, state: State) -> None:
         n = state.n_particles

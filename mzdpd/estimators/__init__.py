@@ -38,7 +38,25 @@ __all__ = [
     "to_pair_interaction",
 ]
 
-# ---- Green–Kubo friction (mzdpd/estimators/green_kubo.py, maintained separately) ------------
-# Add its import here and its names to __all__ above, e.g.:
-#     from mzdpd.estimators.green_kubo import ...
-#     __all__ += [...]
+# ---- Green–Kubo friction --------------------------------------------------------------------
+from mzdpd.estimators.green_kubo import (
+    FrictionFit,
+    FrictionResult,
+    GreenKuboFriction,
+    GreenKuboWarning,
+    TimescaleResult,
+    fit_friction,
+    friction_from_h5md,
+    timescale_separation,
+)
+
+__all__ += [
+    "FrictionFit",
+    "FrictionResult",
+    "GreenKuboFriction",
+    "GreenKuboWarning",
+    "TimescaleResult",
+    "fit_friction",
+    "friction_from_h5md",
+    "timescale_separation",
+]
