@@ -60,3 +60,8 @@ __all__ += [
     "friction_from_h5md",
     "timescale_separation",
 ]
+
+# ---- iterative Boltzmann inversion -----------------------------------------------------------
+from mzdpd.estimators.ibi import IBIIteration, IBIResult, IterativeBoltzmannInversion  # noqa: E402
+
+__all__ += ["IBIIteration", "IBIResult", "IterativeBoltzmannInversion"]
