@@ -16,12 +16,8 @@ import math
 import numba as nb
 import numpy as np
 
-from .pair_forces import layer_of_task, layer_phases, table_lookup
-from .rng import pair_key, uniform_unit_variance, unit_uniform
-
-_C1 = np.uint64(1)
-_C2 = np.uint64(2)
-_C3 = np.uint64(3)
+from .pair_forces import antisymmetric_vector_noise, layer_of_task, layer_phases, table_lookup
+from .rng import pair_key, unit_uniform
 
 
 @nb.njit(cache=True, parallel=True)
@@ -196,14 +192,7 @@ def cell_shardlow_sweep(
                             duy = (decay_perp - 1.0) * (uy - u_par * ey)
                             duz = (decay_perp - 1.0) * (uz - u_par * ez)
                             if noise_key is not None:
-                                key = pair_key(noise_key, idi, ids[s])
-                                xx = uniform_unit_variance(key, _C1)
-                                xy = uniform_unit_variance(key, _C2)
-                                xz = uniform_unit_variance(key, _C3)
-                                if idi > ids[s]:
-                                    xx = -xx
-                                    xy = -xy
-                                    xz = -xz
+                                xx, xy, xz = antisymmetric_vector_noise(noise_key, idi, ids[s])
                                 e_dot_xi = ex * xx + ey * xy + ez * xz
                                 amp_par = math.sqrt(kT / mu * (1.0 - decay_par * decay_par))
                                 du_par += amp_par * e_dot_xi

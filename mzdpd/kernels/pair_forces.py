@@ -66,6 +66,73 @@ def table_energy(
     return energy_table[t, b + 1] + dr * (1.0 - frac) * (fb + 0.5 * df * (1.0 + frac))
 
 
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def antisymmetric_vector_noise(noise_key: np.uint64, i: int, j: int) -> tuple[float, float, float]:
+    """The vector noise ξ_ij of pair (i, j) (original indices): three uniform unit-variance
+    components of the symmetric pair key, negated when i > j so that ξ_ji = −ξ_ij."""
+    key = pair_key(noise_key, i, j)
+    xx = uniform_unit_variance(key, _C1)
+    xy = uniform_unit_variance(key, _C2)
+    xz = uniform_unit_variance(key, _C3)
+    if i > j:
+        return -xx, -xy, -xz
+    return xx, xy, xz
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def dissipative_random_force(
+    ex: float,
+    ey: float,
+    ez: float,
+    dvx: float,
+    dvy: float,
+    dvz: float,
+    t: int,
+    sg: float,
+    i: int,
+    j: int,
+    friction_parallel: np.ndarray,
+    friction_perpendicular,
+    root_friction_parallel: np.ndarray,
+    root_friction_perpendicular,
+    noise_key,
+    noise_scale: float,
+) -> tuple[float, float, float, float]:
+    """F^D + F^R of one pair at grid coordinate ``sg`` of type-pair row ``t``:
+
+        F^D = −γ∥ (e·v_ij) e − γ⊥ (1 − ee)·v_ij
+        F^R = noise_scale [√γ∥ ee + √γ⊥ (1 − ee)]·ξ_ij,   noise_scale = √(2 k_BT/Δt)
+
+    Returns (the radial magnitude along e, and the x, y, z of the transverse part). With no
+    transverse friction the noise is the scalar ξ of the pair key itself; ``None`` terms are
+    compiled out. The one definition the force and pair-list kernels share.
+    """
+    e_dot_v = ex * dvx + ey * dvy + ez * dvz
+    f_radial = -table_lookup(friction_parallel, t, sg) * e_dot_v
+    fx = 0.0
+    fy = 0.0
+    fz = 0.0
+    if friction_perpendicular is None:
+        if noise_key is not None:
+            root_par = table_lookup(root_friction_parallel, t, sg)
+            f_radial += noise_scale * root_par * unit_uniform(pair_key(noise_key, i, j))
+    else:
+        gamma_perp = table_lookup(friction_perpendicular, t, sg)
+        fx = -gamma_perp * (dvx - e_dot_v * ex)
+        fy = -gamma_perp * (dvy - e_dot_v * ey)
+        fz = -gamma_perp * (dvz - e_dot_v * ez)
+        if noise_key is not None:
+            xx, xy, xz = antisymmetric_vector_noise(noise_key, i, j)
+            e_dot_xi = ex * xx + ey * xy + ez * xz
+            root_par = table_lookup(root_friction_parallel, t, sg)
+            amp_perp = noise_scale * table_lookup(root_friction_perpendicular, t, sg)
+            f_radial += noise_scale * root_par * e_dot_xi
+            fx += amp_perp * (xx - e_dot_xi * ex)
+            fy += amp_perp * (xy - e_dot_xi * ey)
+            fz += amp_perp * (xz - e_dot_xi * ez)
+    return f_radial, fx, fy, fz
+
+
 @nb.njit(cache=True)
 def layered_cell_runs(n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, bool]:
     """The layered half stencil of every cell as runs of consecutive cell indices.
@@ -309,40 +376,25 @@ def cell_pair_forces(
                         fy = 0.0
                         fz = 0.0
                         if friction_parallel is not None:
-                            dvx = vxi - velocities[s, 0]
-                            dvy = vyi - velocities[s, 1]
-                            dvz = vzi - velocities[s, 2]
-                            e_dot_v = ex * dvx + ey * dvy + ez * dvz
-                            gamma_par = table_lookup(friction_parallel, t, sg)
-                            f_radial -= gamma_par * e_dot_v
-                            if friction_perpendicular is None:
-                                if noise_key is not None:
-                                    key = pair_key(noise_key, idi, ids[s])
-                                    root_par = table_lookup(root_friction_parallel, t, sg)
-                                    f_radial += noise_scale * root_par * unit_uniform(key)
-                            else:
-                                gamma_perp = table_lookup(friction_perpendicular, t, sg)
-                                fx -= gamma_perp * (dvx - e_dot_v * ex)
-                                fy -= gamma_perp * (dvy - e_dot_v * ey)
-                                fz -= gamma_perp * (dvz - e_dot_v * ez)
-                                if noise_key is not None:
-                                    key = pair_key(noise_key, idi, ids[s])
-                                    xx = uniform_unit_variance(key, _C1)
-                                    xy = uniform_unit_variance(key, _C2)
-                                    xz = uniform_unit_variance(key, _C3)
-                                    # ξ_ji = −ξ_ij: the vector noise is antisymmetric
-                                    if idi > ids[s]:
-                                        xx = -xx
-                                        xy = -xy
-                                        xz = -xz
-                                    e_dot_xi = ex * xx + ey * xy + ez * xz
-                                    root_par = table_lookup(root_friction_parallel, t, sg)
-                                    root_perp = table_lookup(root_friction_perpendicular, t, sg)
-                                    f_radial += noise_scale * root_par * e_dot_xi
-                                    amp_perp = noise_scale * root_perp
-                                    fx += amp_perp * (xx - e_dot_xi * ex)
-                                    fy += amp_perp * (xy - e_dot_xi * ey)
-                                    fz += amp_perp * (xz - e_dot_xi * ez)
+                            f_dr, fx, fy, fz = dissipative_random_force(
+                                ex,
+                                ey,
+                                ez,
+                                vxi - velocities[s, 0],
+                                vyi - velocities[s, 1],
+                                vzi - velocities[s, 2],
+                                t,
+                                sg,
+                                idi,
+                                ids[s],
+                                friction_parallel,
+                                friction_perpendicular,
+                                root_friction_parallel,
+                                root_friction_perpendicular,
+                                noise_key,
+                                noise_scale,
+                            )
+                            f_radial += f_dr
                         fx += f_radial * ex
                         fy += f_radial * ey
                         fz += f_radial * ez

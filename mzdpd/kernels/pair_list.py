@@ -4,8 +4,9 @@
 kernels write them out one row per pair instead, for Green–Kubo friction estimates from a DPD
 run (a closed loop: the friction the engine was given must come back). The pair enumeration
 (cell order, layered half stencil of :func:`~mzdpd.kernels.pair_forces.layered_cell_runs`,
-per-run image shifts or minimum-image rounding), the table lookups, the noise keys and the
-force formulas are those of ``cell_pair_forces``, line for line, so the rows sum to the forces
+per-run image shifts or minimum-image rounding), the table lookups and the noise keys are those
+of ``cell_pair_forces``, and the dissipative–random force is the same function,
+:func:`~mzdpd.kernels.pair_forces.dissipative_random_force`, so the rows sum to the forces
 the engine applies. A pair at r = 0 exerts no force and is not listed.
 
 Two passes: :func:`cell_pair_counts` counts the pairs each slot owns, then
@@ -24,12 +25,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .pair_forces import table_lookup
-from .rng import pair_key, uniform_unit_variance, unit_uniform
-
-_C1 = np.uint64(1)
-_C2 = np.uint64(2)
-_C3 = np.uint64(3)
+from .pair_forces import dissipative_random_force, table_lookup
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -160,40 +156,25 @@ def cell_pair_list(
                 fy = 0.0
                 fz = 0.0
                 if friction_parallel is not None:
-                    dvx = vxi - velocities[s, 0]
-                    dvy = vyi - velocities[s, 1]
-                    dvz = vzi - velocities[s, 2]
-                    e_dot_v = ex * dvx + ey * dvy + ez * dvz
-                    gamma_par = table_lookup(friction_parallel, t, sg)
-                    f_radial -= gamma_par * e_dot_v
-                    if friction_perpendicular is None:
-                        if noise_key is not None:
-                            key = pair_key(noise_key, idi, ids[s])
-                            root_par = table_lookup(root_friction_parallel, t, sg)
-                            f_radial += noise_scale * root_par * unit_uniform(key)
-                    else:
-                        gamma_perp = table_lookup(friction_perpendicular, t, sg)
-                        fx -= gamma_perp * (dvx - e_dot_v * ex)
-                        fy -= gamma_perp * (dvy - e_dot_v * ey)
-                        fz -= gamma_perp * (dvz - e_dot_v * ez)
-                        if noise_key is not None:
-                            key = pair_key(noise_key, idi, ids[s])
-                            xx = uniform_unit_variance(key, _C1)
-                            xy = uniform_unit_variance(key, _C2)
-                            xz = uniform_unit_variance(key, _C3)
-                            # ξ_ji = −ξ_ij: the vector noise is antisymmetric
-                            if idi > ids[s]:
-                                xx = -xx
-                                xy = -xy
-                                xz = -xz
-                            e_dot_xi = ex * xx + ey * xy + ez * xz
-                            root_par = table_lookup(root_friction_parallel, t, sg)
-                            root_perp = table_lookup(root_friction_perpendicular, t, sg)
-                            f_radial += noise_scale * root_par * e_dot_xi
-                            amp_perp = noise_scale * root_perp
-                            fx += amp_perp * (xx - e_dot_xi * ex)
-                            fy += amp_perp * (xy - e_dot_xi * ey)
-                            fz += amp_perp * (xz - e_dot_xi * ez)
+                    f_dr, fx, fy, fz = dissipative_random_force(
+                        ex,
+                        ey,
+                        ez,
+                        vxi - velocities[s, 0],
+                        vyi - velocities[s, 1],
+                        vzi - velocities[s, 2],
+                        t,
+                        sg,
+                        idi,
+                        ids[s],
+                        friction_parallel,
+                        friction_perpendicular,
+                        root_friction_parallel,
+                        root_friction_perpendicular,
+                        noise_key,
+                        noise_scale,
+                    )
+                    f_radial += f_dr
                 fx += f_radial * ex
                 fy += f_radial * ey
                 fz += f_radial * ez
