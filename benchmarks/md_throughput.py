@@ -46,6 +46,13 @@ def main() -> None:
         help="numba threads of the mapper (OpenMM's idle CPU threads still spin for a while "
         "after each step, so a second mapper thread competes with them)",
     )
+    parser.add_argument(
+        "--integrator",
+        choices=("stage", "custom_vv"),
+        default="stage",
+        help="stage: the MD stage's NVE integrator (leapfrog VerletIntegrator with on-step "
+        "velocities for unconstrained systems); custom_vv: the velocity-Verlet CustomIntegrator",
+    )
     args = parser.parse_args()
 
     import numba
@@ -56,7 +63,13 @@ def main() -> None:
     from mzdpd.io.h5md import H5MDWriter
     from mzdpd.mapping import Mapper, MappingScheme
     from mzdpd.md.reporters import CGMappingReporter
-    from mzdpd.md.run import make_platform, velocity_verlet_integrator
+    from mzdpd.md.run import (
+        MDSettings,
+        half_kick,
+        make_platform,
+        production_integrator,
+        velocity_verlet_integrator,
+    )
     from mzdpd.md.systems import build_star_melt
 
     numba.set_num_threads(min(args.mapper_threads, numba.config.NUMBA_NUM_THREADS))
@@ -80,18 +93,20 @@ def main() -> None:
     start = context.getState(getPositions=True, getVelocities=True)
     del context, integrator
 
+    settings = MDSettings(dt=0.005, equilibration_steps=0, production_steps=args.steps)
     scheme = MappingScheme.per_molecule(melt.molecule_of_atom, melt.masses)
     configurations = (("plain", None), ("mapped", False), ("mapped+pair_forces", True))
     best: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for repeat in range(args.repeats):
             for label, pair_forces in configurations:
+                if args.integrator == "custom_vv":
+                    integrator, leapfrog = velocity_verlet_integrator(0.005), False
+                else:  # what the MD stage runs
+                    integrator, leapfrog = production_integrator(melt.system, settings, 1.0)
+                kick = half_kick(melt.system, 0.005) if leapfrog else None
                 simulation = app.Simulation(
-                    melt.topology,
-                    melt.system,
-                    velocity_verlet_integrator(0.005),
-                    platform,
-                    properties,
+                    melt.topology, melt.system, integrator, platform, properties
                 )
                 simulation.context.setState(start)
                 writer = None
@@ -106,7 +121,9 @@ def main() -> None:
                     )
                     mapper.map_frame(melt.positions, melt.box)  # compile before timing
                     simulation.reporters.append(
-                        CGMappingReporter(mapper, args.cg_interval, lambda _s, w=writer: w, 0.005)
+                        CGMappingReporter(
+                            mapper, args.cg_interval, lambda _s, w=writer: w, 0.005, kick
+                        )
                     )
                 simulation.step(100)  # warm-up (kernels, neighbour lists)
                 started = time.perf_counter()
@@ -125,6 +142,7 @@ def main() -> None:
                 "n_beads": scheme.n_beads,
                 "steps": args.steps,
                 "cg_interval": args.cg_interval if pair_forces is not None else None,
+                "integrator": args.integrator,
                 "threads": args.threads,
                 "mapper_threads": args.mapper_threads,
                 "repeats": args.repeats,

@@ -128,3 +128,41 @@ def test_killed_run_resumes_to_the_same_files(melt, tmp_path, monkeypatch, platf
                 else:
                     x, y = a[path][()], b[path][()]
                     np.testing.assert_allclose(x, y, rtol=0, atol=1e-4 * np.abs(x).max())
+
+
+def test_leapfrog_production_is_velocity_verlet(melt):
+    """The NVE production of an unconstrained system runs OpenMM's leapfrog VerletIntegrator,
+    started at v(−Δt/2) and read back on step with the half kick: the same trajectory and
+    on-step velocities as a velocity-Verlet CustomIntegrator from the same (x, v), to round-off.
+    """
+    import openmm
+
+    from mzdpd.md.reporters import on_step_arrays, state_arrays
+
+    integrator, leapfrog = md_run.production_integrator(melt.system, settings(), 120.0)
+    assert leapfrog and isinstance(integrator, openmm.VerletIntegrator)
+    kick = md_run.half_kick(melt.system, 0.005)
+    platform, properties = md_run.make_platform("Reference", 0, "double")
+    start = openmm.Context(melt.system, openmm.VerletIntegrator(0.005), platform, properties)
+    start.setPositions(melt.positions)
+    openmm.LocalEnergyMinimizer.minimize(start, 10.0)
+    start.setVelocitiesToTemperature(120.0, 5)
+    x0, v0, f0, _ = state_arrays(
+        start.getState(getPositions=True, getVelocities=True, getForces=True)
+    )
+    ends = []
+    for integ, v_start in (
+        (md_run.velocity_verlet_integrator(0.005), v0),
+        (integrator, v0 - kick * f0),
+    ):
+        context = openmm.Context(melt.system, integ, platform, properties)
+        context.setPositions(x0)
+        context.setVelocities(v_start)
+        integ.step(200)
+        state = context.getState(getPositions=True, getVelocities=True, getForces=True)
+        ends.append(on_step_arrays(state, kick if integ is integrator else None))
+    (x_vv, v_vv, _, _), (x_lf, v_lf, _, _) = ends
+    np.testing.assert_allclose(x_lf, x_vv, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(v_lf, v_vv, rtol=0, atol=1e-8)
+    # without the half kick the leapfrog velocities are measurably off step
+    assert np.abs(state_arrays(state)[1] - v_vv).max() > 1e-4

@@ -41,26 +41,46 @@ def state_arrays(state) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | Non
     return positions, velocities, forces, box
 
 
+def on_step_arrays(state, half_kick: np.ndarray | None):
+    """:func:`state_arrays`, with a leapfrog State's velocities put on step:
+    v(t) = v(t − Δt/2) + half_kick · F(t) (``half_kick`` = Δt/2m, None: velocities as they are).
+    """
+    positions, velocities, forces, box = state_arrays(state)
+    if half_kick is not None and velocities is not None:
+        velocities = velocities + half_kick * forces
+    return positions, velocities, forces, box
+
+
 class CGMappingReporter:
     """Maps every ``interval`` steps with a :class:`mzdpd.mapping.Mapper` and appends the CG
     frame (bead positions, velocities, forces) and the bead pair forces F_IJ to an H5MD writer.
 
     ``writer_for_step(step)`` returns the writer the frame at ``step`` goes to, so that a run
-    can close one segment at a checkpoint and go on in the next.
+    can close one segment at a checkpoint and go on in the next. ``half_kick`` (Δt/2m per
+    atom, (N, 1), see :func:`mzdpd.md.run.half_kick`) is given for a leapfrog integrator:
+    its velocities v(t − Δt/2) are put on step as v + half_kick · F(t).
     """
 
-    def __init__(self, mapper, interval: int, writer_for_step: Callable[[int], H5MDWriter], dt):
+    def __init__(
+        self,
+        mapper,
+        interval: int,
+        writer_for_step: Callable[[int], H5MDWriter],
+        dt,
+        half_kick: np.ndarray | None = None,
+    ):
         self.mapper = mapper
         self.interval = int(interval)
         self.writer_for_step = writer_for_step
         self.dt = float(dt)
+        self.half_kick = half_kick
 
     def describeNextReport(self, simulation):
         return (_steps_to_next(simulation, self.interval), True, True, True, False, True)
 
     def report(self, simulation, state) -> None:
         step = int(simulation.currentStep)
-        positions, velocities, forces, box = state_arrays(state)
+        positions, velocities, forces, box = on_step_arrays(state, self.half_kick)
         frame = self.mapper.map_frame(positions, box, velocities=velocities, forces=forces)
         writer = self.writer_for_step(step)
         time = step * self.dt
@@ -79,19 +99,27 @@ class CGMappingReporter:
 
 
 class AtomTrajectoryReporter:
-    """Appends the atomistic positions, velocities and forces every ``interval`` steps."""
+    """Appends the atomistic positions, velocities and forces every ``interval`` steps
+    (velocities put on step with ``half_kick`` as in :class:`CGMappingReporter`)."""
 
-    def __init__(self, interval: int, writer_for_step: Callable[[int], H5MDWriter], dt):
+    def __init__(
+        self,
+        interval: int,
+        writer_for_step: Callable[[int], H5MDWriter],
+        dt,
+        half_kick: np.ndarray | None = None,
+    ):
         self.interval = int(interval)
         self.writer_for_step = writer_for_step
         self.dt = float(dt)
+        self.half_kick = half_kick
 
     def describeNextReport(self, simulation):
         return (_steps_to_next(simulation, self.interval), True, True, True, False, False)
 
     def report(self, simulation, state) -> None:
         step = int(simulation.currentStep)
-        positions, velocities, forces, box = state_arrays(state)
+        positions, velocities, forces, box = on_step_arrays(state, self.half_kick)
         self.writer_for_step(step).append(
             step, step * self.dt, positions, velocity=velocities, force=forces, box=box
         )

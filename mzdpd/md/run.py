@@ -4,9 +4,14 @@ Protocol (DESIGN §3):
 
 1. local energy minimisation of the built configuration;
 2. Langevin equilibration (``LangevinMiddleIntegrator``) at the state point;
-3. production with momentum-conserving dynamics: velocity Verlet (NVE, a ``CustomIntegrator``
-   whose velocities are on-step, unlike OpenMM's leapfrog ``VerletIntegrator``) or a
-   Nosé–Hoover chain; friction and velocity autocorrelations are meaningless under Langevin.
+3. production with momentum-conserving dynamics: velocity Verlet (NVE) or a Nosé–Hoover
+   chain; friction and velocity autocorrelations are meaningless under Langevin. Without
+   constraints NVE runs OpenMM's native leapfrog ``VerletIntegrator`` (2× faster on the CPU
+   platform than a velocity-Verlet ``CustomIntegrator``, measured: 1.55 against 3.1 ms per step
+   for the 6100-bead melt), started from v(−Δt/2) = v(0) − (Δt/2) F(0)/m; the reporters put its
+   half-step velocities back on step, v(t) = v(t − Δt/2) + (Δt/2) F(t)/m, which is velocity
+   Verlet exactly (equal to round-off, tested). With constraints the ``CustomIntegrator``
+   keeps velocities on step and constrained.
 
 During production a :class:`~mzdpd.md.reporters.CGMappingReporter` maps every ``cg_interval``
 steps (bead positions, velocities, forces and bead pair forces F_IJ) and an
@@ -34,6 +39,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 import openmm
 from openmm import app, unit
@@ -93,6 +99,35 @@ def velocity_verlet_integrator(dt: float) -> openmm.CustomIntegrator:
     integrator.addComputePerDof("v", "v + 0.5*dt*f/m + (x - x1)/dt")
     integrator.addConstrainVelocities()
     return integrator
+
+
+def production_integrator(
+    system: openmm.System, settings: MDSettings, temperature: float
+) -> tuple[openmm.Integrator, bool]:
+    """The production integrator and whether its State velocities lag half a step
+    (leapfrog). NVE without constraints: OpenMM's ``VerletIntegrator`` (leapfrog); NVE with
+    constraints: :func:`velocity_verlet_integrator`; else a Nosé–Hoover chain."""
+    if settings.production == "nve":
+        if system.getNumConstraints() == 0:
+            return openmm.VerletIntegrator(settings.dt), True
+        return velocity_verlet_integrator(settings.dt), False
+    integrator = openmm.NoseHooverIntegrator(
+        temperature * unit.kelvin, settings.collision_frequency / unit.picosecond, settings.dt
+    )
+    return integrator, False
+
+
+def half_kick(system: openmm.System, dt: float) -> np.ndarray:
+    """Δt / (2 m_i) per atom, (N, 1) in ps amu⁻¹ (0 for massless particles): the factor that
+    turns a leapfrog velocity v(t − Δt/2) and the force F(t) into v(t)."""
+    m = np.array(
+        [
+            system.getParticleMass(i).value_in_unit(unit.dalton)
+            for i in range(system.getNumParticles())
+        ]
+    )
+    with np.errstate(divide="ignore"):
+        return np.where(m > 0, 0.5 * dt / m, 0.0)[:, None]
 
 
 def make_platform(name: str, threads: int, precision: str) -> tuple[openmm.Platform, dict]:
@@ -256,11 +291,12 @@ def run_md(
         del context, integrator
 
     # ---- production ----------------------------------------------------------------------
-    if settings.production == "nve":
-        integrator = velocity_verlet_integrator(settings.dt)
-    else:
-        integrator = openmm.NoseHooverIntegrator(
-            temperature * unit.kelvin, settings.collision_frequency / unit.picosecond, settings.dt
+    integrator, leapfrog = production_integrator(md_system.system, settings, temperature)
+    kick = half_kick(md_system.system, settings.dt) if leapfrog else None
+    if state_record and state_record.get("integrator") != type(integrator).__name__:
+        raise MDError(
+            f"{out_dir}: its checkpoint is of a {state_record.get('integrator')} run, this "
+            f"mzdpd runs {type(integrator).__name__}; use another output folder or remove it"
         )
     simulation = app.Simulation(
         md_system.topology, md_system.system, integrator, platform, properties
@@ -286,6 +322,10 @@ def run_md(
         simulation.context.setVelocities(v)
         if md_system.system.getNumConstraints():
             simulation.context.applyVelocityConstraints(1e-6)
+        if kick is not None:  # leapfrog starts from v(−Δt/2), so that its v(0) is this one
+            f = simulation.context.getState(getForces=True).getForces(asNumpy=True)
+            f = np.asarray(f.value_in_unit(unit.kilojoule_per_mole / unit.nanometer))
+            simulation.context.setVelocities(v - kick * f)
 
     block = max(settings.checkpoint_interval, 1)
     n_beads = mapper.scheme.n_beads
@@ -351,13 +391,22 @@ def run_md(
         tuple(math.nan if x is None else x for x in row) for row in state_record.get("thermo", [])
     ]
     simulation.reporters.append(
-        CGMappingReporter(mapper, settings.cg_interval, cg_segments.writer_for_step, settings.dt)
+        CGMappingReporter(
+            mapper, settings.cg_interval, cg_segments.writer_for_step, settings.dt, kick
+        )
     )
     simulation.reporters.append(
-        AtomTrajectoryReporter(settings.atom_interval, atom_segments.writer_for_step, settings.dt)
+        AtomTrajectoryReporter(
+            settings.atom_interval, atom_segments.writer_for_step, settings.dt, kick
+        )
     )
     simulation.reporters.append(thermo)
 
+    # The mapper's numba kernels run one thread while OpenMM steps: with two, the OpenMP
+    # workers and OpenMM's own threads fight over the two cores and a frame with pair forces
+    # took 36 ms instead of 2.8 ms (6100-bead melt, measured in situ).
+    numba_threads = numba.get_num_threads()
+    numba.set_num_threads(1)
     try:
         while done_steps < settings.production_steps:
             chunk = min(block - done_steps % block, settings.production_steps - done_steps)
@@ -372,6 +421,7 @@ def run_md(
                 progress_file,
                 {
                     "settings": settings_record,
+                    "integrator": type(integrator).__name__,
                     "production_step": done_steps,
                     # JSON has no NaN: a missing value (no pressure estimator) is null
                     "thermo": [
@@ -383,6 +433,8 @@ def run_md(
         cg_segments.abort()
         atom_segments.abort()
         raise
+    finally:
+        numba.set_num_threads(numba_threads)
 
     # ---- join segments and summarise -------------------------------------------------------
     cg_frames = _join_segments(cg_segments.existing(), out_dir / "cg.h5md", cg_writer, True)
