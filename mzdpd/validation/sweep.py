@@ -1,0 +1,416 @@
+"""Error against run time of the CG engine (DESIGN §7): one run per (integrator, Δt).
+
+:func:`engine_sweep` runs :class:`~mzdpd.dpd.engine.DPDEngine` on the same model and starting
+state for each variant, over the same simulated time, and measures each run against the
+reference (the MD target, or the smallest-Δt run):
+
+* the thermostat error |⟨k_BT⟩/k_BT − 1| (the integrator's time-step bias of the kinetic
+  temperature), with ⟨k_BT⟩ a block average over the thermo records;
+* the structural error :func:`~mzdpd.validation.metrics.rdf_error` against ``reference_rdf``;
+* the diffusion coefficient from the MSD (Einstein fit over the same lag-time window for every
+  variant) and |D/D_ref − 1| against ``reference_diffusion``;
+* the engine wall time (s), sampling excluded.
+
+A run that blows up (:class:`~mzdpd.dpd.engine.SimulationBlowUp`) gives a row with
+``status = "unstable"`` and the engine's message, not an exception.
+
+Units: Δt and times ps, k_BT kJ/mol, pressure kJ mol⁻¹ nm⁻³, D nm²/ps, wall time s.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numba
+import numpy as np
+
+from mzdpd.dpd.engine import INTEGRATORS, DPDEngine, SimulationBlowUp, State, ThermoSeries
+from mzdpd.dpd.observables import (
+    MeanSquaredDisplacement,
+    MSDResult,
+    RadialDistribution,
+    RDFResult,
+    diffusion_coefficient,
+)
+from mzdpd.dpd.statistics import block_average
+from mzdpd.model.cgmodel import CGModel
+from mzdpd.validation.metrics import rdf_error, relative_error
+
+__all__ = ["SWEEP_COLUMNS", "SweepResult", "SweepRun", "engine_sweep"]
+
+#: Keys of every row, in table order. ``<name>_err`` is the standard error of ``<name>``.
+SWEEP_COLUMNS = (
+    "integrator",
+    "dt",
+    "status",
+    "steps",
+    "simulated_ps",
+    "wall_s",
+    "sampling_s",
+    "threads",
+    "kT_mean",
+    "kT_mean_err",
+    "kT_error",
+    "kT_error_err",
+    "kT_configurational",
+    "kT_configurational_err",
+    "pressure",
+    "pressure_err",
+    "rdf_error",
+    "rdf_error_err",
+    "rdf_noise_floor",
+    "diffusion",
+    "diffusion_err",
+    "diffusion_rel_error",
+    "diffusion_rel_error_err",
+    "message",
+)
+
+#: Units of the row entries that have one.
+SWEEP_UNITS = {
+    "dt": "ps",
+    "simulated_ps": "ps",
+    "wall_s": "s",
+    "sampling_s": "s",
+    "kT_mean": "kJ/mol",
+    "kT_mean_err": "kJ/mol",
+    "kT_configurational": "kJ/mol",
+    "kT_configurational_err": "kJ/mol",
+    "pressure": "kJ/mol/nm^3",
+    "pressure_err": "kJ/mol/nm^3",
+    "diffusion": "nm^2/ps",
+    "diffusion_err": "nm^2/ps",
+}
+
+
+@dataclass(frozen=True, eq=False)
+class SweepRun:
+    """The curves behind one row: the RDF (None without a reference RDF), the MSD and the thermo
+    series of the production run (all None for an unstable run)."""
+
+    integrator: str
+    dt: float
+    status: str
+    rdf: RDFResult | None
+    msd: MSDResult | None
+    thermo: ThermoSeries | None
+
+
+@dataclass(frozen=True, eq=False)
+class SweepResult:
+    """What :func:`engine_sweep` returns: one row per variant (a dict with the keys
+    :data:`SWEEP_COLUMNS`, floats NaN where not measured), in the order of the variants, and the
+    runs behind them (for figures)."""
+
+    rows: list[dict[str, Any]]
+    runs: list[SweepRun]
+    columns: tuple[str, ...] = SWEEP_COLUMNS
+    units: dict[str, str] | None = None
+
+
+class _TimedSampler:
+    """A sampler that adds the time spent in it to ``seconds``."""
+
+    def __init__(self, interval: int, sample) -> None:
+        self.interval = int(interval)
+        self._sample = sample
+        self.seconds = 0.0
+
+    def sample(self, state: State) -> None:
+        started = time.perf_counter()
+        self._sample(state)
+        self.seconds += time.perf_counter() - started
+
+
+def _steps(duration_ps: float, dt: float) -> int:
+    return max(1, round(duration_ps / dt))
+
+
+def _reference_rdf(
+    reference_rdf: tuple[Any, Any, Any] | None, n_types: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
+    """(r, g (n_types, n_types, n), g_err or None) from a 1-d or per-type-pair reference."""
+    if reference_rdf is None:
+        return None
+    if len(reference_rdf) != 3:
+        raise ValueError("reference_rdf must be (r, g, g_err); g_err may be None")
+    r = np.asarray(reference_rdf[0], dtype=np.float64)
+    g = np.asarray(reference_rdf[1], dtype=np.float64)
+    err = None if reference_rdf[2] is None else np.asarray(reference_rdf[2], dtype=np.float64)
+    if r.ndim != 1 or r.size < 3 or not np.all(np.diff(r) > 0.0):
+        raise ValueError("reference_rdf r must be an increasing 1-d grid of at least 3 points")
+    if g.ndim == 1:
+        if n_types != 1:
+            raise ValueError(
+                f"the model has {n_types} bead types: give the reference g as "
+                f"({n_types}, {n_types}, {r.size}), one curve per type pair"
+            )
+        g = g[None, None, :]
+        err = None if err is None else err[None, None, :]
+    if g.shape != (n_types, n_types, r.size):
+        raise ValueError(f"reference g has shape {g.shape}, need ({n_types}, {n_types}, {r.size})")
+    if err is not None and err.shape != g.shape:
+        raise ValueError(f"reference g_err has shape {err.shape}, g {g.shape}")
+    return r, g, err
+
+
+def _combined_rdf_error(
+    ref: tuple[np.ndarray, np.ndarray, np.ndarray | None], res: RDFResult, r_max: float
+) -> tuple[float, float, float]:
+    """Mean over the type pairs a ≤ b of ε_ab, its error and noise floor."""
+    r, g, err = ref
+    n_types = g.shape[0]
+    values, errors, floors = [], [], []
+    for a in range(n_types):
+        for b in range(a, n_types):
+            m = rdf_error(
+                r,
+                res.g[a, b],
+                g[a, b],
+                r_max,
+                g_cg_err=res.g_error[a, b] if res.n_blocks else None,
+                g_md_err=None if err is None else err[a, b],
+                r_cg=res.r,
+            )
+            values.append(m.value)
+            errors.append(m.error)
+            floors.append(m.noise_floor)
+    n = len(values)
+    value = float(np.mean(values))
+    error = float(np.sqrt(np.sum(np.square(errors)))) / n
+    floor = float(np.mean(floors))
+    return value, error, floor
+
+
+def _row(integrator: str, dt: float, steps: int, threads: int) -> dict[str, Any]:
+    row: dict[str, Any] = dict.fromkeys(SWEEP_COLUMNS, math.nan)
+    row.update(
+        integrator=integrator,
+        dt=float(dt),
+        status="ok",
+        steps=int(steps),
+        simulated_ps=steps * float(dt),
+        threads=int(threads),
+        message="",
+    )
+    return row
+
+
+def engine_sweep(
+    model: CGModel,
+    state: State,
+    kT: float,
+    variants: Sequence[tuple[str, float]],
+    duration_ps: float,
+    *,
+    seed: int,
+    reference_rdf: tuple[Any, Any, Any] | None = None,
+    reference_diffusion: tuple[float, float | None] | None = None,
+    threads: int | None = None,
+    equilibration_ps: float = 0.0,
+    thermo_interval_ps: float = 0.1,
+    rdf_interval_ps: float = 0.5,
+    rdf_r_max: float | None = None,
+    correlation_interval_ps: float = 0.1,
+    max_lag_ps: float | None = None,
+    fit_range: tuple[float, float] | None = None,
+    lambda_: float = 0.5,
+    table_points: int = 2001,
+    conservative_substeps: int = 1,
+    max_temperature_ratio: float = 10.0,
+    progress: bool = False,
+) -> SweepResult:
+    """Run the engine once per ``(integrator, dt)`` variant and measure each run's errors.
+
+    Every variant starts from ``state`` (equilibrated by the caller, or by ``equilibration_ps``
+    of the variant itself, discarded), runs ``round(duration_ps / dt)`` steps with the pair-noise
+    ``seed``, and samples at fixed *physical* intervals (each rounded to a whole number of
+    steps, at least one), so all variants are measured alike:
+
+    * thermo every ``thermo_interval_ps``: ⟨k_BT⟩ ± block error (10 blocks, start record
+      dropped), ``kT_error`` = |⟨k_BT⟩ / kT − 1| (dimensionless), the configurational
+      temperature and the virial pressure (kJ mol⁻¹ nm⁻³);
+    * with ``reference_rdf = (r, g, g_err)`` (nm, g 1-d for one bead type or (n_types, n_types,
+      n) per type pair; g_err may be None): g(r) every ``rdf_interval_ps`` on bins matching the
+      reference grid (bin centres ``r``, up to half the box), and ``rdf_error`` =
+      ∫₀^{r_max}|g − g_ref| dr / ∫₀^{r_max} g_ref dr (mean over type pairs), r_max =
+      ``rdf_r_max`` or the model's largest cutoff (capped by the grids);
+    * the MSD every ``correlation_interval_ps`` over lags up to ``max_lag_ps`` (default a
+      quarter of the run), D (nm²/ps) from the Einstein fit over ``fit_range`` (ps; default 20%
+      to 80% of ``max_lag_ps``, the same window for every variant), and with
+      ``reference_diffusion = (D, dD)`` the error |D / D_ref − 1|.
+
+    ``wall_s`` is the engine time of the production run without the time spent in the samplers
+    (``sampling_s``); each engine first takes two untimed steps so that JIT compilation is not
+    timed. ``threads`` sets the numba thread count for the sweep (restored afterwards); the
+    default keeps the current one. CPU seconds are ``wall_s × threads``.
+
+    Returns a :class:`SweepResult`: ``rows`` (dicts keyed by :data:`SWEEP_COLUMNS`) and ``runs``
+    (the curves). A variant that blows up has ``status = "unstable"``, in ``message`` the phase
+    (``warm-up``, ``equilibration``, ``production``) and the engine's message, in ``steps`` and
+    ``simulated_ps`` the production steps completed before it, and NaN metrics; ``steps`` of a
+    stable run is the number of production steps (``simulated_ps = steps · dt``, which may
+    differ slightly from ``duration_ps``).
+    """
+    kT = float(kT)
+    if not (math.isfinite(kT) and kT > 0.0):
+        raise ValueError(f"kT = {kT} kJ/mol: the sweep needs a heat bath, kT > 0")
+    duration_ps = float(duration_ps)
+    if not (math.isfinite(duration_ps) and duration_ps > 0.0):
+        raise ValueError(f"duration_ps = {duration_ps}: must be positive")
+    if not variants:
+        raise ValueError("variants is empty: give at least one (integrator, dt)")
+    for integrator, dt in variants:
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"variant ({integrator!r}, {dt}): integrator must be in {INTEGRATORS}")
+        if not (math.isfinite(float(dt)) and float(dt) > 0.0):
+            raise ValueError(f"variant ({integrator!r}, {dt}): dt must be positive (ps)")
+    for name, value in (
+        ("thermo_interval_ps", thermo_interval_ps),
+        ("rdf_interval_ps", rdf_interval_ps),
+        ("correlation_interval_ps", correlation_interval_ps),
+    ):
+        if not (math.isfinite(float(value)) and float(value) > 0.0):
+            raise ValueError(f"{name} = {value}: must be positive (ps)")
+    n_types = len(model.bead_types)
+    ref_rdf = _reference_rdf(reference_rdf, n_types)
+    lag_ps = 0.25 * duration_ps if max_lag_ps is None else float(max_lag_ps)
+    window = (0.2 * lag_ps, 0.8 * lag_ps) if fit_range is None else tuple(map(float, fit_range))
+
+    hist_r_max = n_bins = r_max = None
+    if ref_rdf is not None:
+        r_ref = ref_rdf[0]
+        dr = float(r_ref[1] - r_ref[0])
+        hist_r_max = min(float(r_ref[-1]) + 0.5 * dr, 0.5 * float(state.box.min()) * (1 - 1e-9))
+        n_bins = max(2, math.floor(hist_r_max / dr + 1e-9))
+        hist_r_max = n_bins * dr
+        last_centre = hist_r_max - 0.5 * dr
+        r_max = model.max_cutoff if rdf_r_max is None else float(rdf_r_max)
+        r_max = min(r_max, float(r_ref[-1]), last_centre)
+
+    previous_threads = numba.get_num_threads()
+    if threads is not None:
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+    used_threads = numba.get_num_threads()
+    rows: list[dict[str, Any]] = []
+    runs: list[SweepRun] = []
+    try:
+        for integrator, dt in variants:
+            dt = float(dt)
+            steps = _steps(duration_ps, dt)
+            row = _row(integrator, dt, steps, used_threads)
+            engine = DPDEngine(
+                model,
+                integrator=integrator,
+                dt=dt,
+                kT=kT,
+                seed=seed,
+                lambda_=lambda_,
+                table_points=table_points,
+                max_temperature_ratio=max_temperature_ratio,
+                conservative_substeps=conservative_substeps if integrator != "vv" else 1,
+            )
+            rdf = None
+            if ref_rdf is not None:
+                rdf = RadialDistribution(n_types, hist_r_max, n_bins)
+            corr_every = _steps(correlation_interval_ps, dt)
+            sample_dt = corr_every * dt
+            n_lags = math.floor(lag_ps / sample_dt + 1e-9) + 1
+            msd = MeanSquaredDisplacement(
+                state.n_particles, max(n_lags, 2), sample_dt, types=state.types
+            )
+            samplers = [_TimedSampler(corr_every, lambda s, m=msd: m.accumulate(s.positions))]
+            if rdf is not None:
+                samplers.append(
+                    _TimedSampler(
+                        _steps(rdf_interval_ps, dt),
+                        lambda s, g=rdf: g.accumulate(s.positions, s.box, s.types),
+                    )
+                )
+            start = state
+            production = None
+            started = None
+            wall = 0.0
+            phase = "warm-up"
+            try:
+                engine.run(start, 2, thermo_interval=1)  # JIT warm-up, untimed
+                if equilibration_ps > 0.0:
+                    phase = "equilibration"
+                    equilibrated = engine.run(
+                        start,
+                        _steps(equilibration_ps, dt),
+                        thermo_interval=_steps(thermo_interval_ps, dt),
+                        progress=progress,
+                        description=f"equilibrate {integrator} dt={dt:g}",
+                    )
+                    start = equilibrated.state
+                    start.step, start.time = 0, 0.0
+                phase = "production"
+                started = time.perf_counter()
+                production = engine.run(
+                    start,
+                    steps,
+                    thermo_interval=_steps(thermo_interval_ps, dt),
+                    samplers=samplers,
+                    progress=progress,
+                    description=f"{integrator} dt={dt:g}",
+                )
+                wall = production.wall_time
+            except SimulationBlowUp as exc:
+                wall = 0.0 if started is None else time.perf_counter() - started
+                completed = max(int(exc.step) - start.step - 1, 0) if started is not None else 0
+                row.update(
+                    status="unstable",
+                    message=f"{phase}: {exc}",
+                    steps=completed,
+                    simulated_ps=completed * dt,
+                )
+            sampling = sum(s.seconds for s in samplers)
+            row["wall_s"] = max(wall - sampling, 0.0)
+            row["sampling_s"] = sampling
+            if production is None:
+                rows.append(row)
+                runs.append(SweepRun(integrator, dt, "unstable", None, None, None))
+                continue
+            th = production.thermo
+            records = slice(1, None) if th.step.size > 1 else slice(None)
+            kT_mean, kT_mean_err = block_average(th.kT_kinetic[records])
+            row["kT_mean"], row["kT_mean_err"] = kT_mean, kT_mean_err
+            kT_err = relative_error(kT_mean, kT_mean_err, kT, 0.0)
+            row["kT_error"], row["kT_error_err"] = kT_err.value, kT_err.error
+            conf, conf_err = block_average(th.kT_configurational[records])
+            row["kT_configurational"], row["kT_configurational_err"] = conf, conf_err
+            pressure, pressure_err = block_average(th.pressure[records])
+            row["pressure"], row["pressure_err"] = pressure, pressure_err
+
+            rdf_res = None
+            if rdf is not None and rdf.n_frames:
+                rdf_res = rdf.result(n_blocks=5)
+                value, error, floor = _combined_rdf_error(ref_rdf, rdf_res, r_max)
+                row["rdf_error"], row["rdf_error_err"], row["rdf_noise_floor"] = (
+                    value,
+                    error,
+                    floor,
+                )
+            msd_res = msd.result() if msd.n_frames >= 3 else None
+            if msd_res is not None:
+                try:
+                    d = diffusion_coefficient(msd_res, window)
+                except ValueError as exc:
+                    row["message"] = f"no diffusion coefficient: {exc}"
+                else:
+                    row["diffusion"], row["diffusion_err"] = d.D, d.D_error
+                    if reference_diffusion is not None:
+                        d_ref, dd_ref = reference_diffusion
+                        rel = relative_error(d.D, d.D_error, float(d_ref), dd_ref)
+                        row["diffusion_rel_error"] = rel.value
+                        row["diffusion_rel_error_err"] = rel.error
+            rows.append(row)
+            runs.append(SweepRun(integrator, dt, "ok", rdf_res, msd_res, th))
+    finally:
+        numba.set_num_threads(previous_threads)
+    return SweepResult(rows=rows, runs=runs, columns=SWEEP_COLUMNS, units=dict(SWEEP_UNITS))
