@@ -1,4 +1,5 @@
-"""The ``mzdpd`` command line: ``mzdpd run SCENE``, ``mzdpd check SCENE``, ``mzdpd map TRAJ``.
+"""The ``mzdpd`` command line: ``mzdpd run SCENE``, ``mzdpd status SCENE``, ``mzdpd estimate
+SCENE``, ``mzdpd report RUN``, ``mzdpd check SCENE``, ``mzdpd map TRAJ``.
 
 Exit status: 0 success, 2 bad input (config, files), 3 the simulation blew up, 130 interrupted.
 """
@@ -29,6 +30,26 @@ def _parser() -> argparse.ArgumentParser:
         "--out", type=Path, default=None, help="run folder (default: scene.output_dir)"
     )
     run.add_argument("--quiet", action="store_true", help="no progress bars, only errors")
+    run.add_argument("--until", metavar="STAGE", help="run the stages up to STAGE only")
+    run.add_argument(
+        "--force",
+        metavar="STAGE",
+        action="append",
+        default=[],
+        help="rerun STAGE (and what depends on it) even if it is done; repeatable",
+    )
+    estimate = sub.add_parser(
+        "estimate", help="run a scene up to its CG model (the estimator stages)"
+    )
+    estimate.add_argument("scene", type=Path)
+    estimate.add_argument("--out", type=Path, default=None)
+    estimate.add_argument("--quiet", action="store_true")
+    estimate.add_argument("--force", metavar="STAGE", action="append", default=[])
+    status = sub.add_parser("status", help="list each stage as done, stale, incomplete or missing")
+    status.add_argument("scene", type=Path)
+    status.add_argument("--out", type=Path, default=None)
+    report = sub.add_parser("report", help="write the report of a run folder again")
+    report.add_argument("run", type=Path, help="the run folder (with validate/ done)")
     check = sub.add_parser("check", help="validate a scene and print what it would run")
     check.add_argument("scene", type=Path)
     mapping = sub.add_parser(
@@ -80,6 +101,25 @@ def _map(args) -> int:
     return 0
 
 
+def _final_summary(pipeline, rows, out_dir: Path) -> str:
+    """One screen: what ran and what was cached, and the headline numbers."""
+    ran = [r for r in rows if r["action"] == "ran"]
+    lines = [f"{pipeline.scene.scene.name}: {len(ran)} of {len(rows)} stages ran"]
+    if not ran:
+        lines[0] = f"{pipeline.scene.scene.name}: nothing to do, every stage is done (cached)"
+    for row in rows:
+        text = f"  {row['stage']:<10} {row['action']:<7}"
+        if row["action"] == "ran":
+            text += f" {row['seconds']:8.1f} s"
+        lines.append(text)
+    headline = next((r["summary"] for r in rows if r["stage"] == "report"), None)
+    if headline:
+        for key, value in headline.get("headline", {}).items():
+            lines.append(f"  {key}: {value}")
+    lines.append(f"outputs in {out_dir}")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from mzdpd.config import ConfigError, load_scene
@@ -91,37 +131,44 @@ def main(argv: list[str] | None = None) -> int:
         print(f"mzdpd: error: {message}", file=sys.stderr)
         return code
 
+    from mzdpd.estimators.rdf import EstimatorError
     from mzdpd.mapping import MappingError
     from mzdpd.md.errors import MDError
 
     try:
         if args.command == "map":
             return _map(args)
+        if args.command == "report":
+            from mzdpd.pipeline.stages.report import rewrite_report
+
+            print(rewrite_report(args.run))
+            return 0
         scene = load_scene(args.scene)
-        if args.command == "check":
-            print(f"{scene.source}: ok ({scene.scene.workflow} workflow, tables {scene.tables})")
-            return 0
+        from mzdpd.pipeline.runner import Pipeline
+
         out_dir = args.out if args.out is not None else Path(scene.scene.output_dir)
-        progress = not args.quiet and sys.stderr.isatty()
-        log = (lambda *a, **k: None) if args.quiet else (lambda *a: print(*a, flush=True))
-        if scene.scene.workflow == "md":
-            from mzdpd.pipeline.md_scene import format_md_summary, run_md_scene
-
-            summary = run_md_scene(scene, out_dir, progress=progress, log=log)
-            if not args.quiet:
-                print(format_md_summary(summary))
-                print(f"outputs in {out_dir / 'md'}")
+        if args.command == "check":
+            pipeline = Pipeline(scene, out_dir)
+            names = ", ".join(s.name for s in pipeline.stages)
+            print(f"{scene.source}: ok ({scene.scene.workflow} workflow; stages {names})")
             return 0
-        from mzdpd.pipeline.dpd_scene import format_summary, run_dpd_scene
-
-        result = run_dpd_scene(scene, out_dir, progress=progress, log=log)
+        if args.command == "status":
+            pipeline = Pipeline(scene, out_dir)
+            print(f"{scene.source}: workflow {pipeline.workflow.name}, run folder {out_dir}")
+            for status in pipeline.status():
+                print("  " + status.line())
+            return 0
+        until = args.until if args.command == "run" else "model"
+        pipeline = Pipeline(scene, out_dir, until=until)
+        progress = not args.quiet and sys.stderr.isatty()
+        echo = (lambda *a, **k: None) if args.quiet else (lambda *a: print(*a, flush=True))
+        rows = pipeline.run(force=tuple(args.force), progress=progress, echo=echo)
         if not args.quiet:
-            print(format_summary(result.summary))
-            print(f"outputs in {result.out_dir}")
+            print(_final_summary(pipeline, rows, out_dir))
         return 0
     except ConfigError as exc:
         return fail(str(exc), EXIT_BAD_INPUT)
-    except (MzdpdIOError, ModelError, EngineError, MappingError, MDError) as exc:
+    except (MzdpdIOError, ModelError, EngineError, MappingError, MDError, EstimatorError) as exc:
         return fail(str(exc), EXIT_BAD_INPUT)
     except SimulationBlowUp as exc:
         return fail(f"{exc} (no output of the failed run was kept)", EXIT_BLOW_UP)

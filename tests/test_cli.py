@@ -50,8 +50,8 @@ def _dumps(data: dict, prefix: str = "") -> str:
 
 @pytest.mark.filterwarnings("ignore:.*guess:UserWarning")
 def test_run_writes_outputs_that_mdanalysis_reads(tmp_path):
-    out = tmp_path / "run"
-    assert main(["run", str(tiny_scene(tmp_path)), "--out", str(out), "--quiet"]) == 0
+    out = tmp_path / "run" / "dpd"  # the dpd workflow's one stage
+    assert main(["run", str(tiny_scene(tmp_path)), "--out", str(out.parent), "--quiet"]) == 0
     for name in ("model.h5", "trajectory.h5md", "observables.h5", "summary.json", "manifest.json"):
         assert (out / name).is_file(), name
     u = mda.Universe(str(out / "trajectory.h5md"))
@@ -72,6 +72,7 @@ def test_run_writes_outputs_that_mdanalysis_reads(tmp_path):
         "observables.h5",
         "summary.json",
     }
+    assert all(len(record["sha256"]) == 64 for record in manifest["files"].values())
 
 
 def test_rerun_gives_bit_identical_trajectory(tmp_path):
@@ -79,15 +80,15 @@ def test_rerun_gives_bit_identical_trajectory(tmp_path):
     for name in ("a", "b"):
         assert main(["run", str(scene), "--out", str(tmp_path / name), "--quiet"]) == 0
     with (
-        h5py.File(tmp_path / "a" / "trajectory.h5md") as fa,
-        h5py.File(tmp_path / "b" / "trajectory.h5md") as fb,
+        h5py.File(tmp_path / "a" / "dpd" / "trajectory.h5md") as fa,
+        h5py.File(tmp_path / "b" / "dpd" / "trajectory.h5md") as fb,
     ):
         for element in ("position", "velocity"):
             path = f"particles/trajectory/{element}/value"
             np.testing.assert_array_equal(fa[path][()], fb[path][()])
     with (
-        h5py.File(tmp_path / "a" / "observables.h5") as fa,
-        h5py.File(tmp_path / "b" / "observables.h5") as fb,
+        h5py.File(tmp_path / "a" / "dpd" / "observables.h5") as fa,
+        h5py.File(tmp_path / "b" / "dpd" / "observables.h5") as fb,
     ):
         np.testing.assert_array_equal(fa["thermo/pressure"][()], fb["thermo/pressure"][()])
 
@@ -120,8 +121,9 @@ def test_blow_up_stops_with_exit_3_and_no_trajectory(tmp_path, capsys, store):
     assert main(["run", str(scene), "--out", str(out), "--quiet"]) == 3
     err = capsys.readouterr().err
     assert "blew up at step" in err and "dpd.dt" in err
-    assert not (out / "trajectory.h5md").exists()
-    assert not list(out.glob(".*partial*"))  # no temporary left behind
+    assert not (out / "dpd" / "trajectory.h5md").exists()
+    assert not (out / "dpd" / "manifest.json").exists()  # nothing a rerun would trust
+    assert not list(out.rglob("*partial*"))  # no temporary left behind
 
 
 def test_md_scene_and_offline_map_from_the_command_line(tmp_path):

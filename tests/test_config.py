@@ -222,8 +222,9 @@ def test_workflow_registry_matches_the_literal():
         (("scene", "name"), "a/b", f'{SRC}: scene.name = "a/b": must be a string matching'),
         (
             ("scene", "workflow"),
-            "mzdpd",
-            f'{SRC}: scene.workflow = "mzdpd": must be one of "dpd", "md"',
+            "full",
+            f'{SRC}: scene.workflow = "full": must be one of "dpd", "md", "mzdpd", "static", '
+            '"from_trajectory"',
         ),
         (("model", "table_points"), 2, f"{SRC}: model.table_points = 2: must be >= 3"),
         (("dpd", "dtt"), 0.04, f"{SRC}: dpd.dtt: unknown key; allowed keys here: integrator, dt,"),

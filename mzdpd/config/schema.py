@@ -50,9 +50,14 @@ __all__ = [
     "BEAD_NAME_PATTERN",
     "MAX_PARTICLES",
     "SCENE_NAME_PATTERN",
+    "WORKFLOW_OPTIONAL_TABLES",
     "WORKFLOW_TABLES",
     "BeadSpec",
     "DpdTable",
+    "EstimateTable",
+    "FmTable",
+    "FrictionTable",
+    "IbiTable",
     "MappingTable",
     "MdTable",
     "ModelTable",
@@ -61,6 +66,8 @@ __all__ = [
     "Scene",
     "SceneTable",
     "SystemTable",
+    "TrajectoryTable",
+    "ValidateTable",
     "Workflow",
 ]
 
@@ -73,12 +80,23 @@ MAX_PARTICLES = 10**9
 #: Largest integer any key accepts (TOML integers are signed 64-bit).
 _INT_MAX = 2**63 - 1
 
-#: Workflows a scene may name in ``scene.workflow``.
-Workflow = Literal["dpd", "md"]
+#: Workflows a scene may name in ``scene.workflow`` (stage graphs in ``workflows/``).
+Workflow = Literal["dpd", "md", "mzdpd", "static", "from_trajectory"]
 #: The top-level tables (besides ``[scene]``) each workflow needs.
 WORKFLOW_TABLES: dict[str, tuple[str, ...]] = {
     "dpd": ("system", "model", "dpd"),
     "md": ("md", "mapping"),
+    "mzdpd": ("md", "mapping", "estimate", "dpd"),
+    "static": ("md", "mapping", "estimate"),
+    "from_trajectory": ("trajectory", "estimate", "dpd"),
+}
+#: Tables a workflow may take but does not need (their defaults apply when absent).
+WORKFLOW_OPTIONAL_TABLES: dict[str, tuple[str, ...]] = {
+    "dpd": (),
+    "md": (),
+    "mzdpd": ("validate",),
+    "static": (),
+    "from_trajectory": ("validate",),
 }
 
 # A strict finite float: ints are accepted (and stored as float), bools, strings, NaN and inf are
@@ -161,6 +179,12 @@ class SceneTable(_Table):
     seed: StrictInt = Field(ge=0, le=_INT_MAX, description="seed of every random number stream")
     output_dir: PathString = Field(
         description="output directory, default runs/<name>, relative to the current directory"
+    )
+    outputs: tuple[StrictStr, ...] | None = Field(
+        None,
+        min_length=1,
+        description="the stages whose outputs the scene wants (default: the workflow's last "
+        "stage); only the stages these need run",
     )
 
     @model_validator(mode="before")
@@ -751,6 +775,150 @@ class MappingTable(_Table):
     cg_cutoff: Real = Field(gt=0, description="bead pair distance in nm up to which F_IJ is kept")
 
 
+class TrajectoryTable(_Table):
+    """``[trajectory]``: an existing atomistic trajectory to map (workflow
+    ``from_trajectory``); any format MDAnalysis reads, with velocities and forces for the
+    dynamic estimators."""
+
+    file: PathString = Field(description="trajectory file (H5MD, TRR, LAMMPS dump, ...)")
+    topology: PathString | None = Field(None, description="topology file MDAnalysis reads")
+    system: PathString | None = Field(
+        None, description="serialized OpenMM System XML with the non-bonded parameters"
+    )
+    scheme: StrictStr = Field("molecule", description='"molecule", "star_arms" or a JSON file')
+    cg_cutoff: Real = Field(gt=0, description="bead pair distance in nm up to which F_IJ is kept")
+    stride: StrictInt = Field(1, ge=1, le=_INT_MAX, description="map every n-th frame")
+    kT: Real = Field(gt=0, description="thermal energy k_B T of the trajectory in kJ/mol")
+    pressure: Real | None = Field(
+        None, description="MD pressure in kJ/mol/nm^3, for the pressure comparison"
+    )
+
+
+class RdfEstimateTable(_Table):
+    """``[estimate.rdf]``: the target RDF of the mapped trajectory."""
+
+    bins: StrictInt = Field(100, ge=4, le=100000, description="number of RDF bins")
+    r_max: Real | None = Field(
+        None, gt=0, description="RDF range in nm, default min(1.5 cutoff, 0.49 box edge)"
+    )
+    blocks: StrictInt = Field(5, ge=2, le=32, description="blocks behind the error bars")
+
+
+class IbiTable(_Table):
+    """``[estimate.ibi]``: iterative Boltzmann inversion with the built-in engine."""
+
+    alpha: Real = Field(0.2, gt=0, le=1, description="update damping alpha")
+    max_iterations: StrictInt = Field(10, ge=1, le=1000, description="iteration limit")
+    steps: StrictInt = Field(20000, ge=100, le=_INT_MAX, description="engine steps per iteration")
+    equilibration_steps: StrictInt = Field(
+        2000, ge=0, le=_INT_MAX, description="engine steps discarded per iteration"
+    )
+    dt: Real | None = Field(None, gt=0, description="engine time step in ps, default dpd.dt")
+    gamma: Real = Field(
+        10.0, gt=0, description="DPD thermostat friction of the IBI runs in amu/ps (statics only)"
+    )
+    pressure_correction: StrictBool = Field(
+        False, description="linear pressure correction toward the MD pressure"
+    )
+    smooth_window: StrictInt = Field(
+        0, ge=0, le=1000, description="running-mean window of the update in bins, 0 = none"
+    )
+
+
+class FmTable(_Table):
+    """``[estimate.fm]``: force matching (MS-CG) with cubic B-splines."""
+
+    knots: StrictInt = Field(24, ge=4, le=10000, description="number of spline knots")
+    smoothing: Real = Field(0.0, ge=0, description="relative Tikhonov strength")
+    r_min: Real = Field(0.0, ge=0, description="smallest distance of the basis in nm")
+
+
+class FrictionTable(_Table):
+    """``[estimate.friction]``: the pair friction of the CG model."""
+
+    method: Literal["green_kubo", "given", "none"] = Field(
+        "green_kubo",
+        description="green_kubo = estimate from the pair forces; given = the gamma keys; "
+        "none = no friction (statics only)",
+    )
+    gamma: Real | None = Field(None, ge=0, description="given radial friction in amu/ps")
+    gamma_perpendicular: Real = Field(0.0, ge=0, description="given transverse friction in amu/ps")
+    bins: StrictInt = Field(20, ge=2, le=10000, description="distance bins of gamma(r)")
+    max_lag_ps: Real = Field(1.0, gt=0, description="longest correlation time in ps")
+    fit: Literal["weight", "spline"] = Field(
+        "weight", description="weight = gamma0 (1 - r/r_c)^s, spline = smoothing spline"
+    )
+
+    @model_validator(mode="after")
+    def _given_needs_gamma(self) -> FrictionTable:
+        if self.method == "given" and self.gamma is None:
+            raise _Problem(("gamma",), 'missing; method = "given" needs gamma (amu/ps)', show=False)
+        return self
+
+
+PotentialRoute = Literal["bi", "ibi", "fm"]
+
+
+class EstimateTable(_Table):
+    """``[estimate]``: from the mapped trajectory to the CG model (DESIGN §5)."""
+
+    potential: PotentialRoute = Field(
+        "bi", description="conservative potential of the model: bi, ibi or fm"
+    )
+    compare: tuple[PotentialRoute, ...] = Field(
+        (), description="further potentials made and compared in the report"
+    )
+    cutoff: Real | None = Field(
+        None, gt=0, description="CG cutoff r_c in nm, default the mapping's cg_cutoff"
+    )
+    skip_ps: Real = Field(0.0, ge=0, description="MD time at the start left out, ps")
+    rdf: RdfEstimateTable = Field(default_factory=RdfEstimateTable, description="target RDF")
+    ibi: IbiTable = Field(default_factory=IbiTable, description="IBI settings")
+    fm: FmTable = Field(default_factory=FmTable, description="force-matching settings")
+    friction: FrictionTable = Field(default_factory=FrictionTable, description="friction")
+
+    @property
+    def routes(self) -> tuple[str, ...]:
+        """The potential routes to make: the model's first, then those compared."""
+        return tuple(dict.fromkeys((self.potential, *self.compare)))
+
+
+FrictionVariant = Literal["radial+transverse", "radial", "rescaled"]
+
+
+class ValidateTable(_Table):
+    """``[validate]``: what the validation compares and sweeps (DESIGN §7)."""
+
+    friction_variants: tuple[FrictionVariant, ...] = Field(
+        ("radial+transverse", "radial", "rescaled"),
+        min_length=1,
+        description="friction variants run and compared: radial+transverse, radial, "
+        "rescaled (friction scaled so that D_CG matches D_MD)",
+    )
+    sweep_integrators: tuple[Literal["vv", "shardlow"], ...] = Field(
+        ("vv", "shardlow"), description="integrators of the error-against-run-time sweep"
+    )
+    sweep_dt: tuple[Real, ...] = Field(
+        (), description="time steps of the sweep in ps, default dpd.dt x (0.5, 1, 2, 4)"
+    )
+    sweep_ps: Real | None = Field(
+        None, gt=0, description="simulated time of each sweep run in ps, default dpd steps x dt"
+    )
+    md_fractions: tuple[Real, ...] = Field(
+        (0.125, 0.25, 0.5, 1.0),
+        min_length=1,
+        description="fractions of the MD trajectory for the estimator error-against-length table",
+    )
+
+    @field_validator("md_fractions")
+    @classmethod
+    def _fractions(cls, value: tuple[float, ...]) -> tuple[float, ...]:
+        for i, x in enumerate(value):
+            if not 0 < x <= 1:
+                raise _Problem((i,), "must be a fraction in (0, 1]", x)
+        return value
+
+
 # --------------------------------------------------------------------------------------------
 # the scene
 
@@ -772,6 +940,13 @@ class Scene(_Table):
     dpd: DpdTable | None = Field(None, description="[dpd] table: the DPD engine run")
     md: MdTable | None = Field(None, description="[md] table: the OpenMM run")
     mapping: MappingTable | None = Field(None, description="[mapping] table: atoms to beads")
+    trajectory: TrajectoryTable | None = Field(
+        None, description="[trajectory] table: an existing trajectory to map"
+    )
+    estimate: EstimateTable | None = Field(None, description="[estimate] table: estimators")
+    validate_: ValidateTable | None = Field(
+        None, alias="validate", description="[validate] table: validation runs"
+    )
 
     _source: str = PrivateAttr("<memory>")
 
@@ -804,6 +979,29 @@ class Scene(_Table):
                         f"must be < half the smallest box edge ({half:g} nm = "
                         f"{min(self.system.box):g} / 2)",
                         r_max,
+                    )
+                )
+        source = self.mapping or self.trajectory
+        if self.estimate is not None and source is not None:
+            where = "mapping" if self.mapping is not None else "trajectory"
+            cutoff = self.estimate.cutoff
+            if cutoff is not None and cutoff > source.cg_cutoff:
+                problems.append(
+                    _Problem(
+                        ("estimate", "cutoff"),
+                        f"must be <= {where}.cg_cutoff ({source.cg_cutoff:g} nm): pair forces "
+                        "are kept only within it",
+                        cutoff,
+                    )
+                )
+            friction = self.estimate.friction
+            if self.dpd is not None and friction.method == "none" and self.dpd.integrator != "nve":
+                problems.append(
+                    _Problem(
+                        ("estimate", "friction", "method"),
+                        f'"none" leaves the CG model without a thermostat; dpd.integrator = '
+                        f'"{self.dpd.integrator}" needs friction: use "green_kubo" or "given"',
+                        "none",
                     )
                 )
         if self.model is not None and self.dpd is not None and self.dpd.integrator == "nve":
@@ -879,6 +1077,13 @@ class Scene(_Table):
 
     def _fill_defaults(self) -> None:
         """Resolve defaults that depend on several tables (the scene is still being built)."""
+        if self.scene.workflow in ("mzdpd", "from_trajectory") and self.validate_ is None:
+            object.__setattr__(self, "validate_", ValidateTable())
+        if self.estimate is not None and self.estimate.cutoff is None:
+            source = self.mapping or self.trajectory
+            if source is not None:
+                estimate = self.estimate.model_copy(update={"cutoff": source.cg_cutoff})
+                object.__setattr__(self, "estimate", estimate)
         if self.dpd is not None and self.dpd.observables.rdf_r_max is None and self.system:
             r_max = 0.49 * min(self.system.box)
             if self.model is not None and self.model.max_cutoff is not None:
@@ -895,7 +1100,11 @@ class Scene(_Table):
     @property
     def tables(self) -> tuple[str, ...]:
         """Names of the top-level tables present in the scene."""
-        return tuple(name for name in type(self).model_fields if getattr(self, name) is not None)
+        return tuple(
+            info.alias or name
+            for name, info in type(self).model_fields.items()
+            if getattr(self, name) is not None
+        )
 
     def slice(self, name: str) -> dict[str, Any]:
         """The canonical JSON-able dict of top-level table ``name`` (keys as in TOML, sorted;
@@ -904,9 +1113,10 @@ class Scene(_Table):
         Feeding the slices back to :func:`~mzdpd.config.loader.parse_scene` gives the same scene.
         Raises KeyError if the scene has no such table.
         """
-        if name not in type(self).model_fields:
+        fields = {info.alias or n: n for n, info in type(self).model_fields.items()}
+        if name not in fields:
             raise KeyError(f"no top-level table {name!r}; tables: {', '.join(self.tables)}")
-        table = getattr(self, name)
+        table = getattr(self, fields[name])
         if table is None:
             raise KeyError(f"this scene has no [{name}] table")
         return json.loads(json.dumps(table.canonical(), sort_keys=True, allow_nan=False))

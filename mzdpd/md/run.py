@@ -35,6 +35,7 @@ import json
 import logging
 import math
 import shutil
+import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -407,10 +408,16 @@ def run_md(
     # took 36 ms instead of 2.8 ms (6100-bead melt, measured in situ).
     numba_threads = numba.get_num_threads()
     numba.set_num_threads(1)
+    # production CPU and wall seconds, summed over resumed runs (for the CG speed-up)
+    cpu_seconds = float(state_record.get("production_cpu_seconds", 0.0))
+    wall_seconds = float(state_record.get("production_wall_seconds", 0.0))
     try:
         while done_steps < settings.production_steps:
             chunk = min(block - done_steps % block, settings.production_steps - done_steps)
+            cpu0, wall0 = time.process_time(), time.perf_counter()
             _simulate_with_bar(simulation, chunk, progress, done_steps, settings.production_steps)
+            cpu_seconds += time.process_time() - cpu0
+            wall_seconds += time.perf_counter() - wall0
             done_steps += chunk
             # a block is complete: commit its segments, then the checkpoint, then the record
             cg_segments.commit()
@@ -423,6 +430,8 @@ def run_md(
                     "settings": settings_record,
                     "integrator": type(integrator).__name__,
                     "production_step": done_steps,
+                    "production_cpu_seconds": cpu_seconds,
+                    "production_wall_seconds": wall_seconds,
                     # JSON has no NaN: a missing value (no pressure estimator) is null
                     "thermo": [
                         [x if math.isfinite(x) else None for x in row] for row in thermo.rows
@@ -443,6 +452,8 @@ def run_md(
     )
     series = thermo.as_arrays()
     summary = _md_summary(md_system, settings, series, cg_frames, atom_frames)
+    summary["production_cpu_seconds"] = cpu_seconds
+    summary["production_wall_seconds"] = wall_seconds
     with atomic_output(out_dir / "md_thermo.h5") as tmp:
         import h5py
 

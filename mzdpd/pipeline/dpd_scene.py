@@ -7,7 +7,9 @@ Outputs in the run folder, each written under a temporary name and renamed when 
                        ``MDAnalysis.Universe("trajectory.h5md")`` opens it), unwrapped positions
 * ``observables.h5``   thermo series, RDF, MSD, VACF, each dataset with a ``unit`` attribute
 * ``summary.json``     averages with block errors, diffusion coefficients and run speed
-* ``manifest.json``    written last: the files above with their SHA-256, the scene, the seed
+
+The pipeline's runner then writes the stage's ``manifest.json`` (files with their SHA-256,
+cache key, timings) last.
 """
 
 from __future__ import annotations
@@ -15,8 +17,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import platform
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,30 +85,63 @@ class DPDSceneResult:
 
 def run_dpd_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> DPDSceneResult:
     """Run the ``dpd`` workflow of ``scene`` into ``out_dir``."""
+    model = build_model(scene)
+    state = build_state(scene, model)
+    provenance = {
+        "scene": scene.source,
+        "seed": scene.scene.seed,
+        "config": {name: scene.slice(name) for name in scene.tables},
+    }
+    return run_cg(
+        model,
+        state,
+        out_dir,
+        kT=scene.system.kT,
+        dpd=scene.dpd,
+        seed=scene.scene.seed,
+        table_points=scene.model.table_points,
+        name=scene.scene.name,
+        provenance=provenance,
+        progress=progress,
+        log=log,
+    )
+
+
+def run_cg(
+    model,
+    state: State,
+    out_dir: Path,
+    *,
+    kT: float,
+    dpd,
+    seed: int,
+    table_points: int = 2001,
+    name: str = "",
+    provenance: dict[str, Any] | None = None,
+    progress: bool = True,
+    log=print,
+) -> DPDSceneResult:
+    """Run ``model`` from ``state`` with the engine settings of a ``[dpd]`` table ``dpd``
+    (:class:`mzdpd.config.DpdTable`) and write the outputs of the module doc to ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    dpd = scene.dpd
     obs = dpd.observables
     threads = dpd.threads or numba.config.NUMBA_NUM_THREADS
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-
-    model = build_model(scene)
     model.save(out_dir / "model.h5")
-    state = build_state(scene, model)
-    kT = scene.system.kT
     engine = DPDEngine(
         model,
         integrator=dpd.integrator,
         dt=dpd.dt,
         kT=kT,
-        seed=scene.scene.seed,
+        seed=seed,
         lambda_=dpd.lambda_,
-        table_points=scene.model.table_points,
+        table_points=table_points,
         max_temperature_ratio=dpd.max_temperature_ratio,
         conservative_substeps=dpd.conservative_substeps,
     )
     log(
-        f"mzdpd {__version__}: {scene.scene.name}: {state.n_particles} beads, "
+        f"mzdpd {__version__}: {name}: {state.n_particles} beads, "
         f"box {' x '.join(f'{x:g}' for x in state.box)} nm, {dpd.integrator} dt = {dpd.dt:g} ps, "
         f"kT = {kT:g} kJ/mol, {numba.get_num_threads()} threads"
     )
@@ -143,11 +176,7 @@ def run_dpd_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> 
     if msd is not None or vacf is not None:
         samplers.append(_CorrelationSampler(msd, vacf, obs.correlation_interval))
 
-    provenance = {
-        "scene": scene.source,
-        "seed": scene.scene.seed,
-        "config": {name: scene.slice(name) for name in scene.tables},
-    }
+    provenance = provenance or {}
     production: RunResult
     if dpd.trajectory_interval:
         with H5MDWriter(
@@ -184,28 +213,17 @@ def run_dpd_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> 
         )
     wall = time.perf_counter() - started
 
-    summary = _summary(scene, engine, production, rdf, msd, vacf, wall)
+    summary = _summary(name, engine, production, rdf, msd, vacf, wall)
     _write_observables(out_dir / "observables.h5", production, rdf, msd, vacf, provenance)
     atomic_write_json(out_dir / "summary.json", finite_or_none(summary))
-    files = [p for p in ("model.h5", "trajectory.h5md", "observables.h5", "summary.json")]
-    manifest = {
-        "stage": "dpd",
-        "mzdpd_version": __version__,
-        "python": sys.version.split()[0],
-        "numba": numba.__version__,
-        "machine": platform.machine(),
-        "provenance": provenance,
-        "files": {name: _sha256(out_dir / name) for name in files if (out_dir / name).exists()},
-    }
-    atomic_write_json(out_dir / "manifest.json", manifest)
     return DPDSceneResult(out_dir, summary)
 
 
-def _summary(scene, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
+def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
     th = production.thermo
     # drop the first record (the start of production): it is not a sample of the step average
     samples = slice(1, None) if th.step.size > 1 else slice(None)
-    out: dict[str, Any] = {"scene": scene.scene.name, "integrator": engine.integrator}
+    out: dict[str, Any] = {"scene": name, "integrator": engine.integrator}
     out["dt"] = engine.dt
     out["n_particles"] = int(production.state.n_particles)
     out["steps"] = int(production.steps)

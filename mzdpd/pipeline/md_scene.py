@@ -63,8 +63,24 @@ def build_scheme(scene, md_system):
     return MappingScheme.load(path, masses=md_system.masses)
 
 
+def scene_kT(scene) -> float:
+    """k_BT of the ``[md]`` system, kJ/mol."""
+    from mzdpd.units import BOLTZMANN_KJ_PER_MOL_K
+
+    if scene.md.system == "star_melt":
+        return float(scene.md.star_melt.kT)
+    return float(scene.md.neopentane.temperature) * BOLTZMANN_KJ_PER_MOL_K
+
+
 def run_md_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> dict[str, Any]:
-    """Run the ``md`` workflow into ``out_dir / "md"``; returns the MD summary."""
+    """Run the MD of ``scene`` into ``out_dir / "md"``; returns the MD summary."""
+    return run_md_into(scene, Path(out_dir) / "md", progress=progress, log=log)
+
+
+def run_md_into(scene, stage_dir: Path, *, progress: bool = True, log=print) -> dict[str, Any]:
+    """Build, run and map the MD of ``scene`` in ``stage_dir`` (resuming what is there);
+    returns the MD summary, with the state point the later stages need under
+    ``"state_point"``."""
     from mzdpd.mapping import Mapper
     from mzdpd.md.run import MDSettings, run_md
 
@@ -102,7 +118,7 @@ def run_md_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> d
         f"box {' x '.join(f'{x:.4g}' for x in md_system.box)} nm, {md.production} production "
         f"of {md.production_steps} steps of {md.dt:g} ps on {md.platform}"
     )
-    stage_dir = Path(out_dir) / "md"
+    stage_dir = Path(stage_dir)
     result = run_md(md_system, settings, mapper, stage_dir, progress=progress)
     scheme.save(stage_dir / "scheme.json")
     # the System itself, so `mzdpd map` can recompute pair forces from the stored atoms
@@ -113,8 +129,39 @@ def run_md_scene(scene, out_dir: Path, *, progress: bool = True, log=print) -> d
     atomic_write_text(stage_dir / "system.xml", openmm.XmlSerializer.serialize(md_system.system))
     summary = dict(result.summary)
     summary["scene"] = scene.scene.name
+    summary["state_point"] = {
+        "kT": scene_kT(scene),
+        "box": [float(x) for x in md_system.box],
+        "bead_types": list(scheme.bead_type_names),
+        "bead_type_masses": _type_masses(scheme),
+        "bead_counts": np.bincount(scheme.bead_type, minlength=len(scheme.bead_type_names))
+        .astype(int)
+        .tolist(),
+        "cg_sample_dt": md.cg_interval * md.dt,
+        "simulated_ps": md.production_steps * md.dt,
+        "pressure": summary["pressure"],
+        "temperature": summary["temperature"],
+        "n_atoms": int(md_system.n_atoms),
+    }
     atomic_write_json(stage_dir / "md_summary.json", finite_or_none(summary))
     return summary
+
+
+def _type_masses(scheme) -> list[float]:
+    """The mass of each bead type (amu); a type whose beads differ in mass is refused."""
+    masses = np.asarray(scheme.bead_masses, dtype=np.float64)
+    types = np.asarray(scheme.bead_type)
+    out = []
+    for t, name in enumerate(scheme.bead_type_names):
+        m = masses[types == t]
+        if m.size and not np.allclose(m, m[0], rtol=1e-9):
+            raise ConfigError(
+                f"mapping: the beads of type {name!r} differ in mass ({m.min():g} to "
+                f"{m.max():g} amu); a CG model needs one mass per bead type: give them "
+                "different types in the scheme"
+            )
+        out.append(float(m[0]) if m.size else 0.0)
+    return out
 
 
 def format_md_summary(summary: dict[str, Any]) -> str:

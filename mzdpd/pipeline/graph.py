@@ -1,0 +1,131 @@
+"""Stage graphs: what a workflow runs, what each stage needs, and which config keys it reads.
+
+A :class:`Workflow` is a tuple of :class:`Stage` in an order where every stage comes after
+the stages it needs. The graphs themselves live in the top-level ``workflows/`` folder (the
+package ``mzdpd.workflows``); this module only says what a graph is and how the stages a
+scene's outputs need are found.
+
+A stage names the dotted config paths it reads (``"dpd"``, ``"estimate.rdf"``,
+``"scene.seed"``): those values, the cache keys of its inputs and the stage's code version make
+its cache key (DESIGN §8), so changing a key reruns exactly the stages that read it and what
+depends on them. ``needs`` may be a function of the scene, so a stage can do without an input
+the scene makes unnecessary (no friction estimate when the friction is given).
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from mzdpd.config.errors import ConfigError
+
+Needs = tuple[str, ...] | Callable[[Any], tuple[str, ...]]
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One stage: ``run`` is ``"module:function"``, called as ``function(context)`` with a
+    :class:`mzdpd.pipeline.runner.StageContext`, returning a JSON-able summary dict.
+
+    ``version`` is bumped when the stage's outputs change meaning for the same inputs, so old
+    caches are not trusted. ``resumable`` stages keep a half-finished folder for the next run
+    to continue (MD checkpoints, IBI iterations); others start again from an empty folder.
+    """
+
+    name: str
+    run: str
+    needs: Needs = ()
+    config: tuple[str, ...] = ()
+    version: int = 1
+    resumable: bool = False
+    description: str = ""
+
+    def inputs(self, scene) -> tuple[str, ...]:
+        return tuple(self.needs(scene)) if callable(self.needs) else tuple(self.needs)
+
+    def function(self) -> Callable[[Any], dict[str, Any]]:
+        module, _, name = self.run.partition(":")
+        return getattr(importlib.import_module(module), name)
+
+
+@dataclass(frozen=True)
+class Workflow:
+    """A stage graph. ``default_outputs`` are the stages run when a scene names none."""
+
+    name: str
+    description: str
+    stages: tuple[Stage, ...]
+    default_outputs: tuple[str, ...]
+    _index: dict[str, Stage] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        index = {s.name: s for s in self.stages}
+        if len(index) != len(self.stages):
+            raise ValueError(f"workflow {self.name}: duplicate stage names")
+        object.__setattr__(self, "_index", index)
+
+    @property
+    def stage_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.stages)
+
+    def stage(self, name: str) -> Stage:
+        try:
+            return self._index[name]
+        except KeyError:
+            raise ConfigError(
+                f"stage {name!r} is not in workflow {self.name!r}; its stages: "
+                f"{', '.join(self.stage_names)}"
+            ) from None
+
+    def needed(self, scene, outputs: tuple[str, ...]) -> tuple[Stage, ...]:
+        """The stages ``outputs`` need, themselves included, in graph order."""
+        wanted: set[str] = set()
+        todo = list(outputs)
+        while todo:
+            name = todo.pop()
+            if name in wanted:
+                continue
+            wanted.add(name)
+            todo.extend(self.stage(name).inputs(scene))
+        return tuple(s for s in self.stages if s.name in wanted)
+
+    def descendants(self, scene, names: set[str], among: tuple[Stage, ...]) -> set[str]:
+        """``names`` and every stage of ``among`` that depends on one of them."""
+        out = set(names)
+        for stage in among:  # graph order: inputs come first
+            if any(i in out for i in stage.inputs(scene)):
+                out.add(stage.name)
+        return out
+
+
+def load_workflow(name: str) -> Workflow:
+    """The workflow ``name`` from ``workflows/<name>.py`` (package ``mzdpd.workflows``)."""
+    try:
+        module = importlib.import_module(f"mzdpd.workflows.{name}")
+    except ModuleNotFoundError as exc:
+        if exc.name == f"mzdpd.workflows.{name}":
+            raise ConfigError(f"no workflow {name!r} in workflows/") from None
+        raise
+    workflow = module.WORKFLOW
+    order = {s.name: i for i, s in enumerate(workflow.stages)}
+    for stage in workflow.stages:
+        for needed in stage.needs if not callable(stage.needs) else ():
+            if order.get(needed, len(order)) >= order[stage.name]:
+                raise ValueError(f"workflow {name}: stage {stage.name} needs {needed} after it")
+    return workflow
+
+
+def config_value(scene, path: str) -> Any:
+    """The canonical JSON value of a dotted config path (``None`` where the scene has none)."""
+    table, _, rest = path.partition(".")
+    try:
+        value: Any = scene.slice(table)
+    except KeyError:
+        return None
+    for part in rest.split(".") if rest else ():
+        if not isinstance(value, dict):
+            return None
+        value = value.get(part)
+    return value

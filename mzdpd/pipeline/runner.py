@@ -1,0 +1,312 @@
+"""Run a scene's workflow: cache keys, manifests, reruns of what changed (DESIGN §8).
+
+Each stage works in ``<run>/<stage>/``. Its cache key is the SHA-256 of the stage name and
+code version, the mzdpd version, the config values the stage reads and the keys of its inputs.
+The stage's ``manifest.json`` is written last, atomically, and names the key, the config
+values, the inputs' keys, the output files (size, and SHA-256 for files under 256 MB), the wall
+and CPU time and the stage's summary. A stage is
+
+* **done** when its manifest holds the current key (and its files are there): it is skipped;
+* **stale** when its manifest holds another key: the folder is emptied and the stage rerun;
+* **incomplete** when the folder has no manifest (a crash or Ctrl-C): it is rerun from an
+  empty folder, or, for resumable stages whose ``.in_progress.json`` holds the current key,
+  continued (MD checkpoints, IBI iterations);
+* **missing** when there is no folder.
+
+Nothing downstream ever reads a folder without a manifest, so a half-written artifact is never
+trusted. Every run appends to ``<run>/mzdpd.log``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mzdpd import __version__
+from mzdpd.config.errors import ConfigError
+from mzdpd.io.atomic import atomic_write_json, finite_or_none
+from mzdpd.pipeline.graph import Stage, Workflow, config_value, load_workflow
+
+MANIFEST = "manifest.json"
+IN_PROGRESS = ".in_progress.json"
+LOG_FILE = "mzdpd.log"
+HASH_LIMIT = 256 * 2**20
+
+log = logging.getLogger("mzdpd.pipeline")
+
+
+@dataclass
+class StageContext:
+    """What a stage function gets: its folder (empty, or its own earlier partial work if
+    resumable), the scene, the folders of its finished inputs and the run's settings."""
+
+    stage: Stage
+    folder: Path
+    scene: Any
+    run_dir: Path
+    inputs: dict[str, Path]
+    progress: bool
+    log: Callable[[str], None]
+    manifests: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def input(self, *names: str) -> Path:
+        """The folder of the first of ``names`` that is an input of this stage."""
+        for name in names:
+            if name in self.inputs:
+                return self.inputs[name]
+        raise KeyError(f"stage {self.stage.name} has none of the inputs {names}")
+
+    def input_summary(self, name: str) -> dict[str, Any]:
+        return self.manifests[name].get("summary", {})
+
+
+@dataclass(frozen=True)
+class StageStatus:
+    name: str
+    state: str  # done | stale | incomplete | missing
+    reason: str
+    key: str
+
+    def line(self) -> str:
+        text = f"{self.name:<10} {self.state}"
+        return f"{text}  ({self.reason})" if self.reason else text
+
+
+def stage_key(stage: Stage, scene, input_keys: dict[str, str]) -> tuple[str, dict[str, Any]]:
+    """The cache key of ``stage`` and the record it is the hash of."""
+    record = {
+        "stage": stage.name,
+        "stage_version": stage.version,
+        "mzdpd_version": __version__,
+        "config": {path: config_value(scene, path) for path in stage.config},
+        "inputs": dict(sorted(input_keys.items())),
+    }
+    text = json.dumps(record, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest(), record
+
+
+def read_manifest(folder: Path) -> dict[str, Any] | None:
+    path = folder / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _file_record(path: Path) -> dict[str, Any]:
+    size = path.stat().st_size
+    out: dict[str, Any] = {"size": size}
+    if size <= HASH_LIMIT:
+        h = hashlib.sha256()
+        with path.open("rb") as f:
+            for chunk in iter(lambda: f.read(2**20), b""):
+                h.update(chunk)
+        out["sha256"] = h.hexdigest()
+    return out
+
+
+def _files_intact(folder: Path, manifest: dict[str, Any]) -> str:
+    """'' if every file the manifest lists is there with its size, else what is wrong."""
+    for name, record in manifest.get("files", {}).items():
+        path = folder / name
+        if not path.is_file():
+            return f"{name} is missing"
+        if path.stat().st_size != record.get("size"):
+            return f"{name} has changed size"
+    return ""
+
+
+def _diff(old: Any, new: Any, prefix: str) -> list[str]:
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for k in sorted(set(old) | set(new)):
+            out += _diff(old.get(k), new.get(k), f"{prefix}.{k}" if prefix else k)
+        return out
+    return [] if old == new else [f"{prefix}: {json.dumps(old)} -> {json.dumps(new)}"]
+
+
+def _stale_reason(manifest: dict[str, Any], record: dict[str, Any]) -> str:
+    old = manifest.get("key_record", {})
+    reasons = _diff(old.get("config", {}), record["config"], "")
+    for name in sorted(set(old.get("inputs", {})) | set(record["inputs"])):
+        if old.get("inputs", {}).get(name) != record["inputs"].get(name):
+            reasons.append(f"input {name} changed")
+    for item in ("stage_version", "mzdpd_version"):
+        if old.get(item) != record[item]:
+            reasons.append(f"{item} {old.get(item)} -> {record[item]}")
+    return "; ".join(reasons) or "key changed"
+
+
+class Pipeline:
+    """The stages a scene needs, with their keys and states, in ``run_dir``."""
+
+    def __init__(
+        self,
+        scene,
+        run_dir: Path,
+        *,
+        until: str | None = None,
+        workflow: Workflow | None = None,
+    ) -> None:
+        self.scene = scene
+        self.run_dir = Path(run_dir)
+        self.workflow = workflow or load_workflow(scene.scene.workflow)
+        outputs = tuple(scene.scene.outputs or self.workflow.default_outputs)
+        for name in outputs:
+            if name not in self.workflow.stage_names:
+                raise ConfigError(
+                    f"{scene.source}: scene.outputs: {name!r} is not a stage of workflow "
+                    f"{self.workflow.name!r}; its stages: {', '.join(self.workflow.stage_names)}"
+                )
+        if until is not None:
+            self.workflow.stage(until)
+            outputs = (until,)
+        self.stages = self.workflow.needed(scene, outputs)
+        self.keys: dict[str, str] = {}
+        self.records: dict[str, dict[str, Any]] = {}
+        for stage in self.stages:
+            inputs = {name: self.keys[name] for name in stage.inputs(scene)}
+            self.keys[stage.name], self.records[stage.name] = stage_key(stage, scene, inputs)
+
+    def status(self) -> list[StageStatus]:
+        out = []
+        for stage in self.stages:
+            folder = self.run_dir / stage.name
+            key = self.keys[stage.name]
+            manifest = read_manifest(folder)
+            if manifest is not None:
+                if manifest.get("key") == key:
+                    broken = _files_intact(folder, manifest)
+                    if broken:
+                        out.append(StageStatus(stage.name, "stale", broken, key))
+                    else:
+                        out.append(StageStatus(stage.name, "done", "", key))
+                else:
+                    reason = _stale_reason(manifest, self.records[stage.name])
+                    out.append(StageStatus(stage.name, "stale", reason, key))
+            elif folder.exists():
+                out.append(StageStatus(stage.name, "incomplete", "no manifest", key))
+            else:
+                out.append(StageStatus(stage.name, "missing", "", key))
+        return out
+
+    def run(
+        self,
+        *,
+        force: tuple[str, ...] = (),
+        progress: bool = False,
+        echo: Callable[[str], None] = print,
+    ) -> list[dict[str, Any]]:
+        """Run what is not done; returns one row per stage (name, action, seconds, summary)."""
+        for name in force:
+            self.workflow.stage(name)
+        forced = self.workflow.descendants(self.scene, set(force), self.stages)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(self.run_dir / LOG_FILE)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+        root = logging.getLogger("mzdpd")
+        root.addHandler(handler)
+        previous_level = root.level
+        root.setLevel(logging.INFO)
+
+        def say(message: str) -> None:
+            log.info(message)
+            echo(message)
+
+        rows: list[dict[str, Any]] = []
+        manifests: dict[str, dict[str, Any]] = {}
+        try:
+            say(
+                f"mzdpd {__version__}: scene {self.scene.scene.name} ({self.scene.source}), "
+                f"workflow {self.workflow.name}, run folder {self.run_dir}"
+            )
+            for status in self.status():
+                stage = self.workflow.stage(status.name)
+                folder = self.run_dir / stage.name
+                if status.state == "done" and stage.name not in forced:
+                    manifests[stage.name] = read_manifest(folder) or {}
+                    rows.append({"stage": stage.name, "action": "cached", "seconds": 0.0})
+                    say(f"[{stage.name}] done, cached")
+                    continue
+                why = "forced" if stage.name in forced else status.state
+                if status.reason:
+                    why += f": {status.reason}"
+                say(f"[{stage.name}] running ({why})")
+                manifests[stage.name] = self._run_stage(stage, folder, manifests, progress, say)
+                seconds = manifests[stage.name]["wall_seconds"]
+                rows.append({"stage": stage.name, "action": "ran", "seconds": seconds})
+                say(f"[{stage.name}] finished in {seconds:.1f} s")
+            for row in rows:
+                row["summary"] = manifests[row["stage"]].get("summary", {})
+            return rows
+        finally:
+            root.removeHandler(handler)
+            root.setLevel(previous_level)
+            handler.close()
+
+    def _run_stage(
+        self,
+        stage: Stage,
+        folder: Path,
+        manifests: dict[str, dict[str, Any]],
+        progress: bool,
+        say: Callable[[str], None],
+    ) -> dict[str, Any]:
+        key = self.keys[stage.name]
+        keep = False
+        if stage.resumable and read_manifest(folder) is None:
+            try:
+                keep = json.loads((folder / IN_PROGRESS).read_text()).get("key") == key
+            except (OSError, json.JSONDecodeError):
+                keep = False
+        if folder.exists() and not keep:
+            shutil.rmtree(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(folder / IN_PROGRESS, {"key": key, "started": time.time()})
+        inputs = {name: self.run_dir / name for name in stage.inputs(self.scene)}
+        context = StageContext(
+            stage=stage,
+            folder=folder,
+            scene=self.scene,
+            run_dir=self.run_dir,
+            inputs=inputs,
+            progress=progress,
+            log=lambda message, _n=stage.name: say(f"[{_n}] {message}"),
+            manifests={name: manifests[name] for name in inputs},
+        )
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        summary = stage.function()(context) or {}
+        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+        files = {
+            p.relative_to(folder).as_posix(): _file_record(p)
+            for p in sorted(folder.rglob("*"))
+            if p.is_file() and p.name not in (MANIFEST, IN_PROGRESS)
+        }
+        manifest = {
+            "stage": stage.name,
+            "key": key,
+            "key_record": self.records[stage.name],
+            "mzdpd_version": __version__,
+            "python": sys.version.split()[0],
+            "scene": str(self.scene.source),
+            "seed": self.scene.scene.seed,
+            "wall_seconds": wall,
+            "cpu_seconds": cpu,
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "files": files,
+            "summary": summary,
+        }
+        atomic_write_json(folder / MANIFEST, finite_or_none(manifest))
+        os.unlink(folder / IN_PROGRESS)
+        return manifest

@@ -1,0 +1,117 @@
+"""Artifacts the stages exchange: the state point, RDFs and potential tables (HDF5 with
+``unit`` attributes), and the frames a stage reads."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from mzdpd.estimators.boltzmann import PotentialTable
+from mzdpd.io.atomic import atomic_output, atomic_write_json, finite_or_none
+
+STATE_POINT = "state_point.json"
+CG_TRAJECTORY = "cg.h5md"
+
+
+def write_state_point(folder: Path, **values: Any) -> None:
+    """``state_point.json`` of an MD or map stage: kT (kJ/mol), box (nm), bead types and masses
+    (amu), bead counts, the CG frame spacing (ps), the MD pressure (kJ mol⁻¹ nm⁻³) and
+    temperature (K) with errors, the simulated time (ps) and the MD CPU seconds."""
+    atomic_write_json(folder / STATE_POINT, finite_or_none(values))
+
+
+def state_point(context, *names: str) -> dict[str, Any]:
+    """The state point of the MD (or map) stage among the context's inputs."""
+    return json.loads((context.input(*(names or ("md", "map"))) / STATE_POINT).read_text())
+
+
+def cg_trajectory(context) -> Path:
+    return context.input("md", "map") / CG_TRAJECTORY
+
+
+def skipped_frames(context) -> slice:
+    """Frames after ``estimate.skip_ps`` of the CG trajectory."""
+    sp = state_point(context)
+    first = math.ceil(context.scene.estimate.skip_ps / sp["cg_sample_dt"] - 1e-9)
+    return slice(first, None)
+
+
+def save_rdf(path: Path, rdf, provenance: dict[str, Any] | None = None) -> None:
+    """RDF g_ab(r) (n_types, n_types, n_bins) with block errors, bin centres and edges in nm."""
+    with atomic_output(path) as tmp, h5py.File(tmp, "w") as f:
+        for name, unit in (("r", "nm"), ("edges", "nm"), ("g", "1"), ("g_error", "1")):
+            f.create_dataset(name, data=np.asarray(getattr(rdf, name)))
+            f[name].attrs["unit"] = unit
+        f.attrs["type_names"] = json.dumps(list(rdf.type_names))
+        f.attrs["n_frames"] = int(rdf.n_frames)
+        f.attrs["provenance"] = json.dumps(provenance or {}, default=str)
+
+
+def load_rdf(path: Path) -> dict[str, Any]:
+    with h5py.File(path, "r") as f:
+        out = {name: f[name][()] for name in ("r", "edges", "g", "g_error")}
+        out["type_names"] = tuple(json.loads(f.attrs["type_names"]))
+        out["n_frames"] = int(f.attrs["n_frames"])
+    return out
+
+
+_TABLE_ARRAYS = {
+    "r": "nm",
+    "potential": "kJ mol-1",
+    "force": "kJ mol-1 nm-1",
+    "potential_error": "kJ mol-1",
+    "force_error": "kJ mol-1 nm-1",
+}
+
+
+def save_potentials(path: Path, tables: dict[tuple[str, str], PotentialTable], **attrs) -> None:
+    """One group ``<a>-<b>`` per type pair holding a :class:`PotentialTable`."""
+    with atomic_output(path) as tmp, h5py.File(tmp, "w") as f:
+        for key, value in attrs.items():
+            f.attrs[key] = json.dumps(value, default=str)
+        for (a, b), table in tables.items():
+            g = f.create_group(f"{a}-{b}")
+            for name, unit in _TABLE_ARRAYS.items():
+                value = getattr(table, name)
+                if value is not None:
+                    g.create_dataset(name, data=np.asarray(value))
+                    g[name].attrs["unit"] = unit
+            g.attrs["valid_from"] = table.valid_from
+            g.attrs["cutoff"] = table.cutoff
+            g.attrs["method"] = table.method
+            g.attrs["notes"] = json.dumps(list(table.notes))
+            g.attrs["warnings"] = json.dumps(list(table.warnings))
+            for name in ("g_at_cutoff", "g_at_cutoff_error"):
+                if getattr(table, name) is not None:
+                    g.attrs[name] = float(getattr(table, name))
+
+
+def load_potentials(path: Path) -> dict[tuple[str, str], PotentialTable]:
+    out = {}
+    with h5py.File(path, "r") as f:
+        for key, g in f.items():
+            a, b = key.split("-")
+            arrays = {name: g[name][()] if name in g else None for name in _TABLE_ARRAYS}
+            out[(a, b)] = PotentialTable(
+                valid_from=float(g.attrs["valid_from"]),
+                cutoff=float(g.attrs["cutoff"]),
+                method=str(g.attrs["method"]),
+                notes=tuple(json.loads(g.attrs["notes"])),
+                warnings=tuple(json.loads(g.attrs["warnings"])),
+                g_at_cutoff=float(g.attrs["g_at_cutoff"]) if "g_at_cutoff" in g.attrs else None,
+                g_at_cutoff_error=float(g.attrs["g_at_cutoff_error"])
+                if "g_at_cutoff_error" in g.attrs
+                else None,
+                **arrays,
+            )
+    return out
+
+
+def type_pairs(type_names: tuple[str, ...]) -> list[tuple[int, int]]:
+    n = len(type_names)
+    return [(i, j) for i in range(n) for j in range(i, n)]

@@ -1,0 +1,339 @@
+"""Estimator stages (DESIGN §5): ``rdf`` (the target), ``bi``, ``fm`` and ``ibi`` (the
+conservative potentials), ``friction`` (Green–Kubo γ∥, γ⊥), ``model`` (the CG model the
+engine runs) and ``potential`` (workflow ``static``: the potentials without friction)."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from typing import Any
+
+import h5py
+import numpy as np
+
+from mzdpd.estimators import EstimatorError
+from mzdpd.io.atomic import atomic_output
+from mzdpd.pipeline.stages.common import (
+    cg_trajectory,
+    load_potentials,
+    load_rdf,
+    save_potentials,
+    save_rdf,
+    skipped_frames,
+    state_point,
+    type_pairs,
+)
+
+RDF_FILE = "rdf.h5"
+POTENTIAL_FILE = "potential.h5"
+FRICTION_FILE = "friction.h5"
+MODEL_FILE = "model.h5"
+
+
+def _collect(caught: list[warnings.WarningMessage], context) -> list[str]:
+    out = []
+    for w in caught:
+        text = str(w.message)
+        out.append(text)
+        context.log(f"warning: {text}")
+    return out
+
+
+def _rdf_range(context) -> float:
+    est = context.scene.estimate
+    box = state_point(context)["box"]
+    return est.rdf.r_max or min(1.5 * est.cutoff, 0.49 * min(box))
+
+
+def run_rdf(context) -> dict[str, Any]:
+    """Target RDF of each bead-type pair, with block errors."""
+    from mzdpd.estimators import rdf_from_h5md
+
+    est = context.scene.estimate
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rdf = rdf_from_h5md(
+            cg_trajectory(context),
+            _rdf_range(context),
+            est.rdf.bins,
+            frames=skipped_frames(context),
+            n_blocks=est.rdf.blocks,
+        )
+    save_rdf(context.folder / RDF_FILE, rdf, {"stage": "rdf"})
+    return {
+        "frames": rdf.n_frames,
+        "r_max": float(rdf.edges[-1]),
+        "warnings": _collect(caught, context),
+    }
+
+
+def _target(context) -> dict[str, Any]:
+    return load_rdf(context.input("rdf") / RDF_FILE)
+
+
+def run_bi(context) -> dict[str, Any]:
+    """Boltzmann inversion U = −k_BT ln g with a finite repulsive core, per type pair."""
+    from mzdpd.estimators import boltzmann_inversion
+
+    rdf, kT, cutoff = _target(context), state_point(context)["kT"], context.scene.estimate.cutoff
+    names = rdf["type_names"]
+    tables, checks = {}, {}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for i, j in type_pairs(names):
+            table = boltzmann_inversion(
+                rdf["r"], rdf["g"][i, j], rdf["g_error"][i, j], kT, cutoff=cutoff
+            )
+            tables[(names[i], names[j])] = table
+            checks[f"{names[i]}-{names[j]}"] = table.g_at_cutoff
+    save_potentials(context.folder / POTENTIAL_FILE, tables, route="bi", kT=kT)
+    return {"g_at_cutoff": checks, "warnings": _collect(caught, context)}
+
+
+def run_fm(context) -> dict[str, Any]:
+    """Force matching (MS-CG) of the mapped bead forces."""
+    from mzdpd.estimators import force_matching_from_h5md
+
+    est = context.scene.estimate
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = force_matching_from_h5md(
+            cg_trajectory(context),
+            est.cutoff,
+            est.fm.knots,
+            r_min=est.fm.r_min,
+            smoothing=est.fm.smoothing,
+            frames=skipped_frames(context),
+        )
+    tables = {(p.type_a, p.type_b): p.table for p in result.pairs}
+    save_potentials(context.folder / POTENTIAL_FILE, tables, route="fm")
+    return {
+        "frames": result.n_frames,
+        "force_rms": result.force_rms,
+        "residual_rms": result.residual_rms,
+        "warnings": _collect(caught, context),
+    }
+
+
+def _initial_state(context):
+    """The last CG frame of the mapped trajectory as an engine state."""
+    from mzdpd.dpd.engine import State
+    from mzdpd.io.h5md import read_h5md
+
+    cg = read_h5md(cg_trajectory(context), group="trajectory", frames=[-1])
+    types = cg.species if cg.species is not None else np.zeros(cg.position.shape[1], dtype=int)
+    velocity = cg.velocity[-1] if cg.velocity is not None else np.zeros_like(cg.position[-1])
+    box = cg.box[-1]
+    return State(np.mod(cg.position[-1], box), velocity, box, np.asarray(types, dtype=np.int64))
+
+
+def run_ibi(context) -> dict[str, Any]:
+    """Iterative Boltzmann inversion with the built-in engine, from the BI potential."""
+    from mzdpd.estimators import IterativeBoltzmannInversion
+    from mzdpd.model import WeightFriction
+
+    scene, sp, rdf = context.scene, state_point(context), _target(context)
+    ibi, names = scene.estimate.ibi, rdf["type_names"]
+    if len(names) != 1:
+        raise EstimatorError(
+            f"estimate.potential/compare = ibi: the IBI stage handles one bead type, this "
+            f"trajectory has {len(names)} ({', '.join(names)}); use bi or fm"
+        )
+    pressure = sp.get("pressure") or {}
+    estimator = IterativeBoltzmannInversion(
+        rdf["r"],
+        rdf["g"][0, 0],
+        rdf["g_error"][0, 0],
+        sp["kT"],
+        scene.estimate.cutoff,
+        bead_type=names[0],
+        mass=sp["bead_type_masses"][0],
+        friction=WeightFriction(ibi.gamma),
+        alpha=ibi.alpha,
+        max_iterations=ibi.max_iterations,
+        pressure_target=pressure.get("mean") if ibi.pressure_correction else None,
+        dt=ibi.dt or scene.dpd.dt,
+        equilibration_steps=ibi.equilibration_steps,
+        production_steps=ibi.steps,
+        seed=scene.scene.seed,
+    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = estimator.run(
+            _initial_state(context), checkpoint_dir=context.folder / "iterations"
+        )
+    save_potentials(
+        context.folder / POTENTIAL_FILE,
+        {(names[0], names[0]): result.table},
+        route="ibi",
+        status=result.status,
+        errors=result.errors.tolist(),
+    )
+    with atomic_output(context.folder / "iterations.h5") as tmp, h5py.File(tmp, "w") as f:
+        f["error"] = result.errors
+        f["error_noise"] = np.array([it.error_noise for it in result.iterations])
+        f["pressure"] = np.array([it.pressure for it in result.iterations])
+        f["pressure"].attrs["unit"] = "kJ mol-1 nm-3"
+        f["rdf_g"] = np.stack([it.rdf_g for it in result.iterations])
+        f["potential"] = np.stack([it.potential for it in result.iterations])
+        f["potential"].attrs["unit"] = "kJ mol-1"
+        f["r"] = result.iterations[0].r
+        f["r"].attrs["unit"] = "nm"
+    return {
+        "iterations": len(result.iterations),
+        "status": result.status,
+        "best_iteration": result.best_index,
+        "rdf_error": float(result.best.error),
+        "noise": float(result.best.error_noise),
+        "warnings": _collect(caught, context),
+    }
+
+
+def run_friction(context) -> dict[str, Any]:
+    """Green–Kubo γ∥(r), γ⊥(r) from the bead pair forces, and the time-scale separation."""
+    from mzdpd.estimators import friction_from_h5md, timescale_separation
+
+    scene, sp = context.scene, state_point(context)
+    fr = scene.estimate.friction
+    if len(sp["bead_types"]) != 1:
+        raise EstimatorError(
+            "estimate.friction.method = green_kubo: the Green–Kubo stage handles one bead "
+            f"type, this trajectory has {len(sp['bead_types'])}; give the friction instead"
+        )
+    max_lag = max(2, round(fr.max_lag_ps / sp["cg_sample_dt"]))
+    frames = skipped_frames(context)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = friction_from_h5md(
+            cg_trajectory(context),
+            scene.estimate.cutoff,
+            sp["kT"],
+            n_bins=fr.bins,
+            max_lag=max_lag,
+            frames=frames,
+            fit=fr.fit,
+        )
+        separation = timescale_separation(
+            cg_trajectory(context), frames=frames, max_lag=max_lag, warn=True
+        )
+    if result.fit_parallel is None:
+        raise EstimatorError(
+            "Green–Kubo friction: too few distance bins reached their plateau for a fit of "
+            "gamma_parallel; use a longer MD run, fewer estimate.friction.bins or a longer "
+            "estimate.friction.max_lag_ps"
+        )
+    with atomic_output(context.folder / FRICTION_FILE) as tmp, h5py.File(tmp, "w") as f:
+        for name, unit in (
+            ("r", "nm"),
+            ("gamma_parallel", "amu ps-1"),
+            ("gamma_parallel_error", "amu ps-1"),
+            ("gamma_perpendicular", "amu ps-1"),
+            ("gamma_perpendicular_error", "amu ps-1"),
+            ("plateau_time_parallel", "ps"),
+            ("plateau_time_perpendicular", "ps"),
+            ("n_origins", "1"),
+        ):
+            f[name] = np.asarray(getattr(result, name))
+            f[name].attrs["unit"] = unit
+        grid = np.linspace(0.0, scene.estimate.cutoff, 201)
+        f["fit_r"] = grid
+        f["fit_r"].attrs["unit"] = "nm"
+        for which in ("parallel", "perpendicular"):
+            fit = getattr(result, f"fit_{which}")
+            values = fit(grid, scene.estimate.cutoff) if fit is not None else np.zeros_like(grid)
+            f[f"fit_{which}"] = np.clip(values, 0.0, None)
+            f[f"fit_{which}"].attrs["unit"] = "amu ps-1"
+            f[f"fit_{which}"].attrs["method"] = fit.method if fit is not None else "none"
+        f.attrs["tau_force_ps"] = separation.tau_force
+        f.attrs["tau_velocity_ps"] = separation.tau_velocity
+        f.attrs["timescale_ratio"] = separation.ratio
+        f.attrs["separated"] = bool(separation.separated)
+        f.attrs["warnings"] = json.dumps(list(result.warnings) + list(separation.warnings))
+    fits = {}
+    for which in ("parallel", "perpendicular"):
+        fit = getattr(result, f"fit_{which}")
+        if fit is not None:
+            fits[which] = {
+                "gamma0": fit.gamma0,
+                "gamma0_error": fit.gamma0_error,
+                "exponent": fit.exponent,
+                "chi2_reduced": fit.chi2_reduced,
+            }
+    return {
+        "fits": fits,
+        "timescale_ratio": separation.ratio,
+        "tau_force_ps": separation.tau_force,
+        "tau_velocity_ps": separation.tau_velocity,
+        "separated": bool(separation.separated),
+        "warnings": _collect(caught, context),
+    }
+
+
+def friction_tables(context, variant: str = "radial+transverse", scale: float = 1.0):
+    """The friction terms (parallel, perpendicular) of the model: Green–Kubo fits as tables,
+    the given values, or none; ``variant`` "radial" drops γ⊥, ``scale`` multiplies both."""
+    from mzdpd.model import TabulatedFriction, WeightFriction
+
+    fr = context.scene.estimate.friction
+    if fr.method == "none":
+        return None, None
+    if fr.method == "given":
+        parallel = WeightFriction(scale * fr.gamma) if fr.gamma else None
+        perpendicular = (
+            WeightFriction(scale * fr.gamma_perpendicular)
+            if fr.gamma_perpendicular and variant != "radial"
+            else None
+        )
+        return parallel, perpendicular
+    with h5py.File(context.input("friction") / FRICTION_FILE, "r") as f:
+        r = f["fit_r"][()]
+        parallel = TabulatedFriction(r, scale * f["fit_parallel"][()])
+        gp = scale * f["fit_perpendicular"][()]
+    perpendicular = None if variant == "radial" or not np.any(gp > 0) else TabulatedFriction(r, gp)
+    return parallel, perpendicular
+
+
+def build_cg_model(context, route: str, variant: str = "radial+transverse", scale: float = 1.0):
+    """The :class:`~mzdpd.model.CGModel` of potential ``route`` and a friction variant."""
+    from mzdpd.estimators import to_pair_interaction
+    from mzdpd.model import CGModel
+
+    sp = state_point(context)
+    tables = load_potentials(context.input(route) / POTENTIAL_FILE)
+    parallel, perpendicular = friction_tables(context, variant, scale)
+    pairs = tuple(
+        to_pair_interaction(
+            table, a, b, friction_parallel=parallel, friction_perpendicular=perpendicular
+        )
+        for (a, b), table in tables.items()
+    )
+    provenance = {
+        "potential": route,
+        "friction": context.scene.slice("estimate")["friction"],
+        "friction_variant": variant,
+        "friction_scale": scale,
+        "kT": sp["kT"],
+        "source": str(cg_trajectory(context)),
+    }
+    return CGModel(tuple(sp["bead_types"]), tuple(sp["bead_type_masses"]), pairs, (), provenance)
+
+
+def run_model(context) -> dict[str, Any]:
+    """The CG model: the chosen potential and the friction, with provenance."""
+    route = context.scene.estimate.potential
+    model = build_cg_model(context, route)
+    model.save(context.folder / MODEL_FILE)
+    return {"potential": route, "friction": context.scene.estimate.friction.method}
+
+
+def run_potential(context) -> dict[str, Any]:
+    """Workflow ``static``: the potentials of every route in one file (groups
+    ``<route>_<a>-<b>``), and a model of the chosen one (friction as configured)."""
+    est = context.scene.estimate
+    tables = {}
+    for route in est.routes:
+        for (a, b), table in load_potentials(context.input(route) / POTENTIAL_FILE).items():
+            tables[(f"{route}_{a}", b)] = table
+    save_potentials(context.folder / "potentials.h5", tables, routes=list(est.routes))
+    build_cg_model(context, est.potential).save(context.folder / MODEL_FILE)
+    return {"routes": list(est.routes), "model_potential": est.potential}

@@ -1,0 +1,14 @@
+"""The stage graphs of mzdpd (installed as ``mzdpd.workflows``; DESIGN §8).
+
+One module per workflow, each defining ``WORKFLOW``, a :class:`mzdpd.pipeline.graph.Workflow`:
+
+* ``mzdpd``: md → (map on the fly) → rdf → bi / fm / ibi → friction → model → dpd → validate
+  → report;
+* ``static``: md → rdf → bi / fm / ibi → potential (no friction, no dynamics);
+* ``from_trajectory``: map an existing trajectory → the ``mzdpd`` estimators, dpd, validate,
+  report; OpenMM is not imported (unless a System XML is given for the pair forces);
+* ``md``: the MD stage alone; ``dpd``: the engine on a model the scene gives.
+
+A stage's ``config`` lists the dotted config paths it reads: they, its inputs' cache keys and
+its code version make its cache key.
+"""

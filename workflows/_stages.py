@@ -1,0 +1,90 @@
+"""Stage definitions shared by the workflows (each workflow picks and wires them)."""
+
+from __future__ import annotations
+
+from mzdpd.pipeline.graph import Stage
+
+_S = "mzdpd.pipeline.stages"
+ESTIMATE = ("estimate.cutoff", "estimate.skip_ps")
+
+
+def md() -> Stage:
+    return Stage(
+        "md",
+        f"{_S}.md:run",
+        config=("scene.seed", "md", "mapping"),
+        resumable=True,
+        description="OpenMM MD, mapped to beads on the fly",
+    )
+
+
+def map_() -> Stage:
+    return Stage(
+        "map", f"{_S}.map:run", config=("trajectory",), description="map an existing trajectory"
+    )
+
+
+def estimators(source: str) -> tuple[Stage, ...]:
+    """rdf, bi, fm, ibi and friction reading the CG trajectory of stage ``source``."""
+    return (
+        Stage("rdf", f"{_S}.estimate:run_rdf", (source,), (*ESTIMATE, "estimate.rdf")),
+        Stage("bi", f"{_S}.estimate:run_bi", (source, "rdf"), ESTIMATE),
+        Stage("fm", f"{_S}.estimate:run_fm", (source,), (*ESTIMATE, "estimate.fm")),
+        Stage(
+            "ibi",
+            f"{_S}.estimate:run_ibi",
+            (source, "rdf"),
+            (*ESTIMATE, "estimate.ibi", "dpd.dt", "scene.seed"),
+            resumable=True,
+        ),
+        Stage(
+            "friction",
+            f"{_S}.estimate:run_friction",
+            (source,),
+            (*ESTIMATE, "estimate.friction"),
+        ),
+    )
+
+
+def _with_friction(scene) -> tuple[str, ...]:
+    return ("friction",) if scene.estimate.friction.method == "green_kubo" else ()
+
+
+def model(source: str) -> Stage:
+    return Stage(
+        "model",
+        f"{_S}.estimate:run_model",
+        lambda scene: (source, scene.estimate.potential, *_with_friction(scene)),
+        ("estimate.potential", "estimate.friction"),
+        description="the CG model: chosen potential and friction",
+    )
+
+
+def potential(source: str) -> Stage:
+    return Stage(
+        "potential",
+        f"{_S}.estimate:run_potential",
+        lambda scene: (source, *scene.estimate.routes, *_with_friction(scene)),
+        ("estimate.potential", "estimate.compare", "estimate.friction"),
+    )
+
+
+def dynamics(source: str) -> tuple[Stage, ...]:
+    """dpd, validate and report after the model."""
+    return (
+        Stage("dpd", f"{_S}.dpd:run", (source, "rdf", "model"), ("dpd", "scene.seed")),
+        Stage(
+            "validate",
+            f"{_S}.validate:run",
+            lambda scene: (
+                source,
+                "rdf",
+                "model",
+                "dpd",
+                *scene.estimate.routes,
+                *_with_friction(scene),
+            ),
+            ("validate", "dpd", "scene.seed", "estimate.compare", "estimate.friction"),
+        ),
+        Stage("report", f"{_S}.report:run", ("validate",), ()),
+    )

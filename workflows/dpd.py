@@ -1,0 +1,16 @@
+"""dpd: the built-in engine on the model and start the scene gives."""
+
+from mzdpd.pipeline.graph import Stage, Workflow
+
+WORKFLOW = Workflow(
+    name="dpd",
+    description="the DPD engine on a given CG model",
+    stages=(
+        Stage(
+            "dpd",
+            "mzdpd.pipeline.stages.dpd:run_scene_model",
+            config=("scene.seed", "system", "model", "dpd"),
+        ),
+    ),
+    default_outputs=("dpd",),
+)

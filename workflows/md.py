@@ -1,0 +1,9 @@
+"""md: the OpenMM run mapped on the fly, alone."""
+
+from mzdpd.workflows import _stages as s
+
+from mzdpd.pipeline.graph import Workflow
+
+WORKFLOW = Workflow(
+    name="md", description="OpenMM MD mapped on the fly", stages=(s.md(),), default_outputs=("md",)
+)
