@@ -34,7 +34,7 @@ def estimators(source: str) -> tuple[Stage, ...]:
             "ibi",
             f"{_S}.estimate:run_ibi",
             (source, "rdf"),
-            (*ESTIMATE, "estimate.ibi", "dpd.dt", "scene.seed"),
+            (*ESTIMATE, "estimate.ibi", "scene.seed"),
             resumable=True,
         ),
         Stage(

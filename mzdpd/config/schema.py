@@ -813,7 +813,7 @@ class IbiTable(_Table):
     equilibration_steps: StrictInt = Field(
         2000, ge=0, le=_INT_MAX, description="engine steps discarded per iteration"
     )
-    dt: Real | None = Field(None, gt=0, description="engine time step in ps, default dpd.dt")
+    dt: Real = Field(0.02, gt=0, description="engine time step of the IBI runs in ps")
     gamma: Real = Field(
         10.0, gt=0, description="DPD thermostat friction of the IBI runs in amu/ps (statics only)"
     )

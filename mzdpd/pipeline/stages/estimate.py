@@ -152,7 +152,7 @@ def run_ibi(context) -> dict[str, Any]:
         alpha=ibi.alpha,
         max_iterations=ibi.max_iterations,
         pressure_target=pressure.get("mean") if ibi.pressure_correction else None,
-        dt=ibi.dt or scene.dpd.dt,
+        dt=ibi.dt,
         equilibration_steps=ibi.equilibration_steps,
         production_steps=ibi.steps,
         seed=scene.scene.seed,

@@ -1,0 +1,205 @@
+"""The workflow runner: cache keys, manifests, reruns, interrupted stages (DESIGN §8)."""
+
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mzdpd.config import parse_scene
+from mzdpd.config.errors import ConfigError
+from mzdpd.pipeline.graph import Stage, Workflow, load_workflow
+from mzdpd.pipeline.runner import MANIFEST, Pipeline
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SCENE = {
+    "scene": {"name": "keys", "workflow": "mzdpd", "seed": 1},
+    "md": {
+        "system": "star_melt",
+        "dt": 0.005,
+        "equilibration_steps": 10,
+        "production_steps": 100,
+        "star_melt": {"n_stars": 4, "arms": 3, "beads_per_arm": 2},
+    },
+    "mapping": {"cg_cutoff": 2.0},
+    "estimate": {"potential": "bi", "compare": ["fm"]},
+    "dpd": {"integrator": "shardlow", "dt": 0.02, "steps": 100},
+}
+
+
+def scene_with(**changes):
+    data = copy.deepcopy(SCENE)
+    for path, value in changes.items():
+        *tables, key = path.split("__")
+        target = data
+        for t in tables:
+            target = target.setdefault(t, {})
+        target[key] = value
+    return parse_scene(data)
+
+
+def changed_keys(tmp_path, **changes) -> set[str]:
+    before = Pipeline(scene_with(), tmp_path).keys
+    after = Pipeline(scene_with(**changes), tmp_path).keys
+    assert set(before) == set(after)
+    return {name for name in before if before[name] != after[name]}
+
+
+def test_every_workflow_loads_and_orders_its_stages():
+    for name in ("mzdpd", "static", "from_trajectory", "md", "dpd"):
+        workflow = load_workflow(name)
+        assert workflow.name == name and workflow.default_outputs
+    stages = [s.name for s in Pipeline(scene_with(), Path("unused")).stages]
+    assert stages == ["md", "rdf", "bi", "fm", "friction", "model", "dpd", "validate", "report"]
+
+
+def test_cache_keys_change_exactly_when_they_must(tmp_path):
+    assert changed_keys(tmp_path) == set()
+    assert changed_keys(tmp_path, dpd__dt=0.01) == {"dpd", "validate", "report"}
+    assert changed_keys(tmp_path, estimate__fm={"knots": 12}) == {"fm", "validate", "report"}
+    assert changed_keys(tmp_path, md__production_steps=200) == {
+        "md",
+        "rdf",
+        "bi",
+        "fm",
+        "friction",
+        "model",
+        "dpd",
+        "validate",
+        "report",
+    }
+    assert changed_keys(tmp_path, estimate__rdf={"bins": 50}) == {
+        "rdf",
+        "bi",
+        "model",
+        "dpd",
+        "validate",
+        "report",
+    }
+
+
+def test_stages_a_scene_does_not_need_do_not_run():
+    given = scene_with(estimate__friction={"method": "given", "gamma": 5.0})
+    names = [s.name for s in Pipeline(given, Path("unused")).stages]
+    assert "friction" not in names and "ibi" not in names
+    assert [s.name for s in Pipeline(given, Path("unused"), until="model").stages] == [
+        "md",
+        "rdf",
+        "bi",
+        "model",
+    ]
+    with pytest.raises(ConfigError, match="scene.outputs: 'bogus' is not a stage"):
+        Pipeline(scene_with(scene__outputs=["bogus"]), Path("unused"))
+
+
+# ---- the runner on a workflow of cheap stages -----------------------------------------------
+
+CALLS: list[str] = []
+
+
+def _write(context, text: str) -> dict:
+    CALLS.append(context.stage.name)
+    if context.stage.name == "b" and context.scene.dpd.steps == 13:
+        (context.folder / "half.txt").write_text("half")
+        raise KeyboardInterrupt
+    for name, folder in context.inputs.items():
+        assert (folder / MANIFEST).is_file(), f"{name} read without a manifest"
+    (context.folder / "out.txt").write_text(text)
+    return {"text": text}
+
+
+def stage_a(context):
+    return _write(context, f"a{context.scene.md.dt}")
+
+
+def stage_b(context):
+    return _write(
+        context, (context.input("a") / "out.txt").read_text() + f"b{context.scene.dpd.dt}"
+    )
+
+
+def stage_c(context):
+    return _write(context, (context.input("b") / "out.txt").read_text() + "c")
+
+
+CHEAP = Workflow(
+    name="cheap",
+    description="three stages in a row",
+    stages=(
+        Stage("a", f"{__name__}:stage_a", config=("md.dt",)),
+        Stage("b", f"{__name__}:stage_b", ("a",), ("dpd",)),
+        Stage("c", f"{__name__}:stage_c", ("b",)),
+    ),
+    default_outputs=("c",),
+)
+
+
+def run_cheap(tmp_path, **changes):
+    CALLS.clear()
+    pipeline = Pipeline(scene_with(**changes), tmp_path / "run", workflow=CHEAP)
+    rows = pipeline.run(echo=lambda *_: None)
+    return pipeline, [r["stage"] for r in rows if r["action"] == "ran"]
+
+
+def test_rerun_does_nothing_and_a_change_reruns_only_what_depends_on_it(tmp_path):
+    _, ran = run_cheap(tmp_path)
+    assert ran == ["a", "b", "c"]
+    assert (tmp_path / "run" / "c" / "out.txt").read_text() == "a0.005b0.02c"
+    _, ran = run_cheap(tmp_path)
+    assert ran == [] and CALLS == []
+    pipeline = Pipeline(scene_with(dpd__dt=0.04), tmp_path / "run", workflow=CHEAP)
+    status = {s.name: s for s in pipeline.status()}
+    assert status["a"].state == "done"
+    assert status["b"].state == "stale" and "dpd.dt: 0.02 -> 0.04" in status["b"].reason
+    assert status["c"].state == "stale" and "input b changed" in status["c"].reason
+    _, ran = run_cheap(tmp_path, dpd__dt=0.04)
+    assert ran == ["b", "c"]
+    assert (tmp_path / "run" / "c" / "out.txt").read_text() == "a0.005b0.04c"
+    manifest = json.loads((tmp_path / "run" / "b" / MANIFEST).read_text())
+    assert manifest["files"]["out.txt"]["size"] == len("a0.005b0.04")
+
+
+def test_interrupted_stage_leaves_nothing_trusted_and_is_redone(tmp_path):
+    run_cheap(tmp_path)
+    with pytest.raises(KeyboardInterrupt):
+        run_cheap(tmp_path, dpd__steps=13)
+    b = tmp_path / "run" / "b"
+    assert not (b / MANIFEST).exists() and (b / "half.txt").exists()
+    pipeline = Pipeline(scene_with(), tmp_path / "run", workflow=CHEAP)
+    # c's manifest still holds the key of the b it was made from: b is redone, c kept
+    assert [s.state for s in pipeline.status()] == ["done", "incomplete", "done"]
+    _, ran = run_cheap(tmp_path)
+    assert ran == ["b"] and not (b / "half.txt").exists()
+    assert (b / "out.txt").read_text() == "a0.005b0.02"
+
+
+def test_force_reruns_a_stage_and_its_dependents(tmp_path):
+    run_cheap(tmp_path)
+    CALLS.clear()
+    Pipeline(scene_with(), tmp_path / "run", workflow=CHEAP).run(force=("b",), echo=lambda *_: None)
+    assert CALLS == ["b", "c"]
+
+
+def test_a_deleted_output_makes_the_stage_stale(tmp_path):
+    run_cheap(tmp_path)
+    (tmp_path / "run" / "a" / "out.txt").unlink()
+    pipeline = Pipeline(scene_with(), tmp_path / "run", workflow=CHEAP)
+    first = pipeline.status()[0]
+    assert first.state == "stale" and "out.txt is missing" in first.reason
+
+
+def test_status_from_the_command_line(tmp_path):
+    scene = tmp_path / "s.toml"
+    scene.write_text((ROOT / "configs" / "dpd_fluid.toml").read_text())
+    done = subprocess.run(
+        [sys.executable, "-m", "mzdpd.cli", "status", str(scene), "--out", str(tmp_path / "r")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "dpd" in done.stdout and "missing" in done.stdout
