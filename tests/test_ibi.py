@@ -4,16 +4,28 @@ from __future__ import annotations
 
 import warnings
 
+import numba
 import numpy as np
 import pytest
 
 from mzdpd.dpd.engine import DPDEngine, State
 from mzdpd.dpd.observables import RadialDistribution
 from mzdpd.estimators.ibi import IterativeBoltzmannInversion, _RDFSampler
+from mzdpd.estimators.rdf import EstimatorError
 from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 
 A, GAMMA, RC, KT = 25.0, 4.5, 1.0, 1.0
 IBI_CUTOFF = 1.4  # g(r) of the GW fluid is structured beyond r_c = 1 (g(1) ~ 1.06)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """One numba thread: the CPU is shared, and two threads contending for it run the small
+    systems here up to 100x slower than one."""
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(old)
 
 
 @pytest.fixture(scope="module")
@@ -76,5 +88,197 @@ def test_resume_from_checkpoint(target, tmp_path):
         assert a.error == b.error
         np.testing.assert_array_equal(a.potential, b.potential)
     with np.load(tmp_path / "iteration_001.npz") as d:
-        np.testing.assert_allclose(resumed.iterations[2].potential, d["next_potential"])
+        np.testing.assert_allclose(resumed.iterations[2].potential, d["p0_next_potential"])
     assert (tmp_path / "iteration_002.npz").exists()
+
+
+def test_resume_from_single_type_checkpoints_of_the_first_format(target, tmp_path):
+    """Checkpoints written before multi-type IBI (unprefixed keys, no pair names) resume."""
+    short = dict(equilibration_steps=50, production_steps=500)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        first = make_ibi(target, max_iterations=2, **short).run(target[3], tmp_path)
+    for f in sorted(tmp_path.glob("iteration_*.npz")):
+        with np.load(f) as d:
+            old = {k[3:] if k.startswith("p0_") else k: d[k] for k in d.files}
+        for k in ("format", "n_pairs", "pair_names"):
+            del old[k]
+        np.savez(f, **old)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        resumed = make_ibi(target, max_iterations=3, **short).run(target[3], tmp_path)
+    assert [it.index for it in resumed.iterations] == [0, 1, 2]
+    assert resumed.iterations[1].error == first.iterations[1].error
+    with np.load(tmp_path / "iteration_001.npz") as d:
+        assert "next_potential" in d.files  # iteration 1 is still the old file
+        np.testing.assert_allclose(resumed.iterations[2].potential, d["next_potential"])
+
+
+# ---- several bead types -----------------------------------------------------------------------
+
+MIX = {("A", "A"): 25.0, ("B", "B"): 20.0, ("A", "B"): 25.0}  # miscible: χ ∝ Δa = 2.5 is small
+
+
+def mixture_model() -> CGModel:
+    pairs = tuple(
+        PairInteraction(a, b, RC, GrootWarrenForce(x), WeightFriction(GAMMA))
+        for (a, b), x in MIX.items()
+    )
+    return CGModel(("A", "B"), (1.0, 1.0), pairs)
+
+
+@pytest.fixture(scope="module")
+def mixture_target():
+    """~2 s: 48 A + 48 B Groot–Warren beads at ρ = 1.5 in a 4 nm box (a_AA = a_AB = 25,
+    a_BB = 20), 20000 steps sampling every g_ab(r) every 10 steps."""
+    model = mixture_model()
+    engine = DPDEngine(model, integrator="shardlow", dt=0.02, kT=KT, seed=1)
+    state = engine.run(State.random(model, [48, 48], 4.0, KT, 1), 500).state
+    rdf = RadialDistribution(2, 1.6, 32)
+    engine.run(state, 20000, samplers=[_RDFSampler(rdf, 10)])
+    return rdf.result(5), state
+
+
+def make_mixture_ibi(mixture_target, **kw):
+    res, _ = mixture_target
+    opts = dict(
+        bead_type=("A", "B"),
+        alpha=1.0,
+        max_iterations=8,
+        equilibration_steps=200,
+        production_steps=4000,
+        seed=3,
+    )
+    opts.update(kw)
+    cutoff = opts.pop("cutoff", IBI_CUTOFF)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # g(r_c) checks at 1.4 nm are marginal
+        return IterativeBoltzmannInversion(res.r, res.g, res.g_error, KT, cutoff, **opts)
+
+
+def test_two_type_closed_loop_reaches_every_target_within_noise(mixture_target):
+    """IBI from BI of the three RDFs of a known GW mixture: one engine run per iteration
+    updates all three potentials, and every pair's RDF error falls into its noise."""
+    ibi = make_mixture_ibi(mixture_target)
+    assert [(p.type_a, p.type_b) for p in ibi.pairs] == [("A", "A"), ("A", "B"), ("B", "B")]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = ibi.run(mixture_target[1])
+    first, best = result.iterations[0], result.best
+    assert result.status == "converged", [it.pair_errors for it in result.iterations]
+    for p0, pb in zip(first.pairs, best.pairs, strict=True):
+        # BI of a fluid at ρ = 1.5 is 5–8 noise levels off; IBI brings each pair into its noise
+        assert p0.error > 4.0 * p0.error_noise, p0.name
+        assert pb.error < 0.5 * p0.error, pb.name
+        assert pb.error <= ibi.convergence_factor * pb.error_noise, pb.name
+    # the aggregate is the pair-count weighted mean of the pair errors (48 A, 48 B)
+    counts = np.array([48 * 47 / 2, 48 * 48, 48 * 47 / 2])
+    norms = np.array([p.norm for p in ibi.pairs])
+    w = counts * norms
+    assert best.error == pytest.approx(sum(w * [p.error for p in best.pairs]) / w.sum())
+    # the potentials belong to their pairs: the softer B–B force (a = 20) comes out below
+    # the A–A and A–B ones (a = 25) in the well-sampled range
+    mean_force = {}
+    for (a, b), x in MIX.items():
+        table = result.table_of(a, b)
+        sel = (table.r > 0.4) & (table.r < 0.8)
+        mean_force[a, b] = table.force[sel].mean() / (x * (1 - table.r[sel] / RC)).mean()
+        assert 0.6 < mean_force[a, b] < 1.4, mean_force
+        assert result.interaction(b, a).conservative.force_values.size == table.r.size
+    ratio_bb = (
+        result.table_of("B", "B").force[sel].mean() / result.table_of("A", "A").force[sel].mean()
+    )
+    assert 0.6 < ratio_bb < 0.95, ratio_bb
+    assert result.model.bead_types == ("A", "B")
+    with pytest.raises(EstimatorError, match="several pairs"):
+        _ = result.table
+
+
+def test_two_type_resume_and_per_pair_cutoffs(mixture_target, tmp_path):
+    """Per-pair cutoffs (either key order), and a run resumed from its checkpoints continues
+    every pair from the saved next potential."""
+    cutoffs = {("A", "A"): 1.4, ("B", "A"): 1.3, ("B", "B"): 1.2}
+    res, state = mixture_target
+
+    def make(n):
+        return make_mixture_ibi(
+            mixture_target,
+            cutoff=cutoffs,
+            max_iterations=n,
+            equilibration_steps=50,
+            production_steps=500,
+            seed=5,
+        )
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        first = make(2).run(state, tmp_path)
+        resumed = make(3).run(state, tmp_path)
+    assert [p.cutoff for p in make(1).pairs] == [1.4, 1.3, 1.2]
+    assert [it.index for it in resumed.iterations] == [0, 1, 2]
+    for a, b in zip(first.iterations, resumed.iterations[:2], strict=True):
+        assert a.error == b.error
+        for pa, pb in zip(a.pairs, b.pairs, strict=True):
+            np.testing.assert_array_equal(pa.potential, pb.potential)
+    with np.load(tmp_path / "iteration_001.npz") as d:
+        for i, p in enumerate(resumed.iterations[2].pairs):
+            np.testing.assert_allclose(p.potential, d[f"p{i}_next_potential"])
+            assert p.r[-1] == pytest.approx([1.4, 1.3, 1.2][i])
+            assert p.potential[-1] == 0.0
+    # a single-type run refuses the directory of the mixture
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        single = IterativeBoltzmannInversion(res.r, res.g[0, 0], res.g_error[0, 0], KT, 1.4)
+    one_type = State(state.positions, state.velocities, state.box, np.zeros_like(state.types))
+    with pytest.raises(EstimatorError, match="holds pairs"):
+        single.run(one_type, tmp_path)
+
+
+def test_update_pressure_ramp_is_one_amplitude_with_each_pairs_cutoff(mixture_target):
+    """g_k = g_target leaves only the pressure ramp: ΔU^p = A (1 − r/r_c^p), one A for all
+    pairs, zero at each r_c^p, |A| capped at pressure_alpha k_BT."""
+    cutoffs = {("A", "A"): 1.4, ("A", "B"): 1.3, ("B", "B"): 1.2}
+    ibi = make_mixture_ibi(mixture_target, cutoff=cutoffs, pressure_target=10.0)
+    res, _ = mixture_target
+    u = [p.initial_potential for p in ibi.pairs]
+    for pressure, expected in (
+        (12.0, -0.1 * KT),
+        (10.06, -0.1 * 0.04),
+        (9.0, 0.1 / 1.5),
+        (8.0, 0.1 * KT),
+    ):
+        u_next, a, n_up = ibi.update(u, res.g, res.g_error, pressure, density=1.5)
+        assert a == pytest.approx(expected)
+        for p, u0, u1, n in zip(ibi.pairs, u, u_next, n_up, strict=True):
+            assert n > 10
+            np.testing.assert_allclose(u1 - u0, a * (1 - p.grid / p.cutoff), atol=1e-12)
+            assert u1[-1] == 0.0
+
+
+def test_smoothing_keeps_a_linear_update_and_damps_bin_noise(mixture_target):
+    """A smooth (linear) ln(g_k/g_target) passes the running mean unchanged, ends included;
+    white bin noise on it is damped by about √(2h + 1)."""
+    res, _ = mixture_target
+    rng = np.random.default_rng(0)
+    plain = make_mixture_ibi(mixture_target)
+    smooth = make_mixture_ibi(mixture_target, smooth_window=5)  # 2h + 1 = 5 bins
+    u = [p.initial_potential for p in plain.pairs]
+    trend = 0.05 * (res.r - 1.0)  # ΔU/α kT, linear in r
+    g_lin = res.g * np.exp(trend)
+    lin_plain, _, _ = plain.update(u, g_lin, res.g_error, 0.0, 1.5)
+    lin_smooth, _, n_up = smooth.update(u, g_lin, res.g_error, 0.0, 1.5)
+    for a, b in zip(lin_plain, lin_smooth, strict=True):
+        np.testing.assert_allclose(b, a, atol=1e-12)
+    rough_plain, rough_smooth = [], []
+    for _ in range(20):
+        noise = 0.05 * rng.standard_normal(res.g.shape)
+        g_noisy = g_lin * np.exp(noise)
+        for ibi, out in ((plain, rough_plain), (smooth, rough_smooth)):
+            u_next, _, _ = ibi.update(u, g_noisy, res.g_error, 0.0, 1.5)
+            for p, u1, ref in zip(ibi.pairs, u_next, lin_plain, strict=True):
+                inner = (p.grid > 0.5) & (p.grid < 1.2)  # updated bins away from the ends
+                dev = (u1 - ref)[inner]
+                out.append(np.std(dev - dev.mean()))
+    ratio = np.mean(rough_smooth) / np.mean(rough_plain)
+    assert 0.3 < ratio < 0.6, ratio  # 1/√5 = 0.45
+    assert min(n_up) > 10

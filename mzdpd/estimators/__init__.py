@@ -6,7 +6,11 @@
   (:func:`boltzmann_inversion`, :class:`PotentialTable`, :func:`to_pair_interaction`);
 * :mod:`mzdpd.estimators.force_matching` — MS-CG force matching with B-splines
   (:class:`ForceMatching`, :func:`force_matching_from_h5md`);
-* :mod:`mzdpd.estimators.green_kubo` — Green–Kubo friction.
+* :mod:`mzdpd.estimators.green_kubo` — Green–Kubo friction;
+* :mod:`mzdpd.estimators.ibi` — iterative Boltzmann inversion, one or several bead types
+  (:class:`IterativeBoltzmannInversion`);
+* :mod:`mzdpd.estimators.assemble` — the CG model from a potential route and a friction
+  (:func:`assemble_model`).
 """
 
 from mzdpd.estimators.boltzmann import (
@@ -62,6 +66,11 @@ __all__ += [
 ]
 
 # ---- iterative Boltzmann inversion -----------------------------------------------------------
-from mzdpd.estimators.ibi import IBIIteration, IBIResult, IterativeBoltzmannInversion  # noqa: E402
+from mzdpd.estimators.ibi import (  # noqa: E402
+    IBIIteration,
+    IBIPairRecord,
+    IBIResult,
+    IterativeBoltzmannInversion,
+)
 
-__all__ += ["IBIIteration", "IBIResult", "IterativeBoltzmannInversion"]
+__all__ += ["IBIIteration", "IBIPairRecord", "IBIResult", "IterativeBoltzmannInversion"]

@@ -1,64 +1,85 @@
 """Iterative Boltzmann inversion (IBI) with the built-in DPD engine (DESIGN §5).
 
-One bead type, one type pair (A–A) only, for now: the target is a single g(r) and the model a
-single :class:`~mzdpd.model.PairInteraction`. Multi-component IBI is not implemented.
+One potential per unordered bead-type pair (a, b), all updated from one engine run per
+iteration. The single-type form (a 1-D target g(r), one pair A–A) is the special case T = 1.
 
-Grid. The potential lives on ``r = [0, bin centres below r_c, r_c]`` of the target RDF (equal
-bins from 0, the bins :class:`~mzdpd.dpd.observables.RadialDistribution` makes).
+Grid. The potential of pair p = (a, b) lives on ``r = [0, bin centres below r_c^p, r_c^p]`` of
+the target RDF (equal bins from 0, the bins :class:`~mzdpd.dpd.observables.RadialDistribution`
+makes); each pair may have its own cutoff r_c^p.
 
-Start. U₀ = :func:`~mzdpd.estimators.boltzmann.boltzmann_inversion` of the target (−k_BT ln g
-with its repulsive core where g is not reliably positive).
+Start. U₀^p = :func:`~mzdpd.estimators.boltzmann.boltzmann_inversion` of the target g^p
+(−k_BT ln g with its repulsive core where g is not reliably positive).
 
 Iteration k. Run the engine (integrator ``"shardlow"``, friction ``friction``) with the force
-table of U_k: ``equilibration_steps`` steps, then ``production_steps`` steps sampling g_k every
-``rdf_interval`` steps in the bins of the target (block errors over ``n_blocks`` blocks) and the
-mean pressure P_k (thermo every ``rdf_interval`` steps). Then::
+tables of every U_k^p: ``equilibration_steps`` steps, then ``production_steps`` steps sampling
+every g_k^p every ``rdf_interval`` steps in the bins of the target (block errors over
+``n_blocks`` blocks) and the mean pressure P_k (thermo every ``rdf_interval`` steps). Then, per
+pair::
 
-    ΔU(r_j) = α k_BT ln(g_k(r_j) / g_target(r_j))   on the *updated* bins, where both
-                                                    g > max(n_sigma σ, g_floor)
-    ΔU(r)   = linear interpolation of ΔU between updated bins, held constant beyond the first
-              and last of them (never log 0; in the core, where g = 0, U_k keeps its shape and
-              its force, only shifted so that U stays continuous)
-    U_{k+1} = U_k + ΔU + ΔU_P,   then shifted so that U_{k+1}(r_c) = 0
-    f_{k+1} = −dU_{k+1}/dr       (``np.gradient`` on the non-uniform grid, second order)
+    ΔU^p(r_j) = α k_BT ln(g_k^p(r_j) / g_target^p(r_j))   on the *updated* bins, where both
+                                                          g > max(n_sigma σ, g_floor)
+    ΔU^p      ← running mean of ΔU^p over ``smooth_window`` updated bins (optional, below)
+    ΔU^p(r)   = linear interpolation of ΔU^p between updated bins, held constant beyond the first
+                and last of them (never log 0; in the core, where g = 0, U_k keeps its shape and
+                its force, only shifted so that U stays continuous)
+    U_{k+1}^p = U_k^p + ΔU^p + ΔU_P^p,   then shifted so that U_{k+1}^p(r_c^p) = 0
+    f_{k+1}^p = −dU_{k+1}^p/dr    (``np.gradient`` on the non-uniform grid, second order)
+
+Smoothing (``smooth_window`` w, in bins; w <= 1: off). ΔU^p on the sequence of updated bins is
+replaced by its centred running mean over 2h + 1 bins, h = w // 2 (an even w is rounded up to
+w + 1), the window shrinking symmetrically near the ends of the sequence (half-width
+min(h, j, n − 1 − j) at position j, so the first and last updated bins are kept as they are and a
+linear trend is not biased). It damps the bin-to-bin noise of ln(g_k/g_target), which otherwise
+accumulates in U over the iterations.
 
 Pressure correction (optional, ``pressure_target`` in kJ mol⁻¹ nm⁻³; Reith et al. 2003,
-Wang et al. 2009 ramp)::
+Wang et al. 2009 ramp). One amplitude A per iteration, applied to **every** pair, each with its
+own cutoff (the usual choice for mixtures; it keeps the relative cross interactions)::
 
-    ΔU_P(r) = A (1 − r/r_c),
+    ΔU_P^p(r) = A (1 − r/r_c^p),
     A = −pressure_alpha · sign(P_k − P_target) · min(k_BT, |P_k − P_target|/ρ)
 
-with ρ = N/V the number density (|ΔP|/ρ is an energy, kJ/mol), so that |A| never exceeds
+with ρ = N/V the total number density (|ΔP|/ρ is an energy, kJ/mol), so that |A| never exceeds
 ``pressure_alpha`` k_BT (0.1 k_BT by default, the usual cap) and shrinks near the target.
 A > 0 (too low pressure) adds a repulsive ramp, A < 0 an attractive one.
 
-Error and its noise. With ∫ over the target bins (r < r_max)::
+Error and its noise. Per pair p, with ∫ over the target bins (r < r_max)::
 
-    ε_k     = ∫ |g_k − g_target| dr / ∫ g_target dr
-    noise_k = √(2/π) ∫ √(σ_k² + σ_target²) dr / ∫ g_target dr
+    ε_k^p     = ∫ |g_k^p − g_target^p| dr / ∫ g_target^p dr
+    noise_k^p = √(2/π) ∫ √(σ_k^p² + σ_target^p²) dr / ∫ g_target^p dr
 
-noise_k is the expected ε_k when g_k and g_target differ only by their (Gaussian, independent
-bin) sampling errors: E|X| = √(2/π) s for X ~ N(0, s²).
+noise_k^p is the expected ε_k^p when g_k^p and g_target^p differ only by their (Gaussian,
+independent bin) sampling errors: E|X| = √(2/π) s for X ~ N(0, s²). The iteration's aggregate
+error weights the pairs by their pair counts P_p of the run (P_aa = N_a(N_a − 1)/2,
+P_ab = N_a N_b), i.e. it is the error of the total pair distribution::
+
+    ε_k = Σ_p P_p ∫ |g_k^p − g_target^p| dr / Σ_p P_p ∫ g_target^p dr      (same for noise_k)
+
+For one type ε_k = ε_k^p.
 
 Convergence (exact criterion). After iteration k:
 
-* **converged** when ε_k <= ``convergence_factor`` · noise_k (default 2): the residual is
-  within the statistical noise of the RDFs; stop.
-* **stalled** when |ε_k − ε_{k−1}| <= noise_target and |ε_{k−1} − ε_{k−2}| <= noise_target
-  (noise_target = √(2/π) ∫ σ_target dr / ∫ g_target dr) while ε_k is still above the converged
-  threshold: the change is below the noise of the target for two iterations; stop, not
+* **converged** when every pair has ε_k^p <= ``convergence_factor`` · noise_k^p (default 2):
+  every residual is within the statistical noise of its RDFs; stop.
+* **stalled** when every pair not yet converged has |ε_k^p − ε_{k−1}^p| <= noise_target^p and
+  |ε_{k−1}^p − ε_{k−2}^p| <= noise_target^p (noise_target^p = √(2/π) ∫ σ_target^p dr /
+  ∫ g_target^p dr): the change is below the noise of the target for two iterations; stop, not
   converged, with a warning (often a cutoff where g(r_c) ≠ 1, see DESIGN §5).
-* **diverged** when ε grew in 3 iterations in a row; stop with a warning.
+* **diverged** when the aggregate ε grew in 3 iterations in a row; stop with a warning.
 * otherwise stop after ``max_iterations`` runs with a warning.
 
-The result's ``best_index`` is the iteration of smallest ε, and ``pair`` is built from that
-iteration's potential (the one that produced its g_k), not from the untested next update.
+The result's ``best_index`` is the iteration of smallest aggregate ε, and the result's pair
+interactions are that iteration's potentials (the set that produced its g_k, all pairs together
+since they act together), not the untested next update.
 
 Checkpoints. With ``checkpoint_dir``, each finished iteration k is written atomically
-(:func:`mzdpd.io.atomic.atomic_output`) to ``iteration_{k:03d}.npz``: its record, the next
-potential U_{k+1} and the final engine state. :meth:`IterativeBoltzmannInversion.run` with the
-same directory loads the existing files and continues with iteration k + 1 from that state (the
-``initial_state`` argument is then only used if there is no checkpoint).
+(:func:`mzdpd.io.atomic.atomic_output`) to ``iteration_{k:03d}.npz``: its record (every pair),
+the next potentials U_{k+1}^p and the final engine state. :meth:`IterativeBoltzmannInversion.run`
+with the same directory loads the existing files and continues with iteration k + 1 from that
+state (the ``initial_state`` argument is then only used if there is no checkpoint). Files of the
+single-type format written before multi-type IBI are read as well.
+
+Units: r nm, U kJ/mol, f kJ mol⁻¹ nm⁻¹, P kJ mol⁻¹ nm⁻³, masses amu, friction amu/ps, k_BT kJ/mol.
 """
 
 from __future__ import annotations
@@ -66,13 +87,15 @@ from __future__ import annotations
 import math
 import os
 import warnings as _warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from mzdpd.dpd.engine import DPDEngine, State
-from mzdpd.dpd.observables import RadialDistribution
+from mzdpd.dpd.observables import RadialDistribution, RDFResult
 from mzdpd.estimators.boltzmann import PotentialTable, boltzmann_inversion, to_pair_interaction
 from mzdpd.estimators.rdf import EstimatorError, EstimatorWarning
 from mzdpd.io.atomic import atomic_output
@@ -81,13 +104,15 @@ from mzdpd.model.cgmodel import (
     FrictionTerm,
     PairInteraction,
     TabulatedForce,
+    TabulatedFriction,
     WeightFriction,
 )
 
-__all__ = ["IBIIteration", "IBIResult", "IterativeBoltzmannInversion"]
+__all__ = ["IBIIteration", "IBIPairRecord", "IBIResult", "IterativeBoltzmannInversion"]
 
 _SQRT_2_PI = math.sqrt(2.0 / math.pi)
 _DEFAULT_FRICTION = WeightFriction(4.5)
+_CHECKPOINT_FORMAT = 2
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
@@ -96,19 +121,37 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
-@dataclass(frozen=True, eq=False)
-class IBIIteration:
-    """One IBI iteration k: the potential U_k that was run and what it produced.
+def _running_mean(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred running mean over 2h + 1 points, h = ``window`` // 2, the half-width shrinking
+    symmetrically at the ends (min(h, j, n − 1 − j) at point j); ``window`` <= 1: a copy."""
+    x = np.asarray(x, dtype=np.float64)
+    h = int(window) // 2
+    if h < 1 or x.size < 3:
+        return x.copy()
+    j = np.arange(x.size)
+    hw = np.minimum(h, np.minimum(j, x.size - 1 - j))
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    return (c[j + hw + 1] - c[j - hw]) / (2 * hw + 1)
 
-    r, potential, force : the grid (nm), U_k (kJ/mol, U(r_c) = 0) and f_k = −dU_k/dr.
-    rdf_g, rdf_error : g_k and its block error in the target bins.
-    error, error_noise : ε_k and noise_k (module docstring).
-    pressure, pressure_error : mean P_k and its block error, kJ mol⁻¹ nm⁻³.
-    pressure_shift : amplitude A of the pressure ramp applied after this iteration (kJ/mol).
-    n_updated : number of bins where the update ln(g_k/g_target) was applied.
+
+# ---------------------------------------------------------------------------------------------
+# Records
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class IBIPairRecord:
+    """One pair (a, b) of one IBI iteration k: the potential U_k^p that was run and its g_k^p.
+
+    r, potential, force : the pair's grid (nm), U_k^p (kJ/mol, U(r_c) = 0) and f = −dU/dr
+        (kJ mol⁻¹ nm⁻¹).
+    rdf_g, rdf_error : g_k^p and its block error in the target bins.
+    error, error_noise : ε_k^p and noise_k^p (module docstring).
+    n_updated : bins where the update ln(g_k/g_target) was applied.
     """
 
-    index: int
+    type_a: str
+    type_b: str
     r: np.ndarray
     potential: np.ndarray
     force: np.ndarray
@@ -116,14 +159,83 @@ class IBIIteration:
     rdf_error: np.ndarray
     error: float
     error_noise: float
-    pressure: float
-    pressure_error: float
-    pressure_shift: float
     n_updated: int
 
     def __post_init__(self) -> None:
         for name in ("r", "potential", "force", "rdf_g", "rdf_error"):
             object.__setattr__(self, name, _ro(getattr(self, name)))
+
+    @property
+    def name(self) -> str:
+        return f"{self.type_a}-{self.type_b}"
+
+
+@dataclass(frozen=True, eq=False)
+class IBIIteration:
+    """One IBI iteration k: every pair's record and the run's pressure.
+
+    pairs : one :class:`IBIPairRecord` per unordered type pair (a <= b by type index).
+    error, error_noise : the pair-count weighted aggregate ε_k and noise_k (module docstring;
+        for one type, those of the one pair).
+    pressure, pressure_error : mean P_k and its block error, kJ mol⁻¹ nm⁻³.
+    pressure_shift : amplitude A of the pressure ramp applied after this iteration (kJ/mol).
+
+    ``r``, ``potential``, ``force``, ``rdf_g``, ``rdf_error`` and ``n_updated`` are those of the
+    one pair of a single-type IBI (an error with several pairs: use :meth:`pair`).
+    """
+
+    index: int
+    pairs: tuple[IBIPairRecord, ...]
+    error: float
+    error_noise: float
+    pressure: float
+    pressure_error: float
+    pressure_shift: float
+
+    def pair(self, a: str, b: str) -> IBIPairRecord:
+        """The record of bead types ``a`` and ``b`` (either order)."""
+        for p in self.pairs:
+            if {p.type_a, p.type_b} == {a, b}:
+                return p
+        names = [p.name for p in self.pairs]
+        raise EstimatorError(f"IBI iteration {self.index}: no pair {a}-{b} (pairs: {names})")
+
+    @property
+    def pair_errors(self) -> dict[str, float]:
+        """ε_k^p by pair name ``"a-b"``."""
+        return {p.name: p.error for p in self.pairs}
+
+    def _single(self) -> IBIPairRecord:
+        if len(self.pairs) != 1:
+            raise EstimatorError(
+                f"IBI iteration {self.index} has {len(self.pairs)} pairs "
+                f"({[p.name for p in self.pairs]}): use iteration.pair(a, b)"
+            )
+        return self.pairs[0]
+
+    @property
+    def r(self) -> np.ndarray:
+        return self._single().r
+
+    @property
+    def potential(self) -> np.ndarray:
+        return self._single().potential
+
+    @property
+    def force(self) -> np.ndarray:
+        return self._single().force
+
+    @property
+    def rdf_g(self) -> np.ndarray:
+        return self._single().rdf_g
+
+    @property
+    def rdf_error(self) -> np.ndarray:
+        return self._single().rdf_error
+
+    @property
+    def n_updated(self) -> int:
+        return self._single().n_updated
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,21 +243,26 @@ class IBIResult:
     """What :meth:`IterativeBoltzmannInversion.run` returns.
 
     iterations : every iteration run (including resumed ones), in order.
-    best_index : index into ``iterations`` of the smallest ε.
-    converged : True when the convergence criterion was met.
+    best_index : index into ``iterations`` of the smallest aggregate ε.
+    converged : True when the convergence criterion was met (by every pair).
     status : ``"converged" | "stalled" | "diverged" | "max_iterations"``.
-    pair : the A–A :class:`~mzdpd.model.PairInteraction` of the best iteration.
-    table : its :class:`~mzdpd.estimators.boltzmann.PotentialTable`.
+    interactions : one :class:`~mzdpd.model.PairInteraction` per type pair, from the best
+        iteration (conservative table and the runs' friction).
+    tables : their :class:`~mzdpd.estimators.boltzmann.PotentialTable`, in the same order.
+    model : the :class:`~mzdpd.model.CGModel` of the best iteration (the runs' friction).
     final_state : the engine state after the last iteration.
     warnings : messages also issued as :class:`EstimatorWarning`.
+
+    ``pair`` and ``table`` are the interaction and table of a single-type IBI.
     """
 
     iterations: tuple[IBIIteration, ...]
     best_index: int
     converged: bool
     status: str
-    pair: PairInteraction
-    table: PotentialTable
+    interactions: tuple[PairInteraction, ...]
+    tables: tuple[PotentialTable, ...]
+    model: CGModel
     final_state: State
     warnings: tuple[str, ...]
 
@@ -155,7 +272,38 @@ class IBIResult:
 
     @property
     def errors(self) -> np.ndarray:
+        """Aggregate ε_k of every iteration."""
         return np.array([it.error for it in self.iterations])
+
+    def pair_errors(self, a: str, b: str) -> np.ndarray:
+        """ε_k^p of pair (a, b) in every iteration."""
+        return np.array([it.pair(a, b).error for it in self.iterations])
+
+    def _index(self, a: str, b: str) -> int:
+        for i, p in enumerate(self.interactions):
+            if p.key == frozenset((a, b)):
+                return i
+        raise EstimatorError(f"IBI result: no pair {a}-{b}")
+
+    def interaction(self, a: str, b: str) -> PairInteraction:
+        """The best iteration's :class:`PairInteraction` of bead types ``a`` and ``b``."""
+        return self.interactions[self._index(a, b)]
+
+    def table_of(self, a: str, b: str) -> PotentialTable:
+        """The best iteration's :class:`PotentialTable` of bead types ``a`` and ``b``."""
+        return self.tables[self._index(a, b)]
+
+    @property
+    def pair(self) -> PairInteraction:
+        if len(self.interactions) != 1:
+            raise EstimatorError("IBI result with several pairs: use result.interaction(a, b)")
+        return self.interactions[0]
+
+    @property
+    def table(self) -> PotentialTable:
+        if len(self.tables) != 1:
+            raise EstimatorError("IBI result with several pairs: use result.table_of(a, b)")
+        return self.tables[0]
 
 
 class _RDFSampler:
@@ -167,23 +315,74 @@ class _RDFSampler:
         self.rdf.accumulate(state.positions, state.box, state.types)
 
 
+@dataclass(eq=False)
+class _Pair:
+    """Everything fixed about one type pair of an IBI run."""
+
+    a: int
+    b: int
+    type_a: str
+    type_b: str
+    cutoff: float
+    friction: FrictionTerm | None
+    g_target: np.ndarray
+    g_target_error: np.ndarray
+    bi_table: PotentialTable
+    k_end: int  # bins 0 .. k_end − 1 have centres below r_c
+    grid: np.ndarray
+    initial_potential: np.ndarray
+    norm: float  # ∫ g_target dr
+    target_noise: float
+
+    @property
+    def name(self) -> str:
+        return f"{self.type_a}-{self.type_b}"
+
+
+def _pair_lookup(
+    value: Any, a: str, b: str, what: str, allowed: tuple[type, ...]
+) -> Any:  # a value given for all pairs, or a mapping {(a, b): value}
+    if isinstance(value, Mapping):
+        for key, v in value.items():
+            if not (isinstance(key, tuple) and len(key) == 2):
+                raise EstimatorError(f"IBI: {what} keys must be (type_a, type_b) tuples, got {key}")
+            if {key[0], key[1]} == {a, b}:
+                return v
+        raise EstimatorError(f"IBI: {what} has no entry for pair {a}-{b}")
+    if value is not None and not isinstance(value, allowed):
+        raise EstimatorError(f"IBI: {what} = {value!r} is not a {what} or a mapping of pairs")
+    return value
+
+
 class IterativeBoltzmannInversion:
-    """IBI for one bead type (A–A pair only); see the module docstring for every rule.
+    """IBI for one or several bead types; see the module docstring for every rule.
 
     Parameters
     ----------
-    target_r, target_g, target_g_error : target RDF on equal bins from 0 (bin centres, nm).
+    target_r : (n,) target bin centres, equal bins from 0, nm.
+    target_g, target_g_error : the target RDF and its standard error: (n,) for one bead type, or
+        (T, T, n) for T types (``RDFResult.g`` layout; entry [a, b] for a <= b is used).
     kT : k_BT, kJ/mol.
-    cutoff : r_c, nm, within the target range.
-    bead_type, mass : name and mass (amu) of the bead type.
-    friction : parallel friction of the runs (amu/ps).
+    cutoff : r_c, nm, within the target range: one value for every pair, or a mapping
+        ``{(type_a, type_b): r_c}`` with one entry per unordered pair.
+    bead_type : the name of the one type (str), or the T names (sequence) of a (T, T, n) target.
+    mass : bead mass, amu: one value for every type or one per type.
+    friction : the runs' parallel friction (amu/ps): one term for every pair or a mapping per
+        pair (it does not change the static target, only how fast it is sampled).
     alpha : IBI damping α in (0, 1].
     max_iterations : maximum number of engine runs (iterations), including resumed ones.
-    pressure_target, pressure_alpha : the optional pressure ramp (None: off).
+    pressure_target, pressure_alpha : the optional pressure ramp (None: off), one A for all
+        pairs.
+    smooth_window : running-mean window of the update ΔU in bins (0: off; module docstring).
     dt : time step, ps. equilibration_steps, production_steps, rdf_interval : per iteration.
     seed : noise seed; iteration k uses ``seed + k``.
     n_blocks, n_sigma, g_floor, convergence_factor : error blocks, reliable-bin rule,
         converged threshold (module docstring).
+
+    Raises
+    ------
+    EstimatorError
+        For inconsistent targets, a cutoff outside the target range, or bad settings.
     """
 
     def __init__(
@@ -192,15 +391,16 @@ class IterativeBoltzmannInversion:
         target_g: np.ndarray,
         target_g_error: np.ndarray,
         kT: float,
-        cutoff: float,
+        cutoff: float | Mapping[tuple[str, str], float],
         *,
-        bead_type: str = "A",
-        mass: float = 1.0,
-        friction: FrictionTerm = _DEFAULT_FRICTION,
+        bead_type: str | Sequence[str] = "A",
+        mass: float | Sequence[float] = 1.0,
+        friction: FrictionTerm | Mapping[tuple[str, str], FrictionTerm] = _DEFAULT_FRICTION,
         alpha: float = 0.5,
         max_iterations: int = 20,
         pressure_target: float | None = None,
         pressure_alpha: float = 0.1,
+        smooth_window: int = 0,
         dt: float = 0.02,
         equilibration_steps: int = 500,
         production_steps: int = 2000,
@@ -212,31 +412,56 @@ class IterativeBoltzmannInversion:
         convergence_factor: float = 2.0,
     ) -> None:
         self.r = np.asarray(target_r, dtype=np.float64)
-        self.g_target = np.asarray(target_g, dtype=np.float64)
-        self.g_target_error = np.asarray(target_g_error, dtype=np.float64)
+        g_all = np.asarray(target_g, dtype=np.float64)
+        ge_all = np.asarray(target_g_error, dtype=np.float64)
         n = self.r.size
-        if self.r.ndim != 1 or n < 3 or self.g_target.shape != (n,):
-            raise EstimatorError("IBI: target_r and target_g must be 1-D of one length >= 3")
-        if self.g_target_error.shape != (n,):
+        if self.r.ndim != 1 or n < 3:
+            raise EstimatorError("IBI: target_r must be 1-D of length >= 3")
+        if g_all.ndim == 1:
+            g_all = g_all[None, None]
+            if ge_all.ndim == 1:
+                ge_all = ge_all[None, None]
+        if g_all.ndim != 3 or g_all.shape[0] != g_all.shape[1] or g_all.shape[2] != n:
+            raise EstimatorError(
+                f"IBI: target_g must be ({n},) or (T, T, {n}) like target_r, got {g_all.shape}"
+            )
+        if ge_all.shape != g_all.shape:
             raise EstimatorError("IBI: target_g_error must have the shape of target_g")
+        if not (np.all(np.isfinite(g_all)) and np.all(np.isfinite(ge_all))):
+            raise EstimatorError("IBI: target_g or target_g_error holds NaN or inf")
+        n_types = g_all.shape[0]
+        names = (bead_type,) if isinstance(bead_type, str) else tuple(str(t) for t in bead_type)
+        if len(names) != n_types or len(set(names)) != n_types:
+            raise EstimatorError(
+                f"IBI: the target has {n_types} bead types, bead_type gives {names}: give "
+                f"{n_types} distinct names"
+            )
+        self.bead_types = names
+        masses = (
+            (float(mass),) * n_types
+            if isinstance(mass, int | float)
+            else tuple(float(m) for m in mass)
+        )
+        if len(masses) != n_types:
+            raise EstimatorError(f"IBI: {len(masses)} masses for {n_types} bead types")
+        self.masses = masses
         dr = self.r[1] - self.r[0]
         if not np.allclose(self.r, (np.arange(n) + 0.5) * dr, rtol=1e-9, atol=1e-12 * dr):
             raise EstimatorError("IBI: target_r must be the centres of equal bins from r = 0")
         self.dr = float(dr)
         self.r_max = float(n * dr)
         self.kT = float(kT)
-        self.cutoff = float(cutoff)
         if not 0.0 < alpha <= 1.0:
             raise EstimatorError(f"IBI: alpha = {alpha} must lie in (0, 1]")
         if max_iterations < 1 or production_steps < rdf_interval or rdf_interval < 1:
             raise EstimatorError("IBI: need max_iterations >= 1, production_steps >= rdf_interval")
-        self.bead_type = bead_type
-        self.mass = float(mass)
-        self.friction = friction
+        if int(smooth_window) < 0:
+            raise EstimatorError(f"IBI: smooth_window = {smooth_window} bins must be >= 0")
         self.alpha = float(alpha)
         self.max_iterations = int(max_iterations)
         self.pressure_target = None if pressure_target is None else float(pressure_target)
         self.pressure_alpha = float(pressure_alpha)
+        self.smooth_window = int(smooth_window)
         self.dt = float(dt)
         self.equilibration_steps = int(equilibration_steps)
         self.production_steps = int(production_steps)
@@ -247,99 +472,251 @@ class IterativeBoltzmannInversion:
         self.g_floor = float(g_floor)
         self.convergence_factor = float(convergence_factor)
 
-        self.bi_table = boltzmann_inversion(
-            self.r,
-            self.g_target,
-            self.g_target_error,
-            self.kT,
-            cutoff=self.cutoff,
-            g_floor=self.g_floor,
-            n_sigma=self.n_sigma,
+        self.pairs: tuple[_Pair, ...] = tuple(
+            self._make_pair(a, b, g_all[a, b], ge_all[a, b], cutoff, friction)
+            for a in range(n_types)
+            for b in range(a, n_types)
         )
-        self._k_end = int(np.searchsorted(self.r, self.cutoff, side="left"))
-        self.grid = np.concatenate([[0.0], self.r[: self._k_end], [self.cutoff]])
-        if self.grid[1] <= 0.0 or self.grid[-2] >= self.cutoff:
+        self._counts = np.ones(len(self.pairs))  # pair counts P_p, set by run()
+
+    @classmethod
+    def from_rdf(
+        cls,
+        rdf: RDFResult,
+        kT: float,
+        cutoff: float | Mapping[tuple[str, str], float],
+        **options: Any,
+    ) -> IterativeBoltzmannInversion:
+        """IBI towards every pair of an RDF (an :class:`~mzdpd.estimators.RDFEstimate` names
+        its types; for a plain ``RDFResult`` give ``bead_type``). ``options`` as in the
+        constructor."""
+        if "bead_type" not in options and hasattr(rdf, "type_names"):
+            options["bead_type"] = tuple(rdf.type_names)
+        return cls(
+            np.asarray(rdf.r), np.asarray(rdf.g), np.asarray(rdf.g_error), kT, cutoff, **options
+        )
+
+    def _make_pair(
+        self, a: int, b: int, g: np.ndarray, ge: np.ndarray, cutoff: Any, friction: Any
+    ) -> _Pair:
+        ta, tb = self.bead_types[a], self.bead_types[b]
+        rc = _pair_lookup(cutoff, ta, tb, "cutoff", (int, float))
+        if rc is None:
+            raise EstimatorError(f"IBI: no cutoff for pair {ta}-{tb}")
+        rc = float(rc)
+        fr = _pair_lookup(friction, ta, tb, "friction", (WeightFriction, TabulatedFriction))
+        try:
+            bi = boltzmann_inversion(
+                self.r, g, ge, self.kT, cutoff=rc, g_floor=self.g_floor, n_sigma=self.n_sigma
+            )
+        except EstimatorError as exc:
+            raise EstimatorError(f"IBI pair {ta}-{tb}: {exc}") from None
+        k_end = int(np.searchsorted(self.r, rc, side="left"))
+        grid = np.concatenate([[0.0], self.r[:k_end], [rc]])
+        if grid[1] <= 0.0 or grid[-2] >= rc:
             raise EstimatorError("IBI: degenerate grid")  # pragma: no cover
-        self.initial_potential = self._shift(
-            np.interp(self.grid, self.bi_table.r, self.bi_table.potential)
-        )
-        norm = float(np.sum(self.g_target) * self.dr)
+        norm = float(np.sum(g) * self.dr)
         if norm <= 0.0:
-            raise EstimatorError("IBI: the target g is zero everywhere")
-        self._norm = norm
-        self.target_noise = _SQRT_2_PI * float(np.sum(self.g_target_error) * self.dr) / norm
+            raise EstimatorError(f"IBI: the target g of pair {ta}-{tb} is zero everywhere")
+        pair = _Pair(
+            a=a,
+            b=b,
+            type_a=ta,
+            type_b=tb,
+            cutoff=rc,
+            friction=fr,
+            g_target=g.copy(),
+            g_target_error=ge.copy(),
+            bi_table=bi,
+            k_end=k_end,
+            grid=grid,
+            initial_potential=np.zeros(0),
+            norm=norm,
+            target_noise=_SQRT_2_PI * float(np.sum(ge) * self.dr) / norm,
+        )
+        pair.initial_potential = self._shift(pair, np.interp(grid, bi.r, bi.potential))
+        return pair
+
+    # ---- single-type conveniences ----------------------------------------------------------
+    def _single(self) -> _Pair:
+        if len(self.pairs) != 1:
+            raise EstimatorError(
+                f"IBI with {len(self.pairs)} pairs: this attribute is per pair, see ibi.pairs"
+            )
+        return self.pairs[0]
+
+    @property
+    def cutoff(self) -> float:
+        """r_c of the one pair (single type); see ``pairs`` otherwise."""
+        return self._single().cutoff
+
+    @property
+    def grid(self) -> np.ndarray:
+        return self._single().grid
+
+    @property
+    def bi_table(self) -> PotentialTable:
+        return self._single().bi_table
+
+    @property
+    def initial_potential(self) -> np.ndarray:
+        return self._single().initial_potential
+
+    @property
+    def g_target(self) -> np.ndarray:
+        return self._single().g_target
+
+    @property
+    def target_noise(self) -> float:
+        """noise_target of the one pair; with several pairs the largest of them."""
+        return max(p.target_noise for p in self.pairs)
+
+    @property
+    def bead_type(self) -> str:
+        return self.bead_types[self._single().a]
 
     # ---- pieces ----------------------------------------------------------------------------
-    def _shift(self, u: np.ndarray) -> np.ndarray:
+    @staticmethod
+    def _shift(pair: _Pair, u: np.ndarray) -> np.ndarray:
         """U(r_c) by linear extrapolation from the last two bins below r_c, then U − U(r_c)."""
         u = np.array(u, dtype=np.float64)
-        ra, rb = self.grid[-3], self.grid[-2]
+        ra, rb = pair.grid[-3], pair.grid[-2]
         ua, ub = u[-3], u[-2]
-        u[-1] = ub + (ub - ua) * (self.cutoff - rb) / (rb - ra)
+        u[-1] = ub + (ub - ua) * (pair.cutoff - rb) / (rb - ra)
         return u - u[-1]
 
-    def force_of(self, u: np.ndarray) -> np.ndarray:
-        """f = −dU/dr on the grid (``np.gradient``, second order, non-uniform spacing)."""
-        return -np.gradient(u, self.grid, edge_order=2)
+    @staticmethod
+    def _force(pair: _Pair, u: np.ndarray) -> np.ndarray:
+        return -np.gradient(u, pair.grid, edge_order=2)
 
-    def table_of(self, u: np.ndarray, note: str) -> PotentialTable:
-        first = int(np.searchsorted(self.grid, self.bi_table.valid_from - 1e-12))
+    def force_of(self, u: np.ndarray, pair: int = 0) -> np.ndarray:
+        """f = −dU/dr on pair ``pair``'s grid (``np.gradient``, second order, non-uniform)."""
+        return self._force(self.pairs[pair], u)
+
+    def table_of(self, u: np.ndarray, note: str, pair: int = 0) -> PotentialTable:
+        """The :class:`PotentialTable` of potential ``u`` on pair ``pair``'s grid."""
+        p = self.pairs[pair]
+        first = int(np.searchsorted(p.grid, p.bi_table.valid_from - 1e-12))
         return PotentialTable(
-            r=self.grid,
+            r=p.grid,
             potential=u,
-            force=self.force_of(u),
-            valid_from=float(self.grid[min(first, self.grid.size - 1)]),
-            cutoff=self.cutoff,
+            force=self._force(p, u),
+            valid_from=float(p.grid[min(first, p.grid.size - 1)]),
+            cutoff=p.cutoff,
             method="iterative_boltzmann_inversion",
             notes=(note,),
             warnings=(),
         )
 
-    def _model(self, u: np.ndarray) -> CGModel:
-        pair = PairInteraction(
-            self.bead_type,
-            self.bead_type,
-            self.cutoff,
-            TabulatedForce(self.grid.copy(), self.force_of(u)),
-            self.friction,
+    def _model(self, potentials: Sequence[np.ndarray]) -> CGModel:
+        pairs = tuple(
+            PairInteraction(
+                p.type_a,
+                p.type_b,
+                p.cutoff,
+                TabulatedForce(p.grid.copy(), self._force(p, u)),
+                p.friction,
+            )
+            for p, u in zip(self.pairs, potentials, strict=True)
         )
-        return CGModel((self.bead_type,), (self.mass,), (pair,))
+        return CGModel(self.bead_types, self.masses, pairs)
+
+    def pair_error(self, pair: int, g: np.ndarray, g_error: np.ndarray) -> tuple[float, float]:
+        """(ε^p, noise^p) of a measured g of pair ``pair`` against its target."""
+        p = self.pairs[pair]
+        eps = float(np.sum(np.abs(g - p.g_target)) * self.dr) / p.norm
+        noise = _SQRT_2_PI * float(np.sum(np.hypot(g_error, p.g_target_error)) * self.dr)
+        return eps, noise / p.norm
 
     def error(self, g: np.ndarray, g_error: np.ndarray) -> tuple[float, float]:
-        """(ε, noise) of a measured g against the target (module docstring)."""
-        eps = float(np.sum(np.abs(g - self.g_target)) * self.dr) / self._norm
-        noise = _SQRT_2_PI * float(np.sum(np.hypot(g_error, self.g_target_error)) * self.dr)
-        return eps, noise / self._norm
+        """(ε, noise) of a measured RDF against the target: for a 1-D g of a single-type IBI
+        the pair's; for (T, T, n) arrays the pair-count weighted aggregate (module docstring),
+        with the counts of the last :meth:`run` (equal weights before)."""
+        g, g_error = np.asarray(g), np.asarray(g_error)
+        if g.ndim == 1:
+            self._single()
+            return self.pair_error(0, g, g_error)
+        per = [self.pair_error(i, g[p.a, p.b], g_error[p.a, p.b]) for i, p in enumerate(self.pairs)]
+        return self._aggregate(per)
 
-    def update(
-        self, u: np.ndarray, g: np.ndarray, g_error: np.ndarray, pressure: float, density: float
-    ) -> tuple[np.ndarray, float, int]:
-        """U_{k+1} from U_k and g_k (and P_k): (U_{k+1}, pressure ramp A, bins updated)."""
-        k = self._k_end
-        gt, st = self.g_target[:k], self.g_target_error[:k]
+    def _aggregate(self, per: Sequence[tuple[float, float]]) -> tuple[float, float]:
+        w = self._counts * np.array([p.norm for p in self.pairs])
+        eps = np.array([e for e, _ in per])
+        noise = np.array([s for _, s in per])
+        return float(np.sum(w * eps) / np.sum(w)), float(np.sum(w * noise) / np.sum(w))
+
+    def _pair_update(
+        self, pair: _Pair, u: np.ndarray, g: np.ndarray, g_error: np.ndarray
+    ) -> tuple[np.ndarray, int]:
+        """U_k^p + ΔU^p (before the pressure ramp and the shift) and the bins updated."""
+        k = pair.k_end
+        gt, st = pair.g_target[:k], pair.g_target_error[:k]
         gk, sk = g[:k], g_error[:k]
         ok = (gt > np.maximum(self.n_sigma * st, self.g_floor)) & (
             gk > np.maximum(self.n_sigma * sk, self.g_floor)
         )
-        du = np.zeros(self.grid.size)
+        du = np.zeros(pair.grid.size)
         if np.any(ok):
-            rc_bins = self.r[:k][ok]
+            r_bins = self.r[:k][ok]
             du_bins = self.alpha * self.kT * np.log(gk[ok] / gt[ok])
-            du = np.interp(self.grid, rc_bins, du_bins)  # constant beyond the end bins
-        a = 0.0
-        if self.pressure_target is not None and math.isfinite(pressure):
-            dp = pressure - self.pressure_target
-            a = -self.pressure_alpha * math.copysign(1.0, dp) * min(self.kT, abs(dp) / density)
-            du = du + a * (1.0 - self.grid / self.cutoff)
-        return self._shift(u + du), a, int(np.count_nonzero(ok))
+            du_bins = _running_mean(du_bins, self.smooth_window)
+            du = np.interp(pair.grid, r_bins, du_bins)  # constant beyond the end bins
+        return u + du, int(np.count_nonzero(ok))
 
-    def _iterate(self, index: int, u: np.ndarray, state: State) -> tuple[IBIIteration, State]:
+    def pressure_shift(self, pressure: float, density: float) -> float:
+        """Amplitude A (kJ/mol) of the pressure ramp for a run at ``pressure`` and number
+        density ``density`` (nm⁻³); 0 without a pressure target."""
+        if self.pressure_target is None or not math.isfinite(pressure):
+            return 0.0
+        dp = pressure - self.pressure_target
+        return -self.pressure_alpha * math.copysign(1.0, dp) * min(self.kT, abs(dp) / density)
+
+    def update(
+        self,
+        u: np.ndarray | Sequence[np.ndarray],
+        g: np.ndarray,
+        g_error: np.ndarray,
+        pressure: float,
+        density: float,
+    ) -> tuple[Any, float, Any]:
+        """U_{k+1} from U_k and g_k (and P_k): (U_{k+1}, pressure ramp A, bins updated).
+
+        Single type: ``u`` and ``g`` 1-D, U_{k+1} an array and the bins an int. Several types:
+        ``u`` one array per pair, ``g`` (T, T, n); U_{k+1} and the bins are lists per pair.
+        """
+        a = self.pressure_shift(pressure, density)
+        single = np.asarray(g).ndim == 1
+        if single:
+            self._single()
+            us, gs, ges = [u], [np.asarray(g)], [np.asarray(g_error)]
+        else:
+            us = list(u)
+            gs = [np.asarray(g)[p.a, p.b] for p in self.pairs]
+            ges = [np.asarray(g_error)[p.a, p.b] for p in self.pairs]
+        out, n_up = [], []
+        for p, up, gp, gep in zip(self.pairs, us, gs, ges, strict=True):
+            v, n = self._pair_update(p, np.asarray(up, dtype=np.float64), gp, gep)
+            if a != 0.0:
+                v = v + a * (1.0 - p.grid / p.cutoff)
+            out.append(self._shift(p, v))
+            n_up.append(n)
+        if single:
+            return out[0], a, n_up[0]
+        return out, a, n_up
+
+    def _iterate(
+        self, index: int, potentials: list[np.ndarray], state: State
+    ) -> tuple[IBIIteration, list[np.ndarray], State]:
         engine = DPDEngine(
-            self._model(u), integrator="shardlow", dt=self.dt, kT=self.kT, seed=self.seed + index
+            self._model(potentials),
+            integrator="shardlow",
+            dt=self.dt,
+            kT=self.kT,
+            seed=self.seed + index,
         )
         if self.equilibration_steps > 0:
             state = engine.run(state, self.equilibration_steps, thermo_interval=100).state
-        rdf = RadialDistribution(1, self.r_max, self.r.size)
+        rdf = RadialDistribution(len(self.bead_types), self.r_max, self.r.size)
         run = engine.run(
             state,
             self.production_steps,
@@ -347,88 +724,137 @@ class IterativeBoltzmannInversion:
             samplers=[_RDFSampler(rdf, self.rdf_interval)],
         )
         res = rdf.result(self.n_blocks)
-        g, g_error = np.array(res.g[0, 0]), np.array(res.g_error[0, 0])
         p = np.asarray(run.thermo.pressure)[1:]
         pressure = float(np.mean(p))
         blocks = np.array([b.mean() for b in np.array_split(p, self.n_blocks) if b.size])
         p_err = float(np.std(blocks, ddof=1) / math.sqrt(blocks.size)) if blocks.size > 1 else 0.0
-        eps, noise = self.error(g, g_error)
         density = run.state.n_particles / run.state.volume
-        u_next, a, n_up = self.update(u, g, g_error, pressure, density)
+        g_all, ge_all = np.array(res.g), np.array(res.g_error)
+        u_next, a, n_up = self.update(potentials, g_all, ge_all, pressure, density)
+        records, per = [], []
+        for i, pair in enumerate(self.pairs):
+            g, ge = g_all[pair.a, pair.b], ge_all[pair.a, pair.b]
+            eps, noise = self.pair_error(i, g, ge)
+            per.append((eps, noise))
+            records.append(
+                IBIPairRecord(
+                    type_a=pair.type_a,
+                    type_b=pair.type_b,
+                    r=pair.grid,
+                    potential=potentials[i],
+                    force=self._force(pair, potentials[i]),
+                    rdf_g=g,
+                    rdf_error=ge,
+                    error=eps,
+                    error_noise=noise,
+                    n_updated=n_up[i],
+                )
+            )
+        eps, noise = self._aggregate(per)
         record = IBIIteration(
             index=index,
-            r=self.grid,
-            potential=u,
-            force=self.force_of(u),
-            rdf_g=g,
-            rdf_error=g_error,
+            pairs=tuple(records),
             error=eps,
             error_noise=noise,
             pressure=pressure,
             pressure_error=p_err,
             pressure_shift=a,
-            n_updated=n_up,
         )
-        self._next = u_next
-        return record, run.state
+        return record, u_next, run.state
 
     # ---- checkpoints -------------------------------------------------------------------------
     @staticmethod
-    def _save(path: Path, it: IBIIteration, u_next: np.ndarray, state: State) -> None:
+    def _save(path: Path, it: IBIIteration, u_next: Sequence[np.ndarray], state: State) -> None:
+        arrays: dict[str, Any] = {
+            "format": _CHECKPOINT_FORMAT,
+            "index": it.index,
+            "n_pairs": len(it.pairs),
+            "pair_names": np.array([[p.type_a, p.type_b] for p in it.pairs], dtype=str),
+            "error": it.error,
+            "error_noise": it.error_noise,
+            "pressure": it.pressure,
+            "pressure_error": it.pressure_error,
+            "pressure_shift": it.pressure_shift,
+            "positions": state.positions,
+            "velocities": state.velocities,
+            "box": state.box,
+            "types": state.types,
+            "step": state.step,
+            "time": state.time,
+        }
+        for i, (p, u) in enumerate(zip(it.pairs, u_next, strict=True)):
+            for name in ("r", "potential", "force", "rdf_g", "rdf_error"):
+                arrays[f"p{i}_{name}"] = getattr(p, name)
+            arrays[f"p{i}_error"] = p.error
+            arrays[f"p{i}_error_noise"] = p.error_noise
+            arrays[f"p{i}_n_updated"] = p.n_updated
+            arrays[f"p{i}_next_potential"] = u
         with atomic_output(path) as tmp, open(tmp, "wb") as fh:
-            np.savez(
-                fh,
-                index=it.index,
-                r=it.r,
-                potential=it.potential,
-                force=it.force,
-                rdf_g=it.rdf_g,
-                rdf_error=it.rdf_error,
-                error=it.error,
-                error_noise=it.error_noise,
-                pressure=it.pressure,
-                pressure_error=it.pressure_error,
-                pressure_shift=it.pressure_shift,
-                n_updated=it.n_updated,
-                next_potential=u_next,
-                positions=state.positions,
-                velocities=state.velocities,
-                box=state.box,
-                types=state.types,
-                step=state.step,
-                time=state.time,
-            )
+            np.savez(fh, **arrays)
 
-    def _load(self, directory: Path) -> tuple[list[IBIIteration], np.ndarray, State] | None:
+    def _read_pairs(self, d: Any, f: Path) -> tuple[list[IBIPairRecord], list[np.ndarray]]:
+        if "n_pairs" in d:
+            keys = [f"p{i}_" for i in range(int(d["n_pairs"]))]
+            names = [tuple(str(s) for s in row) for row in d["pair_names"]]
+        else:  # the single-type format: one pair, unprefixed keys
+            keys, names = [""], [(self.bead_types[0], self.bead_types[0])]
+        expected = [(p.type_a, p.type_b) for p in self.pairs]
+        if names != expected:
+            raise EstimatorError(
+                f"IBI checkpoint {f} holds pairs {names}, this run {expected}; use an empty "
+                "checkpoint_dir"
+            )
+        records, nexts = [], []
+        for key, p in zip(keys, self.pairs, strict=True):
+            r = d[f"{key}r"]
+            if r.shape != p.grid.shape or not np.allclose(r, p.grid):
+                raise EstimatorError(
+                    f"IBI checkpoint {f} does not belong to this run (the grid of pair {p.name} "
+                    "differs); use an empty checkpoint_dir"
+                )
+            records.append(
+                IBIPairRecord(
+                    type_a=p.type_a,
+                    type_b=p.type_b,
+                    r=r,
+                    potential=d[f"{key}potential"],
+                    force=d[f"{key}force"],
+                    rdf_g=d[f"{key}rdf_g"],
+                    rdf_error=d[f"{key}rdf_error"],
+                    error=float(d[f"{key}error"]),
+                    error_noise=float(d[f"{key}error_noise"]),
+                    n_updated=int(d[f"{key}n_updated"]),
+                )
+            )
+            nexts.append(np.array(d[f"{key}next_potential"]))
+        return records, nexts
+
+    def _load(self, directory: Path) -> tuple[list[IBIIteration], list[np.ndarray], State] | None:
         files = sorted(directory.glob("iteration_[0-9][0-9][0-9].npz"))
         if not files:
             return None
-        records = []
+        records: list[IBIIteration] = []
+        u_next: list[np.ndarray] = []
         for i, f in enumerate(files):
             with np.load(f) as d:
-                if int(d["index"]) != i or not np.allclose(d["r"], self.grid):
+                if int(d["index"]) != i:
                     raise EstimatorError(
-                        f"IBI checkpoint {f} does not belong to this run (index or grid differ); "
-                        "use an empty checkpoint_dir"
+                        f"IBI checkpoint {f} does not belong to this run (index {int(d['index'])}"
+                        f", expected {i}); use an empty checkpoint_dir"
                     )
+                pairs, u_next = self._read_pairs(d, f)
                 records.append(
                     IBIIteration(
                         index=i,
-                        r=d["r"],
-                        potential=d["potential"],
-                        force=d["force"],
-                        rdf_g=d["rdf_g"],
-                        rdf_error=d["rdf_error"],
+                        pairs=tuple(pairs),
                         error=float(d["error"]),
                         error_noise=float(d["error_noise"]),
                         pressure=float(d["pressure"]),
                         pressure_error=float(d["pressure_error"]),
                         pressure_shift=float(d["pressure_shift"]),
-                        n_updated=int(d["n_updated"]),
                     )
                 )
                 if i == len(files) - 1:
-                    u_next = np.array(d["next_potential"])
                     state = State(
                         d["positions"],
                         d["velocities"],
@@ -440,15 +866,26 @@ class IterativeBoltzmannInversion:
         return records, u_next, state
 
     # ---- the loop ----------------------------------------------------------------------------
+    def _converged(self, it: IBIIteration) -> list[bool]:
+        return [p.error <= self.convergence_factor * p.error_noise for p in it.pairs]
+
     def _status(self, records: list[IBIIteration]) -> str | None:
         eps = [it.error for it in records]
-        last = records[-1]
-        if last.error <= self.convergence_factor * last.error_noise:
+        done = self._converged(records[-1])
+        if all(done):
             return "converged"
         if len(eps) >= 4 and all(eps[-i] > eps[-i - 1] for i in (1, 2, 3)):
             return "diverged"
-        if len(eps) >= 3 and all(abs(eps[-i] - eps[-i - 1]) <= self.target_noise for i in (1, 2)):
-            return "stalled"
+        if len(records) >= 3:
+            stalled = True
+            for i, p in enumerate(self.pairs):
+                if done[i]:
+                    continue
+                e = [it.pairs[i].error for it in records[-3:]]
+                if not (abs(e[2] - e[1]) <= p.target_noise and abs(e[1] - e[0]) <= p.target_noise):
+                    stalled = False
+            if stalled:
+                return "stalled"
         if len(records) >= self.max_iterations:
             return "max_iterations"
         return None
@@ -456,27 +893,55 @@ class IterativeBoltzmannInversion:
     def run(
         self, initial_state: State, checkpoint_dir: str | os.PathLike[str] | None = None
     ) -> IBIResult:
-        """Iterate until a stop rule (module docstring) and return an :class:`IBIResult`."""
-        messages: list[str] = list(self.bi_table.warnings)
+        """Iterate until a stop rule (module docstring) and return an :class:`IBIResult`.
+
+        ``initial_state`` holds particles of every bead type (at least two of a type for its
+        own pair) in a box whose half-edge exceeds every cutoff and r_max.
+        """
+        types = np.asarray(initial_state.types)
+        if types.size and (types.min() < 0 or types.max() >= len(self.bead_types)):
+            raise EstimatorError(
+                f"IBI: the state has type indices outside [0, {len(self.bead_types)})"
+            )
+        counts = RadialDistribution(len(self.bead_types), self.r_max, self.r.size)
+        pair_counts = counts.reference_pairs(types)
+        self._counts = np.array([float(pair_counts[p.a, p.b]) for p in self.pairs])
+        empty = [p.name for p, c in zip(self.pairs, self._counts, strict=True) if c <= 0]
+        if empty:
+            raise EstimatorError(
+                f"IBI: the initial state has no particle pairs of {empty}: give it enough beads "
+                "of every type"
+            )
+        messages: list[str] = []
+        for p in self.pairs:
+            messages.extend(
+                m if len(self.pairs) == 1 else f"pair {p.name}: {m}" for m in p.bi_table.warnings
+            )
+        n_bi = len(messages)
         directory = None if checkpoint_dir is None else Path(checkpoint_dir)
         loaded = None if directory is None else self._load(directory)
         if loaded is None:
             records: list[IBIIteration] = []
-            u, state = self.initial_potential, initial_state.copy()
+            u = [p.initial_potential for p in self.pairs]
+            state = initial_state.copy()
         else:
             records, u, state = loaded
         status = self._status(records) if records else None
         while status is None:
             index = len(records)
-            record, state = self._iterate(index, u, state)
+            record, u, state = self._iterate(index, u, state)
             records.append(record)
-            u = self._next
             if directory is not None:
                 directory.mkdir(parents=True, exist_ok=True)
                 self._save(directory / f"iteration_{index:03d}.npz", record, u, state)
             status = self._status(records)
         best = int(np.argmin([it.error for it in records]))
         last = records[-1]
+        open_pairs = [
+            f"{p.name} ({p.error:.3g} > {self.convergence_factor:g} x {p.error_noise:.3g})"
+            for p, ok in zip(last.pairs, self._converged(last), strict=True)
+            if not ok
+        ]
         if status == "diverged":
             messages.append(
                 f"IBI diverged: the RDF error grew 3 iterations in a row (now {last.error:.3g}); "
@@ -486,27 +951,36 @@ class IterativeBoltzmannInversion:
         elif status == "stalled":
             messages.append(
                 f"IBI stalled at error {last.error:.3g} > {self.convergence_factor:g} x noise "
-                f"{last.error_noise:.3g}: the error changed by less than the target noise "
-                f"{self.target_noise:.3g} twice; check g(r_c) = 1 and the cutoff (DESIGN §5)"
+                f"{last.error_noise:.3g} (pairs not converged: {', '.join(open_pairs)}): the "
+                f"error changed by less than the target noise ({self.target_noise:.3g}) twice; "
+                "check g(r_c) = 1 and the cutoff (DESIGN §5)"
             )
         elif status == "max_iterations":
             messages.append(
                 f"IBI did not converge in {self.max_iterations} iterations: error "
                 f"{last.error:.3g} > {self.convergence_factor:g} x noise {last.error_noise:.3g}"
+                f" (pairs not converged: {', '.join(open_pairs)})"
             )
-        for m in messages[len(self.bi_table.warnings) :]:
+        for m in messages[n_bi:]:
             _warnings.warn(m, EstimatorWarning, stacklevel=2)
-        table = self.table_of(records[best].potential, f"IBI iteration {best}, status {status}")
-        pair = to_pair_interaction(
-            table, self.bead_type, self.bead_type, friction_parallel=self.friction
-        )
+        tables, interactions = [], []
+        for i, p in enumerate(self.pairs):
+            table = self.table_of(
+                records[best].pairs[i].potential, f"IBI iteration {best}, status {status}", i
+            )
+            tables.append(table)
+            interactions.append(
+                to_pair_interaction(table, p.type_a, p.type_b, friction_parallel=p.friction)
+            )
+        model = CGModel(self.bead_types, self.masses, tuple(interactions))
         return IBIResult(
             iterations=tuple(records),
             best_index=best,
             converged=status == "converged",
             status=status,
-            pair=pair,
-            table=table,
+            interactions=tuple(interactions),
+            tables=tuple(tables),
+            model=model,
             final_state=state,
             warnings=tuple(messages),
         )
