@@ -146,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
         scene = load_scene(args.scene)
         from mzdpd.pipeline.runner import Pipeline
 
-        out_dir = args.out if args.out is not None else Path(scene.scene.output_dir)
+        out = getattr(args, "out", None)
+        out_dir = out if out is not None else Path(scene.scene.output_dir)
         if args.command == "check":
             pipeline = Pipeline(scene, out_dir)
             names = ", ".join(s.name for s in pipeline.stages)

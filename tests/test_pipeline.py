@@ -93,7 +93,7 @@ def test_stages_a_scene_does_not_need_do_not_run():
         "bi",
         "model",
     ]
-    with pytest.raises(ConfigError, match="scene.outputs: 'bogus' is not a stage"):
+    with pytest.raises(ConfigError, match=r"scene\.outputs: 'bogus' is not a stage"):
         Pipeline(scene_with(scene__outputs=["bogus"]), Path("unused"))
 
 
@@ -203,3 +203,113 @@ def test_status_from_the_command_line(tmp_path):
         check=True,
     )
     assert "dpd" in done.stdout and "missing" in done.stdout
+
+
+# ---- the real mzdpd workflow, end to end, on a tiny melt -------------------------------------
+
+TINY = """
+[scene]
+name = "tiny_pipeline"
+workflow = "mzdpd"
+seed = 5
+
+[md]
+system = "star_melt"
+dt = 0.005
+equilibration_steps = 500
+production_steps = 3000
+cg_interval = 10
+atom_interval = 10
+thermo_interval = 100
+checkpoint_interval = 1500
+threads = 1
+
+[md.star_melt]
+n_stars = 12
+arms = 3
+beads_per_arm = 3
+
+[mapping]
+cg_cutoff = 2.4
+
+[estimate]
+potential = "bi"
+[estimate.rdf]
+bins = 40
+[estimate.friction]
+bins = 6
+max_lag_ps = 0.5
+
+[dpd]
+integrator = "shardlow"
+dt = 0.02
+steps = 1000
+equilibration_steps = 100
+thermo_interval = 10
+trajectory_interval = 0
+
+[validate]
+friction_variants = ["radial+transverse", "radial"]
+sweep_dt = [0.02, 0.04]
+sweep_ps = 10.0
+md_fractions = [0.5, 1.0]
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    from mzdpd.cli import main
+
+    folder = tmp_path_factory.mktemp("tiny")
+    scene = folder / "tiny.toml"
+    scene.write_text(TINY)
+    assert main(["run", str(scene), "--out", str(folder / "run"), "--quiet"]) == 0
+    return scene, folder / "run"
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_mzdpd_workflow_writes_a_report_with_finite_metrics(tiny_run):
+    import math
+
+    _, run = tiny_run
+    report = run / "report"
+    html = (report / "report.html").read_text()
+    assert "data:image/png;base64," in html and "http://" not in html and "https://" not in html
+    assert (report / "report.md").is_file()
+    metrics = json.loads((report / "metrics.json").read_text())["metrics"]
+    for key in (
+        "rdf_error",
+        "pressure_md",
+        "pressure_cg",
+        "diffusion_md",
+        "diffusion_cg",
+        "diffusion_rel_error",
+        "vacf_error",
+        "speedup",
+        "timescale_separation",
+    ):
+        assert math.isfinite(metrics[key]), key
+    rows = metrics["error_vs_runtime"]
+    assert len(rows["engine"]) == 4 and len(rows["estimators"]) == 2
+    assert all(math.isfinite(r["wall_s"]) for r in rows["engine"])
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_second_run_does_no_work_and_a_new_dpd_dt_reruns_only_dynamics(tiny_run, capsys):
+    from mzdpd.cli import main
+
+    scene, run = tiny_run
+    capsys.readouterr()
+    assert main(["run", str(scene), "--out", str(run)]) == 0
+    assert "nothing to do, every stage is done" in capsys.readouterr().out
+    changed = scene.parent / "changed.toml"
+    changed.write_text(TINY.replace("dt = 0.02\nsteps", "dt = 0.01\nsteps"))
+    pipeline = Pipeline(parse_scene_file(changed), run)
+    stale = [s.name for s in pipeline.status() if s.state != "done"]
+    assert stale == ["dpd", "validate", "report"]
+
+
+def parse_scene_file(path):
+    from mzdpd.config import load_scene
+
+    return load_scene(path)
