@@ -23,6 +23,7 @@ Units (DESIGN §1): r nm, t ps, MSD nm², VACF nm²/ps², D nm²/ps, pressure kJ
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -47,6 +48,10 @@ __all__ = [
 
 #: Default level of the normalised MD VACF that ends the VACF comparison window.
 VACF_DECAY_LEVEL = 0.05
+
+#: :func:`unwrap_positions` warns when a particle moves more than this fraction of a box edge
+#: between frames (the minimum image fails beyond one half).
+UNWRAP_WARN_FRACTION = 0.4
 
 
 @dataclass(frozen=True)
@@ -120,28 +125,44 @@ def _check_grid(name: str, x: np.ndarray) -> None:
         raise ValueError(f"{name} must be finite and strictly increasing")
 
 
-def _interpolation_matrix(x_new: np.ndarray, x_old: np.ndarray) -> np.ndarray:
-    """W with ``W @ y_old = np.interp(x_new, x_old, y_old)`` (constant beyond the ends)."""
-    n_new, n_old = x_new.size, x_old.size
-    w = np.zeros((n_new, n_old))
-    j = np.clip(np.searchsorted(x_old, x_new, side="right") - 1, 0, n_old - 2)
-    frac = np.clip((x_new - x_old[j]) / (x_old[j + 1] - x_old[j]), 0.0, 1.0)
-    rows = np.arange(n_new)
-    w[rows, j] = 1.0 - frac
-    w[rows, j + 1] += frac
-    return w
+@dataclass(frozen=True)
+class _Interpolation:
+    """Linear interpolation from ``n_old`` points onto new points, held sparsely: the value at
+    new point k is ``(1 − frac_k) y[j_k] + frac_k y[j_k + 1]`` (constant beyond the ends)."""
+
+    j: np.ndarray
+    frac: np.ndarray
+    n_old: int
+
+    @classmethod
+    def between(cls, x_new: np.ndarray, x_old: np.ndarray) -> _Interpolation:
+        j = np.clip(np.searchsorted(x_old, x_new, side="right") - 1, 0, x_old.size - 2)
+        frac = np.clip((x_new - x_old[j]) / (x_old[j + 1] - x_old[j]), 0.0, 1.0)
+        return cls(j, frac, x_old.size)
+
+    def __call__(self, y: np.ndarray) -> np.ndarray:
+        return (1.0 - self.frac) * y[self.j] + self.frac * y[self.j + 1]
+
+    def transpose(self, g: np.ndarray) -> np.ndarray:
+        """Wᵀ g: a gradient on the new points taken back onto the old points."""
+        return np.bincount(self.j, (1.0 - self.frac) * g, self.n_old) + np.bincount(
+            self.j + 1, self.frac * g, self.n_old
+        )
+
+    def variance(self, err: np.ndarray) -> np.ndarray:
+        """Variance at the new points of independent old points with standard errors ``err``."""
+        return (1.0 - self.frac) ** 2 * err[self.j] ** 2 + self.frac**2 * err[self.j + 1] ** 2
 
 
-def _window(x: np.ndarray, upper: float) -> tuple[np.ndarray, np.ndarray]:
+def _window(x: np.ndarray, upper: float) -> np.ndarray:
     """Grid of the trapezoid rule over ``[x[0], upper]``: the points ``x <= upper`` and, when
-    ``upper`` falls between two points, ``upper`` itself; and the matrix P (n_window, n) that
-    gives the values there by linear interpolation of the values at ``x``."""
+    ``upper`` falls between two points, ``upper`` itself."""
     tol = 1e-9 * max(abs(float(x[-1])), 1.0)
     inside = x <= upper + tol
     grid = x[inside]
     if grid.size < x.size and upper - grid[-1] > tol:
         grid = np.append(grid, upper)
-    return grid, _interpolation_matrix(grid, x)
+    return grid
 
 
 def _trapezoid_weights(x: np.ndarray) -> np.ndarray:
@@ -172,14 +193,12 @@ def _l1_ratio(
 ) -> tuple[float, float, float]:
     """ε = ∫|y_cg − y_ref| / ∫ y_ref (or ∫ |y_ref|) over [x[0], upper] on the reference grid,
     its linearly propagated error and its noise floor. ``y_cg`` lives on ``x_cg`` if given."""
-    grid, p_ref = _window(x, upper)
-    if x_cg is None:
-        p_cg = p_ref
-    else:
-        p_cg = _interpolation_matrix(grid, x_cg)
+    grid = _window(x, upper)
+    p_ref = _Interpolation.between(grid, x)
+    p_cg = p_ref if x_cg is None else _Interpolation.between(grid, x_cg)
     w = _trapezoid_weights(grid)
-    a_ref = p_ref @ y_ref
-    a_cg = p_cg @ y_cg
+    a_ref = p_ref(y_ref)
+    a_cg = p_cg(y_cg)
     diff = a_cg - a_ref
     sign = np.sign(diff)
     numerator = float(w @ np.abs(diff))
@@ -191,16 +210,16 @@ def _l1_ratio(
             "the relative L1 error is undefined"
         )
     value = numerator / denominator
-    # ∂ε/∂y: through the window points, then back onto the input points (W^T)
-    grad_cg = p_cg.T @ (w * sign / denominator)
-    grad_ref = p_ref.T @ (-w * sign / denominator - value * w * ref_sign / denominator)
+    # ∂ε/∂y: on the window points, then back onto the input points (Wᵀ)
+    grad_cg = p_cg.transpose(w * sign / denominator)
+    grad_ref = p_ref.transpose(-w * sign / denominator - value * w * ref_sign / denominator)
     if err_cg is None and err_ref is None:
         error = math.nan
         floor = math.nan
     else:
         error = math.hypot(_propagate(grad_cg, err_cg), _propagate(grad_ref, err_ref))
-        var_cg = (p_cg**2) @ (err_cg**2) if err_cg is not None else 0.0
-        var_ref = (p_ref**2) @ (err_ref**2) if err_ref is not None else 0.0
+        var_cg = p_cg.variance(err_cg) if err_cg is not None else 0.0
+        var_ref = p_ref.variance(err_ref) if err_ref is not None else 0.0
         floor = math.sqrt(2.0 / math.pi) * float(w @ np.sqrt(var_cg + var_ref)) / denominator
     return value, error, floor
 
@@ -536,7 +555,9 @@ def unwrap_positions(positions: np.ndarray, box: np.ndarray | None) -> np.ndarra
 
     i.e. the minimum-image displacements between successive frames are accumulated, so a
     particle that leaves through one face and re-enters through the other keeps moving
-    continuously. Valid when no particle moves more than half a box edge between frames.
+    continuously. Valid when no particle moves more than half a box edge between frames (a
+    ``UserWarning`` is issued when some particle moves more than 0.4 of one); positions that are
+    already unwrapped pass through unchanged, so giving the box is always safe.
     ``box``: (3,) or per-frame (T, 3) edges, nm (for frame t the edges of frame t are used);
     None returns the positions as they are (already unwrapped).
     """
@@ -555,6 +576,16 @@ def unwrap_positions(positions: np.ndarray, box: np.ndarray | None) -> np.ndarra
     step = np.diff(x, axis=0)
     lengths = edges[1:, None, :]
     step -= lengths * np.round(step / lengths)
+    if step.size:
+        largest = float(np.max(np.abs(step) / lengths))
+        if largest > UNWRAP_WARN_FRACTION:
+            warnings.warn(
+                f"unwrapping: a particle moved {largest:.2f} box edges between two frames; "
+                "beyond 0.5 the minimum image picks the wrong image and the unwrapped path, "
+                "hence the MSD, is wrong: use frames closer in time",
+                UserWarning,
+                stacklevel=2,
+            )
     out = np.empty_like(x)
     out[0] = x[0]
     np.cumsum(step, axis=0, out=out[1:])
