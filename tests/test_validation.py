@@ -1,0 +1,518 @@
+"""Validation package (issue 5): metrics against hand computations and analytic cases, the FFT
+MSD/VACF against the engine's streaming correlators, the engine sweep on a tiny Groot–Warren
+fluid, figures and the report files."""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import re
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+
+from mzdpd.dpd.engine import DPDEngine, State
+from mzdpd.dpd.observables import (
+    MeanSquaredDisplacement,
+    VelocityAutocorrelation,
+    diffusion_coefficient,
+    green_kubo_diffusion,
+)
+from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
+from mzdpd.validation import figures
+from mzdpd.validation.metrics import (
+    Metric,
+    diffusion_from_msd,
+    msd_vacf_from_trajectory,
+    pressure_error,
+    rdf_error,
+    relative_error,
+    speedup,
+    unwrap_positions,
+    vacf_error,
+)
+from mzdpd.validation.report import REQUIRED_METRICS, ReportFigure, ReportTable, write_report
+from mzdpd.validation.sweep import SWEEP_COLUMNS, engine_sweep
+
+REFERENCE = Path(__file__).resolve().parents[1] / "data" / "reference" / "gw_fluid_lammps.json"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_numba_thread():
+    """One numba thread: the kernels give the same results for any thread count, and on a
+    loaded machine spinning parallel kernels are many times slower than a single thread."""
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(before)
+
+
+def model_rdf(r: np.ndarray) -> np.ndarray:
+    """A liquid-like g(r): zero core, a first peak, decaying oscillation about 1."""
+    return (1.0 - np.exp(-((r / 0.35) ** 6))) * (1.0 + 0.3 * np.exp(-r) * np.cos(8.0 * (r - 0.4)))
+
+
+# ---- RDF error ---------------------------------------------------------------------------------
+
+
+def test_rdf_error_of_identical_curves_is_zero():
+    r = np.linspace(0.01, 1.99, 100)
+    g = model_rdf(r)
+    m = rdf_error(r, g, g, 1.0, g_cg_err=np.full_like(r, 0.02), g_md_err=np.full_like(r, 0.02))
+    assert m.value == 0.0
+    assert m.r_max == 1.0
+    assert math.isfinite(m.error)
+    # the curves agree; the noise floor says what noise alone would give
+    assert m.noise_floor > 0.0
+    bare = rdf_error(r, g, g, 1.0)
+    assert bare.value == 0.0 and math.isnan(bare.error) and math.isnan(bare.noise_floor)
+
+
+def test_rdf_error_of_g_and_2g_is_one_with_hand_propagated_error():
+    r = np.linspace(0.01, 1.99, 100)
+    g = model_rdf(r)
+    s = 0.01
+    m = rdf_error(r, 2.0 * g, g, 1.5, g_cg_err=np.full_like(r, s), g_md_err=np.full_like(r, s))
+    assert m.value == pytest.approx(1.0, rel=1e-12)
+    # ε = A/B, A = Σ w (g_cg − g_md), B = Σ w g_md: ∂ε/∂g_cg = w/B, ∂ε/∂g_md = −w/B − ε w/B
+    grid = r[r <= 1.5]
+    grid = np.append(grid, 1.5)  # 1.5 nm lies between two bin centres
+    w = np.zeros(grid.size)
+    w[:-1] += 0.5 * np.diff(grid)
+    w[1:] += 0.5 * np.diff(grid)
+    b = float(w @ np.interp(grid, r, g))
+    # the end point is interpolated from two bins: propagate onto the bins it came from
+    frac = (1.5 - r[74]) / (r[75] - r[74])
+    w_bins = w[:-1].copy()
+    w_bins[74] += w[-1] * (1 - frac)
+    w_bins = np.append(w_bins, w[-1] * frac)
+    expected = s / b * math.sqrt(np.sum(w_bins**2) * (1.0 + 4.0))
+    assert m.error == pytest.approx(expected, rel=1e-12)
+
+
+def test_rdf_error_linear_curves_with_r_max_between_points():
+    # trapezoid is exact for linear functions: g_md = 1, g_cg = 1 + a r over [r0, r_max]
+    r = np.linspace(0.05, 2.0, 40)
+    a, r_max = 0.3, 1.23
+    m = rdf_error(r, 1.0 + a * r, np.ones_like(r), r_max)
+    assert m.value == pytest.approx(a * (r_max + r[0]) / 2.0, rel=1e-12)
+
+
+def test_rdf_error_interpolates_cg_grid_onto_md_grid():
+    r_md = np.linspace(0.02, 1.98, 50)
+    r_cg = np.linspace(0.01, 1.99, 199)
+    g_md = 1.0 + 0.5 * r_md
+    g_cg = 1.1 + 0.5 * r_cg  # linear: interpolation is exact
+    m = rdf_error(r_md, g_cg, g_md, 1.5, r_cg=r_cg, g_cg_err=np.full_like(r_cg, 0.01))
+    r0 = r_md[0]
+    expected = 0.1 * (1.5 - r0) / ((1.5 - r0) + 0.25 * (1.5**2 - r0**2))
+    assert m.value == pytest.approx(expected, rel=1e-12)
+    assert m.error > 0.0
+    with pytest.raises(ValueError, match="r_cg"):
+        rdf_error(r_md, g_cg, g_md, 1.5)
+    with pytest.raises(ValueError, match="r_max"):
+        rdf_error(r_md, g_md, g_md, 2.5)
+
+
+# ---- scalar errors -----------------------------------------------------------------------------
+
+
+def test_relative_error_propagation_matches_hand_computation():
+    m = relative_error(2.0, 0.1, 2.5, 0.2)
+    assert isinstance(m, Metric)
+    assert m.value == pytest.approx(0.2, rel=1e-12)
+    # δε = √((δx/ref)² + (x δref/ref²)²) = √(0.04² + 0.064²)
+    assert m.error == pytest.approx(math.sqrt(0.04**2 + 0.064**2), rel=1e-12)
+    assert relative_error(3.0, None, 2.0, None).error == 0.0
+    assert math.isnan(relative_error(3.0, math.nan, 2.0, 0.1).error)
+    with pytest.raises(ValueError, match="non-zero"):
+        relative_error(1.0, 0.1, 0.0, 0.1)
+
+
+def test_pressure_error_relative_and_scaled():
+    assert pressure_error(24.0, 0.1, 23.0, 0.2).value == pytest.approx(1.0 / 23.0, rel=1e-12)
+    m = pressure_error(0.5, 0.3, -0.1, 0.4, scale=3.0)
+    assert m.value == pytest.approx(0.2, rel=1e-12)
+    assert m.error == pytest.approx(0.5 / 3.0, rel=1e-12)
+
+
+def test_speedup_arithmetic():
+    # MD: 3600 CPU s for 100 ps = 36 s/ps; CG: 10 CPU s for 1000 ps = 0.01 s/ps
+    m = speedup(3600.0, 100.0, 10.0, 1000.0)
+    assert m.value == pytest.approx(3600.0, rel=1e-12)
+    assert math.isnan(m.error)
+    m = speedup(3600.0, 100.0, 10.0, 1000.0, md_cpu_seconds_error=36.0, cg_cpu_seconds_error=0.2)
+    assert m.error == pytest.approx(3600.0 * math.hypot(0.01, 0.02), rel=1e-12)
+    with pytest.raises(ValueError, match="cg_simulated_ps"):
+        speedup(1.0, 1.0, 1.0, 0.0)
+
+
+# ---- VACF error --------------------------------------------------------------------------------
+
+
+def test_vacf_error_zero_for_identical_and_scale_free():
+    t = np.linspace(0.0, 5.0, 501)
+    c = 3.0 * np.exp(-t / 0.4) * np.cos(2.0 * t)
+    m = vacf_error(t, c, c)
+    assert m.value == 0.0
+    # normalised by C(0): a different temperature (C(0) = 3kT/m) alone is no error
+    assert vacf_error(t, 1.7 * c, c).value == pytest.approx(0.0, abs=1e-15)
+    assert m.t_max_rule == "decay"
+
+
+def test_vacf_error_of_two_exponentials_is_analytic():
+    t = np.linspace(0.0, 6.0, 6001)
+    m = vacf_error(t, np.exp(-2.0 * t), np.exp(-t))
+    # default window: where e^{−t} first falls below 0.05, t = ln 20
+    assert m.t_max == pytest.approx(math.log(20.0), abs=1e-3)
+    big_t = m.t_max
+    expected = ((1 - math.exp(-big_t)) - (1 - math.exp(-2 * big_t)) / 2) / (1 - math.exp(-big_t))
+    assert m.value == pytest.approx(expected, rel=1e-5)
+    given = vacf_error(t, np.exp(-2.0 * t), np.exp(-t), t_max=1.0)
+    assert given.t_max_rule == "given"
+    assert given.value == pytest.approx(
+        ((1 - math.exp(-1)) - (1 - math.exp(-2)) / 2) / (1 - math.exp(-1)), rel=1e-5
+    )
+
+
+# ---- MSD, VACF and diffusion from trajectories -----------------------------------------------
+
+
+def test_random_walk_across_periodic_box_gives_known_diffusion():
+    rng = np.random.default_rng(11)
+    d_true, dt, box = 0.05, 0.1, 2.0  # nm²/ps, ps, nm
+    n_frames, n = 2000, 100
+    steps = rng.normal(0.0, math.sqrt(2.0 * d_true * dt), (n_frames, n, 3))
+    x = np.cumsum(steps, axis=0) + rng.random((n, 3)) * box
+    wrapped = np.mod(x, box)
+    # the walkers cross the box many times (RMS path ≈ 7.7 nm in a 2 nm box)
+    assert np.abs(x - wrapped).max() > 3 * box
+    # unwrapping restores the continuous paths, starting from the first (wrapped) frame
+    np.testing.assert_allclose(
+        unwrap_positions(wrapped, [box] * 3), x - x[0] + wrapped[0], atol=1e-9
+    )
+    msd, vacf = msd_vacf_from_trajectory(wrapped, None, dt, 100, box=np.full(3, box))
+    assert vacf is None
+    d = diffusion_coefficient(msd)
+    assert d.D == pytest.approx(d_true, abs=4 * d.D_error)
+    assert d.D_error < 0.1 * d_true
+    # the same arrays through the array-level fit
+    m = diffusion_from_msd(msd.lag_time, msd.msd, msd_subsets=msd.subset_msd[0])
+    assert m.value == pytest.approx(d.D, rel=1e-12)
+    assert m.error == pytest.approx(d.D_error, rel=1e-12)
+    # frames too far apart for the minimum image are flagged
+    with pytest.warns(UserWarning, match="box edges between two frames"):
+        unwrap_positions(wrapped[::400], [box] * 3)
+    # without the box, the wrapped positions jump and the MSD is wrong
+    wrong, _ = msd_vacf_from_trajectory(wrapped, None, dt, 100)
+    assert diffusion_coefficient(wrong).D < 0.5 * d_true
+
+
+def test_ballistic_motion_across_the_box_edge():
+    dt, box, n_frames = 0.05, 3.0, 400
+    rng = np.random.default_rng(2)
+    v = rng.normal(0.0, 1.0, (20, 3))  # nm/ps, |v| dt < L/2
+    t = np.arange(n_frames) * dt
+    x = rng.random((20, 3)) * box + t[:, None, None] * v
+    wrapped = np.mod(x, box)
+    velocities = np.broadcast_to(v, (n_frames, 20, 3))
+    boxes = np.full((n_frames, 3), box)  # per-frame box edges
+    msd, vacf = msd_vacf_from_trajectory(wrapped, velocities, dt, 50, box=boxes)
+    v2 = float((v * v).sum(axis=1).mean())
+    np.testing.assert_allclose(msd.msd, v2 * msd.lag_time**2, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(vacf.vacf, v2, rtol=1e-12)
+    np.testing.assert_allclose(vacf.normalized, 1.0, rtol=1e-12)
+
+
+def test_fft_correlators_match_the_engine_streaming_correlators():
+    rng = np.random.default_rng(5)
+    n_frames, n, n_lags, dt = 300, 30, 60, 0.1
+    x = np.cumsum(rng.normal(0.0, 0.1, (n_frames, n, 3)), axis=0) + 5.0
+    v = rng.normal(size=(n_frames, n, 3))
+    types = np.arange(n) % 3
+    msd, vacf = msd_vacf_from_trajectory(x, v, dt, n_lags - 1, types=types, chunk_bytes=4096)
+    stream_msd = MeanSquaredDisplacement(n, n_lags, dt, types=types)
+    stream_vacf = VelocityAutocorrelation(n, n_lags, dt, types=types)
+    for k in range(n_frames):
+        stream_msd.accumulate(x[k])
+        stream_vacf.accumulate(v[k])
+    a, b = stream_msd.result(), stream_vacf.result()
+    for name in ("lag_time", "n_origins", "subset_size"):
+        np.testing.assert_array_equal(getattr(msd, name), getattr(a, name))
+    for name in ("msd", "msd_by_type", "subset_msd"):
+        np.testing.assert_allclose(getattr(msd, name), getattr(a, name), rtol=1e-10, atol=1e-12)
+    for name in ("vacf", "vacf_by_type", "subset_vacf", "normalized"):
+        np.testing.assert_allclose(getattr(vacf, name), getattr(b, name), rtol=1e-9, atol=1e-12)
+    assert diffusion_coefficient(msd).D == pytest.approx(diffusion_coefficient(a).D, rel=1e-9)
+    assert green_kubo_diffusion(vacf).D == pytest.approx(
+        green_kubo_diffusion(b).D, rel=1e-9, abs=1e-12
+    )
+
+
+def test_diffusion_from_msd_exact_line_and_error_methods():
+    t = np.linspace(0.0, 10.0, 101)
+    msd = 6.0 * 0.25 * t + 0.3
+    m = diffusion_from_msd(t, msd, fit_range=(1.0, 8.0))
+    assert m.value == pytest.approx(0.25, rel=1e-12)
+    assert m.fit_range == pytest.approx((1.0, 8.0))
+    assert m.error_method == "slope standard error"
+    assert m.error == pytest.approx(0.0, abs=1e-12)
+    # an MSD error that grows with t, fully correlated bound: δD ≤ Σ|c_k| σ_k / 6
+    err = 0.01 * t
+    bound = diffusion_from_msd(t, msd, err, fit_range=(1.0, 8.0))
+    tm = t[(t >= 1.0 - 1e-9) & (t <= 8.0 + 1e-9)]
+    c = (tm - tm.mean()) / ((tm - tm.mean()) ** 2).sum()
+    assert bound.error == pytest.approx(float(np.abs(c) @ (0.01 * tm)) / 6.0, rel=1e-12)
+    with pytest.raises(ValueError, match="at least 3"):
+        diffusion_from_msd(t, msd, fit_range=(1.0, 1.1))
+
+
+# ---- engine sweep ------------------------------------------------------------------------------
+
+
+def gw_model() -> CGModel:
+    return CGModel(
+        ("A",),
+        (1.0,),
+        (PairInteraction("A", "A", 1.0, GrootWarrenForce(25.0), WeightFriction(4.5)),),
+    )
+
+
+VARIANTS = [("vv", 0.01), ("vv", 0.05), ("vv", 0.09), ("shardlow", 0.05), ("vv", 0.6)]
+
+
+@pytest.fixture(scope="module")
+def sweep():
+    model = gw_model()
+    state = State.random(model, [192], 4.0, 1.0, 5)  # ρ = 3 in a 4 nm box
+    state = DPDEngine(model, integrator="shardlow", dt=0.02, kT=1.0, seed=1).run(state, 250).state
+    state.step, state.time = 0, 0.0
+    ref = json.loads(REFERENCE.read_text())["0.01"]  # LAMMPS, N = 24000
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)  # the sweep sets its own count
+    result = engine_sweep(
+        model,
+        state,
+        1.0,
+        VARIANTS,
+        40.0,
+        seed=7,
+        reference_rdf=(ref["rdf_r"], ref["rdf_g"], None),
+        reference_diffusion=(0.29, 0.01),
+        threads=1,
+        equilibration_ps=1.0,
+    )
+    threads_after = numba.get_num_threads()
+    numba.set_num_threads(1)
+    return result, threads_after
+
+
+def test_engine_sweep_rows_are_finite_and_vv_kT_error_grows_with_dt(sweep):
+    result, threads_after = sweep
+    assert threads_after == numba.config.NUMBA_NUM_THREADS  # restored after the sweep
+    assert [(r["integrator"], r["dt"]) for r in result.rows] == VARIANTS
+    ok = [r for r in result.rows if r["status"] == "ok"]
+    assert len(ok) == 4
+    for row in ok:
+        assert set(row) == set(SWEEP_COLUMNS)
+        for key in (
+            "wall_s",
+            "kT_mean",
+            "kT_mean_err",
+            "kT_error",
+            "rdf_error",
+            "rdf_error_err",
+            "diffusion",
+            "diffusion_err",
+            "diffusion_rel_error",
+            "pressure",
+        ):
+            assert math.isfinite(row[key]), (row["integrator"], row["dt"], key)
+        assert row["simulated_ps"] == pytest.approx(40.0, rel=0.01)
+        assert row["steps"] == round(40.0 / row["dt"])
+        assert row["threads"] == 1
+        # structure of the tiny fluid against LAMMPS: a few per cent at most
+        assert row["rdf_error"] < 0.1
+    vv = [r["kT_error"] for r in ok if r["integrator"] == "vv"]
+    assert vv[0] < vv[1] < vv[2]
+    assert vv[2] > 0.05  # Groot–Warren vv at Δt = 0.09 runs visibly hot
+    # the runs behind the rows carry the curves for the figures
+    run = result.runs[0]
+    assert run.rdf is not None and run.msd is not None and run.thermo is not None
+
+
+def test_engine_sweep_blow_up_is_an_unstable_row(sweep):
+    result, _ = sweep
+    row = result.rows[-1]
+    assert row["status"] == "unstable"
+    assert "blew up" in row["message"]
+    assert math.isnan(row["kT_error"]) and math.isnan(row["rdf_error"])
+    assert result.runs[-1].status == "unstable" and result.runs[-1].rdf is None
+
+
+# ---- figures and report ------------------------------------------------------------------------
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def pngs():
+    r = np.linspace(0.01, 1.99, 100)
+    g = model_rdf(r)
+    t = np.linspace(0.0, 4.0, 81)
+    rows = [
+        {"integrator": "vv", "dt": 0.01, "wall_s": 0.3, "kT_error": 0.004, "kT_error_err": 0.002},
+        {"integrator": "vv", "dt": 0.04, "wall_s": 0.08, "kT_error": 0.03, "kT_error_err": 0.003},
+        {"integrator": "shardlow", "dt": 0.04, "wall_s": 0.1, "kT_error": 0.01},
+        {"integrator": "vv", "dt": 0.6, "status": "unstable", "wall_s": 0.0, "kT_error": math.nan},
+    ]
+    gamma = 4.5 * (1 - r) ** 2 * (r < 1)
+    gamma[::9] = np.nan  # bins without a plateau
+    u = 12.5 * (1 - r) ** 2 * (r < 1)
+    return {
+        "rdf": figures.rdf_figure(
+            ("MD", r, g, np.full_like(r, 0.01)),
+            [("CG vv 0.01 ps", r, 1.01 * g, np.full_like(r, 0.02))],
+            cutoff=1.0,
+        ),
+        "potentials": figures.potentials_figure(
+            [("BI", r, u + 0.2), ("IBI", r, u, np.full_like(r, 0.1)), ("FM", r, 0.9 * u)],
+            [("FM", r, 25.0 * (1 - r) * (r < 1))],
+        ),
+        "friction": figures.friction_figure(
+            r,
+            gamma,
+            0.1 + 0 * r,
+            0.5 * gamma,
+            0.05 + 0 * r,
+            fits=[("weight", r, 4.5 * (1 - r) ** 2)],
+        ),
+        "dynamics": figures.msd_vacf_figure(
+            [("MD", t, 1.8 * t), ("CG", t, 1.7 * t)],
+            [("MD", t, 3 * np.exp(-t / 0.3)), ("CG", t, 3 * np.exp(-t / 0.35))],
+        ),
+        "runtime": figures.error_vs_runtime_figure(
+            figures.sweep_series(rows, "wall_s", "kT_error"),
+            xlabel="CG wall time (s)",
+            ylabel="|⟨k_BT⟩/k_BT − 1|",
+            title="Thermostat error against run time",
+        ),
+    }
+
+
+def test_figures_are_deterministic_png(pngs):
+    for name, png in pngs.items():
+        assert png.startswith(PNG), name
+        assert len(png) > 5000, name
+    r = np.linspace(0.01, 1.99, 50)
+    again = figures.rdf_figure(("MD", r, model_rdf(r)), [])
+    assert again == figures.rdf_figure(("MD", r, model_rdf(r)), [])
+    series = figures.sweep_series(
+        [{"integrator": "vv", "dt": 0.01, "wall_s": 1.0, "kT_error": 0.1, "status": "ok"}],
+        "wall_s",
+        "kT_error",
+    )
+    assert series[0].point_labels == ["dt=0.01 ps"] and series[0].error is None
+
+
+def report_metrics() -> dict:
+    return {
+        "rdf_error": rdf_error(np.linspace(0.01, 1.99, 100), np.ones(100), np.ones(100), 1.0),
+        "pressure_md": Metric(23.69, 0.05),
+        "pressure_cg": {"value": 23.72, "error": 0.06},
+        "diffusion_md": Metric(0.29, 0.01),
+        "diffusion_cg": np.float64(0.28),
+        "diffusion_rel_error": relative_error(0.28, 0.01, 0.29, 0.01),
+        "vacf_error": Metric(0.12, math.nan),
+        "speedup": speedup(3600.0, 100.0, 10.0, 1000.0),
+        "timescale_separation": {"ratio": 0.8, "separated": False},
+        "error_vs_runtime": {
+            "engine_sweep": [{"integrator": "vv", "dt": 0.01, "kT_error": math.nan}],
+            "md_length": [{"md_ps": 100.0, "rdf_error": 0.05}, {"md_ps": 400.0, "rdf_error": 0.02}],
+        },
+    }
+
+
+def test_write_report_files(tmp_path, pngs):
+    folder = tmp_path / "report"
+    tables = [
+        ReportTable(
+            "Engine sweep",
+            ["integrator", "dt", "kT_error"],
+            [{"integrator": "vv", "dt": 0.01, "kT_error": math.nan}, ("vv", 0.04, 0.03)],
+            "Thermostat error per integrator and time step.",
+            headers=["integrator", "Δt (ps)", "kT error"],
+        ),
+        ReportTable("MD length", ["md_ps", "rdf_error"], [(100.0, 0.05), (400.0, 0.02)]),
+    ]
+    figs = [ReportFigure(name, png, f"The {name} figure.") for name, png in pngs.items()]
+    notes = ["Poor time-scale separation: τ_F/τ_v = 0.8 > 0.3; the Markovian model is doubtful."]
+    files = write_report(
+        folder,
+        "Groot–Warren fluid <validation>",
+        report_metrics(),
+        tables,
+        figs,
+        notes,
+        {"seed": 7, "threads": 1, "inputs": {"md": "md/trajectory.h5md"}},
+    )
+    assert files.html.exists() and files.markdown.exists() and files.metrics.exists()
+    assert not list(folder.glob(".*partial*"))  # atomic writes left no temporaries
+
+    page = files.html.read_text()
+    assert page.startswith("<!DOCTYPE html>")
+    assert not re.search(r"(src|href)\s*=\s*[\"']?\s*(https?:)?//", page)
+    assert "http://" not in page and "https://" not in page
+    assert "url(" not in page and "@import" not in page and "<script" not in page
+    assert "&lt;validation&gt;" in page  # text is escaped
+    embedded = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', page)
+    assert [base64.b64decode(e) for e in embedded] == list(pngs.values())
+    assert "Poor time-scale separation" in page
+
+    markdown = files.markdown.read_text()
+    for path in files.figures:
+        assert path.exists() and path.read_bytes().startswith(PNG)
+        assert f"]({path.name})" in markdown
+    assert "| integrator | Δt (ps) | kT error |" in markdown
+
+    def no_nan(token):
+        raise AssertionError(f"metrics.json holds {token}")
+
+    summary = json.loads(files.metrics.read_text(), parse_constant=no_nan)
+    metrics = summary["metrics"]
+    assert set(REQUIRED_METRICS) <= set(metrics)
+    assert metrics["pressure_md"] == {"value": 23.69, "error": 0.05}
+    assert metrics["vacf_error"]["error"] is None  # NaN → null
+    assert metrics["error_vs_runtime"]["engine_sweep"][0]["kT_error"] is None
+    assert len(metrics["error_vs_runtime"]["md_length"]) == 2
+    assert summary["units"]["diffusion_md"] == "nm2 ps-1"
+    assert summary["notes"] == notes
+
+    def numbers(obj):
+        if isinstance(obj, dict):
+            for v in obj.values():
+                yield from numbers(v)
+        elif isinstance(obj, list):
+            for v in obj:
+                yield from numbers(v)
+        elif isinstance(obj, float):
+            yield obj
+
+    assert all(math.isfinite(x) for x in numbers(summary))
+
+
+def test_write_report_refuses_missing_metric_keys(tmp_path):
+    metrics = report_metrics()
+    del metrics["pressure_cg"], metrics["speedup"], metrics["error_vs_runtime"]
+    with pytest.raises(ValueError, match="pressure_cg, speedup, error_vs_runtime"):
+        write_report(tmp_path / "r", "t", metrics)
+    assert not (tmp_path / "r").exists()
+    metrics = report_metrics()
+    metrics["error_vs_runtime"] = [1, 2]
+    with pytest.raises(ValueError, match="error_vs_runtime"):
+        write_report(tmp_path / "r", "t", metrics)
+    with pytest.raises(ValueError, match="not PNG"):
+        write_report(tmp_path / "r", "t", report_metrics(), figures=[ReportFigure("x", b"GIF8")])
+    assert not (tmp_path / "r").exists()
