@@ -227,9 +227,10 @@ def engine_sweep(
     """Run the engine once per ``(integrator, dt)`` variant and measure each run's errors.
 
     Every variant starts from ``state`` (equilibrated by the caller, or by ``equilibration_ps``
-    of the variant itself, discarded), runs ``round(duration_ps / dt)`` steps with the pair-noise
-    ``seed``, and samples at fixed *physical* intervals (each rounded to a whole number of
-    steps, at least one), so all variants are measured alike:
+    of the variant itself, discarded; forces the state carries are dropped, as they belong to
+    the integrator and time step that made it), runs ``round(duration_ps / dt)`` steps with
+    the pair-noise ``seed``, and samples at fixed *physical* intervals (each rounded to a whole
+    number of steps, at least one), so all variants are measured alike:
 
     * thermo every ``thermo_interval_ps``: ⟨k_BT⟩ ± block error (10 blocks, start record
       dropped), ``kT_error`` = |⟨k_BT⟩ / kT − 1| (dimensionless), the configurational
@@ -331,7 +332,9 @@ def engine_sweep(
                         lambda s, g=rdf: g.accumulate(s.positions, s.box, s.types),
                     )
                 )
-            start = state
+            # the forces a state carries belong to the integrator and Δt that made it
+            start = state.copy()
+            start.forces = None
             production = None
             started = None
             wall = 0.0
