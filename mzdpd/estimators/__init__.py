@@ -74,3 +74,13 @@ from mzdpd.estimators.ibi import (  # noqa: E402
 )
 
 __all__ += ["IBIIteration", "IBIPairRecord", "IBIResult", "IterativeBoltzmannInversion"]
+
+# ---- the CG model from the estimates ---------------------------------------------------------
+from mzdpd.estimators.assemble import (  # noqa: E402
+    FRICTION_VARIANTS,
+    PairFriction,
+    assemble_model,
+    file_sha256,
+)
+
+__all__ += ["FRICTION_VARIANTS", "PairFriction", "assemble_model", "file_sha256"]
