@@ -100,8 +100,36 @@ class Workflow:
         return out
 
 
+def _source_workflows() -> None:
+    """Run from a source checkout (``python -m mzdpd.cli`` in the repository, so ``mzdpd`` is
+    the source folder, not the installed package): register the top-level ``workflows/`` as
+    ``mzdpd.workflows``, as the installed package maps it."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    import mzdpd
+
+    folder = Path(mzdpd.__file__).resolve().parent.parent / "workflows"
+    init = folder / "__init__.py"
+    if "mzdpd.workflows" in sys.modules or not init.is_file():
+        return
+    spec = importlib.util.spec_from_file_location(
+        "mzdpd.workflows", init, submodule_search_locations=[str(folder)]
+    )
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["mzdpd.workflows"] = module
+    spec.loader.exec_module(module)
+
+
 def load_workflow(name: str) -> Workflow:
     """The workflow ``name`` from ``workflows/<name>.py`` (package ``mzdpd.workflows``)."""
+    try:
+        importlib.import_module("mzdpd.workflows")
+    except ModuleNotFoundError as exc:
+        if exc.name != "mzdpd.workflows":
+            raise
+        _source_workflows()
     try:
         module = importlib.import_module(f"mzdpd.workflows.{name}")
     except ModuleNotFoundError as exc:
