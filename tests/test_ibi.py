@@ -194,6 +194,22 @@ def test_two_type_closed_loop_reaches_every_target_within_noise(mixture_target):
         _ = result.table
 
 
+def test_cutoff_inside_the_structure_does_not_converge(mixture_target):
+    """DESIGN §5: with r_c = 0.8 nm, where every g_ab ≈ 1.2, the shift U(r_c) = 0 removes the
+    structure beyond r_c and IBI stays far above the noise; at r_c = 1 nm (g ≈ 1.03) the same
+    IBI reaches the noise in a few iterations."""
+    inside = make_mixture_ibi(mixture_target, cutoff=0.8, max_iterations=10)
+    outside = make_mixture_ibi(mixture_target, cutoff=1.0, max_iterations=10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        stuck = inside.run(mixture_target[1])
+        done = outside.run(mixture_target[1])
+    assert done.status == "converged" and len(done.iterations) <= 6, done.errors
+    assert not stuck.converged and stuck.status in ("stalled", "max_iterations")
+    assert stuck.best.error > 3.0 * stuck.best.error_noise, stuck.errors
+    assert stuck.best.error > 2.0 * done.best.error
+
+
 def test_two_type_resume_and_per_pair_cutoffs(mixture_target, tmp_path):
     """Per-pair cutoffs (either key order), and a run resumed from its checkpoints continues
     every pair from the saved next potential."""

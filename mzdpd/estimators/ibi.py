@@ -61,10 +61,12 @@ Convergence (exact criterion). After iteration k:
 
 * **converged** when every pair has ε_k^p <= ``convergence_factor`` · noise_k^p (default 2):
   every residual is within the statistical noise of its RDFs; stop.
-* **stalled** when every pair not yet converged has |ε_k^p − ε_{k−1}^p| <= noise_target^p and
-  |ε_{k−1}^p − ε_{k−2}^p| <= noise_target^p (noise_target^p = √(2/π) ∫ σ_target^p dr /
-  ∫ g_target^p dr): the change is below the noise of the target for two iterations; stop, not
-  converged, with a warning (often a cutoff where g(r_c) ≠ 1, see DESIGN §5).
+* **stalled** when every pair not yet converged has |ε_k^p − ε_{k−1}^p| <= noise_target^p,
+  |ε_{k−1}^p − ε_{k−2}^p| <= noise_target^p and |ε_k^p − ε_{k−2}^p| <= noise_target^p
+  (noise_target^p = √(2/π) ∫ σ_target^p dr / ∫ g_target^p dr): each of the last two changes
+  and their sum are below the noise of the target; stop, not converged, with a warning (often a
+  cutoff where g(r_c) ≠ 1, see DESIGN §5). (The sum matters for a short, noisy target: an error
+  that falls steadily by somewhat less than noise_target per iteration is still converging.)
 * **diverged** when the aggregate ε grew in 3 iterations in a row; stop with a warning.
 * otherwise stop after ``max_iterations`` runs with a warning.
 
@@ -882,7 +884,8 @@ class IterativeBoltzmannInversion:
                 if done[i]:
                     continue
                 e = [it.pairs[i].error for it in records[-3:]]
-                if not (abs(e[2] - e[1]) <= p.target_noise and abs(e[1] - e[0]) <= p.target_noise):
+                steps = (e[2] - e[1], e[1] - e[0], e[2] - e[0])
+                if max(abs(x) for x in steps) > p.target_noise:
                     stalled = False
             if stalled:
                 return "stalled"
@@ -952,7 +955,8 @@ class IterativeBoltzmannInversion:
             messages.append(
                 f"IBI stalled at error {last.error:.3g} > {self.convergence_factor:g} x noise "
                 f"{last.error_noise:.3g} (pairs not converged: {', '.join(open_pairs)}): the "
-                f"error changed by less than the target noise ({self.target_noise:.3g}) twice; "
+                f"error moved by less than the target noise ({self.target_noise:.3g}) over two "
+                "iterations; "
                 "check g(r_c) = 1 and the cutoff (DESIGN §5)"
             )
         elif status == "max_iterations":
