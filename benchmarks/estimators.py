@@ -269,6 +269,10 @@ def friction_at(result: Any, lag: int, cutoff: float) -> dict[str, Any]:
         key = "par" if name == "parallel" else "perp"
         out[f"gamma_{key}"] = mean
         out[f"gamma_{key}_error"] = err
+        # the same average at the last lag: how far the slow creep takes the running integral
+        g_end = np.asarray(getattr(result, f"running_{name}")[-1])
+        end_ok = ok & np.isfinite(g_end)
+        out[f"gamma_{key}_at_max_lag"] = float(np.sum(n[end_ok] * g_end[end_ok]) / n[end_ok].sum())
         out[f"gamma_{key}_r"] = [r4(x) for x in np.where(ok, g, np.nan)]
         out[f"gamma_{key}_r_error"] = [r4(x) for x in np.where(ok, ge, np.nan)]
         if ok.sum() >= 2:
@@ -484,6 +488,10 @@ def main(argv: list[str] | None = None) -> None:
                 "tau_force_ps": r4(ts.tau_force),
                 "tau_velocity_ps": r4(ts.tau_velocity),
                 "separation_ratio": r4(ts.ratio),
+                "markovian_justified": ts.separated,
+                "max_lag_ps": r4(args.gk_max_lag * md.sample_dt),
+                "gamma_par_at_max_lag": r4(at["gamma_par_at_max_lag"]),
+                "gamma_perp_at_max_lag": r4(at["gamma_perp_at_max_lag"]),
                 **{k: v for k, v in at.items() if k.startswith(("fit_", "bins_", "gk_"))},
                 "gamma_par_r": at["gamma_par_r"],
                 "gamma_perp_r": at["gamma_perp_r"],
