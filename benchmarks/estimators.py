@@ -39,8 +39,8 @@ against wall time, ``--figure`` (default benchmarks/out/estimators.png; not comm
 
 Reproduce (one numba thread: the CPU is shared)::
 
-    nice python benchmarks/estimators.py                 # ~10 min: fractions 1/8, 1/4, 1/2, 1
-    nice python benchmarks/estimators.py --quick         # ~2 min: 1/16, 1/8, 1/4, short runs
+    nice python benchmarks/estimators.py                 # ~5 min: fractions 1/8, 1/4, 1/2, 1
+    nice python benchmarks/estimators.py --quick         # ~1 min: 1/16, 1/8, 1/4, short runs
 """
 
 from __future__ import annotations
