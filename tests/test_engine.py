@@ -181,8 +181,9 @@ def test_zero_friction_zero_noise_is_nve():
 
 
 @pytest.mark.parametrize("integrator", ["vv", "shardlow"])
-def test_bit_identical_reruns_and_thread_counts(integrator):
-    state = fluid(box=4.0)
+@pytest.mark.parametrize("box", [4.0, 5.0, 3.0, 2.5])  # 4, 5 (odd), 3 and 2 cell layers
+def test_bit_identical_reruns_and_thread_counts(integrator, box):
+    state = fluid(box=box)
     model = gw_model(gamma_perp=1.0)
     runs = []
     threads = numba.get_num_threads()

@@ -130,7 +130,9 @@ def cell_shardlow_sweep(
     n_phases, n_tasks = layer_phases(n_layers, parallel_layers)
     for phase in range(n_phases):
         for task in nb.prange(n_tasks):
-            layer = layer_of_task(phase, task, parallel_layers)
+            layer = layer_of_task(phase, task, n_layers, parallel_layers)
+            if layer < 0:
+                continue
             first_cell = layer * cells_per_layer
             c = first_cell
             for p in range(cell_start[first_cell], cell_start[first_cell + cells_per_layer]):

@@ -10,9 +10,10 @@ ordered with x slowest, so an x-layer of cells is a contiguous range; a cell own
 the cells of its own layer of index ≥ its own (and, in its own cell, with the later members),
 and all its pairs with the next layer (k + 1 mod n_x). Processing a layer therefore writes only
 to that layer and the next. With an even number of layers ≥ 4, all even layers are processed
-at once (they touch disjoint particles), then all odd layers: the work is parallel, free of
-races, and every particle's force is summed in the same order whatever the number of threads.
-Otherwise the layers are processed one after another in the same order.
+at once (they touch disjoint particles), then all odd layers; with an odd number ≥ 3, the even
+and the odd layers below the last in two phases and the last layer (which writes to layer 0)
+in a third: the work is parallel, free of races, and its order does not depend on the thread
+count. With one or two layers they are processed one after another in the same order.
 
 For each pair within its cutoff r_c (e = r_ij / r_ij, v_ij = v_i − v_j):
 
@@ -142,7 +143,7 @@ def layered_cell_runs(n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     from the cell; whether the shifts are unique (three or more cells along every edge: then a
     wrapped position plus its run's shift is the nearest image and the pair loop needs no
     minimum-image rounding); and whether layers of one parity may be processed in parallel
-    (n_x even and ≥ 4). Run 0 of cell c starts at c itself (the kernels start it after the
+    (n_x ≥ 3). Run 0 of cell c starts at c itself (the kernels start it after the
     particle at hand). With fewer than three cells along y or z the periodic images coincide and
     each neighbour cell is listed once; with n_x = 2 only layer 0 owns the pairs between the two
     layers.
@@ -216,7 +217,7 @@ def layered_cell_runs(n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
                             k += 1
                 n_runs[c] = k
     unique_images = nx >= 3 and ny >= 3 and nz >= 3
-    return runs, n_runs, shifts, unique_images, nx >= 4 and nx % 2 == 0
+    return runs, n_runs, shifts, unique_images, nx >= 3
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -253,18 +254,31 @@ def scatter_rows(source: np.ndarray, order: np.ndarray, out: np.ndarray) -> None
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
-def layer_of_task(phase: int, task: int, parallel_layers: bool) -> int:
+def layer_of_task(phase: int, task: int, n_layers: int, parallel_layers: bool) -> int:
+    """The layer task ``task`` of phase ``phase`` processes, or −1 for none (see
+    :func:`layer_phases`). Layers of one phase write to disjoint particles."""
     # prange indices may be unsigned: mixing them with signed ints would promote to float
     t = np.int64(task)
-    return np.int64(phase) + np.int64(2) * t if parallel_layers else t
+    ph = np.int64(phase)
+    if not parallel_layers:
+        return ph
+    if n_layers % 2 == 0 or ph < 2:
+        return ph + np.int64(2) * t
+    return np.int64(n_layers - 1) if t == 0 else np.int64(-1)
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
 def layer_phases(n_layers: int, parallel_layers: bool) -> tuple[int, int]:
-    """(number of phases, tasks per phase): two parities of n/2 layers, or one of n layers."""
-    if parallel_layers:
+    """(number of phases, tasks per phase). ``parallel_layers`` (n_x ≥ 3, every layer owns its
+    pairs with the next): an even n in two parities of n/2 layers; an odd n in the two parities
+    of the first n − 1 layers and then the last layer alone (it writes to layer 0). Otherwise
+    one layer per phase, in order. Never two tasks of one phase on the same particles: a
+    layer writes to itself and the next."""
+    if not parallel_layers:
+        return n_layers, 1
+    if n_layers % 2 == 0:
         return 2, n_layers // 2
-    return 1, n_layers
+    return 3, (n_layers - 1) // 2
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
@@ -318,7 +332,9 @@ def cell_pair_forces(
     n_phases, n_tasks = layer_phases(n_layers, parallel_layers)
     for phase in range(n_phases):
         for task in nb.prange(n_tasks):
-            layer = layer_of_task(phase, task, parallel_layers)
+            layer = layer_of_task(phase, task, n_layers, parallel_layers)
+            if layer < 0:
+                continue
             first_cell = layer * cells_per_layer
             c = first_cell
             for p in range(cell_start[first_cell], cell_start[first_cell + cells_per_layer]):
@@ -459,7 +475,9 @@ def cell_conservative_observables(
     n_phases, n_tasks = layer_phases(n_layers, parallel_layers)
     for phase in range(n_phases):
         for task in nb.prange(n_tasks):
-            layer = layer_of_task(phase, task, parallel_layers)
+            layer = layer_of_task(phase, task, n_layers, parallel_layers)
+            if layer < 0:
+                continue
             first_cell = layer * cells_per_layer
             c = first_cell
             for p in range(cell_start[first_cell], cell_start[first_cell + cells_per_layer]):
