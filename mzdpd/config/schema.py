@@ -848,6 +848,11 @@ class FrictionTable(_Table):
     fit: Literal["weight", "spline"] = Field(
         "weight", description="weight = gamma0 (1 - r/r_c)^s, spline = smoothing spline"
     )
+    plateau: Literal["first_flat", "maximum"] = Field(
+        "first_flat",
+        description="plateau rule of the running integral: first_flat (first lag where it "
+        "stops rising within its noise) or maximum (its largest value)",
+    )
 
     @model_validator(mode="after")
     def _given_needs_gamma(self) -> FrictionTable:

@@ -212,6 +212,7 @@ def run_friction(context) -> dict[str, Any]:
             max_lag=max_lag,
             frames=frames,
             fit=fr.fit,
+            plateau=fr.plateau,
         )
         separation = timescale_separation(
             cg_trajectory(context), frames=frames, max_lag=max_lag, warn=True
@@ -219,8 +220,8 @@ def run_friction(context) -> dict[str, Any]:
     if result.fit_parallel is None:
         raise EstimatorError(
             "Green–Kubo friction: too few distance bins reached their plateau for a fit of "
-            "gamma_parallel; use a longer MD run, fewer estimate.friction.bins or a longer "
-            "estimate.friction.max_lag_ps"
+            "gamma_parallel; use a longer MD run, fewer estimate.friction.bins, a longer "
+            'estimate.friction.max_lag_ps or estimate.friction.plateau = "maximum"'
         )
     with atomic_output(context.folder / FRICTION_FILE) as tmp, h5py.File(tmp, "w") as f:
         for name, unit in (

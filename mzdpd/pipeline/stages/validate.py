@@ -40,17 +40,24 @@ CURVES_FILE = "curves.h5"
 
 
 def _md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
-    """MSD, D and VACF of the mapped MD beads (the same estimator as for the CG runs)."""
-    from mzdpd.validation.metrics import diffusion_from_msd, msd_vacf_from_trajectory
+    """MSD, D and VACF of the mapped MD beads, by the engine's estimator: the multiple-origin
+    MSD up to ``max_lag_ps`` (at most a quarter of the frames), D from the Einstein fit over 20–80
+    % of the longest lag (the CG side's default range when the lags match) with the error from
+    disjoint particle subsets."""
+    from mzdpd.dpd.observables import diffusion_coefficient
+    from mzdpd.validation.metrics import DiffusionMetric, msd_vacf_from_trajectory
 
     sp = state_point(context)
     cg = read_h5md(cg_trajectory(context), group="trajectory", frames=frames)
     dt = sp["cg_sample_dt"]
-    max_lag = max(4, min(cg.n_frames // 2, round(max_lag_ps / dt)))
+    max_lag = max(4, min(cg.n_frames // 4, round(max_lag_ps / dt)))
     msd, vacf = msd_vacf_from_trajectory(
         cg.position, cg.velocity, dt, max_lag, box=cg.box[0], types=cg.species
     )
-    d = diffusion_from_msd(msd.lag_time, msd.msd[0] if msd.msd.ndim > 1 else msd.msd)
+    fit = diffusion_coefficient(msd)
+    d = DiffusionMetric(
+        fit.D, fit.D_error, fit_range=tuple(fit.fit_range), error_method=fit.error_method
+    )
     return {"msd": msd, "vacf": vacf, "D": d, "n_frames": cg.n_frames}
 
 
@@ -90,11 +97,17 @@ def run(context) -> dict[str, Any]:
     r_cut = scene.estimate.cutoff
     frames = skipped_frames(context)
     cg_ps = dpd.steps * dpd.dt
-    md = _md_dynamics(context, frames, max_lag_ps=min(0.5 * cg_ps, 50.0))
-    D_md = md["D"]
-
     # ---- the CG run of stage dpd ----------------------------------------------------------
     cg = _cg_observables(context.input("dpd"))
+    # the MD MSD over the lags of the CG MSD, so both D come from the same fit range
+    md_lag_ps = float(cg["msd"]["lag_time"][-1])
+    md = _md_dynamics(context, frames, max_lag_ps=md_lag_ps)
+    D_md = md["D"]
+    if abs(md["D"].fit_range[1] - 0.8 * md_lag_ps) > 0.05 * md_lag_ps:
+        notes.append(
+            f"D_MD is fitted up to {md['D'].fit_range[1]:.3g} ps, D_CG up to "
+            f"{0.8 * md_lag_ps:.3g} ps: the MD trajectory is too short for the CG lags"
+        )
     summary = cg["summary"]
     rdf_err = rdf_error(
         r,
@@ -198,7 +211,7 @@ def run(context) -> dict[str, Any]:
     engine_rows = sweep.rows
 
     # ---- error against run time: the estimators (MD length used) -------------------------
-    estimator_rows = _estimator_rows(context, val.md_fractions, target, D_md, frames)
+    estimator_rows = _estimator_rows(context, val.md_fractions, target, D_md, frames, md_lag_ps)
 
     metrics = {
         "rdf_error": _metric(rdf_err),
@@ -227,7 +240,9 @@ def run(context) -> dict[str, Any]:
     }
 
 
-def _estimator_rows(context, fractions, target, D_md, frames: slice) -> list[dict[str, Any]]:
+def _estimator_rows(
+    context, fractions, target, D_md, frames: slice, max_lag_ps: float
+) -> list[dict[str, Any]]:
     """Errors of g(r), γ∥ (Green–Kubo, if estimated) and D_MD from the first fraction f of the
     MD trajectory against those from all of it, with the wall time of each estimate."""
     from mzdpd.estimators import friction_from_h5md, rdf_from_h5md
@@ -256,7 +271,7 @@ def _estimator_rows(context, fractions, target, D_md, frames: slice) -> list[dic
         err = rdf_error(target["r"], rdf.g[0, 0], target["g"][0, 0], est.cutoff, rdf.g_error[0, 0])
         row["rdf_error"], row["rdf_s"] = err.value, time.perf_counter() - t0
         t0 = time.perf_counter()
-        md = _md_dynamics(context, sel, max_lag_ps=min(0.25 * n * sp["cg_sample_dt"], 50.0))
+        md = _md_dynamics(context, sel, max_lag_ps=max_lag_ps)
         d = relative_error(md["D"].value, md["D"].error, D_md.value, None)
         row["diffusion_md"], row["diffusion_rel_error"] = md["D"].value, d.value
         row["diffusion_s"] = time.perf_counter() - t0
@@ -274,6 +289,7 @@ def _estimator_rows(context, fractions, target, D_md, frames: slice) -> list[dic
                     max_lag=max(2, round(fr.max_lag_ps / sp["cg_sample_dt"])),
                     frames=sel,
                     fit=fr.fit,
+                    plateau=fr.plateau,
                 )
             row["gamma_s"] = time.perf_counter() - t0
             if result.fit_parallel is not None:
