@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from mzdpd.config import parse_scene
@@ -313,3 +314,66 @@ def parse_scene_file(path):
     from mzdpd.config import load_scene
 
     return load_scene(path)
+
+
+FROM_TRAJECTORY = """
+[scene]
+name = "from_md_atoms"
+workflow = "from_trajectory"
+seed = 5
+
+[trajectory]
+file = "{atoms}"
+scheme = "{scheme}"
+cg_cutoff = 2.4
+kT = 1.0
+
+[estimate]
+potential = "fm"
+compare = ["bi"]
+[estimate.rdf]
+bins = 40
+[estimate.friction]
+method = "given"
+gamma = 20.0
+
+[dpd]
+integrator = "shardlow"
+dt = 0.02
+steps = 500
+equilibration_steps = 50
+trajectory_interval = 0
+
+[validate]
+friction_variants = ["radial"]
+sweep_integrators = ["shardlow"]
+sweep_dt = [0.02]
+sweep_ps = 4.0
+md_fractions = [1.0]
+"""
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_from_trajectory_runs_with_openmm_unimportable(tiny_run):
+    """The stored atomistic trajectory of the MD stage, mapped and taken through estimators,
+    model, DPD, validation and report in a process where ``import openmm`` fails."""
+    _, run = tiny_run
+    folder = run.parent / "from_trajectory"
+    folder.mkdir()
+    scene = folder / "scene.toml"
+    scene.write_text(
+        FROM_TRAJECTORY.format(atoms=run / "md" / "atoms.h5md", scheme=run / "md" / "scheme.json")
+    )
+    script = (
+        "import sys; sys.modules['openmm'] = None\n"
+        "from mzdpd.cli import main\n"
+        f"code = main(['run', {str(scene)!r}, '--out', {str(folder / 'run')!r}, '--quiet'])\n"
+        "assert 'openmm' not in [m.split('.')[0] for m, v in sys.modules.items() if v]\n"
+        "sys.exit(code)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    metrics = json.loads((folder / "run" / "report" / "metrics.json").read_text())["metrics"]
+    assert metrics["speedup"] is None  # the trajectory came without its MD cost
+    assert np.isfinite(metrics["rdf_error"]) and np.isfinite(metrics["diffusion_rel_error"])
+    assert not (folder / "run" / "friction").exists()  # the friction is given

@@ -23,6 +23,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from mzdpd.estimators import EstimatorError
 from mzdpd.io.atomic import atomic_output, atomic_write_json, finite_or_none
 from mzdpd.io.h5md import read_h5md
 from mzdpd.pipeline.stages.common import cg_trajectory, load_rdf, skipped_frames, state_point
@@ -54,7 +55,14 @@ def _md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
     msd, vacf = msd_vacf_from_trajectory(
         cg.position, cg.velocity, dt, max_lag, box=cg.box[0], types=cg.species
     )
-    fit = diffusion_coefficient(msd)
+    try:
+        fit = diffusion_coefficient(msd)
+    except ValueError as exc:
+        raise EstimatorError(
+            f"{cg_trajectory(context)}: {cg.n_frames} frames every {dt:g} ps are too few for "
+            f"the MSD up to {max_lag_ps:g} ps ({exc}); map a longer trajectory or store "
+            "frames more often"
+        ) from None
     d = DiffusionMetric(
         fit.D, fit.D_error, fit_range=tuple(fit.fit_range), error_method=fit.error_method
     )
@@ -130,7 +138,11 @@ def run(context) -> dict[str, Any]:
     )
     p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}
     p_cg = summary["pressure"]
-    p_err = pressure_error(p_cg["mean"], p_cg["error"], p_md["mean"], p_md["error"])
+    p_err = None
+    if p_md["mean"] is not None and math.isfinite(p_md["mean"]) and p_md["mean"] != 0:
+        p_err = pressure_error(p_cg["mean"], p_cg["error"], p_md["mean"], p_md["error"])
+    else:
+        notes.append("pressure: no MD pressure (give trajectory.pressure); not compared")
     dpd_manifest = context.manifests["dpd"]
     cg_simulated = (dpd.steps + dpd.equilibration_steps) * dpd.dt
     speed = None
@@ -217,7 +229,7 @@ def run(context) -> dict[str, Any]:
         "rdf_error": _metric(rdf_err),
         "pressure_md": {"value": p_md["mean"], "error": p_md["error"]},
         "pressure_cg": {"value": p_cg["mean"], "error": p_cg["error"]},
-        "pressure_rel_error": _metric(p_err),
+        "pressure_rel_error": _metric(p_err) if p_err is not None else None,
         "diffusion_md": _metric(D_md),
         "diffusion_cg": {"value": D_cg.get("D", math.nan), "error": D_cg.get("error", math.nan)},
         "diffusion_rel_error": _metric(diffusion_rel),
