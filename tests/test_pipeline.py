@@ -235,8 +235,13 @@ cg_cutoff = 2.4
 
 [estimate]
 potential = "bi"
+compare = ["ibi"]
 [estimate.rdf]
 bins = 40
+[estimate.ibi]
+max_iterations = 2
+steps = 1000
+equilibration_steps = 100
 [estimate.friction]
 bins = 6
 max_lag_ps = 0.5
@@ -293,6 +298,9 @@ def test_mzdpd_workflow_writes_a_report_with_finite_metrics(tiny_run):
     rows = metrics["error_vs_runtime"]
     assert len(rows["engine"]) == 4 and len(rows["estimators"]) == 2
     assert all(math.isfinite(r["wall_s"]) for r in rows["engine"])
+    assert {v["potential"] for v in metrics["variants"]} == {"bi", "ibi"}
+    ibi = json.loads((run / "ibi" / MANIFEST).read_text())["summary"]
+    assert 1 <= ibi["iterations"] <= 2 and math.isfinite(ibi["rdf_error"])
 
 
 @pytest.mark.filterwarnings("ignore")

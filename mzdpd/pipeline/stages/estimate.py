@@ -128,30 +128,27 @@ def _initial_state(context):
 
 
 def run_ibi(context) -> dict[str, Any]:
-    """Iterative Boltzmann inversion with the built-in engine, from the BI potential."""
+    """Iterative Boltzmann inversion with the built-in engine, from the BI potential, every
+    type pair at once (one engine run per iteration); resumes from its iterations."""
     from mzdpd.estimators import IterativeBoltzmannInversion
     from mzdpd.model import WeightFriction
 
     scene, sp, rdf = context.scene, state_point(context), _target(context)
     ibi, names = scene.estimate.ibi, rdf["type_names"]
-    if len(names) != 1:
-        raise EstimatorError(
-            f"estimate.potential/compare = ibi: the IBI stage handles one bead type, this "
-            f"trajectory has {len(names)} ({', '.join(names)}); use bi or fm"
-        )
     pressure = sp.get("pressure") or {}
     estimator = IterativeBoltzmannInversion(
         rdf["r"],
-        rdf["g"][0, 0],
-        rdf["g_error"][0, 0],
+        rdf["g"] if len(names) > 1 else rdf["g"][0, 0],
+        rdf["g_error"] if len(names) > 1 else rdf["g_error"][0, 0],
         sp["kT"],
         scene.estimate.cutoff,
-        bead_type=names[0],
-        mass=sp["bead_type_masses"][0],
+        bead_type=tuple(names) if len(names) > 1 else names[0],
+        mass=tuple(sp["bead_type_masses"]) if len(names) > 1 else sp["bead_type_masses"][0],
         friction=WeightFriction(ibi.gamma),
         alpha=ibi.alpha,
         max_iterations=ibi.max_iterations,
         pressure_target=pressure.get("mean") if ibi.pressure_correction else None,
+        smooth_window=ibi.smooth_window,
         dt=ibi.dt,
         equilibration_steps=ibi.equilibration_steps,
         production_steps=ibi.steps,
@@ -162,9 +159,13 @@ def run_ibi(context) -> dict[str, Any]:
         result = estimator.run(
             _initial_state(context), checkpoint_dir=context.folder / "iterations"
         )
+    tables = {
+        (pair.type_a, pair.type_b): table
+        for pair, table in zip(result.interactions, result.tables, strict=True)
+    }
     save_potentials(
         context.folder / POTENTIAL_FILE,
-        {(names[0], names[0]): result.table},
+        tables,
         route="ibi",
         status=result.status,
         errors=result.errors.tolist(),
@@ -174,11 +175,15 @@ def run_ibi(context) -> dict[str, Any]:
         f["error_noise"] = np.array([it.error_noise for it in result.iterations])
         f["pressure"] = np.array([it.pressure for it in result.iterations])
         f["pressure"].attrs["unit"] = "kJ mol-1 nm-3"
-        f["rdf_g"] = np.stack([it.rdf_g for it in result.iterations])
-        f["potential"] = np.stack([it.potential for it in result.iterations])
-        f["potential"].attrs["unit"] = "kJ mol-1"
-        f["r"] = result.iterations[0].r
-        f["r"].attrs["unit"] = "nm"
+        for a, b in tables:
+            g = f.create_group(f"{a}-{b}")
+            records = [it.pair(a, b) for it in result.iterations]
+            g["r"] = records[0].r
+            g["r"].attrs["unit"] = "nm"
+            g["rdf_g"] = np.stack([rec.rdf_g for rec in records])
+            g["potential"] = np.stack([rec.potential for rec in records])
+            g["potential"].attrs["unit"] = "kJ mol-1"
+            g["error"] = np.array([rec.error for rec in records])
     return {
         "iterations": len(result.iterations),
         "status": result.status,
