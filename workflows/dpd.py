@@ -1,5 +1,7 @@
 """dpd: the built-in engine on the model and start the scene gives."""
 
+from mzdpd.workflows import _stages as s
+
 from mzdpd.pipeline.graph import Stage, Workflow
 
 WORKFLOW = Workflow(
@@ -10,6 +12,8 @@ WORKFLOW = Workflow(
             "dpd",
             "mzdpd.pipeline.stages.dpd:run_scene_model",
             config=("scene.seed", "system", "model", "dpd"),
+            code=s.ENGINE_CODE,
+            libraries=s.NUMERIC,
         ),
     ),
     default_outputs=("dpd",),

@@ -14,9 +14,13 @@ the scene makes unnecessary (no friction estimate when the friction is given).
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import importlib
+import importlib.util
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from mzdpd.config.errors import ConfigError
@@ -30,8 +34,11 @@ class Stage:
     :class:`mzdpd.pipeline.runner.StageContext`, returning a JSON-able summary dict.
 
     ``version`` is bumped when the stage's outputs change meaning for the same inputs, so old
-    caches are not trusted. ``resumable`` stages keep a half-finished folder for the next run
-    to continue (MD checkpoints, IBI iterations); others start again from an empty folder.
+    caches are not trusted. ``code`` names the modules or packages the stage runs: the SHA-256
+    of their source enters the key, so a fix in them reruns the stage (and a change elsewhere
+    does not); ``libraries`` names distributions whose installed version enters it.
+    ``resumable`` stages keep a half-finished folder for the next run to continue (MD
+    checkpoints, IBI iterations); others start again from an empty folder.
     """
 
     name: str
@@ -41,6 +48,8 @@ class Stage:
     version: int = 1
     resumable: bool = False
     description: str = ""
+    code: tuple[str, ...] = ()
+    libraries: tuple[str, ...] = ()
 
     def inputs(self, scene) -> tuple[str, ...]:
         return tuple(self.needs(scene)) if callable(self.needs) else tuple(self.needs)
@@ -157,3 +166,32 @@ def config_value(scene, path: str) -> Any:
             return None
         value = value.get(part)
     return value
+
+
+@functools.cache
+def source_hash(names: tuple[str, ...]) -> str:
+    """SHA-256 of the source files of modules or packages ``names`` (all ``.py`` files under a
+    package), without importing them."""
+    h = hashlib.sha256()
+    for name in sorted(names):
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            raise ValueError(f"stage code {name!r}: no such module")
+        origin = Path(spec.origin)
+        files = sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" else [origin]
+        for path in files:
+            h.update(path.as_posix().split("/mzdpd/", 1)[-1].encode())
+            h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def library_versions(names: tuple[str, ...]) -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in names:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out

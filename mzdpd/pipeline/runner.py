@@ -34,7 +34,14 @@ from typing import Any
 from mzdpd import __version__
 from mzdpd.config.errors import ConfigError
 from mzdpd.io.atomic import atomic_write_json, finite_or_none
-from mzdpd.pipeline.graph import Stage, Workflow, config_value, load_workflow
+from mzdpd.pipeline.graph import (
+    Stage,
+    Workflow,
+    config_value,
+    library_versions,
+    load_workflow,
+    source_hash,
+)
 
 MANIFEST = "manifest.json"
 IN_PROGRESS = ".in_progress.json"
@@ -89,6 +96,8 @@ def stage_key(stage: Stage, scene, input_keys: dict[str, str]) -> tuple[str, dic
         "mzdpd_version": __version__,
         "config": {path: config_value(scene, path) for path in stage.config},
         "inputs": dict(sorted(input_keys.items())),
+        "code": source_hash(tuple(stage.code)) if stage.code else None,
+        "libraries": library_versions(tuple(stage.libraries)),
     }
     text = json.dumps(record, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest(), record
@@ -142,9 +151,11 @@ def _stale_reason(manifest: dict[str, Any], record: dict[str, Any]) -> str:
     for name in sorted(set(old.get("inputs", {})) | set(record["inputs"])):
         if old.get("inputs", {}).get(name) != record["inputs"].get(name):
             reasons.append(f"input {name} changed")
-    for item in ("stage_version", "mzdpd_version"):
+    for item in ("stage_version", "mzdpd_version", "libraries"):
         if old.get(item) != record[item]:
             reasons.append(f"{item} {old.get(item)} -> {record[item]}")
+    if old.get("code") != record["code"]:
+        reasons.append("the stage's code changed")
     return "; ".join(reasons) or "key changed"
 
 
