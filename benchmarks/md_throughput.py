@@ -53,6 +53,13 @@ def main() -> None:
         help="stage: the MD stage's NVE integrator (leapfrog VerletIntegrator with on-step "
         "velocities for unconstrained systems); custom_vv: the velocity-Verlet CustomIntegrator",
     )
+    parser.add_argument(
+        "--mapper",
+        choices=("background", "inline"),
+        default="background",
+        help="background: map in a worker thread while OpenMM steps (what the MD stage does); "
+        "inline: map in the reporter call",
+    )
     args = parser.parse_args()
 
     import numba
@@ -120,14 +127,20 @@ def main() -> None:
                         masses=np.asarray(scheme.bead_masses),
                     )
                     mapper.map_frame(melt.positions, melt.box)  # compile before timing
-                    simulation.reporters.append(
-                        CGMappingReporter(
-                            mapper, args.cg_interval, lambda _s, w=writer: w, 0.005, kick
-                        )
+                    reporter = CGMappingReporter(
+                        mapper,
+                        args.cg_interval,
+                        lambda _s, w=writer: w,
+                        0.005,
+                        kick,
+                        background=args.mapper == "background",
                     )
+                    simulation.reporters.append(reporter)
                 simulation.step(100)  # warm-up (kernels, neighbour lists)
                 started = time.perf_counter()
                 simulation.step(args.steps)
+                if writer is not None:
+                    reporter.close()  # the last frames are mapped and written
                 wall = time.perf_counter() - started
                 if writer is not None:
                     writer.close()
@@ -143,6 +156,7 @@ def main() -> None:
                 "steps": args.steps,
                 "cg_interval": args.cg_interval if pair_forces is not None else None,
                 "integrator": args.integrator,
+                "mapper": args.mapper,
                 "threads": args.threads,
                 "mapper_threads": args.mapper_threads,
                 "repeats": args.repeats,

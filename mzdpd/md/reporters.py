@@ -8,7 +8,9 @@ so a resumed run reports on the same steps as an uninterrupted one.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 from openmm import unit
@@ -18,6 +20,14 @@ from mzdpd.io.h5md import H5MDWriter
 _NM = unit.nanometer
 _VEL = unit.nanometer / unit.picosecond
 _FORCE = unit.kilojoule_per_mole / unit.nanometer
+
+
+def _one_numba_thread() -> None:
+    """numba's thread count is per calling thread: the mapper worker maps on one (two fight
+    OpenMM's own threads for the two cores)."""
+    import numba
+
+    numba.set_num_threads(1)
 
 
 def _steps_to_next(simulation, interval: int) -> int:
@@ -68,19 +78,54 @@ class CGMappingReporter:
         writer_for_step: Callable[[int], H5MDWriter],
         dt,
         half_kick: np.ndarray | None = None,
+        background: bool = False,
+        max_pending: int = 8,
     ):
         self.mapper = mapper
         self.interval = int(interval)
         self.writer_for_step = writer_for_step
         self.dt = float(dt)
         self.half_kick = half_kick
+        # OpenMM releases the GIL while it steps: a worker thread maps and writes the frames
+        # meanwhile, in order, so the files are those of the serial reporter
+        self._pool = None
+        self._pending: deque[Future] = deque()
+        self._max_pending = int(max_pending)
+        if background:
+            self._pool = ThreadPoolExecutor(
+                max_workers=1,
+                thread_name_prefix="mzdpd-mapper",
+                initializer=_one_numba_thread,
+            )
 
     def describeNextReport(self, simulation):
         return (_steps_to_next(simulation, self.interval), True, True, True, False, True)
 
     def report(self, simulation, state) -> None:
         step = int(simulation.currentStep)
-        positions, velocities, forces, box = on_step_arrays(state, self.half_kick)
+        arrays = on_step_arrays(state, self.half_kick)
+        if self._pool is None:
+            self._map_and_write(step, *arrays)
+            return
+        while len(self._pending) >= self._max_pending:
+            self._pending.popleft().result()
+        self._pending.append(self._pool.submit(self._map_and_write, step, *arrays))
+
+    def flush(self) -> None:
+        """Wait until every frame reported so far is written (re-raising a worker's error)."""
+        while self._pending:
+            self._pending.popleft().result()
+
+    def close(self) -> None:
+        """Flush, then stop the worker thread."""
+        try:
+            self.flush()
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True, cancel_futures=True)
+                self._pool = None
+
+    def _map_and_write(self, step, positions, velocities, forces, box) -> None:
         frame = self.mapper.map_frame(positions, box, velocities=velocities, forces=forces)
         writer = self.writer_for_step(step)
         time = step * self.dt

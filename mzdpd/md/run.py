@@ -391,11 +391,15 @@ def run_md(
     thermo.rows = [
         tuple(math.nan if x is None else x for x in row) for row in state_record.get("thermo", [])
     ]
-    simulation.reporters.append(
-        CGMappingReporter(
-            mapper, settings.cg_interval, cg_segments.writer_for_step, settings.dt, kick
-        )
+    cg_reporter = CGMappingReporter(
+        mapper,
+        settings.cg_interval,
+        cg_segments.writer_for_step,
+        settings.dt,
+        kick,
+        background=True,
     )
+    simulation.reporters.append(cg_reporter)
     simulation.reporters.append(
         AtomTrajectoryReporter(
             settings.atom_interval, atom_segments.writer_for_step, settings.dt, kick
@@ -420,6 +424,7 @@ def run_md(
             wall_seconds += time.perf_counter() - wall0
             done_steps += chunk
             # a block is complete: commit its segments, then the checkpoint, then the record
+            cg_reporter.flush()
             cg_segments.commit()
             atom_segments.commit()
             with atomic_output(checkpoint_file) as tmp:
@@ -439,10 +444,15 @@ def run_md(
                 },
             )
     except BaseException:
+        try:
+            cg_reporter.close()
+        except Exception:  # the error that stopped the run is the one to report
+            log.exception("mapping worker failed while the run was being stopped")
         cg_segments.abort()
         atom_segments.abort()
         raise
     finally:
+        cg_reporter.close()
         numba.set_num_threads(numba_threads)
 
     # ---- join segments and summarise -------------------------------------------------------
