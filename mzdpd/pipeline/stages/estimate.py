@@ -275,53 +275,56 @@ def run_friction(context) -> dict[str, Any]:
     }
 
 
-def friction_tables(context, variant: str = "radial+transverse", scale: float = 1.0):
-    """The friction terms (parallel, perpendicular) of the model: Green–Kubo fits as tables,
-    the given values, or none; ``variant`` "radial" drops γ⊥, ``scale`` multiplies both."""
+def friction_source(context):
+    """The friction of the model as :func:`~mzdpd.estimators.assemble.assemble_model` takes
+    it: the Green–Kubo fits (tables on [0, r_c], vanishing at r_c), the given weight-form
+    values, or None."""
+    from mzdpd.estimators.assemble import PairFriction
     from mzdpd.model import TabulatedFriction, WeightFriction
 
     fr = context.scene.estimate.friction
     if fr.method == "none":
-        return None, None
+        return None
     if fr.method == "given":
-        parallel = WeightFriction(scale * fr.gamma) if fr.gamma else None
-        perpendicular = (
-            WeightFriction(scale * fr.gamma_perpendicular)
-            if fr.gamma_perpendicular and variant != "radial"
-            else None
+        return PairFriction(
+            WeightFriction(fr.gamma) if fr.gamma else None,
+            WeightFriction(fr.gamma_perpendicular) if fr.gamma_perpendicular else None,
         )
-        return parallel, perpendicular
     with h5py.File(context.input("friction") / FRICTION_FILE, "r") as f:
         r = f["fit_r"][()]
-        parallel = TabulatedFriction(r, scale * f["fit_parallel"][()])
-        gp = scale * f["fit_perpendicular"][()]
-    perpendicular = None if variant == "radial" or not np.any(gp > 0) else TabulatedFriction(r, gp)
-    return parallel, perpendicular
+        parallel, perpendicular = f["fit_parallel"][()], f["fit_perpendicular"][()]
+    return PairFriction(
+        TabulatedFriction(r, parallel),
+        TabulatedFriction(r, perpendicular) if np.any(perpendicular > 0) else None,
+    )
 
 
 def build_cg_model(context, route: str, variant: str = "radial+transverse", scale: float = 1.0):
-    """The :class:`~mzdpd.model.CGModel` of potential ``route`` and a friction variant."""
-    from mzdpd.estimators import to_pair_interaction
-    from mzdpd.model import CGModel
+    """The :class:`~mzdpd.model.CGModel` of potential ``route`` and a friction variant
+    (``"radial"`` drops γ⊥, ``scale`` multiplies both), with its provenance."""
+    from mzdpd.estimators.assemble import assemble_model
 
     sp = state_point(context)
-    tables = load_potentials(context.input(route) / POTENTIAL_FILE)
-    parallel, perpendicular = friction_tables(context, variant, scale)
-    pairs = tuple(
-        to_pair_interaction(
-            table, a, b, friction_parallel=parallel, friction_perpendicular=perpendicular
-        )
-        for (a, b), table in tables.items()
+    scene = context.scene
+    est = scene.slice("estimate")
+    return assemble_model(
+        load_potentials(context.input(route) / POTENTIAL_FILE),
+        sp["bead_type_masses"],
+        bead_types=sp["bead_types"],
+        friction=friction_source(context),
+        variant=variant,
+        friction_scale=scale,
+        estimator_settings={
+            "potential": route,
+            **{k: est[k] for k in (route, "friction", "rdf") if k in est},
+        },
+        provenance={
+            "scene": str(scene.source),
+            "seed": scene.scene.seed,
+            "kT": sp["kT"],
+            "cache_keys": {name: m.get("key") for name, m in context.manifests.items()},
+        },
     )
-    provenance = {
-        "potential": route,
-        "friction": context.scene.slice("estimate")["friction"],
-        "friction_variant": variant,
-        "friction_scale": scale,
-        "kT": sp["kT"],
-        "source": str(cg_trajectory(context)),
-    }
-    return CGModel(tuple(sp["bead_types"]), tuple(sp["bead_type_masses"]), pairs, (), provenance)
 
 
 def run_model(context) -> dict[str, Any]:
