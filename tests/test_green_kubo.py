@@ -421,6 +421,42 @@ def test_correlated_force_plateau_after_the_rise():
 
 
 @pytest.mark.filterwarnings("ignore::mzdpd.estimators.green_kubo.GreenKuboWarning")
+def test_knee_rule_takes_the_fast_part_of_a_two_time_scale_force():
+    """A fast AR(1) force (correlation 1 frame) plus a weak slow one (4000 frames): the running
+    integral rises to the fast part's γ, then keeps growing with the slow tail, so first_flat
+    finds no plateau; the knee rule returns the fast part."""
+    n_pairs, n_frames = 150, 1500
+    fast, pos, box, exact_fast = ar1_pairs(n_pairs, n_frames, tau=1.0)
+    rng = np.random.default_rng(7)
+    a, sigma = math.exp(-1.0 / 4000.0), 0.3
+    slow = np.empty((n_frames, n_pairs, 3))
+    slow[0] = sigma * rng.normal(size=(n_pairs, 3))
+    for t in range(1, n_frames):
+        slow[t] = a * slow[t - 1] + math.sqrt(1 - a * a) * sigma * rng.normal(size=(n_pairs, 3))
+    mixed = PairForceSeries(
+        step=fast.step,
+        time=fast.time,
+        offset=fast.offset,
+        pairs=fast.pairs,
+        values=fast.values + slow.reshape(-1, 3),
+        distances=fast.distances,
+        units={},
+    )
+    results = {}
+    for rule in ("first_flat", "knee"):
+        gk = GreenKuboFriction(RC, 2, KT, 40, plateau=rule)
+        gk.accumulate(mixed, pos, box)
+        results[rule] = gk.compute(fit=None, warn=False)
+    assert not results["first_flat"].reached_plateau_parallel[0]
+    knee = results["knee"]
+    assert knee.reached_plateau_parallel[0] and knee.reached_plateau_perpendicular[0]
+    assert knee.plateau_time_parallel[0] <= 0.5  # soon after the fast rise (the tail: 2 ps)
+    assert abs(knee.gamma_parallel[0] / exact_fast - 1) < 0.15  # 1.37 at the last lag
+    assert abs(knee.gamma_perpendicular[0] / exact_fast - 1) < 0.15
+    assert knee.running_parallel[-1, 0] > 1.2 * knee.gamma_parallel[0]  # the tail is there
+
+
+@pytest.mark.filterwarnings("ignore::mzdpd.estimators.green_kubo.GreenKuboWarning")
 def test_slow_force_reports_no_plateau_within_lags():
     pf, pos, box, _ = ar1_pairs(40, 400, tau=200.0)
     gk = GreenKuboFriction(RC, 2, KT, 20)

@@ -848,10 +848,11 @@ class FrictionTable(_Table):
     fit: Literal["weight", "spline"] = Field(
         "weight", description="weight = gamma0 (1 - r/r_c)^s, spline = smoothing spline"
     )
-    plateau: Literal["first_flat", "maximum"] = Field(
+    plateau: Literal["first_flat", "maximum", "knee"] = Field(
         "first_flat",
         description="plateau rule of the running integral: first_flat (first lag where it "
-        "stops rising within its noise) or maximum (its largest value)",
+        "stops rising within its noise), maximum (its largest value) or knee (where it grows "
+        "least after the fast rise, for a slow tail without a flat plateau)",
     )
 
     @model_validator(mode="after")

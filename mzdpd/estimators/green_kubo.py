@@ -51,10 +51,16 @@ with e_IJ = R_IJ/|R_IJ|, R_IJ = R_I − R_J (minimum image), δF∥ = e·δF, δ
   the largest I(K), which must be followed by ``window`` lags with data, γ = I(K*), τ = K* Δt_s;
   meant for a clear maximum (unconstrained MD with a resolved rise), since the maximum of a
   flat, noisy integral falls anywhere (it is biased up by the noise, and at the last lags it is
-  reported as not reached). A plateau is *not reached* (γ = NaN, ``reached_plateau_* = False``,
-  a warning naming the bins) when no lag up to ``max_lag`` (or the last lag with data)
-  qualifies, when a bin has samples in fewer than two error blocks, or when the trajectory is
-  too short for independent blocks: it must hold ``n_blocks × (K* + window)`` frames at least,
+  reported as not reached). ``plateau="knee"``: for a running integral that rises fast over τ_F
+  and then keeps growing slowly without a flat part (a slow tail of the force correlation, as
+  between soft star-polymer centres), K* is the first lag where I(K) − s K stops rising within
+  its noise (as ``first_flat``), s the slope of the slow tail by least squares over the second
+  half of the lags, and γ = I(K*): the friction of the fast,
+  Markovian part; the slow tail is left out and the report's time-scale diagnostic
+  says how poor the separation is. A plateau is *not reached* (γ = NaN, ``reached_plateau_* =
+  False``, a warning naming the bins) when no lag up to ``max_lag`` (or the last lag with data)
+  qualifies, when a bin has samples in fewer than two error blocks, or when the trajectory is too
+  short for independent blocks: it must hold ``n_blocks × (K* + window)`` frames at least,
   and the lags must not run out with the trajectory before a plateau is seen.
 * **Errors.** Block averaging over time origins: the origins are grouped into ``n_blocks``
   contiguous blocks of frames (from at most 64 sub-blocks, merged pairwise as the run grows),
@@ -135,7 +141,7 @@ SEPARATION_THRESHOLD = 0.1
 
 PROJECTIONS = ("initial", "instantaneous")
 MeanForce = tuple[np.ndarray, np.ndarray] | Callable[[np.ndarray], np.ndarray]
-PLATEAU_RULES = ("first_flat", "maximum")
+PLATEAU_RULES = ("first_flat", "maximum", "knee")
 FIT_METHODS = ("weight", "spline")
 
 
@@ -757,7 +763,7 @@ class GreenKuboFriction:
             # the largest I in the flat window [K*, K* + w]: at K* itself on a decaying
             # integral, near the end of the window on one still rising within its noise
             k_value = k_star.copy()
-            for b in idx:
+            for b in idx if self.plateau != "knee" else ():
                 k_value[b] = k_star[b] + int(np.argmax(total[k_star[b] : k_star[b] + w + 1, b]))
             gamma[idx] = total[k_value[idx], idx]
             gamma_err[idx] = err[k_value[idx], idx]
@@ -886,6 +892,18 @@ class GreenKuboFriction:
             if k_max < 0:
                 continue
             col = total[: k_max + 1, b]
+            bb = blocks[:, :, b]
+            if self.plateau == "knee":
+                # detrend by the slow tail's slope (least squares over the second half of the
+                # lags), then the first flat lag of what is left: the end of the fast rise
+                lags = np.arange(k_max + 1, dtype=np.float64)
+                tail = slice(k_max // 2, k_max + 1)
+                if k_max < 4 or not np.all(np.isfinite(col[tail])):
+                    reason[b] = 2 if k_max + 1 >= n_frames else 1
+                    continue
+                slope = np.polyfit(lags[tail], col[tail], 1)[0]
+                col = col - slope * lags
+                bb = bb[:, : k_max + 1] - slope * lags
             if self.plateau == "maximum":
                 k = int(np.argmax(col))
                 if k + w > k_max:
@@ -897,11 +915,11 @@ class GreenKuboFriction:
             else:
                 candidates = range(0, k_max - w + 1)
             for k in candidates:
-                diff = blocks[:, k + w, b] - blocks[:, k, b]
+                diff = bb[:, k + w] - bb[:, k]
                 diff = diff[np.isfinite(diff)]
                 if diff.size < 2:
                     # sparse bin, or blocks at the end of a short run without these lags
-                    reason[b] = 3 if np.isfinite(blocks[:, 0, b]).sum() < 2 else 2
+                    reason[b] = 3 if np.isfinite(bb[:, 0]).sum() < 2 else 2
                     k_star[b] = k
                     break
                 sigma = diff.std(ddof=1) / math.sqrt(diff.size)

@@ -226,7 +226,7 @@ def run_friction(context) -> dict[str, Any]:
         raise EstimatorError(
             "Green–Kubo friction: too few distance bins reached their plateau for a fit of "
             "gamma_parallel; use a longer MD run, fewer estimate.friction.bins, a longer "
-            'estimate.friction.max_lag_ps or estimate.friction.plateau = "maximum"'
+            'estimate.friction.max_lag_ps or estimate.friction.plateau = "knee"'
         )
     with atomic_output(context.folder / FRICTION_FILE) as tmp, h5py.File(tmp, "w") as f:
         for name, unit in (
