@@ -164,6 +164,10 @@ def run(context) -> dict[str, Any]:
                     " > 0.1; the Markovian DPD friction is not justified (expect memory effects)"
                 )
 
+    # every CG diffusion coefficient from the MSD over the lags and fit range of D_MD: the star
+    # melt is subdiffusive for tens of ps, so D depends on the range
+    same_fit = {"max_lag_ps": md_lag_ps, "fit_range": tuple(D_md.fit_range)}
+
     # ---- variants: potentials x friction ---------------------------------------------------
     start = _initial_state(context)
     variant_rows: list[dict[str, Any]] = []
@@ -189,6 +193,7 @@ def run(context) -> dict[str, Any]:
                     reference_diffusion=reference_D,
                     equilibration_ps=dpd.equilibration_steps * dpd.dt,
                     rdf_r_max=float(target["edges"][-1]),
+                    **same_fit,
                 )
                 row = result.rows[0]
                 if variant == "rescaled" and attempt == 0 and np.isfinite(row["diffusion"]):
@@ -219,6 +224,7 @@ def run(context) -> dict[str, Any]:
         reference_diffusion=reference_D,
         equilibration_ps=dpd.equilibration_steps * dpd.dt,
         rdf_r_max=float(target["edges"][-1]),
+        **same_fit,
     )
     engine_rows = sweep.rows
 
