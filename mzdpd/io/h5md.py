@@ -111,6 +111,7 @@ class _Pending:
 
     def __init__(self, ds: h5py.Dataset):
         self.ds = ds
+        self.dtype = ds.dtype  # h5py property lookups cost microseconds each: keep it
         self.blocks: list[np.ndarray] = []
 
     def flush(self) -> None:
@@ -202,6 +203,7 @@ class H5MDWriter:
         self._compression = compression
         self._last_step: dict[str, int] = {}
         self._pending: dict[str, _Pending] = {}
+        self._pair_datasets: dict[str, h5py.Dataset] | None = None
         self._pending_frames = 0
         self._pending_bytes = 0
         self._pair_rows = 0
@@ -287,12 +289,16 @@ class H5MDWriter:
         self._frame_done()
 
     # ---- buffered appends ------------------------------------------------------------------
-    def _push(self, ds: h5py.Dataset, row: Any, *, block: bool = False) -> None:
-        """Queue one row (or, with ``block``, a block of rows) for ``ds``; copies the data."""
-        pending = self._pending.get(ds.name)
+    def _push(
+        self, ds: h5py.Dataset, row: Any, *, block: bool = False, key: str | None = None
+    ) -> None:
+        """Queue one row (or, with ``block``, a block of rows) for ``ds``; copies the data.
+        ``key`` is the dataset's path if the caller knows it (saves an h5py lookup per row)."""
+        key = ds.name if key is None else key
+        pending = self._pending.get(key)
         if pending is None:
-            pending = self._pending[ds.name] = _Pending(ds)
-        a = np.array(row, dtype=ds.dtype)
+            pending = self._pending[key] = _Pending(ds)
+        a = np.array(row, dtype=pending.dtype)
         pending.blocks.append(a if block else a[None])
         self._pending_bytes += a.nbytes
 
@@ -383,7 +389,7 @@ class H5MDWriter:
             if np.any(d < 0):
                 raise ValueError("pair distances must be >= 0 (nm)")
         step = self._check_step(_PAIRS, step, time)
-        if _PAIRS not in self._file:
+        if self._pair_datasets is None and _PAIRS not in self._file:
             g = self._file.create_group(_PAIRS)
             _series(g, "step", (), np.int64)
             _series(g, "time", (), np.float64).attrs["unit"] = units.TIME
@@ -416,13 +422,16 @@ class H5MDWriter:
                 chunks=(_PAIR_CHUNK,),
                 **kw,
             ).attrs["unit"] = units.LENGTH
-        g = self._file[_PAIRS]
+        if self._pair_datasets is None:  # one lookup per file, not per frame
+            g = self._file[_PAIRS]
+            self._pair_datasets = {name: g[name] for name in g}
+        ds = self._pair_datasets
         for name, data in (("pairs", p), ("value", v), ("distance", d)):
-            self._push(g[name], data, block=True)
+            self._push(ds[name], data, block=True, key=f"/{_PAIRS}/{name}")
         self._pair_rows += n_pairs
-        self._push(g["offset"], self._pair_rows)
-        self._push(g["step"], step)
-        self._push(g["time"], float(time))
+        self._push(ds["offset"], self._pair_rows, key=f"/{_PAIRS}/offset")
+        self._push(ds["step"], step, key=f"/{_PAIRS}/step")
+        self._push(ds["time"], float(time), key=f"/{_PAIRS}/time")
         self._frame_done()
 
     def write_extra(
