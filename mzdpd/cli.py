@@ -177,6 +177,13 @@ def main(argv: list[str] | None = None) -> int:
         return fail(
             "interrupted; finished outputs are kept, partial ones removed", EXIT_INTERRUPTED
         )
+    except BrokenPipeError:
+        # the reader of our output went away (``mzdpd run ... | head``): stop quietly; stdout
+        # is pointed at devnull so the interpreter's final flush does not raise again
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":  # pragma: no cover
