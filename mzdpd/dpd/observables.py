@@ -570,6 +570,27 @@ def _lag_mask(lag_time: np.ndarray, t_min: float, t_max: float) -> np.ndarray:
     return (lag_time >= t_min - tol) & (lag_time <= t_max + tol)
 
 
+def einstein_fit_mask(
+    lag_time: np.ndarray, fit_range: tuple[float, float] | None = None
+) -> np.ndarray:
+    """The lags of the Einstein fit MSD ≈ 6 D t + c: those within ``fit_range`` (ps,
+    inclusive), default 20 % to 80 % of the longest lag. At least 3 lags, else ValueError."""
+    t = np.asarray(lag_time, dtype=np.float64)
+    if fit_range is None:
+        t_min, t_max = 0.2 * t[-1], 0.8 * t[-1]
+    else:
+        t_min, t_max = (float(x) for x in fit_range)
+        if not t_min < t_max:
+            raise ValueError(f"fit_range must have t_min < t_max, got {fit_range}")
+    mask = _lag_mask(t, t_min, t_max)
+    if mask.sum() < 3:
+        raise ValueError(
+            f"fit_range ({t_min:g}, {t_max:g}) ps covers {mask.sum()} lags (of lag times "
+            f"0..{t[-1]:g} ps); need at least 3: widen the range or use more lags"
+        )
+    return mask
+
+
 def _slope(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares slope of ``y ≈ a + b t`` along the last axis, and its standard error."""
     tc = t - t.mean()
@@ -608,18 +629,7 @@ def diffusion_coefficient(
     t = np.asarray(msd.lag_time)
     if t.size < 3:
         raise ValueError(f"need at least 3 lags for a slope, the MSD has {t.size}")
-    if fit_range is None:
-        t_min, t_max = 0.2 * t[-1], 0.8 * t[-1]
-    else:
-        t_min, t_max = (float(x) for x in fit_range)
-        if not t_min < t_max:
-            raise ValueError(f"fit_range must have t_min < t_max, got {fit_range}")
-    mask = _lag_mask(t, t_min, t_max)
-    if mask.sum() < 3:
-        raise ValueError(
-            f"fit_range ({t_min:g}, {t_max:g}) ps covers {mask.sum()} lags (of lag times "
-            f"0..{t[-1]:g} ps); need at least 3: widen the range or use more lags"
-        )
+    mask = einstein_fit_mask(t, fit_range)
     curve, subsets = _select_curves(
         msd.msd, msd.msd_by_type, msd.subset_msd, msd.subset_size, type_index
     )

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from mzdpd.dpd.observables import MSDResult, VACFResult
+from mzdpd.dpd.observables import MSDResult, VACFResult, einstein_fit_mask
 
 __all__ = [
     "DiffusionMetric",
@@ -468,23 +468,6 @@ def vacf_error(
     return VACFErrorMetric(value=value, error=error, t_max=t_max_used, t_max_rule=rule)
 
 
-def _fit_mask(t: np.ndarray, fit_range: tuple[float, float] | None) -> np.ndarray:
-    if fit_range is None:
-        t_min, t_max = 0.2 * t[-1], 0.8 * t[-1]
-    else:
-        t_min, t_max = (float(x) for x in fit_range)
-        if not t_min < t_max:
-            raise ValueError(f"fit_range must have t_min < t_max, got {fit_range}")
-    tol = 1e-9 * max(float(t[-1]), 1.0)
-    mask = (t >= t_min - tol) & (t <= t_max + tol)
-    if mask.sum() < 3:
-        raise ValueError(
-            f"fit_range ({t_min:g}, {t_max:g}) ps covers {mask.sum()} lags (of 0..{t[-1]:g} ps); "
-            "need at least 3: widen the range or use more lags"
-        )
-    return mask
-
-
 def diffusion_from_msd(
     t: np.ndarray,
     msd: np.ndarray,
@@ -516,7 +499,7 @@ def diffusion_from_msd(
     y = _as_1d("msd", msd)
     if y.shape != t.shape:
         raise ValueError(f"msd has shape {y.shape}, t {t.shape}")
-    mask = _fit_mask(t, fit_range)
+    mask = einstein_fit_mask(t, fit_range)
     tm = t[mask]
     tc = tm - tm.mean()
     sxx = float(tc @ tc)

@@ -257,7 +257,8 @@ def rewrite_report(run_dir: Path) -> str:
         from mzdpd.io.errors import MzdpdIOError
 
         raise MzdpdIOError(f"{run_dir}: no finished validate stage; run `mzdpd run SCENE` first")
-    key_config = manifest["key_record"]["config"]
-    cutoff = float(json.loads(json.dumps(key_config)).get("estimate.cutoff") or 0) or None
+    # the CG cutoff is a config key of the rdf stage (validate does not read it)
+    rdf = read_manifest(run_dir / "rdf") or {}
+    cutoff = rdf.get("key_record", {}).get("config", {}).get("estimate.cutoff")
     summary = write(run_dir, run_dir / "report", Path(manifest["scene"]).stem, cutoff)
     return f"report written: {summary['report']}"
