@@ -1,22 +1,31 @@
 """MD throughput of the star-melt production run, with and without on-the-fly mapping (issue #3).
 
 The production scene's melt (100 stars, f = 12, n = 5: 6100 beads, ρσ³ = 0.85, WCA + FENE,
-Δt = 0.005 τ) on the OpenMM CPU platform with 2 threads, velocity-Verlet NVE. Three runs of the
-same length from the same state, repeated and interleaved (the fastest of each is kept):
-plain MD; MD with the CG mapping reporter (bead positions,
-velocities, forces) every ``cg_interval`` steps; and MD with the mapping and the bead pair
-forces F_IJ (DESIGN §4). Prints one JSON object per run and the mapping overhead,
-(t_mapped − t_plain) / t_plain; the target is below 15 % at the default cg_interval (10).
+Δt = 0.005 τ) on the OpenMM CPU platform with 2 threads, NVE with the MD stage's integrator.
+Three configurations: plain MD; MD with the CG mapping reporter (bead positions, velocities,
+forces) every ``cg_interval`` steps; and MD with the mapping and the bead pair forces F_IJ
+(DESIGN §4), each writing its H5MD file as the MD stage does.
+
+How it is timed: one Simulation runs blocks of ``--block`` steps, the configuration changing
+from block to block (plain, mapped, mapped + pair forces, plain, ...) for ``--rounds`` rounds,
+so all three see the same machine and the same, equilibrated melt. On a shared machine a block
+now and then runs 30 % slow for reasons of its own (separate runs of this benchmark differed
+by more than the mapping costs); the fastest block of each configuration is the cost without
+that interference, and the median is printed beside it. Each row is a JSON object with the
+mapping overhead (t_config − t_plain) / t_plain of both; the target is below 15 % at the
+default cg_interval (10).
 
 Reproduce:
-    python benchmarks/md_throughput.py                      # 6100 beads, 4000 steps
-    python benchmarks/md_throughput.py --n-stars 27 --steps 1000
+    python benchmarks/md_throughput.py                       # 6100 beads, 12 rounds of 400 steps
+    python benchmarks/md_throughput.py --mapper inline       # map in the reporter call
+    python benchmarks/md_throughput.py --n-stars 27 --rounds 4
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import tempfile
 import time
@@ -28,37 +37,18 @@ def main() -> None:
     parser.add_argument("--n-stars", type=int, default=100)
     parser.add_argument("--arms", type=int, default=12)
     parser.add_argument("--beads-per-arm", type=int, default=5)
-    parser.add_argument("--steps", type=int, default=4000)
+    parser.add_argument("--block", type=int, default=400, help="steps per timed block")
+    parser.add_argument("--rounds", type=int, default=12, help="blocks per configuration")
     parser.add_argument("--cg-interval", type=int, default=10)
     parser.add_argument("--cg-cutoff", type=float, default=7.0)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument(
-        "--repeats",
-        type=int,
-        default=3,
-        help="interleaved repeats of the three runs; the fastest of each is reported (this "
-        "machine's timings vary by tens of percent from one run to the next)",
-    )
-    parser.add_argument(
-        "--mapper-threads",
-        type=int,
-        default=1,
-        help="numba threads of the mapper (OpenMM's idle CPU threads still spin for a while "
-        "after each step, so a second mapper thread competes with them)",
-    )
-    parser.add_argument(
-        "--integrator",
-        choices=("stage", "custom_vv"),
-        default="stage",
-        help="stage: the MD stage's NVE integrator (leapfrog VerletIntegrator with on-step "
-        "velocities for unconstrained systems); custom_vv: the velocity-Verlet CustomIntegrator",
-    )
-    parser.add_argument(
         "--mapper",
-        choices=("background", "inline"),
-        default="background",
-        help="background: map in a worker thread while OpenMM steps (what the MD stage does); "
-        "inline: map in the reporter call",
+        choices=("auto", "background", "inline"),
+        default="auto",
+        help="auto: what the MD stage does (mzdpd.md.run.map_in_background: a worker thread at "
+        "idle priority where the system has one); background: a worker thread; inline: map "
+        "in the reporter call",
     )
     args = parser.parse_args()
 
@@ -74,12 +64,12 @@ def main() -> None:
         MDSettings,
         half_kick,
         make_platform,
+        map_in_background,
         production_integrator,
-        velocity_verlet_integrator,
     )
     from mzdpd.md.systems import build_star_melt
 
-    numba.set_num_threads(min(args.mapper_threads, numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(1)  # as the MD stage does while OpenMM steps
     print(
         json.dumps({"benchmark": "md_throughput", "command": " ".join([sys.executable, *sys.argv])})
     )
@@ -88,85 +78,101 @@ def main() -> None:
     )
     n_atoms = melt.n_atoms
     platform, properties = make_platform("CPU", args.threads, "mixed")
-
-    # a short Langevin equilibration gives all three runs the same, relaxed start
-    integrator = openmm.LangevinMiddleIntegrator(melt.temperature * unit.kelvin, 1.0, 0.005)
-    integrator.setRandomNumberSeed(7)
-    context = openmm.Context(melt.system, integrator, platform, properties)
+    settings = MDSettings(dt=0.005, equilibration_steps=0, production_steps=args.block)
+    integrator, leapfrog = production_integrator(melt.system, settings, 1.0)
+    kick = half_kick(melt.system, 0.005) if leapfrog else None
+    simulation = app.Simulation(melt.topology, melt.system, integrator, platform, properties)
+    context = simulation.context
     context.setPositions(melt.positions)
     openmm.LocalEnergyMinimizer.minimize(context, 10.0)
     context.setVelocitiesToTemperature(melt.temperature, 7)
-    integrator.step(1000)
-    start = context.getState(getPositions=True, getVelocities=True)
-    del context, integrator
+    # a short Langevin equilibration relaxes the built melt before the NVE blocks
+    langevin = openmm.LangevinMiddleIntegrator(melt.temperature * unit.kelvin, 1.0, 0.005)
+    langevin.setRandomNumberSeed(7)
+    relax = openmm.Context(melt.system, langevin, platform, properties)
+    relax.setState(context.getState(getPositions=True, getVelocities=True))
+    langevin.step(1000)
+    context.setState(relax.getState(getPositions=True, getVelocities=True))
+    del relax, langevin
 
-    settings = MDSettings(dt=0.005, equilibration_steps=0, production_steps=args.steps)
+    if args.mapper == "auto":
+        background = map_in_background(context)
+    else:
+        background = args.mapper == "background"
     scheme = MappingScheme.per_molecule(melt.molecule_of_atom, melt.masses)
+    box = np.asarray(melt.box, dtype=np.float64)
+    box = np.diag(box).copy() if box.ndim == 2 else box
     configurations = (("plain", None), ("mapped", False), ("mapped+pair_forces", True))
-    best: dict[str, float] = {}
+    blocks: dict[str, list[float]] = {label: [] for label, _ in configurations}
     with tempfile.TemporaryDirectory() as tmp:
-        for repeat in range(args.repeats):
-            for label, pair_forces in configurations:
-                if args.integrator == "custom_vv":
-                    integrator, leapfrog = velocity_verlet_integrator(0.005), False
-                else:  # what the MD stage runs
-                    integrator, leapfrog = production_integrator(melt.system, settings, 1.0)
-                kick = half_kick(melt.system, 0.005) if leapfrog else None
-                simulation = app.Simulation(
-                    melt.topology, melt.system, integrator, platform, properties
-                )
-                simulation.context.setState(start)
-                writer = None
-                if pair_forces is not None:
-                    mapper = Mapper(scheme, melt.nonbonded if pair_forces else None, args.cg_cutoff)
-                    writer = H5MDWriter(
-                        Path(tmp) / f"{label}-{repeat}.h5md",
-                        n_particles=scheme.n_beads,
-                        box=melt.box,
-                        group="trajectory",
-                        masses=np.asarray(scheme.bead_masses),
-                    )
-                    mapper.map_frame(melt.positions, melt.box)  # compile before timing
-                    reporter = CGMappingReporter(
-                        mapper,
-                        args.cg_interval,
-                        lambda _s, w=writer: w,
-                        0.005,
-                        kick,
-                        background=args.mapper == "background",
-                    )
+        reporters: dict[str, CGMappingReporter | None] = {}
+        writers = []
+        for label, pair_forces in configurations:
+            if pair_forces is None:
+                reporters[label] = None
+                continue
+            mapper = Mapper(scheme, melt.nonbonded if pair_forces else None, args.cg_cutoff)
+            mapper.map_frame(melt.positions, box)  # compile before timing
+            writer = H5MDWriter(
+                Path(tmp) / f"{label}.h5md",
+                n_particles=scheme.n_beads,
+                box=box,
+                group="trajectory",
+                masses=np.asarray(scheme.bead_masses),
+            )
+            writers.append(writer)
+            reporters[label] = CGMappingReporter(
+                mapper,
+                args.cg_interval,
+                lambda _s, w=writer: w,
+                0.005,
+                kick,
+                background=background,
+            )
+        for reporter in reporters.values():  # warm-up: kernels, neighbour lists, threads
+            simulation.reporters.clear()
+            if reporter is not None:
+                simulation.reporters.append(reporter)
+            simulation.step(100)
+            if reporter is not None:
+                reporter.flush()
+        for _ in range(args.rounds):
+            for label, reporter in reporters.items():
+                simulation.reporters.clear()
+                if reporter is not None:
                     simulation.reporters.append(reporter)
-                simulation.step(100)  # warm-up (kernels, neighbour lists)
                 started = time.perf_counter()
-                simulation.step(args.steps)
-                if writer is not None:
-                    reporter.close()  # the last frames are mapped and written
-                wall = time.perf_counter() - started
-                if writer is not None:
-                    writer.close()
-                best[label] = min(best.get(label, float("inf")), wall)
-    rows = []
+                simulation.step(args.block)
+                if reporter is not None:
+                    reporter.flush()  # the block's frames are mapped and queued for writing
+                blocks[label].append(time.perf_counter() - started)
+        simulation.reporters.clear()
+        for reporter in reporters.values():
+            if reporter is not None:
+                reporter.close()
+        for writer in writers:
+            writer.close()
+
+    fastest_plain = min(blocks["plain"])
+    median_plain = statistics.median(blocks["plain"])
     for label, pair_forces in configurations:
-        wall = best[label]
-        rows.append(
-            {
-                "run": label,
-                "n_atoms": n_atoms,
-                "n_beads": scheme.n_beads,
-                "steps": args.steps,
-                "cg_interval": args.cg_interval if pair_forces is not None else None,
-                "integrator": args.integrator,
-                "mapper": args.mapper,
-                "threads": args.threads,
-                "mapper_threads": args.mapper_threads,
-                "repeats": args.repeats,
-                "wall_s": round(wall, 3),
-                "atom_steps_per_s": round(n_atoms * args.steps / wall),
-            }
-        )
-    plain = rows[0]["wall_s"]
-    for row in rows:
-        row["overhead_vs_plain"] = round((row["wall_s"] - plain) / plain, 4)
+        fastest = min(blocks[label])
+        median = statistics.median(blocks[label])
+        row = {
+            "run": label,
+            "n_atoms": n_atoms,
+            "n_beads": scheme.n_beads,
+            "block_steps": args.block,
+            "rounds": args.rounds,
+            "cg_interval": args.cg_interval if pair_forces is not None else None,
+            "mapper": None if pair_forces is None else ("background" if background else "inline"),
+            "threads": args.threads,
+            "fastest_block_s": round(fastest, 4),
+            "median_block_s": round(median, 4),
+            "atom_steps_per_s": round(n_atoms * args.block / fastest),
+            "overhead_vs_plain": round((fastest - fastest_plain) / fastest_plain, 4),
+            "overhead_vs_plain_median": round((median - median_plain) / median_plain, 4),
+        }
         print(json.dumps(row))
 
 

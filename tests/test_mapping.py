@@ -334,7 +334,7 @@ def test_pair_forces_independent_of_thread_count(lj_trimers) -> None:
 
 
 def test_dense_lj_with_exclusions_between_beads_against_brute_force() -> None:
-    """Dense LJ (the half-cutoff cell path), exclusions across beads, pairs beyond cg_cutoff."""
+    """Dense LJ, exclusions across beads, pairs beyond cg_cutoff."""
     rng = np.random.default_rng(11)
     n_side, box = 7, np.full(3, 2.0)
     grid = np.stack(np.meshgrid(*[np.arange(n_side)] * 3, indexing="ij"), -1).reshape(-1, 3)
@@ -347,7 +347,6 @@ def test_dense_lj_with_exclusions_between_beads_against_brute_force() -> None:
     nbp = NonbondedParameters("lj", sigma, epsilon, 0.6, exclusions, False)
     scheme = MappingScheme.per_molecule(np.arange(n) // n_side, rng.uniform(1, 3, n))
     mapper = Mapper(scheme, nbp, 0.99)
-    assert mapper._atom_reach(box) == 2
     before = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
@@ -367,6 +366,26 @@ def test_dense_lj_with_exclusions_between_beads_against_brute_force() -> None:
     with_excl = Mapper(scheme, nbp, 0.99).map_frame(x, box).pair_force
     no_excl = NonbondedParameters("lj", sigma, epsilon, 0.6, np.zeros((0, 2), np.int64), False)
     assert not np.allclose(Mapper(scheme, no_excl, 0.99).map_frame(x, box).pair_force, with_excl)
+
+
+@pytest.mark.parametrize("kind", ["lj", "wca"])
+def test_pair_forces_in_a_box_of_two_cells_against_brute_force(kind: str) -> None:
+    """Two or three cells along an edge: periodic images of neighbour cells coincide, the
+    half stencil lists each once and the kernel falls back to minimum-image rounding."""
+    rng = np.random.default_rng(5)
+    box = np.array([1.3, 1.9, 1.05])  # 2, 3 and 2 cells of edge >= the 0.5 nm cutoff
+    n = 120
+    x = rng.uniform(0, 1, (n, 3)) * box
+    x[:3] = [[0.0, 0.0, 0.0], [box[0] - 1e-12, 0.1, box[2] - 1e-17], [0.25, 0.95, 0.52]]
+    sigma = rng.uniform(0.16, 0.2, n)
+    epsilon = rng.uniform(0.5, 1.5, n)
+    nbp = NonbondedParameters(kind, sigma, epsilon, 0.5, np.array([[0, 4], [7, 90]]), False)
+    scheme = MappingScheme.per_molecule(np.arange(n) // 4, np.ones(n))
+    one = Mapper(scheme, nbp, 0.51).map_frame(x, box)
+    assert one.n_pairs > 0 and np.abs(one.pair_force).max() > 0
+    brute = _brute_pair_forces(x, box, scheme.bead_of_atom, nbp, one.pair_index)
+    scale = np.abs(brute).max()
+    np.testing.assert_allclose(one.pair_force, brute, rtol=1e-10, atol=1e-12 * scale)
 
 
 def test_nonbonded_from_openmm_refuses_what_it_cannot_map(tmp_path: Path) -> None:

@@ -221,6 +221,8 @@ class H5MDWriter:
         self._compression = compression
         self._last_step: dict[str, int] = {}
         self._pending: dict[str, _Pending] = {}
+        # id of a dataset -> (the dataset, kept alive so that its id stays its own, its path)
+        self._key_of: dict[int, tuple[h5py.Dataset, str]] = {}
         self._pair_datasets: dict[str, h5py.Dataset] | None = None
         self._pending_frames = 0
         self._pending_bytes = 0
@@ -315,9 +317,13 @@ class H5MDWriter:
     ) -> None:
         """Queue one row (or, with ``block``, a block of rows) for ``ds``; copies the data.
         ``key`` is the dataset's path if the caller knows it (saves an h5py lookup per row)."""
-        key = ds.name if key is None else key
+        if key is None:
+            known = self._key_of.get(id(ds))
+            if known is None:  # an h5py name lookup costs ~15 us: once per dataset
+                known = self._key_of[id(ds)] = (ds, ds.name)
+            key = known[1]
         pending = self._pending.get(key)
-        if pending is None:
+        if pending is None:  # the first row of this dataset
             pending = self._pending[key] = _Pending(ds)
         a = np.array(row, dtype=pending.dtype)
         pending.blocks.append(a if block else a[None])

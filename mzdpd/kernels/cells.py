@@ -87,7 +87,7 @@ def _cell_index(x: float, edge: float, n: int) -> int:
     return c
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def assign_cells(
     positions: np.ndarray, box: np.ndarray, n_cells: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

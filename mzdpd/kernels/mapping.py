@@ -7,10 +7,11 @@ Beads are given in CSR form: the atoms of bead ``I`` are
 ``bead_atoms[bead_start[I]:bead_start[I + 1]]`` (in increasing atom index); the first of them
 is the bead's *reference atom*.
 
-Each bead's results are accumulated by one thread in a fixed order, so the output is
-bit-identical for any number of numba threads. The O(N) per-bead sums are serial (memory-bound
-and a few microseconds for thousands of atoms: a parallel launch would cost more); the pair
-kernels are parallel over beads:
+Every kernel is serial, so the output is the same whatever the number of numba threads. They
+run in the MD reporter beside OpenMM's threads, where a second numba thread only competes with
+them, and a parallel launch costs more than the O(N) per-bead sums and the bead-pair search
+(40 us of 60 for 100 beads). They release the GIL (``nogil``), so that the Python thread
+that drives OpenMM runs on while a mapper thread is in a kernel:
 
 * :func:`bead_centres`: each atom is unwrapped onto the minimum image of its bead's reference
   atom, R_I = r_ref + Σ_i w_i (r_i − r_ref)_mi with w_i = m_i / M_I, then wrapped into [0, L).
@@ -18,14 +19,12 @@ kernels are parallel over beads:
 * :func:`bead_weighted_sums`: Σ_{i∈I} w_i x_i (w = m/M for velocities, 1 for forces).
 * :func:`bead_pairs_within`: the bead pairs I < J with |R_IJ| < r_c, from a cell list over bead
   centres; rows sorted by J, so the list does not depend on the cell order.
-* :func:`stencil_runs`: the full (periodic) cell stencil as runs of consecutive cells.
 * :func:`bead_pair_forces`: F_IJ = Σ_{i∈I, j∈J} f_ij of Lennard-Jones (or WCA) atom pairs, from
-  a cell list over atoms (atoms gathered into cell order). Bead I's thread loops over its atoms
-  i (in order), over the runs of i's cell stencil (in order) and the atoms j of each run (in
-  cell order), keeps the pairs with bead(j) > I, and adds f_ij to the slot of (I, bead(j)) in
-  I's row of the bead-pair list (a binary search; atom pairs whose bead pair is not in the list
-  are dropped). Each atom pair is thus evaluated once, only bead I's thread writes row I, and
-  every slot is summed in the same order whatever the number of threads.
+  a cell list over atoms (atoms gathered into cell order) and the DPD engine's layered half
+  stencil (:func:`mzdpd.kernels.pair_forces.layered_cell_runs`): each atom pair is visited
+  once, its force added with the sign of its bead order to the slot of (min(I, J), max(I, J))
+  in the bead-pair list (a binary search; atom pairs whose bead pair is not in the list are
+  dropped).
 """
 
 from __future__ import annotations
@@ -37,7 +36,7 @@ import numpy as np
 _WCA_R2 = 2.0 ** (1.0 / 3.0)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def bead_centres(
     positions: np.ndarray,
     box: np.ndarray,
@@ -75,7 +74,7 @@ def bead_centres(
     return out
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def bead_weighted_sums(
     values: np.ndarray, bead_start: np.ndarray, bead_atoms: np.ndarray, weights: np.ndarray
 ) -> np.ndarray:
@@ -98,7 +97,7 @@ def bead_weighted_sums(
     return out
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def bead_pairs_within(
     centres: np.ndarray,
     box: np.ndarray,
@@ -120,7 +119,7 @@ def bead_pairs_within(
     ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
     rc2 = cutoff * cutoff
     counts = np.zeros(n_beads + 1, dtype=np.int64)
-    for b in nb.prange(n_beads):
+    for b in range(n_beads):
         bead = np.int64(b)
         c = cell_of[bead]
         n = 0
@@ -144,7 +143,7 @@ def bead_pairs_within(
     n_pairs = counts[n_beads]
     pair_j = np.empty(n_pairs, dtype=np.int64)
     distance = np.empty(n_pairs, dtype=np.float64)
-    for b in nb.prange(n_beads):
+    for b in range(n_beads):
         bead = np.int64(b)
         c = cell_of[bead]
         s = counts[bead]
@@ -175,67 +174,6 @@ def bead_pairs_within(
     return counts, pair_j, distance
 
 
-@nb.njit(cache=True)
-def stencil_runs(n_cells: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
-    """The full stencil of every cell (all cells within ``reach`` cells, itself included,
-    periodic) as runs of consecutive cell indices.
-
-    Cells are numbered ``(cx * ny + cy) * nz + cz``, so the cells of one (cx, cy) column within
-    ``reach`` along z are one run, or two where the column wraps. Returns ``runs``
-    (n_total, 2 (2 reach + 1)², 2) of [first cell, last cell + 1) and ``n_runs`` (n_total,).
-    With fewer than 2 reach + 1 cells along a dimension each neighbour cell is listed once.
-    With particles sorted by cell, a run is one contiguous range of particles.
-    """
-    nx, ny, nz = n_cells[0], n_cells[1], n_cells[2]
-    n_total = nx * ny * nz
-    width = 2 * reach + 1
-    runs = np.zeros((n_total, 2 * width * width, 2), dtype=np.int64)
-    n_runs = np.zeros(n_total, dtype=np.int64)
-    columns = np.empty(width * width, dtype=np.int64)
-    for cx in range(nx):
-        for cy in range(ny):
-            n_col = 0
-            for dx in range(-reach, reach + 1):
-                for dy in range(-reach, reach + 1):
-                    col = ((cx + dx) % nx) * ny + (cy + dy) % ny
-                    seen = False
-                    for m in range(n_col):
-                        if columns[m] == col:
-                            seen = True
-                    if not seen:
-                        columns[n_col] = col
-                        n_col += 1
-            for cz in range(nz):
-                c = (cx * ny + cy) * nz + cz
-                k = 0
-                for m in range(n_col):
-                    base = columns[m] * nz
-                    lo = cz - reach
-                    hi = cz + reach + 1
-                    if nz <= width:
-                        runs[c, k, 0] = base
-                        runs[c, k, 1] = base + nz
-                        k += 1
-                    elif lo < 0:
-                        runs[c, k, 0] = base + nz + lo
-                        runs[c, k, 1] = base + nz
-                        runs[c, k + 1, 0] = base
-                        runs[c, k + 1, 1] = base + hi
-                        k += 2
-                    elif hi > nz:
-                        runs[c, k, 0] = base + lo
-                        runs[c, k, 1] = base + nz
-                        runs[c, k + 1, 0] = base
-                        runs[c, k + 1, 1] = base + hi - nz
-                        k += 2
-                    else:
-                        runs[c, k, 0] = base + lo
-                        runs[c, k, 1] = base + hi
-                        k += 1
-                n_runs[c] = k
-    return runs, n_runs
-
-
 @nb.njit(cache=True, inline="always")
 def _find_slot(pair_j: np.ndarray, lo: int, hi: int, other: int) -> int:
     """Index of ``other`` in the sorted ``pair_j[lo:hi]``, or -1."""
@@ -251,12 +189,10 @@ def _find_slot(pair_j: np.ndarray, lo: int, hi: int, other: int) -> int:
     return -1
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, nogil=True, error_model="numpy")
 def bead_pair_forces(
     positions: np.ndarray,
     box: np.ndarray,
-    bead_start: np.ndarray,
-    bead_atoms: np.ndarray,
     bead_of_atom: np.ndarray,
     half_sigma: np.ndarray,
     sqrt_epsilon: np.ndarray,
@@ -269,6 +205,8 @@ def bead_pair_forces(
     cell_members: np.ndarray,
     runs: np.ndarray,
     n_runs: np.ndarray,
+    image_shifts: np.ndarray,
+    unique_images: bool,
     pair_start: np.ndarray,
     pair_j: np.ndarray,
 ) -> np.ndarray:
@@ -280,94 +218,100 @@ def bead_pair_forces(
     (``excl_atoms[excl_start[i]:excl_start[i + 1]]``) and pairs within one bead are skipped.
 
     The atom cell list (``cell_of``, ``cell_start``, ``cell_members`` of
-    :func:`mzdpd.kernels.cells.assign_cells`) and its stencil (``runs``, ``n_runs`` of
-    :func:`stencil_runs`) must cover ``cutoff``: cells of edge ≥ ``cutoff`` / reach with runs of
-    that reach. The bead-pair list (``pair_start``, ``pair_j``) is that of
-    :func:`bead_pairs_within`. The atoms' data are first gathered into cell order, so each run
-    of cells is one contiguous range of candidates.
+    :func:`mzdpd.kernels.cells.assign_cells`, cells of edge ≥ ``cutoff``) and its layered half
+    stencil (``runs``, ``n_runs``, ``image_shifts``, ``unique_images`` of
+    :func:`mzdpd.kernels.pair_forces.layered_cell_runs`) visit every atom pair once. The
+    bead-pair list (``pair_start``, ``pair_j``) is that of :func:`bead_pairs_within`; an atom
+    pair i ∈ I, j ∈ J adds ±f_ij to the slot of (min(I, J), max(I, J)), found by binary search
+    in that bead's row, and is dropped when the bead pair is not listed.
+
+    Serial on purpose: the kernel runs beside OpenMM's threads in the MD reporter, where a
+    second numba thread competes with them and is slower, not faster; and one thread sums
+    every slot in one fixed order (atoms in cell order, then runs, then candidates), so the
+    result does not depend on the thread count.
     """
     n_atoms = positions.shape[0]
-    n_beads = bead_start.shape[0] - 1
     n_pairs = pair_j.shape[0]
-    # gather into cell order: p is an atom's place, cell_members[p] its index
+    # gather into cell order (positions wrapped, as the cells were assigned): the candidates
+    # of an atom are then a few contiguous runs of memory
     xs = np.empty((n_atoms, 3), dtype=np.float64)
     bead_s = np.empty(n_atoms, dtype=np.int64)
     hs_s = np.empty(n_atoms, dtype=np.float64)
     se_s = np.empty(n_atoms, dtype=np.float64)
-    place = np.empty(n_atoms, dtype=np.int64)
+    cell_s = np.empty(n_atoms, dtype=np.int64)
     for p in range(n_atoms):
         i = cell_members[p]
-        xs[p, 0] = positions[i, 0]
-        xs[p, 1] = positions[i, 1]
-        xs[p, 2] = positions[i, 2]
+        for d in range(3):
+            x = positions[i, d]
+            x -= box[d] * np.floor(x / box[d])
+            if x >= box[d]:  # x/L rounds up for a tiny negative x
+                x -= box[d]
+            xs[p, d] = x
         bead_s[p] = bead_of_atom[i]
         hs_s[p] = half_sigma[i]
         se_s[p] = sqrt_epsilon[i]
-        place[i] = p
+        cell_s[p] = cell_of[i]
     out = np.zeros((n_pairs, 3), dtype=np.float64)
     bx, by, bz = box[0], box[1], box[2]
     ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
     rc2 = cutoff * cutoff
-    for b in nb.prange(n_beads):
-        bead = np.int64(b)
-        lo = pair_start[bead]
-        hi = pair_start[bead + 1]
-        if lo == hi:
+    has_exclusions = excl_atoms.shape[0] > 0
+    for p in range(n_atoms):
+        sei = se_s[p]
+        if sei == 0.0:
             continue
-        last_bead = np.int64(-1)
-        last_slot = np.int64(-1)
-        for k in range(bead_start[bead], bead_start[bead + 1]):
-            i = bead_atoms[k]
-            sei = sqrt_epsilon[i]
-            if sei == 0.0:
-                continue
-            pi = place[i]
-            xi = xs[pi, 0]
-            yi = xs[pi, 1]
-            zi = xs[pi, 2]
-            hsi = hs_s[pi]
-            e_lo = excl_start[i]
-            e_hi = excl_start[i + 1]
-            c = cell_of[i]
-            for q in range(n_runs[c]):
-                for pj in range(cell_start[runs[c, q, 0]], cell_start[runs[c, q, 1]]):
-                    other = bead_s[pj]
-                    if other <= bead:
-                        continue
-                    dx = xi - xs[pj, 0]
-                    dy = yi - xs[pj, 1]
-                    dz = zi - xs[pj, 2]
+        bi = bead_s[p]
+        hsi = hs_s[p]
+        c = cell_s[p]
+        for q in range(n_runs[c]):
+            first = p + 1 if q == 0 else cell_start[runs[c, q, 0]]
+            # the run's periodic image, once per run: no rounding per candidate
+            xq = xs[p, 0] - bx * image_shifts[c, q, 0]
+            yq = xs[p, 1] - by * image_shifts[c, q, 1]
+            zq = xs[p, 2] - bz * image_shifts[c, q, 2]
+            for s in range(first, cell_start[runs[c, q, 1]]):
+                dx = xq - xs[s, 0]
+                dy = yq - xs[s, 1]
+                dz = zq - xs[s, 2]
+                if not unique_images:
                     dx -= bx * np.rint(dx * ibx)
                     dy -= by * np.rint(dy * iby)
                     dz -= bz * np.rint(dz * ibz)
-                    r2 = dx * dx + dy * dy + dz * dz
-                    if r2 >= rc2:
+                r2 = dx * dx + dy * dy + dz * dz
+                bj = bead_s[s]
+                # one well-predicted branch for the many candidates that are out of range or
+                # in the same bead (in a star melt three in four of the pairs in range)
+                if not ((r2 < rc2) & (bj != bi)):
+                    continue
+                sig = hsi + hs_s[s]
+                sig2 = sig * sig
+                if wca and r2 >= _WCA_R2 * sig2:
+                    continue
+                eps = sei * se_s[s]
+                if eps == 0.0:
+                    continue
+                if has_exclusions:
+                    i = cell_members[p]
+                    j = cell_members[s]
+                    excluded = False
+                    for e in range(excl_start[i], excl_start[i + 1]):
+                        if excl_atoms[e] == j:
+                            excluded = True
+                            break
+                    if excluded:
                         continue
-                    eps = sei * se_s[pj]
-                    if eps == 0.0:
-                        continue
-                    sig = hsi + hs_s[pj]
-                    sig2 = sig * sig
-                    if wca and r2 >= _WCA_R2 * sig2:
-                        continue
-                    if e_hi > e_lo:
-                        j = cell_members[pj]
-                        excluded = False
-                        for e in range(e_lo, e_hi):
-                            if excl_atoms[e] == j:
-                                excluded = True
-                                break
-                        if excluded:
-                            continue
-                    if other != last_bead:
-                        last_bead = other
-                        last_slot = _find_slot(pair_j, lo, hi, other)
-                    if last_slot < 0:
-                        continue
-                    s6 = sig2 / r2
-                    s6 = s6 * s6 * s6
-                    f = 24.0 * eps * (2.0 * s6 * s6 - s6) / r2
-                    out[last_slot, 0] += f * dx
-                    out[last_slot, 1] += f * dy
-                    out[last_slot, 2] += f * dz
+                if bi < bj:
+                    slot = _find_slot(pair_j, pair_start[bi], pair_start[bi + 1], bj)
+                    sign = 1.0
+                else:
+                    slot = _find_slot(pair_j, pair_start[bj], pair_start[bj + 1], bi)
+                    sign = -1.0
+                if slot < 0:
+                    continue
+                s6 = sig2 / r2
+                s6 = s6 * s6 * s6
+                f = sign * 24.0 * eps * (2.0 * s6 * s6 - s6) / r2
+                out[slot, 0] += f * dx
+                out[slot, 1] += f * dy
+                out[slot, 2] += f * dz
     return out

@@ -17,20 +17,25 @@ Per frame, with r_ij = r_i − r_j (minimum image):
   (force on I from J). Bonded terms are never included. For multi-bead molecules the
   non-bonded pairs between beads of one molecule are included, unless excluded.
 
-Pair-force algorithm: a cell list over atoms (cell edge ≥ the atomic cutoff, or half of it for
-dense systems, see :meth:`Mapper._atom_reach`), atoms gathered into cell order so that each
-run of neighbour cells is one contiguous range of candidates. The work is
-parallel over beads I; I's thread walks its atoms, their neighbour cells and members, keeps
-atom pairs whose partner bead J > I, and adds f_ij into the slot of (I, J) found by binary
-search in I's sorted row of the bead-pair list; atom pairs of bead pairs beyond ``cg_cutoff``
-are dropped. Each atom pair is evaluated once and each slot is summed by one thread in a fixed
-order, so the result is bit-identical for any number of numba threads, and
-Σ_J F_IJ − Σ_J F_JI = Σ_{i∈I} f_i^{non-bonded} when ``cg_cutoff`` covers every interacting bead
-pair (≥ atomic cutoff + twice the largest bead radius).
+Pair-force algorithm: a cell list over atoms (cell edge ≥ the atomic cutoff), atoms gathered
+into cell order, and the layered half stencil of the DPD engine, so that each atom pair is
+visited once and the candidates of an atom are a few contiguous runs of memory. An atom pair
+i ∈ I, j ∈ J of different beads within the cutoff adds ±f_ij to the slot of (min(I, J),
+max(I, J)), found by binary search in that bead's sorted row of the bead-pair list; atom pairs
+of bead pairs beyond ``cg_cutoff`` are dropped. The kernel is serial (it runs beside OpenMM's
+threads in the MD reporter, where a second thread only competes with them), so every slot is
+summed in one fixed order and the result is bit-identical for any number of numba threads;
+Σ_J F_IJ − Σ_J F_JI = Σ_{i∈I} f_i^{non-bonded} when ``cg_cutoff`` covers every interacting
+bead pair (≥ atomic cutoff + twice the largest bead radius).
+
+(A Verlet list with a skin was tried and is slower here: at the default CG interval the
+fastest atoms of the melt move 0.2 σ a frame, so a list with a 0.45 σ skin lasts under two
+frames, and its build at the longer cutoff costs twice the direct search.)
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -42,8 +47,8 @@ from mzdpd.kernels.mapping import (
     bead_pair_forces,
     bead_pairs_within,
     bead_weighted_sums,
-    stencil_runs,
 )
+from mzdpd.kernels.pair_forces import layered_cell_runs
 from mzdpd.mapping.scheme import MappingError, MappingScheme
 
 __all__ = ["CGFrame", "Mapper"]
@@ -99,6 +104,11 @@ class CGFrame:
 
 def _box3(box: Any) -> np.ndarray:
     """Orthorhombic edges (3,) from (3,) edges or a (3, 3) matrix of box vectors (rows)."""
+    if isinstance(box, np.ndarray) and box.shape == (3,) and box.dtype == np.float64:
+        # the reporter's case, every frame: plain float checks (numpy's cost microseconds)
+        edges = box.tolist()
+        if all(math.isfinite(e) and e > 0 for e in edges):
+            return box
     if hasattr(box, "value_in_unit"):  # an OpenMM Quantity
         from openmm import unit
 
@@ -117,6 +127,8 @@ def _box3(box: Any) -> np.ndarray:
 
 
 def _array(name: str, value: Any, n: int) -> np.ndarray:
+    """``value`` as a C-contiguous float64 (n, 3) array in mzdpd units (finiteness is checked
+    on the mapped beads, see :func:`_check_finite`)."""
     if hasattr(value, "value_in_unit"):  # an OpenMM Quantity: strip it in mzdpd units
         from openmm import unit
 
@@ -129,13 +141,23 @@ def _array(name: str, value: Any, n: int) -> np.ndarray:
     a = np.ascontiguousarray(value, dtype=np.float64)
     if a.shape != (n, 3):
         raise MappingError(f"{name} must have shape ({n}, 3), got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        bad = int(np.count_nonzero(~np.isfinite(a).all(axis=1)))
-        raise MappingError(
-            f"{name} holds NaN or infinite values for {bad} atoms; the input frame is broken "
-            "(e.g. a blown-up simulation)"
-        )
     return a
+
+
+def _check_finite(name: str, atoms: np.ndarray, beads: np.ndarray) -> None:
+    """Refuse a frame whose ``atoms`` array holds NaN or infinities.
+
+    Every atom belongs to a bead and a NaN or an infinity in any atom's value makes its bead's
+    mass-weighted sum non-finite (inf − inf and 0 · inf are NaN), so the small ``beads`` result
+    is checked: a full pass over the atoms (about 0.1 ms a frame in the MD reporter) only when
+    the frame is broken, to count the atoms."""
+    if np.isfinite(beads).all():
+        return
+    bad = int(np.count_nonzero(~np.isfinite(atoms).all(axis=1)))
+    raise MappingError(
+        f"{name} holds NaN or infinite values for {bad} atoms; the input frame is broken "
+        "(e.g. a blown-up simulation)"
+    )
 
 
 class Mapper:
@@ -152,7 +174,12 @@ class Mapper:
         Bead pairs closer than this (nm) are listed, with their pair forces.
     """
 
-    def __init__(self, scheme: MappingScheme, nonbonded: Any | None, cg_cutoff: float) -> None:
+    def __init__(
+        self,
+        scheme: MappingScheme,
+        nonbonded: Any | None,
+        cg_cutoff: float,
+    ) -> None:
         if not isinstance(scheme, MappingScheme):
             raise TypeError(f"scheme must be a MappingScheme, got {type(scheme).__name__}")
         cg_cutoff = float(cg_cutoff)
@@ -168,7 +195,7 @@ class Mapper:
         self._weights = np.ascontiguousarray(scheme.mass_weights)
         self._ones = np.ones(n)
         self._tables: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
-        self._runs: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._runs: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray, np.ndarray, bool]] = {}
         if nonbonded is not None:
             for field in ("kind", "sigma", "epsilon", "cutoff", "exclusions"):
                 if not hasattr(nonbonded, field):
@@ -208,20 +235,24 @@ class Mapper:
             self._tables[key] = cell_neighbor_table(n_cells, 1)
         return self._tables[key]
 
-    def _stencil(self, n_cells: np.ndarray, reach: int) -> tuple[np.ndarray, np.ndarray]:
-        key = (*(int(c) for c in n_cells), reach)
+    def _stencil(self, n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """The layered half stencil of an atom cell grid, cached per grid."""
+        key = tuple(int(c) for c in n_cells)
         if key not in self._runs:
-            if len(self._runs) > 16:
+            if len(self._runs) > 16:  # a changing box (NPT): keep the cache small
                 self._runs.clear()
-            self._runs[key] = stencil_runs(n_cells, reach)
+            runs, n_runs, shifts, unique, _ = layered_cell_runs(n_cells)
+            # compact copies (int32 cells, int8 image shifts, no padding columns): the MD
+            # evicts the tables from the cache between frames, and the 6100-bead melt's full
+            # ones (3.5 MB) were most of what the kernel then reloads
+            width = max(int(n_runs.max()), 1)
+            self._runs[key] = (
+                np.ascontiguousarray(runs[:, :width], dtype=np.int32),
+                n_runs.astype(np.int32),
+                np.ascontiguousarray(shifts[:, :width], dtype=np.int8),
+                bool(unique),
+            )
         return self._runs[key]
-
-    def _atom_reach(self, box: np.ndarray) -> int:
-        """Cells of edge ≥ cutoff / reach: 2 when a cutoff-sized cell holds ≥ 8 atoms (dense LJ,
-        fewer candidates), else 1 (WCA: short runs cost more than they save). Depends only on
-        the box and the atom count, never on the thread count."""
-        per_cell = self.scheme.n_atoms * self._cutoff**3 / float(np.prod(box))
-        return 2 if per_cell >= 8.0 else 1
 
     def map_frame(
         self,
@@ -251,13 +282,17 @@ class Mapper:
         x = _array("positions", positions, n)
         start, atoms = self._bead_start, self._bead_atoms
         centres = bead_centres(x, b, start, atoms, self._weights)
+        _check_finite("positions", x, centres)
         vel = None
         if velocities is not None:
             v = _array("velocities", velocities, n)
             vel = bead_weighted_sums(v, start, atoms, self._weights)
+            _check_finite("velocities", v, vel)
         frc = None
         if forces is not None:
-            frc = bead_weighted_sums(_array("forces", forces, n), start, atoms, self._ones)
+            f = _array("forces", forces, n)
+            frc = bead_weighted_sums(f, start, atoms, self._ones)
+            _check_finite("forces", f, frc)
 
         grid = cell_grid(b, self.cg_cutoff)
         cell_of, cell_start, members = assign_cells(centres, b, grid)
@@ -275,15 +310,12 @@ class Mapper:
                     f"the non-bonded cutoff {self._cutoff:g} nm is not below half the smallest "
                     f"box edge ({half:g} nm); the box is too small for the atomistic system"
                 )
-            reach = self._atom_reach(b)
-            agrid = cell_grid(b, self._cutoff / reach)
+            agrid = cell_grid(b, self._cutoff)
             a_cell_of, a_start, a_members = assign_cells(x, b, agrid)
-            a_runs, a_n_runs = self._stencil(agrid, reach)
+            a_runs, a_n_runs, a_shifts, a_unique = self._stencil(agrid)
             pair_force = bead_pair_forces(
                 x,
                 b,
-                start,
-                atoms,
                 self._bead_of_atom,
                 self._half_sigma,
                 self._sqrt_eps,
@@ -296,6 +328,8 @@ class Mapper:
                 a_members,
                 a_runs,
                 a_n_runs,
+                a_shifts,
+                a_unique,
                 pair_start,
                 pair_j,
             )

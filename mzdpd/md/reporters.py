@@ -8,11 +8,13 @@ so a resumed run reports on the same steps as an uninterrupted one.
 
 from __future__ import annotations
 
+import os
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
+import openmm
 from openmm import unit
 
 from mzdpd.io.h5md import H5MDWriter
@@ -22,32 +24,56 @@ _VEL = unit.nanometer / unit.picosecond
 _FORCE = unit.kilojoule_per_mole / unit.nanometer
 
 
-def _one_numba_thread() -> None:
-    """numba's thread count is per calling thread: the mapper worker maps on one (two fight
-    OpenMM's own threads for the two cores)."""
+def lower_to_idle_priority() -> bool:
+    """Put the calling thread in Linux's ``SCHED_IDLE`` class: it then runs only on a core no
+    other thread wants, and gives way at once when one does. Returns whether it could (not on
+    other systems, where priorities are per process and would slow OpenMM too)."""
+    if not hasattr(os, "sched_setscheduler") or not hasattr(os, "SCHED_IDLE"):
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))  # 0: this thread (Linux)
+    except OSError:
+        return False
+    return True
+
+
+def _mapper_thread_setup() -> None:
+    """The mapper worker maps on one numba thread (numba's thread count is per calling thread)
+    at idle priority: it uses the cycles OpenMM's threads leave idle between their barriers
+    and never delays them. At normal priority it preempted them mid-step, and with two
+    OpenMM threads on two cores a frame with pair forces cost more than mapping inline."""
     import numba
 
     numba.set_num_threads(1)
+    lower_to_idle_priority()
 
 
 def _steps_to_next(simulation, interval: int) -> int:
     return interval - simulation.currentStep % interval
 
 
+def _values(quantity, unit_: unit.Unit) -> np.ndarray:
+    """The float64 numbers of a numpy Quantity in ``unit_``. A State's arrays already come in
+    OpenMM's units, and ``value_in_unit`` would deep-copy them (about 0.1 ms a frame for 6100
+    atoms, in the MD loop): take the array itself then."""
+    if quantity.unit == unit_:
+        return np.asarray(quantity._value, dtype=np.float64)
+    return np.asarray(quantity.value_in_unit(unit_), dtype=np.float64)
+
+
 def state_arrays(state) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray]:
     """Positions (nm), velocities (nm/ps), forces (kJ mol⁻¹ nm⁻¹) and box edges (nm) of an
     OpenMM State as float64 numpy arrays (None for what the state does not hold)."""
-    positions = np.asarray(state.getPositions(asNumpy=True).value_in_unit(_NM), dtype=np.float64)
-    try:
-        velocities = np.asarray(state.getVelocities(asNumpy=True).value_in_unit(_VEL))
-    except Exception:  # the state was made without velocities
-        velocities = None
-    try:
-        forces = np.asarray(state.getForces(asNumpy=True).value_in_unit(_FORCE))
-    except Exception:
-        forces = None
-    vectors = state.getPeriodicBoxVectors(asNumpy=True).value_in_unit(_NM)
-    box = np.array([vectors[0][0], vectors[1][1], vectors[2][2]], dtype=np.float64)
+    held = state.getDataTypes()  # a bit mask: no exception raised and caught per frame
+    positions = _values(state.getPositions(asNumpy=True), _NM)
+    velocities = None
+    if held & openmm.State.Velocities:
+        velocities = _values(state.getVelocities(asNumpy=True), _VEL)
+    forces = None
+    if held & openmm.State.Forces:
+        forces = _values(state.getForces(asNumpy=True), _FORCE)
+    vectors = _values(state.getPeriodicBoxVectors(asNumpy=True), _NM)
+    box = np.array([vectors[0, 0], vectors[1, 1], vectors[2, 2]], dtype=np.float64)
     return positions, velocities, forces, box
 
 
@@ -99,6 +125,8 @@ class CGMappingReporter:
         self.half_kick = half_kick
         # forces from the velocity change need every mass (a massless particle's kick is 0)
         self._forces_from_kick = half_kick is not None and bool(np.all(half_kick > 0.0))
+        # m / Δt per atom: F(t) = m [v(t + Δt/2) − v(t − Δt/2)] / Δt = Δv / (2 half_kick)
+        self._mass_per_dt = 0.5 / half_kick if self._forces_from_kick else None
         self._open_frame: tuple | None = None  # step, x(t), v(t − Δt/2), box, simulation
         # OpenMM releases the GIL while it steps: a worker thread maps and writes the frames
         # meanwhile, in order, so the files are those of the serial reporter
@@ -109,7 +137,7 @@ class CGMappingReporter:
             self._pool = ThreadPoolExecutor(
                 max_workers=1,
                 thread_name_prefix="mzdpd-mapper",
-                initializer=_one_numba_thread,
+                initializer=_mapper_thread_setup,
             )
 
     def describeNextReport(self, simulation):
@@ -128,9 +156,12 @@ class CGMappingReporter:
                     "force needs the very next step"
                 )
             self._open_frame = None
-            v_after = np.asarray(state.getVelocities(asNumpy=True).value_in_unit(_VEL))
-            forces = (v_after - v_before) / (2.0 * self.half_kick)
-            self._submit(opened_at, positions, 0.5 * (v_before + v_after), forces, box)
+            v_after = _values(state.getVelocities(asNumpy=True), _VEL)
+            forces = np.subtract(v_after, v_before)
+            forces *= self._mass_per_dt
+            velocities = np.add(v_before, v_after)
+            velocities *= 0.5
+            self._submit(opened_at, positions, velocities, forces, box)
             return
         if self._forces_from_kick:
             positions, velocities, forces, box = state_arrays(state)
@@ -163,7 +194,7 @@ class CGMappingReporter:
                 f"{simulation.currentStep}: the simulation moved on without reporting"
             )
         state = simulation.context.getState(getForces=True)
-        forces = np.asarray(state.getForces(asNumpy=True).value_in_unit(_FORCE))
+        forces = _values(state.getForces(asNumpy=True), _FORCE)
         self._submit(step, positions, velocities + self.half_kick * forces, forces, box)
 
     def discard_open_frame(self) -> None:

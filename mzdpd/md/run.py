@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -149,6 +150,23 @@ def make_platform(name: str, threads: int, precision: str) -> tuple[openmm.Platf
     if name in ("CUDA", "OpenCL", "HIP"):
         properties["Precision"] = precision
     return platform, properties
+
+
+def map_in_background(context: openmm.Context) -> bool:
+    """Whether the CG mapper should run in a worker thread beside OpenMM's stepping.
+
+    When the worker can have a core of its own (a GPU platform, or more usable cores than
+    OpenMM's CPU threads), or can run at idle priority (Linux ``SCHED_IDLE``, see
+    :func:`mzdpd.md.reporters.lower_to_idle_priority`), so that it only takes cycles OpenMM
+    leaves idle. Otherwise a worker competes with OpenMM's threads and costs more than mapping
+    in the reporter call.
+    """
+    platform = context.getPlatform()
+    if platform.getName() != "CPU" or hasattr(os, "SCHED_IDLE"):
+        return True
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    threads = int(platform.getPropertyValue(context, "Threads"))
+    return (cores or 1) > threads
 
 
 def degrees_of_freedom(system: openmm.System) -> int:
@@ -398,7 +416,7 @@ def run_md(
         cg_segments.writer_for_step,
         settings.dt,
         kick,
-        background=True,
+        background=map_in_background(simulation.context),
     )
     simulation.reporters.append(cg_reporter)
     simulation.reporters.append(
