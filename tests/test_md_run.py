@@ -3,6 +3,8 @@ killed run that resumes to the same files as an uninterrupted one."""
 
 from __future__ import annotations
 
+import os
+
 import h5py
 import numpy as np
 import pytest
@@ -162,3 +164,27 @@ def test_leapfrog_production_is_velocity_verlet(melt):
     np.testing.assert_allclose(v_lf, v_vv, rtol=0, atol=1e-8)
     # without the half kick the leapfrog velocities are measurably off step
     assert np.abs(state_arrays(state)[1] - v_vv).max() > 1e-4
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux's")
+def test_background_mapper_runs_at_idle_priority(melt):
+    """The mapper worker takes only the cycles OpenMM's threads leave idle: Linux SCHED_IDLE,
+    one numba thread; the thread that drives OpenMM keeps its normal priority."""
+    import numba
+
+    from mzdpd.md.reporters import CGMappingReporter, idle_priority_available
+
+    assert idle_priority_available()
+    scheme = MappingScheme.per_molecule(melt.molecule_of_atom, melt.masses)
+    reporter = CGMappingReporter(
+        Mapper(scheme, None, 2.0), 10, lambda _s: None, 0.005, background=True
+    )
+    try:
+        policy, threads = reporter._pool.submit(
+            lambda: (os.sched_getscheduler(0), numba.get_num_threads())
+        ).result()
+    finally:
+        reporter.close()
+    assert policy == os.SCHED_IDLE
+    assert threads == 1
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

@@ -8,7 +8,9 @@ so a resumed run reports on the same steps as an uninterrupted one.
 
 from __future__ import annotations
 
+import functools
 import os
+import threading
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -35,6 +37,17 @@ def lower_to_idle_priority() -> bool:
     except OSError:
         return False
     return True
+
+
+@functools.cache
+def idle_priority_available() -> bool:
+    """Whether a thread here can lower itself to idle priority (tried once, on a thread made
+    for the purpose)."""
+    result: list[bool] = []
+    probe = threading.Thread(target=lambda: result.append(lower_to_idle_priority()))
+    probe.start()
+    probe.join()
+    return bool(result and result[0])
 
 
 def _mapper_thread_setup() -> None:

@@ -51,7 +51,12 @@ from mzdpd import __version__
 from mzdpd.io.atomic import atomic_output, atomic_write_json, finite_or_none
 from mzdpd.io.h5md import H5MDWriter, read_h5md, read_pair_forces
 from mzdpd.md.errors import MDError
-from mzdpd.md.reporters import AtomTrajectoryReporter, CGMappingReporter, ThermoReporter
+from mzdpd.md.reporters import (
+    AtomTrajectoryReporter,
+    CGMappingReporter,
+    ThermoReporter,
+    idle_priority_available,
+)
 from mzdpd.units import BOLTZMANN_KJ_PER_MOL_K
 
 log = logging.getLogger("mzdpd.md")
@@ -162,7 +167,7 @@ def map_in_background(context: openmm.Context) -> bool:
     in the reporter call.
     """
     platform = context.getPlatform()
-    if platform.getName() != "CPU" or hasattr(os, "SCHED_IDLE"):
+    if platform.getName() != "CPU" or idle_priority_available():
         return True
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     threads = int(platform.getPropertyValue(context, "Threads"))
