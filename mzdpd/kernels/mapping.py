@@ -32,6 +32,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .pair_forces import wrapped
+
 #: 2^(1/3): the squared WCA cutoff is 2^(1/3) σ².
 _WCA_R2 = 2.0 ** (1.0 / 3.0)
 
@@ -242,11 +244,7 @@ def bead_pair_forces(
     for p in range(n_atoms):
         i = cell_members[p]
         for d in range(3):
-            x = positions[i, d]
-            x -= box[d] * np.floor(x / box[d])
-            if x >= box[d]:  # x/L rounds up for a tiny negative x
-                x -= box[d]
-            xs[p, d] = x
+            xs[p, d] = wrapped(positions[i, d], box[d])
         bead_s[p] = bead_of_atom[i]
         hs_s[p] = half_sigma[i]
         se_s[p] = sqrt_epsilon[i]

@@ -220,17 +220,22 @@ def layered_cell_runs(n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     return runs, n_runs, shifts, unique_images, nx >= 3
 
 
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def wrapped(x: float, edge: float) -> float:
+    """``x`` wrapped into [0, edge), as :func:`mzdpd.kernels.cells.assign_cells` bins it."""
+    x -= edge * np.floor(x / edge)
+    if x >= edge:  # x/L rounds up for a tiny negative x
+        x -= edge
+    return x
+
+
 @nb.njit(cache=True, parallel=True, error_model="numpy")
 def gather_wrapped(source: np.ndarray, order: np.ndarray, box: np.ndarray, out: np.ndarray) -> None:
     """out[p] = source[order[p]] wrapped into the box [0, L) (positions in cell order)."""
     for p in nb.prange(order.shape[0]):
         i = order[p]
         for d in range(3):
-            x = source[i, d]
-            x -= box[d] * np.floor(x / box[d])
-            if x >= box[d]:  # x/L rounds up for a tiny negative x
-                x -= box[d]
-            out[p, d] = x
+            out[p, d] = wrapped(source[i, d], box[d])
 
 
 @nb.njit(cache=True, parallel=True, error_model="numpy")
