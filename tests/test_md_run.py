@@ -188,3 +188,28 @@ def test_background_mapper_runs_at_idle_priority(melt):
     assert policy == os.SCHED_IDLE
     assert threads == 1
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
+
+
+def test_integrators_use_the_constraint_tolerance():
+    """OpenMM's default constraint tolerance (1e-5) made constrained NVE drift 0.015 k_BT per
+    atom per ns (TraPPE neopentane); every MD integrator takes md.constraint_tolerance."""
+    import openmm
+
+    system = openmm.System()
+    for _ in range(2):
+        system.addParticle(15.0)
+    system.addConstraint(0, 1, 0.154)
+    for production in ("nve", "nose_hoover"):
+        settings = MDSettings(
+            dt=0.002,
+            equilibration_steps=0,
+            production_steps=1,
+            production=production,
+            constraint_tolerance=3e-8,
+        )
+        integrator, _ = md_run.production_integrator(system, settings, 260.0)
+        assert integrator.getConstraintTolerance() == pytest.approx(3e-8)
+    default = MDSettings(dt=0.002, equilibration_steps=0, production_steps=1)
+    assert default.constraint_tolerance == 1e-7
+    with pytest.raises(md_run.MDError, match="constraint_tolerance"):
+        MDSettings(dt=0.002, equilibration_steps=0, production_steps=1, constraint_tolerance=0.0)

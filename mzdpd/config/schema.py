@@ -747,6 +747,13 @@ class MdTable(_Table):
     drift_warning: Real = Field(
         0.01, gt=0, description="warn above this NVE energy drift in k_BT per atom per ns"
     )
+    constraint_tolerance: Real = Field(
+        1e-7,
+        gt=0,
+        lt=1,
+        description="relative constraint tolerance of the integrators (OpenMM's 1e-5 makes "
+        "a constrained NVE run drift)",
+    )
 
     @model_validator(mode="after")
     def _system_table(self) -> MdTable:

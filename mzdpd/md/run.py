@@ -85,19 +85,30 @@ class MDSettings:
     precision: str = "mixed"
     seed: int = 0
     drift_warning: float = 0.01  # k_BT per atom per ns
+    # relative constraint tolerance of every integrator: OpenMM's default 1e-5 made TraPPE
+    # neopentane's constrained NVE drift by 0.015 k_BT per atom per ns; 1e-7 removes that
+    # drift (0.0007 ± 0.0006) at ~10 % more time per step
+    constraint_tolerance: float = 1e-7
 
     def __post_init__(self) -> None:
         if self.production not in PRODUCTION_KINDS:
             raise MDError(f"production {self.production!r}: must be one of {PRODUCTION_KINDS}")
+        if not 0.0 < self.constraint_tolerance < 1.0:
+            raise MDError(
+                f"md.constraint_tolerance = {self.constraint_tolerance!r}: must be in (0, 1)"
+            )
 
 
 # --------------------------------------------------------------------------------------------
 # OpenMM plumbing
 
 
-def velocity_verlet_integrator(dt: float) -> openmm.CustomIntegrator:
+def velocity_verlet_integrator(
+    dt: float, constraint_tolerance: float = 1e-7
+) -> openmm.CustomIntegrator:
     """Velocity Verlet with constraints (OpenMM user guide): on-step velocities, NVE."""
     integrator = openmm.CustomIntegrator(dt)
+    integrator.setConstraintTolerance(constraint_tolerance)
     integrator.addPerDofVariable("x1", 0.0)
     integrator.addUpdateContextState()
     integrator.addComputePerDof("v", "v + 0.5*dt*f/m")
@@ -118,10 +129,11 @@ def production_integrator(
     if settings.production == "nve":
         if system.getNumConstraints() == 0:
             return openmm.VerletIntegrator(settings.dt), True
-        return velocity_verlet_integrator(settings.dt), False
+        return velocity_verlet_integrator(settings.dt, settings.constraint_tolerance), False
     integrator = openmm.NoseHooverIntegrator(
         temperature * unit.kelvin, settings.collision_frequency / unit.picosecond, settings.dt
     )
+    integrator.setConstraintTolerance(settings.constraint_tolerance)
     return integrator, False
 
 
@@ -304,6 +316,7 @@ def run_md(
             temperature * unit.kelvin, settings.friction / unit.picosecond, settings.dt
         )
         integrator.setRandomNumberSeed(_openmm_seed(settings.seed, 1))
+        integrator.setConstraintTolerance(settings.constraint_tolerance)
         context = openmm.Context(md_system.system, integrator, platform, properties)
         context.setPositions(md_system.positions)
         if settings.minimize:
@@ -543,9 +556,12 @@ def _md_summary(md_system, settings, series, cg_frames, atom_frames) -> dict[str
         out["energy_drift_error"] = drift_error
         significant = abs(drift) > 3.0 * drift_error
         if math.isfinite(drift) and abs(drift) > settings.drift_warning and significant:
+            fix = f"reduce md.dt (now {settings.dt:g} ps)"
+            if md_system.system.getNumConstraints():
+                fix += f" or md.constraint_tolerance (now {settings.constraint_tolerance:g})"
             message = (
                 f"NVE energy drift {drift:.3g} k_BT per atom per ns exceeds md.drift_warning = "
-                f"{settings.drift_warning:g}: reduce md.dt (now {settings.dt:g} ps)"
+                f"{settings.drift_warning:g}: {fix}"
             )
             log.warning(message)
             out["warnings"] = [message]

@@ -114,6 +114,7 @@ def run_md_into(scene, stage_dir: Path, *, progress: bool = True, log=print) -> 
         precision=md.precision,
         seed=scene.scene.seed,
         drift_warning=md.drift_warning,
+        constraint_tolerance=md.constraint_tolerance,
     )
     log(
         f"mzdpd md: {scene.scene.name}: {md_system.n_atoms} atoms, {scheme.n_beads} beads, "
