@@ -14,7 +14,10 @@ Every ``--sample-every`` steps it records the virial pressure
 mass-weighted ⟨Rg²⟩ over all 61 beads of each star, the potential energy per bead including
 the +ε WCA shift, the FENE + bonded-WCA energy per bead (LAMMPS' ``ebond``) and the kinetic
 temperature 2K/(3N), and prints one JSON object with these (block-average errors), the LAMMPS
-numbers beside them, the difference in combined standard errors, timings and the estimated
+numbers beside them, ⟨Rg²⟩ against seven independent LAMMPS runs
+(data/reference/star_melt_f12_n5_lammps_ensemble.json: Rg² relaxes over 50–70 τ, so one run's
+block error is about 3× too small and the reference's 5.04 ± 0.01 is one draw from 4.99 ±
+0.025), the difference in combined standard errors, timings and the estimated
 time of the full run. ``--integrator vv-langevin`` runs LAMMPS' own scheme (velocity Verlet
 with Langevin forces), whose O(Δt²) configurational bias raises the energies above
 LangevinMiddleIntegrator's; ``--series FILE`` keeps the samples.
@@ -36,6 +39,12 @@ from pathlib import Path
 
 import numpy as np
 
+ENSEMBLE_FILE = (
+    Path(__file__).resolve().parents[1]
+    / "data"
+    / "reference"
+    / "star_melt_f12_n5_lammps_ensemble.json"
+)
 REFERENCE_FILE = (
     Path(__file__).resolve().parents[1] / "data" / "reference" / "star_melt_f12_n5_lammps.json"
 )
@@ -220,6 +229,19 @@ def main(argv=None) -> dict:
                 err = math.hypot(ours[k][1], ref[k][1])
                 diff[k] = (ours[k][0] - ref[k][0]) / err
         result["difference_in_combined_errors"] = diff
+    if ENSEMBLE_FILE.exists():
+        # the reference's Rg² error is a 900 τ run's block error, about 3x too small (Rg²
+        # relaxes over 50-70 τ): compare with seven independent LAMMPS runs instead, one run's
+        # real error being their spread
+        ensemble = json.loads(ENSEMBLE_FILE.read_text())["rg2_seven_runs"]
+        err = math.hypot(ensemble["single_run_sd"], ensemble["standard_error"])
+        result["rg2_against_lammps_ensemble"] = {
+            "lammps_mean_of_7_runs": ensemble["mean"],
+            "lammps_single_run_sd": ensemble["single_run_sd"],
+            "difference": ours["rg2_mass_weighted_all_beads"][0] - ensemble["mean"],
+            "difference_in_errors": (ours["rg2_mass_weighted_all_beads"][0] - ensemble["mean"])
+            / err,
+        }
     result["timing"] = {
         "build_s": round(build_s, 2),
         "equilibration_s": round(equil_s, 1),
