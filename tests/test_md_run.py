@@ -213,3 +213,40 @@ def test_integrators_use_the_constraint_tolerance():
     assert default.constraint_tolerance == 1e-7
     with pytest.raises(md_run.MDError, match="constraint_tolerance"):
         MDSettings(dt=0.002, equilibration_steps=0, production_steps=1, constraint_tolerance=0.0)
+
+
+def test_segments_join_block_by_block(tmp_path, monkeypatch):
+    """The MD stage joins its checkpoint segments a few frames at a time (whole segments of
+    neopentane's pair forces held 2.7 GB): the joined file holds every frame, in order."""
+    from mzdpd.io.h5md import H5MDWriter
+
+    monkeypatch.setattr(md_run, "_JOIN_BLOCK_FRAMES", 3)
+    rng = np.random.default_rng(4)
+
+    def make_writer(path):
+        return H5MDWriter(path, n_particles=4, box=[3.0, 3.0, 3.0], group="trajectory")
+
+    segments, step = [], 0
+    for s, n_frames in enumerate((7, 5)):
+        with make_writer(tmp_path / f"cg.{s:05d}.h5md") as writer:
+            for _ in range(n_frames):
+                x, v, f = rng.random((3, 4, 3))
+                writer.append(step, 0.01 * step, x, velocity=v, force=f)
+                pairs = np.array([[0, 1], [1, 3], [2, 3]])[: step % 4]
+                writer.append_pair_forces(
+                    step, 0.01 * step, pairs, rng.random((len(pairs), 3)), rng.random(len(pairs))
+                )
+                step += 10
+        segments.append(tmp_path / f"cg.{s:05d}.h5md")
+    joined = tmp_path / "cg.h5md"
+    assert md_run._join_segments(segments, joined, make_writer, with_pairs=True) == 12
+    out, out_pairs = read_h5md(joined, group="trajectory"), read_pair_forces(joined)
+    parts = [read_h5md(p, group="trajectory") for p in segments]
+    np.testing.assert_array_equal(out.step, np.arange(12) * 10)
+    np.testing.assert_array_equal(out.force, np.concatenate([p.force for p in parts]))
+    np.testing.assert_array_equal(out.velocity, np.concatenate([p.velocity for p in parts]))
+    frames = [fr for p in segments for fr in read_pair_forces(p)]
+    assert out_pairs.n_frames == 12
+    for k, frame in enumerate(frames):
+        np.testing.assert_array_equal(out_pairs.frame(k).pairs, frame.pairs)
+        np.testing.assert_array_equal(out_pairs.frame(k).values, frame.values)

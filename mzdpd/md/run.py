@@ -42,6 +42,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numba
 import numpy as np
 import openmm
@@ -229,32 +230,46 @@ class _Segments:
         return sorted(self.folder.glob(f"{self.prefix}.*.h5md"))
 
 
+#: Frames read from a segment at a time when joining (a frame of neopentane's 9000 bead pairs
+#: is 0.4 MB: reading whole segments held 2.7 GB).
+_JOIN_BLOCK_FRAMES = 256
+
+
+def _segment_frames(segment: Path) -> int:
+    with h5py.File(segment, "r") as f:
+        return int(f["particles/trajectory/position/value"].shape[0])
+
+
 def _join_segments(segments: list[Path], out_path: Path, make_writer, with_pairs: bool) -> int:
-    """Concatenate segment files (in order) into one H5MD file; returns the frame count (0,
-    and no file, when no segment was written: e.g. an interval longer than the run)."""
+    """Concatenate segment files (in order) into one H5MD file, reading a block of frames at a
+    time; returns the frame count (0, and no file, when no segment was written: e.g. an
+    interval longer than the run)."""
     frames = 0
     if not segments:
         return 0
     writer = make_writer(out_path)
     try:
         for segment in segments:
-            traj = read_h5md(segment, group="trajectory")
-            pairs = read_pair_forces(segment) if with_pairs else None
-            for k in range(traj.n_frames):
-                writer.append(
-                    int(traj.step[k]),
-                    float(traj.time[k]),
-                    traj.position[k],
-                    velocity=None if traj.velocity is None else traj.velocity[k],
-                    force=None if traj.force is None else traj.force[k],
-                    box=traj.box[k],
-                )
-                if pairs is not None:
-                    frame = pairs.frame(k)
-                    writer.append_pair_forces(
-                        frame.step, frame.time, frame.pairs, frame.values, frame.distances
+            n_frames = _segment_frames(segment)
+            for first in range(0, n_frames, _JOIN_BLOCK_FRAMES):
+                block = slice(first, min(first + _JOIN_BLOCK_FRAMES, n_frames))
+                traj = read_h5md(segment, group="trajectory", frames=block)
+                pairs = read_pair_forces(segment, frames=block) if with_pairs else None
+                for k in range(traj.n_frames):
+                    writer.append(
+                        int(traj.step[k]),
+                        float(traj.time[k]),
+                        traj.position[k],
+                        velocity=None if traj.velocity is None else traj.velocity[k],
+                        force=None if traj.force is None else traj.force[k],
+                        box=traj.box[k],
                     )
-                frames += 1
+                    if pairs is not None:
+                        frame = pairs.frame(k)
+                        writer.append_pair_forces(
+                            frame.step, frame.time, frame.pairs, frame.values, frame.distances
+                        )
+                    frames += 1
         writer.close()
     except BaseException:
         writer.abort()
