@@ -174,12 +174,7 @@ class Mapper:
         Bead pairs closer than this (nm) are listed, with their pair forces.
     """
 
-    def __init__(
-        self,
-        scheme: MappingScheme,
-        nonbonded: Any | None,
-        cg_cutoff: float,
-    ) -> None:
+    def __init__(self, scheme: MappingScheme, nonbonded: Any | None, cg_cutoff: float) -> None:
         if not isinstance(scheme, MappingScheme):
             raise TypeError(f"scheme must be a MappingScheme, got {type(scheme).__name__}")
         cg_cutoff = float(cg_cutoff)
@@ -242,9 +237,8 @@ class Mapper:
             if len(self._runs) > 16:  # a changing box (NPT): keep the cache small
                 self._runs.clear()
             runs, n_runs, shifts, unique, _ = layered_cell_runs(n_cells)
-            # compact copies (int32 cells, int8 image shifts, no padding columns): the MD
-            # evicts the tables from the cache between frames, and the 6100-bead melt's full
-            # ones (3.5 MB) were most of what the kernel then reloads
+            # compact copies (int32 cells, int8 image shifts, no padding columns): 0.6 MB
+            # instead of 3.5 MB for the 6100-bead melt's grid, read by the kernel every frame
             width = max(int(n_runs.max()), 1)
             self._runs[key] = (
                 np.ascontiguousarray(runs[:, :width], dtype=np.int32),
