@@ -65,6 +65,13 @@ log = logging.getLogger("mzdpd.md")
 PRODUCTION_KINDS = ("nve", "nose_hoover")
 
 
+#: Relative constraint tolerance of every integrator (``md.constraint_tolerance``): OpenMM's
+#: default 1e-5 made TraPPE neopentane's constrained NVE drift by 0.015 k_BT per atom per ns;
+#: 1e-7 removes that drift (0.0007 ± 0.0006) at ~10 % more time per step
+#: (``benchmarks/neopentane_drift.py``).
+CONSTRAINT_TOLERANCE = 1e-7
+
+
 @dataclass(frozen=True)
 class MDSettings:
     """How to run the MD stage. Times in ps, friction and collision frequency in ps⁻¹."""
@@ -86,10 +93,7 @@ class MDSettings:
     precision: str = "mixed"
     seed: int = 0
     drift_warning: float = 0.01  # k_BT per atom per ns
-    # relative constraint tolerance of every integrator: OpenMM's default 1e-5 made TraPPE
-    # neopentane's constrained NVE drift by 0.015 k_BT per atom per ns; 1e-7 removes that
-    # drift (0.0007 ± 0.0006) at ~10 % more time per step
-    constraint_tolerance: float = 1e-7
+    constraint_tolerance: float = CONSTRAINT_TOLERANCE
 
     def __post_init__(self) -> None:
         if self.production not in PRODUCTION_KINDS:
@@ -105,7 +109,7 @@ class MDSettings:
 
 
 def velocity_verlet_integrator(
-    dt: float, constraint_tolerance: float = 1e-7
+    dt: float, constraint_tolerance: float = CONSTRAINT_TOLERANCE
 ) -> openmm.CustomIntegrator:
     """Velocity Verlet with constraints (OpenMM user guide): on-step velocities, NVE."""
     integrator = openmm.CustomIntegrator(dt)
