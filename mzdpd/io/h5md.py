@@ -221,8 +221,6 @@ class H5MDWriter:
         self._compression = compression
         self._last_step: dict[str, int] = {}
         self._pending: dict[str, _Pending] = {}
-        # id of a dataset -> (the dataset, kept alive so that its id stays its own, its path)
-        self._key_of: dict[int, tuple[h5py.Dataset, str]] = {}
         self._pair_datasets: dict[str, h5py.Dataset] | None = None
         self._pending_frames = 0
         self._pending_bytes = 0
@@ -240,6 +238,7 @@ class H5MDWriter:
             params.attrs["version"] = __version__
             params.attrs["provenance"] = prov_json
             self._group = g = f.create_group(f"particles/{group}")
+            self._group_path = f"/particles/{group}"
             box_group = g.create_group("box")
             box_group.attrs["dimension"] = 3
             box_group.attrs["boundary"] = ["periodic"] * 3
@@ -304,10 +303,12 @@ class H5MDWriter:
                 ds.attrs["unit"] = _UNITS[name]
                 sub["step"], sub["time"] = self._step, self._time
                 self._values[name] = ds
-            self._push(self._values[name], value)
-        self._push(self._edges, b)
-        self._push(self._step, step)
-        self._push(self._time, float(time))
+            self._push(self._values[name], value, key=f"{self._group_path}/{name}/value")
+        # paths given: an h5py name lookup costs ~15 us a row, on every MD frame
+        edges = f"{self._group_path}/box/edges"
+        self._push(self._edges, b, key=f"{edges}/value")
+        self._push(self._step, step, key=f"{edges}/step")
+        self._push(self._time, float(time), key=f"{edges}/time")
         self._box = b
         self._frame_done()
 
@@ -317,13 +318,9 @@ class H5MDWriter:
     ) -> None:
         """Queue one row (or, with ``block``, a block of rows) for ``ds``; copies the data.
         ``key`` is the dataset's path if the caller knows it (saves an h5py lookup per row)."""
-        if key is None:
-            known = self._key_of.get(id(ds))
-            if known is None:  # an h5py name lookup costs ~15 us: once per dataset
-                known = self._key_of[id(ds)] = (ds, ds.name)
-            key = known[1]
+        key = ds.name if key is None else key
         pending = self._pending.get(key)
-        if pending is None:  # the first row of this dataset
+        if pending is None:
             pending = self._pending[key] = _Pending(ds)
         a = np.array(row, dtype=pending.dtype)
         pending.blocks.append(a if block else a[None])
