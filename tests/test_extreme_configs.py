@@ -20,6 +20,19 @@ from mzdpd.pipeline.dpd_scene import run_dpd_scene
 
 EXTREME = Path(__file__).resolve().parents[1] / "configs" / "extreme"
 SCENES = sorted(p.name for p in EXTREME.glob("*.toml"))
+# The committed generator outputs were written on another machine. The generators use exactly
+# rounded operations (products, quotients, sqrt, numpy's PCG64 draws), but numpy's reductions
+# (a mean, a norm) may sum in another order under another SIMD dispatch, and a later edit may
+# bring back a libm call (``**``, exp) that rounds differently on another CPU: a table or a start
+# state that agrees to 4 ulp per entry is the same input, while a changed generator moves entries
+# by far more.
+ACROSS_MACHINES_ULP = 4
+
+
+def assert_same_floats(fresh: np.ndarray, committed: np.ndarray) -> None:
+    """Equal to ACROSS_MACHINES_ULP units in the last place, entry by entry (same shape)."""
+    assert fresh.shape == committed.shape
+    np.testing.assert_array_max_ulp(fresh, committed, maxulp=ACROSS_MACHINES_ULP)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -101,11 +114,12 @@ def test_stiff_dimer_inputs_are_what_the_generator_writes(tmp_path):
     assert [(b.name, b.kind, b.k, b.r0) for b in committed.bond_types] == [
         (b.name, b.kind, b.k, b.r0) for b in fresh.bond_types
     ]
-    np.testing.assert_array_equal(fresh.tabulate().force, committed.tabulate().force)
+    assert_same_floats(fresh.tabulate().force, committed.tabulate().force)
     a = read_h5md(start_path, group="trajectory")
     b = read_h5md(EXTREME / "stiff_dimers_start.h5md", group="trajectory")
-    for key in ("position", "velocity", "box", "species"):
-        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+    for key in ("position", "velocity", "box"):
+        assert_same_floats(getattr(a, key), getattr(b, key))
+    np.testing.assert_array_equal(a.species, b.species)
     np.testing.assert_array_equal(
         read_connectivity(start_path)["stiff"],
         read_connectivity(EXTREME / "stiff_dimers_start.h5md")["stiff"],
@@ -123,12 +137,13 @@ def test_steep_core_inputs_are_what_the_generator_writes(tmp_path):
     fresh, committed = CGModel.load(model_path), CGModel.load(EXTREME / "steep_core_model.h5")
     a, b = fresh.tabulate(), committed.tabulate()
     for name in ("force", "energy", "friction_parallel", "cutoff"):
-        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        assert_same_floats(getattr(a, name), getattr(b, name))
     assert committed.bead_types == ("A",) and committed.masses == (1.0,)
     fresh_start = read_h5md(start_path, group="trajectory")
     committed_start = read_h5md(EXTREME / "steep_core_start.h5md", group="trajectory")
-    for key in ("position", "velocity", "box", "species"):
-        np.testing.assert_array_equal(getattr(fresh_start, key), getattr(committed_start, key))
+    for key in ("position", "velocity", "box"):
+        assert_same_floats(getattr(fresh_start, key), getattr(committed_start, key))
+    np.testing.assert_array_equal(fresh_start.species, committed_start.species)
     # the lattice start has no pair within the cutoff
     x = committed_start.position[0]
     d = x[:, None] - x[None]

@@ -27,9 +27,11 @@ SIGMA, CUTOFF, BOX, N_SIDE = 0.8, 1.0, 5.0, 5
 
 def steep_core_model() -> CGModel:
     r = np.linspace(0.6, CUTOFF, 401)
-    f = np.where(
-        r < 2 ** (1 / 6) * SIGMA, 48.0 / r * (SIGMA / r) ** 12 - 24.0 / r * (SIGMA / r) ** 6, 0.0
-    )
+    # (σ/r)^6 by products, not ``**``: numpy's power takes a SIMD path on some CPUs (AVX-512) that
+    # rounds differently, and the committed file should be what any machine writes
+    s2 = (SIGMA / r) * (SIGMA / r)
+    s6 = s2 * s2 * s2
+    f = np.where(r < 2 ** (1 / 6) * SIGMA, 48.0 / r * s6 * s6 - 24.0 / r * s6, 0.0)
     pair = PairInteraction("A", "A", CUTOFF, TabulatedForce(r, f), WeightFriction(450.0))
     return CGModel(("A",), (1.0,), (pair,), (), {"made_by": "configs/extreme/make_steep_core.py"})
 
