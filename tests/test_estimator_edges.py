@@ -266,20 +266,25 @@ def run_ibi(target, dt, **options):
 
 def test_ibi_whose_engine_blows_up_stops_keeping_the_best_iteration(hard_core_target):
     """IBI steepens the core edge of an impossible hard-core target each iteration, until the
-    engine blows up at dt = 0.08 ps in iteration 2: IBI stops as diverged and keeps iteration
-    0 (it used to raise the SimulationBlowUp and lose every iteration)."""
-    with pytest.warns(EstimatorWarning, match=r"iteration 2 blew up") as record:
+    engine blows up at dt = 0.08 ps: IBI stops as diverged and keeps its best iteration (it used
+    to raise the SimulationBlowUp and lose every iteration). Which iteration blows up depends on
+    the chaotic trajectory, and so on the CPU numba compiles for (2 on one machine, 3 on
+    another): the test asserts the behaviour, whichever iteration it is."""
+    with pytest.warns(EstimatorWarning, match=r"iteration \d+ blew up") as record:
         result = run_ibi(hard_core_target, 0.08)
-    assert result.status == "diverged" and not result.converged
-    assert len(result.iterations) == 2
-    errors = result.errors
-    assert result.best_index == int(np.argmin(errors)) == 0
     message = next(str(w.message) for w in record if "blew up" in str(w.message))
-    assert f"keeping the best iteration 0 (error {errors[0]:.3g})" in message
+    blown_up = int(re.search(r"iteration (\d+) blew up", message).group(1))
+    assert blown_up >= 1  # a blow-up in iteration 0 raises instead (the next test)
+    assert result.status == "diverged" and not result.converged
+    assert len(result.iterations) == blown_up  # the finished iterations are all kept
+    errors = result.errors
+    best = int(np.argmin(errors))
+    assert result.best_index == best
+    assert f"keeping the best iteration {best} (error {errors[best]:.3g})" in message
     assert "DPD run blew up at step" in message and "smaller dt" in message
     table = result.table
     assert np.all(np.isfinite(table.potential)) and np.all(np.isfinite(table.force))
-    np.testing.assert_array_equal(table.potential, result.iterations[0].potential)
+    np.testing.assert_array_equal(table.potential, result.iterations[best].potential)
     # the kept model runs at a suitable dt
     DPDEngine(result.model, integrator="shardlow", dt=0.02, kT=KT, seed=1).run(
         result.final_state, 50
