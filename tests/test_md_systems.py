@@ -297,7 +297,8 @@ def test_molecular_virial_of_neopentane_is_the_tail_corrected_pair_virial(neo):
     ctx.reinitialize(preserveState=True)
     u_tail = (u_tail - ctx.getState(getEnergy=True).getPotentialEnergy())._value
     assert u_tail < 0
-    # impulsive term: (2π r_c³/3V²) Σ_pairs U_ij(r_c), by hand for the two classes
+    # impulsive term: (4π r_c³/3V²) Σ_{i<j} U_ij(r_c), by hand for the two classes (its
+    # factor is checked against a volume derivative of the truncated energy below)
     kB, rc, n = BOLTZMANN_KJ_PER_MOL_K, nb.cutoff, neo.n_molecules
 
     def u_rc(si, sj, ei, ej):
@@ -309,7 +310,7 @@ def test_molecular_virial_of_neopentane_is_the_tail_corrected_pair_virial(neo):
         (4 * n * (4 * n - 1) / 2 - 6 * n, u_rc(0.375, 0.375, 98, 98)),
         (4 * n * n - 4 * n, u_rc(0.64, 0.375, 0.5, 98)),
     )
-    p_imp = 2 * math.pi * rc**3 / 3 / neo.volume**2 * sum(c * u for c, u in pairs)
+    p_imp = 4 * math.pi * rc**3 / 3 / neo.volume**2 * sum(c * u for c, u in pairs)
     direct = w / (3 * neo.volume) + u_tail / neo.volume + p_imp
     # unshifted LJ: the force jump at r_c leaves an O(δ) error, ~2e-6 relative at δ = 1e-5
     assert p_fd == pytest.approx(direct, rel=1e-5)
@@ -320,3 +321,36 @@ def test_molecular_virial_of_neopentane_is_the_tail_corrected_pair_virial(neo):
     kin = np.sum(p_v**2 / mass[:, None]) / (3 * neo.volume)
     assert est(x, box, velocities=v) == pytest.approx(p_fd + kin, rel=1e-12)
     assert est(x, box, kT=neo.kT) == pytest.approx(p_fd + n * neo.kT / neo.volume, rel=1e-12)
+
+
+def test_impulsive_term_is_the_mean_volume_derivative_of_the_truncated_energy(neo):
+    """The unshifted LJ cut energy U_cut = U_shifted + S, S = Σ_{i<j, r_ij < r_c} U_ij(r_c) (the
+    step at the cutoff, over non-excluded pairs). VirialPressure differentiates U_shifted by
+    finite differences and adds −∂S/∂V as its mean, analytically. Here −∂S/∂V is measured as
+    a finite difference of S itself over the affine volume scaling, averaged over uniformly
+    random configurations (g = 1 at r_c, as the analytic term assumes), and must equal
+    VirialPressure's term: this fails for the factor 2π/3 the code once had (half of 4π/3)."""
+    nb = neo.nonbonded
+    est = VirialPressure.for_system(neo)
+    box = np.asarray(neo.box, dtype=float)
+    volume = float(np.prod(box))
+    analytic = est.impulsive_coefficient / volume**2
+    rng = np.random.default_rng(7)
+    delta = 0.02  # relative volume change: ~0.7 % of r_c, many pairs cross in each sample
+
+    def step_energy(x, b):
+        i, j, _ = pairs_within(x, b, nb.cutoff, nb.exclusions)
+        return float(nb.pair_energy_at_cutoff(i, j).sum())
+
+    samples = []
+    for _ in range(40):
+        x = rng.uniform(0.0, 1.0, (neo.n_atoms, 3)) * box
+        up, down = (1.0 + delta) ** (1 / 3), (1.0 - delta) ** (1 / 3)
+        s_up, s_down = step_energy(x * up, box * up), step_energy(x * down, box * down)
+        samples.append(-(s_up - s_down) / (2.0 * delta * volume))
+    samples = np.asarray(samples)
+    mean, err = samples.mean(), samples.std(ddof=1) / math.sqrt(len(samples))
+    # the finite difference of <S> ∝ 1/V is exact to O(δ²) ≈ 4e-4 relative (seen: FD
+    # −3.371 ± 0.010 against −3.377 kJ/mol/nm³; the old factor gave −1.689)
+    assert abs(mean - analytic) < 4 * err + 1e-3 * abs(analytic), (mean, err, analytic)
+    assert abs(analytic) > 10 * err  # the test resolves the term (a factor 2 is ~20 σ away)

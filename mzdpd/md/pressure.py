@@ -22,9 +22,12 @@ Details that make the estimate exact to round-off:
   at the minimum), which would add spikes of U_ij(r_c)/(2δV) to single samples.
 * For a shifted model (WCA) that is the whole story. For an unshifted LJ cut (neopentane) the
   volume derivative of the truncated energy also has the impulsive term of the step at r_c,
-  whose mean (g(r_c) = 1) is added analytically: P_imp = (2π r_c³ / 3V²) Σ_pairs U_ij(r_c)
-  over all non-excluded pairs. Together with the V-dependence of OpenMM's dispersion
-  correction (in U when it is on) this is the usual tail-corrected virial pressure.
+  whose mean (g(r_c) = 1) is added analytically: P_imp = (4π r_c³ / 3V²) Σ_pairs U_ij(r_c)
+  over all non-excluded unordered pairs i < j, i.e. (2π/3) ρ² r_c³ U(r_c) for one species.
+  (Under r → λr the pairs within r_c are those with r < r_c/λ; with g(r_c) = 1 their expected
+  number is N_pairs (4π/3) r_c³ / V, whose −∂/∂V times U(r_c) is the term.) Together with
+  the V-dependence of OpenMM's dispersion correction (in U when it is on) this is the usual
+  tail-corrected virial pressure.
 * The energies are evaluated in double precision: by default in a private Reference-platform
   Context (the caller's Context is not touched), or, with ``in_place=True``, in the caller's
   Context, whose positions and box are restored afterwards (velocities are not touched).
@@ -66,7 +69,7 @@ def _has_lj(system: openmm.System) -> bool:
 
 
 def _impulsive_coefficient(nb: NonbondedParameters) -> float:
-    """C with P_imp = C / V²: (2π r_c³/3) Σ_{i<j, not excluded} U_ij(r_c), by atom class."""
+    """C with P_imp = C / V²: (4π r_c³/3) Σ_{i<j, not excluded} U_ij(r_c), by atom class."""
     params = np.stack([nb.sigma, nb.epsilon], axis=1)
     classes, inverse, counts = np.unique(params, axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
@@ -80,7 +83,7 @@ def _impulsive_coefficient(nb: NonbondedParameters) -> float:
             total += n_pairs * 4.0 * e * (x6 * x6 - x6)
     if len(nb.exclusions):
         total -= float(nb.pair_energy_at_cutoff(nb.exclusions[:, 0], nb.exclusions[:, 1]).sum())
-    return 2.0 * math.pi * nb.cutoff**3 / 3.0 * total
+    return 4.0 * math.pi * nb.cutoff**3 / 3.0 * total
 
 
 class VirialPressure:
@@ -197,6 +200,11 @@ class VirialPressure:
             lam = (1.0 + sign * self.delta) ** (1.0 / 3.0)
             u.append(self._energy(context, self._scaled(x, box, lam), lam * box))
         return -(u[0] - u[1]) / (2.0 * self.delta * volume) + self._impulsive / volume**2
+
+    @property
+    def impulsive_coefficient(self) -> float:
+        """C of the impulsive cutoff term P_imp = C / V² (kJ/mol·nm³; 0 for a shifted model)."""
+        return float(self._impulsive)
 
     def configurational(self, positions: np.ndarray, box) -> float:
         """−∂U/∂V (plus the impulsive cutoff term for unshifted LJ) in kJ/mol/nm³."""
