@@ -63,14 +63,14 @@ import numpy as np
 from mzdpd.dpd.engine import DPDEngine, State
 from mzdpd.dpd.observables import RadialDistribution, diffusion_coefficient
 from mzdpd.dpd.statistics import block_average
-from mzdpd.io.lammps import (
-    _mpirun,
+from mzdpd.export.lammps import (
     export_lammps,
     read_lammps_dump,
     read_lammps_rdf,
     read_lammps_thermo,
     run_lammps,
 )
+from mzdpd.export.lammps.runner import mpirun
 from mzdpd.model import (
     BondType,
     CGModel,
@@ -330,7 +330,7 @@ def main() -> None:
     if args.quick:
         args.n_beads, args.steps, args.equilibrate = 900, 2000, 500
         args.sample_interval = 20
-    ranks = args.ranks if args.ranks is not None else (2 if _mpirun() else 1)
+    ranks = args.ranks if args.ranks is not None else (2 if mpirun() else 1)
     command = "NUMBA_NUM_THREADS=1 python " + " ".join(shlex.quote(a) for a in sys.argv)
     rows = []
     with tempfile.TemporaryDirectory(prefix="mzdpd-lammps-") as tmp:

@@ -8,7 +8,7 @@ thermostat after the half drift; mzdpd: ``shardlow``, the exact pair update then
 Verlet) and their noise. Procedure:
 
 1. ``State.random`` with N beads, equilibrated by the engine (``--equilibration`` steps);
-2. :func:`mzdpd.io.openmm_export.export_openmm` of the model and that state;
+2. :func:`mzdpd.export.openmm.export_openmm` of the model and that state;
 3. the generated ``run_openmm.py`` runs ``--steps`` steps on OpenMM's CPU platform (1 thread),
    sampling every ``--interval`` steps (unwrapped positions, kT, virial pressure);
 4. the engine runs the same number of steps from the same state (same N, box, k_BT, Δt),
@@ -107,7 +107,7 @@ def main() -> None:
         diffusion_coefficient,
     )
     from mzdpd.dpd.statistics import block_average
-    from mzdpd.io.openmm_export import export_openmm
+    from mzdpd.export.openmm import export_openmm
     from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 
     numba.set_num_threads(1)

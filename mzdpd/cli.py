@@ -145,7 +145,7 @@ def _export(args) -> int:
     if args.density is not None:
         common["density"] = args.density
     if args.target == "openmm":
-        from mzdpd.io.openmm_export import export_openmm
+        from mzdpd.export.openmm import export_openmm
 
         path = args.out if args.out.suffix == ".xml" else args.out / "system.xml"
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -160,7 +160,7 @@ def _export(args) -> int:
             print(f"  friction {lost.pair}: gamma_perp not exported (OpenMM form has none)")
         return 0
 
-    from mzdpd.io.lammps import export_lammps, run_lammps
+    from mzdpd.export.lammps import export_lammps, run_lammps
 
     result = export_lammps(
         model,

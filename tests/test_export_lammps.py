@@ -1,4 +1,4 @@
-"""LAMMPS export (mzdpd.io.lammps, ``mzdpd export --to lammps``): files parsed back, and a short
+"""LAMMPS export (mzdpd.export.lammps, ``mzdpd export --to lammps``): files parsed back, and a short
 run of the exported deck with the lammps wheel against the built-in engine."""
 
 import math
@@ -9,7 +9,7 @@ import pytest
 
 from mzdpd.cli import main
 from mzdpd.dpd.engine import DPDEngine, State
-from mzdpd.io.lammps import (
+from mzdpd.export.lammps import (
     LAMMPS_UNITS,
     ExportError,
     export_lammps,
@@ -417,7 +417,7 @@ def test_cli_export(tmp_path, capsys):
 
 def lammps_or_skip():
     pytest.importorskip("lammps")
-    from mzdpd.io.lammps import open_lammps_library
+    from mzdpd.export.lammps import open_lammps_library
 
     try:
         return open_lammps_library()

@@ -1,4 +1,4 @@
-"""Export of a CGModel to OpenMM (mzdpd.io.openmm_export, issue #7).
+"""Export of a CGModel to OpenMM (mzdpd.export.openmm, issue #7).
 
 The round trip is tested where it can fail: two bead types of different masses, three pairs
 with asymmetric cutoffs (0.7, 1.0, 1.1 nm), a tabulated force that is not a spline of its own
@@ -23,7 +23,7 @@ openmm = pytest.importorskip("openmm")
 
 from mzdpd.dpd.engine import DPDEngine, State  # noqa: E402
 from mzdpd.dpd.observables import MeanSquaredDisplacement  # noqa: E402
-from mzdpd.io.openmm_export import (  # noqa: E402
+from mzdpd.export.openmm import (  # noqa: E402
     OpenMMExportError,
     OpenMMExportWarning,
     export_openmm,

@@ -1,0 +1,17 @@
+"""The exporters' error: a model or state that cannot be exported, the message naming what."""
+
+from __future__ import annotations
+
+from mzdpd.io.errors import MzdpdIOError
+
+
+class ExportError(MzdpdIOError):
+    """A model (or state) cannot be exported: the message names what and why."""
+
+
+class OpenMMExportError(ExportError):
+    """The model (or state) cannot be exported to OpenMM; the message names what and why."""
+
+
+class OpenMMExportWarning(UserWarning):
+    """Part of the model is not exported to OpenMM (e.g. the transverse friction γ⊥)."""
