@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from mzdpd.config.errors import ConfigError
-from mzdpd.dpd.engine import State
-from mzdpd.io.h5md import read_bonds, read_h5md
+from mzdpd.dpd import State
+from mzdpd.dpd.initial_state import read_frame
 from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 
 
@@ -54,38 +54,26 @@ def build_state(scene, model: CGModel) -> State:
     if system.initial_state is None:
         return State.random(model, counts, system.box, system.kT, scene.scene.seed)
     path = _resolve(scene, system.initial_state)
-    trajectory = read_h5md(path, group=None, frames=[-1])  # its first particle group
-    positions = trajectory.position[-1]
+    # its first particle group; species as type indices (the scene's bead order)
+    frame = read_frame(path, bond_types=[b.name for b in model.bond_types])
     key = f"{scene.source}: system.initial_state = {str(system.initial_state)!r}"
-    if positions.shape[0] != sum(counts):
+    if frame.n_particles != sum(counts):
         raise ConfigError(
-            f"{key}: the file has {positions.shape[0]} particles, system.beads gives "
+            f"{key}: the file has {frame.n_particles} particles, system.beads gives "
             f"{sum(counts)}; make the counts agree"
         )
-    if not np.allclose(trajectory.box[-1], system.box, rtol=1e-6):
+    if not np.allclose(frame.box, system.box, rtol=1e-6):
         raise ConfigError(
-            f"{key}: the file's box {tuple(trajectory.box[-1])} differs from system.box "
+            f"{key}: the file's box {tuple(frame.box)} differs from system.box "
             f"{tuple(system.box)}; make them agree"
         )
-    if trajectory.species is not None:
-        types = np.asarray(trajectory.species, dtype=np.int64)
-    else:
-        types = np.repeat(np.arange(len(counts)), counts)
-    if trajectory.velocity is not None:
-        velocities = trajectory.velocity[-1]
-    else:
+    # what the file does not store: Maxwell–Boltzmann velocities from the scene seed, and the
+    # species in the scene's order
+    velocities = None
+    if frame.velocities is None:
         velocities = State.random(model, counts, system.box, system.kT, scene.scene.seed).velocities
-    bonds, bond_types = read_bonds(path, [b.name for b in model.bond_types], positions.shape[0])
-    return State(
-        positions,
-        velocities,
-        system.box,
-        types,
-        bonds=bonds,
-        bond_types=bond_types,
-        step=0,
-        time=0.0,
-    )
+    types = np.repeat(np.arange(len(counts)), counts)
+    return frame.state(velocities=velocities, types=types, box=system.box)
 
 
 def _resolve(scene, path) -> Path:

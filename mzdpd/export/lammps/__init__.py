@@ -99,7 +99,6 @@ from mzdpd.export.lammps.output import (
 )
 from mzdpd.export.lammps.result import LammpsExport, PairExport
 from mzdpd.export.lammps.runner import LammpsRun, lammps_executable, open_lammps_library, run_lammps
-from mzdpd.export.lammps.state import state_from_h5md
 from mzdpd.export.lammps.units import LAMMPS_UNITS, LammpsUnits
 
 __all__ = [
@@ -119,5 +118,4 @@ __all__ = [
     "read_lammps_rdf",
     "read_lammps_thermo",
     "run_lammps",
-    "state_from_h5md",
 ]

@@ -11,10 +11,11 @@ from typing import Any
 
 import numpy as np
 
+from mzdpd.dpd.initial_state import random_start, split_counts, state_from_h5md
 from mzdpd.export.errors import ExportError
 from mzdpd.model.cgmodel import CGModel
 
-__all__ = ["molecules", "starting_state", "state_from_h5md"]
+__all__ = ["molecules", "random_state", "starting_state"]
 
 
 def molecules(n: int, bonds: np.ndarray) -> np.ndarray:
@@ -36,43 +37,6 @@ def molecules(n: int, bonds: np.ndarray) -> np.ndarray:
     return mol + 1
 
 
-def state_from_h5md(path: str | Path, model: CGModel, *, frame: int = -1, group: str | None = None):
-    """An engine :class:`~mzdpd.dpd.engine.State` from one frame of a CG H5MD file (positions,
-    velocities, box, species). Species are matched to the model's bead types by name when the
-    file names them, else taken as type indices. Bonds come from the file's H5MD
-    ``connectivity/<bond type>`` datasets (the engine's trajectories write them). ``group``
-    None takes the file's first particle group (``all`` in the mapped MD files,
-    ``trajectory`` in the engine's)."""
-    from mzdpd.dpd.engine import State
-    from mzdpd.io.h5md import read_bonds, read_h5md
-
-    traj = read_h5md(path, group=group, frames=[frame])
-    pos = traj.position[0]
-    n = pos.shape[0]
-    vel = traj.velocity[0] if traj.velocity is not None else np.zeros((n, 3))
-    species = np.zeros(n, dtype=np.int64) if traj.species is None else traj.species
-    types = np.asarray(species, dtype=np.int64)
-    if traj.species_names:
-        try:
-            lookup = np.array([model.type_index(s) for s in traj.species_names])
-        except Exception as exc:
-            raise ExportError(f"{path}: {exc}") from None
-        types = lookup[types]
-    if types.min() < 0 or types.max() >= len(model.bead_types):
-        raise ExportError(
-            f"{path}: species {int(types.max())} is not a bead type of the model {model.bead_types}"
-        )
-    bonds, bond_types = read_bonds(path, [b.name for b in model.bond_types], n)
-    return State(
-        pos,
-        vel,
-        traj.box[0],
-        types,
-        bonds=bonds,
-        bond_types=bond_types,
-    )
-
-
 def random_state(
     model: CGModel,
     n_beads: int | Sequence[int],
@@ -80,29 +44,21 @@ def random_state(
     kT: float,
     seed: int,
 ):
-    from mzdpd.dpd.engine import State
-
+    """An ideal-gas start of ``n_beads`` (:func:`~mzdpd.dpd.initial_state.random_start`); a
+    model with bond types has no molecules in it and is refused."""
     if model.bond_types:
         raise ExportError(
             "the model has bond types: a random configuration has no molecules; pass a state "
             "(an engine State or an H5MD frame with the bonds set) to export it"
         )
-    if isinstance(n_beads, int | np.integer):
-        n_types = len(model.bead_types)
-        counts = [
-            int(n_beads) // n_types + (1 if t < int(n_beads) % n_types else 0)
-            for t in range(n_types)
-        ]
-    else:
-        counts = [int(c) for c in n_beads]
+    counts = split_counts(n_beads, len(model.bead_types))
     total = sum(counts)
     if not (math.isfinite(density) and density > 0.0) or total < 1:
         raise ExportError(
             f"random configuration: need n_beads >= 1 and density > 0 (nm^-3), got "
             f"{counts} and {density}"
         )
-    edge = (total / density) ** (1.0 / 3.0)
-    return State.random(model, counts, edge, kT, seed)
+    return random_start(model, counts, kT=kT, seed=seed, density=density)
 
 
 def starting_state(

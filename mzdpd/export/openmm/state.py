@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from mzdpd.dpd import State
+from mzdpd.dpd.initial_state import random_start, split_counts, state_from_h5md
 from mzdpd.export.errors import OpenMMExportError
 from mzdpd.model.cgmodel import CGModel
 
@@ -18,12 +20,8 @@ __all__ = ["check_state", "initial_state", "openmm_state"]
 def initial_state(model: CGModel, state, n_beads, density, box, kT: float, seed: int):
     """The engine State to export and whether it is a random start (to be minimised): ``state``
     (a State or a CG H5MD file, its last frame), else ``n_beads`` at ``density`` or in ``box``."""
-    from mzdpd.dpd.engine import State
-
     if isinstance(state, str | Path):
-        # a CG H5MD trajectory: its last frame (positions, velocities, box, species; no bonds)
-        from mzdpd.export.lammps.state import state_from_h5md
-
+        # a CG H5MD trajectory: its last frame (positions, velocities, box, species, bonds)
         return state_from_h5md(state, model), False
     if state is not None:
         if not isinstance(state, State):
@@ -37,25 +35,19 @@ def initial_state(model: CGModel, state, n_beads, density, box, kT: float, seed:
             "(nm^-3) or box (nm)"
         )
     n_types = len(model.bead_types)
-    if isinstance(n_beads, int | np.integer):
-        n = int(n_beads)
-        counts = [n // n_types + (1 if t < n % n_types else 0) for t in range(n_types)]
-    else:
-        counts = [int(c) for c in n_beads]
-        if len(counts) != n_types:
-            raise OpenMMExportError(
-                f"n_beads gives {len(counts)} counts for {n_types} bead types {model.bead_types}"
-            )
+    counts = split_counts(n_beads, n_types)
+    if len(counts) != n_types:
+        raise OpenMMExportError(
+            f"n_beads gives {len(counts)} counts for {n_types} bead types {model.bead_types}"
+        )
     total = sum(counts)
     if total < 2 or min(counts) < 0:
         raise OpenMMExportError(f"n_beads = {n_beads}: need at least 2 beads, none negative")
     if (density is None) == (box is None):
         raise OpenMMExportError("give exactly one of density (beads/nm^3) and box (nm)")
-    if density is not None:
-        if not (math.isfinite(density) and density > 0.0):
-            raise OpenMMExportError(f"density = {density} beads/nm^3 must be > 0")
-        box = (total / float(density)) ** (1.0 / 3.0)
-    return State.random(model, counts, box, kT, seed), True
+    if density is not None and not (math.isfinite(density) and density > 0.0):
+        raise OpenMMExportError(f"density = {density} beads/nm^3 must be > 0")
+    return random_start(model, counts, kT=kT, seed=seed, density=density, box=box), True
 
 
 def check_state(model: CGModel, state, kT: float, dt: float, table_points: int) -> None:

@@ -36,6 +36,15 @@ def cg_trajectory(context) -> Path:
     return context.input("md", "map") / CG_TRAJECTORY
 
 
+def cg_start_state(context):
+    """The last frame of the mapped CG trajectory as an engine State (positions wrapped into
+    the box; at rest and of type 0 where the file stores no velocities or species; no bonds),
+    the start of every engine run that continues from the MD (IBI, dpd, validate)."""
+    from mzdpd.dpd.initial_state import state_from_h5md
+
+    return state_from_h5md(cg_trajectory(context), group="trajectory", wrap=True)
+
+
 def skipped_frames(context) -> slice:
     """Frames after ``estimate.skip_ps`` of the CG trajectory."""
     sp = state_point(context)

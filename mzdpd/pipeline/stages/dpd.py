@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from mzdpd.pipeline.stages.common import load_rdf, state_point
-from mzdpd.pipeline.stages.estimate import MODEL_FILE, RDF_FILE, _initial_state
+from mzdpd.pipeline.stages.common import cg_start_state, load_rdf, state_point
+from mzdpd.pipeline.stages.estimate import MODEL_FILE, RDF_FILE
 
 
 def _summary(result) -> dict[str, Any]:
@@ -44,7 +44,7 @@ def run(context) -> dict[str, Any]:
     model = CGModel.load(context.input("model") / MODEL_FILE)
     result = run_cg(
         model,
-        _initial_state(context),
+        cg_start_state(context),
         context.folder,
         kT=state_point(context)["kT"],
         dpd=cg_settings(context),

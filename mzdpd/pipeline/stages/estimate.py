@@ -14,6 +14,7 @@ import numpy as np
 from mzdpd.estimators import EstimatorError
 from mzdpd.io.atomic import atomic_h5
 from mzdpd.pipeline.stages.common import (
+    cg_start_state,
     cg_trajectory,
     load_potentials,
     load_rdf,
@@ -115,18 +116,6 @@ def run_fm(context) -> dict[str, Any]:
     }
 
 
-def _initial_state(context):
-    """The last CG frame of the mapped trajectory as an engine state."""
-    from mzdpd.dpd.engine import State
-    from mzdpd.io.h5md import read_h5md
-
-    cg = read_h5md(cg_trajectory(context), group="trajectory", frames=[-1])
-    types = cg.species if cg.species is not None else np.zeros(cg.position.shape[1], dtype=int)
-    velocity = cg.velocity[-1] if cg.velocity is not None else np.zeros_like(cg.position[-1])
-    box = cg.box[-1]
-    return State(np.mod(cg.position[-1], box), velocity, box, np.asarray(types, dtype=np.int64))
-
-
 def run_ibi(context) -> dict[str, Any]:
     """Iterative Boltzmann inversion with the built-in engine, from the BI potential, every
     type pair at once (one engine run per iteration); resumes from its iterations."""
@@ -157,7 +146,7 @@ def run_ibi(context) -> dict[str, Any]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = estimator.run(
-            _initial_state(context), checkpoint_dir=context.folder / "iterations"
+            cg_start_state(context), checkpoint_dir=context.folder / "iterations"
         )
     tables = {
         (pair.type_a, pair.type_b): table

@@ -26,12 +26,17 @@ import numpy as np
 from mzdpd.estimators import EstimatorError
 from mzdpd.io.atomic import atomic_h5, atomic_write_json, finite_or_none
 from mzdpd.io.h5md import read_h5md
-from mzdpd.pipeline.stages.common import cg_trajectory, load_rdf, skipped_frames, state_point
+from mzdpd.pipeline.stages.common import (
+    cg_start_state,
+    cg_trajectory,
+    load_rdf,
+    skipped_frames,
+    state_point,
+)
 from mzdpd.pipeline.stages.estimate import (
     FRICTION_FILE,
     POTENTIAL_FILE,
     RDF_FILE,
-    _initial_state,
     build_cg_model,
     load_potentials,
 )
@@ -173,7 +178,7 @@ def run(context) -> dict[str, Any]:
     same_fit = {"max_lag_ps": md_lag_ps, "fit_range": tuple(D_md.fit_range)}
 
     # ---- variants: potentials x friction ---------------------------------------------------
-    start = _initial_state(context)
+    start = cg_start_state(context)
     variant_rows: list[dict[str, Any]] = []
     curves: dict[str, dict[str, np.ndarray]] = {}
     reference_rdf = (r, g_md, g_md_err)
