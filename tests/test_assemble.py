@@ -277,3 +277,64 @@ def _bi_with_cutoff(fluid, cutoff):
         notes=(),
         warnings=(),
     )
+
+
+def test_friction_file_passes_the_green_kubo_weight_form_on(fluid, tmp_path):
+    """friction.h5 -> model -> exporters: a Green–Kubo weight fit reaches the model file as its
+    own (γ₀, s), the same friction as assembling the result in memory, and the exporters' weight
+    form is those parameters (no refit); a spline fit arrives as its table; a friction file
+    written before the parameters were stored still loads, as its 201-point tables."""
+    import h5py
+
+    from mzdpd.model.friction_fit import fit_model_friction
+    from mzdpd.pipeline.stages.common import (
+        FRICTION_WEIGHT_ATTRS,
+        load_friction_terms,
+        save_friction_fits,
+    )
+
+    gk, spline = fluid["gk"], fluid["gk_spline"]
+    assert gk.fit_parallel is not None and gk.fit_perpendicular is not None
+    path = tmp_path / "friction.h5"
+    with h5py.File(path, "w") as f:
+        save_friction_fits(f, RC, gk.fit_parallel, gk.fit_perpendicular)
+    par, perp = load_friction_terms(path)
+    for term, fit in ((par, gk.fit_parallel), (perp, gk.fit_perpendicular)):
+        assert isinstance(term, WeightFriction)
+        assert (term.gamma, term.exponent) == (fit.term.gamma, fit.term.exponent)
+    with h5py.File(path, "r") as f:
+        assert f["fit_parallel"].attrs["gamma0_error"] == gk.fit_parallel.gamma0_error
+
+    from_file = assemble_model(fluid["bi"], MASS, bead_types="A", friction=PairFriction(par, perp))
+    from_file.save(tmp_path / "model.h5")
+    loaded = CGModel.load(tmp_path / "model.h5").pair("A", "A")
+    in_memory = assemble_model(fluid["bi"], MASS, bead_types="A", friction=gk).pair("A", "A")
+    r = np.linspace(0.0, RC, 101)
+    for which in ("friction_parallel", "friction_perpendicular"):
+        np.testing.assert_array_equal(
+            getattr(loaded, which).friction(r, RC), getattr(in_memory, which).friction(r, RC)
+        )
+    (fits,) = fit_model_friction(CGModel.load(tmp_path / "model.h5"))
+    assert (fits.parallel.gamma, fits.parallel.exponent) == (par.gamma, par.exponent)
+    assert (fits.perpendicular.gamma, fits.perpendicular.exponent) == (perp.gamma, perp.exponent)
+    assert fits.parallel.rms_error == 0.0 and fits.parallel.relative_error == 0.0
+    # OpenMM's fixed s = 2 is a fit (unless the estimate's s is 2), with its error reported
+    (fixed,) = fit_model_friction(CGModel.load(tmp_path / "model.h5"), exponent_parallel=2.0)
+    assert fixed.parallel.exponent == 2.0
+    assert (fixed.parallel.relative_error > 0.0) == (par.exponent != 2.0)
+
+    # a file of the previous format (no parameters): the tables, equal to the form on the grid
+    with h5py.File(path, "a") as f:
+        for which in ("fit_parallel", "fit_perpendicular"):
+            for name in FRICTION_WEIGHT_ATTRS:
+                del f[which].attrs[name]
+    old_par, old_perp = load_friction_terms(path)
+    assert isinstance(old_par, TabulatedFriction) and isinstance(old_perp, TabulatedFriction)
+    np.testing.assert_allclose(old_par.friction(r, RC), par.friction(r, RC), rtol=1e-12)
+
+    # a spline fit is a table: passed on as that table
+    with h5py.File(tmp_path / "spline.h5", "w") as f:
+        save_friction_fits(f, RC, spline.fit_parallel, None)
+    sp_par, sp_perp = load_friction_terms(tmp_path / "spline.h5")
+    assert isinstance(sp_par, TabulatedFriction) and sp_perp is None
+    np.testing.assert_allclose(sp_par.gamma_values, spline.fit_parallel.term.gamma_values)

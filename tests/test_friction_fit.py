@@ -97,3 +97,24 @@ def test_model_friction_fit_every_pair():
     # a constant friction to r_c is the s = 0 weight form
     assert fits["B-B"].parallel.exponent == pytest.approx(0.0, abs=1e-6)
     assert fits["B-B"].parallel.gamma == pytest.approx(5.0, rel=1e-6)
+
+
+def test_model_weight_form_is_taken_as_it_is_unless_another_exponent_is_imposed():
+    """A WeightFriction is its own weight form (no refit of its tabulation, zero error); an
+    imposed other exponent is fitted to the engine's table of it, with a nonzero error."""
+    model = CGModel(
+        ("A",),
+        (1.0,),
+        (PairInteraction("A", "A", RC, None, WeightFriction(7.3, 1.37), WeightFriction(2.1, 2.0)),),
+    )
+    (fit,) = fit_model_friction(model, n_points=401)
+    assert (fit.parallel.gamma, fit.parallel.exponent) == (7.3, 1.37)
+    assert fit.parallel.rms_error == 0.0 and fit.parallel.relative_error == 0.0
+    (same,) = fit_model_friction(model, n_points=401, exponent_perpendicular=2.0)
+    assert (same.perpendicular.gamma, same.perpendicular.exponent) == (2.1, 2.0)
+    (forced,) = fit_model_friction(model, n_points=401, exponent_parallel=2.0)
+    r = np.linspace(0.0, RC, 401)
+    table = model.tabulate(401).friction_parallel[0, :401]
+    ref = fit_weight_form(r, table, RC, exponent=2.0)
+    assert forced.parallel == ref
+    assert forced.parallel.exponent == 2.0 and 0.05 < forced.parallel.relative_error < 0.5

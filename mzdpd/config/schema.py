@@ -719,7 +719,13 @@ class MdTable(_Table):
     dt: Real = Field(gt=0, description="MD time step in ps")
     equilibration_steps: StrictInt = Field(ge=0, le=_INT_MAX, description="Langevin steps")
     production_steps: StrictInt = Field(ge=1, le=_INT_MAX, description="production steps")
-    friction: Real = Field(1.0, gt=0, description="Langevin friction of equilibration in 1/ps")
+    friction: Real = Field(
+        1.0,
+        gt=0,
+        description="Langevin collision rate of equilibration in 1/ps (a rate: the friction on "
+        "an atom of mass m is m times it, in amu/ps; every other friction of a scene is a pair "
+        "friction in amu/ps)",
+    )
     production: Literal["nve", "nose_hoover"] = Field(
         "nve", description="production dynamics: nve (velocity Verlet) or nose_hoover"
     )

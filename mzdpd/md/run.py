@@ -79,7 +79,7 @@ class MDSettings:
     dt: float
     equilibration_steps: int
     production_steps: int
-    friction: float = 1.0
+    friction: float = 1.0  # ps⁻¹: Langevin collision rate (not a friction in amu/ps)
     production: str = "nve"
     collision_frequency: float = 1.0
     minimize: bool = True

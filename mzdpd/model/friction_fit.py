@@ -18,9 +18,14 @@ free the fit is variable projection: γ₀(s) is eliminated in closed form and t
 best point of a coarse scan over s, so a local minimum is not taken for the global one); this is
 exactly the two-parameter nonlinear least-squares problem in (γ₀, s).
 
-:func:`fit_model_friction` fits both frictions (γ∥ and γ⊥) of every pair of a
-:class:`~mzdpd.model.cgmodel.CGModel` on the model's own tabulation grid
-(:meth:`CGModel.tabulate`), i.e. on exactly the γ(r) the built-in engine uses.
+:func:`fit_model_friction` gives the weight form of both frictions (γ∥ and γ⊥) of every pair of
+a :class:`~mzdpd.model.cgmodel.CGModel`. A friction the model already holds in the weight form
+(:class:`~mzdpd.model.WeightFriction`, e.g. the Green–Kubo weight fit, which the ``friction``
+stage passes on as its parameters γ₀, s) is taken as it is, with zero fit error, unless another
+exponent is imposed; only a tabulated friction (a Green–Kubo spline, a user table) or an
+imposed exponent is fitted, on the model's own tabulation grid (:meth:`CGModel.tabulate`), i.e.
+on exactly the γ(r) the built-in engine uses. This is the one place where a friction is turned
+into the weight form that LAMMPS and OpenMM take.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from mzdpd.model.cgmodel import CGModel
+from mzdpd.model.cgmodel import CGModel, ModelTables, WeightFriction
 
 #: exponents above this are not physical weight forms (γ would vanish almost everywhere)
 MAX_EXPONENT = 32.0
@@ -160,24 +165,32 @@ def fit_model_friction(
     n_points: int = 2001,
     exponent_parallel: float | None = None,
     exponent_perpendicular: float | None = None,
+    tables: ModelTables | None = None,
 ) -> tuple[PairFrictionFit, ...]:
-    """Fit γ∥(r) and γ⊥(r) of every pair of ``model`` to the weight form, on the grid
-    r_k = k r_c/(n_points − 1) of :meth:`CGModel.tabulate` (the values the built-in engine uses).
+    """The weight form of γ∥(r) and γ⊥(r) of every pair of ``model``.
 
+    A :class:`~mzdpd.model.WeightFriction` term whose exponent is free or equal to the fixed
+    one is its own weight form (γ₀ and s as the model holds them, zero error). Any other
+    friction is fitted by :func:`fit_weight_form` on the grid r_k = k r_c/(n_points − 1) of
+    :meth:`CGModel.tabulate` (``tables``, if given, must be ``model.tabulate(n_points)``).
     A friction a pair does not have, or that is zero everywhere, gives ``None``. Fixed exponents
-    (e.g. 2 for LAMMPS ``dpd/tstat``, whose weight is fixed) fit γ₀ only.
+    (e.g. 2 for LAMMPS ``dpd/tstat`` or OpenMM's DPDIntegrator, whose weight is fixed) fit γ₀
+    only.
     """
-    tables = model.tabulate(n_points)
+    if tables is None:
+        tables = model.tabulate(n_points)
     fits = []
     for row, p in enumerate(model.pairs):
         r = np.linspace(0.0, p.cutoff, n_points)
         out: list[WeightFormFit | None] = []
-        for table, s in (
-            (tables.friction_parallel, exponent_parallel),
-            (tables.friction_perpendicular, exponent_perpendicular),
+        for term, table, s in (
+            (p.friction_parallel, tables.friction_parallel, exponent_parallel),
+            (p.friction_perpendicular, tables.friction_perpendicular, exponent_perpendicular),
         ):
             if table is None or not np.any(table[row, :n_points] > 0.0):
                 out.append(None)
+            elif isinstance(term, WeightFriction) and (s is None or s == term.exponent):
+                out.append(WeightFormFit(float(term.gamma), float(term.exponent), 0.0, 0.0))
             else:
                 out.append(fit_weight_form(r, table[row, :n_points], p.cutoff, exponent=s))
         fits.append(PairFrictionFit(p.name, p.type_a, p.type_b, p.cutoff, out[0], out[1]))

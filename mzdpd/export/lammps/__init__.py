@@ -67,10 +67,13 @@ w = 1 − r/r_c and per-pair ``gamma``, ``gamma_perp``, ``s``, ``s_perp``:
 
 (the weight exponent s enters the friction as w^{2s}, the noise as w^s), so it is exactly
 mzdpd's equations for the weight form γ(r) = γ₀ (1 − r/r_c)^x with γ = γ₀ and **s = x/2**.
-``pair_style dpd/tstat`` is the case γ⊥ = 0, x = 2 (F^D = −γ w² (e·v) e). LAMMPS cannot take a
-tabulated γ(r): each pair's γ∥(r) and γ⊥(r), as the engine tabulates them, are fitted to the
-weight form on that pair's cutoff (:func:`mzdpd.model.friction_fit.fit_model_friction`); the fit
-parameters go into the script and the fit errors into the result and ``export.json``.
+``pair_style dpd/tstat`` is the case γ⊥ = 0, x = 2 (F^D = −γ w² (e·v) e). A model friction in
+the weight form (the Green–Kubo weight fit, a given γ) is written with its own γ₀ and x; LAMMPS
+cannot take a tabulated γ(r), so a tabulated γ∥(r) or γ⊥(r) (a spline fit, a user table) is
+fitted to the weight form on the engine's grid and that pair's cutoff
+(:func:`mzdpd.model.friction_fit.fit_model_friction`, the one place a friction becomes a weight
+form); the parameters go into the script and the fit errors (zero for a weight form) into the
+result and ``export.json``.
 ``dpd/tstat`` is written when no pair has γ⊥ and every fitted exponent is 2 (to 10⁻⁶),
 ``dpd/ext/tstat`` otherwise; ``comm_modify vel yes`` gives the ghost atoms their velocities.
 

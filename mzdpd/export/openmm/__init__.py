@@ -54,9 +54,10 @@ its type-pair cutoff r_c after a half drift, the relative velocity along e exact
 with μ = m_i m_j/(m_i + m_j) and f the type pair's "friction" (ps⁻¹). The engine's exact pair
 update (``shardlow``) decays the same relative velocity by exp(−γ∥(r) Δt/μ), so OpenMM is the
 radial friction γ∥(r) = 2 μ f (1 − r/r_c)² (amu/ps), a fixed weight exponent s = 2 and no
-transverse friction. The model's γ∥(r) on the engine's grid is fitted to γ₀ (1 − r/r_c)² by
-:func:`mzdpd.model.friction_fit.fit_weight_form` (``exponent=2``) and exported as
-f = γ₀/(2μ); the fit errors (RMS, amu/ps, and relative L1) are returned per pair.
+transverse friction. The model's γ∥(r) in the weight form γ₀ (1 − r/r_c)² is exported as it
+is, as f = γ₀/(2μ); any other γ∥(r) (another exponent, a table) is fitted to that form on the
+engine's grid by :func:`mzdpd.model.friction_fit.fit_model_friction` (``exponent_parallel=2``);
+the fit errors (RMS, amu/ps, and relative L1; zero without a fit) are returned per pair.
 
 γ⊥(r) **cannot be exported**: DPDIntegrator has no transverse friction. A model with a nonzero
 γ⊥ is exported without it, with an :class:`OpenMMExportWarning` naming the pairs and their γ⊥

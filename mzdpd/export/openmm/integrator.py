@@ -12,7 +12,7 @@ import numpy as np
 
 from mzdpd.export.errors import OpenMMExportError, OpenMMExportWarning
 from mzdpd.model.cgmodel import CGModel
-from mzdpd.model.friction_fit import fit_weight_form
+from mzdpd.model.friction_fit import fit_model_friction
 
 __all__ = [
     "OPENMM_FRICTION_EXPONENT",
@@ -62,23 +62,23 @@ class UnexportedFriction:
 def frictions(
     model: CGModel, engine_points: int, strict: bool
 ) -> tuple[tuple[PairFrictionExport, ...], tuple[UnexportedFriction, ...]]:
-    """Each pair's γ∥(r) on the engine's grid fitted to γ₀ (1 − r/r_c)² (the exported
-    frictions), and the γ⊥(r) that cannot be exported (a warning, or with ``strict`` an error)."""
+    """Each pair's γ∥(r) in OpenMM's form γ₀ (1 − r/r_c)² (the exported frictions; a model
+    weight form with s = 2 as it is, anything else fitted on the engine's grid,
+    :func:`~mzdpd.model.friction_fit.fit_model_friction`), and the γ⊥(r) that cannot be
+    exported (a warning, or with ``strict`` an error)."""
     t = model.tabulate(engine_points)
+    radial = fit_model_friction(
+        model, n_points=engine_points, exponent_parallel=OPENMM_FRICTION_EXPONENT, tables=t
+    )
+    free = fit_model_friction(model, n_points=engine_points, tables=t)
     exported = []
     lost = []
     for row, p in enumerate(model.pairs):
         a, b = model.type_index(p.type_a), model.type_index(p.type_b)
         ma, mb = model.masses[a], model.masses[b]
         mu = ma * mb / (ma + mb)
-        r = np.linspace(0.0, p.cutoff, engine_points)
-        if t.friction_parallel is not None and np.any(t.friction_parallel[row, :engine_points]):
-            fit = fit_weight_form(
-                r,
-                t.friction_parallel[row, :engine_points],
-                p.cutoff,
-                exponent=OPENMM_FRICTION_EXPONENT,
-            )
+        fit = radial[row].parallel
+        if fit is not None:
             exported.append(
                 PairFrictionExport(
                     pair=p.name,
@@ -94,13 +94,13 @@ def frictions(
             )
         else:
             exported.append(PairFrictionExport(p.name, a, b, p.cutoff, mu, 0.0, 0.0, 0.0, 0.0))
-        perp = t.friction_perpendicular
-        if perp is not None and np.any(perp[row, :engine_points] > 0.0):
-            g = perp[row, :engine_points]
-            fit = fit_weight_form(r, g, p.cutoff)
+        perp = free[row].perpendicular
+        if perp is not None:
+            r = np.linspace(0.0, p.cutoff, engine_points)
+            g = t.friction_perpendicular[row, :engine_points]
             lost.append(
                 UnexportedFriction(
-                    p.name, fit.gamma, fit.exponent, float(np.trapezoid(g, r) / p.cutoff)
+                    p.name, perp.gamma, perp.exponent, float(np.trapezoid(g, r) / p.cutoff)
                 )
             )
     if lost:

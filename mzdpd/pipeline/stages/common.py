@@ -96,6 +96,59 @@ def load_rdf(path: Path) -> dict[str, Any]:
     return out
 
 
+#: what the friction stage writes of each Green–Kubo fit in the weight form, as attributes of its
+#: ``fit_<which>`` table: γ₀ (amu/ps, as the model term holds it: >= 0), s, and the estimate's
+#: uncertainty (standard errors, χ²_red)
+FRICTION_WEIGHT_ATTRS = ("gamma0", "exponent", "gamma0_error", "exponent_error", "chi2_reduced")
+
+
+def save_friction_fits(f: h5py.File, cutoff: float, parallel, perpendicular) -> None:
+    """The Green–Kubo fits (:class:`~mzdpd.estimators.FrictionFit` or None) into an open
+    ``friction.h5``: each tabulated on 201 points of [0, r_c] (``fit_r``, ``fit_<which>``, for
+    plots and for a spline fit, whose table it is), and a weight-form fit's parameters as that
+    table's attributes (:data:`FRICTION_WEIGHT_ATTRS`), the form the model takes."""
+    from mzdpd.model import WeightFriction
+
+    grid = np.linspace(0.0, cutoff, 201)
+    f["fit_r"] = grid
+    f["fit_r"].attrs["unit"] = "nm"
+    for which, fit in (("parallel", parallel), ("perpendicular", perpendicular)):
+        values = fit(grid, cutoff) if fit is not None else np.zeros_like(grid)
+        ds = f.create_dataset(f"fit_{which}", data=np.clip(values, 0.0, None))
+        ds.attrs["unit"] = "amu ps-1"
+        ds.attrs["method"] = fit.method if fit is not None else "none"
+        if fit is not None and isinstance(fit.term, WeightFriction):
+            ds.attrs["gamma0"] = float(fit.term.gamma)
+            ds.attrs["exponent"] = float(fit.term.exponent)
+            for name in FRICTION_WEIGHT_ATTRS[2:]:
+                ds.attrs[name] = float(getattr(fit, name))
+
+
+def load_friction_terms(path: Path):
+    """(γ∥, γ⊥) model terms of a ``friction.h5``: a weight-form fit as its parameters
+    (:class:`~mzdpd.model.WeightFriction` γ₀ (1 − r/r_c)^s), a spline fit as its table
+    (:class:`~mzdpd.model.TabulatedFriction`), None for no or a zero friction. A file written
+    before the parameters were stored gives its tables (as it did then)."""
+    from mzdpd.model import TabulatedFriction, WeightFriction
+
+    terms = []
+    with _open_table(path, "friction file") as f:
+        try:
+            r = f["fit_r"][()]
+            for which in ("parallel", "perpendicular"):
+                ds = f[f"fit_{which}"]
+                if ds.attrs.get("method") == "weight" and "gamma0" in ds.attrs:
+                    gamma0, exponent = float(ds.attrs["gamma0"]), float(ds.attrs["exponent"])
+                    terms.append(WeightFriction(gamma0, exponent) if gamma0 > 0.0 else None)
+                    continue
+                values = ds[()]
+                keep = which == "parallel" or bool(np.any(values > 0))
+                terms.append(TabulatedFriction(r, values) if keep else None)
+        except (KeyError, OSError, RuntimeError, ValueError, TypeError, AttributeError) as exc:
+            raise _table_problem(path, "friction file", exc) from None
+    return terms[0], terms[1]
+
+
 _TABLE_ARRAYS = {
     "r": "nm",
     "potential": "kJ mol-1",

@@ -8,7 +8,6 @@ import json
 import warnings
 from typing import Any
 
-import h5py
 import numpy as np
 
 from mzdpd.estimators import EstimatorError
@@ -16,8 +15,10 @@ from mzdpd.io.atomic import atomic_h5
 from mzdpd.pipeline.stages.common import (
     cg_start_state,
     cg_trajectory,
+    load_friction_terms,
     load_potentials,
     load_rdf,
+    save_friction_fits,
     save_potentials,
     save_rdf,
     skipped_frames,
@@ -230,15 +231,7 @@ def run_friction(context) -> dict[str, Any]:
         ):
             f[name] = np.asarray(getattr(result, name))
             f[name].attrs["unit"] = unit
-        grid = np.linspace(0.0, scene.estimate.cutoff, 201)
-        f["fit_r"] = grid
-        f["fit_r"].attrs["unit"] = "nm"
-        for which in ("parallel", "perpendicular"):
-            fit = getattr(result, f"fit_{which}")
-            values = fit(grid, scene.estimate.cutoff) if fit is not None else np.zeros_like(grid)
-            f[f"fit_{which}"] = np.clip(values, 0.0, None)
-            f[f"fit_{which}"].attrs["unit"] = "amu ps-1"
-            f[f"fit_{which}"].attrs["method"] = fit.method if fit is not None else "none"
+        save_friction_fits(f, scene.estimate.cutoff, result.fit_parallel, result.fit_perpendicular)
         f.attrs["tau_force_ps"] = separation.tau_force
         f.attrs["tau_velocity_ps"] = separation.tau_velocity
         f.attrs["timescale_ratio"] = separation.ratio
@@ -266,10 +259,10 @@ def run_friction(context) -> dict[str, Any]:
 
 def friction_source(context):
     """The friction of the model as :func:`~mzdpd.estimators.assemble.assemble_model` takes
-    it: the Green–Kubo fits (tables on [0, r_c], vanishing at r_c), the given weight-form
-    values, or None."""
+    it: the Green–Kubo fits as the friction stage estimated them (weight-form parameters, or a
+    spline's table on [0, r_c]), the given weight-form values, or None."""
     from mzdpd.estimators.assemble import PairFriction
-    from mzdpd.model import TabulatedFriction, WeightFriction
+    from mzdpd.model import WeightFriction
 
     fr = context.scene.estimate.friction
     if fr.method == "none":
@@ -279,13 +272,7 @@ def friction_source(context):
             WeightFriction(fr.gamma) if fr.gamma else None,
             WeightFriction(fr.gamma_perpendicular) if fr.gamma_perpendicular else None,
         )
-    with h5py.File(context.input("friction") / FRICTION_FILE, "r") as f:
-        r = f["fit_r"][()]
-        parallel, perpendicular = f["fit_parallel"][()], f["fit_perpendicular"][()]
-    return PairFriction(
-        TabulatedFriction(r, parallel),
-        TabulatedFriction(r, perpendicular) if np.any(perpendicular > 0) else None,
-    )
+    return PairFriction(*load_friction_terms(context.input("friction") / FRICTION_FILE))
 
 
 def build_cg_model(context, route: str, variant: str = "radial+transverse", scale: float = 1.0):
