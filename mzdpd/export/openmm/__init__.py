@@ -67,8 +67,9 @@ the pressure. ``strict=True`` makes it an error instead.
 
 Initial state
 -------------
-``state`` (an engine :class:`~mzdpd.dpd.engine.State`, with bonds if the model has bond types,
-or the path of a CG H5MD file whose last frame is taken: H5MD carries no bonds),
+``state`` (an engine :class:`~mzdpd.dpd.State`, with bonds if the model has bond types, or the
+path of a CG H5MD file whose last frame is taken, species by name and bonds from its
+``connectivity/<bond type>`` datasets: :func:`mzdpd.dpd.initial_state.state_from_h5md`),
 or an ideal-gas start :meth:`State.random` of ``n_beads`` beads at ``density`` (nm⁻³) or in
 ``box`` (nm) with velocities at ``kT``; a random start is energy-minimised by the script before
 the run (``minimize`` in the metadata) because tabulated cores can overlap.
