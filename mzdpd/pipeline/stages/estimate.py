@@ -245,6 +245,7 @@ def run_friction(context) -> dict[str, Any]:
                 "gamma0": fit.gamma0,
                 "gamma0_error": fit.gamma0_error,
                 "exponent": fit.exponent,
+                "exponent_error": fit.exponent_error,
                 "chi2_reduced": fit.chi2_reduced,
             }
     return {
@@ -299,6 +300,12 @@ def build_cg_model(context, route: str, variant: str = "radial+transverse", scal
             "seed": scene.scene.seed,
             "kT": sp["kT"],
             "cache_keys": {name: m.get("key") for name, m in context.manifests.items()},
+            # what the friction stage estimated: the weight-form parameters with their errors
+            **(
+                {"friction_estimate": context.input_summary("friction").get("fits", {})}
+                if "friction" in context.inputs
+                else {}
+            ),
         },
     )
 
