@@ -8,15 +8,17 @@ import json
 import warnings
 from typing import Any
 
-import h5py
 import numpy as np
 
 from mzdpd.estimators import EstimatorError
 from mzdpd.io.atomic import atomic_h5
 from mzdpd.pipeline.stages.common import (
+    cg_start_state,
     cg_trajectory,
+    load_friction_terms,
     load_potentials,
     load_rdf,
+    save_friction_fits,
     save_potentials,
     save_rdf,
     skipped_frames,
@@ -115,18 +117,6 @@ def run_fm(context) -> dict[str, Any]:
     }
 
 
-def _initial_state(context):
-    """The last CG frame of the mapped trajectory as an engine state."""
-    from mzdpd.dpd.engine import State
-    from mzdpd.io.h5md import read_h5md
-
-    cg = read_h5md(cg_trajectory(context), group="trajectory", frames=[-1])
-    types = cg.species if cg.species is not None else np.zeros(cg.position.shape[1], dtype=int)
-    velocity = cg.velocity[-1] if cg.velocity is not None else np.zeros_like(cg.position[-1])
-    box = cg.box[-1]
-    return State(np.mod(cg.position[-1], box), velocity, box, np.asarray(types, dtype=np.int64))
-
-
 def run_ibi(context) -> dict[str, Any]:
     """Iterative Boltzmann inversion with the built-in engine, from the BI potential, every
     type pair at once (one engine run per iteration); resumes from its iterations."""
@@ -157,7 +147,7 @@ def run_ibi(context) -> dict[str, Any]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = estimator.run(
-            _initial_state(context), checkpoint_dir=context.folder / "iterations"
+            cg_start_state(context), checkpoint_dir=context.folder / "iterations"
         )
     tables = {
         (pair.type_a, pair.type_b): table
@@ -241,15 +231,7 @@ def run_friction(context) -> dict[str, Any]:
         ):
             f[name] = np.asarray(getattr(result, name))
             f[name].attrs["unit"] = unit
-        grid = np.linspace(0.0, scene.estimate.cutoff, 201)
-        f["fit_r"] = grid
-        f["fit_r"].attrs["unit"] = "nm"
-        for which in ("parallel", "perpendicular"):
-            fit = getattr(result, f"fit_{which}")
-            values = fit(grid, scene.estimate.cutoff) if fit is not None else np.zeros_like(grid)
-            f[f"fit_{which}"] = np.clip(values, 0.0, None)
-            f[f"fit_{which}"].attrs["unit"] = "amu ps-1"
-            f[f"fit_{which}"].attrs["method"] = fit.method if fit is not None else "none"
+        save_friction_fits(f, scene.estimate.cutoff, result.fit_parallel, result.fit_perpendicular)
         f.attrs["tau_force_ps"] = separation.tau_force
         f.attrs["tau_velocity_ps"] = separation.tau_velocity
         f.attrs["timescale_ratio"] = separation.ratio
@@ -263,6 +245,7 @@ def run_friction(context) -> dict[str, Any]:
                 "gamma0": fit.gamma0,
                 "gamma0_error": fit.gamma0_error,
                 "exponent": fit.exponent,
+                "exponent_error": fit.exponent_error,
                 "chi2_reduced": fit.chi2_reduced,
             }
     return {
@@ -277,10 +260,10 @@ def run_friction(context) -> dict[str, Any]:
 
 def friction_source(context):
     """The friction of the model as :func:`~mzdpd.estimators.assemble.assemble_model` takes
-    it: the Green–Kubo fits (tables on [0, r_c], vanishing at r_c), the given weight-form
-    values, or None."""
+    it: the Green–Kubo fits as the friction stage estimated them (weight-form parameters, or a
+    spline's table on [0, r_c]), the given weight-form values, or None."""
     from mzdpd.estimators.assemble import PairFriction
-    from mzdpd.model import TabulatedFriction, WeightFriction
+    from mzdpd.model import WeightFriction
 
     fr = context.scene.estimate.friction
     if fr.method == "none":
@@ -290,13 +273,7 @@ def friction_source(context):
             WeightFriction(fr.gamma) if fr.gamma else None,
             WeightFriction(fr.gamma_perpendicular) if fr.gamma_perpendicular else None,
         )
-    with h5py.File(context.input("friction") / FRICTION_FILE, "r") as f:
-        r = f["fit_r"][()]
-        parallel, perpendicular = f["fit_parallel"][()], f["fit_perpendicular"][()]
-    return PairFriction(
-        TabulatedFriction(r, parallel),
-        TabulatedFriction(r, perpendicular) if np.any(perpendicular > 0) else None,
-    )
+    return PairFriction(*load_friction_terms(context.input("friction") / FRICTION_FILE))
 
 
 def build_cg_model(context, route: str, variant: str = "radial+transverse", scale: float = 1.0):
@@ -323,6 +300,12 @@ def build_cg_model(context, route: str, variant: str = "radial+transverse", scal
             "seed": scene.scene.seed,
             "kT": sp["kT"],
             "cache_keys": {name: m.get("key") for name, m in context.manifests.items()},
+            # what the friction stage estimated: the weight-form parameters with their errors
+            **(
+                {"friction_estimate": context.input_summary("friction").get("fits", {})}
+                if "friction" in context.inputs
+                else {}
+            ),
         },
     )
 
