@@ -1,0 +1,847 @@
+"""Time-resolved Mori–Zwanzig pair memory kernels K∥(r, t), K⊥(r, t) and their positive
+multi-exponential representation (issue 15, part 1).
+
+For a bead pair (I, J) at distance r, e = R_IJ/r, v = V_I − V_J, the Mori–Zwanzig pair force is
+
+    F_IJ(t) = F^C(r) e − ∫₀ᵗ K(r, t − s)·v(s) ds + δF_IJ(t),   ⟨δF(t) δF(0)ᵀ⟩ = k_BT K(r, t)
+
+with K = K∥ ee + K⊥ (1 − ee). From the fluctuating pair forces δF = F − m(r) e of the mapping
+(the same accumulation, bins, projections and error blocks as
+:class:`~mzdpd.estimators.green_kubo.GreenKuboFriction`, see its module doc)::
+
+    K∥(r, t_k) = β   ⟨δF∥(t_k) δF∥(0)⟩                     (amu ps⁻² = kJ mol⁻¹ nm⁻²)
+    K⊥(r, t_k) = β/2 ⟨δF⊥(t_k)·δF⊥(0)⟩                     (per transverse component)
+
+t_k = k Δt_s. The Green–Kubo running friction is the discrete integral of this kernel,
+γ_X(r, K) = Δt_s [K_X(r, 0)/2 + Σ_{k=1}^{K} K_X(r, t_k)] (amu ps⁻¹;
+:meth:`PairMemoryKernelResult.running_integral`), equal to GreenKuboFriction's
+``running_*`` to rounding. Errors are block errors over time origins (the Green–Kubo blocks).
+
+**Sampling check.** τ_F(r), the correlation time of the force, is the integral time of the
+kernel up to its first zero, τ_F = Δt_s [K_0/2 + Σ_{k=1}^{k₀−1} K_k]/K_0 (a white force sampled
+at Δt_s gives Δt_s/2, an exponential e^{−t/τ} gives τ). The kernel is resolved when
+Δt_s ≤ τ_F/5 (``COARSE_SAMPLING_RATIO``); τ_F of the pair-averaged kernel decides the warning.
+
+**Representation.** K_X(r, t) ≈ Σ_k a_Xk(r) e^{−t/τ_k}, decay times τ_k shared by every r and
+both X, amplitudes a_Xk(r) ≥ 0 smooth in r: each profile is a non-negative combination of
+cubic B-splines on the occupied range of bin radii, a_Xk(r) = Σ_m c_Xkm B_m(r), c ≥ 0 (a
+B-spline sum with non-negative coefficients is non-negative; the number of basis functions
+sets the smoothness). For fixed τ the c follow from non-negative least squares (NNLS)
+weighted by the kernel's block errors; the τ are fitted on top (variable projection: greedy
+start from a log grid, then a Nelder–Mead polish of log τ). Errors of τ, a and Σ a τ are
+jackknife errors over the error blocks (refit leaving one block out, from the full fit).
+
+**Mode selection.** For n = 1 … ``max_modes`` modes, χ²(n) = Σ ((K − fit)/σ)² over the fitted
+lags and bins of both components, dof(n) = N − n (1 + 2M) (n decay times, 2M coefficients per
+mode, N data points). The chosen n is the fewest modes with
+χ²(n)/dof(n) ≤ s (1 + n_σ √(2/dof(n))), n_σ = ``selection_sigma`` (3), s = max(1, the smallest
+χ²/dof of all n): the fewest modes consistent with the block errors, the errors first scaled
+by the Birge ratio √s of the best fit when even that is above 1 (a kernel that is not exactly
+a sum of exponentials). An information criterion (BIC) picked a spurious third mode on
+two-mode data: the kernel's noise is correlated between lags, so an extra mode lowers χ²
+by far more than the p ln N an independent-noise criterion charges.
+
+**Markovian limit.** γ_X^fit(r) = ∫₀^∞ K_X dt = Σ_k a_Xk(r) τ_k, compared with the Green–Kubo
+plateau γ_X(r) where one was reached (a warning names the bins where they differ by more
+than 3 combined errors). The trapezoid sum of a mode, a Δt (1 + q)/(2(1 − q)), q = e^{−Δt/τ},
+exceeds a τ by (Δt/τ)²/12 only, so a resolved kernel (Δt_s ≤ τ_F/5) compares within 0.4 %.
+A kernel with a negative tail (real dynamics: the plateau problem, DESIGN §5) cannot be
+represented by positive modes; restrict the fit to the lags before the decay (``fit_max_lag``).
+
+Units: nm, ps, amu, kJ/mol. Kernels amu ps⁻², friction amu ps⁻¹, τ ps.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import warnings as _warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mzdpd.estimators.green_kubo import (  # _block_error: moves to mzdpd.analysis (C)
+    FrictionResult,
+    GreenKuboFriction,
+    GreenKuboWarning,
+    _block_error,
+)
+from mzdpd.io.atomic import atomic_h5
+from mzdpd.io.h5md import read_h5md, read_pair_forces
+
+__all__ = [
+    "COARSE_SAMPLING_RATIO",
+    "MemoryKernelFit",
+    "MemoryKernelWarning",
+    "PairMemoryKernel",
+    "PairMemoryKernelResult",
+    "fit_memory_kernel",
+    "force_correlation_time",
+    "read_memory_kernel",
+    "write_memory_kernel",
+]
+
+#: The kernel is resolved when Δt_s ≤ τ_F / COARSE_SAMPLING_RATIO.
+COARSE_SAMPLING_RATIO = 5.0
+#: Log-spaced decay times tried for each new mode (the greedy start of the τ fit).
+TAU_GRID_POINTS = 32
+#: Disagreement (in combined errors) between Σ a τ and the plateau γ that is reported.
+MARKOVIAN_SIGMA = 3.0
+FILE_FORMAT = "mzdpd-pair-memory-kernel"
+COMPONENTS = ("parallel", "perpendicular")
+
+
+class MemoryKernelWarning(GreenKuboWarning):
+    """A memory kernel or its fit is unreliable (coarse sampling, poor fit, Markovian mismatch)."""
+
+
+def _read_only(a: Any) -> np.ndarray:
+    a = np.array(a)
+    a.flags.writeable = False
+    return a
+
+
+# --------------------------------------------------------------------------------------------
+# Results
+
+
+@dataclass(frozen=True, eq=False)
+class MemoryKernelFit:
+    """K_X(r, t) ≈ Σ_k a_Xk(r) e^{−t/τ_k} (see the module doc).
+
+    ``tau`` (n_modes,) ps ascending, ``tau_error`` (jackknife); ``amplitude_parallel``,
+    ``amplitude_perpendicular`` (n_modes, n_bins) amu ps⁻² at the bins' mean radii (NaN in bins
+    without data), with ``*_error``; ``markovian_parallel``/``_perpendicular`` (n_bins,)
+    Σ_k a_Xk τ_k (amu ps⁻¹) with errors; ``chi2_reduced`` χ²/dof of the chosen fit against the
+    block errors, ``residual_rms_parallel``/``_perpendicular`` (n_bins,) rms of (K − fit)/σ over
+    the fitted lags; the spline basis ``knots``/``degree`` and coefficients
+    ``coefficients_parallel``/``_perpendicular`` (n_modes, n_basis) for :meth:`amplitude` at any
+    r; mode selection: ``candidate_modes``, ``candidate_chi2``, ``candidate_chi2_reduced``,
+    ``selection_rule``; ``fit_lags`` lags 0 … fit_lags − 1 were fitted.
+    """
+
+    tau: np.ndarray
+    tau_error: np.ndarray
+    amplitude_parallel: np.ndarray
+    amplitude_parallel_error: np.ndarray
+    amplitude_perpendicular: np.ndarray
+    amplitude_perpendicular_error: np.ndarray
+    markovian_parallel: np.ndarray
+    markovian_parallel_error: np.ndarray
+    markovian_perpendicular: np.ndarray
+    markovian_perpendicular_error: np.ndarray
+    chi2_reduced: float
+    residual_rms_parallel: np.ndarray
+    residual_rms_perpendicular: np.ndarray
+    knots: np.ndarray
+    degree: int
+    coefficients_parallel: np.ndarray
+    coefficients_perpendicular: np.ndarray
+    candidate_modes: np.ndarray
+    candidate_chi2: np.ndarray
+    candidate_chi2_reduced: np.ndarray
+    selection_rule: str
+    fit_lags: int
+    n_data: int
+
+    @property
+    def n_modes(self) -> int:
+        return int(self.tau.size)
+
+    def amplitude(self, r: np.ndarray, component: str = "parallel") -> np.ndarray:
+        """a_Xk(r) (n_modes, len(r)) amu ps⁻² on the smooth profiles (held constant outside
+        the fitted range of radii, where there were no data)."""
+        c = (
+            self.coefficients_parallel
+            if component == "parallel"
+            else self.coefficients_perpendicular
+        )
+        if component not in COMPONENTS:
+            raise ValueError(f"component {component!r}: must be one of {COMPONENTS}")
+        x = np.clip(np.asarray(r, dtype=np.float64), self.knots[0], self.knots[-1])
+        return c @ _design(x, self.knots, self.degree).T
+
+    def kernel(self, r: np.ndarray, t: np.ndarray, component: str = "parallel") -> np.ndarray:
+        """The fitted K_X(r, t) (len(t), len(r)) amu ps⁻²."""
+        a = self.amplitude(r, component)
+        decay = np.exp(-np.asarray(t, dtype=np.float64)[:, None] / self.tau[None, :])
+        return decay @ a
+
+
+@dataclass(frozen=True, eq=False)
+class PairMemoryKernelResult:
+    """Pair memory kernels by distance bin (conventions in the module doc).
+
+    Per bin (n_bins,): ``r`` centres, ``edges``, ``r_mean``, ``n_origins``; per lag and bin
+    ((L + 1, n_bins)): ``kernel_parallel``, ``kernel_perpendicular`` (amu ps⁻²) with block
+    errors; ``lag_time`` (L + 1,) ps. The Green–Kubo plateau friction of the same data
+    ``gamma_parallel``/``_perpendicular`` (amu ps⁻¹, NaN where not reached) with errors.
+    Sampling check: ``tau_force`` τ_F of the pair-averaged kernel (ps, the smaller of the two
+    components), ``tau_force_parallel``/``_perpendicular`` per bin, ``sampling_resolved`` =
+    Δt_s ≤ τ_F/5. ``fit`` the multi-exponential representation (None when not fitted);
+    ``warnings`` every problem found.
+    """
+
+    r: np.ndarray
+    edges: np.ndarray
+    r_mean: np.ndarray
+    n_origins: np.ndarray
+    lag_time: np.ndarray
+    kernel_parallel: np.ndarray
+    kernel_parallel_error: np.ndarray
+    kernel_perpendicular: np.ndarray
+    kernel_perpendicular_error: np.ndarray
+    gamma_parallel: np.ndarray
+    gamma_parallel_error: np.ndarray
+    gamma_perpendicular: np.ndarray
+    gamma_perpendicular_error: np.ndarray
+    tau_force: float
+    tau_force_parallel: np.ndarray
+    tau_force_perpendicular: np.ndarray
+    sampling_resolved: bool
+    fit: MemoryKernelFit | None
+    warnings: tuple[str, ...]
+    cutoff: float
+    kT: float
+    sample_dt: float
+    n_frames: int
+    n_blocks: int
+
+    def running_integral(self, component: str = "parallel") -> np.ndarray:
+        """γ_X(r, K) = Δt_s [K_X(0)/2 + Σ_{k=1}^{K} K_X(t_k)] (L + 1, n_bins) amu ps⁻¹: the
+        Green–Kubo running friction."""
+        if component not in COMPONENTS:
+            raise ValueError(f"component {component!r}: must be one of {COMPONENTS}")
+        k = self.kernel_parallel if component == "parallel" else self.kernel_perpendicular
+        return _running_integral(k, self.sample_dt)
+
+
+def _running_integral(kernel: np.ndarray, dt: float) -> np.ndarray:
+    return dt * (np.cumsum(kernel, axis=0) - 0.5 * kernel[0])
+
+
+# --------------------------------------------------------------------------------------------
+# Kernel from the Green–Kubo accumulation
+
+
+def _block_kernels(gk: GreenKuboFriction) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per error block g (the Green–Kubo blocks) the lag sums of δF∥δF∥, δF⊥·δF⊥ and the
+    origin counts, each (G, L + 1, n_bins), and the sample interval.
+
+    Reads the accumulator's sub-block sums, which have no public accessor yet
+    (GreenKuboFriction is being split; the merger should give the accumulator a public
+    ``block_lag_sums()`` and point this at it). Call after ``gk.compute()``, which finalises
+    the sums when the mean force was estimated from the data.
+    """
+    s = gk._sums
+    n_used = (s.n_frames - 1) // s.sub_len + 1
+    groups = [g for g in np.array_split(np.arange(n_used), gk.n_blocks) if g.size]
+    par = np.stack([s.par[g].sum(0) for g in groups])
+    perp = np.stack([s.perp[g].sum(0) for g in groups])
+    origins = np.stack([s.origins[g].sum(0) for g in groups])
+    return par, perp, origins, np.float64(gk.sample_dt)
+
+
+def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    out = np.full(num.shape, np.nan)
+    np.divide(num, den, out=out, where=den > 0)
+    return out
+
+
+def force_correlation_time(kernel: np.ndarray, dt: float) -> np.ndarray:
+    """τ_F per column of a kernel (L + 1, …): Δt [K_0/2 + Σ_{k=1}^{k₀−1} K_k]/K_0 up to the
+    first lag k₀ with K ≤ 0 (all lags if it stays positive); NaN where K_0 ≤ 0 or NaN (ps)."""
+    k = np.asarray(kernel, dtype=np.float64)
+    k0 = k[0]
+    positive = np.where(np.isfinite(k), k, 0.0) > 0.0
+    # lags before the first non-positive value (lag 0 included)
+    alive = np.cumprod(positive, axis=0).astype(bool)
+    total = np.where(alive, np.where(np.isfinite(k), k, 0.0), 0.0).sum(0) - 0.5 * np.where(
+        k0 > 0, k0, 0.0
+    )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(np.isfinite(k0) & (k0 > 0), dt * total / k0, np.nan)
+
+
+# --------------------------------------------------------------------------------------------
+# Multi-exponential fit
+
+
+def _design(x: np.ndarray, knots: np.ndarray, degree: int) -> np.ndarray:
+    """B-spline design matrix (len(x), n_basis); a constant for degree 0 on one point."""
+    if degree == 0 and knots.size == 2 and knots[0] == knots[1]:
+        return np.ones((x.size, 1))
+    from scipy.interpolate import BSpline
+
+    x = np.clip(x, knots[0], np.nextafter(knots[-1], -np.inf) if degree == 0 else knots[-1])
+    return BSpline.design_matrix(x, knots, degree).toarray()
+
+
+def _basis(r_used: np.ndarray, n_basis: int) -> tuple[np.ndarray, int]:
+    """Clamped knots on [min r, max r] and the degree for ``n_basis`` functions (cubic when
+    n_basis ≥ 4)."""
+    lo, hi = float(r_used.min()), float(r_used.max())
+    if n_basis <= 1 or hi <= lo:
+        return np.array([lo, hi if hi > lo else lo]), 0
+    degree = min(3, n_basis - 1)
+    n_inner = n_basis - degree - 1
+    inner = np.linspace(lo, hi, n_inner + 2)[1:-1]
+    return np.concatenate([[lo] * (degree + 1), inner, [hi] * (degree + 1)]), degree
+
+
+class _Problem:
+    """Weighted NNLS of the amplitudes for given τ, both components, bins ``used``."""
+
+    def __init__(self, t, kernels, errors, design):
+        from scipy.optimize import nnls
+
+        self._nnls = nnls
+        self.t = t  # (L,)
+        self.design = design  # (B, M)
+        self.targets = []
+        self.weights = []
+        for k, e in zip(kernels, errors, strict=True):  # each (L, B)
+            ok = np.isfinite(k) & np.isfinite(e) & (e > 0)
+            w = np.where(ok, 1.0 / np.where(ok, e, 1.0), 0.0)
+            self.targets.append(np.where(ok, k, 0.0))
+            self.weights.append(w)
+        self.n_data = int(sum(int((w > 0).sum()) for w in self.weights))
+
+    def solve(self, tau: np.ndarray, targets=None) -> tuple[float, list[np.ndarray]]:
+        """χ² and per component the coefficients (n_modes, M) ≥ 0."""
+        targets = self.targets if targets is None else targets
+        decay = np.exp(-self.t[:, None] / tau[None, :])  # (L, n)
+        # column (j, m): decay_j(t) B_m(r_b) over rows (t, b)
+        cols = (decay[:, None, :, None] * self.design[None, :, None, :]).reshape(
+            self.t.size * self.design.shape[0], -1
+        )
+        chi2, coefs = 0.0, []
+        for y, w in zip(targets, self.weights, strict=True):
+            wf = w.reshape(-1)
+            a = cols * wf[:, None]
+            c, rnorm = self._nnls(a, (y * w).reshape(-1), maxiter=50 * a.shape[1])
+            chi2 += rnorm**2
+            coefs.append(c.reshape(tau.size, self.design.shape[1]))
+        return float(chi2), coefs
+
+
+def _polish(problem: _Problem, tau: np.ndarray, bounds: tuple[float, float], targets=None):
+    from scipy.optimize import minimize
+
+    lo, hi = math.log(bounds[0]), math.log(bounds[1])
+
+    def objective(x):
+        return problem.solve(np.exp(np.clip(x, lo, hi)), targets)[0]
+
+    x0 = np.log(tau)
+    opt = minimize(
+        objective,
+        x0,
+        method="Nelder-Mead",
+        bounds=[(lo, hi)] * tau.size,
+        options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 400 * tau.size},
+    )
+    x = opt.x if opt.fun <= objective(x0) else x0
+    return np.sort(np.exp(np.clip(x, lo, hi)))
+
+
+def _fit_n_modes(problem, n_max, bounds):
+    """Greedy + polish: the best τ sets for n = 1 … n_max and their χ²."""
+    grid = np.geomspace(bounds[0], bounds[1], TAU_GRID_POINTS)
+    out = []
+    tau = np.zeros(0)
+    for _n in range(1, n_max + 1):
+        trials = [np.sort(np.append(tau, g)) for g in grid]
+        chi = [problem.solve(tr)[0] for tr in trials]
+        tau = _polish(problem, trials[int(np.argmin(chi))], bounds)
+        out.append((tau, problem.solve(tau)[0]))
+    return out
+
+
+def fit_memory_kernel(
+    lag_time: np.ndarray,
+    kernel_parallel: np.ndarray,
+    kernel_parallel_error: np.ndarray,
+    kernel_perpendicular: np.ndarray,
+    kernel_perpendicular_error: np.ndarray,
+    r: np.ndarray,
+    *,
+    block_kernels: tuple[np.ndarray, np.ndarray] | None = None,
+    max_modes: int = 4,
+    n_basis: int | None = None,
+    fit_max_lag: int | None = None,
+    tau_bounds: tuple[float, float] | None = None,
+    selection_sigma: float = 3.0,
+) -> MemoryKernelFit:
+    """Fit K_X(r, t) (L + 1, n_bins) ± block errors by Σ_k a_Xk(r) e^{−t/τ_k} (module doc).
+
+    ``r`` (n_bins,) radii of the bins (their mean distances; NaN for bins without data, which
+    are left out). ``block_kernels`` (K∥, K⊥), each (G, L + 1, n_bins) jackknife
+    (leave-one-block-out) kernels, give the errors of τ, a and Σ a τ (NaN without).
+    ``max_modes`` largest n tried; ``n_basis`` B-splines per amplitude profile (default
+    min(6, bins with data)); ``fit_max_lag`` last lag fitted (default all); ``tau_bounds``
+    (ps) default (Δt/2, 2 t_max): a longer mode is a constant over the fitted lags, its
+    a τ undetermined.
+    """
+    t_all = np.asarray(lag_time, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    kp, ep = np.asarray(kernel_parallel, float), np.asarray(kernel_parallel_error, float)
+    kt, et = np.asarray(kernel_perpendicular, float), np.asarray(kernel_perpendicular_error, float)
+    shape = (t_all.size, r.size)
+    for name, a in (("kernel_parallel", kp), ("kernel_parallel_error", ep),
+                    ("kernel_perpendicular", kt), ("kernel_perpendicular_error", et)):  # fmt: skip
+        if a.shape != shape:
+            raise ValueError(f"{name} must have shape {shape} (lags, bins), got {a.shape}")
+    if int(max_modes) < 1:
+        raise ValueError(f"max_modes = {max_modes}: must be >= 1")
+    n_lags = t_all.size if fit_max_lag is None else int(fit_max_lag) + 1
+    if not 2 <= n_lags <= t_all.size:
+        raise ValueError(f"fit_max_lag = {fit_max_lag}: must lie in [1, {t_all.size - 1}]")
+    used = np.isfinite(r) & np.isfinite(ep[0]) & (ep[0] > 0) & np.isfinite(et[0]) & (et[0] > 0)
+    if not np.any(used):
+        raise ValueError("no bin has a kernel with finite block errors: nothing to fit")
+    n_used = int(used.sum())
+    m_basis = min(6, n_used) if n_basis is None else int(n_basis)
+    if not 1 <= m_basis <= n_used:
+        raise ValueError(f"n_basis = {n_basis}: must lie in [1, {n_used}] (bins with data)")
+    dt = float(t_all[1] - t_all[0])
+    t = t_all[:n_lags]
+    bounds = (0.5 * dt, 2.0 * float(t[-1])) if tau_bounds is None else tuple(map(float, tau_bounds))
+    if not 0.0 < bounds[0] < bounds[1]:
+        raise ValueError(f"tau_bounds = {tau_bounds}: need 0 < low < high (ps)")
+    knots, degree = _basis(r[used], m_basis)
+    design = _design(r[used], knots, degree)
+    sel = (slice(0, n_lags), used)
+    problem = _Problem(t, (kp[sel], kt[sel]), (ep[sel], et[sel]), design)
+
+    fits = _fit_n_modes(problem, int(max_modes), bounds)
+    chi2 = np.array([c for _, c in fits])
+    n_par = np.array([(n + 1) * (1 + 2 * m_basis) for n in range(len(fits))])
+    dofs = problem.n_data - n_par
+    if np.any(dofs < 1):
+        raise ValueError(
+            f"{problem.n_data} kernel points for up to {n_par[-1]} parameters: fit more lags "
+            "or fewer modes (max_modes) or basis functions (n_basis)"
+        )
+    chi2_red = chi2 / dofs
+    # errors scaled by the Birge ratio of the best fit when even that one is above 1
+    scale = max(1.0, float(chi2_red.min()))
+    limit = scale * (1.0 + selection_sigma * np.sqrt(2.0 / dofs))
+    best = int(np.flatnonzero(chi2_red <= limit)[0])
+    tau = fits[best][0]
+    chi2_best, (c_par, c_perp) = problem.solve(tau)
+    dof = int(dofs[best])
+    n_b = r.size
+
+    def per_bin(c):
+        full = np.full((tau.size, n_b), np.nan)
+        full[:, used] = c @ design.T
+        return full
+
+    amp_par, amp_perp = per_bin(c_par), per_bin(c_perp)
+    residual = []
+    for k, e, a in ((kp, ep, amp_par), (kt, et, amp_perp)):
+        model = np.exp(-t[:, None] / tau[None, :]) @ a
+        z = (k[:n_lags] - model) / e[:n_lags]
+        with np.errstate(invalid="ignore"):
+            rms = np.sqrt(np.nanmean(np.where(np.isfinite(z), z * z, np.nan), axis=0))
+        residual.append(np.where(used, rms, np.nan))
+
+    # jackknife over the error blocks: refit from this solution leaving one block out
+    nan_modes = np.full(tau.size, np.nan)
+    nan_amp = np.full((tau.size, n_b), np.nan)
+    errors = {"tau": nan_modes, "par": nan_amp, "perp": nan_amp,
+              "gpar": np.full(n_b, np.nan), "gperp": np.full(n_b, np.nan)}  # fmt: skip
+    if block_kernels is not None:
+        jp, jt = (np.asarray(b, dtype=np.float64) for b in block_kernels)
+        g = jp.shape[0]
+        if jp.shape != (g, *shape) or jt.shape != jp.shape or g < 2:
+            raise ValueError(f"block_kernels must be two (G >= 2, {shape[0]}, {shape[1]}) arrays")
+        taus, apar, aperp = [], [], []
+        for b in range(g):
+            targets = [np.where(np.isfinite(x), x, 0.0) for x in (jp[b][sel], jt[b][sel])]
+            tau_b = _polish(problem, tau, bounds, targets)
+            _, (cp, ct) = problem.solve(tau_b, targets)
+            taus.append(tau_b)
+            apar.append(per_bin(cp))
+            aperp.append(per_bin(ct))
+        taus, apar, aperp = np.array(taus), np.array(apar), np.array(aperp)
+
+        def jack(x):
+            return np.sqrt((g - 1) / g * ((x - x.mean(0)) ** 2).sum(0))
+
+        errors = {
+            "tau": jack(taus),
+            "par": jack(apar),
+            "perp": jack(aperp),
+            "gpar": jack(np.einsum("gk,gkb->gb", taus, apar)),
+            "gperp": jack(np.einsum("gk,gkb->gb", taus, aperp)),
+        }
+    return MemoryKernelFit(
+        tau=_read_only(tau),
+        tau_error=_read_only(errors["tau"]),
+        amplitude_parallel=_read_only(amp_par),
+        amplitude_parallel_error=_read_only(errors["par"]),
+        amplitude_perpendicular=_read_only(amp_perp),
+        amplitude_perpendicular_error=_read_only(errors["perp"]),
+        markovian_parallel=_read_only(tau @ amp_par),
+        markovian_parallel_error=_read_only(errors["gpar"]),
+        markovian_perpendicular=_read_only(tau @ amp_perp),
+        markovian_perpendicular_error=_read_only(errors["gperp"]),
+        chi2_reduced=float(chi2_best / dof) if dof > 0 else math.nan,
+        residual_rms_parallel=_read_only(residual[0]),
+        residual_rms_perpendicular=_read_only(residual[1]),
+        knots=_read_only(knots),
+        degree=int(degree),
+        coefficients_parallel=_read_only(c_par),
+        coefficients_perpendicular=_read_only(c_perp),
+        candidate_modes=_read_only(np.arange(1, len(fits) + 1)),
+        candidate_chi2=_read_only(chi2),
+        candidate_chi2_reduced=_read_only(chi2_red),
+        selection_rule=(
+            f"fewest modes n with chi2/dof <= s (1 + {selection_sigma:g} sqrt(2/dof)), "
+            f"s = max(1, smallest chi2/dof of n = 1..{len(fits)}) = {scale:.4g}; "
+            f"dof = N - n (1 + 2 x {m_basis}), N = {problem.n_data}"
+        ),
+        fit_lags=int(n_lags),
+        n_data=int(problem.n_data),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# The estimator
+
+
+class PairMemoryKernel:
+    """Pair memory kernels K∥(r, t), K⊥(r, t) and their multi-exponential fit (module doc).
+
+    Parameters
+    ----------
+    cutoff, n_bins, kT, max_lag : as :class:`~mzdpd.estimators.green_kubo.GreenKuboFriction`
+        (nm, bins on [0, r_c], kJ/mol, lags in sample intervals).
+    max_modes : the most exponential modes tried (0: no fit).
+    n_basis : B-splines per amplitude profile (default min(6, bins with data)).
+    fit_max_lag : last lag fitted (default ``max_lag``).
+    tau_bounds : (low, high) ps for the decay times (default (Δt_s/2, 2 t_fit)).
+    selection_sigma : the mode-selection tolerance in σ of χ²/dof (see the module doc).
+    **options : the other :class:`GreenKuboFriction` options (``projection``, ``plateau``,
+        ``window``, ``n_sigma``, ``n_blocks``, ``mean_force_bins``, ``sample_dt``).
+    """
+
+    def __init__(
+        self,
+        cutoff: float,
+        n_bins: int,
+        kT: float,
+        max_lag: int,
+        *,
+        max_modes: int = 4,
+        n_basis: int | None = None,
+        fit_max_lag: int | None = None,
+        tau_bounds: tuple[float, float] | None = None,
+        selection_sigma: float = 3.0,
+        **options: Any,
+    ) -> None:
+        if int(max_modes) < 0:
+            raise ValueError(f"max_modes = {max_modes}: must be >= 0 (0: no fit)")
+        if fit_max_lag is not None and not 1 <= int(fit_max_lag) <= int(max_lag):
+            raise ValueError(f"fit_max_lag = {fit_max_lag}: must lie in [1, max_lag = {max_lag}]")
+        if "mean_force" in options:
+            raise ValueError("mean_force: PairMemoryKernel estimates m(r) from the same data")
+        GreenKuboFriction(cutoff, n_bins, kT, max_lag, **options)  # validates the options
+        self.cutoff, self.n_bins, self.kT, self.max_lag = (
+            float(cutoff),
+            int(n_bins),
+            float(kT),
+            int(max_lag),
+        )
+        self.max_modes = int(max_modes)
+        self.n_basis = n_basis
+        self.fit_max_lag = fit_max_lag
+        self.tau_bounds = tau_bounds
+        self.selection_sigma = float(selection_sigma)
+        self.options = dict(options)
+
+    def accumulator(self, **extra: Any) -> GreenKuboFriction:
+        """A Green–Kubo accumulator with this estimator's settings (feed it, then
+        :meth:`from_accumulator`)."""
+        return GreenKuboFriction(
+            self.cutoff, self.n_bins, self.kT, self.max_lag, **self.options, **extra
+        )
+
+    def compute(
+        self,
+        h5md_path: str | os.PathLike[str],
+        *,
+        group: str = "trajectory",
+        frames: Any = None,
+        chunk_frames: int = 500,
+        warn: bool = True,
+    ) -> PairMemoryKernelResult:
+        """The kernels from a CG H5MD file with ``pair_forces/`` and the positions of the same
+        steps in ``particles/<group>`` (two passes in chunks, as
+        :func:`~mzdpd.estimators.green_kubo.friction_from_h5md`: m(r), then the correlations)."""
+        import h5py  # the step lists only
+
+        p = Path(h5md_path)
+        read_pair_forces(p, frames=slice(0, 0))  # a clear error for a file without pair forces
+        with h5py.File(p, "r") as f:
+            pf_steps = f["pair_forces/step"][()].astype(np.int64)
+            key = f"particles/{group}/position/step"
+            if key not in f:
+                raise ValueError(f"{p}: no {key}; pass group= the CG particle group")
+            pos_steps = f[key][()].astype(np.int64)
+        selected = np.atleast_1d(
+            np.arange(pf_steps.size)[slice(None) if frames is None else frames]
+        )
+        if selected.size == 0:
+            raise ValueError(f"{p}: no pair-force frames selected")
+        where = {int(s): k for k, s in enumerate(pos_steps)}
+        missing = [int(pf_steps[t]) for t in selected if int(pf_steps[t]) not in where]
+        if missing:
+            raise ValueError(
+                f"{p}: no positions at {len(missing)} pair-force steps (first {missing[:5]}): "
+                f"store particles/{group}/position at every pair-force step"
+            )
+        chunks = [selected[a : a + chunk_frames] for a in range(0, selected.size, chunk_frames)]
+
+        def read(chunk):
+            pf = read_pair_forces(p, frames=chunk)
+            traj = read_h5md(p, group=group, frames=[where[int(s)] for s in pf.step])
+            return pf, traj.position, traj.box
+
+        probe = self.accumulator()
+        for chunk in chunks:
+            probe.accumulate_mean_force(*read(chunk))
+        gk = self.accumulator(mean_force=probe.mean_force_table())
+        for chunk in chunks:
+            gk.accumulate(*read(chunk))
+        return self.from_accumulator(gk, warn=warn)
+
+    def from_accumulator(
+        self, gk: GreenKuboFriction, *, warn: bool = True
+    ) -> PairMemoryKernelResult:
+        """The kernels from a fed :class:`GreenKuboFriction` (e.g. :meth:`accumulator`)."""
+        with _warnings.catch_warnings():
+            _warnings.simplefilter("ignore", GreenKuboWarning)
+            friction = gk.compute(fit=None, warn=False)
+        par, perp, origins, dt = _block_kernels(gk)
+        return self._result(friction, par, perp, origins, float(dt), warn)
+
+    def _result(self, fr: FrictionResult, par, perp, origins, dt, warn) -> PairMemoryKernelResult:
+        beta = 1.0 / self.kT
+        total_o = origins.sum(0)
+        k_par = beta * _ratio(par.sum(0), total_o)
+        k_perp = 0.5 * beta * _ratio(perp.sum(0), total_o)
+        e_par = _block_error(beta * _ratio(par, origins))
+        e_perp = _block_error(0.5 * beta * _ratio(perp, origins))
+        messages = [m for m in fr.warnings if "no pair samples" in m or "not longer than" in m]
+
+        # sampling check on the pair-averaged kernel (all bins' origins pooled)
+        pooled_par = beta * _ratio(par.sum((0, 2)), total_o.sum(1))
+        pooled_perp = 0.5 * beta * _ratio(perp.sum((0, 2)), total_o.sum(1))
+        tau_pooled = force_correlation_time(np.stack([pooled_par, pooled_perp], axis=1), dt)
+        tau_f = float(np.nanmin(tau_pooled)) if np.any(np.isfinite(tau_pooled)) else math.nan
+        resolved = bool(math.isfinite(tau_f) and dt <= tau_f / COARSE_SAMPLING_RATIO)
+        if math.isfinite(tau_f) and not resolved:
+            messages.append(
+                f"the frame interval is too coarse: Δt_s = {dt:.3g} ps > τ_F/"
+                f"{COARSE_SAMPLING_RATIO:g} (τ_F = {tau_f:.3g} ps, the force correlation time "
+                "of the pair kernel), so the kernel's decay is not resolved and its modes are "
+                f"not determined; store CG frames at least every "
+                f"{tau_f / COARSE_SAMPLING_RATIO:.3g} ps: lower md.cg_interval "
+                "(steps between CG frames) or the frame interval of the mapped trajectory"
+            )
+
+        fit = None
+        if self.max_modes > 0:
+            g = par.shape[0]
+            jack_o = total_o[None] - origins
+            jack = (
+                beta * _ratio(par.sum(0)[None] - par, jack_o),
+                0.5 * beta * _ratio(perp.sum(0)[None] - perp, jack_o),
+            )
+            r_fit = np.where(fr.n_origins > 0, fr.r_mean, np.nan)
+            try:
+                fit = fit_memory_kernel(
+                    fr.lag_time,
+                    k_par,
+                    e_par,
+                    k_perp,
+                    e_perp,
+                    r_fit,
+                    block_kernels=jack if g >= 2 else None,
+                    max_modes=self.max_modes,
+                    n_basis=self.n_basis,
+                    fit_max_lag=self.fit_max_lag,
+                    tau_bounds=self.tau_bounds,
+                    selection_sigma=self.selection_sigma,
+                )
+            except ValueError as exc:
+                messages.append(f"no multi-exponential fit: {exc}")
+            if fit is not None:
+                if fit.n_modes == self.max_modes > 1:
+                    messages.append(
+                        f"the fit chose the largest number of modes tried ({self.max_modes}): "
+                        "more may be needed (raise max_modes) or the kernel is not a sum of "
+                        "positive exponentials (a negative tail: lower fit_max_lag)"
+                    )
+                if fit.chi2_reduced > 4.0:
+                    messages.append(
+                        f"the multi-exponential fit is poor: χ²/dof = {fit.chi2_reduced:.3g} "
+                        "against the block errors"
+                    )
+                for name, gamma, gerr in (
+                    ("parallel", fr.gamma_parallel, fr.gamma_parallel_error),
+                    ("perpendicular", fr.gamma_perpendicular, fr.gamma_perpendicular_error),
+                ):
+                    mk = getattr(fit, f"markovian_{name}")
+                    mk_err = getattr(fit, f"markovian_{name}_error")
+                    comb = np.hypot(gerr, np.where(np.isfinite(mk_err), mk_err, 0.0))
+                    with np.errstate(invalid="ignore"):
+                        off = np.isfinite(gamma) & (np.abs(mk - gamma) > MARKOVIAN_SIGMA * comb)
+                    if np.any(off):
+                        bins = ", ".join(str(b) for b in np.flatnonzero(off))
+                        messages.append(
+                            f"Σ a τ of the fit differs from the Green–Kubo plateau γ "
+                            f"{'∥' if name == 'parallel' else '⊥'} by more than "
+                            f"{MARKOVIAN_SIGMA:g} errors in bins {bins}"
+                        )
+        if warn:
+            for m in messages:
+                _warnings.warn(m, MemoryKernelWarning, stacklevel=3)
+        tau_bins = force_correlation_time(np.concatenate([k_par, k_perp], axis=1), dt)
+        return PairMemoryKernelResult(
+            r=fr.r,
+            edges=fr.edges,
+            r_mean=fr.r_mean,
+            n_origins=fr.n_origins,
+            lag_time=fr.lag_time,
+            kernel_parallel=_read_only(k_par),
+            kernel_parallel_error=_read_only(e_par),
+            kernel_perpendicular=_read_only(k_perp),
+            kernel_perpendicular_error=_read_only(e_perp),
+            gamma_parallel=fr.gamma_parallel,
+            gamma_parallel_error=fr.gamma_parallel_error,
+            gamma_perpendicular=fr.gamma_perpendicular,
+            gamma_perpendicular_error=fr.gamma_perpendicular_error,
+            tau_force=tau_f,
+            tau_force_parallel=_read_only(tau_bins[: self.n_bins]),
+            tau_force_perpendicular=_read_only(tau_bins[self.n_bins :]),
+            sampling_resolved=resolved,
+            fit=fit,
+            warnings=tuple(messages),
+            cutoff=self.cutoff,
+            kT=self.kT,
+            sample_dt=float(dt),
+            n_frames=int(fr.n_frames),
+            n_blocks=int(par.shape[0]),
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# File
+
+
+_RESULT_UNITS = {
+    "r": "nm",
+    "edges": "nm",
+    "r_mean": "nm",
+    "n_origins": "1",
+    "lag_time": "ps",
+    "kernel_parallel": "amu ps-2",
+    "kernel_parallel_error": "amu ps-2",
+    "kernel_perpendicular": "amu ps-2",
+    "kernel_perpendicular_error": "amu ps-2",
+    "gamma_parallel": "amu ps-1",
+    "gamma_parallel_error": "amu ps-1",
+    "gamma_perpendicular": "amu ps-1",
+    "gamma_perpendicular_error": "amu ps-1",
+    "tau_force_parallel": "ps",
+    "tau_force_perpendicular": "ps",
+}
+_RESULT_ATTRS = {"tau_force": "ps", "cutoff": "nm", "kT": "kJ mol-1", "sample_dt": "ps"}
+_FIT_UNITS = {
+    "tau": "ps",
+    "tau_error": "ps",
+    "amplitude_parallel": "amu ps-2",
+    "amplitude_parallel_error": "amu ps-2",
+    "amplitude_perpendicular": "amu ps-2",
+    "amplitude_perpendicular_error": "amu ps-2",
+    "markovian_parallel": "amu ps-1",
+    "markovian_parallel_error": "amu ps-1",
+    "markovian_perpendicular": "amu ps-1",
+    "markovian_perpendicular_error": "amu ps-1",
+    "residual_rms_parallel": "1",
+    "residual_rms_perpendicular": "1",
+    "knots": "nm",
+    "coefficients_parallel": "amu ps-2",
+    "coefficients_perpendicular": "amu ps-2",
+    "candidate_modes": "1",
+    "candidate_chi2": "1",
+    "candidate_chi2_reduced": "1",
+}
+_FIT_ATTRS = ("chi2_reduced", "degree", "selection_rule", "fit_lags", "n_data")
+
+
+def write_memory_kernel(result: PairMemoryKernelResult, path: str | os.PathLike[str]) -> Path:
+    """Write a :class:`PairMemoryKernelResult` to an HDF5 file (every dataset with a ``unit``
+    attribute; the fit in ``fit/``), atomically: a temporary name renamed when complete."""
+    import json
+
+    p = Path(path)
+    with atomic_h5(p) as f:
+        f.attrs["format"] = FILE_FORMAT
+        for name, unit in _RESULT_UNITS.items():
+            f[name] = np.asarray(getattr(result, name))
+            f[name].attrs["unit"] = unit
+        for name, unit in _RESULT_ATTRS.items():
+            f.attrs[name] = float(getattr(result, name))
+            f.attrs[f"{name}_unit"] = unit
+        for name in ("sampling_resolved", "n_frames", "n_blocks"):
+            f.attrs[name] = getattr(result, name)
+        f.attrs["warnings"] = json.dumps(list(result.warnings))
+        if result.fit is not None:
+            g = f.create_group("fit")
+            for name, unit in _FIT_UNITS.items():
+                g[name] = np.asarray(getattr(result.fit, name))
+                g[name].attrs["unit"] = unit
+            for name in _FIT_ATTRS:
+                g.attrs[name] = getattr(result.fit, name)
+    return p
+
+
+def read_memory_kernel(path: str | os.PathLike[str]) -> PairMemoryKernelResult:
+    """Read a file of :func:`write_memory_kernel`; a clear error for another file."""
+    import json
+
+    import h5py
+
+    p = Path(path)
+    try:
+        f = h5py.File(p, "r")
+    except OSError as exc:
+        raise ValueError(f"{p}: cannot open the memory-kernel file ({exc})") from None
+    with f:
+        if f.attrs.get("format") != FILE_FORMAT:
+            raise ValueError(f"{p}: not a memory-kernel file (write it with write_memory_kernel)")
+        fields: dict[str, Any] = {n: _read_only(f[n][()]) for n in _RESULT_UNITS}
+        fields.update({n: float(f.attrs[n]) for n in _RESULT_ATTRS})
+        fields["sampling_resolved"] = bool(f.attrs["sampling_resolved"])
+        fields["n_frames"] = int(f.attrs["n_frames"])
+        fields["n_blocks"] = int(f.attrs["n_blocks"])
+        fields["warnings"] = tuple(json.loads(f.attrs["warnings"]))
+        fit = None
+        if "fit" in f:
+            g = f["fit"]
+            fit_fields: dict[str, Any] = {n: _read_only(g[n][()]) for n in _FIT_UNITS}
+            fit_fields["chi2_reduced"] = float(g.attrs["chi2_reduced"])
+            fit_fields["degree"] = int(g.attrs["degree"])
+            sr = g.attrs["selection_rule"]
+            fit_fields["selection_rule"] = sr.decode() if isinstance(sr, bytes) else str(sr)
+            fit_fields["fit_lags"] = int(g.attrs["fit_lags"])
+            fit_fields["n_data"] = int(g.attrs["n_data"])
+            fit = MemoryKernelFit(**fit_fields)
+    return PairMemoryKernelResult(fit=fit, **fields)
