@@ -88,7 +88,8 @@ lag or two later where the noise beats the decay); the relative bias +γ(r)Δt/m
 r = 0 for γ₀ = 4.5, Δt = 0.01 ps, m = 1 amu and falls as (1 − r/r_c)².
 
 Time-scale separation: :func:`timescale_separation` compares the correlation time τ_F of the
-bead total force with the momentum relaxation time τ_v from the velocity autocorrelation. The
+fluctuating bead force (the total minus the mean-force field Σ_J m(r_IJ) e_IJ) with the
+momentum relaxation time τ_v from the velocity autocorrelation. The
 Markovian DPD friction replaces the memory kernel by γ δ(t); this is justified when the force
 decorrelates long before the momentum does. The ratio τ_F/τ_v measures the error: the running
 integral reaches its plateau after ~τ_F and starts to decay after ~τ_v, so the plateau is
@@ -1261,9 +1262,11 @@ def timescale_separation(
 
     From a CG H5MD file (``source``, with velocity and force of ``particles/<group>``) or from
     arrays ``velocities`` and ``forces`` (T, N, 3) every ``sample_dt`` ps. ``mean_forces``
-    (T, N, 3), optional, are subtracted from the forces first (e.g. the CG conservative forces on
-    the same frames, so that only the fluctuating force enters τ_F; the bead total force also
-    carries the mean force, whose correlation time is that of the structure). Both ACFs are
+    (T, N, 3) are subtracted from the forces first, so that only the fluctuating force enters
+    τ_F (the bead total force also carries the mean force, whose correlation time is that of
+    the structure); from a file they default to the mean-force field Σ_J m(r_IJ) e_IJ of its
+    pair forces (:func:`~mzdpd.estimators.fluctuating_force.mean_force_field`; a warning
+    when the file has none). Both ACFs are
     averaged over beads and all time origins (FFT) up to ``max_lag`` lags (default T/2) and
     normalised at t = 0. ``method`` ``"integral"``: τ = ∫₀^{t₀} C(t) dt up to the first zero t₀
     (trapezoid; to ``max_lag`` with a warning if C has not crossed zero, then τ is a lower
@@ -1273,6 +1276,7 @@ def timescale_separation(
     """
     if method not in ("integral", "1/e"):
         raise ValueError(f"method {method!r}: must be 'integral' or '1/e'")
+    no_pair_forces = False
     if source is not None:
         traj = read_h5md(source, group=group, frames=frames)
         if traj.velocity is None or traj.force is None:
@@ -1286,6 +1290,12 @@ def timescale_separation(
                 "(map a trajectory that stores velocities and forces)"
             )
         velocities, forces = traj.velocity, traj.force
+        if mean_forces is None:  # τ_F of the fluctuating force, not of the mean force's
+            from mzdpd.estimators.fluctuating_force import mean_force_field
+
+            mean_forces = mean_force_field(source, traj.step, traj.position, traj.box)
+            if mean_forces is None:
+                no_pair_forces = True
         if traj.time.size >= 2:
             steps = np.diff(traj.time)
             if not np.allclose(steps, steps[0], rtol=1e-6):
@@ -1323,6 +1333,11 @@ def timescale_separation(
     tau_v, v_decayed, _ = _correlation_time(c_v, dt, method)
     tau_f, f_decayed, f_resolved = _correlation_time(c_f, dt, method)
     messages = []
+    if no_pair_forces:
+        messages.append(
+            f"{source} has no pair_forces/: τ_F is that of the total bead force, whose mean-force "
+            "part decorrelates with the structure; map with pair forces for the fluctuating force"
+        )
     if not v_decayed:
         messages.append(
             f"the VACF has not decayed to {'zero' if method == 'integral' else '1/e'} within "
