@@ -119,7 +119,8 @@ class MemoryKernelFit:
     the fitted lags; the spline basis ``knots``/``degree`` and coefficients
     ``coefficients_parallel``/``_perpendicular`` (n_modes, n_basis) for :meth:`amplitude` at any
     r; mode selection: ``candidate_modes``, ``candidate_chi2``, ``candidate_chi2_reduced``,
-    ``selection_rule``; ``fit_lags`` lags 0 … fit_lags − 1 were fitted.
+    ``selection_rule``; ``fit_lags`` lags 0 … fit_lags − 1 were fitted, ``tau_bounds`` (ps)
+    the range allowed for τ.
     """
 
     tau: np.ndarray
@@ -145,6 +146,7 @@ class MemoryKernelFit:
     selection_rule: str
     fit_lags: int
     n_data: int
+    tau_bounds: tuple[float, float] = (math.nan, math.nan)
 
     @property
     def n_modes(self) -> int:
@@ -153,13 +155,9 @@ class MemoryKernelFit:
     def amplitude(self, r: np.ndarray, component: str = "parallel") -> np.ndarray:
         """a_Xk(r) (n_modes, len(r)) amu ps⁻² on the smooth profiles (held constant outside
         the fitted range of radii, where there were no data)."""
-        c = (
-            self.coefficients_parallel
-            if component == "parallel"
-            else self.coefficients_perpendicular
-        )
         if component not in COMPONENTS:
             raise ValueError(f"component {component!r}: must be one of {COMPONENTS}")
+        c = getattr(self, f"coefficients_{component}")
         x = np.clip(np.asarray(r, dtype=np.float64), self.knots[0], self.knots[-1])
         return c @ _design(x, self.knots, self.degree).T
 
@@ -444,9 +442,10 @@ def fit_memory_kernel(
     residual = []
     for k, e, a in ((kp, ep, amp_par), (kt, et, amp_perp)):
         model = np.exp(-t[:, None] / tau[None, :]) @ a
-        z = (k[:n_lags] - model) / e[:n_lags]
-        with np.errstate(invalid="ignore"):
-            rms = np.sqrt(np.nanmean(np.where(np.isfinite(z), z * z, np.nan), axis=0))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = (k[:n_lags] - model) / e[:n_lags]
+            finite = np.isfinite(z)
+            rms = np.sqrt(np.where(finite, z * z, 0.0).sum(0) / finite.sum(0))
         residual.append(np.where(used, rms, np.nan))
 
     # jackknife over the error blocks: refit from this solution leaving one block out
@@ -507,6 +506,7 @@ def fit_memory_kernel(
         ),
         fit_lags=int(n_lags),
         n_data=int(problem.n_data),
+        tau_bounds=(float(bounds[0]), float(bounds[1])),
     )
 
 
@@ -688,6 +688,15 @@ class PairMemoryKernel:
                         "more may be needed (raise max_modes) or the kernel is not a sum of "
                         "positive exponentials (a negative tail: lower fit_max_lag)"
                     )
+                lo, hi = fit.tau_bounds
+                pinned = [f"{t:.3g}" for t in fit.tau if t >= hi * 0.999 or t <= lo * 1.001]
+                if pinned:
+                    messages.append(
+                        f"decay times {', '.join(pinned)} ps sit at the bounds {lo:.3g}–{hi:.3g} "
+                        "ps: such a mode is not resolved by the fitted lags (a tail slower than "
+                        "the lags: raise max_lag; faster than the frames: lower md.cg_interval); "
+                        "its a τ is not determined"
+                    )
                 if fit.chi2_reduced > 4.0:
                     messages.append(
                         f"the multi-exponential fit is poor: χ²/dof = {fit.chi2_reduced:.3g} "
@@ -810,6 +819,8 @@ def write_memory_kernel(result: PairMemoryKernelResult, path: str | os.PathLike[
                 g[name].attrs["unit"] = unit
             for name in _FIT_ATTRS:
                 g.attrs[name] = getattr(result.fit, name)
+            g.attrs["tau_bounds"] = np.asarray(result.fit.tau_bounds)
+            g.attrs["tau_bounds_unit"] = "ps"
     return p
 
 
@@ -843,5 +854,6 @@ def read_memory_kernel(path: str | os.PathLike[str]) -> PairMemoryKernelResult:
             fit_fields["selection_rule"] = sr.decode() if isinstance(sr, bytes) else str(sr)
             fit_fields["fit_lags"] = int(g.attrs["fit_lags"])
             fit_fields["n_data"] = int(g.attrs["n_data"])
+            fit_fields["tau_bounds"] = tuple(float(x) for x in g.attrs["tau_bounds"])
             fit = MemoryKernelFit(**fit_fields)
     return PairMemoryKernelResult(fit=fit, **fields)
