@@ -172,27 +172,39 @@ def test_coarse_frames_are_reported(tmp_path):
     with pytest.warns(MemoryKernelWarning, match=r"too coarse.*md\.cg_interval"):
         res = mk.compute(path)
     assert not res.sampling_resolved
-    assert res.tau_force == pytest.approx(
-        0.01 * (1 + math.exp(-0.5)) / (2 * (1 - math.exp(-0.5))), rel=0.1
-    )
+    assert res.tau_force == pytest.approx(0.02, rel=0.1)  # the 1/e time of e^{−t/τ}
 
 
-def test_two_mode_sampling_is_resolved(two_modes):
-    _, _, res = two_modes
-    assert res.sampling_resolved and 0.05 < res.tau_force < 0.15
-    assert not any("too coarse" in w for w in res.warnings)
+def test_two_mode_sampling_check_uses_the_initial_decay(two_modes):
+    """τ_F of the pair-averaged kernel is its 1/e time (the fast mode's decay, not the slow
+    tail's), and the resolution flag follows Δt_s ≤ τ_F/5."""
+    _, r, res = two_modes
+    t = np.linspace(0.0, 0.3, 30001)[:, None]
+    taus = np.array([TAU_FAST, TAU_SLOW])
+    truth = amplitudes_two_modes(r)
+    exact = [
+        force_correlation_time((np.exp(-t / taus) @ np.array(truth[x])).mean(1)[:, None], 1e-5)
+        for x in ("parallel", "perpendicular")
+    ]
+    assert res.tau_force == pytest.approx(min(exact)[0], rel=0.05)
+    assert res.tau_force < 0.1  # the slow mode's 0.3 ps does not enter
+    assert res.sampling_resolved == (res.sample_dt <= res.tau_force / 5)
+    assert res.sampling_resolved == (not any("too coarse" in w for w in res.warnings))
 
 
 def test_force_correlation_time_of_white_and_exponential_kernels():
     dt = 0.01
     white = np.zeros((20, 1))
     white[0] = 7.0
-    assert force_correlation_time(white, dt)[0] == pytest.approx(dt / 2)
-    q = math.exp(-dt / 0.1)
-    expo = q ** np.arange(400)[:, None]
-    assert force_correlation_time(expo, dt)[0] == pytest.approx(dt * (1 + q) / (2 * (1 - q)))
-    negative_tail = np.array([[1.0], [0.5], [-0.2], [0.3]])  # stops at the first zero
-    assert force_correlation_time(negative_tail, dt)[0] == pytest.approx(dt * 1.0)
+    assert force_correlation_time(white, dt)[0] == pytest.approx(dt * (1 - 1 / math.e))
+    expo = np.exp(-dt * np.arange(400) / 0.1)[:, None]
+    assert force_correlation_time(expo, dt)[0] == pytest.approx(0.1, rel=1e-3)
+    negative = np.array([[1.0], [0.5], [-0.2], [0.3]])  # 1/e crossed between lags 1 and 2
+    assert force_correlation_time(negative, dt)[0] == pytest.approx(
+        dt * (1 + (0.5 - 1 / math.e) / 0.7)
+    )
+    slow = np.ones((5, 1))  # never decays within the lags: the last lag, a lower bound
+    assert force_correlation_time(slow, dt)[0] == pytest.approx(4 * dt)
 
 
 def test_file_round_trip_with_units(two_modes, tmp_path):

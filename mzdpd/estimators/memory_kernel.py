@@ -17,10 +17,13 @@ t_k = k Δt_s. The Green–Kubo running friction is the discrete integral of thi
 :meth:`PairMemoryKernelResult.running_integral`), equal to GreenKuboFriction's
 ``running_*`` to rounding. Errors are block errors over time origins (the Green–Kubo blocks).
 
-**Sampling check.** τ_F(r), the correlation time of the force, is the integral time of the
-kernel up to its first zero, τ_F = Δt_s [K_0/2 + Σ_{k=1}^{k₀−1} K_k]/K_0 (a white force sampled
-at Δt_s gives Δt_s/2, an exponential e^{−t/τ} gives τ). The kernel is resolved when
-Δt_s ≤ τ_F/5 (``COARSE_SAMPLING_RATIO``); τ_F of the pair-averaged kernel decides the warning.
+**Sampling check.** τ_F(r), the decay time of the force correlation, is the first time the
+kernel falls to K(r, 0)/e (linear interpolation between lags; white noise sampled at Δt_s
+gives Δt_s (1 − 1/e), e^{−t/τ} gives τ). It is the initial decay, which the frames must
+resolve; an integral time would be dominated by a slow tail (the star melt's kernel keeps a
+tail of ~5 % of K(0) for picoseconds, and its integral time at Δt_s = 0.05 ps, 0.41 ps, hid a
+decay over 0.05 ps). The kernel is resolved when Δt_s ≤ τ_F/5 (``COARSE_SAMPLING_RATIO``);
+τ_F of the pair-averaged kernel (the smaller of ∥ and ⊥) decides the warning.
 
 **Representation.** K_X(r, t) ≈ Σ_k a_Xk(r) e^{−t/τ_k}, decay times τ_k shared by every r and
 both X, amplitudes a_Xk(r) ≥ 0 smooth in r: each profile is a non-negative combination of
@@ -249,18 +252,28 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
 
 
 def force_correlation_time(kernel: np.ndarray, dt: float) -> np.ndarray:
-    """τ_F per column of a kernel (L + 1, …): Δt [K_0/2 + Σ_{k=1}^{k₀−1} K_k]/K_0 up to the
-    first lag k₀ with K ≤ 0 (all lags if it stays positive); NaN where K_0 ≤ 0 or NaN (ps)."""
+    """τ_F per column of a kernel (L + 1, …): the first time K(t) = K(0)/e, linear
+    interpolation between the lags (ps); NaN where K_0 ≤ 0 or NaN, the last lag time (a lower
+    bound) where K stays above K_0/e. White noise sampled at Δt gives Δt (1 − 1/e), e^{−t/τ}
+    gives τ (to the interpolation's O((Δt/τ)²))."""
     k = np.asarray(kernel, dtype=np.float64)
-    k0 = k[0]
-    positive = np.where(np.isfinite(k), k, 0.0) > 0.0
-    # lags before the first non-positive value (lag 0 included)
-    alive = np.cumprod(positive, axis=0).astype(bool)
-    total = np.where(alive, np.where(np.isfinite(k), k, 0.0), 0.0).sum(0) - 0.5 * np.where(
-        k0 > 0, k0, 0.0
-    )
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(np.isfinite(k0) & (k0 > 0), dt * total / k0, np.nan)
+    flat = k.reshape(k.shape[0], -1)
+    out = np.full(flat.shape[1], np.nan)
+    for c in range(flat.shape[1]):
+        col = flat[:, c]
+        if not (np.isfinite(col[0]) and col[0] > 0.0):
+            continue
+        target = col[0] / math.e
+        below = np.flatnonzero(~(col > target))  # NaN counts as below: no data, stop there
+        if below.size == 0:
+            out[c] = dt * (col.size - 1)
+            continue
+        j = int(below[0])
+        if not np.isfinite(col[j]):
+            out[c] = dt * (j - 1)
+            continue
+        out[c] = dt * (j - 1 + (col[j - 1] - target) / (col[j - 1] - col[j]))
+    return out.reshape(k.shape[1:])
 
 
 # --------------------------------------------------------------------------------------------
