@@ -39,8 +39,8 @@ def one_run(args: argparse.Namespace) -> dict:
     import numba
     import numpy as np
 
+    from mzdpd.analysis import block_average
     from mzdpd.dpd.engine import DPDEngine, State
-    from mzdpd.dpd.statistics import block_average
     from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 
     numba.set_num_threads(args.threads)

@@ -59,8 +59,8 @@ import h5py
 import numba
 import numpy as np
 
+from mzdpd.analysis import RadialDistribution, RDFSampler
 from mzdpd.dpd.engine import DPDEngine, State
-from mzdpd.dpd.observables import RadialDistribution
 from mzdpd.estimators import (
     EstimatorWarning,
     IterativeBoltzmannInversion,
@@ -73,7 +73,6 @@ from mzdpd.estimators import (
     rdf_from_h5md,
     timescale_separation,
 )
-from mzdpd.estimators.ibi import _RDFSampler
 from mzdpd.model import WeightFriction
 
 SQRT_2_PI = math.sqrt(2.0 / math.pi)
@@ -230,7 +229,7 @@ def cg_rdf(
     start = time.perf_counter()
     state = engine.run(state, 1000, thermo_interval=100).state
     rdf = RadialDistribution(1, r_max, n_bins)
-    run = engine.run(state, args.cg_steps, thermo_interval=10, samplers=[_RDFSampler(rdf, 10)])
+    run = engine.run(state, args.cg_steps, thermo_interval=10, samplers=[RDFSampler(rdf, 10)])
     res = rdf.result(5)
     info = {
         "cg_run_s": time.perf_counter() - start,

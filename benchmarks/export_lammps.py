@@ -19,7 +19,7 @@ Measured on both trajectories by the same estimators (LAMMPS's dump is read back
 units): g(r) per type pair (``RadialDistribution``, block errors) and the RDF error
 ε_g = ∫|g_LAMMPS − g_mzdpd| dr / ∫ g_mzdpd dr over [0, r_c] with its noise floor
 (``validation.metrics.rdf_error``); pressure and kT (block averages of the thermo series); D by
-the Einstein fit with particle-subset errors (``observables.diffusion_coefficient``).
+the Einstein fit with particle-subset errors (``mzdpd.analysis.diffusion_coefficient``).
 Agreement: |Δ| < 3 σ_Δ for P, kT and D; ε_g ≤ noise floor + 3 σ(ε_g) for each type pair.
 
 Measured (2 cores shared with other jobs, NUMBA_NUM_THREADS=1, N = 3000, 10000 steps of
@@ -60,9 +60,13 @@ from pathlib import Path
 
 import numpy as np
 
+from mzdpd.analysis import (
+    RadialDistribution,
+    block_average,
+    diffusion_coefficient,
+    msd_vacf_from_trajectory,
+)
 from mzdpd.dpd.engine import DPDEngine, State
-from mzdpd.dpd.observables import RadialDistribution, diffusion_coefficient
-from mzdpd.dpd.statistics import block_average
 from mzdpd.io.lammps import (
     _mpirun,
     export_lammps,
@@ -80,7 +84,7 @@ from mzdpd.model import (
     TabulatedFriction,
     WeightFriction,
 )
-from mzdpd.validation.metrics import msd_vacf_from_trajectory, rdf_error
+from mzdpd.validation.metrics import rdf_error
 
 KT = 1.0
 DENSITY = 3.0

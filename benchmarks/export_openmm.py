@@ -100,13 +100,13 @@ def main() -> None:
     import numba
     import openmm
 
-    from mzdpd.dpd.engine import DPDEngine, State
-    from mzdpd.dpd.observables import (
+    from mzdpd.analysis import (
         MeanSquaredDisplacement,
         RadialDistribution,
+        block_average,
         diffusion_coefficient,
     )
-    from mzdpd.dpd.statistics import block_average
+    from mzdpd.dpd.engine import DPDEngine, State
     from mzdpd.io.openmm_export import export_openmm
     from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 

@@ -103,7 +103,7 @@ def main(argv=None) -> dict:
     started = time.perf_counter()
     import openmm
 
-    from mzdpd.dpd.statistics import block_average
+    from mzdpd.analysis import block_average
     from mzdpd.md.pressure import VirialPressure
     from mzdpd.md.systems import FENE_K, FENE_R0, build_star_melt, lj_shift_energy
 

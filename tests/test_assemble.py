@@ -12,8 +12,8 @@ import numba
 import numpy as np
 import pytest
 
+from mzdpd.analysis import RadialDistribution
 from mzdpd.dpd.engine import DPDEngine, State
-from mzdpd.dpd.observables import RadialDistribution
 from mzdpd.estimators import (
     ForceMatching,
     GreenKuboFriction,

@@ -13,8 +13,8 @@ import numba
 import numpy as np
 import pytest
 
+from mzdpd.analysis import RadialDistribution
 from mzdpd.dpd.engine import DPDEngine, SimulationBlowUp, State
-from mzdpd.dpd.observables import RadialDistribution
 from mzdpd.estimators.boltzmann import boltzmann_inversion
 from mzdpd.estimators.force_matching import ForceMatching
 from mzdpd.estimators.green_kubo import GreenKuboFriction, GreenKuboWarning

@@ -21,8 +21,8 @@ import pytest
 
 openmm = pytest.importorskip("openmm")
 
+from mzdpd.analysis import MeanSquaredDisplacement  # noqa: E402
 from mzdpd.dpd.engine import DPDEngine, State  # noqa: E402
-from mzdpd.dpd.observables import MeanSquaredDisplacement  # noqa: E402
 from mzdpd.io.openmm_export import (  # noqa: E402
     OpenMMExportError,
     OpenMMExportWarning,

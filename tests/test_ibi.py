@@ -8,9 +8,9 @@ import numba
 import numpy as np
 import pytest
 
+from mzdpd.analysis import RadialDistribution, RDFSampler
 from mzdpd.dpd.engine import DPDEngine, State
-from mzdpd.dpd.observables import RadialDistribution
-from mzdpd.estimators.ibi import IterativeBoltzmannInversion, _RDFSampler
+from mzdpd.estimators.ibi import IterativeBoltzmannInversion
 from mzdpd.estimators.rdf import EstimatorError
 from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 
@@ -37,7 +37,7 @@ def target():
     engine = DPDEngine(model, integrator="shardlow", dt=0.02, kT=KT, seed=1)
     state = engine.run(state, 500).state
     rdf = RadialDistribution(1, 1.6, 32)
-    engine.run(state, 10000, samplers=[_RDFSampler(rdf, 10)])
+    engine.run(state, 10000, samplers=[RDFSampler(rdf, 10)])
     res = rdf.result(5)
     return np.array(res.r), np.array(res.g[0, 0]), np.array(res.g_error[0, 0]), state
 
@@ -135,7 +135,7 @@ def mixture_target():
     engine = DPDEngine(model, integrator="shardlow", dt=0.02, kT=KT, seed=1)
     state = engine.run(State.random(model, [48, 48], 4.0, KT, 1), 500).state
     rdf = RadialDistribution(2, 1.6, 32)
-    engine.run(state, 20000, samplers=[_RDFSampler(rdf, 10)])
+    engine.run(state, 20000, samplers=[RDFSampler(rdf, 10)])
     return rdf.result(5), state
 
 

@@ -1,4 +1,4 @@
-"""Tests of mzdpd.dpd.observables: RDF, MSD, VACF and diffusion coefficients."""
+"""Tests of mzdpd.analysis: RDF, MSD, VACF and diffusion coefficients."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numba
 import numpy as np
 import pytest
 
-from mzdpd.dpd.observables import (
+from mzdpd.analysis import (
     MeanSquaredDisplacement,
     RadialDistribution,
     VelocityAutocorrelation,

@@ -12,21 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mzdpd.analysis import RadialDistribution, RDFSampler
 from mzdpd.dpd.engine import DPDEngine, State
-from mzdpd.dpd.observables import RadialDistribution
 from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 
 REFERENCE = Path(__file__).resolve().parents[1] / "data" / "reference" / "gw_fluid_lammps.json"
-
-
-class _RDFSampler:
-    interval = 20
-
-    def __init__(self, rdf):
-        self.rdf = rdf
-
-    def sample(self, state):
-        self.rdf.accumulate(state.positions, state.box, state.types)
 
 
 @pytest.mark.parametrize("dt", [0.01, 0.04])
@@ -42,7 +32,7 @@ def test_gw_fluid_matches_lammps(dt):
     warm = engine.run(state, round(8.0 / dt), thermo_interval=50).state
     rdf = RadialDistribution(1, 2.0, 100)
     thermo = engine.run(
-        warm, round(16.0 / dt), thermo_interval=5, samplers=[_RDFSampler(rdf)]
+        warm, round(16.0 / dt), thermo_interval=5, samplers=[RDFSampler(rdf, 20)]
     ).thermo
     # errors of the means over 16 ps of 3000 beads: ~0.002 in k_BT, ~0.02 in P
     assert thermo.kT_kinetic[1:].mean() == pytest.approx(ref["T_kin"], abs=0.008)

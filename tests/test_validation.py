@@ -14,24 +14,24 @@ import numba
 import numpy as np
 import pytest
 
-from mzdpd.dpd.engine import DPDEngine, State
-from mzdpd.dpd.observables import (
+from mzdpd.analysis import (
     MeanSquaredDisplacement,
     VelocityAutocorrelation,
     diffusion_coefficient,
+    diffusion_from_msd,
     green_kubo_diffusion,
+    msd_vacf_from_trajectory,
+    unwrap_positions,
 )
+from mzdpd.dpd.engine import DPDEngine, State
 from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 from mzdpd.validation import figures
 from mzdpd.validation.metrics import (
     Metric,
-    diffusion_from_msd,
-    msd_vacf_from_trajectory,
     pressure_error,
     rdf_error,
     relative_error,
     speedup,
-    unwrap_positions,
     vacf_error,
 )
 from mzdpd.validation.report import REQUIRED_METRICS, ReportFigure, ReportTable, write_report
@@ -201,8 +201,8 @@ def test_random_walk_across_periodic_box_gives_known_diffusion():
     assert d.D_error < 0.1 * d_true
     # the same arrays through the array-level fit
     m = diffusion_from_msd(msd.lag_time, msd.msd, msd_subsets=msd.subset_msd[0])
-    assert m.value == pytest.approx(d.D, rel=1e-12)
-    assert m.error == pytest.approx(d.D_error, rel=1e-12)
+    assert m.D == pytest.approx(d.D, rel=1e-12)
+    assert m.D_error == pytest.approx(d.D_error, rel=1e-12)
     # frames too far apart for the minimum image are flagged
     with pytest.warns(UserWarning, match="box edges between two frames"):
         unwrap_positions(wrapped[::400], [box] * 3)
@@ -256,16 +256,16 @@ def test_diffusion_from_msd_exact_line_and_error_methods():
     t = np.linspace(0.0, 10.0, 101)
     msd = 6.0 * 0.25 * t + 0.3
     m = diffusion_from_msd(t, msd, fit_range=(1.0, 8.0))
-    assert m.value == pytest.approx(0.25, rel=1e-12)
+    assert m.D == pytest.approx(0.25, rel=1e-12)
     assert m.fit_range == pytest.approx((1.0, 8.0))
     assert m.error_method == "slope standard error"
-    assert m.error == pytest.approx(0.0, abs=1e-12)
+    assert m.D_error == pytest.approx(0.0, abs=1e-12)
     # an MSD error that grows with t, fully correlated bound: δD ≤ Σ|c_k| σ_k / 6
     err = 0.01 * t
     bound = diffusion_from_msd(t, msd, err, fit_range=(1.0, 8.0))
     tm = t[(t >= 1.0 - 1e-9) & (t <= 8.0 + 1e-9)]
     c = (tm - tm.mean()) / ((tm - tm.mean()) ** 2).sum()
-    assert bound.error == pytest.approx(float(np.abs(c) @ (0.01 * tm)) / 6.0, rel=1e-12)
+    assert bound.D_error == pytest.approx(float(np.abs(c) @ (0.01 * tm)) / 6.0, rel=1e-12)
     with pytest.raises(ValueError, match="at least 3"):
         diffusion_from_msd(t, msd, fit_range=(1.0, 1.1))
 

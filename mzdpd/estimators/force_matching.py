@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import BSpline
 
+from mzdpd.analysis.statistics import MAX_SUB_BLOCKS, ContiguousBlocks
 from mzdpd.estimators.boltzmann import PotentialTable, repulsive_core
 from mzdpd.estimators.rdf import (
     EstimatorError,
@@ -76,8 +77,6 @@ __all__ = [
     "force_matching_from_h5md",
 ]
 
-#: Most contiguous sub-blocks of frames kept for the jackknife.
-MAX_SUB_BLOCKS = 64
 #: Histogram bins of pair distances per knot interval (for ``valid_from``).
 HIST_PER_INTERVAL = 4
 #: A basis function is empty when its AᵀA diagonal is below this fraction of its pair's largest.
@@ -88,43 +87,6 @@ def _read_only(a: Any, dtype: Any = np.float64) -> np.ndarray:
     a = np.array(a, dtype=dtype)
     a.flags.writeable = False
     return a
-
-
-class _BlockSums:
-    """Sums of per-frame vectors over contiguous runs of frames, at most ``max_sub`` sub-blocks
-    (neighbours merge pairwise when full, as in :mod:`mzdpd.dpd.observables`)."""
-
-    def __init__(self, size: int, max_sub: int = MAX_SUB_BLOCKS) -> None:
-        self._size = size
-        self._max = max_sub
-        self._subs: list[np.ndarray] = []
-        self._sub_len = 1
-        self._partial = np.zeros(size)
-        self._partial_n = 0
-        self.total = np.zeros(size)
-        self.n_frames = 0
-
-    def add(self, x: np.ndarray) -> None:
-        self.total += x
-        self.n_frames += 1
-        self._partial += x
-        self._partial_n += 1
-        if self._partial_n == self._sub_len:
-            self._subs.append(self._partial)
-            self._partial = np.zeros(self._size)
-            self._partial_n = 0
-            if len(self._subs) == self._max:
-                self._subs = [a + b for a, b in zip(self._subs[::2], self._subs[1::2], strict=True)]
-                self._sub_len *= 2
-
-    def block_sums(self, n_blocks: int) -> list[np.ndarray] | None:
-        """Sums over ``n_blocks`` contiguous blocks of frames; ``None`` with fewer frames."""
-        if self.n_frames < n_blocks:
-            return None
-        units = list(self._subs) + ([self._partial] if self._partial_n else [])
-        return [
-            sum(units[k] for k in idx) for idx in np.array_split(np.arange(len(units)), n_blocks)
-        ]
 
 
 @dataclass(frozen=True, eq=False)
@@ -268,7 +230,7 @@ class ForceMatching:
             molecule = np.ascontiguousarray(molecule, dtype=np.int64)
         self.molecule = molecule
         m = self.n_coefficients
-        self._blocks = _BlockSums(m * m + m + 2)
+        self._blocks = ContiguousBlocks(m * m + m + 2)
         self._hist = np.zeros((len(self.type_pairs), self.n_hist), dtype=np.int64)
         self._r_lo = np.full(len(self.type_pairs), np.inf)
         self._r_hi = np.full(len(self.type_pairs), -np.inf)

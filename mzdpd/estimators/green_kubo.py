@@ -112,6 +112,8 @@ from typing import Any
 
 import numpy as np
 
+from mzdpd.analysis.correlation import summed_autocorrelation
+from mzdpd.analysis.statistics import block_error
 from mzdpd.estimators.rdf import EstimatorError, EstimatorWarning
 from mzdpd.io.h5md import PairForceSeries, read_h5md, read_pair_forces
 from mzdpd.kernels.correlate_pairs import pair_force_lag_sums
@@ -753,7 +755,7 @@ class GreenKuboFriction:
         ):
             total = _running(sums.sum(0), origins, pref)
             blocks = np.stack([_running(sums[g].sum(0), s.origins[g].sum(0), pref) for g in groups])
-            err = _block_error(blocks)
+            err = block_error(blocks)
             k_star, reason = self._plateaus(total, blocks, last_lag, n_frames)
             reached = reason == 0
             gamma = np.full(self.n_bins, np.nan)
@@ -961,16 +963,6 @@ def _mean_function(mean_force: Any) -> Callable[[np.ndarray], np.ndarray]:
     if np.any(np.diff(r_tab) <= 0.0) or not np.all(np.isfinite(f_tab)):
         raise ValueError("mean_force table: r must increase strictly and f be finite")
     return lambda r: np.interp(r, r_tab, f_tab)
-
-
-def _block_error(blocks: np.ndarray) -> np.ndarray:
-    """std(ddof=1)/√n over the finite block values (axis 0); NaN with fewer than 2."""
-    finite = np.isfinite(blocks)
-    n = finite.sum(0)
-    x = np.where(finite, blocks, 0.0)
-    mean = x.sum(0) / np.maximum(n, 1)
-    var = np.where(finite, (x - mean) ** 2, 0.0).sum(0) / np.maximum(n - 1, 1)
-    return np.where(n >= 2, np.sqrt(var / np.maximum(n, 1)), np.nan)
 
 
 def _running(sums: np.ndarray, origins: np.ndarray, prefactor: float) -> np.ndarray:
@@ -1207,21 +1199,6 @@ def friction_from_h5md(
 # Time-scale separation
 
 
-def _acf(series: np.ndarray, max_lag: int, chunk: int = 64) -> np.ndarray:
-    """Σ over particles and components of the multiple-origin autocorrelation of a (T, N, 3)
-    series, divided by the number of origins T − k: (max_lag + 1,). FFT, zero padded."""
-    n_t = series.shape[0]
-    n_fft = 1 << math.ceil(math.log2(2 * n_t))
-    total = np.zeros(max_lag + 1)
-    flat = series.reshape(n_t, -1)
-    for a in range(0, flat.shape[1], chunk):
-        block = flat[:, a : a + chunk]
-        spec = np.fft.rfft(block, n=n_fft, axis=0)
-        corr = np.fft.irfft(spec * np.conj(spec), n=n_fft, axis=0)[: max_lag + 1]
-        total += corr.sum(axis=1)
-    return total / (n_t - np.arange(max_lag + 1))
-
-
 def _correlation_time(acf: np.ndarray, dt: float, method: str) -> tuple[float, bool, bool]:
     """(τ, decayed within the lags, resolved beyond the first interval) of a normalised ACF."""
     target = 0.0 if method == "integral" else math.exp(-1.0)
@@ -1313,8 +1290,8 @@ def timescale_separation(
     lags = n_t // 2 if max_lag is None else min(int(max_lag), n_t - 1)
     if lags < 1:
         raise ValueError(f"max_lag = {max_lag}: must be >= 1")
-    c_v = _acf(v, lags)
-    c_f = _acf(f, lags)
+    c_v = summed_autocorrelation(v, lags)
+    c_f = summed_autocorrelation(f, lags)
     if c_v[0] <= 0.0 or c_f[0] <= 0.0:
         raise ValueError("velocities or forces are all zero: no correlation time")
     c_v = c_v / c_v[0]

@@ -4,7 +4,7 @@ One potential per unordered bead-type pair (a, b), all updated from one engine r
 iteration. The single-type form (a 1-D target g(r), one pair A–A) is the special case T = 1.
 
 Grid. The potential of pair p = (a, b) lives on ``r = [0, bin centres below r_c^p, r_c^p]`` of
-the target RDF (equal bins from 0, the bins :class:`~mzdpd.dpd.observables.RadialDistribution`
+the target RDF (equal bins from 0, the bins :class:`~mzdpd.analysis.RadialDistribution`
 makes); each pair may have its own cutoff r_c^p.
 
 Start. U₀^p = :func:`~mzdpd.estimators.boltzmann.boltzmann_inversion` of the target g^p
@@ -99,8 +99,8 @@ from typing import Any
 
 import numpy as np
 
+from mzdpd.analysis import RadialDistribution, RDFResult, RDFSampler
 from mzdpd.dpd.engine import DPDEngine, SimulationBlowUp, State
-from mzdpd.dpd.observables import RadialDistribution, RDFResult
 from mzdpd.estimators.boltzmann import PotentialTable, boltzmann_inversion, to_pair_interaction
 from mzdpd.estimators.rdf import EstimatorError, EstimatorWarning
 from mzdpd.io.atomic import atomic_output
@@ -309,15 +309,6 @@ class IBIResult:
         if len(self.tables) != 1:
             raise EstimatorError("IBI result with several pairs: use result.table_of(a, b)")
         return self.tables[0]
-
-
-class _RDFSampler:
-    def __init__(self, rdf: RadialDistribution, interval: int) -> None:
-        self.rdf = rdf
-        self.interval = int(interval)
-
-    def sample(self, state: State) -> None:
-        self.rdf.accumulate(state.positions, state.box, state.types)
 
 
 @dataclass(eq=False)
@@ -732,7 +723,7 @@ class IterativeBoltzmannInversion:
             state,
             self.production_steps,
             thermo_interval=self.rdf_interval,
-            samplers=[_RDFSampler(rdf, self.rdf_interval)],
+            samplers=[RDFSampler(rdf, self.rdf_interval)],
         )
         res = rdf.result(self.n_blocks)
         p = np.asarray(run.thermo.pressure)[1:]

@@ -1,7 +1,7 @@
 """Radial distribution functions per bead-type pair from a CG H5MD file (DESIGN §5).
 
 :func:`rdf_from_h5md` streams the frames of a CG trajectory (written by the offline mapper or the
-on-the-fly reporter) through :class:`mzdpd.dpd.observables.RadialDistribution`::
+on-the-fly reporter) through :class:`mzdpd.analysis.RadialDistribution`::
 
     rdf = rdf_from_h5md("cg.h5md", r_max=2.5, n_bins=125)
     r, g, g_error = rdf.pair("STAR", "STAR")
@@ -30,7 +30,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from mzdpd.dpd.observables import RadialDistribution, RDFResult
+from mzdpd.analysis import RadialDistribution, RDFResult
 from mzdpd.io.h5md import read_h5md
 
 __all__ = [
@@ -195,7 +195,7 @@ def _iter_frames(
 
 @dataclass(frozen=True)
 class RDFEstimate(RDFResult):
-    """An :class:`~mzdpd.dpd.observables.RDFResult` (``r``, ``edges`` nm; ``g``, ``g_error``
+    """An :class:`~mzdpd.analysis.RDFResult` (``r``, ``edges`` nm; ``g``, ``g_error``
     (n_types, n_types, n_bins); ``coordination``; ``n_frames``; ``n_blocks``) that also knows
     where it came from.
 

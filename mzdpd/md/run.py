@@ -552,7 +552,7 @@ def run_md(
 
 
 def _md_summary(md_system, settings, series, cg_frames, atom_frames) -> dict[str, Any]:
-    from mzdpd.dpd.statistics import block_average
+    from mzdpd.analysis import block_average
 
     n_atoms = md_system.positions.shape[0]
     t_ps = series["step"] * settings.dt

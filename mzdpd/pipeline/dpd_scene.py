@@ -26,15 +26,17 @@ import numba
 import numpy as np
 
 from mzdpd import __version__
-from mzdpd.dpd.engine import DPDEngine, RunResult, State
-from mzdpd.dpd.observables import (
+from mzdpd.analysis import (
+    CorrelationSampler,
     MeanSquaredDisplacement,
     RadialDistribution,
+    RDFSampler,
     VelocityAutocorrelation,
+    block_average,
     diffusion_coefficient,
     green_kubo_diffusion,
 )
-from mzdpd.dpd.statistics import block_average
+from mzdpd.dpd.engine import DPDEngine, RunResult, State
 from mzdpd.io.atomic import (
     atomic_h5,
     atomic_write_json,
@@ -59,25 +61,6 @@ class _TrajectorySampler:
             force=self.engine.current_forces() if "force" in self.store else None,
             box=state.box,
         )
-
-
-class _RDFSampler:
-    def __init__(self, rdf: RadialDistribution, interval: int):
-        self.rdf, self.interval = rdf, interval
-
-    def sample(self, state: State) -> None:
-        self.rdf.accumulate(state.positions, state.box, state.types)
-
-
-class _CorrelationSampler:
-    def __init__(self, msd, vacf, interval: int):
-        self.msd, self.vacf, self.interval = msd, vacf, interval
-
-    def sample(self, state: State) -> None:
-        if self.msd is not None:
-            self.msd.accumulate(state.positions)
-        if self.vacf is not None:
-            self.vacf.accumulate(state.velocities)
 
 
 @dataclass(frozen=True)
@@ -166,7 +149,7 @@ def run_cg(
     rdf = msd = vacf = None
     if obs.rdf:
         rdf = RadialDistribution(n_types, obs.rdf_r_max, obs.rdf_bins)
-        samplers.append(_RDFSampler(rdf, obs.rdf_interval))
+        samplers.append(RDFSampler(rdf, obs.rdf_interval))
     sample_dt = obs.correlation_interval * dpd.dt
     if obs.msd:
         msd = MeanSquaredDisplacement(
@@ -177,7 +160,7 @@ def run_cg(
             state.n_particles, obs.correlation_lags, sample_dt, types=state.types
         )
     if msd is not None or vacf is not None:
-        samplers.append(_CorrelationSampler(msd, vacf, obs.correlation_interval))
+        samplers.append(CorrelationSampler(msd, vacf, obs.correlation_interval))
 
     provenance = provenance or {}
     production: RunResult

@@ -1,9 +1,8 @@
 """Validation of a CG model against its MD reference (DESIGN §7).
 
 * :mod:`mzdpd.validation.metrics` — metrics with errors: :func:`rdf_error`,
-  :func:`relative_error`, :func:`pressure_error`, :func:`vacf_error`, :func:`speedup`,
-  :func:`diffusion_from_msd`, and :func:`msd_vacf_from_trajectory` (FFT MSD/VACF of a stored
-  trajectory, the engine's estimator);
+  :func:`relative_error`, :func:`pressure_error`, :func:`vacf_error`, :func:`speedup` (the
+  quantities compared are computed by :mod:`mzdpd.analysis`);
 * :mod:`mzdpd.validation.sweep` — error against run time of the engine over integrators and
   time steps (:func:`engine_sweep`);
 * :mod:`mzdpd.validation.figures` — PNG figures (matplotlib imported on first use);
@@ -18,13 +17,10 @@ from mzdpd.validation.metrics import (
     Metric,
     RDFErrorMetric,
     VACFErrorMetric,
-    diffusion_from_msd,
-    msd_vacf_from_trajectory,
     pressure_error,
     rdf_error,
     relative_error,
     speedup,
-    unwrap_positions,
     vacf_error,
 )
 from mzdpd.validation.report import (
@@ -48,14 +44,11 @@ __all__ = [
     "SweepResult",
     "SweepRun",
     "VACFErrorMetric",
-    "diffusion_from_msd",
     "engine_sweep",
-    "msd_vacf_from_trajectory",
     "pressure_error",
     "rdf_error",
     "relative_error",
     "speedup",
-    "unwrap_positions",
     "vacf_error",
     "write_report",
 ]

@@ -11,11 +11,9 @@ Metrics
 * :func:`vacf_error` — L1 distance of the normalised velocity autocorrelations over the first
   correlation times.
 * :func:`speedup` — (MD CPU seconds per simulated ps) / (CG CPU seconds per simulated ps).
-* :func:`diffusion_from_msd` — D from the Einstein relation MSD(t) ≈ 6 D t + c, for MSD arrays.
-* :func:`msd_vacf_from_trajectory` — MSD and VACF of a stored trajectory by FFT, as the same
-  :class:`~mzdpd.dpd.observables.MSDResult` / :class:`~mzdpd.dpd.observables.VACFResult` the
-  engine's streaming correlators give, so the MD side (the mapped CG trajectory) and the CG side
-  are measured by the same estimator.
+
+The quantities compared (RDF, MSD, VACF, D) are computed by :mod:`mzdpd.analysis`, by the same
+estimators on the MD side (the mapped CG trajectory) and the CG side.
 
 Units (DESIGN §1): r nm, t ps, MSD nm², VACF nm²/ps², D nm²/ps, pressure kJ mol⁻¹ nm⁻³.
 """
@@ -23,35 +21,25 @@ Units (DESIGN §1): r nm, t ps, MSD nm², VACF nm²/ps², D nm²/ps, pressure kJ
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-
-from mzdpd.dpd.observables import MSDResult, VACFResult, einstein_fit_mask
 
 __all__ = [
     "DiffusionMetric",
     "Metric",
     "RDFErrorMetric",
     "VACFErrorMetric",
-    "diffusion_from_msd",
-    "msd_vacf_from_trajectory",
     "pressure_error",
     "rdf_error",
     "relative_error",
     "speedup",
-    "unwrap_positions",
     "vacf_error",
 ]
 
 #: Default level of the normalised MD VACF that ends the VACF comparison window.
 VACF_DECAY_LEVEL = 0.05
-
-#: :func:`unwrap_positions` warns when a particle moves more than this fraction of a box edge
-#: between frames (the minimum image fails beyond one half).
-UNWRAP_WARN_FRACTION = 0.4
 
 
 @dataclass(frozen=True)
@@ -466,301 +454,3 @@ def vacf_error(
             )
     value, error, _ = _l1_ratio(t, norm_cg, norm_md, t_max_used, cg_err, md_err, t_cg_arr, True)
     return VACFErrorMetric(value=value, error=error, t_max=t_max_used, t_max_rule=rule)
-
-
-def diffusion_from_msd(
-    t: np.ndarray,
-    msd: np.ndarray,
-    msd_err: np.ndarray | None = None,
-    fit_range: tuple[float, float] | None = None,
-    *,
-    msd_subsets: np.ndarray | None = None,
-) -> DiffusionMetric:
-    """Self-diffusion coefficient from MSD arrays by the Einstein relation (nm²/ps)::
-
-        MSD(t) ≈ 6 D t + c   (least squares over the lags in ``fit_range``)
-
-    The same fit as :func:`mzdpd.dpd.observables.diffusion_coefficient`, for an MSD held as
-    arrays (e.g. read back from ``observables.h5``). ``t`` lag times (ps), ``msd`` (nm²).
-    Default ``fit_range``: 20% to 80% of the longest lag (ps, inclusive; ≥ 3 lags).
-
-    Error, in order of preference:
-
-    * ``msd_subsets`` (n_subsets, n) MSDs of disjoint particle subsets: the standard error of
-      the mean of their slopes, std(D_s, ddof=1)/√n_subsets (``"particle subsets"``);
-    * ``msd_err`` (n,) standard errors of the MSD: successive MSD points are strongly
-      correlated, so the bound δb ≤ Σ_k |∂b/∂y_k| σ_k, valid for any correlation, is used
-      (``"msd errors (correlated bound)"``);
-    * else the least-squares slope standard error (``"slope standard error"``), which
-      underestimates the error for correlated points.
-    """
-    t = _as_1d("t", t)
-    _check_grid("t", t)
-    y = _as_1d("msd", msd)
-    if y.shape != t.shape:
-        raise ValueError(f"msd has shape {y.shape}, t {t.shape}")
-    mask = einstein_fit_mask(t, fit_range)
-    tm = t[mask]
-    tc = tm - tm.mean()
-    sxx = float(tc @ tc)
-    coeff = tc / sxx  # slope b = coeff · y
-    slope = float(coeff @ y[mask])
-    if msd_subsets is not None:
-        subsets = np.asarray(msd_subsets, dtype=np.float64)
-        if subsets.ndim != 2 or subsets.shape[1] != t.size:
-            raise ValueError(f"msd_subsets must have shape (n_subsets, {t.size})")
-        if subsets.shape[0] < 2:
-            raise ValueError("msd_subsets needs at least 2 subsets")
-        d_sub = subsets[:, mask] @ coeff / 6.0
-        error = float(np.std(d_sub, ddof=1) / math.sqrt(d_sub.size))
-        method = "particle subsets"
-    elif msd_err is not None:
-        err = _optional_error("msd_err", msd_err, y.shape)
-        error = float(np.abs(coeff) @ err[mask]) / 6.0
-        method = "msd errors (correlated bound)"
-    else:
-        resid = y[mask] - (y[mask].mean() + slope * tc)
-        dof = tm.size - 2
-        error = math.sqrt(float(resid @ resid) / dof / sxx) / 6.0 if dof > 0 else math.nan
-        method = "slope standard error"
-    return DiffusionMetric(
-        value=slope / 6.0,
-        error=error,
-        fit_range=(float(tm[0]), float(tm[-1])),
-        error_method=method,
-    )
-
-
-def unwrap_positions(positions: np.ndarray, box: np.ndarray | None) -> np.ndarray:
-    """Continuous (unwrapped) trajectories from wrapped positions, (T, N, 3) nm.
-
-    x_u(0) = x(0),  x_u(t) = x_u(t − 1) + mic(x(t) − x(t − 1)),  mic(d) = d − L round(d / L)
-
-    i.e. the minimum-image displacements between successive frames are accumulated, so a
-    particle that leaves through one face and re-enters through the other keeps moving
-    continuously. Valid when no particle moves more than half a box edge between frames (a
-    ``UserWarning`` is issued when some particle moves more than 0.4 of one); positions that are
-    already unwrapped pass through unchanged, so giving the box is always safe.
-    ``box``: (3,) or per-frame (T, 3) edges, nm (for frame t the edges of frame t are used);
-    None returns the positions as they are (already unwrapped).
-    """
-    x = np.asarray(positions, dtype=np.float64)
-    if x.ndim != 3 or x.shape[2] != 3:
-        raise ValueError(f"positions must have shape (T, N, 3), got {x.shape}")
-    if box is None:
-        return x.copy()
-    edges = np.asarray(box, dtype=np.float64)
-    if edges.shape == (3,):
-        edges = np.broadcast_to(edges, (x.shape[0], 3))
-    if edges.shape != (x.shape[0], 3):
-        raise ValueError(f"box must have shape (3,) or ({x.shape[0]}, 3), got {edges.shape}")
-    if not (np.all(np.isfinite(edges)) and np.all(edges > 0.0)):
-        raise ValueError("box edges must be positive and finite")
-    step = np.diff(x, axis=0)
-    lengths = edges[1:, None, :]
-    step -= lengths * np.round(step / lengths)
-    if step.size:
-        largest = float(np.max(np.abs(step) / lengths))
-        if largest > UNWRAP_WARN_FRACTION:
-            warnings.warn(
-                f"unwrapping: a particle moved {largest:.2f} box edges between two frames; "
-                "beyond 0.5 the minimum image picks the wrong image and the unwrapped path, "
-                "hence the MSD, is wrong: use frames closer in time",
-                UserWarning,
-                stacklevel=2,
-            )
-    out = np.empty_like(x)
-    out[0] = x[0]
-    np.cumsum(step, axis=0, out=out[1:])
-    out[1:] += x[0]
-    return out
-
-
-def _groups(types: np.ndarray, n_subsets: int) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """Group label types·n_subsets + subset (round-robin within each type, by index), as in the
-    engine's streaming correlators; subset sizes (n_types, n_subsets)."""
-    n_types = int(types.max()) + 1
-    subset = np.empty(types.size, dtype=np.int64)
-    for a in range(n_types):
-        members = np.flatnonzero(types == a)
-        subset[members] = np.arange(members.size) % n_subsets
-    groups = types * n_subsets + subset
-    sizes = np.bincount(groups, minlength=n_types * n_subsets).reshape(n_types, n_subsets)
-    return groups, sizes, n_types, n_types * n_subsets
-
-
-def _fft_lag_sums(x: np.ndarray, n_lags: int, squared_displacement: bool) -> np.ndarray:
-    """Per particle, Σ_{t0=0}^{T−1−k} of x(t0 + k)·x(t0) (or |x(t0 + k) − x(t0)|²), k < n_lags.
-
-    x (T, n, 3); returns (n_lags, n). Autocorrelation by zero-padded FFT (Wiener–Khinchin);
-    the squared displacement as Σ|x(t0+k)|² + Σ|x(t0)|² − 2 Σ x(t0+k)·x(t0) with the first two
-    sums from prefix sums (the FFT algorithm of Kneller et al., nMOLDYN)."""
-    n_t = x.shape[0]
-    n_fft = 1 << int(2 * n_t - 1).bit_length()
-    spectrum = np.fft.rfft(x, n=n_fft, axis=0)
-    acf = np.fft.irfft(spectrum * np.conj(spectrum), n=n_fft, axis=0)[:n_lags].sum(axis=2)
-    if not squared_displacement:
-        return acf
-    d = (x * x).sum(axis=2)  # (T, n)
-    prefix = np.zeros((n_t + 1, d.shape[1]))
-    np.cumsum(d, axis=0, out=prefix[1:])
-    k = np.arange(n_lags)
-    later = prefix[n_t] - prefix[k]  # Σ_{t=k}^{T−1} |x(t)|²
-    earlier = prefix[n_t - k]  # Σ_{t=0}^{T−1−k} |x(t)|²
-    return later + earlier - 2.0 * acf
-
-
-def _correlate(
-    values: np.ndarray,
-    n_lags: int,
-    groups: np.ndarray,
-    n_groups: int,
-    squared_displacement: bool,
-    chunk_bytes: int,
-) -> np.ndarray:
-    """Σ over origins and the particles of each group, (n_lags, n_groups), in particle chunks."""
-    n_t, n = values.shape[:2]
-    n_fft = 1 << int(2 * n_t - 1).bit_length()
-    per_particle = n_fft * 3 * 16 * 3  # spectrum, its product and the inverse
-    chunk = max(1, int(chunk_bytes // per_particle))
-    sums = np.zeros((n_lags, n_groups))
-    for start in range(0, n, chunk):
-        block = values[:, start : start + chunk]
-        if squared_displacement:
-            block = block - block.mean(axis=0)  # MSD is shift-invariant; keeps the sums small
-        per = _fft_lag_sums(block, n_lags, squared_displacement)
-        g = groups[start : start + chunk]
-        for j in range(n_groups):
-            members = g == j
-            if np.any(members):
-                sums[:, j] += per[:, members].sum(axis=1)
-    return sums
-
-
-def _read_only(a: np.ndarray) -> np.ndarray:
-    a = np.array(a)
-    a.flags.writeable = False
-    return a
-
-
-def _curves(
-    sums: np.ndarray, n_origins: np.ndarray, sizes: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Overall, by-type and by-subset means from per-group sums (n_lags, n_groups)."""
-    n_lags = sums.shape[0]
-    n_types, n_subsets = sizes.shape
-    s = sums.reshape(n_lags, n_types, n_subsets)
-    origins = n_origins.astype(np.float64)
-    overall = s.sum(axis=(1, 2)) / (sizes.sum() * origins)
-    n_by_type = sizes.sum(axis=1).astype(np.float64)
-    by_type = np.zeros((n_types, n_lags))
-    num = s.sum(axis=2).T
-    den = n_by_type[:, None] * origins
-    np.divide(num, den, out=by_type, where=den > 0)
-    by_subset = np.zeros((n_types, n_subsets, n_lags))
-    den_s = sizes[:, :, None].astype(np.float64) * origins
-    np.divide(s.transpose(1, 2, 0), den_s, out=by_subset, where=den_s > 0)
-    return overall, by_type, by_subset
-
-
-def msd_vacf_from_trajectory(
-    positions: np.ndarray,
-    velocities: np.ndarray | None,
-    dt: float,
-    max_lag: int,
-    *,
-    box: np.ndarray | None = None,
-    types: np.ndarray | None = None,
-    n_subsets: int = 5,
-    chunk_bytes: int = 64 * 2**20,
-) -> tuple[MSDResult, VACFResult | None]:
-    """MSD and VACF of a stored trajectory, by the exact multiple-origin estimator::
-
-        MSD(τ_k) = Σ_{t0} Σ_i |x_i(t0 + k) − x_i(t0)|² / (N (T − k))      (nm²)
-        C(τ_k)   = Σ_{t0} Σ_i v_i(t0 + k) · v_i(t0) / (N (T − k))          (nm²/ps²)
-
-    over all T − k origins, τ_k = k · dt, k = 0 .. min(max_lag, T − 1). The sums over origins
-    are computed by FFT, O(T log T) per particle. The estimator, the result types and the
-    particle subsets (round-robin within each type, by index), hence also ``D`` from
-    :func:`~mzdpd.dpd.observables.diffusion_coefficient` and
-    :func:`~mzdpd.dpd.observables.green_kubo_diffusion`, are those of the engine's streaming
-    :class:`~mzdpd.dpd.observables.MeanSquaredDisplacement` and
-    :class:`~mzdpd.dpd.observables.VelocityAutocorrelation` (they agree to rounding with
-    ``n_lags = max_lag + 1``), so an MD trajectory mapped to CG beads and a CG trajectory are
-    measured the same way.
-
-    Parameters
-    ----------
-    positions : (T, N, 3) nm, unwrapped, or wrapped into the box if ``box`` is given (then
-        unwrapped by :func:`unwrap_positions`: frames must be close enough that no particle
-        moves half a box edge between them).
-    velocities : (T, N, 3) nm/ps, or None (no VACF).
-    dt : time between frames, ps.
-    max_lag : largest lag, in frames.
-    box : (3,) or (T, 3) box edges, nm, for wrapped positions; None if already unwrapped.
-    types : (N,) non-negative integer bead types for per-type curves, or None (one type).
-    n_subsets : disjoint particle subsets per type, for the error of D (at most N).
-    chunk_bytes : memory budget of the FFT work arrays; particles are processed in chunks.
-
-    Centre-of-mass drift is not removed (the engine's correlators do not remove it either).
-    """
-    x = unwrap_positions(positions, box)
-    n_t, n = x.shape[:2]
-    if n_t < 2 or n < 1:
-        raise ValueError(f"need at least 2 frames and 1 particle, got shape {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise ValueError("positions contain NaN or inf")
-    dt = float(dt)
-    if not (math.isfinite(dt) and dt > 0.0):
-        raise ValueError(f"dt must be positive and finite, got {dt} ps")
-    if int(max_lag) < 1:
-        raise ValueError(f"max_lag must be >= 1 frame, got {max_lag}")
-    v = None
-    if velocities is not None:
-        v = np.asarray(velocities, dtype=np.float64)
-        if v.shape != x.shape:
-            raise ValueError(f"velocities have shape {v.shape}, positions {x.shape}")
-        if not np.all(np.isfinite(v)):
-            raise ValueError("velocities contain NaN or inf")
-    if types is None:
-        type_arr = np.zeros(n, dtype=np.int64)
-    else:
-        type_arr = np.asarray(types)
-        if not np.issubdtype(type_arr.dtype, np.integer) or type_arr.shape != (n,):
-            raise ValueError(f"types must be ({n},) integers")
-        if type_arr.min() < 0:
-            raise ValueError("types must be non-negative")
-        type_arr = type_arr.astype(np.int64)
-    if int(n_subsets) < 1:
-        raise ValueError(f"n_subsets must be >= 1, got {n_subsets}")
-    n_sub = min(int(n_subsets), n)
-    groups, sizes, _, n_groups = _groups(type_arr, n_sub)
-    n_lags = min(int(max_lag) + 1, n_t)
-    lag_time = np.arange(n_lags) * dt
-    n_origins = n_t - np.arange(n_lags, dtype=np.int64)
-
-    sums = _correlate(x, n_lags, groups, n_groups, True, chunk_bytes)
-    overall, by_type, by_subset = _curves(sums, n_origins, sizes)
-    msd = MSDResult(
-        lag_time=_read_only(lag_time),
-        msd=_read_only(overall),
-        n_origins=_read_only(n_origins),
-        msd_by_type=_read_only(by_type),
-        subset_msd=_read_only(by_subset),
-        subset_size=_read_only(sizes),
-    )
-    if v is None:
-        return msd, None
-    sums = _correlate(v, n_lags, groups, n_groups, False, chunk_bytes)
-    overall, by_type, by_subset = _curves(sums, n_origins, sizes)
-    normalized = overall / overall[0] if overall[0] != 0.0 else np.zeros_like(overall)
-    vacf = VACFResult(
-        lag_time=_read_only(lag_time),
-        vacf=_read_only(overall),
-        normalized=_read_only(normalized),
-        n_origins=_read_only(n_origins),
-        vacf_by_type=_read_only(by_type),
-        subset_vacf=_read_only(by_subset),
-        subset_size=_read_only(sizes),
-    )
-    return msd, vacf

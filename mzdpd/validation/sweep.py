@@ -28,15 +28,15 @@ from typing import Any
 import numba
 import numpy as np
 
-from mzdpd.dpd.engine import INTEGRATORS, DPDEngine, SimulationBlowUp, State, ThermoSeries
-from mzdpd.dpd.observables import (
+from mzdpd.analysis import (
     MeanSquaredDisplacement,
     MSDResult,
     RadialDistribution,
     RDFResult,
+    block_average,
     diffusion_coefficient,
 )
-from mzdpd.dpd.statistics import block_average
+from mzdpd.dpd.engine import INTEGRATORS, DPDEngine, SimulationBlowUp, State, ThermoSeries
 from mzdpd.model.cgmodel import CGModel
 from mzdpd.validation.metrics import rdf_error, relative_error
 

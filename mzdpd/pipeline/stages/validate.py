@@ -45,8 +45,8 @@ def _md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
     MSD up to ``max_lag_ps`` (at most a quarter of the frames), D from the Einstein fit over 20–80
     % of the longest lag (the CG side's default range when the lags match) with the error from
     disjoint particle subsets."""
-    from mzdpd.dpd.observables import diffusion_coefficient
-    from mzdpd.validation.metrics import DiffusionMetric, msd_vacf_from_trajectory
+    from mzdpd.analysis import diffusion_coefficient, msd_vacf_from_trajectory
+    from mzdpd.validation.metrics import DiffusionMetric
 
     sp = state_point(context)
     cg = read_h5md(cg_trajectory(context), group="trajectory", frames=frames)

@@ -1,0 +1,61 @@
+"""Analysis: the quantities measured on trajectories, CG and mapped MD alike (DESIGN §6, §7).
+
+* :mod:`mzdpd.analysis.statistics` — block averages and block errors of correlated series
+  (:func:`block_average`, :func:`block_error`, :class:`ContiguousBlocks`);
+* :mod:`mzdpd.analysis.rdf` — radial distribution functions by type pair
+  (:class:`RadialDistribution` → :class:`RDFResult`);
+* :mod:`mzdpd.analysis.correlation` — MSD and VACF, streamed (:class:`MeanSquaredDisplacement`,
+  :class:`VelocityAutocorrelation`) or from a stored trajectory by FFT
+  (:func:`msd_vacf_from_trajectory`, :func:`unwrap_positions`), and
+  :func:`summed_autocorrelation`;
+* :mod:`mzdpd.analysis.diffusion` — diffusion coefficients from the MSD (Einstein) and the VACF
+  (Green–Kubo);
+* :mod:`mzdpd.analysis.samplers` — engine samplers feeding the live state to the accumulators
+  (:class:`RDFSampler`, :class:`CorrelationSampler`).
+
+Arrays in, frozen results out; no configuration and no file I/O. The numba kernels behind them
+live in :mod:`mzdpd.kernels`. The comparison of CG against MD (error metrics) is
+:mod:`mzdpd.validation`.
+"""
+
+from mzdpd.analysis.correlation import (
+    MeanSquaredDisplacement,
+    MSDResult,
+    VACFResult,
+    VelocityAutocorrelation,
+    msd_vacf_from_trajectory,
+    summed_autocorrelation,
+    unwrap_positions,
+)
+from mzdpd.analysis.diffusion import (
+    DiffusionResult,
+    diffusion_coefficient,
+    diffusion_from_msd,
+    einstein_fit_mask,
+    green_kubo_diffusion,
+)
+from mzdpd.analysis.rdf import RadialDistribution, RDFResult
+from mzdpd.analysis.samplers import CorrelationSampler, RDFSampler
+from mzdpd.analysis.statistics import ContiguousBlocks, block_average, block_error
+
+__all__ = [
+    "ContiguousBlocks",
+    "CorrelationSampler",
+    "DiffusionResult",
+    "MSDResult",
+    "MeanSquaredDisplacement",
+    "RDFResult",
+    "RDFSampler",
+    "RadialDistribution",
+    "VACFResult",
+    "VelocityAutocorrelation",
+    "block_average",
+    "block_error",
+    "diffusion_coefficient",
+    "diffusion_from_msd",
+    "einstein_fit_mask",
+    "green_kubo_diffusion",
+    "msd_vacf_from_trajectory",
+    "summed_autocorrelation",
+    "unwrap_positions",
+]

@@ -1,0 +1,510 @@
+"""Time correlations: mean squared displacement and velocity autocorrelation (DESIGN §6, §7).
+
+Two estimators of the same multiple-origin quantities, giving the same result types
+(:class:`MSDResult`, :class:`VACFResult`) with the same particle subsets (round-robin within each
+type, by index), so a CG run and an MD trajectory mapped to CG beads are measured alike:
+
+* streaming, frame by frame: :class:`MeanSquaredDisplacement`, :class:`VelocityAutocorrelation`
+  (a ring buffer of the last ``n_lags`` frames; the lag sums are the numba kernels of
+  :mod:`mzdpd.kernels.correlators`)::
+
+      msd = MeanSquaredDisplacement(n_particles=n, n_lags=200, sample_dt=0.1)
+      for frame in frames:
+          msd.accumulate(frame.unwrapped_positions)
+      result = msd.result()            # MSDResult
+
+* from a stored trajectory by FFT: :func:`msd_vacf_from_trajectory` (wrapped positions are
+  unwrapped by :func:`unwrap_positions`);
+
+and :func:`summed_autocorrelation`, the multiple-origin autocorrelation of a whole series summed
+over particles and components (the time-scale diagnostic of the Green–Kubo friction).
+
+Units (DESIGN §1): lengths nm, times ps, velocities nm/ps. Result arrays are read-only.
+Everything is deterministic and independent of the number of numba threads.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from mzdpd.analysis._arrays import divide_or_zero, read_only
+from mzdpd.kernels.correlators import dot_product_lag_sums, squared_displacement_lag_sums
+
+__all__ = [
+    "UNWRAP_WARN_FRACTION",
+    "MSDResult",
+    "MeanSquaredDisplacement",
+    "VACFResult",
+    "VelocityAutocorrelation",
+    "msd_vacf_from_trajectory",
+    "summed_autocorrelation",
+    "unwrap_positions",
+]
+
+#: :func:`unwrap_positions` warns when a particle moves more than this fraction of a box edge
+#: between frames (the minimum image fails beyond one half).
+UNWRAP_WARN_FRACTION = 0.4
+
+
+@dataclass(frozen=True)
+class MSDResult:
+    """Mean squared displacement by the multiple-origin estimator.
+
+    ``msd(τ_k) = Σ_{t0} Σ_i |x_i(t0 + τ_k) − x_i(t0)|² / (N n_origins[k])`` over every accumulated
+    frame ``t0`` with ``t0 + τ_k`` also accumulated. Arrays cover the lags ``0 .. L − 1``,
+    ``L = min(n_frames, n_lags)``.
+
+    Attributes
+    ----------
+    lag_time : (L,) τ_k = k · sample_dt, ps.
+    msd : (L,) over all particles, nm².
+    n_origins : (L,) int, number of time origins behind each lag, ``n_frames − k``.
+    msd_by_type : (n_types, L) over the particles of each type, nm² (0 for an absent type).
+    subset_msd : (n_types, n_subsets, L) over each disjoint particle subset (the particles of
+        each type dealt round-robin, by index, into ``n_subsets`` subsets), nm²; 0 where a subset
+        is empty. These independent estimates give the error bars of the diffusion coefficient.
+    subset_size : (n_types, n_subsets) int, number of particles in each subset.
+    """
+
+    lag_time: np.ndarray
+    msd: np.ndarray
+    n_origins: np.ndarray
+    msd_by_type: np.ndarray
+    subset_msd: np.ndarray
+    subset_size: np.ndarray
+
+
+@dataclass(frozen=True)
+class VACFResult:
+    """Velocity autocorrelation by the multiple-origin estimator.
+
+    ``vacf(τ_k) = ⟨v(t0 + τ_k) · v(t0)⟩ = Σ_{t0} Σ_i v_i(t0 + τ_k) · v_i(t0) / (N n_origins[k])``.
+    Arrays cover the lags ``0 .. L − 1``, ``L = min(n_frames, n_lags)``.
+
+    Attributes
+    ----------
+    lag_time : (L,) τ_k = k · sample_dt, ps.
+    vacf : (L,) over all particles, nm²/ps² (``vacf[0] = ⟨|v|²⟩ = 3 k_B T / m`` at equilibrium).
+    normalized : (L,) ``vacf / vacf[0]`` (zeros if ``vacf[0] == 0``).
+    n_origins : (L,) int, number of time origins behind each lag, ``n_frames − k``.
+    vacf_by_type : (n_types, L) over the particles of each type, nm²/ps².
+    subset_vacf : (n_types, n_subsets, L) over each disjoint particle subset (as in
+        :class:`MSDResult`), nm²/ps²; 0 where a subset is empty.
+    subset_size : (n_types, n_subsets) int, number of particles in each subset.
+    """
+
+    lag_time: np.ndarray
+    vacf: np.ndarray
+    normalized: np.ndarray
+    n_origins: np.ndarray
+    vacf_by_type: np.ndarray
+    subset_vacf: np.ndarray
+    subset_size: np.ndarray
+
+
+class _RingCorrelator:
+    """Exact multiple-origin correlator over a ring buffer of the last ``n_lags`` frames.
+
+    Each incoming frame is correlated with itself and the ``n_lags − 1`` frames before it, so
+    every frame serves as a time origin and each (origin, lag) pair is counted once. Memory:
+    ``n_lags × N × 3`` floats, whatever the run length; cost O(N · n_lags) per frame.
+    """
+
+    _kernel = staticmethod(squared_displacement_lag_sums)
+
+    def __init__(
+        self,
+        n_particles: int,
+        n_lags: int,
+        sample_dt: float,
+        *,
+        types: np.ndarray | None = None,
+        n_subsets: int = 5,
+    ):
+        self.n_particles = int(n_particles)
+        self.n_lags = int(n_lags)
+        self.sample_dt = float(sample_dt)
+        if self.n_particles < 1 or self.n_lags < 1:
+            raise ValueError(f"n_particles and n_lags must be >= 1, got {n_particles}, {n_lags}")
+        if not (math.isfinite(self.sample_dt) and self.sample_dt > 0.0):
+            raise ValueError(f"sample_dt must be positive and finite, got {sample_dt} ps")
+        types = _particle_types(types, self.n_particles)
+        if int(n_subsets) < 1:
+            raise ValueError(f"n_subsets must be >= 1, got {n_subsets}")
+        self.n_subsets = min(int(n_subsets), self.n_particles)
+        self._groups, self._subset_size, self.n_types, self._n_groups = _subset_groups(
+            types, self.n_subsets
+        )
+        self.types = types
+        self.types.flags.writeable = False
+        self._ring = np.zeros((self.n_lags, self.n_particles, 3))
+        self._sums = np.zeros((self.n_lags, self._n_groups))
+        self._n_origins = np.zeros(self.n_lags, dtype=np.int64)
+        self._n_frames = 0
+
+    @property
+    def n_frames(self) -> int:
+        """Number of frames accumulated so far."""
+        return self._n_frames
+
+    @property
+    def state_nbytes(self) -> int:
+        """Bytes held by the accumulator state (fixed at construction)."""
+        return self._ring.nbytes + self._sums.nbytes + self._n_origins.nbytes + self._groups.nbytes
+
+    def reset(self) -> None:
+        """Forget all accumulated frames."""
+        self._ring[:] = 0.0
+        self._sums[:] = 0.0
+        self._n_origins[:] = 0
+        self._n_frames = 0
+
+    def accumulate(self, values: np.ndarray) -> None:
+        """Add the next frame, ``sample_dt`` after the previous one: (N, 3) array."""
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != (self.n_particles, 3):
+            raise ValueError(f"expected shape ({self.n_particles}, 3), got {values.shape}")
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"frame {self._n_frames} contains NaN or inf")
+        head = self._n_frames % self.n_lags
+        self._ring[head] = values
+        n_valid = min(self._n_frames + 1, self.n_lags)
+        self._sums += self._kernel(self._ring, head, n_valid, self._groups, self._n_groups)
+        self._n_origins[:n_valid] += 1
+        self._n_frames += 1
+
+    def _curves(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """lag_time, overall, by type, by subset, n_origins over the lags that have data."""
+        if self._n_frames == 0:
+            raise ValueError("no frames accumulated: call accumulate() first")
+        n_lags = min(self._n_frames, self.n_lags)
+        n_origins = self._n_origins[:n_lags]
+        overall, by_type, by_subset = _mean_curves(
+            self._sums[:n_lags], n_origins, self._subset_size
+        )
+        lag_time = np.arange(n_lags) * self.sample_dt
+        return lag_time, overall, by_type, by_subset, n_origins
+
+
+class MeanSquaredDisplacement(_RingCorrelator):
+    """Mean squared displacement ``⟨|x(t0 + τ) − x(t0)|²⟩`` (nm²), streamed frame by frame.
+
+    Exact multiple-origin estimator over lags ``τ_k = k · sample_dt``, ``k = 0 .. n_lags − 1``:
+    every frame is a time origin; a ring buffer of the last ``n_lags`` frames bounds the memory.
+
+    Parameters
+    ----------
+    n_particles : N.
+    n_lags : number of lags (lag 0 included), the ring-buffer length.
+    sample_dt : time between accumulated frames, ps.
+    types : optional (N,) non-negative integer type of each particle, for per-type results.
+    n_subsets : the particles of each type are dealt round-robin into this many disjoint subsets
+        (at most N) whose separate MSDs give the error of :func:`diffusion_coefficient`.
+
+    :meth:`accumulate` takes **unwrapped** positions (N, 3), nm; wrapped positions would make
+    the displacements jump by a box length. Centre-of-mass drift is not removed.
+    """
+
+    _kernel = staticmethod(squared_displacement_lag_sums)
+
+    def result(self) -> MSDResult:
+        """The MSD over the lags that have at least one origin."""
+        return _msd_result(*self._curves(), self._subset_size)
+
+
+class VelocityAutocorrelation(_RingCorrelator):
+    """Velocity autocorrelation ``⟨v(t0 + τ) · v(t0)⟩`` (nm²/ps²), streamed frame by frame.
+
+    Same estimator, parameters and memory bound as :class:`MeanSquaredDisplacement`;
+    :meth:`accumulate` takes velocities (N, 3), nm/ps.
+    """
+
+    _kernel = staticmethod(dot_product_lag_sums)
+
+    def result(self) -> VACFResult:
+        """The VACF over the lags that have at least one origin."""
+        return _vacf_result(*self._curves(), self._subset_size)
+
+
+# ---------------------------------------------------------------------------------------------
+# Shared by both estimators: particle subsets, per-group sums to curves, results
+# ---------------------------------------------------------------------------------------------
+
+
+def _particle_types(types: np.ndarray | None, n: int) -> np.ndarray:
+    """(n,) int64 non-negative particle types (all 0 for None)."""
+    if types is None:
+        return np.zeros(n, dtype=np.int64)
+    types = np.asarray(types)
+    if not np.issubdtype(types.dtype, np.integer) or types.shape != (n,):
+        raise ValueError(f"types must be ({n},) integers")
+    if types.min() < 0:
+        raise ValueError("types must be non-negative")
+    return types.astype(np.int64)
+
+
+def _subset_groups(types: np.ndarray, n_subsets: int) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """Group label types·n_subsets + subset of each particle (the particles of each type dealt
+    round-robin, by index, into ``n_subsets`` subsets), the subset sizes (n_types, n_subsets),
+    n_types and the number of groups."""
+    n_types = int(types.max()) + 1
+    subset = np.empty(types.size, dtype=np.int64)
+    for a in range(n_types):
+        members = np.flatnonzero(types == a)
+        subset[members] = np.arange(members.size) % n_subsets
+    groups = types * n_subsets + subset
+    n_groups = n_types * n_subsets
+    sizes = np.bincount(groups, minlength=n_groups).reshape(n_types, n_subsets)
+    return groups, sizes, n_types, n_groups
+
+
+def _mean_curves(
+    sums: np.ndarray, n_origins: np.ndarray, sizes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Overall, by-type and by-subset means from per-group sums over origins (n_lags, n_groups):
+    a sum divided by the particles of its group(s) and the origins of its lag (0 where empty)."""
+    n_lags = sums.shape[0]
+    n_types, n_subsets = sizes.shape
+    s = sums.reshape(n_lags, n_types, n_subsets)
+    origins = n_origins.astype(np.float64)
+    overall = s.sum(axis=(1, 2)) / (sizes.sum() * origins)
+    n_by_type = sizes.sum(axis=1)
+    by_type = divide_or_zero(s.sum(axis=2).T, n_by_type[:, None] * origins)
+    by_subset = divide_or_zero(s.transpose(1, 2, 0), sizes[:, :, None] * origins)
+    return overall, by_type, by_subset
+
+
+def _msd_result(
+    lag_time: np.ndarray,
+    overall: np.ndarray,
+    by_type: np.ndarray,
+    by_subset: np.ndarray,
+    n_origins: np.ndarray,
+    sizes: np.ndarray,
+) -> MSDResult:
+    return MSDResult(
+        lag_time=read_only(lag_time),
+        msd=read_only(overall),
+        n_origins=read_only(n_origins),
+        msd_by_type=read_only(by_type),
+        subset_msd=read_only(by_subset),
+        subset_size=read_only(sizes),
+    )
+
+
+def _vacf_result(
+    lag_time: np.ndarray,
+    overall: np.ndarray,
+    by_type: np.ndarray,
+    by_subset: np.ndarray,
+    n_origins: np.ndarray,
+    sizes: np.ndarray,
+) -> VACFResult:
+    normalized = overall / overall[0] if overall[0] != 0.0 else np.zeros_like(overall)
+    return VACFResult(
+        lag_time=read_only(lag_time),
+        vacf=read_only(overall),
+        normalized=read_only(normalized),
+        n_origins=read_only(n_origins),
+        vacf_by_type=read_only(by_type),
+        subset_vacf=read_only(by_subset),
+        subset_size=read_only(sizes),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Stored trajectories, by FFT
+# ---------------------------------------------------------------------------------------------
+
+
+def unwrap_positions(positions: np.ndarray, box: np.ndarray | None) -> np.ndarray:
+    """Continuous (unwrapped) trajectories from wrapped positions, (T, N, 3) nm.
+
+    x_u(0) = x(0),  x_u(t) = x_u(t − 1) + mic(x(t) − x(t − 1)),  mic(d) = d − L round(d / L)
+
+    i.e. the minimum-image displacements between successive frames are accumulated, so a
+    particle that leaves through one face and re-enters through the other keeps moving
+    continuously. Valid when no particle moves more than half a box edge between frames (a
+    ``UserWarning`` is issued when some particle moves more than 0.4 of one); positions that are
+    already unwrapped pass through unchanged, so giving the box is always safe.
+    ``box``: (3,) or per-frame (T, 3) edges, nm (for frame t the edges of frame t are used);
+    None returns the positions as they are (already unwrapped).
+    """
+    x = np.asarray(positions, dtype=np.float64)
+    if x.ndim != 3 or x.shape[2] != 3:
+        raise ValueError(f"positions must have shape (T, N, 3), got {x.shape}")
+    if box is None:
+        return x.copy()
+    edges = np.asarray(box, dtype=np.float64)
+    if edges.shape == (3,):
+        edges = np.broadcast_to(edges, (x.shape[0], 3))
+    if edges.shape != (x.shape[0], 3):
+        raise ValueError(f"box must have shape (3,) or ({x.shape[0]}, 3), got {edges.shape}")
+    if not (np.all(np.isfinite(edges)) and np.all(edges > 0.0)):
+        raise ValueError("box edges must be positive and finite")
+    step = np.diff(x, axis=0)
+    lengths = edges[1:, None, :]
+    step -= lengths * np.round(step / lengths)
+    if step.size:
+        largest = float(np.max(np.abs(step) / lengths))
+        if largest > UNWRAP_WARN_FRACTION:
+            warnings.warn(
+                f"unwrapping: a particle moved {largest:.2f} box edges between two frames; "
+                "beyond 0.5 the minimum image picks the wrong image and the unwrapped path, "
+                "hence the MSD, is wrong: use frames closer in time",
+                UserWarning,
+                stacklevel=2,
+            )
+    out = np.empty_like(x)
+    out[0] = x[0]
+    np.cumsum(step, axis=0, out=out[1:])
+    out[1:] += x[0]
+    return out
+
+
+def _lag_products(x: np.ndarray, n_lags: int) -> np.ndarray:
+    """Σ_{t0=0}^{T−1−k} x(t0 + k) x(t0) for k < n_lags, per column of x (T, ...): the
+    multiple-origin autocorrelation sums along axis 0 by zero-padded FFT (Wiener–Khinchin),
+    O(T log T) per column; (n_lags, ...)."""
+    n_fft = 1 << int(2 * x.shape[0] - 1).bit_length()
+    spectrum = np.fft.rfft(x, n=n_fft, axis=0)
+    return np.fft.irfft(spectrum * np.conj(spectrum), n=n_fft, axis=0)[:n_lags]
+
+
+def _fft_lag_sums(x: np.ndarray, n_lags: int, squared_displacement: bool) -> np.ndarray:
+    """Per particle, Σ_{t0=0}^{T−1−k} of x(t0 + k)·x(t0) (or |x(t0 + k) − x(t0)|²), k < n_lags.
+
+    x (T, n, 3); returns (n_lags, n). Autocorrelation by zero-padded FFT (Wiener–Khinchin);
+    the squared displacement as Σ|x(t0+k)|² + Σ|x(t0)|² − 2 Σ x(t0+k)·x(t0) with the first two
+    sums from prefix sums (the FFT algorithm of Kneller et al., nMOLDYN)."""
+    n_t = x.shape[0]
+    acf = _lag_products(x, n_lags).sum(axis=2)
+    if not squared_displacement:
+        return acf
+    d = (x * x).sum(axis=2)  # (T, n)
+    prefix = np.zeros((n_t + 1, d.shape[1]))
+    np.cumsum(d, axis=0, out=prefix[1:])
+    k = np.arange(n_lags)
+    later = prefix[n_t] - prefix[k]  # Σ_{t=k}^{T−1} |x(t)|²
+    earlier = prefix[n_t - k]  # Σ_{t=0}^{T−1−k} |x(t)|²
+    return later + earlier - 2.0 * acf
+
+
+def _correlate(
+    values: np.ndarray,
+    n_lags: int,
+    groups: np.ndarray,
+    n_groups: int,
+    squared_displacement: bool,
+    chunk_bytes: int,
+) -> np.ndarray:
+    """Σ over origins and the particles of each group, (n_lags, n_groups), in particle chunks."""
+    n_t, n = values.shape[:2]
+    n_fft = 1 << int(2 * n_t - 1).bit_length()
+    per_particle = n_fft * 3 * 16 * 3  # spectrum, its product and the inverse
+    chunk = max(1, int(chunk_bytes // per_particle))
+    sums = np.zeros((n_lags, n_groups))
+    for start in range(0, n, chunk):
+        block = values[:, start : start + chunk]
+        if squared_displacement:
+            block = block - block.mean(axis=0)  # MSD is shift-invariant; keeps the sums small
+        per = _fft_lag_sums(block, n_lags, squared_displacement)
+        g = groups[start : start + chunk]
+        for j in range(n_groups):
+            members = g == j
+            if np.any(members):
+                sums[:, j] += per[:, members].sum(axis=1)
+    return sums
+
+
+def msd_vacf_from_trajectory(
+    positions: np.ndarray,
+    velocities: np.ndarray | None,
+    dt: float,
+    max_lag: int,
+    *,
+    box: np.ndarray | None = None,
+    types: np.ndarray | None = None,
+    n_subsets: int = 5,
+    chunk_bytes: int = 64 * 2**20,
+) -> tuple[MSDResult, VACFResult | None]:
+    """MSD and VACF of a stored trajectory, by the exact multiple-origin estimator::
+
+        MSD(τ_k) = Σ_{t0} Σ_i |x_i(t0 + k) − x_i(t0)|² / (N (T − k))      (nm²)
+        C(τ_k)   = Σ_{t0} Σ_i v_i(t0 + k) · v_i(t0) / (N (T − k))          (nm²/ps²)
+
+    over all T − k origins, τ_k = k · dt, k = 0 .. min(max_lag, T − 1). The sums over origins
+    are computed by FFT, O(T log T) per particle. The estimator, the result types and the
+    particle subsets (round-robin within each type, by index), hence also ``D`` from
+    :func:`~mzdpd.analysis.diffusion.diffusion_coefficient` and
+    :func:`~mzdpd.analysis.diffusion.green_kubo_diffusion`, are those of the engine's streaming
+    :class:`MeanSquaredDisplacement` and
+    :class:`VelocityAutocorrelation` (they agree to rounding with
+    ``n_lags = max_lag + 1``), so an MD trajectory mapped to CG beads and a CG trajectory are
+    measured the same way.
+
+    Parameters
+    ----------
+    positions : (T, N, 3) nm, unwrapped, or wrapped into the box if ``box`` is given (then
+        unwrapped by :func:`unwrap_positions`: frames must be close enough that no particle
+        moves half a box edge between them).
+    velocities : (T, N, 3) nm/ps, or None (no VACF).
+    dt : time between frames, ps.
+    max_lag : largest lag, in frames.
+    box : (3,) or (T, 3) box edges, nm, for wrapped positions; None if already unwrapped.
+    types : (N,) non-negative integer bead types for per-type curves, or None (one type).
+    n_subsets : disjoint particle subsets per type, for the error of D (at most N).
+    chunk_bytes : memory budget of the FFT work arrays; particles are processed in chunks.
+
+    Centre-of-mass drift is not removed (the engine's correlators do not remove it either).
+    """
+    x = unwrap_positions(positions, box)
+    n_t, n = x.shape[:2]
+    if n_t < 2 or n < 1:
+        raise ValueError(f"need at least 2 frames and 1 particle, got shape {x.shape}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("positions contain NaN or inf")
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt must be positive and finite, got {dt} ps")
+    if int(max_lag) < 1:
+        raise ValueError(f"max_lag must be >= 1 frame, got {max_lag}")
+    v = None
+    if velocities is not None:
+        v = np.asarray(velocities, dtype=np.float64)
+        if v.shape != x.shape:
+            raise ValueError(f"velocities have shape {v.shape}, positions {x.shape}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("velocities contain NaN or inf")
+    type_arr = _particle_types(types, n)
+    if int(n_subsets) < 1:
+        raise ValueError(f"n_subsets must be >= 1, got {n_subsets}")
+    n_sub = min(int(n_subsets), n)
+    groups, sizes, _, n_groups = _subset_groups(type_arr, n_sub)
+    n_lags = min(int(max_lag) + 1, n_t)
+    lag_time = np.arange(n_lags) * dt
+    n_origins = n_t - np.arange(n_lags, dtype=np.int64)
+
+    sums = _correlate(x, n_lags, groups, n_groups, True, chunk_bytes)
+    msd = _msd_result(lag_time, *_mean_curves(sums, n_origins, sizes), n_origins, sizes)
+    if v is None:
+        return msd, None
+    sums = _correlate(v, n_lags, groups, n_groups, False, chunk_bytes)
+    vacf = _vacf_result(lag_time, *_mean_curves(sums, n_origins, sizes), n_origins, sizes)
+    return msd, vacf
+
+
+def summed_autocorrelation(series: np.ndarray, max_lag: int, chunk: int = 64) -> np.ndarray:
+    """Multiple-origin autocorrelation of a (T, N, 3) series summed over particles and
+    components, Σ_{t0} Σ_i x_i(t0 + k)·x_i(t0) / (T − k) for k = 0 .. max_lag: (max_lag + 1,)
+    in the series' units squared. By FFT, ``chunk`` columns at a time."""
+    n_t = series.shape[0]
+    total = np.zeros(max_lag + 1)
+    flat = series.reshape(n_t, -1)
+    for a in range(0, flat.shape[1], chunk):
+        total += _lag_products(flat[:, a : a + chunk], max_lag + 1).sum(axis=1)
+    return total / (n_t - np.arange(max_lag + 1))

@@ -1,0 +1,259 @@
+"""Self-diffusion coefficients from the MSD (Einstein) and the VACF (Green–Kubo) (DESIGN §7).
+
+* :func:`diffusion_coefficient` — from an :class:`~mzdpd.analysis.correlation.MSDResult`,
+  MSD(t) ≈ 6 D t + c, error from the disjoint particle subsets;
+* :func:`diffusion_from_msd` — the same fit for an MSD held as arrays;
+* :func:`green_kubo_diffusion` — D = (1/3) ∫ ⟨v(t)·v(0)⟩ dt from a
+  :class:`~mzdpd.analysis.correlation.VACFResult`;
+* :func:`einstein_fit_mask` — the lags of the Einstein fit (shared with the validation).
+
+Units (DESIGN §1): t ps, MSD nm², VACF nm²/ps², D nm²/ps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from mzdpd.analysis._arrays import divide_or_zero
+from mzdpd.analysis.correlation import MSDResult, VACFResult
+
+__all__ = [
+    "DiffusionResult",
+    "diffusion_coefficient",
+    "diffusion_from_msd",
+    "einstein_fit_mask",
+    "green_kubo_diffusion",
+]
+
+
+@dataclass(frozen=True)
+class DiffusionResult:
+    """A self-diffusion coefficient.
+
+    Attributes
+    ----------
+    D : diffusion coefficient, nm²/ps.
+    D_error : its standard error, nm²/ps (method in ``error_method``; NaN if none available).
+    fit_range : (t_first, t_last), the first and last lag times used, ps.
+    method : ``"einstein"`` (MSD slope) or ``"green-kubo"`` (VACF integral).
+    error_method : ``"particle subsets"``, ``"slope standard error"`` or ``"none"``.
+    """
+
+    D: float
+    D_error: float
+    fit_range: tuple[float, float]
+    method: str
+    error_method: str
+
+
+def _select_curves(
+    overall: np.ndarray,
+    by_type: np.ndarray,
+    by_subset: np.ndarray,
+    subset_size: np.ndarray,
+    type_index: int | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The curve for all particles (or one type) and the curves of its non-empty subsets, the
+    subsets pooled over types with particle-number weights."""
+    if type_index is None:
+        weight = subset_size.sum(axis=0)
+        pooled = (subset_size[:, :, None] * by_subset).sum(axis=0)
+        subsets = divide_or_zero(pooled, weight[:, None].astype(np.float64))
+        return overall, subsets[weight > 0]
+    type_index = int(type_index)
+    if not 0 <= type_index < by_type.shape[0]:
+        raise ValueError(f"type_index must lie in [0, {by_type.shape[0]}), got {type_index}")
+    if subset_size[type_index].sum() == 0:
+        raise ValueError(f"no particles of type {type_index}")
+    return by_type[type_index], by_subset[type_index][subset_size[type_index] > 0]
+
+
+def _lag_mask(lag_time: np.ndarray, t_min: float, t_max: float) -> np.ndarray:
+    tol = 1e-9 * max(float(lag_time[-1]), 1.0)
+    return (lag_time >= t_min - tol) & (lag_time <= t_max + tol)
+
+
+def einstein_fit_mask(
+    lag_time: np.ndarray, fit_range: tuple[float, float] | None = None
+) -> np.ndarray:
+    """The lags of the Einstein fit MSD ≈ 6 D t + c: those within ``fit_range`` (ps,
+    inclusive), default 20 % to 80 % of the longest lag. At least 3 lags, else ValueError."""
+    t = np.asarray(lag_time, dtype=np.float64)
+    if fit_range is None:
+        t_min, t_max = 0.2 * t[-1], 0.8 * t[-1]
+    else:
+        t_min, t_max = (float(x) for x in fit_range)
+        if not t_min < t_max:
+            raise ValueError(f"fit_range must have t_min < t_max, got {fit_range}")
+    mask = _lag_mask(t, t_min, t_max)
+    if mask.sum() < 3:
+        raise ValueError(
+            f"fit_range ({t_min:g}, {t_max:g}) ps covers {mask.sum()} lags (of lag times "
+            f"0..{t[-1]:g} ps); need at least 3: widen the range or use more lags"
+        )
+    return mask
+
+
+def _slope(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares slope of ``y ≈ a + b t`` along the last axis, and its standard error."""
+    tc = t - t.mean()
+    sxx = float(tc @ tc)
+    slope = (y @ tc) / sxx
+    intercept = y.mean(axis=-1) - slope * t.mean()
+    resid = y - intercept[..., None] - slope[..., None] * t
+    dof = t.size - 2
+    se = np.sqrt((resid**2).sum(axis=-1) / dof / sxx) if dof > 0 else np.zeros_like(slope)
+    return slope, se
+
+
+def diffusion_coefficient(
+    msd: MSDResult,
+    fit_range: tuple[float, float] | None = None,
+    *,
+    type_index: int | None = None,
+) -> DiffusionResult:
+    """Self-diffusion coefficient from the Einstein relation ``MSD(t) ≈ 6 D t + c`` (nm²/ps).
+
+    ``D`` is one sixth of the least-squares slope of the MSD against the lag time over the lags
+    in ``fit_range = (t_min, t_max)`` (ps, inclusive), an intercept ``c`` absorbing the ballistic
+    offset. Default range: from 20% to 80% of the longest lag, avoiding the ballistic start and
+    the noisy end (few origins). At least 3 lags must fall in the range.
+
+    Error: the same fit is made to the MSD of each of the disjoint particle subsets of ``msd``
+    (``subset_msd``); ``D_error = std(D_subset, ddof=1) / √n_subsets``, the standard error of
+    their mean (``error_method = "particle subsets"``). It treats the subsets as independent, so
+    it captures the finite run and particle number but not collective motion common to all
+    particles (e.g. centre-of-mass drift). With a single subset it falls back to the
+    least-squares slope standard error over 6 (``"slope standard error"``), which underestimates
+    the uncertainty because successive MSD points are strongly correlated.
+
+    ``type_index`` restricts the estimate to one particle type (``msd_by_type``).
+    """
+    t = np.asarray(msd.lag_time)
+    if t.size < 3:
+        raise ValueError(f"need at least 3 lags for a slope, the MSD has {t.size}")
+    mask = einstein_fit_mask(t, fit_range)
+    curve, subsets = _select_curves(
+        msd.msd, msd.msd_by_type, msd.subset_msd, msd.subset_size, type_index
+    )
+    return _einstein_fit(t[mask], np.asarray(curve)[mask], subsets[:, mask])
+
+
+def diffusion_from_msd(
+    t: np.ndarray,
+    msd: np.ndarray,
+    msd_err: np.ndarray | None = None,
+    fit_range: tuple[float, float] | None = None,
+    *,
+    msd_subsets: np.ndarray | None = None,
+) -> DiffusionResult:
+    """Self-diffusion coefficient from MSD arrays by the Einstein relation (nm²/ps)::
+
+        MSD(t) ≈ 6 D t + c   (least squares over the lags in ``fit_range``)
+
+    The fit of :func:`diffusion_coefficient`, for an MSD held as arrays (e.g. read back from
+    ``observables.h5``). ``t`` lag times (ps), ``msd`` (nm²). Default ``fit_range``: 20% to 80%
+    of the longest lag (ps, inclusive; ≥ 3 lags).
+
+    Error, in order of preference:
+
+    * ``msd_subsets`` (n_subsets, n) MSDs of disjoint particle subsets: the standard error of
+      the mean of their slopes, std(D_s, ddof=1)/√n_subsets (``"particle subsets"``);
+    * ``msd_err`` (n,) standard errors of the MSD: successive MSD points are strongly
+      correlated, so the bound δb ≤ Σ_k |∂b/∂y_k| σ_k, valid for any correlation, is used
+      (``"msd errors (correlated bound)"``);
+    * else the least-squares slope standard error (``"slope standard error"``), which
+      underestimates the error for correlated points.
+    """
+    t = np.asarray(t, dtype=np.float64)
+    y = np.asarray(msd, dtype=np.float64)
+    if t.ndim != 1 or y.ndim != 1:
+        raise ValueError(f"t and msd must be one-dimensional, got shapes {t.shape}, {y.shape}")
+    if t.size < 2:
+        raise ValueError(f"t needs at least 2 points, got {t.size}")
+    if not np.all(np.isfinite(t)) or not np.all(np.diff(t) > 0.0):
+        raise ValueError("t must be finite and strictly increasing")
+    if y.shape != t.shape:
+        raise ValueError(f"msd has shape {y.shape}, t {t.shape}")
+    mask = einstein_fit_mask(t, fit_range)
+    tm = t[mask]
+    if msd_subsets is not None:
+        subsets = np.asarray(msd_subsets, dtype=np.float64)
+        if subsets.ndim != 2 or subsets.shape[1] != t.size:
+            raise ValueError(f"msd_subsets must have shape (n_subsets, {t.size})")
+        if subsets.shape[0] < 2:
+            raise ValueError("msd_subsets needs at least 2 subsets")
+        return _einstein_fit(tm, y[mask], subsets[:, mask])
+    fit = _einstein_fit(tm, y[mask], None)
+    if msd_err is None:
+        return fit
+    err = np.asarray(msd_err, dtype=np.float64)
+    if err.shape != y.shape:
+        raise ValueError(f"msd_err has shape {err.shape}, its curve {y.shape}")
+    tc = tm - tm.mean()
+    coeff = tc / float(tc @ tc)  # the slope is coeff · y
+    return replace(
+        fit,
+        D_error=float(np.abs(coeff) @ err[mask]) / 6.0,
+        error_method="msd errors (correlated bound)",
+    )
+
+
+def _einstein_fit(t: np.ndarray, msd: np.ndarray, subsets: np.ndarray | None) -> DiffusionResult:
+    """D = slope/6 of the least-squares line through (t, msd), the lags of the fit; the error
+    from the subsets' slopes (n_subsets, len(t)) when there are at least 2, else the slope
+    standard error over 6."""
+    slope, se = _slope(t, msd)
+    if subsets is not None and subsets.shape[0] >= 2:
+        d_subsets = _slope(t, subsets)[0] / 6.0
+        d_error = float(np.std(d_subsets, ddof=1) / math.sqrt(d_subsets.size))
+        error_method = "particle subsets"
+    else:
+        d_error = float(se) / 6.0
+        error_method = "slope standard error"
+    return DiffusionResult(
+        D=float(slope) / 6.0,
+        D_error=d_error,
+        fit_range=(float(t[0]), float(t[-1])),
+        method="einstein",
+        error_method=error_method,
+    )
+
+
+def green_kubo_diffusion(
+    vacf: VACFResult, t_max: float | None = None, *, type_index: int | None = None
+) -> DiffusionResult:
+    """Self-diffusion coefficient from the Green–Kubo relation (nm²/ps).
+
+    ``D = (1/3) ∫_0^{t_max} ⟨v(t) · v(0)⟩ dt`` by the trapezoid rule over the lags ``≤ t_max``
+    (default: all lags). The upper limit should lie where the VACF has decayed; the noisy tail
+    adds variance, not signal. Error: the standard error of the mean over the particle subsets'
+    integrals (``"particle subsets"``), NaN with a single subset (``"none"``).
+    """
+    t = np.asarray(vacf.lag_time)
+    t_end = float(t[-1]) if t_max is None else float(t_max)
+    mask = _lag_mask(t, 0.0, t_end)
+    if mask.sum() < 2:
+        raise ValueError(f"need at least 2 lags up to t_max = {t_end:g} ps, have {mask.sum()}")
+    curve, subsets = _select_curves(
+        vacf.vacf, vacf.vacf_by_type, vacf.subset_vacf, vacf.subset_size, type_index
+    )
+    tm = t[mask]
+    d = float(np.trapezoid(np.asarray(curve)[mask], tm)) / 3.0
+    if subsets.shape[0] >= 2:
+        d_subsets = np.trapezoid(subsets[:, mask], tm, axis=-1) / 3.0
+        d_error = float(np.std(d_subsets, ddof=1) / math.sqrt(d_subsets.size))
+        error_method = "particle subsets"
+    else:
+        d_error = math.nan
+        error_method = "none"
+    return DiffusionResult(
+        D=d,
+        D_error=d_error,
+        fit_range=(float(tm[0]), float(tm[-1])),
+        method="green-kubo",
+        error_method=error_method,
+    )
