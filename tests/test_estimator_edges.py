@@ -17,7 +17,7 @@ from mzdpd.analysis import RadialDistribution
 from mzdpd.dpd.engine import DPDEngine, SimulationBlowUp, State
 from mzdpd.estimators.boltzmann import boltzmann_inversion
 from mzdpd.estimators.force_matching import ForceMatching
-from mzdpd.estimators.green_kubo import GreenKuboFriction, GreenKuboWarning
+from mzdpd.estimators.friction import GreenKuboFriction, GreenKuboWarning
 from mzdpd.estimators.ibi import IterativeBoltzmannInversion
 from mzdpd.estimators.rdf import EstimatorError, EstimatorWarning
 from mzdpd.io.h5md import PairForceSeries

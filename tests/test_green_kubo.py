@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from mzdpd.dpd.engine import DPDEngine, State
-from mzdpd.estimators.green_kubo import (
+from mzdpd.estimators.friction import (
     GreenKuboFriction,
     GreenKuboWarning,
     fit_friction,
@@ -256,7 +256,7 @@ def test_closed_loop_recovers_engine_friction(dpd_run):
         )
 
 
-@pytest.mark.filterwarnings("ignore::mzdpd.estimators.green_kubo.GreenKuboWarning")
+@pytest.mark.filterwarnings("ignore::mzdpd.estimators.friction.GreenKuboWarning")
 def test_too_short_trajectory_reports_no_plateau(dpd_run):
     s = dpd_run["series"]
     n = 12  # fewer than n_blocks × (K* + window) = 16 × 5 frames
@@ -420,7 +420,7 @@ def test_correlated_force_plateau_after_the_rise():
     assert any("no pair samples" in w for w in result.warnings)
 
 
-@pytest.mark.filterwarnings("ignore::mzdpd.estimators.green_kubo.GreenKuboWarning")
+@pytest.mark.filterwarnings("ignore::mzdpd.estimators.friction.GreenKuboWarning")
 def test_knee_rule_takes_the_fast_part_of_a_two_time_scale_force():
     """A fast AR(1) force (correlation 1 frame) plus a weak slow one (4000 frames): the running
     integral rises to the fast part's γ, then keeps growing with the slow tail, so first_flat
@@ -456,7 +456,7 @@ def test_knee_rule_takes_the_fast_part_of_a_two_time_scale_force():
     assert knee.running_parallel[-1, 0] > 1.2 * knee.gamma_parallel[0]  # the tail is there
 
 
-@pytest.mark.filterwarnings("ignore::mzdpd.estimators.green_kubo.GreenKuboWarning")
+@pytest.mark.filterwarnings("ignore::mzdpd.estimators.friction.GreenKuboWarning")
 def test_slow_force_reports_no_plateau_within_lags():
     pf, pos, box, _ = ar1_pairs(40, 400, tau=200.0)
     gk = GreenKuboFriction(RC, 2, KT, 20)
@@ -505,7 +505,7 @@ def ar1_series(n_frames, n_particles, tau, rng):
     return x
 
 
-@pytest.mark.filterwarnings("ignore::mzdpd.estimators.green_kubo.GreenKuboWarning")
+@pytest.mark.filterwarnings("ignore::mzdpd.estimators.friction.GreenKuboWarning")
 def test_timescale_separation_synthetic():
     rng = np.random.default_rng(5)
     dt = 0.01

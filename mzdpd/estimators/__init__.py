@@ -6,7 +6,9 @@
   (:func:`boltzmann_inversion`, :class:`PotentialTable`, :func:`to_pair_interaction`);
 * :mod:`mzdpd.estimators.force_matching` — MS-CG force matching with B-splines
   (:class:`ForceMatching`, :func:`force_matching_from_h5md`);
-* :mod:`mzdpd.estimators.green_kubo` — Green–Kubo friction;
+* :mod:`mzdpd.estimators.friction` — Green–Kubo friction (:class:`GreenKuboFriction`,
+  :func:`friction_from_h5md`, :func:`fit_friction`) and the time-scale diagnostic
+  (:func:`timescale_separation`);
 * :mod:`mzdpd.estimators.ibi` — iterative Boltzmann inversion, one or several bead types
   (:class:`IterativeBoltzmannInversion`);
 * :mod:`mzdpd.estimators.assemble` — the CG model from a potential route and a friction
@@ -43,7 +45,7 @@ __all__ = [
 ]
 
 # ---- Green–Kubo friction --------------------------------------------------------------------
-from mzdpd.estimators.green_kubo import (
+from mzdpd.estimators.friction import (
     FrictionFit,
     FrictionResult,
     GreenKuboFriction,

@@ -50,7 +50,7 @@ import numpy as np
 from mzdpd import __version__
 from mzdpd.estimators.boltzmann import PotentialTable, to_pair_interaction
 from mzdpd.estimators.force_matching import ForceMatchingResult
-from mzdpd.estimators.green_kubo import FrictionFit, FrictionResult
+from mzdpd.estimators.friction import FrictionFit, FrictionResult
 from mzdpd.estimators.ibi import IBIResult
 from mzdpd.io.atomic import dumps_json, finite_or_none
 from mzdpd.model.cgmodel import CGModel, TabulatedFriction, WeightFriction

@@ -1,4 +1,4 @@
-"""Green–Kubo friction of CG bead pairs and the time-scale-separation diagnostic (DESIGN §5).
+"""Green–Kubo friction of CG bead pairs: the pair-force correlation accumulator (DESIGN §5).
 
 Friction (Hijón, Español, Vanden-Eijnden & Delgado-Buscalioni, Faraday Discuss. 144, 301,
 2010). From a series of CG pair forces F_IJ (pairs I < J within r_c, frames every Δt_s) and the
@@ -40,28 +40,8 @@ with e_IJ = R_IJ/|R_IJ|, R_IJ = R_I − R_J (minimum image), δF∥ = e·δF, δ
   K = 0 and (C_0 + C_1)/2 at K = 1; the rectangle rule Δt Σ_{k=0}^{K} C_k gives 2γ.) For the
   transverse noise √(2k_BTγ⊥)(1 − ee)·ξ/√Δt, C⊥_0 = ⟨|δF⊥|²⟩ = 2 · 2k_BTγ⊥/Δt (two components)
   and (β/2) Δt C⊥_0/2 = γ⊥.
-* **Plateau.** ``plateau="first_flat"`` (default): the plateau lag K* is the first lag at which
-  the running integral stops increasing, I(K + w) − I(K) ≤ n_σ σ (σ the block error of that
-  difference, w = ``window`` lags, n_σ = ``n_sigma``). It covers a flat plateau (the slope is
-  within its noise) and the unconstrained-MD case in which the integral has a maximum and then
-  decays over the momentum relaxation time (the plateau problem, DESIGN §5): the estimate is
-  taken before the decay. γ is the largest I in the flat window [K*, K* + w] (I(K*) itself on a
-  decaying integral; on one still rising within its noise a value nearer its end, which reduces
-  the truncation bias of taking I(K*)), and τ its lag. ``plateau="maximum"``: K* is the lag of
-  the largest I(K), which must be followed by ``window`` lags with data, γ = I(K*), τ = K* Δt_s;
-  meant for a clear maximum (unconstrained MD with a resolved rise), since the maximum of a
-  flat, noisy integral falls anywhere (it is biased up by the noise, and at the last lags it is
-  reported as not reached). ``plateau="knee"``: for a running integral that rises fast over τ_F
-  and then keeps growing slowly without a flat part (a slow tail of the force correlation, as
-  between soft star-polymer centres), K* is the first lag where I(K) − s K stops rising within
-  its noise (as ``first_flat``), s the slope of the slow tail by least squares over the second
-  half of the lags, and γ = I(K*): the friction of the fast,
-  Markovian part; the slow tail is left out and the report's time-scale diagnostic
-  says how poor the separation is. A plateau is *not reached* (γ = NaN, ``reached_plateau_* =
-  False``, a warning naming the bins) when no lag up to ``max_lag`` (or the last lag with data)
-  qualifies, when a bin has samples in fewer than two error blocks, or when the trajectory is too
-  short for independent blocks: it must hold ``n_blocks × (K* + window)`` frames at least,
-  and the lags must not run out with the trajectory before a plateau is seen.
+* **Plateau.** The lag K* at which the running integral is read, by one of the rules of
+  :mod:`mzdpd.estimators.friction.plateau` (``plateau="first_flat"`` by default).
 * **Errors.** Block averaging over time origins: the origins are grouped into ``n_blocks``
   contiguous blocks of frames (from at most 64 sub-blocks, merged pairwise as the run grows),
   each block gives its own running integral, and the error of I(K) is
@@ -70,10 +50,8 @@ with e_IJ = R_IJ/|R_IJ|, R_IJ = R_I − R_J (minimum image), δF∥ = e·δF, δ
   (48 estimates, 16 blocks): (γ − γ_true)/error had mean −0.1 and spread 1.16 (1.07 is the
   Student-t value for 15 degrees of freedom); with 8 blocks and γ = I(K*) it was −0.5 and 1.4,
   hence the defaults.
-* **Fit.** The γ(r) points that reached their plateau are fitted by weighted least squares to
-  γ₀ (1 − r/r_c)^s (s free, or fixed with ``exponent``) → :class:`~mzdpd.model.WeightFriction`,
-  or smoothed by a weighted smoothing spline pinned to 0 at r_c →
-  :class:`~mzdpd.model.TabulatedFriction`; both vanish at r_c.
+* **Fit.** The γ(r) points that reached their plateau are fitted by
+  :func:`~mzdpd.estimators.friction.fit.fit_friction`; both fits vanish at r_c.
 
 What the DPD engine gives back (the closed loop of the tests). With ``integrator="vv"`` and
 pair forces recorded every step (Δt_s = Δt), δF = F^R + F^D (+ the tiny residue of the
@@ -87,15 +65,6 @@ test): the plateau problem in its purest form. ``first_flat`` picks K* = 0 and �
 lag or two later where the noise beats the decay); the relative bias +γ(r)Δt/m is 4.5 % at
 r = 0 for γ₀ = 4.5, Δt = 0.01 ps, m = 1 amu and falls as (1 − r/r_c)².
 
-Time-scale separation: :func:`timescale_separation` compares the correlation time τ_F of the
-bead total force with the momentum relaxation time τ_v from the velocity autocorrelation. The
-Markovian DPD friction replaces the memory kernel by γ δ(t); this is justified when the force
-decorrelates long before the momentum does. The ratio τ_F/τ_v measures the error: the running
-integral reaches its plateau after ~τ_F and starts to decay after ~τ_v, so the plateau is
-contaminated at a relative level ~τ_F/τ_v, and the memory neglected in the equation of motion
-is of the same order. Above 0.1 (a 10 % systematic error in γ, as large as the statistical
-target) the report must say that the Markovian model is not justified.
-
 Units: nm, ps, amu, kJ/mol; γ in amu ps⁻¹ (= kJ mol⁻¹ ps nm⁻²), forces kJ mol⁻¹ nm⁻¹.
 """
 
@@ -103,32 +72,22 @@ from __future__ import annotations
 
 import itertools
 import math
-import os
 import warnings as _warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mzdpd.analysis.correlation import summed_autocorrelation
 from mzdpd.analysis.statistics import block_error
-from mzdpd.estimators.rdf import EstimatorError, EstimatorWarning
-from mzdpd.io.h5md import PairForceSeries, read_h5md, read_pair_forces
+from mzdpd.estimators.friction.common import GreenKuboWarning, bin_ranges, read_only
+from mzdpd.estimators.friction.fit import FIT_METHODS, FrictionFit, fit_friction
+from mzdpd.estimators.friction.plateau import PLATEAU_RULES, plateau_lags
+from mzdpd.io.h5md import PairForceSeries
 from mzdpd.kernels.correlate_pairs import pair_force_lag_sums
 from mzdpd.model.cgmodel import TabulatedFriction, WeightFriction
 
-__all__ = [
-    "FrictionFit",
-    "FrictionResult",
-    "GreenKuboFriction",
-    "GreenKuboWarning",
-    "TimescaleResult",
-    "fit_friction",
-    "friction_from_h5md",
-    "timescale_separation",
-]
+__all__ = ["FrictionResult", "GreenKuboFriction"]
 
 #: Most time-origin sub-blocks kept for the block errors (merged pairwise when full).
 MAX_SUB_BLOCKS = 64
@@ -138,68 +97,9 @@ DISTANCE_TOLERANCE = 1e-4
 #: Sub-bins per distance bin of the histogram of origin distances, over which the fit averages
 #: its model (a bin is not a point: (1 − r/r_c)² varies by a factor ~1.4 across the last bin).
 SUB_BINS = 16
-#: Default ratio τ_F/τ_v above which the time-scale separation is poor (see module doc).
-SEPARATION_THRESHOLD = 0.1
 
 PROJECTIONS = ("initial", "instantaneous")
 MeanForce = tuple[np.ndarray, np.ndarray] | Callable[[np.ndarray], np.ndarray]
-PLATEAU_RULES = ("first_flat", "maximum", "knee")
-FIT_METHODS = ("weight", "spline")
-
-
-class GreenKuboWarning(EstimatorWarning):
-    """A Green–Kubo estimate is unreliable (no plateau, too short, poor time-scale separation)."""
-
-
-def _read_only(a: Any) -> np.ndarray:
-    a = np.array(a)
-    a.flags.writeable = False
-    return a
-
-
-def _bin_ranges(mask: np.ndarray, edges: np.ndarray) -> str:
-    """'0.10–0.30, 0.90–1.00 nm (bins 1–2, 9)' for the True runs of ``mask``."""
-    idx = np.flatnonzero(mask)
-    if idx.size == 0:
-        return "none"
-    runs, start = [], idx[0]
-    for a, b in itertools.pairwise(idx):
-        if b != a + 1:
-            runs.append((start, a))
-            start = b
-    runs.append((start, idx[-1]))
-    r_text = ", ".join(f"{edges[a]:.3g}–{edges[b + 1]:.3g}" for a, b in runs)
-    b_text = ", ".join(f"{a}" if a == b else f"{a}–{b}" for a, b in runs)
-    return f"r = {r_text} nm (bins {b_text})"
-
-
-# --------------------------------------------------------------------------------------------
-# Results
-
-
-@dataclass(frozen=True, eq=False)
-class FrictionFit:
-    """A smooth friction γ(r) through the Green–Kubo points, vanishing at r_c.
-
-    ``method`` ``"weight"``: γ₀ (1 − r/r_c)^s by weighted least squares (weights 1/σ²);
-    ``gamma0`` (amu/ps) and ``exponent`` s with their standard errors (from the Gauss–Newton
-    covariance, scaled by √χ²_red when χ²_red > 1; the exponent error is 0 when s was fixed).
-    ``"spline"``: a weighted smoothing spline (``gamma0``, ``exponent`` NaN), tabulated on
-    ``term.r``. ``chi2_reduced`` = χ²/(n − n_parameters) of the points used (``r_used``);
-    ``term`` is the model term for :class:`~mzdpd.model.PairInteraction`.
-    """
-
-    method: str
-    term: WeightFriction | TabulatedFriction
-    gamma0: float
-    gamma0_error: float
-    exponent: float
-    exponent_error: float
-    chi2_reduced: float
-    r_used: np.ndarray
-
-    def __call__(self, r: np.ndarray, cutoff: float) -> np.ndarray:
-        return self.term.friction(np.asarray(r, dtype=np.float64), cutoff)
 
 
 @dataclass(frozen=True, eq=False)
@@ -267,35 +167,6 @@ class FrictionResult:
         return None if self.fit_perpendicular is None else self.fit_perpendicular.term
 
 
-@dataclass(frozen=True, eq=False)
-class TimescaleResult:
-    """Single-bead time scales (see :func:`timescale_separation`).
-
-    ``lag_time`` (L,) ps; ``force_acf``, ``velocity_acf`` the normalised autocorrelations
-    ⟨F_I(t)·F_I(0)⟩/⟨F_I²⟩ and ⟨V_I(t)·V_I(0)⟩/⟨V_I²⟩ (averaged over beads and origins);
-    ``tau_force`` τ_F and ``tau_velocity`` τ_v (ps), ``ratio`` τ_F/τ_v, ``separated`` =
-    ratio ≤ ``threshold``; ``force_resolved`` is False when the force ACF falls below the
-    criterion within one sample interval (then τ_F and the ratio are upper bounds).
-    """
-
-    lag_time: np.ndarray
-    force_acf: np.ndarray
-    velocity_acf: np.ndarray
-    tau_force: float
-    tau_velocity: float
-    ratio: float
-    threshold: float
-    separated: bool
-    force_resolved: bool
-    method: str
-    sample_dt: float
-    warnings: tuple[str, ...]
-
-
-# --------------------------------------------------------------------------------------------
-# The estimator
-
-
 @dataclass
 class _Rows:
     """Pair rows of a run of consecutive frames: key I·N + J, frame index, r, e, F or δF."""
@@ -352,7 +223,8 @@ class GreenKuboFriction:
         callable ``f(r)``. Given, the data are correlated as they come and not kept.
     mean_force_bins : fine bins for the estimated m(r) (default 4 × n_bins).
     projection : ``"initial"`` or ``"instantaneous"`` (see the module doc).
-    plateau : ``"first_flat"`` or ``"maximum"``.
+    plateau : one of ``PLATEAU_RULES``, ``"first_flat"``, ``"maximum"`` or ``"knee"`` (see
+        :mod:`mzdpd.estimators.friction.plateau`).
     window : lags over which the plateau must hold (≥ 1).
     n_sigma : a running-integral increase below n_sigma block errors counts as flat.
     n_blocks : error blocks over time origins (2 … 32; the run must hold n_blocks × (K* +
@@ -736,7 +608,7 @@ class GreenKuboFriction:
         n_origins = origins[0].copy()
         empty = n_origins == 0
         if np.any(empty):
-            messages.append(f"no pair samples in {_bin_ranges(empty, self.edges)}")
+            messages.append(f"no pair samples in {bin_ranges(empty, self.edges)}")
         if n_frames <= L:
             messages.append(
                 f"the trajectory ({n_frames} frames) is not longer than max_lag = {L}: lags "
@@ -756,7 +628,17 @@ class GreenKuboFriction:
             total = _running(sums.sum(0), origins, pref)
             blocks = np.stack([_running(sums[g].sum(0), s.origins[g].sum(0), pref) for g in groups])
             err = block_error(blocks)
-            k_star, reason = self._plateaus(total, blocks, last_lag, n_frames)
+            k_star, reason = plateau_lags(
+                total,
+                blocks,
+                last_lag,
+                n_frames,
+                rule=self.plateau,
+                window=self.window,
+                n_sigma=self.n_sigma,
+                n_blocks=self.n_blocks,
+                max_lag=self.max_lag,
+            )
             reached = reason == 0
             gamma = np.full(self.n_bins, np.nan)
             gamma_err = np.full(self.n_bins, np.nan)
@@ -775,7 +657,7 @@ class GreenKuboFriction:
             if np.any(no_plateau):
                 messages.append(
                     f"{symbol}: no plateau within the available lags (max_lag = {L}, "
-                    f"τ_max = {L * dt:g} ps) in {_bin_ranges(no_plateau, self.edges)}: the "
+                    f"τ_max = {L * dt:g} ps) in {bin_ranges(no_plateau, self.edges)}: the "
                     "running integral is still rising; increase max_lag or check the data"
                 )
             sparse = (reason == 3) & ~empty
@@ -783,7 +665,7 @@ class GreenKuboFriction:
                 messages.append(
                     f"{symbol}: plateau not decided, too few samples for block errors (data "
                     f"in fewer than 2 of {len(groups)} blocks) in "
-                    f"{_bin_ranges(sparse, self.edges)}"
+                    f"{bin_ranges(sparse, self.edges)}"
                 )
             short = (reason == 2) & ~empty
             if np.any(short):
@@ -794,7 +676,7 @@ class GreenKuboFriction:
                     f"({n_frames} frames: the running integral flattens at lag K* = {k_found} "
                     f"(τ = {k_found * dt:.3g} ps), the plateau test spans K* + window = {span} "
                     f"lags, and {self.n_blocks} independent error blocks of that length need "
-                    f"{self.n_blocks * span} frames) in {_bin_ranges(short, self.edges)}: "
+                    f"{self.n_blocks * span} frames) in {bin_ranges(short, self.edges)}: "
                     "run longer"
                 )
             ran_out = (reason == 4) & ~empty
@@ -805,14 +687,14 @@ class GreenKuboFriction:
                     f"{symbol}: plateau not reached, the trajectory is too short: no plateau "
                     f"within the lags its {n_frames} frames hold (up to lag {k_last}, "
                     f"τ = {k_last * dt:.3g} ps), so the plateau lies beyond lag {k_last}, in "
-                    f"{_bin_ranges(ran_out, self.edges)}: run more than {need} "
+                    f"{bin_ranges(ran_out, self.edges)}: run more than {need} "
                     f"frames ({self.n_blocks} error blocks of more than {k_last} + window "
                     f"lags), with max_lag > {k_last}"
                 )
             negative = reached & (gamma <= 0.0)
             if np.any(negative):
                 messages.append(
-                    f"{symbol} <= 0 at the plateau in {_bin_ranges(negative, self.edges)}: "
+                    f"{symbol} <= 0 at the plateau in {bin_ranges(negative, self.edges)}: "
                     "a friction must be positive; these bins are left out of the fit"
                 )
             if np.any(reached):
@@ -822,7 +704,7 @@ class GreenKuboFriction:
                 if np.any(leaky):
                     messages.append(
                         f"{symbol}: fewer than half of the pairs stay within r_c up to the "
-                        f"plateau in {_bin_ranges(leaky, self.edges)}: γ is biased low there"
+                        f"plateau in {bin_ranges(leaky, self.edges)}: γ is biased low there"
                     )
             results[name] = (total, err, gamma, gamma_err, tau, reached)
 
@@ -860,27 +742,27 @@ class GreenKuboFriction:
                 _warnings.warn(m, GreenKuboWarning, stacklevel=2)
         par, perp = results["parallel"], results["perpendicular"]
         return FrictionResult(
-            r=_read_only(0.5 * (self.edges[1:] + self.edges[:-1])),
-            edges=_read_only(self.edges),
-            r_mean=_read_only(r_mean),
-            n_origins=_read_only(n_origins),
-            gamma_parallel=_read_only(par[2]),
-            gamma_parallel_error=_read_only(par[3]),
-            gamma_perpendicular=_read_only(perp[2]),
-            gamma_perpendicular_error=_read_only(perp[3]),
-            plateau_time_parallel=_read_only(par[4]),
-            plateau_time_perpendicular=_read_only(perp[4]),
-            reached_plateau_parallel=_read_only(par[5]),
-            reached_plateau_perpendicular=_read_only(perp[5]),
-            lag_time=_read_only(np.arange(L + 1) * dt),
-            running_parallel=_read_only(par[0]),
-            running_parallel_error=_read_only(par[1]),
-            running_perpendicular=_read_only(perp[0]),
-            running_perpendicular_error=_read_only(perp[1]),
-            survival=_read_only(survival),
-            distance_histogram=_read_only(s.r_hist.reshape(self.n_bins, SUB_BINS)),
-            mean_force_r=_read_only(mean_r),
-            mean_force=_read_only(mean_f),
+            r=read_only(0.5 * (self.edges[1:] + self.edges[:-1])),
+            edges=read_only(self.edges),
+            r_mean=read_only(r_mean),
+            n_origins=read_only(n_origins),
+            gamma_parallel=read_only(par[2]),
+            gamma_parallel_error=read_only(par[3]),
+            gamma_perpendicular=read_only(perp[2]),
+            gamma_perpendicular_error=read_only(perp[3]),
+            plateau_time_parallel=read_only(par[4]),
+            plateau_time_perpendicular=read_only(perp[4]),
+            reached_plateau_parallel=read_only(par[5]),
+            reached_plateau_perpendicular=read_only(perp[5]),
+            lag_time=read_only(np.arange(L + 1) * dt),
+            running_parallel=read_only(par[0]),
+            running_parallel_error=read_only(par[1]),
+            running_perpendicular=read_only(perp[0]),
+            running_perpendicular_error=read_only(perp[1]),
+            survival=read_only(survival),
+            distance_histogram=read_only(s.r_hist.reshape(self.n_bins, SUB_BINS)),
+            mean_force_r=read_only(mean_r),
+            mean_force=read_only(mean_f),
             fit_parallel=fits["parallel"],
             fit_perpendicular=fits["perpendicular"],
             warnings=tuple(messages),
@@ -893,62 +775,6 @@ class GreenKuboFriction:
             plateau=self.plateau,
             window=self.window,
         )
-
-    def _plateaus(
-        self, total: np.ndarray, blocks: np.ndarray, last_lag: np.ndarray, n_frames: int
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Plateau lag K* per bin and a reason code: 0 reached, 1 no plateau within the lags,
-        2 trajectory too short (a flat K* found, but fewer than n_blocks × (K* + window)
-        frames), 3 too few samples for block errors, 4 trajectory too short (the lags ran out
-        with the trajectory before a plateau was seen: the plateau lag is unknown)."""
-        w = self.window
-        k_star = np.zeros(self.n_bins, dtype=np.int64)
-        reason = np.ones(self.n_bins, dtype=np.int64)
-        for b in range(self.n_bins):
-            k_max = int(last_lag[b])
-            if k_max < 0:
-                continue
-            col = total[: k_max + 1, b]
-            bb = blocks[:, :, b]
-            if self.plateau == "knee":
-                # detrend by the slow tail's slope (least squares over the second half of the
-                # lags), then the first flat lag of what is left: the end of the fast rise
-                lags = np.arange(k_max + 1, dtype=np.float64)
-                tail = slice(k_max // 2, k_max + 1)
-                if k_max < 4 or not np.all(np.isfinite(col[tail])):
-                    reason[b] = 4 if k_max + 1 >= n_frames else 1
-                    continue
-                slope = np.polyfit(lags[tail], col[tail], 1)[0]
-                col = col - slope * lags
-                bb = bb[:, : k_max + 1] - slope * lags
-            if self.plateau == "maximum":
-                k = int(np.argmax(col))
-                if k + w > k_max:
-                    # is the data too short to see beyond the maximum, or is it still rising?
-                    reason[b] = 4 if k_max + 1 >= n_frames else 1
-                    k_star[b] = k
-                    continue
-                candidates = [k]
-            else:
-                candidates = range(0, k_max - w + 1)
-            for k in candidates:
-                diff = bb[:, k + w] - bb[:, k]
-                diff = diff[np.isfinite(diff)]
-                if diff.size < 2:
-                    # sparse bin, or blocks at the end of a short run without these lags
-                    reason[b] = 3 if np.isfinite(bb[:, 0]).sum() < 2 else 4
-                    k_star[b] = k
-                    break
-                sigma = diff.std(ddof=1) / math.sqrt(diff.size)
-                if self.plateau == "maximum" or col[k + w] - col[k] <= self.n_sigma * sigma:
-                    k_star[b] = k
-                    reason[b] = 0 if n_frames >= self.n_blocks * (k + w) else 2
-                    break
-            else:
-                if k_max + 1 >= n_frames and k_max < self.max_lag:
-                    reason[b] = 4  # the lags ran out with the trajectory, not with max_lag
-                    k_star[b] = max(k_max - w, 0)
-        return k_star, reason
 
 
 def _mean_function(mean_force: Any) -> Callable[[np.ndarray], np.ndarray]:
@@ -972,369 +798,3 @@ def _running(sums: np.ndarray, origins: np.ndarray, prefactor: float) -> np.ndar
     np.divide(sums, origins, out=c, where=origins > 0)
     running = prefactor * (np.cumsum(c, axis=0) - 0.5 * c[0])
     return running
-
-
-# --------------------------------------------------------------------------------------------
-# Fits
-
-
-def fit_friction(
-    r: np.ndarray,
-    gamma: np.ndarray,
-    error: np.ndarray,
-    cutoff: float,
-    *,
-    method: str = "weight",
-    exponent: float | None = None,
-    smoothing: float | None = None,
-    table_points: int = 201,
-    bin_r: np.ndarray | None = None,
-    bin_weights: np.ndarray | None = None,
-) -> FrictionFit:
-    """Fit friction points γ(r) ± σ (amu/ps) by a function that vanishes at r_c.
-
-    ``"weight"``: weighted least squares of γ₀ (1 − r/r_c)^s; s is fitted on [0, 8] unless
-    ``exponent`` fixes it (then the fit is linear in γ₀). ``"spline"``: a cubic smoothing spline
-    with weights 1/σ² and an anchor γ(r_c) = 0 of 1000× the largest weight, tabulated on
-    ``table_points`` radii from 0 to r_c, clipped at 0 and held constant below the first point
-    (no data there to say otherwise).
-
-    A point that is a bin average rather than a value at ``r``: give ``bin_r`` (P, M) radii
-    and ``bin_weights`` (P, M) their sample counts, and the ``"weight"`` model is averaged the
-    same way, Σ_m w γ(r_m)/Σ_m w (the spline is fitted at ``r``, best the bins' mean radii).
-    """
-    r = np.asarray(r, dtype=np.float64)
-    y = np.asarray(gamma, dtype=np.float64)
-    sig = np.asarray(error, dtype=np.float64)
-    if not (r.shape == y.shape == sig.shape and r.ndim == 1):
-        raise ValueError("r, gamma and error must be 1-D arrays of one length")
-    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(sig)) and np.all(sig > 0.0)):
-        raise ValueError("gamma must be finite and error finite and > 0")
-    if np.any(r < 0.0) or np.any(r >= cutoff):
-        raise ValueError(f"r must lie in [0, r_c = {cutoff}) nm")
-    w = 1.0 / sig**2
-    if method == "weight":
-        if bin_r is None:
-            xs_bin = (1.0 - r / cutoff)[:, None]
-            ws_bin = np.ones_like(xs_bin)
-        else:
-            xs_bin = 1.0 - np.asarray(bin_r, dtype=np.float64) / cutoff
-            ws_bin = np.asarray(bin_weights, dtype=np.float64)
-            if xs_bin.shape != ws_bin.shape or xs_bin.shape[0] != r.size:
-                raise ValueError("bin_r and bin_weights must be (P, M) alike, P = len(r)")
-            if np.any(xs_bin < 0.0) or np.any(ws_bin < 0.0) or np.any(ws_bin.sum(1) <= 0.0):
-                raise ValueError("bin_r must lie in [0, r_c] and bin_weights be >= 0, > 0 per bin")
-        ws_bin = ws_bin / ws_bin.sum(1, keepdims=True)
-
-        def averaged(s: float) -> tuple[np.ndarray, np.ndarray]:
-            """⟨x^s⟩ and ⟨x^s ln x⟩ per point (x = 1 − r/r_c; x ln x → 0 at x = 0)."""
-            xs = xs_bin**s
-            with np.errstate(divide="ignore", invalid="ignore"):
-                log_x = np.where(xs_bin > 0.0, np.log(np.where(xs_bin > 0.0, xs_bin, 1.0)), 0.0)
-            return (ws_bin * xs).sum(1), (ws_bin * xs * log_x).sum(1)
-
-        def gamma0_at(s: float) -> tuple[float, float]:
-            basis = averaged(s)[0]
-            g0 = float(np.sum(w * basis * y) / np.sum(w * basis * basis))
-            return g0, float(np.sum(w * (y - g0 * basis) ** 2))
-
-        if exponent is None:
-            if r.size < 2:
-                raise ValueError("fitting the exponent needs at least 2 points")
-            from scipy.optimize import minimize_scalar
-
-            grid = np.linspace(0.0, 8.0, 161)
-            chi = np.array([gamma0_at(s)[1] for s in grid])
-            k = int(np.argmin(chi))
-            lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-            if hi > lo:
-                opt = minimize_scalar(
-                    lambda s: gamma0_at(s)[1],
-                    bounds=(lo, hi),
-                    method="bounded",
-                    options={"xatol": 1e-10},
-                )
-                s_best = float(opt.x)
-            else:
-                s_best = float(grid[k])
-            n_par = 2
-        else:
-            if not (math.isfinite(exponent) and exponent >= 0.0):
-                raise ValueError(f"exponent = {exponent}: must be finite and >= 0")
-            s_best = float(exponent)
-            n_par = 1
-        g0, chi2 = gamma0_at(s_best)
-        dof = r.size - n_par
-        chi2_red = chi2 / dof if dof > 0 else math.nan
-        scale = max(1.0, chi2_red) if math.isfinite(chi2_red) else 1.0
-        basis, basis_log = averaged(s_best)
-        if n_par == 2:
-            jac = np.stack([basis, g0 * basis_log], axis=1)
-            normal = jac.T @ (w[:, None] * jac)
-            try:
-                cov = np.linalg.inv(normal) * scale
-                g0_err, s_err = math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0))
-            except np.linalg.LinAlgError:
-                g0_err = s_err = math.nan
-        else:
-            g0_err = math.sqrt(scale / float(np.sum(w * basis * basis)))
-            s_err = 0.0
-        term = WeightFriction(max(g0, 0.0), s_best)
-        return FrictionFit(
-            method="weight",
-            term=term,
-            gamma0=g0,
-            gamma0_error=g0_err,
-            exponent=s_best,
-            exponent_error=s_err,
-            chi2_reduced=chi2_red,
-            r_used=_read_only(r),
-        )
-    if method == "spline":
-        from scipy.interpolate import make_smoothing_spline
-
-        if r.size < 5:
-            raise ValueError("the smoothing spline needs at least 5 points")
-        order = np.argsort(r)
-        xs = np.append(r[order], cutoff)
-        ys = np.append(y[order], 0.0)
-        ws = np.append(w[order], 1000.0 * w.max())
-        spline = make_smoothing_spline(xs, ys, w=ws, lam=smoothing)
-        grid = np.linspace(0.0, cutoff, int(table_points))
-        values = spline(np.maximum(grid, xs[0]))
-        values = np.clip(values, 0.0, None)
-        values[-1] = 0.0
-        resid = (y - spline(r)) ** 2 * w
-        dof = r.size - 1
-        chi2_red = float(resid.sum() / dof) if dof > 0 else math.nan
-        return FrictionFit(
-            method="spline",
-            term=TabulatedFriction(grid, values),
-            gamma0=math.nan,
-            gamma0_error=math.nan,
-            exponent=math.nan,
-            exponent_error=math.nan,
-            chi2_reduced=chi2_red,
-            r_used=_read_only(r),
-        )
-    raise ValueError(f"method {method!r}: must be one of {FIT_METHODS}")
-
-
-# --------------------------------------------------------------------------------------------
-# From a file
-
-
-def _position_steps(path: Path, group: str) -> np.ndarray:
-    import h5py  # only the step list: read_h5md would read every frame's positions
-
-    with h5py.File(path, "r") as f:
-        key = f"particles/{group}/position/step"
-        if key not in f:
-            raise ValueError(f"{path}: no {key}; pass group= the CG particle group")
-        return f[key][()].astype(np.int64)
-
-
-def friction_from_h5md(
-    path: str | os.PathLike[str],
-    cutoff: float,
-    kT: float,
-    *,
-    n_bins: int = 20,
-    max_lag: int = 50,
-    group: str = "trajectory",
-    frames: Any = None,
-    chunk_frames: int = 500,
-    fit: str | None = "weight",
-    exponent: float | None = None,
-    smoothing: float | None = None,
-    warn: bool = True,
-    **options: Any,
-) -> FrictionResult:
-    """Green–Kubo friction from a CG H5MD file with ``pair_forces/`` and the positions of the
-    same steps in ``particles/<group>``.
-
-    Two passes over the file in chunks of ``chunk_frames`` pair-force frames, so memory stays
-    bounded: the conditional mean force first, then the correlations. ``frames`` selects
-    pair-force frames like a NumPy index; ``options`` go to :class:`GreenKuboFriction`
-    (``projection``, ``plateau``, ``window``, ``n_sigma``, ``n_blocks``, ``mean_force_bins``,
-    ``sample_dt``), the fit arguments to :meth:`GreenKuboFriction.compute`.
-    """
-    import h5py  # the step lists only: the readers would load every frame
-
-    p = Path(path)
-    read_pair_forces(p, frames=slice(0, 0))  # a clear error for a file without pair forces
-
-    with h5py.File(p, "r") as f:
-        pf_steps = f["pair_forces/step"][()].astype(np.int64)
-    selected = np.atleast_1d(np.arange(pf_steps.size)[slice(None) if frames is None else frames])
-    if selected.size == 0:
-        raise ValueError(f"{p}: no pair-force frames selected")
-    pos_steps = _position_steps(p, group)
-    where = {int(s): k for k, s in enumerate(pos_steps)}
-    missing = [int(pf_steps[t]) for t in selected if int(pf_steps[t]) not in where]
-    if missing:
-        raise ValueError(
-            f"{p}: no positions at {len(missing)} pair-force steps (first {missing[:5]}): "
-            f"store particles/{group}/position at every pair-force step"
-        )
-    chunks = [selected[a : a + chunk_frames] for a in range(0, selected.size, chunk_frames)]
-
-    def read(chunk: np.ndarray) -> tuple[PairForceSeries, np.ndarray, np.ndarray]:
-        pf = read_pair_forces(p, frames=chunk)
-        traj = read_h5md(p, group=group, frames=[where[int(s)] for s in pf.step])
-        return pf, traj.position, traj.box
-
-    probe = GreenKuboFriction(cutoff, n_bins, kT, max_lag, **options)
-    for chunk in chunks:
-        probe.accumulate_mean_force(*read(chunk))
-    gk = GreenKuboFriction(
-        cutoff, n_bins, kT, max_lag, mean_force=probe.mean_force_table(), **options
-    )
-    for chunk in chunks:
-        gk.accumulate(*read(chunk))
-    return gk.compute(fit=fit, exponent=exponent, smoothing=smoothing, warn=warn)
-
-
-# --------------------------------------------------------------------------------------------
-# Time-scale separation
-
-
-def _correlation_time(acf: np.ndarray, dt: float, method: str) -> tuple[float, bool, bool]:
-    """(τ, decayed within the lags, resolved beyond the first interval) of a normalised ACF."""
-    target = 0.0 if method == "integral" else math.exp(-1.0)
-    below = np.flatnonzero(acf <= target)
-    if below.size == 0:
-        if method == "integral":
-            tau = dt * float(np.sum(acf) - 0.5 * acf[0] - 0.5 * acf[-1])
-            return tau, False, True
-        return math.nan, False, True
-    k = int(below[0])  # first lag at or below the target; acf[k − 1] above it
-    frac = (acf[k - 1] - target) / (acf[k - 1] - acf[k])
-    t_cross = (k - 1 + frac) * dt
-    if method == "integral":
-        # trapezoid to lag k − 1, then the linear piece down to the zero
-        tau = dt * float(np.sum(acf[:k]) - 0.5 * acf[0] - 0.5 * acf[k - 1])
-        tau += 0.5 * acf[k - 1] * frac * dt
-    else:
-        tau = t_cross
-    return tau, True, k > 1
-
-
-def timescale_separation(
-    source: str | os.PathLike[str] | None = None,
-    *,
-    velocities: np.ndarray | None = None,
-    forces: np.ndarray | None = None,
-    sample_dt: float | None = None,
-    mean_forces: np.ndarray | None = None,
-    group: str = "trajectory",
-    frames: Any = None,
-    max_lag: int | None = None,
-    method: str = "integral",
-    threshold: float = SEPARATION_THRESHOLD,
-    warn: bool = True,
-) -> TimescaleResult:
-    """Force correlation time τ_F against momentum relaxation time τ_v of single beads.
-
-    From a CG H5MD file (``source``, with velocity and force of ``particles/<group>``) or from
-    arrays ``velocities`` and ``forces`` (T, N, 3) every ``sample_dt`` ps. ``mean_forces``
-    (T, N, 3), optional, are subtracted from the forces first (e.g. the CG conservative forces on
-    the same frames, so that only the fluctuating force enters τ_F; the bead total force also
-    carries the mean force, whose correlation time is that of the structure). Both ACFs are
-    averaged over beads and all time origins (FFT) up to ``max_lag`` lags (default T/2) and
-    normalised at t = 0. ``method`` ``"integral"``: τ = ∫₀^{t₀} C(t) dt up to the first zero t₀
-    (trapezoid; to ``max_lag`` with a warning if C has not crossed zero, then τ is a lower
-    bound); ``"1/e"``: the first time C(t) = 1/e (linear interpolation). The time-scale
-    separation is poor when τ_F/τ_v > ``threshold`` (0.1, see the module doc): then the result
-    warns that the Markovian DPD friction is not justified.
-    """
-    if method not in ("integral", "1/e"):
-        raise ValueError(f"method {method!r}: must be 'integral' or '1/e'")
-    if source is not None:
-        traj = read_h5md(source, group=group, frames=frames)
-        if traj.velocity is None or traj.force is None:
-            missing = " and ".join(
-                name
-                for name, a in (("velocity", traj.velocity), ("force", traj.force))
-                if a is None
-            )
-            raise EstimatorError(
-                f"{source}: particles/{group} has no {missing}; the time-scale check needs both "
-                "(map a trajectory that stores velocities and forces)"
-            )
-        velocities, forces = traj.velocity, traj.force
-        if traj.time.size >= 2:
-            steps = np.diff(traj.time)
-            if not np.allclose(steps, steps[0], rtol=1e-6):
-                raise EstimatorError(f"{source}: frames are not evenly spaced in time")
-            file_dt = float(steps[0])
-            if sample_dt is not None and not math.isclose(sample_dt, file_dt, rel_tol=1e-6):
-                raise ValueError(f"sample_dt = {sample_dt} ps, the file says {file_dt} ps")
-            sample_dt = file_dt
-    if velocities is None or forces is None:
-        raise ValueError("give an H5MD path or both velocities and forces arrays")
-    v = np.asarray(velocities, dtype=np.float64)
-    f = np.asarray(forces, dtype=np.float64)
-    if v.ndim != 3 or v.shape[2] != 3 or f.shape != v.shape:
-        raise ValueError(f"velocities and forces must be (T, N, 3) alike: {v.shape}, {f.shape}")
-    if mean_forces is not None:
-        mf = np.asarray(mean_forces, dtype=np.float64)
-        if mf.shape != f.shape:
-            raise ValueError(f"mean_forces must have shape {f.shape}, got {mf.shape}")
-        f = f - mf
-    if sample_dt is None or not (math.isfinite(sample_dt) and sample_dt > 0.0):
-        raise ValueError(f"sample_dt = {sample_dt} ps: give a positive sampling interval")
-    n_t = v.shape[0]
-    if n_t < 4:
-        raise ValueError(f"{n_t} frames: need at least 4 for correlation times")
-    lags = n_t // 2 if max_lag is None else min(int(max_lag), n_t - 1)
-    if lags < 1:
-        raise ValueError(f"max_lag = {max_lag}: must be >= 1")
-    c_v = summed_autocorrelation(v, lags)
-    c_f = summed_autocorrelation(f, lags)
-    if c_v[0] <= 0.0 or c_f[0] <= 0.0:
-        raise ValueError("velocities or forces are all zero: no correlation time")
-    c_v = c_v / c_v[0]
-    c_f = c_f / c_f[0]
-    dt = float(sample_dt)
-    tau_v, v_decayed, _ = _correlation_time(c_v, dt, method)
-    tau_f, f_decayed, f_resolved = _correlation_time(c_f, dt, method)
-    messages = []
-    if not v_decayed:
-        messages.append(
-            f"the VACF has not decayed to {'zero' if method == 'integral' else '1/e'} within "
-            f"{lags} lags ({lags * dt:g} ps): τ_v is a lower bound or undefined; use longer "
-            "series or a larger max_lag"
-        )
-    if not f_decayed:
-        messages.append(
-            f"the force ACF has not decayed within {lags} lags ({lags * dt:g} ps): the force "
-            "is not a fast variable"
-        )
-    ratio = tau_f / tau_v if tau_v > 0.0 else math.nan
-    separated = bool(math.isfinite(ratio) and ratio <= threshold)
-    if math.isfinite(ratio) and not separated:
-        bound = "" if f_resolved else " (an upper bound: τ_F is not resolved by the sampling)"
-        messages.append(
-            f"poor time-scale separation: τ_F/τ_v = {ratio:.3g}{bound} > {threshold:g} "
-            f"(τ_F = {tau_f:.3g} ps, τ_v = {tau_v:.3g} ps): the force does not decorrelate "
-            "much faster than the momentum, so the Markovian DPD friction is not justified "
-            "(expect memory effects and a plateau-dependent γ)"
-        )
-    if warn:
-        for m in messages:
-            _warnings.warn(m, GreenKuboWarning, stacklevel=2)
-    return TimescaleResult(
-        lag_time=_read_only(np.arange(lags + 1) * dt),
-        force_acf=_read_only(c_f),
-        velocity_acf=_read_only(c_v),
-        tau_force=float(tau_f),
-        tau_velocity=float(tau_v),
-        ratio=float(ratio),
-        threshold=float(threshold),
-        separated=separated,
-        force_resolved=bool(f_resolved),
-        method=method,
-        sample_dt=dt,
-        warnings=tuple(messages),
-    )

@@ -1,4 +1,4 @@
-"""Iterative Boltzmann inversion (IBI) with the built-in DPD engine (DESIGN §5).
+"""Iterative Boltzmann inversion (IBI) with the built-in DPD engine: the driver (DESIGN §5).
 
 One potential per unordered bead-type pair (a, b), all updated from one engine run per
 iteration. The single-type form (a 1-D target g(r), one pair A–A) is the special case T = 1.
@@ -13,35 +13,10 @@ Start. U₀^p = :func:`~mzdpd.estimators.boltzmann.boltzmann_inversion` of the t
 Iteration k. Run the engine (integrator ``"shardlow"``, friction ``friction``) with the force
 tables of every U_k^p: ``equilibration_steps`` steps, then ``production_steps`` steps sampling
 every g_k^p every ``rdf_interval`` steps in the bins of the target (block errors over
-``n_blocks`` blocks) and the mean pressure P_k (thermo every ``rdf_interval`` steps). Then, per
-pair::
-
-    ΔU^p(r_j) = α k_BT ln(g_k^p(r_j) / g_target^p(r_j))   on the *updated* bins, where both
-                                                          g > max(n_sigma σ, g_floor)
-    ΔU^p      ← running mean of ΔU^p over ``smooth_window`` updated bins (optional, below)
-    ΔU^p(r)   = linear interpolation of ΔU^p between updated bins, held constant beyond the first
-                and last of them (never log 0; in the core, where g = 0, U_k keeps its shape and
-                its force, only shifted so that U stays continuous)
-    U_{k+1}^p = U_k^p + ΔU^p + ΔU_P^p,   then shifted so that U_{k+1}^p(r_c^p) = 0
-    f_{k+1}^p = −dU_{k+1}^p/dr    (``np.gradient`` on the non-uniform grid, second order)
-
-Smoothing (``smooth_window`` w, in bins; w <= 1: off). ΔU^p on the sequence of updated bins is
-replaced by its centred running mean over 2h + 1 bins, h = w // 2 (an even w is rounded up to
-w + 1), the window shrinking symmetrically near the ends of the sequence (half-width
-min(h, j, n − 1 − j) at position j, so the first and last updated bins are kept as they are and a
-linear trend is not biased). It damps the bin-to-bin noise of ln(g_k/g_target), which otherwise
-accumulates in U over the iterations.
-
-Pressure correction (optional, ``pressure_target`` in kJ mol⁻¹ nm⁻³; Reith et al. 2003,
-Wang et al. 2009 ramp). One amplitude A per iteration, applied to **every** pair, each with its
-own cutoff (the usual choice for mixtures; it keeps the relative cross interactions)::
-
-    ΔU_P^p(r) = A (1 − r/r_c^p),
-    A = −pressure_alpha · sign(P_k − P_target) · min(k_BT, |P_k − P_target|/ρ)
-
-with ρ = N/V the total number density (|ΔP|/ρ is an energy, kJ/mol), so that |A| never exceeds
-``pressure_alpha`` k_BT (0.1 k_BT by default, the usual cap) and shrinks near the target.
-A > 0 (too low pressure) adds a repulsive ramp, A < 0 an attractive one.
+``n_blocks`` blocks) and the mean pressure P_k (thermo every ``rdf_interval`` steps). Then
+update every potential by the rule of :mod:`mzdpd.estimators.ibi.update` (damping ``alpha``,
+``smooth_window``, the optional pressure ramp). With ``checkpoint_dir`` every finished
+iteration is saved (:mod:`mzdpd.estimators.ibi.checkpoint`) and a rerun resumes from the last.
 
 Error and its noise. Per pair p, with ∫ over the target bins (r < r_max)::
 
@@ -77,13 +52,6 @@ The result's ``best_index`` is the iteration of smallest aggregate ε, and the r
 interactions are that iteration's potentials (the set that produced its g_k, all pairs together
 since they act together), not the untested next update.
 
-Checkpoints. With ``checkpoint_dir``, each finished iteration k is written atomically
-(:func:`mzdpd.io.atomic.atomic_output`) to ``iteration_{k:03d}.npz``: its record (every pair),
-the next potentials U_{k+1}^p and the final engine state. :meth:`IterativeBoltzmannInversion.run`
-with the same directory loads the existing files and continues with iteration k + 1 from that
-state (the ``initial_state`` argument is then only used if there is no checkpoint). Files of the
-single-type format written before multi-type IBI are read as well.
-
 Units: r nm, U kJ/mol, f kJ mol⁻¹ nm⁻¹, P kJ mol⁻¹ nm⁻³, masses amu, friction amu/ps, k_BT kJ/mol.
 """
 
@@ -102,8 +70,15 @@ import numpy as np
 from mzdpd.analysis import RadialDistribution, RDFResult, RDFSampler
 from mzdpd.dpd.engine import DPDEngine, SimulationBlowUp, State
 from mzdpd.estimators.boltzmann import PotentialTable, boltzmann_inversion, to_pair_interaction
+from mzdpd.estimators.ibi.checkpoint import load_iterations, save_iteration
+from mzdpd.estimators.ibi.records import IBIIteration, IBIPairRecord, IBIResult
+from mzdpd.estimators.ibi.update import (
+    force_from_potential,
+    pair_update,
+    pressure_ramp,
+    shift_to_cutoff,
+)
 from mzdpd.estimators.rdf import EstimatorError, EstimatorWarning
-from mzdpd.io.atomic import atomic_output
 from mzdpd.model.cgmodel import (
     CGModel,
     FrictionTerm,
@@ -113,202 +88,10 @@ from mzdpd.model.cgmodel import (
     WeightFriction,
 )
 
-__all__ = ["IBIIteration", "IBIPairRecord", "IBIResult", "IterativeBoltzmannInversion"]
+__all__ = ["IterativeBoltzmannInversion"]
 
 _SQRT_2_PI = math.sqrt(2.0 / math.pi)
 _DEFAULT_FRICTION = WeightFriction(4.5)
-_CHECKPOINT_FORMAT = 2
-
-
-def _ro(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=np.float64)
-    a.flags.writeable = False
-    return a
-
-
-def _running_mean(x: np.ndarray, window: int) -> np.ndarray:
-    """Centred running mean over 2h + 1 points, h = ``window`` // 2, the half-width shrinking
-    symmetrically at the ends (min(h, j, n − 1 − j) at point j); ``window`` <= 1: a copy."""
-    x = np.asarray(x, dtype=np.float64)
-    h = int(window) // 2
-    if h < 1 or x.size < 3:
-        return x.copy()
-    j = np.arange(x.size)
-    hw = np.minimum(h, np.minimum(j, x.size - 1 - j))
-    c = np.concatenate([[0.0], np.cumsum(x)])
-    return (c[j + hw + 1] - c[j - hw]) / (2 * hw + 1)
-
-
-# ---------------------------------------------------------------------------------------------
-# Records
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class IBIPairRecord:
-    """One pair (a, b) of one IBI iteration k: the potential U_k^p that was run and its g_k^p.
-
-    r, potential, force : the pair's grid (nm), U_k^p (kJ/mol, U(r_c) = 0) and f = −dU/dr
-        (kJ mol⁻¹ nm⁻¹).
-    rdf_g, rdf_error : g_k^p and its block error in the target bins.
-    error, error_noise : ε_k^p and noise_k^p (module docstring).
-    n_updated : bins where the update ln(g_k/g_target) was applied.
-    """
-
-    type_a: str
-    type_b: str
-    r: np.ndarray
-    potential: np.ndarray
-    force: np.ndarray
-    rdf_g: np.ndarray
-    rdf_error: np.ndarray
-    error: float
-    error_noise: float
-    n_updated: int
-
-    def __post_init__(self) -> None:
-        for name in ("r", "potential", "force", "rdf_g", "rdf_error"):
-            object.__setattr__(self, name, _ro(getattr(self, name)))
-
-    @property
-    def name(self) -> str:
-        return f"{self.type_a}-{self.type_b}"
-
-
-@dataclass(frozen=True, eq=False)
-class IBIIteration:
-    """One IBI iteration k: every pair's record and the run's pressure.
-
-    pairs : one :class:`IBIPairRecord` per unordered type pair (a <= b by type index).
-    error, error_noise : the pair-count weighted aggregate ε_k and noise_k (module docstring;
-        for one type, those of the one pair).
-    pressure, pressure_error : mean P_k and its block error, kJ mol⁻¹ nm⁻³.
-    pressure_shift : amplitude A of the pressure ramp applied after this iteration (kJ/mol).
-
-    ``r``, ``potential``, ``force``, ``rdf_g``, ``rdf_error`` and ``n_updated`` are those of the
-    one pair of a single-type IBI (an error with several pairs: use :meth:`pair`).
-    """
-
-    index: int
-    pairs: tuple[IBIPairRecord, ...]
-    error: float
-    error_noise: float
-    pressure: float
-    pressure_error: float
-    pressure_shift: float
-
-    def pair(self, a: str, b: str) -> IBIPairRecord:
-        """The record of bead types ``a`` and ``b`` (either order)."""
-        for p in self.pairs:
-            if {p.type_a, p.type_b} == {a, b}:
-                return p
-        names = [p.name for p in self.pairs]
-        raise EstimatorError(f"IBI iteration {self.index}: no pair {a}-{b} (pairs: {names})")
-
-    @property
-    def pair_errors(self) -> dict[str, float]:
-        """ε_k^p by pair name ``"a-b"``."""
-        return {p.name: p.error for p in self.pairs}
-
-    def _single(self) -> IBIPairRecord:
-        if len(self.pairs) != 1:
-            raise EstimatorError(
-                f"IBI iteration {self.index} has {len(self.pairs)} pairs "
-                f"({[p.name for p in self.pairs]}): use iteration.pair(a, b)"
-            )
-        return self.pairs[0]
-
-    @property
-    def r(self) -> np.ndarray:
-        return self._single().r
-
-    @property
-    def potential(self) -> np.ndarray:
-        return self._single().potential
-
-    @property
-    def force(self) -> np.ndarray:
-        return self._single().force
-
-    @property
-    def rdf_g(self) -> np.ndarray:
-        return self._single().rdf_g
-
-    @property
-    def rdf_error(self) -> np.ndarray:
-        return self._single().rdf_error
-
-    @property
-    def n_updated(self) -> int:
-        return self._single().n_updated
-
-
-@dataclass(frozen=True, eq=False)
-class IBIResult:
-    """What :meth:`IterativeBoltzmannInversion.run` returns.
-
-    iterations : every iteration run (including resumed ones), in order.
-    best_index : index into ``iterations`` of the smallest aggregate ε.
-    converged : True when the convergence criterion was met (by every pair).
-    status : ``"converged" | "stalled" | "diverged" | "max_iterations"``.
-    interactions : one :class:`~mzdpd.model.PairInteraction` per type pair, from the best
-        iteration (conservative table and the runs' friction).
-    tables : their :class:`~mzdpd.estimators.boltzmann.PotentialTable`, in the same order.
-    model : the :class:`~mzdpd.model.CGModel` of the best iteration (the runs' friction).
-    final_state : the engine state after the last iteration.
-    warnings : messages also issued as :class:`EstimatorWarning`.
-
-    ``pair`` and ``table`` are the interaction and table of a single-type IBI.
-    """
-
-    iterations: tuple[IBIIteration, ...]
-    best_index: int
-    converged: bool
-    status: str
-    interactions: tuple[PairInteraction, ...]
-    tables: tuple[PotentialTable, ...]
-    model: CGModel
-    final_state: State
-    warnings: tuple[str, ...]
-
-    @property
-    def best(self) -> IBIIteration:
-        return self.iterations[self.best_index]
-
-    @property
-    def errors(self) -> np.ndarray:
-        """Aggregate ε_k of every iteration."""
-        return np.array([it.error for it in self.iterations])
-
-    def pair_errors(self, a: str, b: str) -> np.ndarray:
-        """ε_k^p of pair (a, b) in every iteration."""
-        return np.array([it.pair(a, b).error for it in self.iterations])
-
-    def _index(self, a: str, b: str) -> int:
-        for i, p in enumerate(self.interactions):
-            if p.key == frozenset((a, b)):
-                return i
-        raise EstimatorError(f"IBI result: no pair {a}-{b}")
-
-    def interaction(self, a: str, b: str) -> PairInteraction:
-        """The best iteration's :class:`PairInteraction` of bead types ``a`` and ``b``."""
-        return self.interactions[self._index(a, b)]
-
-    def table_of(self, a: str, b: str) -> PotentialTable:
-        """The best iteration's :class:`PotentialTable` of bead types ``a`` and ``b``."""
-        return self.tables[self._index(a, b)]
-
-    @property
-    def pair(self) -> PairInteraction:
-        if len(self.interactions) != 1:
-            raise EstimatorError("IBI result with several pairs: use result.interaction(a, b)")
-        return self.interactions[0]
-
-    @property
-    def table(self) -> PotentialTable:
-        if len(self.tables) != 1:
-            raise EstimatorError("IBI result with several pairs: use result.table_of(a, b)")
-        return self.tables[0]
 
 
 @dataclass(eq=False)
@@ -369,7 +152,8 @@ class IterativeBoltzmannInversion:
     max_iterations : maximum number of engine runs (iterations), including resumed ones.
     pressure_target, pressure_alpha : the optional pressure ramp (None: off), one A for all
         pairs.
-    smooth_window : running-mean window of the update ΔU in bins (0: off; module docstring).
+    smooth_window : running-mean window of the update ΔU in bins (0: off; see
+        :mod:`mzdpd.estimators.ibi.update`).
     dt : time step, ps. equilibration_steps, production_steps, rdf_interval : per iteration.
     seed : noise seed; iteration k uses ``seed + k``.
     n_blocks, n_sigma, g_floor, convergence_factor : error blocks, reliable-bin rule,
@@ -574,16 +358,11 @@ class IterativeBoltzmannInversion:
     # ---- pieces ----------------------------------------------------------------------------
     @staticmethod
     def _shift(pair: _Pair, u: np.ndarray) -> np.ndarray:
-        """U(r_c) by linear extrapolation from the last two bins below r_c, then U − U(r_c)."""
-        u = np.array(u, dtype=np.float64)
-        ra, rb = pair.grid[-3], pair.grid[-2]
-        ua, ub = u[-3], u[-2]
-        u[-1] = ub + (ub - ua) * (pair.cutoff - rb) / (rb - ra)
-        return u - u[-1]
+        return shift_to_cutoff(pair.grid, pair.cutoff, u)
 
     @staticmethod
     def _force(pair: _Pair, u: np.ndarray) -> np.ndarray:
-        return -np.gradient(u, pair.grid, edge_order=2)
+        return force_from_potential(pair.grid, u)
 
     def force_of(self, u: np.ndarray, pair: int = 0) -> np.ndarray:
         """f = −dU/dr on pair ``pair``'s grid (``np.gradient``, second order, non-uniform)."""
@@ -643,31 +422,12 @@ class IterativeBoltzmannInversion:
         noise = np.array([s for _, s in per])
         return float(np.sum(w * eps) / np.sum(w)), float(np.sum(w * noise) / np.sum(w))
 
-    def _pair_update(
-        self, pair: _Pair, u: np.ndarray, g: np.ndarray, g_error: np.ndarray
-    ) -> tuple[np.ndarray, int]:
-        """U_k^p + ΔU^p (before the pressure ramp and the shift) and the bins updated."""
-        k = pair.k_end
-        gt, st = pair.g_target[:k], pair.g_target_error[:k]
-        gk, sk = g[:k], g_error[:k]
-        ok = (gt > np.maximum(self.n_sigma * st, self.g_floor)) & (
-            gk > np.maximum(self.n_sigma * sk, self.g_floor)
-        )
-        du = np.zeros(pair.grid.size)
-        if np.any(ok):
-            r_bins = self.r[:k][ok]
-            du_bins = self.alpha * self.kT * np.log(gk[ok] / gt[ok])
-            du_bins = _running_mean(du_bins, self.smooth_window)
-            du = np.interp(pair.grid, r_bins, du_bins)  # constant beyond the end bins
-        return u + du, int(np.count_nonzero(ok))
-
     def pressure_shift(self, pressure: float, density: float) -> float:
         """Amplitude A (kJ/mol) of the pressure ramp for a run at ``pressure`` and number
         density ``density`` (nm⁻³); 0 without a pressure target."""
-        if self.pressure_target is None or not math.isfinite(pressure):
-            return 0.0
-        dp = pressure - self.pressure_target
-        return -self.pressure_alpha * math.copysign(1.0, dp) * min(self.kT, abs(dp) / density)
+        return pressure_ramp(
+            pressure, density, target=self.pressure_target, alpha=self.pressure_alpha, kT=self.kT
+        )
 
     def update(
         self,
@@ -693,7 +453,21 @@ class IterativeBoltzmannInversion:
             ges = [np.asarray(g_error)[p.a, p.b] for p in self.pairs]
         out, n_up = [], []
         for p, up, gp, gep in zip(self.pairs, us, gs, ges, strict=True):
-            v, n = self._pair_update(p, np.asarray(up, dtype=np.float64), gp, gep)
+            v, n = pair_update(
+                np.asarray(up, dtype=np.float64),
+                gp,
+                gep,
+                p.g_target,
+                p.g_target_error,
+                self.r,
+                p.grid,
+                p.k_end,
+                alpha=self.alpha,
+                kT=self.kT,
+                n_sigma=self.n_sigma,
+                g_floor=self.g_floor,
+                smooth_window=self.smooth_window,
+            )
             if a != 0.0:
                 v = v + a * (1.0 - p.grid / p.cutoff)
             out.append(self._shift(p, v))
@@ -764,109 +538,6 @@ class IterativeBoltzmannInversion:
         )
         return record, u_next, run.state
 
-    # ---- checkpoints -------------------------------------------------------------------------
-    @staticmethod
-    def _save(path: Path, it: IBIIteration, u_next: Sequence[np.ndarray], state: State) -> None:
-        arrays: dict[str, Any] = {
-            "format": _CHECKPOINT_FORMAT,
-            "index": it.index,
-            "n_pairs": len(it.pairs),
-            "pair_names": np.array([[p.type_a, p.type_b] for p in it.pairs], dtype=str),
-            "error": it.error,
-            "error_noise": it.error_noise,
-            "pressure": it.pressure,
-            "pressure_error": it.pressure_error,
-            "pressure_shift": it.pressure_shift,
-            "positions": state.positions,
-            "velocities": state.velocities,
-            "box": state.box,
-            "types": state.types,
-            "step": state.step,
-            "time": state.time,
-        }
-        for i, (p, u) in enumerate(zip(it.pairs, u_next, strict=True)):
-            for name in ("r", "potential", "force", "rdf_g", "rdf_error"):
-                arrays[f"p{i}_{name}"] = getattr(p, name)
-            arrays[f"p{i}_error"] = p.error
-            arrays[f"p{i}_error_noise"] = p.error_noise
-            arrays[f"p{i}_n_updated"] = p.n_updated
-            arrays[f"p{i}_next_potential"] = u
-        with atomic_output(path) as tmp, open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-
-    def _read_pairs(self, d: Any, f: Path) -> tuple[list[IBIPairRecord], list[np.ndarray]]:
-        if "n_pairs" in d:
-            keys = [f"p{i}_" for i in range(int(d["n_pairs"]))]
-            names = [tuple(str(s) for s in row) for row in d["pair_names"]]
-        else:  # the single-type format: one pair, unprefixed keys
-            keys, names = [""], [(self.bead_types[0], self.bead_types[0])]
-        expected = [(p.type_a, p.type_b) for p in self.pairs]
-        if names != expected:
-            raise EstimatorError(
-                f"IBI checkpoint {f} holds pairs {names}, this run {expected}; use an empty "
-                "checkpoint_dir"
-            )
-        records, nexts = [], []
-        for key, p in zip(keys, self.pairs, strict=True):
-            r = d[f"{key}r"]
-            if r.shape != p.grid.shape or not np.allclose(r, p.grid):
-                raise EstimatorError(
-                    f"IBI checkpoint {f} does not belong to this run (the grid of pair {p.name} "
-                    "differs); use an empty checkpoint_dir"
-                )
-            records.append(
-                IBIPairRecord(
-                    type_a=p.type_a,
-                    type_b=p.type_b,
-                    r=r,
-                    potential=d[f"{key}potential"],
-                    force=d[f"{key}force"],
-                    rdf_g=d[f"{key}rdf_g"],
-                    rdf_error=d[f"{key}rdf_error"],
-                    error=float(d[f"{key}error"]),
-                    error_noise=float(d[f"{key}error_noise"]),
-                    n_updated=int(d[f"{key}n_updated"]),
-                )
-            )
-            nexts.append(np.array(d[f"{key}next_potential"]))
-        return records, nexts
-
-    def _load(self, directory: Path) -> tuple[list[IBIIteration], list[np.ndarray], State] | None:
-        files = sorted(directory.glob("iteration_[0-9][0-9][0-9].npz"))
-        if not files:
-            return None
-        records: list[IBIIteration] = []
-        u_next: list[np.ndarray] = []
-        for i, f in enumerate(files):
-            with np.load(f) as d:
-                if int(d["index"]) != i:
-                    raise EstimatorError(
-                        f"IBI checkpoint {f} does not belong to this run (index {int(d['index'])}"
-                        f", expected {i}); use an empty checkpoint_dir"
-                    )
-                pairs, u_next = self._read_pairs(d, f)
-                records.append(
-                    IBIIteration(
-                        index=i,
-                        pairs=tuple(pairs),
-                        error=float(d["error"]),
-                        error_noise=float(d["error_noise"]),
-                        pressure=float(d["pressure"]),
-                        pressure_error=float(d["pressure_error"]),
-                        pressure_shift=float(d["pressure_shift"]),
-                    )
-                )
-                if i == len(files) - 1:
-                    state = State(
-                        d["positions"],
-                        d["velocities"],
-                        d["box"],
-                        d["types"],
-                        step=int(d["step"]),
-                        time=float(d["time"]),
-                    )
-        return records, u_next, state
-
     # ---- the loop ----------------------------------------------------------------------------
     def _converged(self, it: IBIIteration) -> list[bool]:
         return [p.error <= self.convergence_factor * p.error_noise for p in it.pairs]
@@ -922,7 +593,13 @@ class IterativeBoltzmannInversion:
             )
         n_bi = len(messages)
         directory = None if checkpoint_dir is None else Path(checkpoint_dir)
-        loaded = None if directory is None else self._load(directory)
+        loaded = (
+            None
+            if directory is None
+            else load_iterations(
+                directory, [(p.type_a, p.type_b, p.grid) for p in self.pairs], self.bead_types[0]
+            )
+        )
         if loaded is None:
             records: list[IBIIteration] = []
             u = [p.initial_potential for p in self.pairs]
@@ -950,7 +627,7 @@ class IterativeBoltzmannInversion:
             records.append(record)
             if directory is not None:
                 directory.mkdir(parents=True, exist_ok=True)
-                self._save(directory / f"iteration_{index:03d}.npz", record, u, state)
+                save_iteration(directory / f"iteration_{index:03d}.npz", record, u, state)
             status = self._status(records)
         best = int(np.argmin([it.error for it in records]))
         last = records[-1]

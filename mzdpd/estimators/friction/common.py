@@ -1,0 +1,38 @@
+"""What the Green–Kubo modules share: their warning class and small helpers."""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any
+
+import numpy as np
+
+from mzdpd.estimators.rdf import EstimatorWarning
+
+__all__ = ["GreenKuboWarning", "bin_ranges", "read_only"]
+
+
+class GreenKuboWarning(EstimatorWarning):
+    """A Green–Kubo estimate is unreliable (no plateau, too short, poor time-scale separation)."""
+
+
+def read_only(a: Any) -> np.ndarray:
+    a = np.array(a)
+    a.flags.writeable = False
+    return a
+
+
+def bin_ranges(mask: np.ndarray, edges: np.ndarray) -> str:
+    """'0.10–0.30, 0.90–1.00 nm (bins 1–2, 9)' for the True runs of ``mask``."""
+    idx = np.flatnonzero(mask)
+    if idx.size == 0:
+        return "none"
+    runs, start = [], idx[0]
+    for a, b in itertools.pairwise(idx):
+        if b != a + 1:
+            runs.append((start, a))
+            start = b
+    runs.append((start, idx[-1]))
+    r_text = ", ".join(f"{edges[a]:.3g}–{edges[b + 1]:.3g}" for a, b in runs)
+    b_text = ", ".join(f"{a}" if a == b else f"{a}–{b}" for a, b in runs)
+    return f"r = {r_text} nm (bins {b_text})"

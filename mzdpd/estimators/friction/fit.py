@@ -1,0 +1,190 @@
+"""Smooth friction γ(r) through the Green–Kubo points, vanishing at r_c (DESIGN §5).
+
+The γ(r) points that reached their plateau are fitted by weighted least squares to
+γ₀ (1 − r/r_c)^s (s free, or fixed with ``exponent``) → :class:`~mzdpd.model.WeightFriction`,
+or smoothed by a weighted smoothing spline pinned to 0 at r_c →
+:class:`~mzdpd.model.TabulatedFriction`; both vanish at r_c.
+
+Units: r nm, γ amu ps⁻¹.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mzdpd.estimators.friction.common import read_only
+from mzdpd.model.cgmodel import TabulatedFriction, WeightFriction
+
+__all__ = ["FIT_METHODS", "FrictionFit", "fit_friction"]
+
+FIT_METHODS = ("weight", "spline")
+
+
+@dataclass(frozen=True, eq=False)
+class FrictionFit:
+    """A smooth friction γ(r) through the Green–Kubo points, vanishing at r_c.
+
+    ``method`` ``"weight"``: γ₀ (1 − r/r_c)^s by weighted least squares (weights 1/σ²);
+    ``gamma0`` (amu/ps) and ``exponent`` s with their standard errors (from the Gauss–Newton
+    covariance, scaled by √χ²_red when χ²_red > 1; the exponent error is 0 when s was fixed).
+    ``"spline"``: a weighted smoothing spline (``gamma0``, ``exponent`` NaN), tabulated on
+    ``term.r``. ``chi2_reduced`` = χ²/(n − n_parameters) of the points used (``r_used``);
+    ``term`` is the model term for :class:`~mzdpd.model.PairInteraction`.
+    """
+
+    method: str
+    term: WeightFriction | TabulatedFriction
+    gamma0: float
+    gamma0_error: float
+    exponent: float
+    exponent_error: float
+    chi2_reduced: float
+    r_used: np.ndarray
+
+    def __call__(self, r: np.ndarray, cutoff: float) -> np.ndarray:
+        return self.term.friction(np.asarray(r, dtype=np.float64), cutoff)
+
+
+def fit_friction(
+    r: np.ndarray,
+    gamma: np.ndarray,
+    error: np.ndarray,
+    cutoff: float,
+    *,
+    method: str = "weight",
+    exponent: float | None = None,
+    smoothing: float | None = None,
+    table_points: int = 201,
+    bin_r: np.ndarray | None = None,
+    bin_weights: np.ndarray | None = None,
+) -> FrictionFit:
+    """Fit friction points γ(r) ± σ (amu/ps) by a function that vanishes at r_c.
+
+    ``"weight"``: weighted least squares of γ₀ (1 − r/r_c)^s; s is fitted on [0, 8] unless
+    ``exponent`` fixes it (then the fit is linear in γ₀). ``"spline"``: a cubic smoothing spline
+    with weights 1/σ² and an anchor γ(r_c) = 0 of 1000× the largest weight, tabulated on
+    ``table_points`` radii from 0 to r_c, clipped at 0 and held constant below the first point
+    (no data there to say otherwise).
+
+    A point that is a bin average rather than a value at ``r``: give ``bin_r`` (P, M) radii
+    and ``bin_weights`` (P, M) their sample counts, and the ``"weight"`` model is averaged the
+    same way, Σ_m w γ(r_m)/Σ_m w (the spline is fitted at ``r``, best the bins' mean radii).
+    """
+    r = np.asarray(r, dtype=np.float64)
+    y = np.asarray(gamma, dtype=np.float64)
+    sig = np.asarray(error, dtype=np.float64)
+    if not (r.shape == y.shape == sig.shape and r.ndim == 1):
+        raise ValueError("r, gamma and error must be 1-D arrays of one length")
+    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(sig)) and np.all(sig > 0.0)):
+        raise ValueError("gamma must be finite and error finite and > 0")
+    if np.any(r < 0.0) or np.any(r >= cutoff):
+        raise ValueError(f"r must lie in [0, r_c = {cutoff}) nm")
+    w = 1.0 / sig**2
+    if method == "weight":
+        if bin_r is None:
+            xs_bin = (1.0 - r / cutoff)[:, None]
+            ws_bin = np.ones_like(xs_bin)
+        else:
+            xs_bin = 1.0 - np.asarray(bin_r, dtype=np.float64) / cutoff
+            ws_bin = np.asarray(bin_weights, dtype=np.float64)
+            if xs_bin.shape != ws_bin.shape or xs_bin.shape[0] != r.size:
+                raise ValueError("bin_r and bin_weights must be (P, M) alike, P = len(r)")
+            if np.any(xs_bin < 0.0) or np.any(ws_bin < 0.0) or np.any(ws_bin.sum(1) <= 0.0):
+                raise ValueError("bin_r must lie in [0, r_c] and bin_weights be >= 0, > 0 per bin")
+        ws_bin = ws_bin / ws_bin.sum(1, keepdims=True)
+
+        def averaged(s: float) -> tuple[np.ndarray, np.ndarray]:
+            """⟨x^s⟩ and ⟨x^s ln x⟩ per point (x = 1 − r/r_c; x ln x → 0 at x = 0)."""
+            xs = xs_bin**s
+            with np.errstate(divide="ignore", invalid="ignore"):
+                log_x = np.where(xs_bin > 0.0, np.log(np.where(xs_bin > 0.0, xs_bin, 1.0)), 0.0)
+            return (ws_bin * xs).sum(1), (ws_bin * xs * log_x).sum(1)
+
+        def gamma0_at(s: float) -> tuple[float, float]:
+            basis = averaged(s)[0]
+            g0 = float(np.sum(w * basis * y) / np.sum(w * basis * basis))
+            return g0, float(np.sum(w * (y - g0 * basis) ** 2))
+
+        if exponent is None:
+            if r.size < 2:
+                raise ValueError("fitting the exponent needs at least 2 points")
+            from scipy.optimize import minimize_scalar
+
+            grid = np.linspace(0.0, 8.0, 161)
+            chi = np.array([gamma0_at(s)[1] for s in grid])
+            k = int(np.argmin(chi))
+            lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+            if hi > lo:
+                opt = minimize_scalar(
+                    lambda s: gamma0_at(s)[1],
+                    bounds=(lo, hi),
+                    method="bounded",
+                    options={"xatol": 1e-10},
+                )
+                s_best = float(opt.x)
+            else:
+                s_best = float(grid[k])
+            n_par = 2
+        else:
+            if not (math.isfinite(exponent) and exponent >= 0.0):
+                raise ValueError(f"exponent = {exponent}: must be finite and >= 0")
+            s_best = float(exponent)
+            n_par = 1
+        g0, chi2 = gamma0_at(s_best)
+        dof = r.size - n_par
+        chi2_red = chi2 / dof if dof > 0 else math.nan
+        scale = max(1.0, chi2_red) if math.isfinite(chi2_red) else 1.0
+        basis, basis_log = averaged(s_best)
+        if n_par == 2:
+            jac = np.stack([basis, g0 * basis_log], axis=1)
+            normal = jac.T @ (w[:, None] * jac)
+            try:
+                cov = np.linalg.inv(normal) * scale
+                g0_err, s_err = math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0))
+            except np.linalg.LinAlgError:
+                g0_err = s_err = math.nan
+        else:
+            g0_err = math.sqrt(scale / float(np.sum(w * basis * basis)))
+            s_err = 0.0
+        term = WeightFriction(max(g0, 0.0), s_best)
+        return FrictionFit(
+            method="weight",
+            term=term,
+            gamma0=g0,
+            gamma0_error=g0_err,
+            exponent=s_best,
+            exponent_error=s_err,
+            chi2_reduced=chi2_red,
+            r_used=read_only(r),
+        )
+    if method == "spline":
+        from scipy.interpolate import make_smoothing_spline
+
+        if r.size < 5:
+            raise ValueError("the smoothing spline needs at least 5 points")
+        order = np.argsort(r)
+        xs = np.append(r[order], cutoff)
+        ys = np.append(y[order], 0.0)
+        ws = np.append(w[order], 1000.0 * w.max())
+        spline = make_smoothing_spline(xs, ys, w=ws, lam=smoothing)
+        grid = np.linspace(0.0, cutoff, int(table_points))
+        values = spline(np.maximum(grid, xs[0]))
+        values = np.clip(values, 0.0, None)
+        values[-1] = 0.0
+        resid = (y - spline(r)) ** 2 * w
+        dof = r.size - 1
+        chi2_red = float(resid.sum() / dof) if dof > 0 else math.nan
+        return FrictionFit(
+            method="spline",
+            term=TabulatedFriction(grid, values),
+            gamma0=math.nan,
+            gamma0_error=math.nan,
+            exponent=math.nan,
+            exponent_error=math.nan,
+            chi2_reduced=chi2_red,
+            r_used=read_only(r),
+        )
+    raise ValueError(f"method {method!r}: must be one of {FIT_METHODS}")

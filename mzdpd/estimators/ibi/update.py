@@ -1,0 +1,117 @@
+"""The IBI update rule: U_{k+1} from U_k and the measured g_k (DESIGN §5).
+
+From U_k^p and the g_k^p and P_k measured with it in iteration k, per pair p::
+
+    ΔU^p(r_j) = α k_BT ln(g_k^p(r_j) / g_target^p(r_j))   on the *updated* bins, where both
+                                                          g > max(n_sigma σ, g_floor)
+    ΔU^p      ← running mean of ΔU^p over ``smooth_window`` updated bins (optional, below)
+    ΔU^p(r)   = linear interpolation of ΔU^p between updated bins, held constant beyond the first
+                and last of them (never log 0; in the core, where g = 0, U_k keeps its shape and
+                its force, only shifted so that U stays continuous)
+    U_{k+1}^p = U_k^p + ΔU^p + ΔU_P^p,   then shifted so that U_{k+1}^p(r_c^p) = 0
+    f_{k+1}^p = −dU_{k+1}^p/dr    (``np.gradient`` on the non-uniform grid, second order)
+
+Smoothing (``smooth_window`` w, in bins; w <= 1: off). ΔU^p on the sequence of updated bins is
+replaced by its centred running mean over 2h + 1 bins, h = w // 2 (an even w is rounded up to
+w + 1), the window shrinking symmetrically near the ends of the sequence (half-width
+min(h, j, n − 1 − j) at position j, so the first and last updated bins are kept as they are and a
+linear trend is not biased). It damps the bin-to-bin noise of ln(g_k/g_target), which otherwise
+accumulates in U over the iterations.
+
+Pressure correction (optional, ``pressure_target`` in kJ mol⁻¹ nm⁻³; Reith et al. 2003,
+Wang et al. 2009 ramp). One amplitude A per iteration, applied to **every** pair, each with its
+own cutoff (the usual choice for mixtures; it keeps the relative cross interactions)::
+
+    ΔU_P^p(r) = A (1 − r/r_c^p),
+    A = −pressure_alpha · sign(P_k − P_target) · min(k_BT, |P_k − P_target|/ρ)
+
+with ρ = N/V the total number density (|ΔP|/ρ is an energy, kJ/mol), so that |A| never exceeds
+``pressure_alpha`` k_BT (0.1 k_BT by default, the usual cap) and shrinks near the target.
+A > 0 (too low pressure) adds a repulsive ramp, A < 0 an attractive one.
+
+Units: r nm, U kJ/mol, f kJ mol⁻¹ nm⁻¹, P kJ mol⁻¹ nm⁻³, masses amu, friction amu/ps, k_BT kJ/mol.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "force_from_potential",
+    "pair_update",
+    "pressure_ramp",
+    "running_mean",
+    "shift_to_cutoff",
+]
+
+
+def running_mean(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred running mean over 2h + 1 points, h = ``window`` // 2, the half-width shrinking
+    symmetrically at the ends (min(h, j, n − 1 − j) at point j); ``window`` <= 1: a copy."""
+    x = np.asarray(x, dtype=np.float64)
+    h = int(window) // 2
+    if h < 1 or x.size < 3:
+        return x.copy()
+    j = np.arange(x.size)
+    hw = np.minimum(h, np.minimum(j, x.size - 1 - j))
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    return (c[j + hw + 1] - c[j - hw]) / (2 * hw + 1)
+
+
+def shift_to_cutoff(grid: np.ndarray, cutoff: float, u: np.ndarray) -> np.ndarray:
+    """U(r_c) by linear extrapolation from the last two bins below r_c, then U − U(r_c), on
+    ``grid`` = [0, bin centres below r_c, r_c] (kJ/mol)."""
+    u = np.array(u, dtype=np.float64)
+    ra, rb = grid[-3], grid[-2]
+    ua, ub = u[-3], u[-2]
+    u[-1] = ub + (ub - ua) * (cutoff - rb) / (rb - ra)
+    return u - u[-1]
+
+
+def force_from_potential(grid: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """f = −dU/dr on ``grid`` (``np.gradient``, second order, non-uniform), kJ mol⁻¹ nm⁻¹."""
+    return -np.gradient(u, grid, edge_order=2)
+
+
+def pair_update(
+    u: np.ndarray,
+    g: np.ndarray,
+    g_error: np.ndarray,
+    g_target: np.ndarray,
+    g_target_error: np.ndarray,
+    r: np.ndarray,
+    grid: np.ndarray,
+    k_end: int,
+    *,
+    alpha: float,
+    kT: float,
+    n_sigma: float,
+    g_floor: float,
+    smooth_window: int,
+) -> tuple[np.ndarray, int]:
+    """U_k + ΔU of one pair (before the pressure ramp and the shift) on ``grid``, and the number
+    of bins updated: the bins ``r[:k_end]`` below r_c where both g > max(n_sigma σ, g_floor)."""
+    k = k_end
+    gt, st = g_target[:k], g_target_error[:k]
+    gk, sk = g[:k], g_error[:k]
+    ok = (gt > np.maximum(n_sigma * st, g_floor)) & (gk > np.maximum(n_sigma * sk, g_floor))
+    du = np.zeros(grid.size)
+    if np.any(ok):
+        r_bins = r[:k][ok]
+        du_bins = alpha * kT * np.log(gk[ok] / gt[ok])
+        du_bins = running_mean(du_bins, smooth_window)
+        du = np.interp(grid, r_bins, du_bins)  # constant beyond the end bins
+    return u + du, int(np.count_nonzero(ok))
+
+
+def pressure_ramp(
+    pressure: float, density: float, *, target: float | None, alpha: float, kT: float
+) -> float:
+    """Amplitude A (kJ/mol) of the pressure ramp A (1 − r/r_c) for a run at ``pressure``
+    (kJ mol⁻¹ nm⁻³) and number density ``density`` (nm⁻³); 0 without a ``target``."""
+    if target is None or not math.isfinite(pressure):
+        return 0.0
+    dp = pressure - target
+    return -alpha * math.copysign(1.0, dp) * min(kT, abs(dp) / density)
