@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mzdpd.estimators.fluctuating_force import mean_force_field
-from mzdpd.estimators.green_kubo import GreenKuboWarning, timescale_separation
+from mzdpd.estimators.friction import GreenKuboWarning, timescale_separation
 from mzdpd.io.h5md import H5MDWriter
 
 

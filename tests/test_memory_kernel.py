@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from mzdpd.estimators.green_kubo import friction_from_h5md
+from mzdpd.estimators.friction import friction_from_h5md
 from mzdpd.estimators.memory_kernel import (
     MemoryKernelWarning,
     PairMemoryKernel,

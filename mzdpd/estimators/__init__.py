@@ -6,9 +6,13 @@
   (:func:`boltzmann_inversion`, :class:`PotentialTable`, :func:`to_pair_interaction`);
 * :mod:`mzdpd.estimators.force_matching` — MS-CG force matching with B-splines
   (:class:`ForceMatching`, :func:`force_matching_from_h5md`);
-* :mod:`mzdpd.estimators.green_kubo` — Green–Kubo friction;
+* :mod:`mzdpd.estimators.friction` — Green–Kubo friction (:class:`GreenKuboFriction`,
+  :func:`friction_from_h5md`, :func:`fit_friction`) and the time-scale diagnostic
+  (:func:`timescale_separation`);
 * :mod:`mzdpd.estimators.ibi` — iterative Boltzmann inversion, one or several bead types
   (:class:`IterativeBoltzmannInversion`);
+* :mod:`mzdpd.estimators.memory_kernel` — pair memory kernels K∥(r, t), K⊥(r, t) and their
+  positive multi-exponential fit (:class:`PairMemoryKernel`);
 * :mod:`mzdpd.estimators.assemble` — the CG model from a potential route and a friction
   (:func:`assemble_model`).
 """
@@ -43,7 +47,7 @@ __all__ = [
 ]
 
 # ---- Green–Kubo friction --------------------------------------------------------------------
-from mzdpd.estimators.green_kubo import (
+from mzdpd.estimators.friction import (
     FrictionFit,
     FrictionResult,
     GreenKuboFriction,
@@ -84,3 +88,24 @@ from mzdpd.estimators.assemble import (  # noqa: E402
 )
 
 __all__ += ["FRICTION_VARIANTS", "PairFriction", "assemble_model", "file_sha256"]
+
+# ---- pair memory kernels (non-Markovian friction) ---------------------------------------------
+from mzdpd.estimators.memory_kernel import (  # noqa: E402
+    MemoryKernelFit,
+    MemoryKernelWarning,
+    PairMemoryKernel,
+    PairMemoryKernelResult,
+    fit_memory_kernel,
+    read_memory_kernel,
+    write_memory_kernel,
+)
+
+__all__ += [
+    "MemoryKernelFit",
+    "MemoryKernelWarning",
+    "PairMemoryKernel",
+    "PairMemoryKernelResult",
+    "fit_memory_kernel",
+    "read_memory_kernel",
+    "write_memory_kernel",
+]

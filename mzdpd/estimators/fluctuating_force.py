@@ -4,7 +4,7 @@ fluctuating force only (DESIGN §5).
 The bead force of the mapping is F_I = Σ_J F_IJ. Its conservative, mean-force part is
 Σ_J m(r_IJ) e_IJ, m(r) = ⟨e·F_IJ | r⟩ the radial mean pair force (kJ mol⁻¹ nm⁻¹), estimated
 from the file's own pair forces exactly as the Green–Kubo estimator does
-(:meth:`~mzdpd.estimators.green_kubo.GreenKuboFriction.mean_force_table`: fine bins placed at
+(:meth:`~mzdpd.estimators.friction.GreenKuboFriction.mean_force_table`: fine bins placed at
 their samples' mean distance, linear interpolation). F_I − Σ_J m(r_IJ) e_IJ is the fluctuating
 bead force δF_I = Σ_J δF_IJ (plus whatever the recorded pairs do not cover: bonded forces
 between beads, pairs beyond the mapping's pair cutoff). Its correlation time is τ_F of the
@@ -39,7 +39,7 @@ def mean_force_field(
     :class:`~mzdpd.estimators.rdf.EstimatorError` names the steps without pair forces."""
     import h5py
 
-    from mzdpd.estimators.green_kubo import GreenKuboFriction
+    from mzdpd.estimators.friction import GreenKuboFriction
 
     p = Path(path)
     with h5py.File(p, "r") as f:

@@ -7,7 +7,7 @@ For a bead pair (I, J) at distance r, e = R_IJ/r, v = V_I − V_J, the Mori–Zw
 
 with K = K∥ ee + K⊥ (1 − ee). From the fluctuating pair forces δF = F − m(r) e of the mapping
 (the same accumulation, bins, projections and error blocks as
-:class:`~mzdpd.estimators.green_kubo.GreenKuboFriction`, see its module doc)::
+:class:`~mzdpd.estimators.friction.GreenKuboFriction`, see its module doc)::
 
     K∥(r, t_k) = β   ⟨δF∥(t_k) δF∥(0)⟩                     (amu ps⁻² = kJ mol⁻¹ nm⁻²)
     K⊥(r, t_k) = β/2 ⟨δF⊥(t_k)·δF⊥(0)⟩                     (per transverse component)
@@ -65,12 +65,8 @@ from typing import Any
 
 import numpy as np
 
-from mzdpd.estimators.green_kubo import (  # _block_error: moves to mzdpd.analysis (C)
-    FrictionResult,
-    GreenKuboFriction,
-    GreenKuboWarning,
-    _block_error,
-)
+from mzdpd.analysis import block_error
+from mzdpd.estimators.friction import FrictionResult, GreenKuboFriction, GreenKuboWarning
 from mzdpd.io.atomic import atomic_h5
 from mzdpd.io.h5md import read_h5md, read_pair_forces
 
@@ -231,17 +227,10 @@ def _block_kernels(gk: GreenKuboFriction) -> tuple[np.ndarray, np.ndarray, np.nd
     """Per error block g (the Green–Kubo blocks) the lag sums of δF∥δF∥, δF⊥·δF⊥ and the
     origin counts, each (G, L + 1, n_bins), and the sample interval.
 
-    Reads the accumulator's sub-block sums, which have no public accessor yet
-    (GreenKuboFriction is being split; the merger should give the accumulator a public
-    ``block_lag_sums()`` and point this at it). Call after ``gk.compute()``, which finalises
-    the sums when the mean force was estimated from the data.
+    Call after ``gk.compute()``, which finalises the sums when the mean force was estimated
+    from the data.
     """
-    s = gk._sums
-    n_used = (s.n_frames - 1) // s.sub_len + 1
-    groups = [g for g in np.array_split(np.arange(n_used), gk.n_blocks) if g.size]
-    par = np.stack([s.par[g].sum(0) for g in groups])
-    perp = np.stack([s.perp[g].sum(0) for g in groups])
-    origins = np.stack([s.origins[g].sum(0) for g in groups])
+    par, perp, origins = gk.block_lag_sums()
     return par, perp, origins, np.float64(gk.sample_dt)
 
 
@@ -532,7 +521,7 @@ class PairMemoryKernel:
 
     Parameters
     ----------
-    cutoff, n_bins, kT, max_lag : as :class:`~mzdpd.estimators.green_kubo.GreenKuboFriction`
+    cutoff, n_bins, kT, max_lag : as :class:`~mzdpd.estimators.friction.GreenKuboFriction`
         (nm, bins on [0, r_c], kJ/mol, lags in sample intervals).
     max_modes : the most exponential modes tried (0: no fit).
     n_basis : B-splines per amplitude profile (default min(6, bins with data)).
@@ -595,7 +584,7 @@ class PairMemoryKernel:
     ) -> PairMemoryKernelResult:
         """The kernels from a CG H5MD file with ``pair_forces/`` and the positions of the same
         steps in ``particles/<group>`` (two passes in chunks, as
-        :func:`~mzdpd.estimators.green_kubo.friction_from_h5md`: m(r), then the correlations)."""
+        :func:`~mzdpd.estimators.friction.friction_from_h5md`: m(r), then the correlations)."""
         import h5py  # the step lists only
 
         p = Path(h5md_path)
@@ -648,8 +637,8 @@ class PairMemoryKernel:
         total_o = origins.sum(0)
         k_par = beta * _ratio(par.sum(0), total_o)
         k_perp = 0.5 * beta * _ratio(perp.sum(0), total_o)
-        e_par = _block_error(beta * _ratio(par, origins))
-        e_perp = _block_error(0.5 * beta * _ratio(perp, origins))
+        e_par = block_error(beta * _ratio(par, origins))
+        e_perp = block_error(0.5 * beta * _ratio(perp, origins))
         messages = [m for m in fr.warnings if "no pair samples" in m or "not longer than" in m]
 
         # sampling check on the pair-averaged kernel (all bins' origins pooled)
