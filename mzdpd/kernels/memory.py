@@ -1,0 +1,448 @@
+"""Pairwise memory by auxiliary variables (numba kernels: arrays in, arrays out).
+
+A pair (i, j), i < j, at distance r (r_ij = r_i − r_j, e = r_ij/r, v_ij = v_i − v_j, reduced
+mass μ = m_i m_j/(m_i + m_j)) carries K lab-frame 3-vectors ζ_k (units √(kJ/mol)). With
+B_k(r) = b∥k(r) ee + b⊥k(r) (1 − ee), b_Xk = √a_Xk (a_Xk in amu ps⁻²):
+
+    dp_i = F^C_i dt + Σ_j Σ_k B_k ζ_k,ij dt,        dp_j gets −B_k ζ_k,ij
+    dζ_k = −B_k v_ij dt − ζ_k/τ_k dt + √(2 k_BT/τ_k) dW_k
+
+exp(−β(H + Σ|ζ|²/2)) is stationary, momentum is conserved pair by pair, and eliminating ζ
+gives the memory kernel K_X(r, t) = Σ_k a_Xk(r) e^{−t/τ_k} with noise correlation k_BT K.
+
+Sub-steps at fixed positions, each exact:
+
+* Ornstein–Uhlenbeck, ζ_k ← f_k ζ_k + σ_k ξ, f_k = e^{−h/τ_k}, σ_k = √(k_BT (1 − f_k²)), ξ a
+  standard normal 3-vector keyed by (step, i, j, mode, component) (counter based, see
+  :mod:`mzdpd.kernels.rng`).
+* Coupling, one pair at a time (a sequential sweep, like Shardlow's). Along e, with
+  x = √μ (v_ij·e), c_k = ζ_k·e and ω_k = b∥k/√μ (ps⁻¹):  dx/dt = Σ_k ω_k c_k, dc_k/dt = −ω_k x.
+  The generator e₀wᵀ − weᵀ₀, w = (0, ω_1 … ω_K), is antisymmetric of rank 2 and its square is
+  −Ω² times the projector on span(e₀, ŵ), Ω = |w|; so the flow over h rotates (x, s = ŵ·c) by
+  the angle Ωh and leaves the part of c orthogonal to ŵ alone:
+      x' = x cos Ωh + s sin Ωh,   s' = s cos Ωh − x sin Ωh,   c_k' = c_k + (s' − s) ω_k/Ω.
+  Each of the two directions across e rotates the same way with ω⊥k = b⊥k/√μ (done as vectors
+  orthogonal to e). The change of v_ij, Δu = (x' − x)/√μ, is shared as Δv_i = (μ/m_i)Δu,
+  Δv_j = −(μ/m_j)Δu: momentum is exact and x² + Σ_k c_k² (the pair's relative kinetic energy
+  plus its ½Σ|ζ|², times 2) is kept to round-off for any h.
+
+Pairs are given as sorted int64 keys i·N + j (i < j, original particle indices). b_Xk are
+tabulated per type-pair row t as ``root_amplitude[t, k, :]`` on the grid r_n = n Δr of the model
+tables (Δr = r_c/(n − 1), one padding column), linearly interpolated: the kernel a pair sees is
+(interpolated b)², non-negative by construction. A pair at r ≥ r_c(t) has B = 0 (ζ still
+relaxes); a pair at r = 0 has no direction and is not coupled. Every kernel here is
+deterministic; the parallel ones give the same bits for any number of threads.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from .cells import assign_cells, cell_neighbor_table
+from .rng import mix64, pair_key
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_S11 = np.uint64(11)
+_TWO_M53 = 1.0 / 9007199254740992.0  # 2**-53
+_TWO_PI = 2.0 * math.pi
+
+
+@nb.njit(cache=True, inline="always")
+def normal_pair(key: np.uint64, draw: np.int64) -> tuple[float, float]:
+    """Two independent standard normal deviates, Box–Muller from two hashes of ``key``."""
+    h1 = mix64(key + np.uint64(2 * draw + 1) * _GOLDEN)
+    h2 = mix64(key + np.uint64(2 * draw + 2) * _GOLDEN)
+    u1 = (np.float64(h1 >> _S11) + 1.0) * _TWO_M53  # (0, 1]: the log is finite
+    u2 = np.float64(h2 >> _S11) * _TWO_M53
+    radius = math.sqrt(-2.0 * math.log(u1))
+    return radius * math.cos(_TWO_PI * u2), radius * math.sin(_TWO_PI * u2)
+
+
+@nb.njit(cache=True, inline="always")
+def fill_normals(noise_key: np.uint64, i: np.int64, j: np.int64, out: np.ndarray) -> None:
+    """``out[:]`` ← standard normals of pair {i, j} under ``noise_key`` (out[3k + α] is mode k,
+    component α); the same numbers whatever order the pairs are visited in."""
+    key = pair_key(noise_key, i, j)
+    n = out.shape[0]
+    for g in range(0, n, 2):
+        z0, z1 = normal_pair(key, g // 2)
+        out[g] = z0
+        if g + 1 < n:
+            out[g + 1] = z1
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def mode_lookup(table: np.ndarray, t: int, k: int, s: float) -> float:
+    """Linear interpolation of ``table[t, k, :]`` at grid coordinate ``s = r/Δr``."""
+    b = int(s)
+    frac = s - b
+    return table[t, k, b] + (table[t, k, b + 1] - table[t, k, b]) * frac
+
+
+@nb.njit(cache=True, inline="always")
+def ou_update(
+    zeta: np.ndarray, p: int, decay: np.ndarray, amplitude: np.ndarray, normals: np.ndarray
+) -> None:
+    """ζ_k ← decay[k] ζ_k + amplitude[k] ξ_k for every mode of pair row ``p``."""
+    for k in range(zeta.shape[1]):
+        for a in range(3):
+            zeta[p, k, a] = decay[k] * zeta[p, k, a] + amplitude[k] * normals[3 * k + a]
+
+
+@nb.njit(cache=True, parallel=True)
+def relax_auxiliary(
+    zeta: np.ndarray,
+    keys: np.ndarray,
+    n_particles: int,
+    decay: np.ndarray,
+    amplitude: np.ndarray,
+    noise_key: np.uint64,
+) -> None:
+    """Exact OU update of every pair and mode over one sub-step h, in place:
+    ζ_k ← decay[k] ζ_k + amplitude[k] ξ, decay = e^{−h/τ_k}, amplitude = √(k_BT(1 − decay²))
+    (√(kJ/mol)). Pairs are independent: parallel, and the same bits for any thread count."""
+    n_modes = zeta.shape[1]
+    for p in nb.prange(keys.shape[0]):
+        i = keys[p] // n_particles
+        j = keys[p] - i * n_particles
+        normals = np.empty(3 * n_modes)
+        fill_normals(noise_key, i, j, normals)
+        ou_update(zeta, p, decay, amplitude, normals)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def memory_sweep(
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    masses: np.ndarray,
+    types: np.ndarray,
+    box: np.ndarray,
+    keys: np.ndarray,
+    n_particles: int,
+    zeta: np.ndarray,
+    pair_table_index: np.ndarray,
+    cutoff2: np.ndarray,
+    inv_dr: np.ndarray,
+    root_amplitude_parallel: np.ndarray,
+    root_amplitude_perpendicular,
+    h: float,
+    reverse: bool,
+    decay: np.ndarray,
+    amplitude: np.ndarray,
+    noise_key,
+) -> None:
+    """Exact coupling flow of each pair over ``h`` (ps), pair after pair, in place on
+    ``velocities`` (nm/ps, original order) and ``zeta`` (rows of ``keys``), serially in key order,
+    or in reverse key order with ``reverse`` (the mirror image of the forward sweep).
+
+    With a ``noise_key`` each pair's ζ also gets the OU update of :func:`relax_auxiliary`
+    (``decay``, ``amplitude`` for its sub-step): before its coupling in a forward sweep, after it
+    in a reverse one. The OU update of pair p touches only ζ_p, so it commutes with the coupling
+    of every other pair: fused or in a separate pass, the result is the same.
+    ``root_amplitude_perpendicular`` ``None`` compiles the transverse coupling out. Positions may
+    be unwrapped; r_ij is the minimum image.
+    """
+    n_pairs = keys.shape[0]
+    n_modes = zeta.shape[1]
+    if n_modes == 0:
+        return
+    bx, by, bz = box[0], box[1], box[2]
+    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    normals = np.empty(3 * n_modes)
+    w_par = np.empty(n_modes)
+    w_perp = np.empty(n_modes)
+    for q in range(n_pairs):
+        p = n_pairs - 1 - q if reverse else q
+        i = keys[p] // n_particles
+        j = keys[p] - i * n_particles
+        if noise_key is not None:
+            if not reverse:
+                fill_normals(noise_key, i, j, normals)
+                ou_update(zeta, p, decay, amplitude, normals)
+        dx = positions[i, 0] - positions[j, 0]
+        dy = positions[i, 1] - positions[j, 1]
+        dz = positions[i, 2] - positions[j, 2]
+        dx -= bx * np.rint(dx * ibx)
+        dy -= by * np.rint(dy * iby)
+        dz -= bz * np.rint(dz * ibz)
+        r2 = dx * dx + dy * dy + dz * dz
+        t = pair_table_index[types[i], types[j]]
+        if r2 < cutoff2[t] and r2 > 0.0:
+            r = math.sqrt(r2)
+            ex = dx / r
+            ey = dy / r
+            ez = dz / r
+            sg = r * inv_dr[t]
+            mi = masses[i]
+            mj = masses[j]
+            mu = mi * mj / (mi + mj)
+            root_mu = math.sqrt(mu)
+            ux = velocities[i, 0] - velocities[j, 0]
+            uy = velocities[i, 1] - velocities[j, 1]
+            uz = velocities[i, 2] - velocities[j, 2]
+            u_par = ex * ux + ey * uy + ez * uz
+            # along e: rotate (x, s) by Ω∥h
+            omega2 = 0.0
+            s_par = 0.0
+            for k in range(n_modes):
+                w = mode_lookup(root_amplitude_parallel, t, k, sg) / root_mu
+                w_par[k] = w
+                omega2 += w * w
+                s_par += w * (ex * zeta[p, k, 0] + ey * zeta[p, k, 1] + ez * zeta[p, k, 2])
+            du_x = 0.0
+            du_y = 0.0
+            du_z = 0.0
+            if omega2 > 0.0:
+                omega = math.sqrt(omega2)
+                s_par /= omega
+                x_par = root_mu * u_par
+                cs = math.cos(omega * h)
+                sn = math.sin(omega * h)
+                x_new = x_par * cs + s_par * sn
+                ds = (s_par * cs - x_par * sn) - s_par
+                for k in range(n_modes):
+                    g = ds * w_par[k] / omega
+                    zeta[p, k, 0] += g * ex
+                    zeta[p, k, 1] += g * ey
+                    zeta[p, k, 2] += g * ez
+                du_par = (x_new - x_par) / root_mu
+                du_x = du_par * ex
+                du_y = du_par * ey
+                du_z = du_par * ez
+            if root_amplitude_perpendicular is not None:
+                # across e: the same rotation, by Ω⊥h, of vectors orthogonal to e
+                omega2 = 0.0
+                sx = 0.0
+                sy = 0.0
+                sz = 0.0
+                for k in range(n_modes):
+                    w = mode_lookup(root_amplitude_perpendicular, t, k, sg) / root_mu
+                    w_perp[k] = w
+                    omega2 += w * w
+                    c_par = ex * zeta[p, k, 0] + ey * zeta[p, k, 1] + ez * zeta[p, k, 2]
+                    sx += w * (zeta[p, k, 0] - c_par * ex)
+                    sy += w * (zeta[p, k, 1] - c_par * ey)
+                    sz += w * (zeta[p, k, 2] - c_par * ez)
+                if omega2 > 0.0:
+                    omega = math.sqrt(omega2)
+                    sx /= omega
+                    sy /= omega
+                    sz /= omega
+                    xx = root_mu * (ux - u_par * ex)
+                    xy = root_mu * (uy - u_par * ey)
+                    xz = root_mu * (uz - u_par * ez)
+                    cs = math.cos(omega * h)
+                    sn = math.sin(omega * h)
+                    dsx = (sx * cs - xx * sn) - sx
+                    dsy = (sy * cs - xy * sn) - sy
+                    dsz = (sz * cs - xz * sn) - sz
+                    for k in range(n_modes):
+                        g = w_perp[k] / omega
+                        zeta[p, k, 0] += g * dsx
+                        zeta[p, k, 1] += g * dsy
+                        zeta[p, k, 2] += g * dsz
+                    du_x += (xx * cs + sx * sn - xx) / root_mu
+                    du_y += (xy * cs + sy * sn - xy) / root_mu
+                    du_z += (xz * cs + sz * sn - xz) / root_mu
+            # the impulse μΔu on i, −μΔu on j: momentum is exact pair by pair
+            jx = mu * du_x
+            jy = mu * du_y
+            jz = mu * du_z
+            velocities[i, 0] += jx / mi
+            velocities[i, 1] += jy / mi
+            velocities[i, 2] += jz / mi
+            velocities[j, 0] -= jx / mj
+            velocities[j, 1] -= jy / mj
+            velocities[j, 2] -= jz / mj
+        if noise_key is not None:
+            if reverse:
+                fill_normals(noise_key, i, j, normals)
+                ou_update(zeta, p, decay, amplitude, normals)
+
+
+@nb.njit(cache=True)
+def carry_over(
+    old_keys: np.ndarray,
+    old_zeta: np.ndarray,
+    new_keys: np.ndarray,
+    n_particles: int,
+    noise_key: np.uint64,
+    kT: float,
+) -> tuple[np.ndarray, int]:
+    """ζ for the pair list ``new_keys``: a pair also in ``old_keys`` keeps its ζ, a new pair
+    draws ζ fresh from N(0, k_BT) per component (counter based under ``noise_key``). A serial
+    two-pointer merge of the two sorted key lists. Returns (ζ of shape (len(new_keys), K, 3),
+    the number of pairs kept), or (empty, −1) if either key list is not strictly increasing."""
+    n_modes = old_zeta.shape[1]
+    n_new = new_keys.shape[0]
+    for a in range(1, n_new):
+        if new_keys[a] <= new_keys[a - 1]:
+            return np.empty((0, n_modes, 3)), -1
+    for a in range(1, old_keys.shape[0]):
+        if old_keys[a] <= old_keys[a - 1]:
+            return np.empty((0, n_modes, 3)), -1
+    zeta = np.empty((n_new, n_modes, 3))
+    normals = np.empty(3 * n_modes)
+    root_kT = math.sqrt(kT)
+    a = 0
+    n_old = old_keys.shape[0]
+    kept = 0
+    for b in range(n_new):
+        key = new_keys[b]
+        while a < n_old and old_keys[a] < key:
+            a += 1  # a pair that left the list: its ζ is dropped
+        if a < n_old and old_keys[a] == key:
+            for k in range(n_modes):
+                for c in range(3):
+                    zeta[b, k, c] = old_zeta[a, k, c]
+            a += 1
+            kept += 1
+        else:
+            i = key // n_particles
+            fill_normals(noise_key, i, key - i * n_particles, normals)
+            for k in range(n_modes):
+                for c in range(3):
+                    zeta[b, k, c] = root_kT * normals[3 * k + c]
+    return zeta, kept
+
+
+@nb.njit(cache=True, parallel=True)
+def sorted_pair_keys(positions: np.ndarray, box: np.ndarray, cutoff: float) -> np.ndarray:
+    """Keys i·N + j (i < j) of every pair closer than ``cutoff`` (nm, minimum image, below half
+    the smallest box edge), strictly increasing. Cell lists; two passes (count, then fill each
+    particle's own segment and sort it), parallel over particles and the same for any number of
+    threads."""
+    n = positions.shape[0]
+    n_cells = np.maximum(1, np.floor(box / cutoff)).astype(np.int64)
+    cell_of, cell_start, members = assign_cells(positions, box, n_cells)
+    neighbors, n_neighbors = cell_neighbor_table(n_cells, 1)
+    bx, by, bz = box[0], box[1], box[2]
+    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    cut2 = cutoff * cutoff
+    counts = np.zeros(n + 1, dtype=np.int64)
+    for i in nb.prange(n):
+        c = cell_of[i]
+        m = 0
+        for q in range(n_neighbors[c]):
+            other = neighbors[c, q]
+            for s in range(cell_start[other], cell_start[other + 1]):
+                j = members[s]
+                if j <= i:
+                    continue
+                dx = positions[i, 0] - positions[j, 0]
+                dy = positions[i, 1] - positions[j, 1]
+                dz = positions[i, 2] - positions[j, 2]
+                dx -= bx * np.rint(dx * ibx)
+                dy -= by * np.rint(dy * iby)
+                dz -= bz * np.rint(dz * ibz)
+                if dx * dx + dy * dy + dz * dz < cut2:
+                    m += 1
+        counts[i + 1] = m
+    for i in range(n):
+        counts[i + 1] += counts[i]
+    keys = np.empty(counts[n], dtype=np.int64)
+    for i in nb.prange(n):
+        c = cell_of[i]
+        w = counts[i]
+        for q in range(n_neighbors[c]):
+            other = neighbors[c, q]
+            for s in range(cell_start[other], cell_start[other + 1]):
+                j = members[s]
+                if j <= i:
+                    continue
+                dx = positions[i, 0] - positions[j, 0]
+                dy = positions[i, 1] - positions[j, 1]
+                dz = positions[i, 2] - positions[j, 2]
+                dx -= bx * np.rint(dx * ibx)
+                dy -= by * np.rint(dy * iby)
+                dz -= bz * np.rint(dz * ibz)
+                if dx * dx + dy * dy + dz * dz < cut2:
+                    keys[w] = i * n + j
+                    w += 1
+        # insertion sort of this particle's few keys: the whole list is then sorted
+        for a in range(counts[i] + 1, counts[i + 1]):
+            v = keys[a]
+            b = a - 1
+            while b >= counts[i] and keys[b] > v:
+                keys[b + 1] = keys[b]
+                b -= 1
+            keys[b + 1] = v
+    return keys
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def memory_pair_forces(
+    positions: np.ndarray,
+    types: np.ndarray,
+    box: np.ndarray,
+    keys: np.ndarray,
+    n_particles: int,
+    zeta: np.ndarray,
+    pair_table_index: np.ndarray,
+    cutoff2: np.ndarray,
+    inv_dr: np.ndarray,
+    root_amplitude_parallel: np.ndarray,
+    root_amplitude_perpendicular,
+) -> np.ndarray:
+    """The memory force on i of each pair, F_ij = Σ_k B_k(r) ζ_k (kJ mol⁻¹ nm⁻¹), (P, 3);
+    j gets −F_ij. Zero for pairs at r ≥ r_c or r = 0."""
+    n_pairs = keys.shape[0]
+    n_modes = zeta.shape[1]
+    out = np.zeros((n_pairs, 3))
+    bx, by, bz = box[0], box[1], box[2]
+    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    for p in nb.prange(n_pairs):
+        i = keys[p] // n_particles
+        j = keys[p] - i * n_particles
+        dx = positions[i, 0] - positions[j, 0]
+        dy = positions[i, 1] - positions[j, 1]
+        dz = positions[i, 2] - positions[j, 2]
+        dx -= bx * np.rint(dx * ibx)
+        dy -= by * np.rint(dy * iby)
+        dz -= bz * np.rint(dz * ibz)
+        r2 = dx * dx + dy * dy + dz * dz
+        t = pair_table_index[types[i], types[j]]
+        if r2 >= cutoff2[t] or r2 == 0.0:
+            continue
+        r = math.sqrt(r2)
+        ex = dx / r
+        ey = dy / r
+        ez = dz / r
+        sg = r * inv_dr[t]
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        for k in range(n_modes):
+            c_par = ex * zeta[p, k, 0] + ey * zeta[p, k, 1] + ez * zeta[p, k, 2]
+            b_par = mode_lookup(root_amplitude_parallel, t, k, sg)
+            if root_amplitude_perpendicular is None:
+                fx += b_par * c_par * ex
+                fy += b_par * c_par * ey
+                fz += b_par * c_par * ez
+            else:
+                b_perp = mode_lookup(root_amplitude_perpendicular, t, k, sg)
+                fx += b_par * c_par * ex + b_perp * (zeta[p, k, 0] - c_par * ex)
+                fy += b_par * c_par * ey + b_perp * (zeta[p, k, 1] - c_par * ey)
+                fz += b_par * c_par * ez + b_perp * (zeta[p, k, 2] - c_par * ez)
+        out[p, 0] = fx
+        out[p, 1] = fy
+        out[p, 2] = fz
+    return out
+
+
+@nb.njit(cache=True)
+def auxiliary_second_moments(zeta: np.ndarray) -> np.ndarray:
+    """⟨ζ_k,α²⟩ over pairs and the three components, per mode k (kJ/mol); k_BT in
+    equilibrium. Summed serially in pair order: the same bits every time."""
+    n_pairs = zeta.shape[0]
+    n_modes = zeta.shape[1]
+    out = np.zeros(n_modes)
+    if n_pairs == 0:
+        return out
+    for p in range(n_pairs):
+        for k in range(n_modes):
+            out[k] += zeta[p, k, 0] ** 2 + zeta[p, k, 1] ** 2 + zeta[p, k, 2] ** 2
+    return out / (3.0 * n_pairs)
