@@ -155,7 +155,7 @@ class PairMemory:
         self.kT = float(kT)
         self.dt = float(dt)
         self.seed = int(seed)
-        self._stream = mix64(np.uint64(self.seed) ^ _MEMORY_STREAM)
+        self._stream = np.uint64(mix64(np.uint64(self.seed) ^ _MEMORY_STREAM))
         self._root_par = np.sqrt(tables.amplitude_parallel)
         self._root_perp = (
             None
@@ -169,10 +169,10 @@ class PairMemory:
 
     # ---- noise keys: one stream for the OU sub-steps, one for fresh draws ------------------
     def _relax_key(self, step: int) -> np.uint64:
-        return step_key(self._stream, np.int64(2 * step))
+        return np.uint64(step_key(self._stream, np.int64(2 * step)))
 
     def _fresh_key(self, step: int) -> np.uint64:
-        return step_key(self._stream, np.int64(2 * step + 1))
+        return np.uint64(step_key(self._stream, np.int64(2 * step + 1)))
 
     def _ou(self, duration: float) -> tuple[np.ndarray, np.ndarray]:
         decay = np.exp(-duration / self.tables.relaxation_times)
@@ -208,12 +208,14 @@ class PairMemory:
         duration: float,
         reverse: bool = False,
         relax_step: int | None = None,
+        relax_duration: float | None = None,
     ) -> None:
         """The exact coupling flow over ``duration`` (ps), pair after pair, in place on
         ``velocities`` (nm/ps) and ζ; in reverse pair order with ``reverse``. With
-        ``relax_step``, each pair's ζ also takes its OU update over ``duration`` (noise keyed
-        by that step): before its coupling in a forward sweep, after it in a reverse one."""
-        decay, amplitude = self._ou(duration)
+        ``relax_step``, each pair's ζ also takes its OU update over ``relax_duration`` (ps,
+        default ``duration``; noise keyed by that step): before its coupling in a forward
+        sweep, after it in a reverse one."""
+        decay, amplitude = self._ou(duration if relax_duration is None else relax_duration)
         memory_sweep(
             positions,
             velocities,
@@ -260,7 +262,7 @@ class PairMemory:
         self.couple(positions, velocities, masses, types, box, half)
         keys = advance_conservative(positions, velocities)
         turnover = self.set_pairs(keys, step)
-        self.couple(positions, velocities, masses, types, box, half, True, step)
+        self.couple(positions, velocities, masses, types, box, half, True, step, self.dt)
         return turnover
 
     # ---- diagnostics -----------------------------------------------------------------------

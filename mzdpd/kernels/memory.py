@@ -373,7 +373,7 @@ def sorted_pair_keys(positions: np.ndarray, box: np.ndarray, cutoff: float) -> n
     return keys
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy")
 def memory_pair_forces(
     positions: np.ndarray,
     types: np.ndarray,
@@ -388,13 +388,13 @@ def memory_pair_forces(
     root_amplitude_perpendicular,
 ) -> np.ndarray:
     """The memory force on i of each pair, F_ij = Σ_k B_k(r) ζ_k (kJ mol⁻¹ nm⁻¹), (P, 3);
-    j gets −F_ij. Zero for pairs at r ≥ r_c or r = 0."""
+    j gets −F_ij. Zero for pairs at r ≥ r_c or r = 0. Serial: a diagnostic, O(P)."""
     n_pairs = keys.shape[0]
     n_modes = zeta.shape[1]
     out = np.zeros((n_pairs, 3))
     bx, by, bz = box[0], box[1], box[2]
     ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
-    for p in nb.prange(n_pairs):
+    for p in range(n_pairs):
         i = keys[p] // n_particles
         j = keys[p] - i * n_particles
         dx = positions[i, 0] - positions[j, 0]
