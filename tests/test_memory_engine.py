@@ -388,6 +388,8 @@ def test_carry_over_keeps_shared_pairs_and_draws_new_ones_fresh():
         memory.set_pairs(np.array([5, 3]), 0)
     with pytest.raises(PairMemoryError, match="i\\*N \\+ j"):
         memory.set_pairs(np.array([3, 100]), 0)
+    with pytest.raises(PairMemoryError, match="i < j"):
+        memory.set_pairs(np.array([3, 30]), 0)  # (3, 0): i > j
 
 
 def test_bad_tables_are_refused_with_the_field_name():

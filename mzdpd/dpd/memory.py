@@ -166,6 +166,9 @@ class PairMemory:
         self._inv_dr = tables.inv_dr
         self.keys = np.empty(0, dtype=np.int64)
         self.zeta = np.empty((0, tables.n_modes, 3))
+        # i and j of each key, as the sweeps take them (no integer division per pair and sweep)
+        self._first = np.empty(0, dtype=np.int64)
+        self._second = np.empty(0, dtype=np.int64)
 
     # ---- noise keys: one stream for the OU sub-steps, one for fresh draws ------------------
     def _relax_key(self, step: int) -> np.uint64:
@@ -188,6 +191,9 @@ class PairMemory:
             raise PairMemoryError(
                 f"pair keys must be a 1-d array of i*N + j with 0 <= i < j < N = {self.n_particles}"
             )
+        first, second = np.divmod(keys, self.n_particles)
+        if np.any(first >= second):
+            raise PairMemoryError("pair keys must be i*N + j with i < j (each pair once)")
         zeta, kept = carry_over(
             self.keys, self.zeta, keys, self.n_particles, self._fresh_key(step), self.kT
         )
@@ -196,6 +202,7 @@ class PairMemory:
         turnover = PairTurnover(kept, keys.shape[0] - kept, self.keys.shape[0] - kept)
         self.keys = keys
         self.zeta = zeta
+        self._first, self._second = first, second
         return turnover
 
     def couple(
@@ -222,8 +229,8 @@ class PairMemory:
             masses,
             types,
             np.asarray(box, dtype=np.float64),
-            self.keys,
-            self.n_particles,
+            self._first,
+            self._second,
             self.zeta,
             self.tables.pair_table_index,
             self._cutoff2,
@@ -241,7 +248,7 @@ class PairMemory:
         """The exact OU update of every ζ over ``duration`` (ps), noise keyed by ``step``."""
         decay, amplitude = self._ou(duration)
         relax_auxiliary(
-            self.zeta, self.keys, self.n_particles, decay, amplitude, self._relax_key(step)
+            self.zeta, self._first, self._second, decay, amplitude, self._relax_key(step)
         )
 
     def step(
@@ -272,8 +279,8 @@ class PairMemory:
             positions,
             types,
             np.asarray(box, dtype=np.float64),
-            self.keys,
-            self.n_particles,
+            self._first,
+            self._second,
             self.zeta,
             self.tables.pair_table_index,
             self._cutoff2,

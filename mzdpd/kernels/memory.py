@@ -26,7 +26,8 @@ Sub-steps at fixed positions, each exact:
   Δv_j = −(μ/m_j)Δu: momentum is exact and x² + Σ_k c_k² (the pair's relative kinetic energy
   plus its ½Σ|ζ|², times 2) is kept to round-off for any h.
 
-Pairs are given as sorted int64 keys i·N + j (i < j, original particle indices). b_Xk are
+A pair list is kept as sorted int64 keys i·N + j (i < j, original particle indices); the sweeps
+take it as the arrays ``first`` = i and ``second`` = j of those keys, in key order. b_Xk are
 tabulated per type-pair row t as ``root_amplitude[t, k, :]`` on the grid r_n = n Δr of the model
 tables (Δr = r_c/(n − 1), one padding column), linearly interpolated: the kernel a pair sees is
 (interpolated b)², non-negative by construction. A pair at r ≥ r_c(t) has B = 0 (ζ still
@@ -95,8 +96,8 @@ def ou_update(
 @nb.njit(cache=True, parallel=True)
 def relax_auxiliary(
     zeta: np.ndarray,
-    keys: np.ndarray,
-    n_particles: int,
+    first: np.ndarray,
+    second: np.ndarray,
     decay: np.ndarray,
     amplitude: np.ndarray,
     noise_key: np.uint64,
@@ -105,9 +106,9 @@ def relax_auxiliary(
     ζ_k ← decay[k] ζ_k + amplitude[k] ξ, decay = e^{−h/τ_k}, amplitude = √(k_BT(1 − decay²))
     (√(kJ/mol)). Pairs are independent: parallel, and the same bits for any thread count."""
     n_modes = zeta.shape[1]
-    for p in nb.prange(keys.shape[0]):
-        i = keys[p] // n_particles
-        j = keys[p] - i * n_particles
+    for p in nb.prange(first.shape[0]):
+        i = first[p]
+        j = second[p]
         normals = np.empty(3 * n_modes)
         fill_normals(noise_key, i, j, normals)
         ou_update(zeta, p, decay, amplitude, normals)
@@ -120,8 +121,8 @@ def memory_sweep(
     masses: np.ndarray,
     types: np.ndarray,
     box: np.ndarray,
-    keys: np.ndarray,
-    n_particles: int,
+    first: np.ndarray,
+    second: np.ndarray,
     zeta: np.ndarray,
     pair_table_index: np.ndarray,
     cutoff2: np.ndarray,
@@ -135,8 +136,8 @@ def memory_sweep(
     noise_key,
 ) -> None:
     """Exact coupling flow of each pair over ``h`` (ps), pair after pair, in place on
-    ``velocities`` (nm/ps, original order) and ``zeta`` (rows of ``keys``), serially in key order,
-    or in reverse key order with ``reverse`` (the mirror image of the forward sweep).
+    ``velocities`` (nm/ps, original order) and ``zeta`` (one row per pair), serially in pair order,
+    or in reverse pair order with ``reverse`` (the mirror image of the forward sweep).
 
     With a ``noise_key`` each pair's ζ also gets the OU update of :func:`relax_auxiliary`
     (``decay``, ``amplitude`` for its sub-step): before its coupling in a forward sweep, after it
@@ -145,7 +146,7 @@ def memory_sweep(
     ``root_amplitude_perpendicular`` ``None`` compiles the transverse coupling out. Positions may
     be unwrapped; r_ij is the minimum image.
     """
-    n_pairs = keys.shape[0]
+    n_pairs = first.shape[0]
     n_modes = zeta.shape[1]
     if n_modes == 0:
         return
@@ -156,8 +157,8 @@ def memory_sweep(
     w_perp = np.empty(n_modes)
     for q in range(n_pairs):
         p = n_pairs - 1 - q if reverse else q
-        i = keys[p] // n_particles
-        j = keys[p] - i * n_particles
+        i = first[p]
+        j = second[p]
         if noise_key is not None:
             if not reverse:
                 fill_normals(noise_key, i, j, normals)
@@ -309,6 +310,33 @@ def carry_over(
     return zeta, kept
 
 
+@nb.njit(cache=True)
+def neighbor_cells(n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The 27 cells around each cell (itself included), periodic: the table of
+    :func:`~mzdpd.kernels.cells.cell_neighbor_table`, built directly when every dimension has
+    three or more cells (then the 27 are distinct and need no duplicate search)."""
+    nx, ny, nz = n_cells[0], n_cells[1], n_cells[2]
+    if nx < 3 or ny < 3 or nz < 3:
+        return cell_neighbor_table(n_cells, 1)
+    n_total = nx * ny * nz
+    neighbors = np.empty((n_total, 27), dtype=np.int64)
+    n_neighbors = np.full(n_total, 27, dtype=np.int64)
+    for cx in range(nx):
+        for cy in range(ny):
+            for cz in range(nz):
+                c = (cx * ny + cy) * nz + cz
+                k = 0
+                for dx in range(-1, 2):
+                    for dy in range(-1, 2):
+                        for dz in range(-1, 2):
+                            ox = (cx + dx) % nx
+                            oy = (cy + dy) % ny
+                            oz = (cz + dz) % nz
+                            neighbors[c, k] = (ox * ny + oy) * nz + oz
+                            k += 1
+    return neighbors, n_neighbors
+
+
 @nb.njit(cache=True, parallel=True)
 def sorted_pair_keys(positions: np.ndarray, box: np.ndarray, cutoff: float) -> np.ndarray:
     """Keys i·N + j (i < j) of every pair closer than ``cutoff`` (nm, minimum image, below half
@@ -318,7 +346,7 @@ def sorted_pair_keys(positions: np.ndarray, box: np.ndarray, cutoff: float) -> n
     n = positions.shape[0]
     n_cells = np.maximum(1, np.floor(box / cutoff)).astype(np.int64)
     cell_of, cell_start, members = assign_cells(positions, box, n_cells)
-    neighbors, n_neighbors = cell_neighbor_table(n_cells, 1)
+    neighbors, n_neighbors = neighbor_cells(n_cells)
     bx, by, bz = box[0], box[1], box[2]
     ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
     cut2 = cutoff * cutoff
@@ -378,8 +406,8 @@ def memory_pair_forces(
     positions: np.ndarray,
     types: np.ndarray,
     box: np.ndarray,
-    keys: np.ndarray,
-    n_particles: int,
+    first: np.ndarray,
+    second: np.ndarray,
     zeta: np.ndarray,
     pair_table_index: np.ndarray,
     cutoff2: np.ndarray,
@@ -389,14 +417,14 @@ def memory_pair_forces(
 ) -> np.ndarray:
     """The memory force on i of each pair, F_ij = Σ_k B_k(r) ζ_k (kJ mol⁻¹ nm⁻¹), (P, 3);
     j gets −F_ij. Zero for pairs at r ≥ r_c or r = 0. Serial: a diagnostic, O(P)."""
-    n_pairs = keys.shape[0]
+    n_pairs = first.shape[0]
     n_modes = zeta.shape[1]
     out = np.zeros((n_pairs, 3))
     bx, by, bz = box[0], box[1], box[2]
     ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
     for p in range(n_pairs):
-        i = keys[p] // n_particles
-        j = keys[p] - i * n_particles
+        i = first[p]
+        j = second[p]
         dx = positions[i, 0] - positions[j, 0]
         dy = positions[i, 1] - positions[j, 1]
         dz = positions[i, 2] - positions[j, 2]
