@@ -46,20 +46,26 @@ from .cells import assign_cells, cell_neighbor_table
 from .rng import mix64, pair_key
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_S11 = np.uint64(11)
-_TWO_M53 = 1.0 / 9007199254740992.0  # 2**-53
-_TWO_PI = 2.0 * math.pi
+_S32 = np.uint64(32)
+_LOW32 = np.uint64(0xFFFFFFFF)
+_TWO_M31 = 1.0 / 2147483648.0  # 2**-31: a 32-bit word onto [0, 2)
 
 
 @nb.njit(cache=True, inline="always")
 def normal_pair(key: np.uint64, draw: np.int64) -> tuple[float, float]:
-    """Two independent standard normal deviates, Box–Muller from two hashes of ``key``."""
-    h1 = mix64(key + np.uint64(2 * draw + 1) * _GOLDEN)
-    h2 = mix64(key + np.uint64(2 * draw + 2) * _GOLDEN)
-    u1 = (np.float64(h1 >> _S11) + 1.0) * _TWO_M53  # (0, 1]: the log is finite
-    u2 = np.float64(h2 >> _S11) * _TWO_M53
-    radius = math.sqrt(-2.0 * math.log(u1))
-    return radius * math.cos(_TWO_PI * u2), radius * math.sin(_TWO_PI * u2)
+    """Two independent standard normal deviates: Marsaglia's polar method on the two 32-bit
+    halves of one hash per attempt (accepted with probability π/4; the attempt counter keeps the
+    result a pure function of ``key`` and ``draw``). Tails reach about 9σ."""
+    attempt = np.uint64(0)
+    while True:
+        h = mix64(key + (np.uint64(draw) * np.uint64(64) + attempt) * _GOLDEN)
+        u = np.float64(h >> _S32) * _TWO_M31 - 1.0
+        v = np.float64(h & _LOW32) * _TWO_M31 - 1.0
+        s = u * u + v * v
+        if 0.0 < s < 1.0:
+            factor = math.sqrt(-2.0 * math.log(s) / s)
+            return u * factor, v * factor
+        attempt += np.uint64(1)
 
 
 @nb.njit(cache=True, inline="always")
@@ -73,6 +79,17 @@ def fill_normals(noise_key: np.uint64, i: np.int64, j: np.int64, out: np.ndarray
         out[g] = z0
         if g + 1 < n:
             out[g + 1] = z1
+
+
+@nb.njit(cache=True, inline="always")
+def cos_sin(angle: float) -> tuple[float, float]:
+    """(cos θ, sin θ) from one tangent, t = tan(θ/2): cos θ = (1 − t²)/(1 + t²),
+    sin θ = 2t/(1 + t²); cos² + sin² = 1 to round-off, also where t overflows to ±inf."""
+    t = math.tan(0.5 * angle)
+    if not abs(t) < 1e150:
+        return -1.0, 0.0
+    inv = 1.0 / (1.0 + t * t)
+    return (1.0 - t * t) * inv, 2.0 * t * inv
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
@@ -200,8 +217,7 @@ def memory_sweep(
                 omega = math.sqrt(omega2)
                 s_par /= omega
                 x_par = root_mu * u_par
-                cs = math.cos(omega * h)
-                sn = math.sin(omega * h)
+                cs, sn = cos_sin(omega * h)
                 x_new = x_par * cs + s_par * sn
                 ds = (s_par * cs - x_par * sn) - s_par
                 for k in range(n_modes):
@@ -235,8 +251,7 @@ def memory_sweep(
                     xx = root_mu * (ux - u_par * ex)
                     xy = root_mu * (uy - u_par * ey)
                     xz = root_mu * (uz - u_par * ez)
-                    cs = math.cos(omega * h)
-                    sn = math.sin(omega * h)
+                    cs, sn = cos_sin(omega * h)
                     dsx = (sx * cs - xx * sn) - sx
                     dsy = (sy * cs - xy * sn) - sy
                     dsz = (sz * cs - xz * sn) - sz
