@@ -10,11 +10,14 @@ and 10⁴. Measured, each the fastest of ``--repeats`` timings:
   update, the sorted pair keys (cell lists) and the carry-over of ζ.
 
 The memory engine per step is estimated as nve + memory sub-steps (the conservative part is the
-same); the ratio to the Shardlow engine is the brief's target (≤ 2). Prints one JSON row per
-(N, K) and per N for the engine.
+same), with the pair keys from the engine's own traversal (``engine_ratio_keys_from_traversal``,
+not yet measurable: the keys would be emitted by the force loop) or from
+:func:`~mzdpd.kernels.memory.sorted_pair_keys` (``engine_ratio_with_own_keys``); the ratio to
+the Shardlow engine is the brief's target (≤ 2). All pieces are timed in turn in each round, so
+they see the same machine load. Prints one JSON row per N and per (N, K).
 
 Reproduce:
-    NUMBA_NUM_THREADS=1 python benchmarks/memory_sweep.py
+    NUMBA_NUM_THREADS=1 python benchmarks/memory_sweep.py [--spatial-order]
     python benchmarks/memory_sweep.py --sizes 1000 --repeats 3
 """
 
@@ -53,97 +56,91 @@ def memory_tables(n_modes: int, n_points: int = 2001) -> MemoryKernelTables:
     return MemoryKernelTables(tau, par, 0.5 * par, np.zeros((1, 1), np.int64), np.array([RC]))
 
 
-def best_time(fn, repeats: int) -> float:
-    best = np.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
+def spatially_ordered(state: State) -> np.ndarray:
+    """A numbering of the beads cell by cell (ids are arbitrary in a one-type fluid): the pairs
+    of one bead then touch nearby memory, as the engine's cell-ordered sweep does."""
+    n_cells = np.maximum(1, np.floor(state.box / RC)).astype(np.int64)
+    cell = np.floor(np.mod(state.positions, state.box) / (state.box / n_cells)).astype(int)
+    return np.lexsort((cell[:, 2], cell[:, 1], cell[:, 0]))
 
 
-def engine_rows(n: int, steps: int, repeats: int) -> tuple[dict, State]:
+def measure(n: int, modes: list[int], steps: int, repeats: int, spatial_order: bool) -> list:
+    """Per-step times (s) of every timed piece, the fastest of ``repeats`` rounds; the pieces
+    are timed in turn within each round, so all of them see the same machine load."""
     box = (n / 3.0) ** (1.0 / 3.0)
     model = gw_model()
     state = State.random(model, [n], box, 1.0, 1)
     shardlow = DPDEngine(model, integrator="shardlow", dt=DT, kT=1.0, seed=2)
     state = shardlow.run(state, 200, thermo_interval=200).state  # equilibrated positions
     nve = DPDEngine(gw_model(friction=False), integrator="nve", dt=DT, kT=1.0, seed=2)
-    per_step = {}
-    for name, engine in (("shardlow", shardlow), ("nve", nve)):
-        engine.run(state, 2, thermo_interval=2)  # compile
-        per_step[name] = (
-            best_time(lambda e=engine: e.run(state, steps, thermo_interval=steps), repeats) / steps
-        )
-    n_pairs = int(sorted_pair_keys(state.positions, state.box, RC).shape[0])
-    row = {
-        "N": n,
-        "pairs": n_pairs,
-        "shardlow_step_ms": 1e3 * per_step["shardlow"],
-        "nve_step_ms": 1e3 * per_step["nve"],
-        "shardlow_sweep_ns_per_pair": 1e9 * (per_step["shardlow"] - per_step["nve"]) / n_pairs,
-    }
-    return row, state
-
-
-def memory_row(state: State, n_modes: int, steps: int, repeats: int, engine: dict) -> dict:
-    n = state.positions.shape[0]
-    positions = state.positions.copy()
-    velocities = state.velocities.copy()
+    order = spatially_ordered(state) if spatial_order else np.arange(n)
+    positions = state.positions[order].copy()
+    velocities = state.velocities[order].copy()
     masses = np.ones(n)
     types = np.zeros(n, dtype=np.int64)
-    box = state.box
-    memory = PairMemory(memory_tables(n_modes), n, 1.0, DT, seed=3)
-    memory.set_pairs(sorted_pair_keys(positions, box, RC), 0)
+    keys = sorted_pair_keys(positions, state.box, RC)
     half = 0.5 * DT
+    pieces = {
+        "shardlow": lambda: shardlow.run(state, steps, thermo_interval=steps),
+        "nve": lambda: nve.run(state, steps, thermo_interval=steps),
+        "keys": lambda: [sorted_pair_keys(positions, state.box, RC) for _ in range(steps)],
+    }
+    for k in modes:
+        memory = PairMemory(memory_tables(k), n, 1.0, DT, seed=3)
+        memory.set_pairs(keys, 0)
 
-    def forward() -> None:
-        for _ in range(steps):
-            memory.couple(positions, velocities, masses, types, box, half)
+        def forward(m: PairMemory = memory) -> None:
+            for _ in range(steps):
+                m.couple(positions, velocities, masses, types, state.box, half)
 
-    def reverse_ou() -> None:
-        for s in range(steps):
-            memory.couple(positions, velocities, masses, types, box, half, True, s, DT)
+        def reverse_ou(m: PairMemory = memory) -> None:
+            for s in range(steps):
+                m.couple(positions, velocities, masses, types, state.box, half, True, s, DT)
 
-    def keys() -> None:
-        for _ in range(steps):
-            sorted_pair_keys(positions, box, RC)
+        def carry(m: PairMemory = memory) -> None:
+            for s in range(steps):
+                m.set_pairs(keys, s)
 
-    new_keys = sorted_pair_keys(positions, box, RC)
-
-    def carry() -> None:
-        for s in range(steps):
-            memory.set_pairs(new_keys, s)
-
-    forward()
-    reverse_ou()
-    keys()
-    carry()  # compile
-    t = {
-        name: best_time(fn, repeats) / steps
-        for name, fn in (
-            ("forward", forward),
-            ("reverse_ou", reverse_ou),
-            ("keys", keys),
-            ("carry", carry),
+        pieces[f"forward_{k}"] = forward
+        pieces[f"reverse_ou_{k}"] = reverse_ou
+        pieces[f"carry_{k}"] = carry
+    for fn in pieces.values():
+        fn()  # compile
+    best = dict.fromkeys(pieces, np.inf)
+    for _ in range(repeats):
+        for name, fn in pieces.items():
+            start = time.perf_counter()
+            fn()
+            best[name] = min(best[name], (time.perf_counter() - start) / steps)
+    p = keys.shape[0]
+    sweep = best["shardlow"] - best["nve"]
+    rows = [
+        {
+            "N": n,
+            "pairs": p,
+            "shardlow_step_ms": 1e3 * best["shardlow"],
+            "nve_step_ms": 1e3 * best["nve"],
+            "shardlow_sweep_ns_per_pair": 1e9 * sweep / p,
+            "keys_ns_per_pair": 1e9 * best["keys"] / p,
+        }
+    ]
+    for k in modes:
+        parts = best[f"forward_{k}"] + best[f"reverse_ou_{k}"] + best[f"carry_{k}"]
+        with_keys = parts + best["keys"]
+        rows.append(
+            {
+                "N": n,
+                "modes": k,
+                "spatial_order": spatial_order,
+                "forward_ns_per_pair": 1e9 * best[f"forward_{k}"] / p,
+                "reverse_ou_ns_per_pair": 1e9 * best[f"reverse_ou_{k}"] / p,
+                "carry_ns_per_pair": 1e9 * best[f"carry_{k}"] / p,
+                "sweeps_vs_shardlow_sweep": parts / sweep,
+                "engine_ratio_keys_from_traversal": (best["nve"] + parts) / best["shardlow"],
+                "engine_ratio_with_own_keys": (best["nve"] + with_keys) / best["shardlow"],
+            }
         )
-    }
-    total = sum(t.values())
-    p = memory.keys.shape[0]
-    memory_engine = engine["nve_step_ms"] * 1e-3 + total
-    return {
-        "N": n,
-        "modes": n_modes,
-        "pairs": p,
-        "forward_ns_per_pair": 1e9 * t["forward"] / p,
-        "reverse_ou_ns_per_pair": 1e9 * t["reverse_ou"] / p,
-        "keys_ns_per_pair": 1e9 * t["keys"] / p,
-        "carry_ns_per_pair": 1e9 * t["carry"] / p,
-        "memory_substeps_ns_per_pair": 1e9 * total / p,
-        "vs_shardlow_sweep": 1e9 * total / p / engine["shardlow_sweep_ns_per_pair"],
-        "memory_engine_step_ms": 1e3 * memory_engine,
-        "vs_shardlow_engine": 1e3 * memory_engine / engine["shardlow_step_ms"],
-    }
+    return rows
 
 
 def main() -> None:
@@ -152,14 +149,15 @@ def main() -> None:
     parser.add_argument("--modes", default="1,2,3")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument(
+        "--spatial-order", action="store_true", help="number the beads cell by cell first"
+    )
     args = parser.parse_args()
     print(json.dumps({"numba_threads": numba.get_num_threads()}))
+    modes = [int(x) for x in args.modes.split(",")]
     for n in (int(x) for x in args.sizes.split(",")):
-        engine, state = engine_rows(n, args.steps, args.repeats)
-        print(json.dumps(engine))
-        for k in (int(x) for x in args.modes.split(",")):
-            row = memory_row(state, k, args.steps, args.repeats, engine)
-            print(json.dumps({key: round(v, 3) for key, v in row.items()}))
+        for row in measure(n, modes, args.steps, args.repeats, args.spatial_order):
+            print(json.dumps({key: round(v, 3) for key, v in row.items()}), flush=True)
 
 
 if __name__ == "__main__":

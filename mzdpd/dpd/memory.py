@@ -16,6 +16,12 @@ Consecutive steps compose to the symmetric (Strang) splitting
 OU(Δt/2) C(Δt/2) VV(Δt) C(Δt/2) OU(Δt/2): two OU half steps in a row are one OU step of Δt in
 law. The OU sub-step of pair p commutes with the coupling of every other pair, so it is fused
 into the reverse sweep. Not yet wired into :class:`~mzdpd.dpd.engine.DPDEngine`.
+
+Pairs entering the list draw ζ fresh from N(0, k_BT). Under exp(−β(H + Σ|ζ|²/2)) each ζ_p is
+N(0, k_BT) and independent of everything else, whatever r, so a fresh draw is a Gibbs step on
+ζ_p: it keeps the stationary distribution exactly, and no skin is needed for k_BT or ⟨ζ²⟩. What
+a fresh draw does change is the dynamics of a quick re-entry (its memory of the last encounter
+is lost); a skin, within which a pair keeps its ζ while B = 0, removes that.
 """
 
 from __future__ import annotations
