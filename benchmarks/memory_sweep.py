@@ -6,8 +6,9 @@ and 10⁴. Measured, each the fastest of ``--repeats`` timings:
 * the engine per step with ``shardlow`` (the Markovian engine) and with ``nve`` (its conservative
   part alone); their difference is the cost of the Shardlow pair sweep;
 * the memory sub-steps of one :meth:`mzdpd.dpd.memory.PairMemory.step` for K = 1, 2, 3 modes
-  (parallel and transverse): the forward coupling sweep, the reverse sweep fused with the OU
-  update, the sorted pair keys (cell lists) and the carry-over of ζ.
+  (parallel only, like the Markovian model; ``--transverse`` adds a⊥): the forward coupling
+  sweep, the reverse sweep fused with the OU update, the sorted pair keys (cell lists) and the
+  carry-over of ζ.
 
 The memory engine per step is estimated as nve + memory sub-steps (the conservative part is the
 same), with the pair keys from the engine's own traversal (``engine_ratio_keys_from_traversal``,
@@ -17,7 +18,7 @@ the Shardlow engine is the brief's target (≤ 2). All pieces are timed in turn 
 they see the same machine load. Prints one JSON row per N and per (N, K).
 
 Reproduce:
-    NUMBA_NUM_THREADS=1 python benchmarks/memory_sweep.py [--spatial-order]
+    NUMBA_NUM_THREADS=1 python benchmarks/memory_sweep.py [--spatial-order] [--transverse]
     python benchmarks/memory_sweep.py --sizes 1000 --repeats 3
 """
 
@@ -46,14 +47,16 @@ def gw_model(friction: bool = True) -> CGModel:
     )
 
 
-def memory_tables(n_modes: int, n_points: int = 2001) -> MemoryKernelTables:
-    """K modes whose Σ a τ is the Groot–Warren γ w(r)², γ = 4.5, split evenly over the modes."""
+def memory_tables(n_modes: int, transverse: bool, n_points: int = 2001) -> MemoryKernelTables:
+    """K modes whose Σ a∥ τ is the Groot–Warren γ w(r)², γ = 4.5, split evenly over the modes;
+    with ``transverse`` also a⊥ = a∥/2 (the Markovian model it is timed against has none)."""
     tau = 0.05 * 4.0 ** np.arange(n_modes)
     r = np.linspace(0.0, RC, n_points)
     weight = np.concatenate([(1.0 - r / RC) ** 2, [0.0]])
     a = (4.5 / n_modes) / tau
     par = a[None, :, None] * weight[None, None, :]
-    return MemoryKernelTables(tau, par, 0.5 * par, np.zeros((1, 1), np.int64), np.array([RC]))
+    perp = 0.5 * par if transverse else None
+    return MemoryKernelTables(tau, par, perp, np.zeros((1, 1), np.int64), np.array([RC]))
 
 
 def spatially_ordered(state: State) -> np.ndarray:
@@ -64,7 +67,9 @@ def spatially_ordered(state: State) -> np.ndarray:
     return np.lexsort((cell[:, 2], cell[:, 1], cell[:, 0]))
 
 
-def measure(n: int, modes: list[int], steps: int, repeats: int, spatial_order: bool) -> list:
+def measure(
+    n: int, modes: list[int], steps: int, repeats: int, spatial_order: bool, transverse: bool
+) -> list:
     """Per-step times (s) of every timed piece, the fastest of ``repeats`` rounds; the pieces
     are timed in turn within each round, so all of them see the same machine load."""
     box = (n / 3.0) ** (1.0 / 3.0)
@@ -86,7 +91,7 @@ def measure(n: int, modes: list[int], steps: int, repeats: int, spatial_order: b
         "keys": lambda: [sorted_pair_keys(positions, state.box, RC) for _ in range(steps)],
     }
     for k in modes:
-        memory = PairMemory(memory_tables(k), n, 1.0, DT, seed=3)
+        memory = PairMemory(memory_tables(k, transverse), n, 1.0, DT, seed=3)
         memory.set_pairs(keys, 0)
 
         def forward(m: PairMemory = memory) -> None:
@@ -132,6 +137,7 @@ def measure(n: int, modes: list[int], steps: int, repeats: int, spatial_order: b
                 "N": n,
                 "modes": k,
                 "spatial_order": spatial_order,
+                "transverse": transverse,
                 "forward_ns_per_pair": 1e9 * best[f"forward_{k}"] / p,
                 "reverse_ou_ns_per_pair": 1e9 * best[f"reverse_ou_{k}"] / p,
                 "carry_ns_per_pair": 1e9 * best[f"carry_{k}"] / p,
@@ -152,11 +158,14 @@ def main() -> None:
     parser.add_argument(
         "--spatial-order", action="store_true", help="number the beads cell by cell first"
     )
+    parser.add_argument(
+        "--transverse", action="store_true", help="transverse memory modes too (a⊥ = a∥/2)"
+    )
     args = parser.parse_args()
     print(json.dumps({"numba_threads": numba.get_num_threads()}))
     modes = [int(x) for x in args.modes.split(",")]
     for n in (int(x) for x in args.sizes.split(",")):
-        for row in measure(n, modes, args.steps, args.repeats, args.spatial_order):
+        for row in measure(n, modes, args.steps, args.repeats, args.spatial_order, args.transverse):
             print(json.dumps({key: round(v, 3) for key, v in row.items()}), flush=True)
 
 
