@@ -411,21 +411,21 @@ def test_from_trajectory_runs_with_openmm_unimportable(tiny_run):
 
 
 def test_a_change_in_the_code_a_stage_runs_makes_it_stale(tmp_path, monkeypatch):
-    from mzdpd.pipeline.graph import source_hash
+    from mzdpd.pipeline.code_version import clear_caches
 
     module = tmp_path / "stage_code_under_test.py"
-    module.write_text("X = 1\n")
+    module.write_text("X = 1\n\ndef run(context):\n    return {}\n")
     monkeypatch.syspath_prepend(str(tmp_path))
     workflow = Workflow(
         name="coded",
         description="one stage whose code is hashed",
-        stages=(Stage("a", f"{__name__}:stage_a", config=("md.dt",), code=(module.stem,)),),
+        stages=(Stage("a", f"{module.stem}:run", config=("md.dt",)),),
         default_outputs=("a",),
     )
     pipeline = Pipeline(scene_with(), tmp_path / "run", workflow=workflow)
     pipeline.run(echo=lambda *_: None)
     assert [s.state for s in pipeline.status()] == ["done"]
-    module.write_text("X = 2\n")
-    source_hash.cache_clear()
+    module.write_text("X = 2\n\ndef run(context):\n    return {}\n")
+    clear_caches()
     status = Pipeline(scene_with(), tmp_path / "run", workflow=workflow).status()[0]
     assert status.state == "stale" and "code changed" in status.reason

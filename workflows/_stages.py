@@ -7,48 +7,8 @@ from mzdpd.pipeline.graph import Stage
 _S = "mzdpd.pipeline.stages"
 ESTIMATE = ("estimate.cutoff", "estimate.skip_ps")
 
-# the code each stage runs (its source hash enters the cache key) and the libraries behind it
-MD_CODE = (
-    "mzdpd.md",
-    "mzdpd.mapping",
-    "mzdpd.kernels.mapping",
-    "mzdpd.kernels.cells",
-    "mzdpd.io",
-    "mzdpd.pipeline.md_scene",
-    f"{_S}.md",
-)
-MAP_CODE = (
-    "mzdpd.mapping",
-    "mzdpd.kernels.mapping",
-    "mzdpd.kernels.cells",
-    "mzdpd.io",
-    f"{_S}.map",
-)
-ESTIMATOR_CODE = (
-    "mzdpd.estimators",
-    "mzdpd.kernels",
-    "mzdpd.dpd",
-    "mzdpd.model",
-    "mzdpd.io",
-    f"{_S}.estimate",
-    f"{_S}.common",
-)
-ENGINE_CODE = (
-    "mzdpd.dpd",
-    "mzdpd.kernels",
-    "mzdpd.model",
-    "mzdpd.io",
-    "mzdpd.pipeline.dpd_scene",
-    f"{_S}.dpd",
-    f"{_S}.common",
-)
-VALIDATE_CODE = (
-    *ESTIMATOR_CODE,
-    "mzdpd.validation.metrics",
-    "mzdpd.validation.sweep",
-    f"{_S}.validate",
-)
-REPORT_CODE = ("mzdpd.validation.report", "mzdpd.validation.figures", f"{_S}.report")
+# the libraries whose installed version enters a stage's cache key (the mzdpd modules its entry
+# point imports enter it as a source hash: mzdpd.pipeline.code_version)
 NUMERIC = ("numpy", "scipy", "numba")
 
 
@@ -58,7 +18,6 @@ def md() -> Stage:
         f"{_S}.md:run",
         config=("scene.seed", "md", "mapping"),
         resumable=True,
-        code=MD_CODE,
         libraries=("openmm", "numpy", "numba"),
         description="OpenMM MD, mapped to beads on the fly",
     )
@@ -70,7 +29,6 @@ def map_() -> Stage:
         f"{_S}.map:run",
         config=("trajectory",),
         description="map an existing trajectory",
-        code=MAP_CODE,
         libraries=("MDAnalysis", "numpy", "numba"),
     )
 
@@ -83,7 +41,6 @@ def estimators(source: str) -> tuple[Stage, ...]:
             f"{_S}.estimate:run_rdf",
             (source,),
             (*ESTIMATE, "estimate.rdf"),
-            code=ESTIMATOR_CODE,
             libraries=NUMERIC,
         ),
         Stage(
@@ -91,7 +48,6 @@ def estimators(source: str) -> tuple[Stage, ...]:
             f"{_S}.estimate:run_bi",
             (source, "rdf"),
             ESTIMATE,
-            code=ESTIMATOR_CODE,
             libraries=NUMERIC,
         ),
         Stage(
@@ -99,7 +55,6 @@ def estimators(source: str) -> tuple[Stage, ...]:
             f"{_S}.estimate:run_fm",
             (source,),
             (*ESTIMATE, "estimate.fm"),
-            code=ESTIMATOR_CODE,
             libraries=NUMERIC,
         ),
         Stage(
@@ -108,7 +63,6 @@ def estimators(source: str) -> tuple[Stage, ...]:
             (source, "rdf"),
             (*ESTIMATE, "estimate.ibi", "scene.seed"),
             resumable=True,
-            code=ESTIMATOR_CODE,
             libraries=NUMERIC,
         ),
         Stage(
@@ -116,7 +70,6 @@ def estimators(source: str) -> tuple[Stage, ...]:
             f"{_S}.estimate:run_friction",
             (source,),
             (*ESTIMATE, "estimate.friction"),
-            code=ESTIMATOR_CODE,
             libraries=NUMERIC,
         ),
     )
@@ -133,7 +86,6 @@ def model(source: str) -> Stage:
         lambda scene: (source, scene.estimate.potential, *_with_friction(scene)),
         ("estimate.potential", "estimate.friction"),
         description="the CG model: chosen potential and friction",
-        code=ESTIMATOR_CODE,
         libraries=NUMERIC,
     )
 
@@ -144,7 +96,6 @@ def potential(source: str) -> Stage:
         f"{_S}.estimate:run_potential",
         lambda scene: (source, *scene.estimate.routes, *_with_friction(scene)),
         ("estimate.potential", "estimate.compare", "estimate.friction"),
-        code=ESTIMATOR_CODE,
         libraries=NUMERIC,
     )
 
@@ -157,7 +108,6 @@ def dynamics(source: str) -> tuple[Stage, ...]:
             f"{_S}.dpd:run",
             (source, "rdf", "model"),
             ("dpd", "scene.seed"),
-            code=ENGINE_CODE,
             libraries=NUMERIC,
         ),
         Stage(
@@ -172,7 +122,6 @@ def dynamics(source: str) -> tuple[Stage, ...]:
                 *_with_friction(scene),
             ),
             ("validate", "dpd", "scene.seed", "estimate.compare", "estimate.friction"),
-            code=VALIDATE_CODE,
             libraries=NUMERIC,
         ),
         Stage(
@@ -180,7 +129,6 @@ def dynamics(source: str) -> tuple[Stage, ...]:
             f"{_S}.report:run",
             ("validate",),
             (),
-            code=REPORT_CODE,
             libraries=("matplotlib",),
         ),
     )

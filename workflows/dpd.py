@@ -12,7 +12,6 @@ WORKFLOW = Workflow(
             "dpd",
             "mzdpd.pipeline.stages.dpd:run_scene_model",
             config=("scene.seed", "system", "model", "dpd"),
-            code=s.ENGINE_CODE,
             libraries=s.NUMERIC,
         ),
     ),

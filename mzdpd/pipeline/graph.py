@@ -14,8 +14,6 @@ the scene makes unnecessary (no friction estimate when the friction is given).
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import importlib
 import importlib.util
 from collections.abc import Callable
@@ -34,9 +32,10 @@ class Stage:
     :class:`mzdpd.pipeline.runner.StageContext`, returning a JSON-able summary dict.
 
     ``version`` is bumped when the stage's outputs change meaning for the same inputs, so old
-    caches are not trusted. ``code`` names the modules or packages the stage runs: the SHA-256
-    of their source enters the key, so a fix in them reruns the stage (and a change elsewhere
-    does not); ``libraries`` names distributions whose installed version enters it.
+    caches are not trusted. The SHA-256 of the source of every mzdpd module the ``run`` module
+    imports, transitively (:mod:`mzdpd.pipeline.code_version`), enters the key, so a fix in
+    them reruns the stage (and a change elsewhere does not); ``libraries`` names distributions
+    whose installed version enters it.
     ``resumable`` stages keep a half-finished folder for the next run to continue (MD
     checkpoints, IBI iterations); others start again from an empty folder.
     """
@@ -48,11 +47,15 @@ class Stage:
     version: int = 1
     resumable: bool = False
     description: str = ""
-    code: tuple[str, ...] = ()
     libraries: tuple[str, ...] = ()
 
     def inputs(self, scene) -> tuple[str, ...]:
         return tuple(self.needs(scene)) if callable(self.needs) else tuple(self.needs)
+
+    @property
+    def module(self) -> str:
+        """The module of the ``run`` entry point."""
+        return self.run.partition(":")[0]
 
     def function(self) -> Callable[[Any], dict[str, Any]]:
         module, _, name = self.run.partition(":")
@@ -115,7 +118,6 @@ def _source_workflows() -> None:
     ``mzdpd.workflows``, as the installed package maps it."""
     import importlib.util
     import sys
-    from pathlib import Path
 
     import mzdpd
 
@@ -166,23 +168,6 @@ def config_value(scene, path: str) -> Any:
             return None
         value = value.get(part)
     return value
-
-
-@functools.cache
-def source_hash(names: tuple[str, ...]) -> str:
-    """SHA-256 of the source files of modules or packages ``names`` (all ``.py`` files under a
-    package), without importing them."""
-    h = hashlib.sha256()
-    for name in sorted(names):
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.origin is None:
-            raise ValueError(f"stage code {name!r}: no such module")
-        origin = Path(spec.origin)
-        files = sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" else [origin]
-        for path in files:
-            h.update(path.as_posix().split("/mzdpd/", 1)[-1].encode())
-            h.update(path.read_bytes())
-    return h.hexdigest()
 
 
 def library_versions(names: tuple[str, ...]) -> dict[str, str]:

@@ -49,13 +49,13 @@ from mzdpd.io.atomic import (
     write_failure,
 )
 from mzdpd.io.errors import OutputError
+from mzdpd.pipeline.code_version import code_hash
 from mzdpd.pipeline.graph import (
     Stage,
     Workflow,
     config_value,
     library_versions,
     load_workflow,
-    source_hash,
 )
 
 MANIFEST = "manifest.json"
@@ -111,7 +111,7 @@ def stage_key(stage: Stage, scene, input_keys: dict[str, str]) -> tuple[str, dic
         "mzdpd_version": __version__,
         "config": {path: config_value(scene, path) for path in stage.config},
         "inputs": dict(sorted(input_keys.items())),
-        "code": source_hash(tuple(stage.code)) if stage.code else None,
+        "code": code_hash(stage.module),
         "libraries": library_versions(tuple(stage.libraries)),
     }
     text = json.dumps(record, sort_keys=True, separators=(",", ":"), default=str)
