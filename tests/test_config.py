@@ -223,8 +223,8 @@ def test_workflow_registry_matches_the_literal():
         (
             ("scene", "workflow"),
             "full",
-            f'{SRC}: scene.workflow = "full": must be one of "dpd", "md", "mzdpd", "static", '
-            '"from_trajectory"',
+            f'{SRC}: scene.workflow = "full": must be one of "dpd", "from_trajectory", "md", '
+            '"mzdpd", "static"',
         ),
         (("model", "table_points"), 2, f"{SRC}: model.table_points = 2: must be >= 3"),
         (("dpd", "dtt"), 0.04, f"{SRC}: dpd.dtt: unknown key; allowed keys here: integrator, dt,"),

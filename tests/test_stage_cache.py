@@ -17,10 +17,11 @@ from pathlib import Path
 
 import pytest
 
+from mzdpd.config import WORKFLOW_NAMES
 from mzdpd.pipeline.code_version import clear_caches, code_hash, import_closure, package_root
 from mzdpd.pipeline.graph import load_workflow
 
-WORKFLOWS = ("mzdpd", "static", "from_trajectory", "md", "dpd")
+WORKFLOWS = WORKFLOW_NAMES
 ROOT = package_root()
 
 

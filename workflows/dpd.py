@@ -7,6 +7,7 @@ from mzdpd.pipeline.graph import Stage, Workflow
 WORKFLOW = Workflow(
     name="dpd",
     description="the DPD engine on a given CG model",
+    tables=("system", "model", "dpd"),
     stages=(
         Stage(
             "dpd",

@@ -5,5 +5,9 @@ from mzdpd.workflows import _stages as s
 from mzdpd.pipeline.graph import Workflow
 
 WORKFLOW = Workflow(
-    name="md", description="OpenMM MD mapped on the fly", stages=(s.md(),), default_outputs=("md",)
+    name="md",
+    description="OpenMM MD mapped on the fly",
+    tables=("md", "mapping"),
+    stages=(s.md(),),
+    default_outputs=("md",),
 )

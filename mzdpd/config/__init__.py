@@ -12,6 +12,7 @@ Every problem raises :class:`ConfigError` with a one-line message naming the fil
 from mzdpd.config.errors import ConfigError
 from mzdpd.config.loader import format_key_path, format_value, load_scene, parse_scene
 from mzdpd.config.schema import (
+    WORKFLOW_NAMES,
     WORKFLOW_TABLES,
     BeadSpec,
     DpdTable,
@@ -25,6 +26,7 @@ from mzdpd.config.schema import (
 )
 
 __all__ = [
+    "WORKFLOW_NAMES",
     "WORKFLOW_TABLES",
     "BeadSpec",
     "ConfigError",

@@ -1,9 +1,10 @@
 """The scene schema: typed, frozen pydantic models of a scene TOML file (DESIGN §8).
 
 A scene has one table per concern; the ``[scene]`` table names the workflow, and
-:data:`WORKFLOW_TABLES` says which other tables that workflow needs. To add a table: write a
-``_Table`` subclass, add it as an optional field of :class:`Scene` (the field name is the TOML
-table name), list it in :data:`WORKFLOW_TABLES` for the workflows that need it, and put the
+:data:`WORKFLOW_TABLES` (read from the ``tables`` of each ``workflows/<name>.py``) says which
+other tables that workflow needs. To add a table: write a ``_Table`` subclass, add it as an
+optional field of :class:`Scene` (the field name is the TOML table name), list it in the
+``tables`` of the workflows that need it, and put the
 cross-table checks in :meth:`Scene._cross_checks`. Error messages, the list of allowed keys and
 :meth:`Scene.slice` follow from the field definitions.
 
@@ -44,12 +45,14 @@ from pydantic import (
     model_validator,
 )
 
+from mzdpd.config.workflow_tables import workflow_tables
 from mzdpd.units import BOLTZMANN_KJ_PER_MOL_K
 
 __all__ = [
     "BEAD_NAME_PATTERN",
     "MAX_PARTICLES",
     "SCENE_NAME_PATTERN",
+    "WORKFLOW_NAMES",
     "WORKFLOW_OPTIONAL_TABLES",
     "WORKFLOW_TABLES",
     "BeadSpec",
@@ -80,23 +83,17 @@ MAX_PARTICLES = 10**9
 #: Largest integer any key accepts (TOML integers are signed 64-bit).
 _INT_MAX = 2**63 - 1
 
-#: Workflows a scene may name in ``scene.workflow`` (stage graphs in ``workflows/``).
-Workflow = Literal["dpd", "md", "mzdpd", "static", "from_trajectory"]
+#: Workflows a scene may name in ``scene.workflow``: the files of ``workflows/``, each defining
+#: its stage graph and the tables it needs (:mod:`mzdpd.config.workflow_tables`).
+WORKFLOW_NAMES: tuple[str, ...] = tuple(workflow_tables())
+Workflow = Literal[WORKFLOW_NAMES]  # type: ignore[valid-type]
 #: The top-level tables (besides ``[scene]``) each workflow needs.
 WORKFLOW_TABLES: dict[str, tuple[str, ...]] = {
-    "dpd": ("system", "model", "dpd"),
-    "md": ("md", "mapping"),
-    "mzdpd": ("md", "mapping", "estimate", "dpd"),
-    "static": ("md", "mapping", "estimate"),
-    "from_trajectory": ("trajectory", "estimate", "dpd"),
+    name: w.tables for name, w in workflow_tables().items()
 }
 #: Tables a workflow may take but does not need (their defaults apply when absent).
 WORKFLOW_OPTIONAL_TABLES: dict[str, tuple[str, ...]] = {
-    "dpd": (),
-    "md": (),
-    "mzdpd": ("validate",),
-    "static": (),
-    "from_trajectory": ("validate",),
+    name: w.optional_tables for name, w in workflow_tables().items()
 }
 
 # A strict finite float: ints are accepted (and stored as float), bools, strings, NaN and inf are

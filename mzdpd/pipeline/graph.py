@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +49,12 @@ class Stage:
     resumable: bool = False
     description: str = ""
     libraries: tuple[str, ...] = ()
+    #: "<file>:<line>" of the workflow file line that made the stage (for load-time errors)
+    defined_at: str = field(default="", compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not self.defined_at:
+            object.__setattr__(self, "defined_at", _caller())
 
     def inputs(self, scene) -> tuple[str, ...]:
         return tuple(self.needs(scene)) if callable(self.needs) else tuple(self.needs)
@@ -64,18 +71,27 @@ class Stage:
 
 @dataclass(frozen=True)
 class Workflow:
-    """A stage graph. ``default_outputs`` are the stages run when a scene names none."""
+    """A stage graph. ``default_outputs`` are the stages run when a scene names none;
+    ``tables`` the scene tables (besides ``[scene]``) the workflow needs and
+    ``optional_tables`` those it takes when given. The config reads ``name``, ``tables`` and
+    ``optional_tables`` from the workflow file's text (:mod:`mzdpd.config.workflow_tables`),
+    so in ``workflows/<name>.py`` they are literals."""
 
     name: str
     description: str
     stages: tuple[Stage, ...]
     default_outputs: tuple[str, ...]
+    tables: tuple[str, ...] = ()
+    optional_tables: tuple[str, ...] = ()
+    defined_at: str = field(default="", compare=False, repr=False)
     _index: dict[str, Stage] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if not self.defined_at:
+            object.__setattr__(self, "defined_at", _caller())
         index = {s.name: s for s in self.stages}
         if len(index) != len(self.stages):
-            raise ValueError(f"workflow {self.name}: duplicate stage names")
+            raise ConfigError(f"{self.defined_at}: workflow {self.name}: duplicate stage names")
         object.__setattr__(self, "_index", index)
 
     @property
@@ -110,6 +126,64 @@ class Workflow:
             if any(i in out for i in stage.inputs(scene)):
                 out.add(stage.name)
         return out
+
+
+def _caller() -> str:
+    """ "<file>:<line>" of the code defining a stage or workflow: the line of a workflow file
+    (``mzdpd.workflows.<name>``) if one is on the stack, else the first caller outside this
+    module and the dataclass machinery."""
+    frame = sys._getframe(2)
+    first = ""
+    while frame is not None:
+        module = frame.f_globals.get("__name__", "")
+        filename = frame.f_code.co_filename
+        if module == "mzdpd.workflows" or (
+            module.startswith("mzdpd.workflows.") and not module.rpartition(".")[2].startswith("_")
+        ):
+            return f"{filename}:{frame.f_lineno}"
+        if not first and filename != __file__ and not filename.startswith("<"):
+            first = f"{filename}:{frame.f_lineno}"
+        frame = frame.f_back
+    return first
+
+
+def check_workflow(workflow: Workflow, name: str, path: str) -> None:
+    """Every stage name a workflow refers to resolves: ``needs`` (where not a function of the
+    scene) name earlier stages, ``default_outputs`` stages, ``run`` an existing function."""
+    order = {s.name: i for i, s in enumerate(workflow.stages)}
+    stages = ", ".join(workflow.stage_names)
+    where = workflow.defined_at or path
+    if workflow.name != name:
+        raise ConfigError(f"{where}: workflow {workflow.name!r} is defined in {name}.py")
+    for stage in workflow.stages:
+        at = stage.defined_at or where
+        for needed in stage.needs if not callable(stage.needs) else ():
+            if needed not in order:
+                raise ConfigError(
+                    f"{at}: workflow {name}: stage {stage.name} needs {needed!r}, which is not a "
+                    f"stage of the workflow (its stages: {stages})"
+                )
+            if order[needed] >= order[stage.name]:
+                raise ConfigError(
+                    f"{at}: workflow {name}: stage {stage.name} needs {needed}, which comes after "
+                    "it: list the stages in an order where each comes after what it needs"
+                )
+        module, _, function = stage.run.partition(":")
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except ModuleNotFoundError:
+            found = False
+        if not found or not function:
+            raise ConfigError(
+                f"{at}: workflow {name}: stage {stage.name} runs {stage.run!r}: no module "
+                f'{module!r} (give run as "package.module:function")'
+            )
+    for output in workflow.default_outputs:
+        if output not in order:
+            raise ConfigError(
+                f"{where}: workflow {name}: default output {output!r} is not a stage of the "
+                f"workflow (its stages: {stages})"
+            )
 
 
 def _source_workflows() -> None:
@@ -148,11 +222,7 @@ def load_workflow(name: str) -> Workflow:
             raise ConfigError(f"no workflow {name!r} in workflows/") from None
         raise
     workflow = module.WORKFLOW
-    order = {s.name: i for i, s in enumerate(workflow.stages)}
-    for stage in workflow.stages:
-        for needed in stage.needs if not callable(stage.needs) else ():
-            if order.get(needed, len(order)) >= order[stage.name]:
-                raise ValueError(f"workflow {name}: stage {stage.name} needs {needed} after it")
+    check_workflow(workflow, name, str(module.__file__))
     return workflow
 
 
