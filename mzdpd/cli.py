@@ -25,6 +25,22 @@ EXIT_TERMINATED = 143
 EXIT_INTERNAL = 1
 
 
+def exit_status(exc: BaseException) -> int:
+    """The exit status of a command that ``exc`` ended: the one table of them."""
+    from mzdpd.dpd.engine import SimulationBlowUp
+    from mzdpd.errors import MzdpdError
+
+    table: tuple[tuple[type[BaseException], int], ...] = (
+        (SimulationBlowUp, EXIT_BLOW_UP),
+        (MzdpdError, EXIT_BAD_INPUT),  # config, files, a model or state the code refuses
+        (Terminated, EXIT_TERMINATED),
+        (KeyboardInterrupt, EXIT_INTERRUPTED),
+        (BrokenPipeError, EXIT_INTERRUPTED),
+        (OSError, EXIT_BAD_INPUT),  # a file the command needs cannot be read or written
+    )
+    return next((code for kind, code in table if isinstance(exc, kind)), EXIT_INTERNAL)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mzdpd",
@@ -242,9 +258,9 @@ def _final_summary(pipeline, rows, out_dir: Path) -> str:
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """Warnings as ``mzdpd: warning: <message>``, one line (not file:line plus source)."""
-    from mzdpd.config.errors import one_line
+    from mzdpd.errors import one_line
 
-    text = one_line(" ".join(str(message).split()))
+    text = one_line(message, collapse=True)
     print(f"mzdpd: warning: {text}", file=sys.stderr if file is None else file)
 
 
@@ -271,22 +287,14 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    from mzdpd.config import ConfigError, load_scene
-    from mzdpd.dpd.engine import EngineError, SimulationBlowUp
-    from mzdpd.io.errors import MzdpdIOError
-    from mzdpd.model import ModelError
+    from mzdpd.config import load_scene
+    from mzdpd.dpd.engine import SimulationBlowUp
+    from mzdpd.errors import MzdpdError, one_line
 
-    def fail(message: str, code: int) -> int:
+    def fail(message: str, exc: BaseException) -> int:
         # one line whatever the message holds (library messages may quote multi-line text)
-        from mzdpd.config.errors import one_line
-
-        text = one_line(" ".join(str(message).split()))
-        print(f"mzdpd: error: {text}", file=sys.stderr)
-        return code
-
-    from mzdpd.estimators.rdf import EstimatorError
-    from mzdpd.mapping import MappingError
-    from mzdpd.md.errors import MDError
+        print(f"mzdpd: error: {one_line(message, collapse=True)}", file=sys.stderr)
+        return exit_status(exc)
 
     try:
         if args.command == "map":
@@ -322,26 +330,19 @@ def _main(args) -> int:
         if not args.quiet:
             print(_final_summary(pipeline, rows, out_dir))
         return 0
-    except ConfigError as exc:
-        return fail(str(exc), EXIT_BAD_INPUT)
-    except (MzdpdIOError, ModelError, EngineError, MappingError, MDError, EstimatorError) as exc:
-        return fail(str(exc), EXIT_BAD_INPUT)
     except SimulationBlowUp as exc:
-        return fail(f"{exc} (no output of the failed run was kept)", EXIT_BLOW_UP)
-    except Terminated:
-        return fail(
-            "terminated (SIGTERM); finished outputs are kept, partial ones removed",
-            EXIT_TERMINATED,
-        )
-    except KeyboardInterrupt:
-        return fail(
-            "interrupted; finished outputs are kept, partial ones removed", EXIT_INTERRUPTED
-        )
-    except BrokenPipeError:
+        return fail(f"{exc} (no output of the failed run was kept)", exc)
+    except MzdpdError as exc:
+        return fail(str(exc), exc)
+    except Terminated as exc:
+        return fail("terminated (SIGTERM); finished outputs are kept, partial ones removed", exc)
+    except KeyboardInterrupt as exc:
+        return fail("interrupted; finished outputs are kept, partial ones removed", exc)
+    except BrokenPipeError as exc:
         # the reader of our output went away (``mzdpd run ... | head``): stop quietly; stdout
         # is pointed at devnull so the interpreter's final flush does not raise again
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return EXIT_INTERRUPTED
+        return exit_status(exc)
     except OSError as exc:
         # a file the command needs cannot be read or written (permissions, a directory where a
         # file belongs, a full disk): name it; the library's own errors were caught above
@@ -349,7 +350,7 @@ def _main(args) -> int:
             raise
         name = exc.filename if exc.filename is not None else ""
         reason = exc.strerror or str(exc)
-        return fail(f"{name}: {reason}" if name else reason, EXIT_BAD_INPUT)
+        return fail(f"{name}: {reason}" if name else reason, exc)
     except Exception as exc:
         # a bug: one line instead of a traceback, which MZDPD_DEBUG=1 shows
         if os.environ.get("MZDPD_DEBUG"):
@@ -357,7 +358,7 @@ def _main(args) -> int:
         return fail(
             f"internal error ({type(exc).__name__}: {exc}); please report it with the command "
             "line, and rerun with MZDPD_DEBUG=1 to see the traceback",
-            EXIT_INTERNAL,
+            exc,
         )
 
 

@@ -15,6 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mzdpd.cli import exit_status
 from mzdpd.config import (
     WORKFLOW_TABLES,
     ConfigError,
@@ -55,7 +56,7 @@ def refused(data: Any, source: str = SRC) -> ConfigError:
         parse_scene(data, source)
     err = info.value
     assert isinstance(err, Exception)
-    assert err.exit_code == 2
+    assert exit_status(err) == 2  # the CLI exits with status 2 (bad input)
     assert err.errors and str(err) == err.errors[0]
     for line in err.errors:
         assert len(line.splitlines()) == 1 and "\n" not in line

@@ -29,9 +29,9 @@ import tomli_w
 from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
-from mzdpd.cli import main
+from mzdpd.cli import exit_status, main
 from mzdpd.config import ConfigError, Scene, format_key_path, load_scene, parse_scene
-from mzdpd.config.errors import one_line
+from mzdpd.errors import one_line
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "configs").glob("*.toml"))
@@ -200,7 +200,7 @@ def _check_lines(err: ConfigError, source: str, data: Any = None) -> list[tuple]
     """Every line of ``err`` is one line, starts with ``source`` and names a key path (or a
     line of the file, for a syntax error); returns the key paths named."""
     assert type(err) is ConfigError
-    assert err.exit_code == 2
+    assert exit_status(err) == 2  # the CLI exits with status 2 (bad input)
     assert err.errors and str(err) == err.errors[0]
     prefix = one_line(source) + ": "
     named = []

@@ -33,6 +33,7 @@ from typing import Protocol
 import numpy as np
 from tqdm.auto import tqdm
 
+from mzdpd.errors import EngineError, MzdpdError
 from mzdpd.kernels.bonds import bond_forces
 from mzdpd.kernels.cells import assign_cells, cell_grid
 from mzdpd.kernels.integrate import cell_shardlow_sweep, kick, kick_drift, predict_velocity
@@ -51,11 +52,7 @@ from mzdpd.model.cgmodel import CGModel
 INTEGRATORS = ("vv", "shardlow", "nve")
 
 
-class EngineError(ValueError):
-    """The engine cannot run this model on this state (bad shapes, cutoff too large...)."""
-
-
-class SimulationBlowUp(RuntimeError):
+class SimulationBlowUp(MzdpdError, RuntimeError):
     """The run became unphysical; the message names the step, the quantity and the fix."""
 
     def __init__(self, step: int, quantity: str, detail: str, fix: str) -> None:

@@ -31,6 +31,7 @@ import h5py
 import numpy as np
 
 from mzdpd.dpd.observables import RadialDistribution, RDFResult
+from mzdpd.errors import EstimatorError
 from mzdpd.io.h5md import read_h5md
 
 __all__ = [
@@ -45,11 +46,6 @@ MOLECULE_DATASET = "mapping/molecule_of_bead"
 
 #: Frames are read in chunks of about this many bytes of positions (and forces).
 _CHUNK_BYTES = 32 * 2**20
-
-
-class EstimatorError(ValueError):
-    """An estimator cannot work on the data given; the message names the file or quantity and
-    the fix."""
 
 
 class EstimatorWarning(UserWarning):

@@ -1,11 +1,11 @@
-"""Exceptions raised by :mod:`mzdpd.io`.
+"""Exceptions raised by :mod:`mzdpd.io` (their base :class:`~mzdpd.errors.MzdpdIOError`).
 
 Every message is one line that names the file concerned and says what to do about it.
 """
 
+from mzdpd.errors import MzdpdIOError, one_line
 
-class MzdpdIOError(Exception):
-    """Base class of the errors raised while reading or writing mzdpd files."""
+__all__ = ["H5MDError", "MzdpdIOError", "OutputError", "TableFileError", "hdf5_problem"]
 
 
 class OutputError(MzdpdIOError):
@@ -20,11 +20,6 @@ class TableFileError(MzdpdIOError):
     """A saved table file (RDF, potentials) is missing, unreadable or not what was expected."""
 
 
-def one_line(text: str) -> str:
-    """``text`` with every run of whitespace (line breaks included) turned into one space."""
-    return " ".join(str(text).split())
-
-
 def hdf5_problem(path, exc: BaseException) -> str:
     """What is wrong with an HDF5 file h5py refused to open, in a few words.
 
@@ -34,7 +29,7 @@ def hdf5_problem(path, exc: BaseException) -> str:
     import os
     import re
 
-    text = one_line(exc)
+    text = one_line(exc, collapse=True)
     found = re.search(r"truncated file: eof = (\d+).*?stored_eof = (\d+)", text)
     if found:
         have, want = int(found.group(1)), int(found.group(2))

@@ -59,8 +59,9 @@ import h5py
 import numpy as np
 
 from mzdpd import __version__, units
+from mzdpd.errors import one_line
 from mzdpd.io.atomic import AtomicOutput, abandon_h5, dumps_json
-from mzdpd.io.errors import H5MDError, hdf5_problem, one_line
+from mzdpd.io.errors import H5MDError, hdf5_problem
 
 __all__ = [
     "H5MDTrajectory",
@@ -81,6 +82,11 @@ _UNITS = {"position": units.LENGTH, "velocity": units.VELOCITY, "force": units.F
 _RESERVED = ("h5md", "particles", "observables", "parameters")
 _PAIRS = "pair_forces"
 _PAIR_CHUNK = 16384  # rows per chunk of the flat pair arrays
+
+
+def _why(exc: BaseException) -> str:
+    """What h5py said, on one line and cut short."""
+    return one_line(exc, collapse=True)[:200]
 
 
 def _finite(file: Path, what: str, array: np.ndarray) -> None:
@@ -591,9 +597,7 @@ def open_h5md(path: str | os.PathLike[str]) -> h5py.File:
         is_h5md = "h5md" in f
     except _READ_ERRORS as exc:  # corrupt metadata: h5py raises RuntimeError, OSError...
         f.close()
-        raise H5MDError(
-            f"{p}: corrupt HDF5 metadata ({one_line(exc)[:200]}); regenerate the file"
-        ) from None
+        raise H5MDError(f"{p}: corrupt HDF5 metadata ({_why(exc)}); regenerate the file") from None
     if not is_h5md:
         f.close()
         raise H5MDError(
@@ -619,7 +623,7 @@ def _reading(p: Path, what: str) -> Iterator[h5py.File]:
         raise
     except _READ_ERRORS as exc:
         raise H5MDError(
-            f"{p}: cannot read {what} ({one_line(exc)[:200]}); the file is corrupt or malformed, "
+            f"{p}: cannot read {what} ({_why(exc)}); the file is corrupt or malformed, "
             "regenerate it"
         ) from None
 
@@ -739,7 +743,7 @@ def read_h5md(
             raise
         except _READ_ERRORS as exc:
             raise H5MDError(
-                f"{p}: cannot read particles/{group} ({one_line(exc)[:200]}); the file is "
+                f"{p}: cannot read particles/{group} ({_why(exc)}); the file is "
                 "truncated or malformed, regenerate it"
             ) from None
     return H5MDTrajectory(
@@ -771,9 +775,7 @@ def read_observable(
             g = f[key]
             return g["step"][()], g["time"][()], g["value"][()], _unit(g["value"])
         except _READ_ERRORS as exc:
-            raise H5MDError(
-                f"{p}: cannot read {key} ({one_line(exc)[:200]}); regenerate the file"
-            ) from None
+            raise H5MDError(f"{p}: cannot read {key} ({_why(exc)}); regenerate the file") from None
 
 
 def read_extra(path: str | os.PathLike[str], path_in_file: str) -> tuple[np.ndarray, str | None]:
@@ -786,7 +788,7 @@ def read_extra(path: str | os.PathLike[str], path_in_file: str) -> tuple[np.ndar
             return f[path_in_file][()], _unit(f[path_in_file])
         except _READ_ERRORS as exc:
             raise H5MDError(
-                f"{p}: cannot read {path_in_file} ({one_line(exc)[:200]}); regenerate it"
+                f"{p}: cannot read {path_in_file} ({_why(exc)}); regenerate it"
             ) from None
 
 
@@ -943,7 +945,7 @@ def read_pair_forces(path: str | os.PathLike[str], frames: Any = None) -> PairFo
             raise
         except _READ_ERRORS as exc:
             raise H5MDError(
-                f"{p}: cannot read {_PAIRS}/ ({one_line(exc)[:200]}); the file is truncated or "
+                f"{p}: cannot read {_PAIRS}/ ({_why(exc)}); the file is truncated or "
                 "malformed, regenerate it"
             ) from None
     return PairForceSeries(

@@ -105,9 +105,9 @@ from typing import Any
 
 import numpy as np
 
+import mzdpd.errors
 from mzdpd import __version__
 from mzdpd.io.atomic import atomic_output
-from mzdpd.io.errors import MzdpdIOError
 from mzdpd.model.cgmodel import CGModel, ModelTables
 from mzdpd.model.friction_fit import PairFrictionFit, fit_model_friction
 
@@ -127,7 +127,7 @@ __all__ = [
 ]
 
 
-class ExportError(MzdpdIOError):
+class ExportError(mzdpd.errors.ExportError):
     """A model (or state) cannot be exported: the message names what and why."""
 
 

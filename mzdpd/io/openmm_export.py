@@ -88,8 +88,8 @@ from typing import Any
 import numpy as np
 
 from mzdpd import __version__
+from mzdpd.errors import ExportError
 from mzdpd.io.atomic import atomic_write_text
-from mzdpd.io.errors import MzdpdIOError
 from mzdpd.model.cgmodel import CGModel
 from mzdpd.model.friction_fit import fit_weight_form
 from mzdpd.units import kT_to_kelvin
@@ -113,7 +113,7 @@ TABLE_PADDING = 20
 PAIR_GROUP, BOND_GROUP = 0, 1
 
 
-class OpenMMExportError(MzdpdIOError):
+class OpenMMExportError(ExportError):
     """The model (or state) cannot be exported to OpenMM; the message names what and why."""
 
 

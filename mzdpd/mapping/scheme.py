@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from mzdpd.errors import MappingError
 from mzdpd.io.atomic import atomic_write_json
 
 __all__ = [
@@ -46,10 +47,6 @@ __all__ = [
 SCHEME_NAMES = ("molecule", "star_arms")
 _FORMAT = "mzdpd-mapping-scheme"
 _SHOW = 5  # how many offending atoms an error message lists
-
-
-class MappingError(ValueError):
-    """A mapping input is inconsistent or unreadable; the message is one line naming it."""
 
 
 class MappingWarning(UserWarning):

@@ -1,5 +1,5 @@
-"""Errors of the MD stage (importable without OpenMM)."""
+"""Errors of the MD stage (importable without OpenMM); defined in :mod:`mzdpd.errors`."""
 
+from mzdpd.errors import MDError
 
-class MDError(RuntimeError):
-    """The MD stage cannot run (platform missing, a failed resume...); one line, with the fix."""
+__all__ = ["MDError"]

@@ -23,15 +23,12 @@ import h5py
 import numpy as np
 
 from mzdpd import __version__
+from mzdpd.errors import ModelError
 from mzdpd.io.atomic import atomic_output
 from mzdpd.io.errors import MzdpdIOError, hdf5_problem
 
 FORMAT_NAME = "mzdpd-cgmodel"
 FORMAT_VERSION = 1
-
-
-class ModelError(ValueError):
-    """A CG model is inconsistent (unknown bead type, missing pair, non-physical table...)."""
 
 
 class ModelFileError(MzdpdIOError):
