@@ -8,9 +8,9 @@ from __future__ import annotations
 import hashlib
 import warnings
 
-import numba
 import numpy as np
 import pytest
+from cg_models import gw_model
 
 from mzdpd.dpd.engine import DPDEngine, State
 from mzdpd.dpd.observables import RadialDistribution
@@ -25,8 +25,6 @@ from mzdpd.estimators import (
 from mzdpd.io.h5md import PairForceSeries
 from mzdpd.model import (
     CGModel,
-    GrootWarrenForce,
-    PairInteraction,
     TabulatedFriction,
     WeightFriction,
 )
@@ -35,30 +33,7 @@ A, RC, KT, DT, MASS = 25.0, 1.0, 1.0, 0.01, 1.0
 GAMMA_PAR, GAMMA_PERP = 4.5, 2.0
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """One numba thread: the CPU is shared (two contending threads are far slower)."""
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
-
-
-def gw_model(types=("A",), a=None):
-    a = a or {}
-    pairs = tuple(
-        PairInteraction(
-            x,
-            y,
-            RC,
-            GrootWarrenForce(a.get((x, y), A)),
-            WeightFriction(GAMMA_PAR),
-            WeightFriction(GAMMA_PERP),
-        )
-        for i, x in enumerate(types)
-        for y in types[i:]
-    )
-    return CGModel(types, (MASS,) * len(types), pairs)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +41,7 @@ def fluid():
     """~3 s: 192 GW beads (ρ = 3, 4 nm box, γ∥ = 4.5, γ⊥ = 2.0, vv at Δt = 0.01 ps), 300
     steps recording positions, bead forces and the applied pair forces every step; from them
     the RDF, a Boltzmann inversion, a force matching and a Green–Kubo friction (cutoff 1 nm)."""
-    model = gw_model()
+    model = gw_model(GAMMA_PAR, GAMMA_PERP)
     engine = DPDEngine(model, integrator="vv", dt=DT, kT=KT, seed=7)
     warm = engine.run(State.random(model, [192], 4.0, KT, 2), 200).state
     rec = {"step": [], "pairs": [], "forces": [], "r": [], "pos": [], "f": []}

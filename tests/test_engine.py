@@ -8,35 +8,16 @@ import math
 import numba
 import numpy as np
 import pytest
+from cg_models import gw_model
 
 from mzdpd.dpd.engine import DPDEngine, EngineError, SimulationBlowUp, State
 from mzdpd.model import (
     BondType,
     CGModel,
-    GrootWarrenForce,
     PairInteraction,
-    TabulatedFriction,
-    WeightFriction,
 )
 
 A, GAMMA, RC = 25.0, 4.5, 1.0
-
-
-def gw_model(gamma: float = GAMMA, gamma_perp: float = 0.0, a: float = A) -> CGModel:
-    return CGModel(
-        ("A",),
-        (1.0,),
-        (
-            PairInteraction(
-                "A",
-                "A",
-                RC,
-                GrootWarrenForce(a),
-                WeightFriction(gamma) if gamma > 0 else None,
-                WeightFriction(gamma_perp) if gamma_perp > 0 else None,
-            ),
-        ),
-    )
 
 
 def fluid(box: float = 4.0, density: float = 3.0, seed: int = 3, kT: float = 1.0) -> State:
@@ -158,19 +139,32 @@ def test_maxwell_boltzmann_velocities_held():
     assert abs(kurtosis) < 0.1
 
 
-def test_zero_friction_zero_noise_is_nve():
+def test_weak_friction_is_a_first_order_perturbation_of_nve():
+    """γ → 0 through the friction code of vv and shardlow (a zero friction is compiled out, so
+    γ = 0 itself would run the nve code): at k_BT = 0 (no noise) the trajectory departs from
+    nve's by an amount proportional to γ, for γ = 1e-9 and 1e-6 alike, and not at all in the
+    γ-independent part a mistake in the friction path's conservative step would leave."""
     state = fluid(box=4.0)
     reference = DPDEngine(gw_model(gamma=0.0), integrator="nve", dt=0.02, kT=1.0, seed=1)
     ref = reference.run(state, 50).state
-    zero_table = TabulatedFriction(np.array([0.0, RC]), np.array([0.0, 0.0]))
-    model = CGModel(
-        ("A",), (1.0,), (PairInteraction("A", "A", RC, GrootWarrenForce(A), zero_table),)
-    )
     for integrator in ("vv", "shardlow"):
-        got = DPDEngine(model, integrator=integrator, dt=0.02, kT=1.0, seed=9).run(state, 50).state
-        np.testing.assert_array_equal(got.positions, ref.positions)
-        np.testing.assert_array_equal(got.velocities, ref.velocities)
-    # friction but k_BT = 0: no noise, the system cools and nothing random enters
+        per_gamma = []
+        for gamma in (1e-9, 1e-6):
+            engine = DPDEngine(
+                gw_model(gamma=gamma), integrator=integrator, dt=0.02, kT=0.0, seed=9
+            )
+            got = engine.run(state, 50).state
+            dv = np.abs(got.velocities - ref.velocities).max()
+            assert dv > 0.0  # the friction path ran
+            per_gamma.append(dv / gamma)
+        # linear response: the departure per unit γ is the same over three decades
+        np.testing.assert_allclose(per_gamma[0], per_gamma[1], rtol=0.01)
+        assert per_gamma[0] < 1e3  # O(γ t/m) with t = 1 ps, m = 1 amu, v ~ 1 nm/ps
+
+
+def test_friction_without_temperature_draws_no_noise():
+    """friction but k_BT = 0: no noise, the system cools and nothing random enters."""
+    state = fluid(box=4.0)
     cold = DPDEngine(gw_model(), integrator="vv", dt=0.02, kT=0.0, seed=1)
     a = cold.run(state, 30).state
     b = DPDEngine(gw_model(), integrator="vv", dt=0.02, kT=0.0, seed=2).run(state, 30).state

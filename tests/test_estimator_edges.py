@@ -9,9 +9,9 @@ import math
 import re
 import warnings
 
-import numba
 import numpy as np
 import pytest
+from cg_models import gw_model
 
 from mzdpd.dpd.engine import DPDEngine, SimulationBlowUp, State
 from mzdpd.dpd.observables import RadialDistribution
@@ -21,23 +21,11 @@ from mzdpd.estimators.green_kubo import GreenKuboFriction, GreenKuboWarning
 from mzdpd.estimators.ibi import IterativeBoltzmannInversion
 from mzdpd.estimators.rdf import EstimatorError, EstimatorWarning
 from mzdpd.io.h5md import PairForceSeries
-from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 
 A, RC, KT = 25.0, 1.0, 1.0
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
-
-
-def gw_model(gamma: float = 4.5) -> CGModel:
-    friction = WeightFriction(gamma) if gamma else None
-    return CGModel(("A",), (1.0,), (PairInteraction("A", "A", RC, GrootWarrenForce(A), friction),))
-
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 # ---- RDF and Boltzmann inversion -------------------------------------------------------------
 

@@ -415,14 +415,12 @@ def test_cli_export(tmp_path, capsys):
 # ---- LAMMPS runs (the lammps wheel) -------------------------------------------------------
 
 
-def lammps_or_skip():
-    pytest.importorskip("lammps")
+def lammps_library():
+    """The LAMMPS library of the test extra's wheel; an install without it (or without its
+    MPI library: pip install 'lammps[mpi]') fails here rather than skipping."""
     from mzdpd.io.lammps import open_lammps_library
 
-    try:
-        return open_lammps_library()
-    except OSError as exc:  # the wheel without its MPI library (pip install 'lammps[mpi]')
-        pytest.skip(f"LAMMPS library cannot be loaded: {exc}")
+    return open_lammps_library()
 
 
 def run_deck(lmp, ex, monkeypatch, *, steps=None):
@@ -455,7 +453,7 @@ def test_lammps_forces_equal_the_engine_forces(tmp_path, monkeypatch, units):
     energy and pressure on a two-type system with asymmetric cutoffs, a tabulated pair force and
     harmonic + FENE bonds; what is left is the r² interpolation of the pair tables (measured:
     2e-7 of the largest force with 5001 points)."""
-    lmp = lammps_or_skip()
+    lmp = lammps_library()
     model = two_type(friction=False, bb_bond="fene")
     engine = DPDEngine(model, integrator="nve", dt=0.005, kT=KT, seed=1)
     state = engine.run(trimers(60, 4.5, 7), 200).state  # relax the random start
@@ -470,7 +468,7 @@ def test_lammps_forces_equal_the_engine_forces(tmp_path, monkeypatch, units):
 
 
 def test_lammps_table_bond_forces_equal_the_engine(tmp_path, monkeypatch):
-    lmp = lammps_or_skip()
+    lmp = lammps_library()
     rb = np.linspace(0.0, 1.2, 61)
     model = CGModel(
         ("B",),
@@ -502,7 +500,7 @@ def block_mean(x, n_blocks=5):
 def test_lammps_run_matches_engine_temperature_and_pressure(tmp_path, monkeypatch):
     """The exported two-type bonded model with γ⊥ runs in LAMMPS at the model's temperature and
     pressure: 450 beads, 1500 steps of 0.01 ps after a common equilibration."""
-    lmp = lammps_or_skip()
+    lmp = lammps_library()
     model = two_type()
     engine = DPDEngine(model, integrator="vv", dt=0.01, kT=KT, seed=11)
     state = engine.run(trimers(150, 5.5, 5), 400).state

@@ -17,18 +17,17 @@ import sys
 import warnings
 
 import numpy as np
+import openmm
 import pytest
 
-openmm = pytest.importorskip("openmm")
-
-from mzdpd.dpd.engine import DPDEngine, State  # noqa: E402
-from mzdpd.dpd.observables import MeanSquaredDisplacement  # noqa: E402
-from mzdpd.io.openmm_export import (  # noqa: E402
+from mzdpd.dpd.engine import DPDEngine, State
+from mzdpd.dpd.observables import MeanSquaredDisplacement
+from mzdpd.io.openmm_export import (
     OpenMMExportError,
     OpenMMExportWarning,
     export_openmm,
 )
-from mzdpd.model import (  # noqa: E402
+from mzdpd.model import (
     BondType,
     CGModel,
     GrootWarrenForce,
@@ -37,7 +36,7 @@ from mzdpd.model import (  # noqa: E402
     TabulatedFriction,
     WeightFriction,
 )
-from mzdpd.model.friction_fit import fit_weight_form  # noqa: E402
+from mzdpd.model.friction_fit import fit_weight_form
 
 SER = openmm.XmlSerializer
 R_AB = np.linspace(0.0, 1.1, 60)

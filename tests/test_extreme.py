@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 import pytest
+from cg_models import gw_model
 
 from mzdpd.dpd.engine import DPDEngine, EngineError, SimulationBlowUp, State
 from mzdpd.model import (
@@ -24,18 +24,7 @@ from mzdpd.model import (
 A, RC = 25.0, 1.0
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
-
-
-def gw_model(a: float = A, gamma: float = 4.5, bonds: tuple = ()) -> CGModel:
-    friction = WeightFriction(gamma) if gamma > 0 else None
-    conservative = GrootWarrenForce(a) if a > 0 else None
-    return CGModel(("A",), (1.0,), (PairInteraction("A", "A", RC, conservative, friction),), bonds)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 def brute_force_gw(positions: np.ndarray, box: np.ndarray, a: float = A) -> np.ndarray:
@@ -392,8 +381,11 @@ def test_hot_start_cools_without_a_false_blow_up():
 
 
 def test_zero_friction_is_energy_conserving_velocity_verlet():
-    """γ = 0 given as a weight: vv and shardlow reduce to velocity Verlet (bit-identical to
-    nve), and the energy is conserved: max |E(t) − E(0)|/N over 4 ps."""
+    """γ = 0 given as a weight: the energy is conserved, max |E(t) − E(0)|/N over 4 ps.
+
+    vv and shardlow with it run the nve code (a zero friction is compiled out), so comparing
+    them with nve could not fail; tests/test_engine.py checks that a weak friction through
+    their friction code is a first-order perturbation of nve."""
     state = State.random(gw_model(), [192], 4.0, 1.0, 2)
     state = (
         DPDEngine(gw_model(), integrator="shardlow", dt=0.02, kT=1.0, seed=1).run(state, 300).state
@@ -401,14 +393,9 @@ def test_zero_friction_is_energy_conserving_velocity_verlet():
     zero = CGModel(
         ("A",), (1.0,), (PairInteraction("A", "A", RC, GrootWarrenForce(A), WeightFriction(0.0)),)
     )
-    runs = {
-        integrator: DPDEngine(zero, integrator=integrator, dt=0.01, kT=1.0, seed=9).run(
-            state, 400, thermo_interval=4
-        )
-        for integrator in ("nve", "vv", "shardlow")
-    }
-    for integrator in ("vv", "shardlow"):
-        np.testing.assert_array_equal(runs[integrator].state.positions, runs["nve"].state.positions)
-    e = runs["nve"].thermo.total_energy
+    run = DPDEngine(zero, integrator="vv", dt=0.01, kT=1.0, seed=9).run(
+        state, 400, thermo_interval=4
+    )
+    e = run.thermo.total_energy
     drift = np.abs(e - e[0]).max() / state.n_particles
     assert drift < 2e-3, drift

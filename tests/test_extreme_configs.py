@@ -22,12 +22,7 @@ EXTREME = Path(__file__).resolve().parents[1] / "configs" / "extreme"
 SCENES = sorted(p.name for p in EXTREME.glob("*.toml"))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 def test_the_extreme_scenes_are_there():

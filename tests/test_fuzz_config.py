@@ -37,8 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "configs").glob("*.toml"))
 FUZZ = settings(
     max_examples=int(os.environ.get("MZDPD_FUZZ_EXAMPLES", "60")),  # more for a long hunt
-    # the same examples on every ordinary run (CI stays reproducible); a hunt draws new ones
-    derandomize="MZDPD_FUZZ_EXAMPLES" not in os.environ,
+    # derandomized unless hunting: the profile tests/conftest.py loads
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )

@@ -11,6 +11,7 @@ from contextlib import contextmanager
 import numba
 import numpy as np
 import pytest
+from cg_models import gw_model
 
 from mzdpd.dpd.engine import DPDEngine, State
 from mzdpd.estimators.green_kubo import (
@@ -22,32 +23,11 @@ from mzdpd.estimators.green_kubo import (
 )
 from mzdpd.io.h5md import H5MDWriter, PairForceSeries
 from mzdpd.model import (
-    CGModel,
-    GrootWarrenForce,
-    PairInteraction,
     TabulatedFriction,
-    WeightFriction,
 )
 
 RC, A, KT, DT = 1.0, 25.0, 1.0, 0.01
 GAMMA_PAR, GAMMA_PERP = 4.5, 2.0
-
-
-def gw_model(gamma_par: float = GAMMA_PAR, gamma_perp: float = GAMMA_PERP, a: float = A):
-    return CGModel(
-        ("A",),
-        (1.0,),
-        (
-            PairInteraction(
-                "A",
-                "A",
-                RC,
-                GrootWarrenForce(a),
-                WeightFriction(gamma_par) if gamma_par else None,
-                WeightFriction(gamma_perp) if gamma_perp else None,
-            ),
-        ),
-    )
 
 
 @contextmanager
@@ -111,7 +91,7 @@ def dpd_run():
     """SLOWEST PART OF THIS FILE (~5 s): 375 DPD beads (a = 25, ρ = 3, k_BT = 1, γ∥ = 4.5 and
     γ⊥ = 2.0 with the Groot–Warren weight (1 − r/r_c)², vv at Δt = 0.01 ps), 100 steps to
     equilibrate, then 300 steps recording the applied pair forces every step."""
-    model = gw_model()
+    model = gw_model(GAMMA_PAR, GAMMA_PERP)
     engine = DPDEngine(model, integrator="vv", dt=DT, kT=KT, seed=11)
     with numba_threads(1):
         warm = engine.run(State.random(model, [375], 5.0, KT, 4), 100).state
@@ -148,7 +128,7 @@ def bin_average(result, gamma0: float) -> np.ndarray:
 def test_pair_forces_sum_to_engine_forces(integrator, gamma_perp, box):
     """Σ_J F_IJ = DPDEngine.forces per particle (vector and scalar noise, image shifts and
     minimum-image rounding, shardlow's conservative-only force), pairs I < J sorted."""
-    model = gw_model(gamma_perp=gamma_perp)
+    model = gw_model(GAMMA_PAR, gamma_perp)
     state = State.random(model, [round(3 * box**3)], box, KT, 8)
     engine = DPDEngine(model, integrator=integrator, dt=DT, kT=KT, seed=5)
     with numba_threads(1):
@@ -184,7 +164,7 @@ def test_pair_forces_are_the_applied_forces(dpd_run):
 
 
 def test_pair_forces_thread_count_independent():
-    model = gw_model()
+    model = gw_model(GAMMA_PAR, GAMMA_PERP)
     state = State.random(model, [375], 5.0, KT, 2)
     engine = DPDEngine(model, integrator="vv", dt=DT, kT=KT, seed=3)
     out = []

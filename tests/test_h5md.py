@@ -118,7 +118,8 @@ def test_array_observable(tmp_path: Path) -> None:
 
 
 def test_mdanalysis_reads_file(tmp_path: Path) -> None:
-    mda = pytest.importorskip("MDAnalysis")
+    import MDAnalysis as mda
+
     path, data = tmp_path / "traj.h5md", _frames()
     _write(path, data)
     for convert, length in ((False, 1.0), (True, 10.0)):  # MDAnalysis: nm -> Å

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import warnings
 
-import numba
 import numpy as np
 import pytest
 
@@ -18,14 +17,7 @@ A, GAMMA, RC, KT = 25.0, 4.5, 1.0, 1.0
 IBI_CUTOFF = 1.4  # g(r) of the GW fluid is structured beyond r_c = 1 (g(1) ~ 1.06)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """One numba thread: the CPU is shared, and two threads contending for it run the small
-    systems here up to 100x slower than one."""
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 @pytest.fixture(scope="module")

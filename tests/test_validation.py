@@ -13,6 +13,7 @@ from pathlib import Path
 import numba
 import numpy as np
 import pytest
+from cg_models import gw_model
 
 from mzdpd.dpd.engine import DPDEngine, State
 from mzdpd.dpd.observables import (
@@ -21,7 +22,6 @@ from mzdpd.dpd.observables import (
     diffusion_coefficient,
     green_kubo_diffusion,
 )
-from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 from mzdpd.validation import figures
 from mzdpd.validation.metrics import (
     Metric,
@@ -271,15 +271,6 @@ def test_diffusion_from_msd_exact_line_and_error_methods():
 
 
 # ---- engine sweep ------------------------------------------------------------------------------
-
-
-def gw_model() -> CGModel:
-    return CGModel(
-        ("A",),
-        (1.0,),
-        (PairInteraction("A", "A", 1.0, GrootWarrenForce(25.0), WeightFriction(4.5)),),
-    )
-
 
 VARIANTS = [("vv", 0.01), ("vv", 0.05), ("vv", 0.09), ("shardlow", 0.05), ("vv", 0.6)]
 
