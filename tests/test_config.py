@@ -15,6 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from mzdpd.cli import exit_status
 from mzdpd.config import (
     WORKFLOW_TABLES,
     ConfigError,
@@ -55,7 +56,7 @@ def refused(data: Any, source: str = SRC) -> ConfigError:
         parse_scene(data, source)
     err = info.value
     assert isinstance(err, Exception)
-    assert err.exit_code == 2
+    assert exit_status(err) == 2  # the CLI exits with status 2 (bad input)
     assert err.errors and str(err) == err.errors[0]
     for line in err.errors:
         assert len(line.splitlines()) == 1 and "\n" not in line
@@ -223,8 +224,8 @@ def test_workflow_registry_matches_the_literal():
         (
             ("scene", "workflow"),
             "full",
-            f'{SRC}: scene.workflow = "full": must be one of "dpd", "md", "mzdpd", "static", '
-            '"from_trajectory"',
+            f'{SRC}: scene.workflow = "full": must be one of "dpd", "from_trajectory", "md", '
+            '"mzdpd", "static"',
         ),
         (("model", "table_points"), 2, f"{SRC}: model.table_points = 2: must be >= 3"),
         (("dpd", "dtt"), 0.04, f"{SRC}: dpd.dtt: unknown key; allowed keys here: integrator, dt,"),

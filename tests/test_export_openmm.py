@@ -17,18 +17,17 @@ import sys
 import warnings
 
 import numpy as np
+import openmm
 import pytest
 
-openmm = pytest.importorskip("openmm")
-
-from mzdpd.analysis import MeanSquaredDisplacement  # noqa: E402
-from mzdpd.dpd.engine import DPDEngine, State  # noqa: E402
-from mzdpd.export.openmm import (  # noqa: E402
+from mzdpd.analysis import MeanSquaredDisplacement
+from mzdpd.dpd.engine import DPDEngine, State
+from mzdpd.export.openmm import (
     OpenMMExportError,
     OpenMMExportWarning,
     export_openmm,
 )
-from mzdpd.model import (  # noqa: E402
+from mzdpd.model import (
     BondType,
     CGModel,
     GrootWarrenForce,
@@ -37,7 +36,7 @@ from mzdpd.model import (  # noqa: E402
     TabulatedFriction,
     WeightFriction,
 )
-from mzdpd.model.friction_fit import fit_weight_form  # noqa: E402
+from mzdpd.model.friction_fit import fit_weight_form
 
 SER = openmm.XmlSerializer
 R_AB = np.linspace(0.0, 1.1, 60)

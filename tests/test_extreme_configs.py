@@ -35,12 +35,7 @@ def assert_same_floats(fresh: np.ndarray, committed: np.ndarray) -> None:
     np.testing.assert_array_max_ulp(fresh, committed, maxulp=ACROSS_MACHINES_ULP)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    old = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_numba_thread")
 
 
 def test_the_extreme_scenes_are_there():

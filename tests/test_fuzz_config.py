@@ -29,16 +29,15 @@ import tomli_w
 from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
-from mzdpd.cli import main
+from mzdpd.cli import exit_status, main
 from mzdpd.config import ConfigError, Scene, format_key_path, load_scene, parse_scene
-from mzdpd.config.errors import one_line
+from mzdpd.errors import one_line
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = sorted((ROOT / "configs").glob("*.toml"))
 FUZZ = settings(
     max_examples=int(os.environ.get("MZDPD_FUZZ_EXAMPLES", "60")),  # more for a long hunt
-    # the same examples on every ordinary run (CI stays reproducible); a hunt draws new ones
-    derandomize="MZDPD_FUZZ_EXAMPLES" not in os.environ,
+    # derandomized unless hunting: the profile tests/conftest.py loads
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
 )
@@ -200,7 +199,7 @@ def _check_lines(err: ConfigError, source: str, data: Any = None) -> list[tuple]
     """Every line of ``err`` is one line, starts with ``source`` and names a key path (or a
     line of the file, for a syntax error); returns the key paths named."""
     assert type(err) is ConfigError
-    assert err.exit_code == 2
+    assert exit_status(err) == 2  # the CLI exits with status 2 (bad input)
     assert err.errors and str(err) == err.errors[0]
     prefix = one_line(source) + ": "
     named = []

@@ -7,12 +7,12 @@ from mzdpd.pipeline.graph import Stage, Workflow
 WORKFLOW = Workflow(
     name="dpd",
     description="the DPD engine on a given CG model",
+    tables=("system", "model", "dpd"),
     stages=(
         Stage(
             "dpd",
             "mzdpd.pipeline.stages.dpd:run_scene_model",
             config=("scene.seed", "system", "model", "dpd"),
-            code=s.ENGINE_CODE,
             libraries=s.NUMERIC,
         ),
     ),

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from mzdpd.io.errors import MzdpdIOError
+import mzdpd.errors
 
 
-class ExportError(MzdpdIOError):
+class ExportError(mzdpd.errors.ExportError):
     """A model (or state) cannot be exported: the message names what and why."""
 
 

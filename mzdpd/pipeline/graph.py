@@ -14,10 +14,9 @@ the scene makes unnecessary (no friction estimate when the friction is given).
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import importlib
 import importlib.util
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,9 +33,10 @@ class Stage:
     :class:`mzdpd.pipeline.runner.StageContext`, returning a JSON-able summary dict.
 
     ``version`` is bumped when the stage's outputs change meaning for the same inputs, so old
-    caches are not trusted. ``code`` names the modules or packages the stage runs: the SHA-256
-    of their source enters the key, so a fix in them reruns the stage (and a change elsewhere
-    does not); ``libraries`` names distributions whose installed version enters it.
+    caches are not trusted. The SHA-256 of the source of every mzdpd module the ``run`` module
+    imports, transitively (:mod:`mzdpd.pipeline.code_version`), enters the key, so a fix in
+    them reruns the stage (and a change elsewhere does not); ``libraries`` names distributions
+    whose installed version enters it.
     ``resumable`` stages keep a half-finished folder for the next run to continue (MD
     checkpoints, IBI iterations); others start again from an empty folder.
     """
@@ -48,11 +48,21 @@ class Stage:
     version: int = 1
     resumable: bool = False
     description: str = ""
-    code: tuple[str, ...] = ()
     libraries: tuple[str, ...] = ()
+    #: "<file>:<line>" of the workflow file line that made the stage (for load-time errors)
+    defined_at: str = field(default="", compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not self.defined_at:
+            object.__setattr__(self, "defined_at", _caller())
 
     def inputs(self, scene) -> tuple[str, ...]:
         return tuple(self.needs(scene)) if callable(self.needs) else tuple(self.needs)
+
+    @property
+    def module(self) -> str:
+        """The module of the ``run`` entry point."""
+        return self.run.partition(":")[0]
 
     def function(self) -> Callable[[Any], dict[str, Any]]:
         module, _, name = self.run.partition(":")
@@ -61,18 +71,27 @@ class Stage:
 
 @dataclass(frozen=True)
 class Workflow:
-    """A stage graph. ``default_outputs`` are the stages run when a scene names none."""
+    """A stage graph. ``default_outputs`` are the stages run when a scene names none;
+    ``tables`` the scene tables (besides ``[scene]``) the workflow needs and
+    ``optional_tables`` those it takes when given. The config reads ``name``, ``tables`` and
+    ``optional_tables`` from the workflow file's text (:mod:`mzdpd.config.workflow_tables`),
+    so in ``workflows/<name>.py`` they are literals."""
 
     name: str
     description: str
     stages: tuple[Stage, ...]
     default_outputs: tuple[str, ...]
+    tables: tuple[str, ...] = ()
+    optional_tables: tuple[str, ...] = ()
+    defined_at: str = field(default="", compare=False, repr=False)
     _index: dict[str, Stage] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if not self.defined_at:
+            object.__setattr__(self, "defined_at", _caller())
         index = {s.name: s for s in self.stages}
         if len(index) != len(self.stages):
-            raise ValueError(f"workflow {self.name}: duplicate stage names")
+            raise ConfigError(f"{self.defined_at}: workflow {self.name}: duplicate stage names")
         object.__setattr__(self, "_index", index)
 
     @property
@@ -109,13 +128,70 @@ class Workflow:
         return out
 
 
+def _caller() -> str:
+    """ "<file>:<line>" of the code defining a stage or workflow: the line of a workflow file
+    (``mzdpd.workflows.<name>``) if one is on the stack, else the first caller outside this
+    module and the dataclass machinery."""
+    frame = sys._getframe(2)
+    first = ""
+    while frame is not None:
+        module = frame.f_globals.get("__name__", "")
+        filename = frame.f_code.co_filename
+        if module == "mzdpd.workflows" or (
+            module.startswith("mzdpd.workflows.") and not module.rpartition(".")[2].startswith("_")
+        ):
+            return f"{filename}:{frame.f_lineno}"
+        if not first and filename != __file__ and not filename.startswith("<"):
+            first = f"{filename}:{frame.f_lineno}"
+        frame = frame.f_back
+    return first
+
+
+def check_workflow(workflow: Workflow, name: str, path: str) -> None:
+    """Every stage name a workflow refers to resolves: ``needs`` (where not a function of the
+    scene) name earlier stages, ``default_outputs`` stages, ``run`` an existing function."""
+    order = {s.name: i for i, s in enumerate(workflow.stages)}
+    stages = ", ".join(workflow.stage_names)
+    where = workflow.defined_at or path
+    if workflow.name != name:
+        raise ConfigError(f"{where}: workflow {workflow.name!r} is defined in {name}.py")
+    for stage in workflow.stages:
+        at = stage.defined_at or where
+        for needed in stage.needs if not callable(stage.needs) else ():
+            if needed not in order:
+                raise ConfigError(
+                    f"{at}: workflow {name}: stage {stage.name} needs {needed!r}, which is not a "
+                    f"stage of the workflow (its stages: {stages})"
+                )
+            if order[needed] >= order[stage.name]:
+                raise ConfigError(
+                    f"{at}: workflow {name}: stage {stage.name} needs {needed}, which comes after "
+                    "it: list the stages in an order where each comes after what it needs"
+                )
+        module, _, function = stage.run.partition(":")
+        try:
+            found = importlib.util.find_spec(module) is not None
+        except ModuleNotFoundError:
+            found = False
+        if not found or not function:
+            raise ConfigError(
+                f"{at}: workflow {name}: stage {stage.name} runs {stage.run!r}: no module "
+                f'{module!r} (give run as "package.module:function")'
+            )
+    for output in workflow.default_outputs:
+        if output not in order:
+            raise ConfigError(
+                f"{where}: workflow {name}: default output {output!r} is not a stage of the "
+                f"workflow (its stages: {stages})"
+            )
+
+
 def _source_workflows() -> None:
     """Run from a source checkout (``python -m mzdpd.cli`` in the repository, so ``mzdpd`` is
     the source folder, not the installed package): register the top-level ``workflows/`` as
     ``mzdpd.workflows``, as the installed package maps it."""
     import importlib.util
     import sys
-    from pathlib import Path
 
     import mzdpd
 
@@ -146,11 +222,7 @@ def load_workflow(name: str) -> Workflow:
             raise ConfigError(f"no workflow {name!r} in workflows/") from None
         raise
     workflow = module.WORKFLOW
-    order = {s.name: i for i, s in enumerate(workflow.stages)}
-    for stage in workflow.stages:
-        for needed in stage.needs if not callable(stage.needs) else ():
-            if order.get(needed, len(order)) >= order[stage.name]:
-                raise ValueError(f"workflow {name}: stage {stage.name} needs {needed} after it")
+    check_workflow(workflow, name, str(module.__file__))
     return workflow
 
 
@@ -166,23 +238,6 @@ def config_value(scene, path: str) -> Any:
             return None
         value = value.get(part)
     return value
-
-
-@functools.cache
-def source_hash(names: tuple[str, ...]) -> str:
-    """SHA-256 of the source files of modules or packages ``names`` (all ``.py`` files under a
-    package), without importing them."""
-    h = hashlib.sha256()
-    for name in sorted(names):
-        spec = importlib.util.find_spec(name)
-        if spec is None or spec.origin is None:
-            raise ValueError(f"stage code {name!r}: no such module")
-        origin = Path(spec.origin)
-        files = sorted(origin.parent.rglob("*.py")) if origin.name == "__init__.py" else [origin]
-        for path in files:
-            h.update(path.as_posix().split("/mzdpd/", 1)[-1].encode())
-            h.update(path.read_bytes())
-    return h.hexdigest()
 
 
 def library_versions(names: tuple[str, ...]) -> dict[str, str]:
