@@ -4,8 +4,6 @@ one table, and one ``one_line`` makes any message printable as one line."""
 from __future__ import annotations
 
 import pytest
-from mzdpd.io.lammps import ExportError
-from mzdpd.io.openmm_export import OpenMMExportError
 
 from mzdpd import errors
 from mzdpd.cli import EXIT_BAD_INPUT, EXIT_BLOW_UP, EXIT_INTERNAL, exit_status
@@ -13,6 +11,7 @@ from mzdpd.config import ConfigError
 from mzdpd.dpd.engine import EngineError, SimulationBlowUp
 from mzdpd.errors import MzdpdError, one_line
 from mzdpd.estimators import EstimatorError
+from mzdpd.export.errors import ExportError, OpenMMExportError
 from mzdpd.io.errors import H5MDError, MzdpdIOError, OutputError, TableFileError
 from mzdpd.mapping import MappingError
 from mzdpd.md.errors import MDError

@@ -106,11 +106,7 @@ def _edit(path: Path) -> None:
 
 
 def test_editing_the_lammps_exporter_reruns_only_the_stages_that_import_it(tree_copy):
-    exporter = next(
-        p
-        for p in (tree_copy / "export" / "lammps.py", tree_copy / "io" / "lammps.py")
-        if p.is_file()
-    )
+    exporter = tree_copy / "export" / "lammps" / "input_script.py"
     module = "mzdpd." + ".".join(exporter.relative_to(tree_copy).with_suffix("").parts)
     before = _hashes(tree_copy)
     importers = {
