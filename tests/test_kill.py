@@ -106,9 +106,9 @@ TIMING = re.compile(r"(seconds|_s|steps_per_s|speedup)$")
 LEFTOVER = re.compile(r"\.(partial|probe|old)-\d+-[0-9a-f]+$")
 
 
-def _env() -> dict[str, str]:
+def _env(numba_threads: int = 1) -> dict[str, str]:
     env = dict(os.environ)
-    env["NUMBA_NUM_THREADS"] = "1"
+    env["NUMBA_NUM_THREADS"] = str(numba_threads)
     env["PYTHONWARNINGS"] = "ignore"
     return env
 
@@ -611,3 +611,20 @@ def test_a_read_only_run_folder_gives_a_clear_error_and_loses_nothing(
     assert "not writable" in lines[0], lines[0]
     _assert_intact(run, before)
     assert not (run / "validate").exists()
+
+
+def test_a_fresh_run_in_another_process_with_other_thread_counts_is_bit_identical(
+    scene, reference, tmp_path
+):
+    """The README's reproducibility promise, on this machine: the same scene and seed run from
+    scratch in another process, with numba on 2 threads instead of 1 (the DPD engine, the
+    mapping and the estimators) and another string-hash seed, give every artifact of every
+    stage bit for bit (MD included: the scene pins ``md.threads = 1`` on the CPU platform,
+    the condition under which OpenMM's CPU platform sums its forces in a fixed order)."""
+    run = tmp_path / "run"
+    env = {**_env(numba_threads=2), "PYTHONHASHSEED": "12345"}
+    done = subprocess.run(
+        _command(scene, run), env=env, capture_output=True, text=True, timeout=600
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    _assert_same_artifacts(reference, run)
