@@ -79,6 +79,24 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="serialized OpenMM System XML with the non-bonded parameters (for pair forces)",
     )
+    mapping.add_argument(
+        "--units",
+        choices=("lj", "real", "metal", "nm"),
+        default=None,
+        help="units of the file's numbers: lj (with --sigma, --epsilon, --mass), LAMMPS real or "
+        "metal, or nm (nm, ps, kJ/mol, amu); default: as MDAnalysis reads the format "
+        "(required for a LAMMPS dump)",
+    )
+    mapping.add_argument("--sigma", type=float, default=None, help="lj length unit, nm")
+    mapping.add_argument("--epsilon", type=float, default=None, help="lj energy unit, kJ/mol")
+    mapping.add_argument("--mass", type=float, default=None, help="lj mass unit, amu")
+    mapping.add_argument(
+        "--frame-interval",
+        type=float,
+        default=None,
+        help="time between the file's frames, ps (tau for --units lj); required if the file "
+        "stores no times (a LAMMPS dump)",
+    )
     mapping.add_argument("--cg-cutoff", type=float, required=True, help="bead pair cutoff, nm")
     mapping.add_argument("--stride", type=int, default=1, help="map every n-th frame")
     mapping.add_argument("--out", type=Path, required=True, help="the CG H5MD file to write")
@@ -199,13 +217,23 @@ def _export(args) -> int:
 
 
 def _map(args) -> int:
-    from mzdpd.mapping import map_trajectory
+    from mzdpd.mapping import map_trajectory, trajectory_units
 
+    units = None
+    scales = {"sigma": args.sigma, "epsilon": args.epsilon, "mass": args.mass}
+    if args.units is not None:
+        units = trajectory_units(args.units, **scales, prefix="--")
+    elif any(v is not None for v in scales.values()):
+        name = next(k for k, v in scales.items() if v is not None)
+        print(f"mzdpd: error: --{name} is the scale of --units lj; add --units lj", file=sys.stderr)
+        return EXIT_BAD_INPUT
     result = map_trajectory(
         args.trajectory,
         args.topology,
         args.scheme,
         args.out,
+        units=units,
+        frame_interval=args.frame_interval,
         system_xml=args.system,
         cg_cutoff=args.cg_cutoff,
         stride=args.stride,
@@ -219,6 +247,17 @@ def _map(args) -> int:
             f"{result.n_atoms} atoms ({result.seconds:.1f} s)"
         )
     return 0
+
+
+def _check_inputs(scene, pipeline) -> list[str]:
+    """The input checks of the scene's first stage (a ``from_trajectory`` scene: the files,
+    units and what the stages need, see :func:`mzdpd.pipeline.stages.map.check_scene`)."""
+    names = [s.name for s in pipeline.stages]
+    if scene.trajectory is None or "map" not in names:
+        return []
+    from mzdpd.pipeline.stages.map import check_scene
+
+    return check_scene(scene, names)
 
 
 def _final_summary(pipeline, rows, out_dir: Path) -> str:
@@ -305,8 +344,11 @@ def _main(args) -> int:
         out_dir = out if out is not None else Path(scene.scene.output_dir)
         if args.command == "check":
             pipeline = Pipeline(scene, out_dir)
+            notes = _check_inputs(scene, pipeline)
             names = ", ".join(s.name for s in pipeline.stages)
             print(f"{scene.source}: ok ({scene.scene.workflow} workflow; stages {names})")
+            for note in notes:
+                print(f"  note: {note}")
             return 0
         if args.command == "status":
             pipeline = Pipeline(scene, out_dir)
@@ -316,6 +358,7 @@ def _main(args) -> int:
             return 0
         until = args.until if args.command == "run" else "model"
         pipeline = Pipeline(scene, out_dir, until=until)
+        _check_inputs(scene, pipeline)  # what `mzdpd check` proves, before any work
         progress = not args.quiet and sys.stderr.isatty()
         echo = (lambda *a, **k: None) if args.quiet else (lambda *a: print(*a, flush=True))
         rows = pipeline.run(force=tuple(args.force), progress=progress, echo=echo)

@@ -58,10 +58,12 @@ __all__ = [
     "FmTable",
     "FrictionTable",
     "IbiTable",
+    "LjPairCoefficients",
     "MappingTable",
     "MdTable",
     "ModelTable",
     "ObservablesTable",
+    "PairPotentialTable",
     "PairSpec",
     "Scene",
     "SceneTable",
@@ -803,6 +805,59 @@ class MappingTable(_Table):
     cg_cutoff: Real = Field(gt=0, description="bead pair distance in nm up to which F_IJ is kept")
 
 
+class LjPairCoefficients(_Table):
+    """``[trajectory.pair_potential.pairs."I-J"]``: Lennard-Jones coefficients of one pair of
+    atom types, in the trajectory's units (as LAMMPS's ``pair_coeff I J epsilon sigma``)."""
+
+    epsilon: Real = Field(ge=0, description="well depth in the trajectory's energy unit")
+    sigma: Real = Field(gt=0, description="zero of the potential in the trajectory's length unit")
+
+
+class PairPotentialTable(_Table):
+    """``[trajectory.pair_potential]``: the atomistic pair potential, for pair forces without
+    an OpenMM System (a LAMMPS run); values in the trajectory's units (``trajectory.units``).
+    Atom types missing from ``pairs`` are read from the ``Pair Coeffs`` of a LAMMPS data
+    topology."""
+
+    style: Literal["lj", "wca"] = Field(
+        description="lj = 4 eps [(sigma/r)^12 - (sigma/r)^6] cut at cutoff; wca = the same cut "
+        "at 2^(1/6) sigma and shifted"
+    )
+    cutoff: Real | None = Field(
+        None, gt=0, description="cutoff of style lj in the trajectory's length unit"
+    )
+    shift: StrictBool = Field(
+        False, description="energy shifted to zero at the cutoff (pair_modify shift yes)"
+    )
+    exclude: Literal["none", "1-2", "1-3", "1-4"] = Field(
+        "1-2",
+        description="bonded atom pairs without pair force: 1-2 = bonded (special_bonds lj 0 1 "
+        "1), 1-3, 1-4 (LAMMPS's default special_bonds lj 0 0 0) or none",
+    )
+    mixing: Literal["geometric", "arithmetic"] = Field(
+        "geometric", description="mixing of cross pairs not in pairs (pair_modify mix)"
+    )
+    pairs: dict[PairKey, LjPairCoefficients] = Field(
+        default_factory=dict,
+        description='coefficients per pair of atom types, "I-J" (types as in the topology)',
+    )
+
+    @model_validator(mode="after")
+    def _lj_needs_cutoff(self) -> PairPotentialTable:
+        if self.style == "lj" and self.cutoff is None:
+            raise _Problem(
+                ("cutoff",),
+                'missing; style = "lj" needs the cutoff (pair_style lj/cut r_c, in the '
+                "trajectory's length unit)",
+                show=False,
+            )
+        if self.style == "wca" and self.cutoff is not None:
+            raise _Problem(
+                ("cutoff",), 'style = "wca" is cut at 2^(1/6) sigma; remove cutoff', self.cutoff
+            )
+        return self
+
+
 class TrajectoryTable(_Table):
     """``[trajectory]``: an existing atomistic trajectory to map (workflow
     ``from_trajectory``); any format MDAnalysis reads, with velocities and forces for the
@@ -813,6 +868,24 @@ class TrajectoryTable(_Table):
     system: PathString | None = Field(
         None, description="serialized OpenMM System XML with the non-bonded parameters"
     )
+    units: Literal["lj", "real", "metal", "nm"] | None = Field(
+        None,
+        description="units of the file's numbers: lj (with sigma, epsilon, mass), real, metal "
+        "(LAMMPS) or nm (nm, ps, kJ/mol, amu); default: as MDAnalysis reads the format, "
+        "required for a LAMMPS dump",
+    )
+    sigma: Real | None = Field(None, gt=0, description="lj length unit sigma in nm")
+    epsilon: Real | None = Field(None, gt=0, description="lj energy unit epsilon in kJ/mol")
+    mass: Real | None = Field(None, gt=0, description="lj mass unit m in amu")
+    frame_interval: Real | None = Field(
+        None,
+        gt=0,
+        description="time between the file's frames in ps (tau for units = lj); required if "
+        "the file stores no times (a LAMMPS dump)",
+    )
+    pair_potential: PairPotentialTable | None = Field(
+        None, description="pair potential per atom-type pair, instead of an OpenMM System"
+    )
     scheme: SchemeString = Field("molecule", description='"molecule", "star_arms" or a JSON file')
     cg_cutoff: Real = Field(gt=0, description="bead pair distance in nm up to which F_IJ is kept")
     stride: StrictInt = Field(1, ge=1, le=_INT_MAX, description="map every n-th frame")
@@ -820,6 +893,34 @@ class TrajectoryTable(_Table):
     pressure: Real | None = Field(
         None, description="MD pressure in kJ/mol/nm^3, for the pressure comparison"
     )
+
+    @model_validator(mode="after")
+    def _units_scales(self) -> TrajectoryTable:
+        scales = {"sigma": self.sigma, "epsilon": self.epsilon, "mass": self.mass}
+        if self.units == "lj":
+            missing = [k for k, v in scales.items() if v is None]
+            if missing:
+                raise _Problem(
+                    (missing[0],),
+                    'missing; units = "lj" needs sigma (nm), epsilon (kJ/mol) and mass (amu)',
+                    show=False,
+                )
+        else:
+            given = [k for k, v in scales.items() if v is not None]
+            if given:
+                raise _Problem(
+                    (given[0],),
+                    'is the scale of units = "lj" only; set units = "lj" or remove it',
+                    scales[given[0]],
+                )
+        if self.system is not None and self.pair_potential is not None:
+            raise _Problem(
+                ("pair_potential",),
+                "give the pair forces once: trajectory.system (an OpenMM System XML) or "
+                "trajectory.pair_potential",
+                show=False,
+            )
+        return self
 
 
 class RdfEstimateTable(_Table):

@@ -31,13 +31,14 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import os
 import re
 import sys
 import time as _time
 import warnings
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,7 @@ from mzdpd.io.errors import H5MDError
 from mzdpd.io.h5md import H5MDWriter, check_input_file, open_h5md
 from mzdpd.mapping.mapper import Mapper
 from mzdpd.mapping.nonbonded import load_system_xml, nonbonded_from_openmm
+from mzdpd.mapping.pair_potential import PairPotential, nonbonded_from_pair_potential
 from mzdpd.mapping.scheme import (
     SCHEME_NAMES,
     MappingError,
@@ -56,8 +58,9 @@ from mzdpd.mapping.scheme import (
     arms_from_bonds,
     molecules_from_bonds,
 )
+from mzdpd.mapping.trajectory_units import TrajectoryUnits, trajectory_units
 
-__all__ = ["MapResult", "map_trajectory"]
+__all__ = ["MapResult", "TrajectoryInfo", "inspect_trajectory", "map_trajectory"]
 
 _ANGSTROM = 0.1  # nm per Å
 
@@ -200,18 +203,25 @@ def _topology_atoms(topology: Path) -> tuple[int | None, str | None]:
         return None, _err(exc)
 
 
-def _universe(trajectory: Path, topology: Path | None, n_atoms: int | None, fmt: str | None) -> Any:
+def _universe(
+    trajectory: Path,
+    topology: Path | None,
+    n_atoms: int | None,
+    fmt: str | None,
+    convert_units: bool = True,
+) -> Any:
     import MDAnalysis as mda
     from MDAnalysis.coordinates.core import get_reader_for
 
-    fmt = _trajectory_format(trajectory, fmt)
     with warnings.catch_warnings(), _quiet_failed_readers():
         warnings.simplefilter("ignore")  # MDAnalysis guessing chatter
         if topology is not None:
             message = None
             try:
                 kw = {"format": fmt} if fmt else {}
-                return mda.Universe(str(topology), str(trajectory), **kw)
+                return mda.Universe(
+                    str(topology), str(trajectory), convert_units=convert_units, **kw
+                )
             except Exception as exc:
                 message = _err(exc)
             # which file is at fault: the topology alone, or the two together?
@@ -255,7 +265,7 @@ def _universe(trajectory: Path, topology: Path | None, n_atoms: int | None, fmt:
         message = None
         try:
             u = mda.Universe.empty(n, trajectory=False)
-            u.load_new(str(trajectory), format=reader)
+            u.load_new(str(trajectory), format=reader, convert_units=convert_units)
             return u
         except Exception as exc:
             message = _err(exc)
@@ -316,9 +326,15 @@ def _topology_masses(u: Any, where: Path | None) -> np.ndarray:
 
 
 def _resolve_scheme(
-    scheme: Any, u: Any, topology: Path | None, system: Any, xml: Path | None
+    scheme: Any,
+    u: Any,
+    topology: Path | None,
+    system: Any,
+    xml: Path | None,
+    mass_unit: float = 1.0,
 ) -> tuple[MappingScheme, str]:
-    """The scheme to use and how to name it in provenance."""
+    """The scheme to use and how to name it in provenance; topology masses are in units of
+    ``mass_unit`` amu (m of lj units)."""
     n = u.atoms.n_atoms
 
     def masses() -> np.ndarray:
@@ -328,7 +344,7 @@ def _resolve_scheme(
             return np.array(
                 [system.getParticleMass(i).value_in_unit(unit.dalton) for i in range(n)]
             )
-        return _topology_masses(u, topology)
+        return _topology_masses(u, topology) * mass_unit
 
     if isinstance(scheme, MappingScheme):
         return scheme, "custom"
@@ -377,6 +393,322 @@ def _resolve_scheme(
     return loaded, str(path)
 
 
+@dataclass(frozen=True, eq=False)
+class TrajectoryInfo:
+    """What an atomistic trajectory holds, in OpenMM units, found by
+    :func:`inspect_trajectory` from its first frames without mapping it.
+
+    ``n_atoms``, ``n_frames`` (of the file, before any stride), ``n_beads`` and
+    ``bead_types`` of the scheme, ``box`` (3,) nm of the first frame, whether it has
+    ``velocities`` and ``forces``, ``frame_interval`` in ps (None for a single frame),
+    ``units`` (how the numbers were read), ``pair_force_cutoff`` in nm (None: no pair forces).
+    """
+
+    n_atoms: int
+    n_frames: int
+    n_beads: int
+    bead_types: tuple[str, ...]
+    box: np.ndarray
+    velocities: bool
+    forces: bool
+    frame_interval: float | None
+    units: str
+    pair_force_cutoff: float | None
+
+
+@dataclass(frozen=True, eq=False)
+class _Input:
+    """An opened trajectory, how to read it in OpenMM units, its scheme and pair forces."""
+
+    traj: Path
+    top: Path | None
+    xml: Path | None
+    universe: Any
+    scheme: MappingScheme
+    scheme_name: str
+    nonbonded: Any | None
+    length: float  # nm per length unit of the numbers MDAnalysis returns
+    velocity: float  # nm/ps per velocity unit of them
+    force: float  # kJ/(mol nm) per force unit of them
+    units: str
+    times: _FrameTimes
+
+    def info(self) -> TrajectoryInfo:
+        ts0 = self.universe.trajectory[0]
+        n = len(self.universe.trajectory)
+        return TrajectoryInfo(
+            n_atoms=int(self.universe.atoms.n_atoms),
+            n_frames=n,
+            n_beads=self.scheme.n_beads,
+            bead_types=tuple(self.scheme.bead_type_names or ["A"]),
+            box=_box(ts0, self.traj, self.length),
+            velocities=bool(ts0.has_velocities),
+            forces=bool(ts0.has_forces),
+            frame_interval=self.times.interval if n > 1 else None,
+            units=self.units,
+            pair_force_cutoff=None if self.nonbonded is None else float(self.nonbonded.cutoff),
+        )
+
+
+@dataclass(frozen=True)
+class _FrameTimes:
+    """Frame times in ps: the file's times times ``factor``, or, for a file without times,
+    ``interval`` per ``step_interval`` steps (per frame if the file has no steps)."""
+
+    from_file: bool
+    factor: float
+    interval: float | None
+    step0: int | None
+    step_interval: int | None
+
+    def __call__(self, ts: Any) -> float:
+        if self.from_file:
+            return float(ts.time) * self.factor
+        assert self.interval is not None
+        if self.step0 is not None and self.step_interval:
+            return (int(ts.data["step"]) - self.step0) / self.step_interval * self.interval
+        return float(ts.frame) * self.interval
+
+
+_FRAME_INTERVAL_HINT = (
+    'set trajectory.frame_interval (ps; tau for units = "lj"), or --frame-interval of mzdpd map'
+)
+
+
+def _h5md_declares_units(path: Path) -> bool:
+    """Whether the H5MD group MDAnalysis reads gives its positions a ``unit`` attribute."""
+    try:
+        with h5py.File(path, "r") as f:
+            g = f["particles"][sorted(f["particles"])[0]]
+            return "unit" in g["position/value"].attrs or "unit" in g["position"].attrs
+    except Exception:
+        return False
+
+
+def _as_units(units: TrajectoryUnits | str | None) -> TrajectoryUnits | None:
+    if units is None or isinstance(units, TrajectoryUnits):
+        return units
+    return trajectory_units(str(units))
+
+
+def _frame_times(u: Any, traj: Path, time_factor: float, frame_interval: float | None):
+    """The :class:`_FrameTimes` of ``u``; ``frame_interval`` in ps or None.
+
+    A file's own times are used where the format has them (MDAnalysis warns "Reader has no dt
+    information" where not, and then assumes 1 ps: that guess is refused here). A given
+    ``frame_interval`` must then agree with them.
+    """
+    reader = u.trajectory
+    n = len(reader)
+    # the times of the first two frames; a reader that computes them from a dt it does not
+    # have warns (the LAMMPS dump reader, for one, while reading each frame)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            t = [float(reader[k].time) for k in range(min(n, 2))]
+            reader[0]
+        except Exception as exc:
+            raise MappingError(
+                f"{traj}: cannot read its first frames ({_err(exc)}); the file is truncated or "
+                "corrupt, regenerate it"
+            ) from None
+    guessed = any("no dt information" in str(w.message) for w in caught)
+    dt = t[1] - t[0] if len(t) == 2 else None
+    if not guessed:
+        file_interval = None if dt is None else dt * time_factor
+        if frame_interval is not None and file_interval is not None:
+            if not math.isclose(frame_interval, file_interval, rel_tol=1e-4):
+                raise MappingError(
+                    f"{traj}: frames are {file_interval:g} ps apart in the file but "
+                    f"trajectory.frame_interval gives {frame_interval:g} ps; remove "
+                    "trajectory.frame_interval (the file's times are used) or fix it"
+                )
+        return _FrameTimes(True, time_factor, file_interval, None, None)
+    if frame_interval is None:
+        if n > 1:
+            raise MappingError(
+                f"{traj}: the file does not store the time between its frames (MDAnalysis "
+                f"would guess 1 ps); {_FRAME_INTERVAL_HINT}"
+            )
+        return _FrameTimes(False, 1.0, 0.0, None, None)
+    step0 = step_interval = None
+    if n > 1 and "step" in reader[0].data:
+        step0 = int(reader[0].data["step"])
+        step_interval = int(reader[1].data["step"]) - step0
+        reader[0]  # back to the first frame
+        if step_interval <= 0:
+            step0 = step_interval = None  # the step check of the mapping loop says why
+    return _FrameTimes(False, 1.0, float(frame_interval), step0, step_interval)
+
+
+def _open_input(
+    trajectory: str | os.PathLike[str],
+    topology: str | os.PathLike[str] | None,
+    scheme: MappingScheme | str | os.PathLike[str],
+    *,
+    system_xml: str | os.PathLike[str] | None,
+    nonbonded: Any | None,
+    pair_potential: PairPotential | None,
+    units: TrajectoryUnits | str | None,
+    frame_interval: float | None,
+    trajectory_format: str | None,
+) -> _Input:
+    """Open the files, find the units and frame times, resolve the scheme and pair forces."""
+    given = sum(x is not None for x in (system_xml, nonbonded, pair_potential))
+    if given > 1:
+        raise MappingError(
+            "give the pair-force parameters once: a System XML (trajectory.system), "
+            "trajectory.pair_potential or non-bonded parameters"
+        )
+    traj = _check_file(trajectory, "trajectory")
+    top = _check_file(topology, "topology") if topology is not None else None
+    xml = _check_file(system_xml, "System XML") if system_xml is not None else None
+    system = load_system_xml(xml) if xml is not None else None
+    tu = _as_units(units)
+    if frame_interval is not None and not (math.isfinite(frame_interval) and frame_interval > 0):
+        raise MappingError(f"trajectory.frame_interval = {frame_interval!r}: must be > 0")
+    n_hint = None  # the atom count, for trajectories that do not tell it without a topology
+    if isinstance(scheme, MappingScheme):
+        n_hint = scheme.n_atoms
+    elif top is None and not (isinstance(scheme, str) and scheme in SCHEME_NAMES):
+        n_hint = _scheme_file_atoms(Path(scheme))
+    if n_hint is None and system is not None:
+        n_hint = system.getNumParticles()
+    fmt = _trajectory_format(traj, trajectory_format)
+    declared = fmt == "H5MD" and _h5md_declares_units(traj)
+    if fmt == "H5MD" and tu is not None and declared:
+        raise MappingError(
+            f"{traj}: the H5MD file declares the units of its data (unit attributes), which are "
+            f"used; remove trajectory.units = {tu.style!r} (mzdpd map: --units)"
+        )
+    if fmt == "H5MD" and tu is None and not declared:
+        raise MappingError(
+            f"{traj}: the H5MD file gives no units for its data; set trajectory.units "
+            '("lj", "real", "metal" or "nm"; mzdpd map: --units)'
+        )
+    # with units given, MDAnalysis' own conversion (from what it assumes of the format) is off:
+    # the numbers are the file's, converted here
+    u = _universe(traj, top, n_hint, fmt, convert_units=tu is None)
+    reader = u.trajectory
+    if tu is None:
+        if reader.units.get("length") is None:
+            name = getattr(reader, "format", type(reader).__name__)
+            raise MappingError(
+                f"{traj}: a {name if isinstance(name, str) else name[0]} file does not say "
+                'its units; set trajectory.units ("lj" with sigma, epsilon, mass; "real"; '
+                '"metal"; "nm"), or --units of mzdpd map'
+            )
+        # MDAnalysis' base units: Å, ps, Å/ps, kJ/(mol Å)
+        length, velocity, force, time_factor, mass = _ANGSTROM, _ANGSTROM, 1 / _ANGSTROM, 1.0, 1.0
+        described = f"as MDAnalysis reads the format ({reader.units.get('length')})"
+    else:
+        length, velocity, force, time_factor = tu.length, tu.velocity, tu.force, tu.time
+        mass = tu.mass
+        described = tu.describe()
+    interval = None
+    if frame_interval is not None:
+        interval = float(frame_interval) * (tu.time if tu is not None and tu.style == "lj" else 1)
+    times = _frame_times(u, traj, time_factor, interval)
+    n_atoms = int(u.atoms.n_atoms)
+    if system is not None and system.getNumParticles() != n_atoms:
+        raise MappingError(
+            f"{xml}: the System has {system.getNumParticles()} particles but the trajectory "
+            f"{traj} has {n_atoms} atoms; use the System of this run"
+        )
+    cg, scheme_name = _resolve_scheme(scheme, u, top, system, xml, mass)
+    if cg.n_atoms != n_atoms:
+        where = "" if isinstance(scheme, MappingScheme) else f" {scheme}"
+        raise MappingError(
+            f"{traj}: has {n_atoms} atoms but the mapping scheme{where} has {cg.n_atoms}; "
+            "use the scheme of this system"
+        )
+    if system is not None:
+        nonbonded = nonbonded_from_openmm(system, source=str(xml))
+    if pair_potential is not None:
+        nonbonded = _nonbonded_of_table(pair_potential, u, top, tu)
+    return _Input(
+        traj=traj,
+        top=top,
+        xml=xml,
+        universe=u,
+        scheme=cg,
+        scheme_name=scheme_name,
+        nonbonded=nonbonded,
+        length=length,
+        velocity=velocity,
+        force=force,
+        units=described,
+        times=times,
+    )
+
+
+def _nonbonded_of_table(
+    pair_potential: PairPotential, u: Any, top: Path | None, tu: TrajectoryUnits | None
+) -> Any:
+    """The NonbondedParameters of a pair-potential table for the atoms of ``u``."""
+    if top is None:
+        raise MappingError(
+            "trajectory.pair_potential is per atom type: give a topology with the atom types "
+            "(trajectory.topology, e.g. the LAMMPS data file)"
+        )
+    try:
+        types = np.asarray(u.atoms.types)
+    except Exception:
+        raise MappingError(
+            f"{top}: the topology has no atom types, which trajectory.pair_potential needs; "
+            "give a topology with types (a LAMMPS data file, PSF, ...)"
+        ) from None
+    if pair_potential.data_file is None and top.suffix.lower() == ".data":
+        pair_potential = replace(pair_potential, data_file=top)  # its Pair Coeffs, if any
+    return nonbonded_from_pair_potential(
+        pair_potential, types, _bonds_of_topology(u), tu or trajectory_units("nm")
+    )
+
+
+def inspect_trajectory(
+    trajectory: str | os.PathLike[str],
+    topology: str | os.PathLike[str] | None,
+    scheme: MappingScheme | str | os.PathLike[str],
+    *,
+    system_xml: str | os.PathLike[str] | None = None,
+    pair_potential: PairPotential | None = None,
+    units: TrajectoryUnits | str | None = None,
+    frame_interval: float | None = None,
+    trajectory_format: str | None = None,
+) -> TrajectoryInfo:
+    """Open a trajectory as :func:`map_trajectory` would and say what it holds
+    (:class:`TrajectoryInfo`), reading only its first frames: the check before a run.
+
+    Raises
+    ------
+    MappingError
+        Everything :func:`map_trajectory` refuses before its first frame (one line).
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MappingWarning)
+        warnings.filterwarnings("ignore", message="Reader has no dt information")
+        opened = _open_input(
+            trajectory,
+            topology,
+            scheme,
+            system_xml=system_xml,
+            nonbonded=None,
+            pair_potential=pair_potential,
+            units=units,
+            frame_interval=frame_interval,
+            trajectory_format=trajectory_format,
+        )
+        try:
+            return opened.info()
+        except MappingError:
+            raise
+        except Exception as exc:
+            raise MappingError(
+                f"{opened.traj}: cannot read its first frame ({_err(exc)}); the file is "
+                "truncated or corrupt, regenerate it"
+            ) from None
+
+
 def map_trajectory(
     trajectory: str | os.PathLike[str],
     topology: str | os.PathLike[str] | None,
@@ -385,6 +717,9 @@ def map_trajectory(
     *,
     system_xml: str | os.PathLike[str] | None = None,
     nonbonded: Any | None = None,
+    pair_potential: PairPotential | None = None,
+    units: TrajectoryUnits | str | None = None,
+    frame_interval: float | None = None,
     cg_cutoff: float,
     stride: int = 1,
     progress: bool = False,
@@ -409,6 +744,16 @@ def map_trajectory(
     nonbonded
         Instead of ``system_xml``: the :class:`~mzdpd.mapping.nonbonded.NonbondedParameters`
         (or those of :mod:`mzdpd.md.systems`) for the pair forces.
+    pair_potential
+        Instead of ``system_xml``: the pair potential per atom-type pair
+        (:class:`~mzdpd.mapping.pair_potential.PairPotential`, in the trajectory's units).
+    units
+        The trajectory's units (:class:`~mzdpd.mapping.trajectory_units.TrajectoryUnits`, or
+        ``"real"``, ``"metal"``, ``"nm"``); None: as MDAnalysis reads the format (refused for
+        a format that does not say its units, such as a LAMMPS dump).
+    frame_interval
+        Time between the file's frames, in ps (in τ for lj units); required if the file does
+        not store its times (a LAMMPS dump), else it must agree with them.
     cg_cutoff
         Bead pairs closer than this (nm) get pair forces.
     stride
@@ -424,47 +769,72 @@ def map_trajectory(
     ------
     MappingError
         One line naming the file and the problem: a missing file, a trajectory MDAnalysis cannot
-        read, atom counts of topology, trajectory, scheme or System that differ, a scheme that
-        does not cover the atoms, a triclinic box, or non-increasing steps.
+        read, unknown units or frame interval, atom counts of topology, trajectory, scheme or
+        System that differ, a scheme that does not cover the atoms, a triclinic box, or
+        non-increasing steps.
     """
+    with warnings.catch_warnings():
+        # frame times come from _FrameTimes: MDAnalysis' guess of 1 ps, which it warns about
+        # for each frame of a file without times, is never used
+        warnings.filterwarnings("ignore", message="Reader has no dt information")
+        return _map_trajectory(
+            trajectory,
+            topology,
+            scheme,
+            out_path,
+            system_xml=system_xml,
+            nonbonded=nonbonded,
+            pair_potential=pair_potential,
+            units=units,
+            frame_interval=frame_interval,
+            cg_cutoff=cg_cutoff,
+            stride=stride,
+            progress=progress,
+            trajectory_format=trajectory_format,
+            provenance=provenance,
+        )
+
+
+def _map_trajectory(
+    trajectory: str | os.PathLike[str],
+    topology: str | os.PathLike[str] | None,
+    scheme: MappingScheme | str | os.PathLike[str],
+    out_path: str | os.PathLike[str],
+    *,
+    system_xml: str | os.PathLike[str] | None = None,
+    nonbonded: Any | None = None,
+    pair_potential: PairPotential | None = None,
+    units: TrajectoryUnits | str | None = None,
+    frame_interval: float | None = None,
+    cg_cutoff: float,
+    stride: int = 1,
+    progress: bool = False,
+    trajectory_format: str | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> MapResult:
     t0 = _time.perf_counter()
     stride = int(stride)
     if stride < 1:
         raise MappingError(f"stride must be >= 1, got {stride}")
-    if system_xml is not None and nonbonded is not None:
-        raise MappingError("give the pair-force parameters once: system_xml or nonbonded")
     if Path(out_path).is_dir():  # found now, not after mapping every frame
         raise MappingError(
             f"{out_path}: is a directory; the output must be a file path, e.g. {Path(out_path)}"
             "/cg.h5md"
         )
-    traj = _check_file(trajectory, "trajectory")
-    top = _check_file(topology, "topology") if topology is not None else None
-    xml = _check_file(system_xml, "System XML") if system_xml is not None else None
-    system = load_system_xml(xml) if xml is not None else None
-    n_hint = None  # the atom count, for trajectories that do not tell it without a topology
-    if isinstance(scheme, MappingScheme):
-        n_hint = scheme.n_atoms
-    elif top is None and not (isinstance(scheme, str) and scheme in SCHEME_NAMES):
-        n_hint = _scheme_file_atoms(Path(scheme))
-    if n_hint is None and system is not None:
-        n_hint = system.getNumParticles()
-    u = _universe(traj, top, n_hint, trajectory_format)
+    opened = _open_input(
+        trajectory,
+        topology,
+        scheme,
+        system_xml=system_xml,
+        nonbonded=nonbonded,
+        pair_potential=pair_potential,
+        units=units,
+        frame_interval=frame_interval,
+        trajectory_format=trajectory_format,
+    )
+    traj, top, xml, u = opened.traj, opened.top, opened.xml, opened.universe
+    cg, scheme_name, nonbonded = opened.scheme, opened.scheme_name, opened.nonbonded
     n_atoms = int(u.atoms.n_atoms)
-    if system is not None and system.getNumParticles() != n_atoms:
-        raise MappingError(
-            f"{xml}: the System has {system.getNumParticles()} particles but the trajectory "
-            f"{traj} has {n_atoms} atoms; use the System of this run"
-        )
-    cg, scheme_name = _resolve_scheme(scheme, u, top, system, xml)
-    if cg.n_atoms != n_atoms:
-        where = "" if isinstance(scheme, MappingScheme) else f" {scheme}"
-        raise MappingError(
-            f"{traj}: has {n_atoms} atoms but the mapping scheme{where} has {cg.n_atoms}; "
-            "use the scheme of this system"
-        )
-    if system is not None:
-        nonbonded = nonbonded_from_openmm(system, source=str(xml))
     mapper = Mapper(cg, nonbonded, cg_cutoff)
 
     try:
@@ -512,7 +882,7 @@ def map_trajectory(
             "pair forces, so Green-Kubo friction will not be possible from it"
         )
     for note in notes:
-        warnings.warn(note, MappingWarning, stacklevel=2)
+        warnings.warn(note, MappingWarning, stacklevel=3)
 
     store = ["position"] + (["velocity"] if has_vel else []) + (["force"] if has_frc else [])
     prov = {
@@ -524,12 +894,13 @@ def map_trajectory(
         "cg_cutoff": mapper.cg_cutoff,
         "stride": stride,
         "n_atoms": n_atoms,
+        "units": opened.units,
         "nonbonded": None
         if nonbonded is None
         else {"kind": nonbonded.kind, "cutoff": nonbonded.cutoff, "shifted": nonbonded.shifted},
         **(provenance or {}),
     }
-    box0 = _box(ts0, traj)
+    box0 = _box(ts0, traj, opened.length)
     n_pairs = 0
     writer = H5MDWriter(
         out_path,
@@ -561,15 +932,15 @@ def map_trajectory(
                     "must increase (concatenated or restarted runs: map the parts separately)"
                 )
             last_step = step
-            box = _box(ts, traj)
-            pos = ts.positions.astype(np.float64) * _ANGSTROM
-            vel = _element(ts, "velocities", traj) * _ANGSTROM if has_vel else None
-            frc = _element(ts, "forces", traj) / _ANGSTROM if has_frc else None
+            box = _box(ts, traj, opened.length)
+            pos = ts.positions.astype(np.float64) * opened.length
+            vel = _element(ts, "velocities", traj) * opened.velocity if has_vel else None
+            frc = _element(ts, "forces", traj) * opened.force if has_frc else None
             try:
                 cgf = mapper.map_frame(pos, box, vel, frc)
             except MappingError as exc:  # broken data of this frame (NaN, a bad box, ...)
                 raise MappingError(f"{traj}: frame {ts.frame}: {exc}") from None
-            t = float(ts.time)
+            t = opened.times(ts)
             writer.append(step, t, cgf.positions, cgf.velocities, cgf.forces, box=cgf.box)
             if cgf.pair_force is not None:
                 writer.append_pair_forces(
@@ -581,7 +952,7 @@ def map_trajectory(
             f"{traj}: only {mapped} of its {n_frames} frames could be read (the file is "
             f"truncated, e.g. a killed run); {writer.path} holds those {mapped}"
         )
-        warnings.warn(note, MappingWarning, stacklevel=2)
+        warnings.warn(note, MappingWarning, stacklevel=3)
         notes.append(note)
         n_frames = mapped
     return MapResult(
@@ -648,7 +1019,7 @@ def _scheme_file_atoms(path: Path) -> int | None:
         return None
 
 
-def _box(ts: Any, traj: Path) -> np.ndarray:
+def _box(ts: Any, traj: Path, length: float) -> np.ndarray:
     dims = ts.dimensions
     if dims is None:
         raise MappingError(f"{traj}: frame {ts.frame} has no periodic box; the mapper needs one")
@@ -658,7 +1029,7 @@ def _box(ts: Any, traj: Path) -> np.ndarray:
             f"{traj}: frame {ts.frame} has a triclinic box (angles {dims[3:].tolist()}); the "
             "mapper supports orthorhombic boxes only"
         )
-    edges = dims[:3] * _ANGSTROM
+    edges = dims[:3] * length
     if not np.all(np.isfinite(edges)) or np.any(edges <= 0):
         raise MappingError(
             f"{traj}: frame {ts.frame} has box edges {edges.tolist()} nm; they must be positive "

@@ -3,6 +3,7 @@ MDAnalysis reads. OpenMM is imported only to read a System XML, when one is give
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -14,35 +15,143 @@ from mzdpd.io.h5md import read_h5md
 from mzdpd.pipeline.stages.common import CG_TRAJECTORY, write_state_point
 
 
-def _resolve(context, path) -> Path | None:
+def _inputs(scene) -> dict[str, Any]:
+    """The files, units, frame interval and pair potential of ``[trajectory]``, as
+    :func:`mzdpd.mapping.map_trajectory` takes them; a missing trajectory file is a
+    :class:`ConfigError` naming the key."""
+    from mzdpd.mapping import PairPotential, trajectory_units
+
+    t = scene.trajectory
+    trajectory = _resolve(scene, t.file)
+    if not trajectory.is_file():
+        what = "is a directory, not a file" if trajectory.is_dir() else "no such file"
+        raise ConfigError(
+            f"{scene.source}: trajectory.file = {str(t.file)!r}: {what}; give "
+            "the path of the atomistic trajectory (relative to the scene file or absolute)"
+        )
+    scheme = t.scheme
+    if scheme not in ("molecule", "star_arms"):
+        scheme = str(_resolve(scene, scheme))
+    units = None
+    if t.units is not None:
+        units = trajectory_units(t.units, sigma=t.sigma, epsilon=t.epsilon, mass=t.mass)
+    pair_potential = None
+    if t.pair_potential is not None:
+        pp = t.pair_potential
+        pair_potential = PairPotential(
+            style=pp.style,
+            coefficients={k: (v.epsilon, v.sigma) for k, v in pp.pairs.items()},
+            cutoff=pp.cutoff,
+            shift=pp.shift,
+            exclude=pp.exclude,
+            mixing=pp.mixing,
+        )
+    return {
+        "trajectory": trajectory,
+        "topology": _resolve(scene, t.topology),
+        "scheme": scheme,
+        "system_xml": _resolve(scene, t.system),
+        "pair_potential": pair_potential,
+        "units": units,
+        "frame_interval": t.frame_interval,
+    }
+
+
+def _resolve(scene, path) -> Path | None:
+    """``path`` of a scene key: as given if absolute or existing, else beside the scene file."""
     if path is None:
         return None
     p = Path(path)
     if p.is_absolute() or p.exists():
         return p
-    return Path(context.scene.source).parent / p
+    return Path(scene.source).parent / p
+
+
+def check_scene(scene, stages: Iterable[str] | None = None) -> list[str]:
+    """Prove that a ``from_trajectory`` scene can run before any work: open its files, read
+    the first frames in their units, and check that each stage it asks for has what it needs
+    (pair forces and velocities for Green–Kubo, forces for force matching, cutoffs below half
+    the box). Returns notes (what will be left out); raises one line naming the key and the
+    fix (:class:`ConfigError`, or :class:`~mzdpd.mapping.MappingError` naming a file).
+
+    ``stages``: the names of the stages that will run (default: all of the workflow's)."""
+    from mzdpd.mapping import inspect_trajectory
+
+    wanted = None if stages is None else set(stages)
+
+    def runs(stage: str) -> bool:
+        return wanted is None or stage in wanted
+
+    t = scene.trajectory
+    inputs = _inputs(scene)
+    trajectory = inputs.pop("trajectory")
+    info = inspect_trajectory(trajectory, inputs.pop("topology"), inputs.pop("scheme"), **inputs)
+    src = scene.source
+    half = 0.5 * float(min(info.box))
+    if t.cg_cutoff >= half:
+        raise ConfigError(
+            f"{src}: trajectory.cg_cutoff = {t.cg_cutoff:g} nm is not below half the smallest "
+            f"box edge of {trajectory} ({half:g} nm, units {info.units}); use a smaller cutoff "
+            "(or check trajectory.units)"
+        )
+    if info.pair_force_cutoff is not None and info.pair_force_cutoff >= half:
+        key = "trajectory.pair_potential" if t.pair_potential is not None else "trajectory.system"
+        raise ConfigError(
+            f"{src}: {key}: the pair-potential cutoff {info.pair_force_cutoff:g} nm is not below "
+            f"half the smallest box edge of {trajectory} ({half:g} nm); check trajectory.units "
+            "and the cutoff"
+        )
+    notes = []
+    est = scene.estimate
+    if est is not None and est.friction.method == "green_kubo" and runs("friction"):
+        fix = 'or give the friction (estimate.friction.method = "given" with gamma)'
+        if info.pair_force_cutoff is None:
+            raise ConfigError(
+                f'{src}: estimate.friction.method = "green_kubo" needs the bead pair forces: '
+                "give trajectory.system (an OpenMM System XML) or trajectory.pair_potential "
+                f"(LJ/WCA per atom-type pair), {fix}"
+            )
+        for what, present in (("velocities", info.velocities), ("forces", info.forces)):
+            if not present:
+                raise ConfigError(
+                    f'{src}: estimate.friction.method = "green_kubo" needs the {what} of the '
+                    f"atoms (time-scale check) but {trajectory} has none; write them to the "
+                    f"trajectory, {fix}"
+                )
+        if len(info.bead_types) != 1:
+            raise ConfigError(
+                f'{src}: estimate.friction.method = "green_kubo" handles one bead type, the '
+                f"scheme {t.scheme!r} makes {len(info.bead_types)} "
+                f"({', '.join(info.bead_types)}); {fix}"
+            )
+        if info.n_frames < 2:
+            raise ConfigError(
+                f'{src}: estimate.friction.method = "green_kubo" needs a time series but '
+                f"{trajectory} has {info.n_frames} frame; {fix}"
+            )
+    if est is not None and "fm" in est.routes and runs("fm") and not info.forces:
+        raise ConfigError(
+            f'{src}: estimate.potential/compare "fm" (force matching) needs the forces of the '
+            f'atoms but {trajectory} has none; write them to the trajectory or use "bi"/"ibi"'
+        )
+    if not info.velocities:
+        notes.append(f"{trajectory}: has no velocities; the VACF will not be compared")
+    return notes
 
 
 def run(context) -> dict[str, Any]:
     from mzdpd.mapping import map_trajectory
 
     t = context.scene.trajectory
-    trajectory = _resolve(context, t.file)
-    if not trajectory.is_file():
-        what = "is a directory, not a file" if trajectory.is_dir() else "no such file"
-        raise ConfigError(
-            f"{context.scene.source}: trajectory.file = {str(t.file)!r}: {what}; give "
-            "the path of the atomistic trajectory (relative to the scene file or absolute)"
-        )
-    scheme = t.scheme
-    if scheme not in ("molecule", "star_arms"):
-        scheme = str(_resolve(context, scheme))
+    inputs = _inputs(context.scene)
+    trajectory = inputs.pop("trajectory")
+    topology, scheme = inputs.pop("topology"), inputs.pop("scheme")
     result = map_trajectory(
         trajectory,
-        _resolve(context, t.topology),
+        topology,
         scheme,
         context.folder / CG_TRAJECTORY,
-        system_xml=_resolve(context, t.system),
+        **inputs,
         cg_cutoff=t.cg_cutoff,
         stride=t.stride,
         progress=context.progress,
