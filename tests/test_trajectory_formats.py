@@ -1,0 +1,511 @@
+"""Trajectories from other engines (issue 18): a LAMMPS ``units lj`` dump run by the ``lammps``
+wheel, the same frames as a GROMACS TRR with its GRO and as an H5MD of MDAnalysis's writer,
+mapped with the right lengths, times and pair forces; and the scenes that cannot run refused by
+``mzdpd check`` with one line.
+
+The LAMMPS system: 60 bead-spring trimers (types 1-2-1, masses 1, 2, 1 m; harmonic bonds
+K = 100 ε/σ², r0 = 0.97 σ), WCA between all non-bonded pairs (``special_bonds lj 0 1 1``), in a
+cube of 7 σ; the last 40 steps run NVE (no thermostat force in f) and are dumped every 10 steps
+with ``id mol type xu yu zu vx vy vz fx fy fz`` at 12 digits. It is mapped with σ = 0.3 nm,
+ε = 2 kJ/mol, m = 12 amu, so that every scale that could be forgotten shows.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.metadata
+import math
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mzdpd.cli import main
+from mzdpd.io.h5md import read_h5md, read_pair_forces
+from mzdpd.mapping import (
+    MappingError,
+    MappingScheme,
+    PairPotential,
+    map_trajectory,
+    nonbonded_from_pair_potential,
+    trajectory_units,
+)
+from mzdpd.mapping.pair_potential import bonded_exclusions, read_lammps_pair_coeffs
+
+SIGMA, EPSILON, MASS = 0.3, 2.0, 12.0  # nm, kJ/mol, amu of the lj units
+TAU = SIGMA * math.sqrt(MASS / EPSILON)  # ps
+DT_LJ, DUMP_EVERY, N_MOL, EDGE = 0.002, 10, 60, 7.0
+FRAME_TAU = DT_LJ * DUMP_EVERY  # tau between frames
+BOND_K, BOND_R0 = 100.0, 0.97
+UNITS = trajectory_units("lj", sigma=SIGMA, epsilon=EPSILON, mass=MASS)
+WCA = PairPotential(style="wca", exclude="1-2")  # coefficients from the data file
+
+
+def _lammps():
+    """``lammps.lammps`` of the wheel; its liblammps links the mpich wheel's libmpi.so.12,
+    which is not on the loader path, so it is loaded first (from the mpich distribution)."""
+    try:
+        files = importlib.metadata.files("mpich") or []
+    except importlib.metadata.PackageNotFoundError:
+        files = []
+    for f in files:
+        if f.name == "libmpi.so.12":
+            ctypes.CDLL(str(f.locate()), mode=ctypes.RTLD_GLOBAL)
+            break
+    try:
+        from lammps import lammps
+
+        return lammps(cmdargs=["-log", "none", "-screen", "none"])
+    except (ImportError, OSError) as exc:  # the test extra lammps[mpi] is missing
+        pytest.skip(f"the lammps wheel cannot run here: {exc}")
+
+
+def _data_file(path: Path) -> None:
+    rng = np.random.default_rng(1)
+    atoms, bonds = [], []
+    for m in range(N_MOL):
+        c = rng.uniform(0, EDGE, 3)
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        for a in range(3):
+            x = (c + (a - 1) * BOND_R0 * d) % EDGE
+            atoms.append(f"{len(atoms) + 1} {m + 1} {2 if a == 1 else 1} {x[0]:.10f} {x[1]:.10f} "
+                         f"{x[2]:.10f}")  # fmt: skip
+        bonds += [
+            f"{2 * m + 1} 1 {3 * m + 1} {3 * m + 2}",
+            f"{2 * m + 2} 1 {3 * m + 2} {3 * m + 3}",
+        ]
+    head = [
+        "LAMMPS data file of bead-spring trimers",
+        "",
+        f"{len(atoms)} atoms",
+        f"{len(bonds)} bonds",
+        "2 atom types",
+        "1 bond types",
+        "",
+        *(f"0 {EDGE} {a}lo {a}hi" for a in "xyz"),
+        "",
+        "Masses",
+        "",
+        "1 1.0",
+        "2 2.0",
+        "",
+        "Pair Coeffs # lj/cut",
+        "",
+        "1 1.0 1.0",
+        "2 1.0 1.0",
+        "",
+        "Atoms # molecular",
+        "",
+    ]
+    path.write_text("\n".join([*head, *atoms, "", "Bonds", "", *bonds]) + "\n")
+
+
+@pytest.fixture(scope="module")
+def lammps_run(tmp_path_factory) -> tuple[Path, Path]:
+    """(data file, dump) of the LAMMPS lj run described in the module docstring."""
+    folder = tmp_path_factory.mktemp("lammps")
+    _data_file(folder / "in.data")
+    lmp = _lammps()
+    script = f"""
+        units lj
+        atom_style molecular
+        pair_style lj/cut {2 ** (1 / 6)!r}
+        bond_style harmonic
+        read_data {folder / "in.data"}
+        pair_modify shift yes
+        bond_coeff 1 {BOND_K} {BOND_R0}
+        special_bonds lj 0.0 1.0 1.0
+        minimize 1e-6 1e-8 1000 10000
+        reset_timestep 0
+        velocity all create 1.0 5 mom yes
+        fix heat all langevin 1.0 1.0 1.0 7
+        fix move all nve
+        timestep {DT_LJ}
+        run 300
+        write_data {folder / "topo.data"}
+        unfix heat
+        dump d all custom {DUMP_EVERY} {folder / "traj.dump"} id mol type xu yu zu vx vy vz fx fy fz
+        dump_modify d sort id format float %.12g
+        run {4 * DUMP_EVERY}
+    """
+    for line in script.strip().splitlines():
+        lmp.command(line.strip())
+    lmp.close()
+    return folder / "topo.data", folder / "traj.dump"
+
+
+def _read_dump(path: Path) -> list[dict]:
+    """The frames of a LAMMPS dump, parsed here (not by MDAnalysis): step, box, columns."""
+    lines = path.read_text().splitlines()
+    frames, k = [], 0
+    while k < len(lines):
+        step = int(lines[k + 1])
+        n = int(lines[k + 3])
+        lo_hi = np.array([lines[k + 5 + a].split() for a in range(3)], dtype=float)
+        names = lines[k + 8].split()[2:]
+        rows = np.array([r.split() for r in lines[k + 9 : k + 9 + n]], dtype=float)
+        frames.append({"step": step, "box": lo_hi[:, 1] - lo_hi[:, 0],
+                       **{c: rows[:, i] for i, c in enumerate(names)}})  # fmt: skip
+        k += 9 + n
+    return frames
+
+
+def _xyz(frame: dict, prefix: str) -> np.ndarray:
+    suffix = "u" if prefix == "x" else ""
+    return np.stack([frame[f"{a}{suffix}" if prefix == "x" else f"{prefix}{a}"] for a in "xyz"], 1)
+
+
+def _min_image(d: np.ndarray) -> np.ndarray:
+    return d - EDGE * np.round(d / EDGE)
+
+
+def _sum_pairs(n: int, pairs: np.ndarray, values: np.ndarray) -> np.ndarray:
+    out = np.zeros((n, 3))
+    np.add.at(out, pairs[:, 0], values)
+    np.add.at(out, pairs[:, 1], -values)
+    return out
+
+
+def test_lammps_lj_dump_maps_in_nm_ps_kj(lammps_run, tmp_path) -> None:
+    """Box, centres, velocities, forces, masses and times of the mapped dump are the dump's
+    numbers times σ, σ/τ, ε/σ, m and τ."""
+    data, dump = lammps_run
+    out = tmp_path / "cg.h5md"
+    result = map_trajectory(
+        dump, data, "molecule", out, units=UNITS, frame_interval=FRAME_TAU, cg_cutoff=0.9
+    )
+    assert result.n_frames == 5 and result.has_velocities and result.has_forces
+    cg = read_h5md(out, group="trajectory")
+    frames = _read_dump(dump)
+    np.testing.assert_allclose(cg.box[0], EDGE * SIGMA, rtol=1e-12)
+    np.testing.assert_allclose(cg.time, np.arange(5) * FRAME_TAU * TAU, rtol=1e-12)
+    assert cg.step.tolist() == [f["step"] for f in frames]
+    m = np.where(frames[0]["type"] == 2, 2.0, 1.0)
+    np.testing.assert_allclose(cg.masses, 4.0 * MASS)
+    for t, f in enumerate(frames):
+        x = _xyz(f, "x").reshape(N_MOL, 3, 3)
+        # the start had no image flags, so "unwrapped" molecules may straddle the box edge
+        x = x[:, 1:2] + _min_image(x - x[:, 1:2])
+        com = (x * m.reshape(N_MOL, 3, 1)).sum(1) / 4.0
+        shift = np.round((cg.position[t] - com * SIGMA) / (EDGE * SIGMA))  # a wrapped image
+        np.testing.assert_allclose(cg.position[t], (com + shift * EDGE) * SIGMA, atol=1e-5)
+        v = (_xyz(f, "v").reshape(N_MOL, 3, 3) * m.reshape(N_MOL, 3, 1)).sum(1) / 4.0
+        np.testing.assert_allclose(cg.velocity[t], v * SIGMA / TAU, rtol=1e-5, atol=1e-6)
+        force = _xyz(f, "f").reshape(N_MOL, 3, 3).sum(1) * EPSILON / SIGMA
+        np.testing.assert_allclose(cg.force[t], force, atol=1e-5 * np.abs(force).max())
+
+
+@pytest.mark.parametrize("beads", ["atom", "molecule"])
+def test_lammps_pair_forces_plus_bonded_forces_are_the_total_force(
+    lammps_run, tmp_path, beads
+) -> None:
+    """WCA pair forces from the data file's Pair Coeffs (no OpenMM System): with one bead per
+    atom, Σ_J F_IJ plus the harmonic bond forces is each atom's LAMMPS force; with one bead per
+    trimer (bonded and intramolecular forces cancel), Σ_J F_IJ is the bead force."""
+    data, dump = lammps_run
+    frames = _read_dump(dump)
+    n = len(frames[0]["id"])
+    masses = np.where(frames[0]["type"] == 2, 2.0, 1.0) * MASS
+    if beads == "atom":
+        scheme, cutoff = MappingScheme.from_groups([[i] for i in range(n)], masses), 0.5
+    else:
+        scheme, cutoff = "molecule", 0.96  # 3.2 σ: all trimer pairs with an atom pair < 2^(1/6) σ
+    out = tmp_path / "cg.h5md"
+    map_trajectory(
+        dump,
+        data,
+        scheme,
+        out,
+        units=UNITS,
+        frame_interval=FRAME_TAU,
+        pair_potential=WCA,
+        cg_cutoff=cutoff,
+    )
+    cg = read_h5md(out, group="trajectory")
+    pf = read_pair_forces(out)
+    bonds = np.array([(3 * k + a, 3 * k + a + 1) for k in range(N_MOL) for a in (0, 1)])
+    for t, f in enumerate(frames):
+        total = _xyz(f, "f") * EPSILON / SIGMA
+        pair_sum = _sum_pairs(cg.position.shape[1], pf[t].pairs, pf[t].values)
+        if beads == "atom":
+            x = _xyz(f, "x")
+            d = _min_image(x[bonds[:, 1]] - x[bonds[:, 0]])
+            r = np.linalg.norm(d, axis=1, keepdims=True)
+            on_first = 2 * BOND_K * (r - BOND_R0) * d / r * EPSILON / SIGMA  # -dU/dx_i, U = K dr²
+            bonded = np.zeros_like(total)
+            np.add.at(bonded, bonds[:, 0], on_first)
+            np.add.at(bonded, bonds[:, 1], -on_first)
+            expected = total
+            got = pair_sum + bonded
+        else:
+            expected, got = cg.force[t], pair_sum
+        scale = np.abs(expected).max()
+        np.testing.assert_allclose(got, expected, atol=2e-5 * scale)
+
+
+def test_pair_potential_table_builds_the_parameters_an_openmm_system_would(lammps_run) -> None:
+    data, _ = lammps_run
+    assert read_lammps_pair_coeffs(data) == {("1", "1"): (1.0, 1.0), ("2", "2"): (1.0, 1.0)}
+    types = np.array(["1", "2", "1"] * 2)
+    bonds = np.array([[0, 1], [1, 2], [3, 4], [4, 5]])
+    nbp = nonbonded_from_pair_potential(replace(WCA, data_file=data), types, bonds, UNITS)
+    assert nbp.kind == "wca" and nbp.shifted
+    np.testing.assert_allclose(nbp.sigma, SIGMA)
+    np.testing.assert_allclose(nbp.epsilon, EPSILON)
+    assert math.isclose(nbp.cutoff, 2 ** (1 / 6) * SIGMA)
+    assert nbp.exclusions.tolist() == [[0, 1], [1, 2], [3, 4], [4, 5]]
+    assert bonded_exclusions(6, bonds, "1-3").tolist() == [
+        [0, 1], [0, 2], [1, 2], [3, 4], [3, 5], [4, 5]
+    ]  # fmt: skip
+    lj = PairPotential(
+        style="lj",
+        cutoff=2.5,
+        coefficients={("A", "A"): (1.0, 1.0), ("B", "B"): (0.5, 2.0)},
+        mixing="arithmetic",
+    )
+    nbp = nonbonded_from_pair_potential(lj, np.array(["A", "B"]), None, UNITS)
+    assert nbp.kind == "lj" and math.isclose(nbp.cutoff, 2.5 * SIGMA)
+    np.testing.assert_allclose(nbp.epsilon, [EPSILON, 0.5 * EPSILON])
+    # LAMMPS's default geometric mixing of unequal sigmas is not what the kernel computes
+    with pytest.raises(MappingError, match=r'pairs\."A-B".*Lorentz-Berthelot'):
+        nonbonded_from_pair_potential(
+            PairPotential(style="lj", cutoff=2.5, coefficients=lj.coefficients),
+            np.array(["A", "B"]),
+            None,
+            UNITS,
+        )
+    with pytest.raises(MappingError, match=r'pairs has no "C-C"'):
+        nonbonded_from_pair_potential(lj, np.array(["A", "C"]), None, UNITS)
+
+
+def test_lammps_dump_needs_its_units_and_frame_interval(lammps_run, tmp_path) -> None:
+    data, dump = lammps_run
+    out = tmp_path / "cg.h5md"
+    with pytest.raises(MappingError, match=r"does not say its units; set trajectory\.units"):
+        map_trajectory(dump, data, "molecule", out, cg_cutoff=0.9)
+    with pytest.raises(MappingError, match=r"set trajectory\.frame_interval") as err:
+        map_trajectory(dump, data, "molecule", out, units=UNITS, cg_cutoff=0.9)
+    assert "\n" not in str(err.value) and not out.exists()
+
+
+def _nm_universe(data: Path, dump: Path):
+    """The dump as an MDAnalysis universe in its base units (Å, ps, kJ/(mol Å)), with names,
+    residues and times, for MDAnalysis's writers."""
+    import MDAnalysis as mda
+    from MDAnalysis.coordinates.memory import MemoryReader
+
+    frames = _read_dump(dump)
+    u = mda.Universe(str(data))
+    u.add_TopologyAttr("names", np.where(frames[0]["type"] == 2, "B", "A"))
+    u.add_TopologyAttr("resnames", ["TRI"] * len(u.residues))
+    u.load_new(
+        np.array([_xyz(f, "x") for f in frames]) * SIGMA * 10,
+        format=MemoryReader,
+        velocities=np.array([_xyz(f, "v") for f in frames]) * SIGMA / TAU * 10,
+        forces=np.array([_xyz(f, "f") for f in frames]) * EPSILON / SIGMA / 10,
+        dimensions=np.r_[np.full(3, EDGE * SIGMA * 10), 90, 90, 90],
+        dt=FRAME_TAU * TAU,
+    )
+    return u
+
+
+def _openmm_system(data: Path, path: Path) -> Path:
+    """The LAMMPS model as an OpenMM System (WCA = LJ cut at 2^(1/6) σ, bonds excluded)."""
+    import MDAnalysis as mda
+    import openmm
+
+    u = mda.Universe(str(data))
+    system = openmm.System()
+    nb = openmm.NonbondedForce()
+    nb.setNonbondedMethod(openmm.NonbondedForce.CutoffPeriodic)
+    nb.setCutoffDistance(2 ** (1 / 6) * SIGMA)
+    nb.setUseDispersionCorrection(False)
+    for mass in u.atoms.masses:
+        system.addParticle(float(mass) * MASS)
+        nb.addParticle(0.0, SIGMA, EPSILON)
+    for i, j in u.atoms.bonds.indices:
+        nb.addException(int(i), int(j), 0.0, SIGMA, 0.0)
+    system.addForce(nb)
+    box = EDGE * SIGMA
+    system.setDefaultPeriodicBoxVectors((box, 0, 0), (0, box, 0), (0, 0, box))
+    path.write_text(openmm.XmlSerializer.serialize(system))
+    return path
+
+
+@pytest.fixture(scope="module")
+def dump_mapped(lammps_run, tmp_path_factory) -> Path:
+    data, dump = lammps_run
+    out = tmp_path_factory.mktemp("dump_mapped") / "cg.h5md"
+    map_trajectory(
+        dump,
+        data,
+        "molecule",
+        out,
+        units=UNITS,
+        frame_interval=FRAME_TAU,
+        pair_potential=WCA,
+        cg_cutoff=0.96,
+    )
+    return out
+
+
+def _same_cg(a: Path, b: Path) -> None:
+    """Two CG files of the same frames agree to MDAnalysis's single-precision input."""
+    ca, cb = read_h5md(a, group="trajectory"), read_h5md(b, group="trajectory")
+    np.testing.assert_allclose(cb.box, ca.box, rtol=1e-6)
+    np.testing.assert_allclose(cb.time, ca.time, rtol=1e-6)
+    np.testing.assert_allclose(cb.masses, ca.masses, rtol=1e-6)
+    np.testing.assert_allclose(cb.position, ca.position, atol=1e-5)
+    np.testing.assert_allclose(cb.velocity, ca.velocity, atol=1e-5 * np.abs(ca.velocity).max())
+    np.testing.assert_allclose(cb.force, ca.force, atol=1e-5 * np.abs(ca.force).max())
+    pa, pb = read_pair_forces(a), read_pair_forces(b)
+    for t in range(ca.n_frames):
+        np.testing.assert_array_equal(pb[t].pairs, pa[t].pairs)
+        scale = np.abs(pa[t].values).max()
+        np.testing.assert_allclose(pb[t].values, pa[t].values, atol=2e-5 * scale)
+
+
+def test_gromacs_trr_with_gro_maps_like_the_dump(lammps_run, dump_mapped, tmp_path) -> None:
+    """The same frames written as TRR + GRO by MDAnalysis (nm, ps, times in the file) with the
+    model as an OpenMM System XML: the same CG trajectory and pair forces as the lj dump with
+    the pair-potential table."""
+    import MDAnalysis as mda
+
+    data, dump = lammps_run
+    u = _nm_universe(data, dump)
+    gro, trr = tmp_path / "conf.gro", tmp_path / "traj.trr"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        u.atoms.write(str(gro))
+        with mda.Writer(str(trr), u.atoms.n_atoms) as w:
+            for ts in u.trajectory:
+                ts.data["step"] = 300 + DUMP_EVERY * ts.frame
+                w.write(u.atoms)
+    xml = _openmm_system(data, tmp_path / "system.xml")
+    out = tmp_path / "cg.h5md"
+    map_trajectory(trr, gro, "molecule", out, system_xml=xml, cg_cutoff=0.96)
+    _same_cg(dump_mapped, out)
+    # a TRR has its times: a frame interval that contradicts them is refused
+    with pytest.raises(MappingError, match=r"frame_interval gives 1 ps"):
+        map_trajectory(trr, gro, "molecule", out, system_xml=xml, cg_cutoff=0.96,
+                       frame_interval=1.0)  # fmt: skip
+
+
+def test_h5md_of_mdanalysis_writer_maps_like_the_dump(lammps_run, dump_mapped, tmp_path) -> None:
+    """The same frames written by MDAnalysis's H5MDWriter (its own unit attributes and
+    times), with the LAMMPS data file as topology and the pair-potential table."""
+    import MDAnalysis as mda
+
+    data, dump = lammps_run
+    u = _nm_universe(data, dump)
+    h5 = tmp_path / "traj.h5md"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        units = {"lengthunit": "nm", "velocityunit": "nm/ps", "forceunit": "kJ/(mol*nm)"}
+        kw = {"velocities": True, "forces": True, "timeunit": "ps", **units}
+        with mda.Writer(str(h5), u.atoms.n_atoms, **kw) as w:
+            for ts in u.trajectory:
+                ts.data["step"] = 300 + DUMP_EVERY * ts.frame
+                w.write(u.atoms)
+    out = tmp_path / "cg.h5md"
+    # the file's numbers are nm, ps, kJ/mol: the table in the same units
+    pp = PairPotential(style="wca", coefficients={("1", "1"): (EPSILON, SIGMA),
+                                                  ("2", "2"): (EPSILON, SIGMA)})  # fmt: skip
+    # the data file's masses are in m: the scheme gives them in amu
+    scheme = MappingScheme.per_molecule(u.atoms.resindices, u.atoms.masses * MASS)
+    map_trajectory(h5, data, scheme, out, pair_potential=pp, cg_cutoff=0.96)
+    _same_cg(dump_mapped, out)
+    # it declares its units: other units for it are refused
+    with pytest.raises(MappingError, match=r"declares the units.*remove trajectory\.units"):
+        map_trajectory(h5, data, "molecule", out, units="real", cg_cutoff=0.96)
+
+
+# ---------------------------------------------------------------------------------------------
+# mzdpd check / run refuse a from_trajectory scene that cannot finish
+
+
+def _scene(tmp_path: Path, data: Path, dump: Path, **trajectory) -> Path:
+    import tomli_w
+
+    t = {"file": str(dump), "topology": str(data), "cg_cutoff": 0.96, "kT": EPSILON}
+    t.update(trajectory)
+    scene = {
+        "scene": {
+            "name": "lj",
+            "workflow": "from_trajectory",
+            "seed": 1,
+            "output_dir": str(tmp_path / "run"),
+        },
+        "trajectory": {k: v for k, v in t.items() if v is not None},
+        "estimate": {"friction": {"method": "green_kubo"}},
+        "dpd": {"integrator": "vv", "dt": 0.01, "steps": 200},
+    }
+    path = tmp_path / "scene.toml"
+    path.write_text(tomli_w.dumps(scene))
+    return path
+
+
+LJ_KEYS = {"units": "lj", "sigma": SIGMA, "epsilon": EPSILON, "mass": MASS}
+WCA_TABLE = {"style": "wca", "exclude": "1-2"}
+
+
+@pytest.mark.parametrize(
+    ("keys", "words"),
+    [
+        ({}, ["trajectory.units", "does not say its units"]),
+        (LJ_KEYS, ["trajectory.frame_interval", "does not store the time"]),
+        (
+            {**LJ_KEYS, "frame_interval": FRAME_TAU},
+            ["green_kubo", "trajectory.pair_potential", "trajectory.system"],
+        ),
+        (
+            {
+                **LJ_KEYS,
+                "frame_interval": FRAME_TAU,
+                "pair_potential": WCA_TABLE,
+                "cg_cutoff": 1.1,
+            },
+            ["trajectory.cg_cutoff", "half the smallest box edge"],
+        ),
+    ],
+    ids=["no-units", "no-frame-interval", "no-pair-forces", "cutoff-over-half-box"],
+)
+def test_check_refuses_a_scene_that_cannot_finish(lammps_run, tmp_path, capsys, keys, words):
+    data, dump = lammps_run
+    scene = _scene(tmp_path, data, dump, **keys)
+    code = main(["check", str(scene)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and err.startswith("mzdpd: error: "), err
+    for word in words:
+        assert word in err, (word, err)
+    # `mzdpd run` refuses it the same way, before any stage has run
+    assert main(["run", str(scene), "--quiet"]) == 2
+    assert capsys.readouterr().err == err
+    assert not (tmp_path / "run" / "map").exists()
+
+
+def test_check_accepts_the_lj_scene_and_says_what_it_read(lammps_run, tmp_path, capsys):
+    data, dump = lammps_run
+    keys = {**LJ_KEYS, "frame_interval": FRAME_TAU, "pair_potential": WCA_TABLE}
+    assert main(["check", str(_scene(tmp_path, data, dump, **keys))]) == 0
+    out = capsys.readouterr().out
+    assert ": ok (from_trajectory workflow; stages map," in out and "friction" in out
+
+
+def test_map_command_takes_the_units_as_flags(lammps_run, tmp_path, capsys):
+    data, dump = lammps_run
+    out = tmp_path / "cg.h5md"
+    args = ["map", str(dump), "--topology", str(data), "--cg-cutoff", "0.9", "--out", str(out)]
+    assert main(args) == 2
+    assert "--units" in capsys.readouterr().err
+    lj = ["--units", "lj", "--sigma", str(SIGMA), "--epsilon", str(EPSILON), "--mass", str(MASS)]
+    assert main([*args, *lj[:-2]]) == 2
+    assert "--mass is required" in capsys.readouterr().err
+    assert main([*args, *lj, "--frame-interval", str(FRAME_TAU), "--quiet"]) == 0
+    cg = read_h5md(out, group="trajectory")
+    np.testing.assert_allclose(cg.box[0], EDGE * SIGMA)
+    np.testing.assert_allclose(np.diff(cg.time), FRAME_TAU * TAU, rtol=1e-12)
