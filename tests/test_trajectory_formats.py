@@ -62,7 +62,26 @@ def _lammps():
         pytest.skip(f"the lammps wheel cannot run here: {exc}")
 
 
-def _data_file(path: Path) -> None:
+#: Per unit style: the file's numbers for σ, ε and m of the one physical model (σ = 0.3 nm,
+#: ε = 2 kJ/mol, m = 12 amu), its time unit in ps and kJ/mol per its energy unit, written with
+#: the test's own constants (not those of mzdpd.mapping.trajectory_units).
+STYLES = {
+    "lj": {"length": 1.0, "energy": 1.0, "mass": 1.0, "ps": TAU, "kj": EPSILON},
+    "real": {"length": 3.0, "energy": 2.0 / 4.184, "mass": 12.0, "ps": 1e-3, "kj": 4.184},
+    "metal": {
+        "length": 3.0,
+        "energy": 2.0 / 96.48533212,
+        "mass": 12.0,
+        "ps": 1.0,
+        "kj": 96.48533212,
+    },
+}
+KB = 0.0083144626  # kJ/(mol K)
+
+
+def _data_file(path: Path, style: str) -> None:
+    sc = STYLES[style]
+    ell = sc["length"]
     rng = np.random.default_rng(1)
     atoms, bonds = [], []
     for m in range(N_MOL):
@@ -70,13 +89,12 @@ def _data_file(path: Path) -> None:
         d = rng.normal(size=3)
         d /= np.linalg.norm(d)
         for a in range(3):
-            x = (c + (a - 1) * BOND_R0 * d) % EDGE
-            atoms.append(f"{len(atoms) + 1} {m + 1} {2 if a == 1 else 1} {x[0]:.10f} {x[1]:.10f} "
-                         f"{x[2]:.10f}")  # fmt: skip
-        bonds += [
-            f"{2 * m + 1} 1 {3 * m + 1} {3 * m + 2}",
-            f"{2 * m + 2} 1 {3 * m + 2} {3 * m + 3}",
-        ]
+            x = (c + (a - 1) * BOND_R0 * d) % EDGE * ell
+            xyz = " ".join(f"{v:.10f}" for v in x)
+            atoms.append(f"{len(atoms) + 1} {m + 1} {2 if a == 1 else 1} {xyz}")
+        i = 3 * m + 1
+        bonds += [f"{2 * m + 1} 1 {i} {i + 1}", f"{2 * m + 2} 1 {i + 1} {i + 2}"]
+    eps = f"{sc['energy']!r} {ell!r}"
     head = [
         "LAMMPS data file of bead-spring trimers",
         "",
@@ -85,17 +103,17 @@ def _data_file(path: Path) -> None:
         "2 atom types",
         "1 bond types",
         "",
-        *(f"0 {EDGE} {a}lo {a}hi" for a in "xyz"),
+        *(f"0 {EDGE * ell!r} {a}lo {a}hi" for a in "xyz"),
         "",
         "Masses",
         "",
-        "1 1.0",
-        "2 2.0",
+        f"1 {sc['mass']!r}",
+        f"2 {2 * sc['mass']!r}",
         "",
         "Pair Coeffs # lj/cut",
         "",
-        "1 1.0 1.0",
-        "2 1.0 1.0",
+        f"1 {eps}",
+        f"2 {eps}",
         "",
         "Atoms # molecular",
         "",
@@ -103,38 +121,52 @@ def _data_file(path: Path) -> None:
     path.write_text("\n".join([*head, *atoms, "", "Bonds", "", *bonds]) + "\n")
 
 
-@pytest.fixture(scope="module")
-def lammps_run(tmp_path_factory) -> tuple[Path, Path]:
-    """(data file, dump) of the LAMMPS lj run described in the module docstring."""
-    folder = tmp_path_factory.mktemp("lammps")
-    _data_file(folder / "in.data")
+def _run_lammps(folder: Path, style: str) -> tuple[Path, Path, list[float]]:
+    """(data file, dump, kinetic energy of each dumped frame in the style's energy unit) of the
+    LAMMPS run described in the module docstring, in unit style ``style``."""
+    sc = STYLES[style]
+    ell, tau_file = sc["length"], TAU / sc["ps"]  # σ and τ in the file's units
+    temperature = 1.0 if style == "lj" else EPSILON / KB  # k_B T = ε
+    _data_file(folder / "in.data", style)
     lmp = _lammps()
     script = f"""
-        units lj
+        units {style}
         atom_style molecular
-        pair_style lj/cut {2 ** (1 / 6)!r}
+        pair_style lj/cut {2 ** (1 / 6) * ell!r}
         bond_style harmonic
         read_data {folder / "in.data"}
         pair_modify shift yes
-        bond_coeff 1 {BOND_K} {BOND_R0}
+        bond_coeff 1 {BOND_K * sc["energy"] / ell**2!r} {BOND_R0 * ell!r}
         special_bonds lj 0.0 1.0 1.0
         minimize 1e-6 1e-8 1000 10000
         reset_timestep 0
-        velocity all create 1.0 5 mom yes
-        fix heat all langevin 1.0 1.0 1.0 7
+        velocity all create {temperature!r} 5 mom yes
+        fix heat all langevin {temperature!r} {temperature!r} {tau_file!r} 7
         fix move all nve
-        timestep {DT_LJ}
+        timestep {DT_LJ * tau_file!r}
         run 300
         write_data {folder / "topo.data"}
         unfix heat
+        compute kinetic all ke
         dump d all custom {DUMP_EVERY} {folder / "traj.dump"} id mol type xu yu zu vx vy vz fx fy fz
         dump_modify d sort id format float %.12g
-        run {4 * DUMP_EVERY}
+        run 0
     """
     for line in script.strip().splitlines():
         lmp.command(line.strip())
+    kinetic = [lmp.extract_compute("kinetic", 0, 0)]
+    for _ in range(4):
+        lmp.command(f"run {DUMP_EVERY}")
+        kinetic.append(lmp.extract_compute("kinetic", 0, 0))
     lmp.close()
-    return folder / "topo.data", folder / "traj.dump"
+    return folder / "topo.data", folder / "traj.dump", kinetic
+
+
+@pytest.fixture(scope="module")
+def lammps_run(tmp_path_factory) -> tuple[Path, Path]:
+    """(data file, dump) of the LAMMPS lj run described in the module docstring."""
+    data, dump, _ = _run_lammps(tmp_path_factory.mktemp("lammps"), "lj")
+    return data, dump
 
 
 def _read_dump(path: Path) -> list[dict]:
@@ -244,6 +276,51 @@ def test_lammps_pair_forces_plus_bonded_forces_are_the_total_force(
             expected, got = cg.force[t], pair_sum
         scale = np.abs(expected).max()
         np.testing.assert_allclose(got, expected, atol=2e-5 * scale)
+
+
+@pytest.mark.parametrize("style", ["lj", "real", "metal"])
+def test_lammps_unit_styles_give_nm_ps_kj(tmp_path, style) -> None:
+    """The one physical model run in LAMMPS units lj, real and metal, mapped one bead per
+    atom: box 2.1 nm; frame times in ps; WCA pair forces (from the Pair Coeffs in the file's
+    units) plus the bond forces (K = 100 ε/σ² in kJ/mol/nm², written here) are the dumped
+    forces; Σ ½ m v² of the mapped atoms is LAMMPS's kinetic energy in kJ/mol."""
+    data, dump, kinetic = _run_lammps(tmp_path, style)
+    units = UNITS if style == "lj" else trajectory_units(style)
+    interval = FRAME_TAU if style == "lj" else FRAME_TAU * TAU  # tau for lj, else ps
+    frames = _read_dump(dump)
+    n = len(frames[0]["id"])
+    masses = np.where(frames[0]["type"] == 2, 2.0, 1.0) * MASS
+    out = tmp_path / "cg.h5md"
+    scheme = MappingScheme.from_groups([[i] for i in range(n)], masses)
+    map_trajectory(
+        dump,
+        data,
+        scheme,
+        out,
+        units=units,
+        frame_interval=interval,
+        pair_potential=WCA,
+        cg_cutoff=0.5,
+    )
+    cg = read_h5md(out, group="trajectory")
+    pf = read_pair_forces(out)
+    np.testing.assert_allclose(cg.box[0], EDGE * SIGMA, rtol=1e-12)
+    np.testing.assert_allclose(cg.time, np.arange(5) * FRAME_TAU * TAU, rtol=1e-9)
+    bonds = np.array([(3 * k + a, 3 * k + a + 1) for k in range(N_MOL) for a in (0, 1)])
+    k_bond = BOND_K * EPSILON / SIGMA**2  # kJ/(mol nm²)
+    for t in range(cg.n_frames):
+        x = cg.position[t]
+        d = x[bonds[:, 1]] - x[bonds[:, 0]]
+        d -= EDGE * SIGMA * np.round(d / (EDGE * SIGMA))
+        r = np.linalg.norm(d, axis=1, keepdims=True)
+        on_first = 2 * k_bond * (r - BOND_R0 * SIGMA) * d / r
+        bonded = np.zeros((n, 3))
+        np.add.at(bonded, bonds[:, 0], on_first)
+        np.add.at(bonded, bonds[:, 1], -on_first)
+        got = _sum_pairs(n, pf[t].pairs, pf[t].values) + bonded
+        np.testing.assert_allclose(got, cg.force[t], atol=1e-4 * np.abs(cg.force[t]).max())
+        ke = 0.5 * np.sum(masses[:, None] * cg.velocity[t] ** 2)  # amu nm²/ps² = kJ/mol
+        assert math.isclose(ke, kinetic[t] * STYLES[style]["kj"], rel_tol=1e-5), (ke, kinetic)
 
 
 def test_pair_potential_table_builds_the_parameters_an_openmm_system_would(lammps_run) -> None:
