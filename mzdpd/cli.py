@@ -344,11 +344,11 @@ def _main(args) -> int:
         out_dir = out if out is not None else Path(scene.scene.output_dir)
         if args.command == "check":
             pipeline = Pipeline(scene, out_dir)
-            notes = _check_inputs(scene, pipeline)
+            read = _check_inputs(scene, pipeline)
             names = ", ".join(s.name for s in pipeline.stages)
             print(f"{scene.source}: ok ({scene.scene.workflow} workflow; stages {names})")
-            for note in notes:
-                print(f"  note: {note}")
+            for line in read:
+                print(f"  {line}")
             return 0
         if args.command == "status":
             pipeline = Pipeline(scene, out_dir)

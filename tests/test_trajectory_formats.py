@@ -571,6 +571,9 @@ def test_check_accepts_the_lj_scene_and_says_what_it_read(lammps_run, tmp_path, 
     assert main(["check", str(_scene(tmp_path, data, dump, **keys))]) == 0
     out = capsys.readouterr().out
     assert ": ok (from_trajectory workflow; stages map," in out and "friction" in out
+    read = out.splitlines()[1]
+    assert f"5 frames, {FRAME_TAU * TAU:g} ps apart of 180 atoms (60 beads)" in read, read
+    assert f"box {EDGE * SIGMA:g} x" in read and "pair forces atom cutoff" in read, read
 
 
 def test_map_command_takes_the_units_as_flags(lammps_run, tmp_path, capsys):

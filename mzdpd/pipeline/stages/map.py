@@ -68,13 +68,15 @@ def _resolve(scene, path) -> Path | None:
 
 
 def check_scene(scene, stages: Iterable[str] | None = None) -> list[str]:
-    """Prove that a ``from_trajectory`` scene can run before any work: open its files, read
-    the first frames in their units, and check that each stage it asks for has what it needs
-    (pair forces and velocities for Green–Kubo, forces for force matching, cutoffs below half
-    the box). Returns notes (what will be left out); raises one line naming the key and the
-    fix (:class:`ConfigError`, or :class:`~mzdpd.mapping.MappingError` naming a file).
+    """Prove that a ``from_trajectory`` scene can run before any work.
 
-    ``stages``: the names of the stages that will run (default: all of the workflow's)."""
+    Opens its files, reads the first frames in their units, and checks that each stage it
+    asks for has what it needs (pair forces, velocities and forces for Green–Kubo, forces for
+    force matching, cutoffs below half the box). Returns lines to show: what was read (frames,
+    interval, atoms, box, units) and notes on what will be left out. Raises one line naming
+    the key and the fix (:class:`ConfigError`, or :class:`~mzdpd.mapping.MappingError` naming
+    a file). ``stages``: the names of the stages that will run (default: all the workflow's).
+    """
     from mzdpd.mapping import inspect_trajectory
 
     wanted = None if stages is None else set(stages)
@@ -101,7 +103,17 @@ def check_scene(scene, stages: Iterable[str] | None = None) -> list[str]:
             f"half the smallest box edge of {trajectory} ({half:g} nm); check trajectory.units "
             "and the cutoff"
         )
-    notes = []
+    interval = "" if info.frame_interval is None else f", {info.frame_interval:g} ps apart"
+    pair_forces = (
+        "none" if info.pair_force_cutoff is None else f"atom cutoff {info.pair_force_cutoff:g} nm"
+    )
+    box = " x ".join(f"{x:g}" for x in info.box)
+    lines = [
+        f"{trajectory}: {info.n_frames} frames{interval} of {info.n_atoms} atoms "
+        f"({info.n_beads} beads), box {box} nm, units {info.units}; velocities "
+        f"{'yes' if info.velocities else 'no'}, forces {'yes' if info.forces else 'no'}, "
+        f"pair forces {pair_forces}"
+    ]
     est = scene.estimate
     if est is not None and est.friction.method == "green_kubo" and runs("friction"):
         fix = 'or give the friction (estimate.friction.method = "given" with gamma)'
@@ -135,8 +147,8 @@ def check_scene(scene, stages: Iterable[str] | None = None) -> list[str]:
             f'atoms but {trajectory} has none; write them to the trajectory or use "bi"/"ibi"'
         )
     if not info.velocities:
-        notes.append(f"{trajectory}: has no velocities; the VACF will not be compared")
-    return notes
+        lines.append(f"note: {trajectory} has no velocities; the VACF will not be compared")
+    return lines
 
 
 def run(context) -> dict[str, Any]:
