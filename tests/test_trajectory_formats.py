@@ -368,9 +368,10 @@ def test_lammps_dump_needs_its_units_and_frame_interval(lammps_run, tmp_path) ->
     assert "\n" not in str(err.value) and not out.exists()
 
 
-def _nm_universe(data: Path, dump: Path):
-    """The dump as an MDAnalysis universe in its base units (Å, ps, kJ/(mol Å)), with names,
-    residues and times, for MDAnalysis's writers."""
+def _nm_universe(data: Path, dump: Path, to_file: float = 10.0):
+    """The dump as an MDAnalysis universe in its base units (Å, ps, kJ/(mol Å); with
+    ``to_file = 1``: nm, ps, kJ/(mol nm)), with names, residues and times, for MDAnalysis's
+    writers."""
     import MDAnalysis as mda
     from MDAnalysis.coordinates.memory import MemoryReader
 
@@ -379,11 +380,11 @@ def _nm_universe(data: Path, dump: Path):
     u.add_TopologyAttr("names", np.where(frames[0]["type"] == 2, "B", "A"))
     u.add_TopologyAttr("resnames", ["TRI"] * len(u.residues))
     u.load_new(
-        np.array([_xyz(f, "x") for f in frames]) * SIGMA * 10,
+        np.array([_xyz(f, "x") for f in frames]) * SIGMA * to_file,
         format=MemoryReader,
-        velocities=np.array([_xyz(f, "v") for f in frames]) * SIGMA / TAU * 10,
-        forces=np.array([_xyz(f, "f") for f in frames]) * EPSILON / SIGMA / 10,
-        dimensions=np.r_[np.full(3, EDGE * SIGMA * 10), 90, 90, 90],
+        velocities=np.array([_xyz(f, "v") for f in frames]) * SIGMA / TAU * to_file,
+        forces=np.array([_xyz(f, "f") for f in frames]) * EPSILON / SIGMA / to_file,
+        dimensions=np.r_[np.full(3, EDGE * SIGMA * to_file), 90, 90, 90],
         dt=FRAME_TAU * TAU,
     )
     return u
@@ -498,6 +499,51 @@ def test_h5md_of_mdanalysis_writer_maps_like_the_dump(lammps_run, dump_mapped, t
     # it declares its units: other units for it are refused
     with pytest.raises(MappingError, match=r"declares the units.*remove trajectory\.units"):
         map_trajectory(h5, data, "molecule", out, units="real", cg_cutoff=0.96)
+
+
+def _h5md_without_units(path: Path, u) -> None:
+    """A minimal H5MD 1.1 file by h5py (MDAnalysis's writer cannot omit the units of forces):
+    positions, velocities, forces, box, steps and times, no ``unit`` attributes."""
+    import h5py
+
+    n_frames = len(u.trajectory)
+    with h5py.File(path, "w") as f:
+        h5 = f.create_group("h5md")
+        h5.attrs["version"] = np.array([1, 1])
+        h5.create_group("author").attrs["name"] = "test"
+        h5.create_group("creator").attrs.update({"name": "h5py", "version": "1"})
+        g = f.create_group("particles/trajectory")
+        box = g.create_group("box")
+        box.attrs["dimension"], box.attrs["boundary"] = 3, ["periodic"] * 3
+        steps = 300 + DUMP_EVERY * np.arange(n_frames)
+        times = np.arange(n_frames) * FRAME_TAU * TAU
+        data = {"position": [], "velocity": [], "force": [], "box/edges": []}
+        for ts in u.trajectory:
+            data["position"].append(ts.positions.copy())
+            data["velocity"].append(ts.velocities.copy())
+            data["force"].append(ts.forces.copy())
+            data["box/edges"].append(ts.dimensions[:3].copy())
+        for name, values in data.items():
+            e = g.create_group(name)
+            e["value"] = np.array(values, dtype=np.float64)
+            e["step"], e["time"] = steps, times
+
+
+def test_h5md_without_units_needs_them(lammps_run, dump_mapped, tmp_path) -> None:
+    """An H5MD without unit attributes (numbers in nm, ps, kJ/mol) is refused without
+    trajectory.units and maps like the dump with units = "nm"."""
+    data, dump = lammps_run
+    u = _nm_universe(data, dump, to_file=1.0)
+    h5 = tmp_path / "raw.h5md"
+    _h5md_without_units(h5, u)
+    out = tmp_path / "cg.h5md"
+    with pytest.raises(MappingError, match=r"gives no units for its data; set trajectory\.units"):
+        map_trajectory(h5, data, "molecule", out, cg_cutoff=0.96)
+    pp = PairPotential(style="wca", coefficients={("1", "1"): (EPSILON, SIGMA),
+                                                  ("2", "2"): (EPSILON, SIGMA)})  # fmt: skip
+    scheme = MappingScheme.per_molecule(u.atoms.resindices, u.atoms.masses * MASS)
+    map_trajectory(h5, data, scheme, out, units="nm", pair_potential=pp, cg_cutoff=0.96)
+    _same_cg(dump_mapped, out)
 
 
 # ---------------------------------------------------------------------------------------------
