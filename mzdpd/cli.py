@@ -217,7 +217,7 @@ def _export(args) -> int:
 
 
 def _map(args) -> int:
-    from mzdpd.mapping import map_trajectory, trajectory_units
+    from mzdpd.mapping import MappingError, map_trajectory, trajectory_units
 
     units = None
     scales = {"sigma": args.sigma, "epsilon": args.epsilon, "mass": args.mass}
@@ -225,8 +225,7 @@ def _map(args) -> int:
         units = trajectory_units(args.units, **scales, prefix="--")
     elif any(v is not None for v in scales.values()):
         name = next(k for k, v in scales.items() if v is not None)
-        print(f"mzdpd: error: --{name} is the scale of --units lj; add --units lj", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        raise MappingError(f"--{name} is a scale of --units lj; add --units lj or remove it")
     result = map_trajectory(
         args.trajectory,
         args.topology,

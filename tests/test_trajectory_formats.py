@@ -27,6 +27,7 @@ from mzdpd.io.h5md import read_h5md, read_pair_forces
 from mzdpd.mapping import (
     MappingError,
     MappingScheme,
+    MappingWarning,
     PairPotential,
     map_trajectory,
     nonbonded_from_pair_potential,
@@ -54,12 +55,9 @@ def _lammps():
         if f.name == "libmpi.so.12":
             ctypes.CDLL(str(f.locate()), mode=ctypes.RTLD_GLOBAL)
             break
-    try:
-        from lammps import lammps
+    from lammps import lammps  # the test extra lammps[mpi]: a broken install fails here
 
-        return lammps(cmdargs=["-log", "none", "-screen", "none"])
-    except (ImportError, OSError) as exc:  # the test extra lammps[mpi] is missing
-        pytest.skip(f"the lammps wheel cannot run here: {exc}")
+    return lammps(cmdargs=["-log", "none", "-screen", "none"])
 
 
 #: Per unit style: the file's numbers for σ, ε and m of the one physical model (σ = 0.3 nm,
@@ -206,9 +204,10 @@ def test_lammps_lj_dump_maps_in_nm_ps_kj(lammps_run, tmp_path) -> None:
     numbers times σ, σ/τ, ε/σ, m and τ."""
     data, dump = lammps_run
     out = tmp_path / "cg.h5md"
-    result = map_trajectory(
-        dump, data, "molecule", out, units=UNITS, frame_interval=FRAME_TAU, cg_cutoff=0.9
-    )
+    with pytest.warns(MappingWarning, match="no pair forces"):
+        result = map_trajectory(
+            dump, data, "molecule", out, units=UNITS, frame_interval=FRAME_TAU, cg_cutoff=0.9
+        )
     assert result.n_frames == 5 and result.has_velocities and result.has_forces
     cg = read_h5md(out, group="trajectory")
     frames = _read_dump(dump)
@@ -631,6 +630,8 @@ def test_map_command_takes_the_units_as_flags(lammps_run, tmp_path, capsys):
     lj = ["--units", "lj", "--sigma", str(SIGMA), "--epsilon", str(EPSILON), "--mass", str(MASS)]
     assert main([*args, *lj[:-2]]) == 2
     assert "--mass is required" in capsys.readouterr().err
+    assert main([*args, *lj[2:]]) == 2
+    assert "--sigma is a scale of --units lj" in capsys.readouterr().err
     assert main([*args, *lj, "--frame-interval", str(FRAME_TAU), "--quiet"]) == 0
     cg = read_h5md(out, group="trajectory")
     np.testing.assert_allclose(cg.box[0], EDGE * SIGMA)

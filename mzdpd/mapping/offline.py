@@ -878,8 +878,9 @@ def _map_trajectory(
         )
     if nonbonded is None:
         notes.append(
-            f"no System XML (non-bonded parameters) given: the CG file {out_path} gets no "
-            "pair forces, so Green-Kubo friction will not be possible from it"
+            f"no System XML or pair potential (trajectory.system, trajectory.pair_potential) "
+            f"given: the CG file {out_path} gets no pair forces, so Green-Kubo friction will "
+            "not be possible from it"
         )
     for note in notes:
         warnings.warn(note, MappingWarning, stacklevel=3)
