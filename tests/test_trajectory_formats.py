@@ -465,6 +465,9 @@ def test_gromacs_trr_with_gro_maps_like_the_dump(lammps_run, dump_mapped, tmp_pa
     out = tmp_path / "cg.h5md"
     map_trajectory(trr, gro, "molecule", out, system_xml=xml, cg_cutoff=0.96)
     _same_cg(dump_mapped, out)
+    # units = "nm" reads the file's numbers as they are (MDAnalysis' nm -> Å conversion off)
+    map_trajectory(trr, gro, "molecule", out, units="nm", system_xml=xml, cg_cutoff=0.96)
+    _same_cg(dump_mapped, out)
     # a TRR has its times: a frame interval that contradicts them is refused
     with pytest.raises(MappingError, match=r"frame_interval gives 1 ps"):
         map_trajectory(trr, gro, "molecule", out, system_xml=xml, cg_cutoff=0.96,
