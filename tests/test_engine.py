@@ -191,12 +191,58 @@ def test_bit_identical_reruns_and_thread_counts(integrator, box):
         for n_threads in (1, max(2, threads), 1):
             numba.set_num_threads(min(n_threads, numba.config.NUMBA_NUM_THREADS))
             engine = DPDEngine(model, integrator=integrator, dt=0.04, kT=1.0, seed=77)
-            runs.append(engine.run(state, 60).state)
+            # the threaded compiled loop (a system this small would get the serial one)
+            runs.append(engine.run(state, 60, parallel=True).state)
     finally:
         numba.set_num_threads(threads)
+    engine = DPDEngine(model, integrator=integrator, dt=0.04, kT=1.0, seed=77)
+    runs.append(engine.run(state, 60, parallel=False).state)
     for other in runs[1:]:
         np.testing.assert_array_equal(other.positions, runs[0].positions)
         np.testing.assert_array_equal(other.velocities, runs[0].velocities)
+
+
+class _PositionProbe:
+    """A sampler that keeps the step and a copy of the positions it is shown."""
+
+    def __init__(self, interval: int) -> None:
+        self.interval = interval
+        self.seen: list[tuple[int, np.ndarray]] = []
+
+    def sample(self, state: State) -> None:
+        self.seen.append((state.step, state.positions.copy()))
+
+
+@pytest.mark.parametrize("integrator", ["vv", "shardlow"])
+def test_steps_per_call_and_serial_loop_change_nothing(integrator):
+    """However the steps are split into compiled calls, and whether the threaded or the
+    serial loop runs them, the trajectory, the thermo and what samplers see are the same."""
+    state = fluid(box=4.0)
+    results = []
+    for parallel, per_call in ((False, None), (True, None), (False, 1), (True, 13)):
+        engine = DPDEngine(gw_model(gamma_perp=1.0), integrator=integrator, dt=0.04, kT=1.0, seed=9)
+        probe = _PositionProbe(9)
+        result = engine.run(
+            state,
+            50,
+            thermo_interval=4,
+            samplers=[probe],
+            parallel=parallel,
+            steps_per_call=per_call,
+        )
+        results.append((result, probe.seen))
+    (first, seen), rest = results[0], results[1:]
+    assert [step for step, _ in seen] == [9, 18, 27, 36, 45]
+    assert first.thermo.step.tolist() == list(range(0, 51, 4))
+    for other, other_seen in rest:
+        np.testing.assert_array_equal(other.state.positions, first.state.positions)
+        np.testing.assert_array_equal(other.state.velocities, first.state.velocities)
+        np.testing.assert_array_equal(other.state.forces, first.state.forces)
+        for name, values in first.thermo.as_dict().items():
+            np.testing.assert_array_equal(getattr(other.thermo, name), values)
+        assert [step for step, _ in other_seen] == [step for step, _ in seen]
+        for (_, a), (_, b) in zip(other_seen, seen, strict=True):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_continued_run_equals_uninterrupted():

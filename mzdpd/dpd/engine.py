@@ -17,7 +17,9 @@ Integrators:
 
 Random numbers are counter based: ξ_ij at step s is hash(seed, s, min(i, j), max(i, j)), so a
 run is bit-identical for any number of numba threads, and a rerun with the same seed is
-bit-identical. Terms a model lacks are compiled out of the kernels.
+bit-identical. The whole step runs compiled, many steps per call
+(:mod:`mzdpd.kernels.stepper`), with one pair traversal for forces, sweep and observables
+(:mod:`mzdpd.kernels.traversal`).
 
 Units: nm, ps, amu, kJ/mol; kT in kJ/mol, pressure in kJ mol⁻¹ nm⁻³.
 """
@@ -27,18 +29,17 @@ from __future__ import annotations
 import math
 import time as _time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from typing import Protocol
 
+import numba
 import numpy as np
 from tqdm.auto import tqdm
 
 from mzdpd.kernels.bonds import bond_forces
-from mzdpd.kernels.cells import assign_cells, cell_grid
-from mzdpd.kernels.integrate import cell_shardlow_sweep, kick, kick_drift, predict_velocity
-from mzdpd.kernels.pair_forces import (
-    cell_conservative_observables,
-    cell_pair_forces,
+from mzdpd.kernels.cells import (
+    assign_cells,
+    cell_grid,
     gather_rows,
     gather_wrapped,
     layered_cell_runs,
@@ -46,155 +47,45 @@ from mzdpd.kernels.pair_forces import (
 )
 from mzdpd.kernels.pair_list import cell_pair_counts, cell_pair_list
 from mzdpd.kernels.rng import step_key
+from mzdpd.kernels.stepper import (
+    BOND_BROKEN,
+    JUMP,
+    NON_FINITE,
+    OK,
+    RECORD_COLUMNS,
+    advance_parallel,
+    advance_serial,
+    sort_cells,
+    thermo_record,
+)
+from mzdpd.kernels.traversal import CONSERVATIVE, FORCES, pair_kernel
 from mzdpd.model.cgmodel import CGModel
+
+from .blowup import SimulationBlowUp, fix_advice, jump_blow_up, overlap_blow_up
+from .state import EngineError, State
+from .thermo import ThermoRecord, ThermoSeries, stack_records
 
 INTEGRATORS = ("vv", "shardlow", "nve")
 
+# below this many particles the serial compiled loop is faster than the threaded one (the
+# threads' start and join, a few μs per parallel loop, outweigh the work: measured with
+# benchmarks/engine_scaling.py on 2 threads)
+PARALLEL_FROM_PARTICLES = 2000
+# particle-steps per compiled call by default: a call returns every ~0.1–1 s for the progress
+# bar, and its cost from Python (a few tens of μs) is spread over many steps
+PARTICLE_STEPS_PER_CALL = 2_000_000
 
-class EngineError(ValueError):
-    """The engine cannot run this model on this state (bad shapes, cutoff too large...)."""
-
-
-class SimulationBlowUp(RuntimeError):
-    """The run became unphysical; the message names the step, the quantity and the fix."""
-
-    def __init__(self, step: int, quantity: str, detail: str, fix: str) -> None:
-        self.step = step
-        self.quantity = quantity
-        self.detail = detail
-        self.fix = fix
-        super().__init__(f"DPD run blew up at step {step}: {quantity} — {detail}. Fix: {fix}")
-
-
-# --------------------------------------------------------------------------------------------
-# State
-
-
-@dataclass
-class State:
-    """Positions (N, 3) nm, unwrapped (any periodic image); velocities (N, 3) nm/ps; box edges
-    (3,) nm; bead type index per particle; bonds (M, 2) with their bond type index (M,); the step
-    counter and time (ps). ``forces`` (N, 3), when present, are the total forces of this state,
-    carried over so that a continued run is the same as an uninterrupted one."""
-
-    positions: np.ndarray
-    velocities: np.ndarray
-    box: np.ndarray
-    types: np.ndarray
-    bonds: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
-    bond_types: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    step: int = 0
-    time: float = 0.0
-    forces: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        self.positions = np.ascontiguousarray(self.positions, dtype=np.float64)
-        self.velocities = np.ascontiguousarray(self.velocities, dtype=np.float64)
-        self.box = np.ascontiguousarray(np.broadcast_to(self.box, (3,)), dtype=np.float64)
-        self.types = np.ascontiguousarray(self.types, dtype=np.int64)
-        self.bonds = np.ascontiguousarray(self.bonds, dtype=np.int64).reshape(-1, 2)
-        self.bond_types = np.ascontiguousarray(self.bond_types, dtype=np.int64).reshape(-1)
-        n = self.positions.shape[0]
-        if self.positions.shape != (n, 3) or n == 0:
-            raise EngineError(
-                f"positions must have shape (N, 3) with N >= 1, got {self.positions.shape}"
-            )
-        if self.velocities.shape != (n, 3):
-            raise EngineError(f"velocities must have shape ({n}, 3), got {self.velocities.shape}")
-        if self.types.shape != (n,):
-            raise EngineError(f"types must have shape ({n},), got {self.types.shape}")
-        if not (np.all(np.isfinite(self.box)) and np.all(self.box > 0.0)):
-            raise EngineError(f"box edges must be finite and > 0 nm, got {self.box}")
-        if not (np.all(np.isfinite(self.positions)) and np.all(np.isfinite(self.velocities))):
-            raise EngineError("positions and velocities must be finite")
-        if self.bond_types.shape[0] != self.bonds.shape[0]:
-            raise EngineError(
-                f"{self.bonds.shape[0]} bonds but {self.bond_types.shape[0]} bond types: one each"
-            )
-        if self.bonds.size and (self.bonds.min() < 0 or self.bonds.max() >= n):
-            raise EngineError(f"bond atom indices must lie in [0, {n})")
-
-    @property
-    def n_particles(self) -> int:
-        return int(self.positions.shape[0])
-
-    @property
-    def volume(self) -> float:
-        return float(np.prod(self.box))
-
-    def copy(self) -> State:
-        return replace(
-            self,
-            positions=self.positions.copy(),
-            velocities=self.velocities.copy(),
-            box=self.box.copy(),
-            types=self.types.copy(),
-            bonds=self.bonds.copy(),
-            bond_types=self.bond_types.copy(),
-            forces=None if self.forces is None else self.forces.copy(),
-        )
-
-    @classmethod
-    def random(
-        cls,
-        model: CGModel,
-        counts: Sequence[int],
-        box: Sequence[float] | float,
-        kT: float,
-        seed: int,
-    ) -> State:
-        """Ideal-gas start: uniform positions, Maxwell–Boltzmann velocities at ``kT`` (kJ/mol)
-        with the centre-of-mass velocity removed; ``counts[t]`` particles of bead type t."""
-        counts = [int(c) for c in counts]
-        if len(counts) != len(model.bead_types) or min(counts) < 0 or sum(counts) == 0:
-            raise EngineError(
-                f"counts {counts}: need one non-negative count per bead type "
-                f"{model.bead_types}, not all zero"
-            )
-        rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), 0x5EED])))
-        box_arr = np.broadcast_to(np.asarray(box, dtype=np.float64), (3,)).copy()
-        types = np.repeat(np.arange(len(counts), dtype=np.int64), counts)
-        n = types.size
-        positions = rng.random((n, 3)) * box_arr
-        masses = np.asarray(model.masses)[types]
-        velocities = rng.standard_normal((n, 3)) * np.sqrt(max(kT, 0.0) / masses)[:, None]
-        if n > 1:
-            velocities -= (masses[:, None] * velocities).sum(0) / masses.sum()
-        return cls(positions, velocities, box_arr, types)
-
-
-# --------------------------------------------------------------------------------------------
-# Results
-
-
-@dataclass(frozen=True, eq=False)
-class ThermoSeries:
-    """Thermodynamic observables every ``thermo_interval`` steps.
-
-    kT_kinetic = Σ m v² / (3N − 3) (kJ/mol; centre-of-mass degrees of freedom removed; NaN for
-    N = 1, which has no internal degree of freedom),
-    kT_configurational = Σ|∇U|² / Σ∇²U over pairs and bonds (kJ/mol; NaN without conservative
-    forces),
-    pressure = (Σ m v² + Σ_pairs r_ij·F_ij) / (3V) with all force parts (kJ mol⁻¹ nm⁻³),
-    potential and kinetic energy (kJ/mol), total momentum (amu nm/ps).
-    """
-
-    step: np.ndarray
-    time: np.ndarray
-    kT_kinetic: np.ndarray
-    kT_configurational: np.ndarray
-    pressure: np.ndarray
-    pressure_tensor: np.ndarray  # (T, 6): xx, yy, zz, xy, xz, yz
-    potential_energy: np.ndarray
-    kinetic_energy: np.ndarray
-    momentum: np.ndarray  # (T, 3)
-
-    @property
-    def total_energy(self) -> np.ndarray:
-        return self.potential_energy + self.kinetic_energy
-
-    def as_dict(self) -> dict[str, np.ndarray]:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+__all__ = [
+    "INTEGRATORS",
+    "DPDEngine",
+    "EngineError",
+    "RunResult",
+    "Sampler",
+    "SimulationBlowUp",
+    "State",
+    "ThermoRecord",
+    "ThermoSeries",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -289,35 +180,53 @@ class DPDEngine:
         self.tables = model.tabulate(table_points)
         self.bond_tables = model.tabulate_bonds(table_points) if model.bond_types else None
         self.masses = np.asarray(model.masses, dtype=np.float64)
+        t = self.tables
         has_friction = integrator != "nve" and model.has_friction
-        self._noise = has_friction and self.kT > 0.0
-        # friction tables as each integrator hands them to the pair kernel (None: compiled out)
-        if integrator == "vv" and has_friction:
-            self._pair_par = self.tables.friction_parallel
-            self._pair_perp = self.tables.friction_perpendicular
-        else:
-            self._pair_par = None
-            self._pair_perp = None
-        self._root_par = None if self._pair_par is None else np.sqrt(self._pair_par)
-        self._root_perp = None if self._pair_perp is None else np.sqrt(self._pair_perp)
+        noise = has_friction and self.kT > 0.0
+        has_perp = has_friction and t.friction_perpendicular is not None
+        # the friction tables of the pair evaluators; an absent one is a (1, 1) stand-in with
+        # its flag off, so that every model runs the same compiled code
+        none = np.zeros((1, 1))
+        par = t.friction_parallel if has_friction else none
+        perp = t.friction_perpendicular if has_perp else none
+        self._vv_friction = integrator == "vv" and has_friction
         self._sweep = integrator == "shardlow" and has_friction
+        decay_par = decay_perp = reduced_mass = none
         if self._sweep:
             # exact Ornstein–Uhlenbeck decay a(r) = exp(−γ(r) Δt/μ) of each pair over one step
-            t = self.tables
             index = t.pair_table_index
             mu = np.empty(t.cutoff.shape[0])
             for a in range(len(model.bead_types)):
                 for b in range(len(model.bead_types)):
                     ma, mb = self.masses[a], self.masses[b]
                     mu[index[a, b]] = ma * mb / (ma + mb)
-            self._reduced_mass = mu
-            self._decay_par = np.exp(-t.friction_parallel * self.dt / mu[:, None])
-            self._decay_perp = (
-                None
-                if t.friction_perpendicular is None
-                else np.exp(-t.friction_perpendicular * self.dt / mu[:, None])
+            reduced_mass = mu[None, :].copy()
+            decay_par = np.exp(-par * self.dt / mu[:, None])
+            if has_perp:
+                decay_perp = np.exp(-perp * self.dt / mu[:, None])
+        self._friction_tables = (
+            par,
+            perp,
+            np.sqrt(par) if self._vv_friction else none,
+            np.sqrt(perp) if self._vv_friction and has_perp else none,
+            decay_par,
+            decay_perp,
+            reduced_mass,
+        )
+        # (friction in the pair force, transverse friction, noise)
+        self._friction_flags = (self._vv_friction, has_perp, noise)
+        self._noise_scale = math.sqrt(2.0 * self.kT / self.dt)
+        self._has_conservative = bool(np.any(t.force != 0.0))
+        if self.bond_tables is not None:
+            b = self.bond_tables
+            self._bond_kernel_tables = (b.kind, b.params, b.force, b.energy)
+        else:
+            self._bond_kernel_tables = (
+                np.zeros(1, dtype=np.int64),
+                np.zeros((1, 2)),
+                np.zeros((1, 2)),
+                np.zeros((1, 2)),
             )
-        self._has_conservative = bool(np.any(self.tables.force != 0.0))
 
     # ---- cells -----------------------------------------------------------------------------
     def _check_box(self, box: np.ndarray) -> None:
@@ -327,38 +236,50 @@ class DPDEngine:
                 f"box edge ({0.5 * box.min():g} nm): use a larger box or a shorter cutoff"
             )
 
-    def _setup(self, state: State) -> None:
+    def _check_types(self, state: State) -> None:
         if state.types.max() >= len(self.model.bead_types):
             raise EngineError(
                 f"state has bead type index {state.types.max()}, the model only "
                 f"{len(self.model.bead_types)} types"
             )
+
+    def _grid(self, box: np.ndarray) -> np.ndarray:
+        n_cells = cell_grid(box, self.tables.max_cutoff)
+        if n_cells[0] >= 5 and n_cells[0] % 2:
+            n_cells[0] -= 1  # an even number of layers lets the two parities run in parallel
+        return n_cells
+
+    def _setup(self, state: State) -> None:
+        self._check_types(state)
         if state.bonds.shape[0] and (
             self.bond_tables is None or state.bond_types.max() >= len(self.model.bond_types)
         ):
             raise EngineError("state has bonds whose bond type the model does not define")
         self._check_box(state.box)
         n = state.n_particles
-        n_cells = cell_grid(state.box, self.tables.max_cutoff)
-        if n_cells[0] >= 5 and n_cells[0] % 2:
-            n_cells[0] -= 1  # an even number of layers lets the two parities run in parallel
+        n_cells = self._grid(state.box)
         self._n_cells = n_cells
-        (
-            self._runs,
-            self._n_runs,
-            shifts,
-            unique_images,
-            self._parallel_layers,
-        ) = layered_cell_runs(n_cells)
-        self._image_shifts = shifts if unique_images else None
+        runs, n_runs, shifts, unique_images, parallel_layers = layered_cell_runs(n_cells)
+        self._cell_geometry = (runs, n_runs, shifts, bool(unique_images), bool(parallel_layers))
+        n_total = int(np.prod(n_cells))
+        self._cell_buffers = (
+            np.empty(n, dtype=np.int64),  # cell of each particle
+            np.zeros(n_total + 1, dtype=np.int64),  # cell_start
+            np.empty(n_total, dtype=np.int64),  # fill pointers of the counting sort
+            np.empty(n, dtype=np.int64),  # order: the particle of each slot
+        )
         self._cell_edge = float((state.box / n_cells).min())
         self._sorted_pos = np.empty((n, 3))
-        self._sorted_vel = np.empty((n, 3))
+        self._sorted_vel = np.zeros((n, 3))
         self._sorted_force = np.empty((n, 3))
+        self._sorted_types = np.empty(n, dtype=np.int64)
+        self._sorted_masses = np.empty(n)
         self._force = np.zeros((n, 3))
         self._energy = np.zeros(n)
         self._virial = np.zeros((n, 6))
-        self._sweep_virial = np.zeros((n, 6)) if self._sweep else None
+        self._sweep_virial = np.zeros((n, 6))
+        self._conservative_force = np.zeros((n, 3))
+        self._laplacian = np.zeros(n)
         self._particle_masses = self.masses[state.types]
         self._bond_period = self._shortest_bond_period(state)
         self._sort(state)
@@ -384,128 +305,103 @@ class DPDEngine:
         return best
 
     def _sort(self, state: State) -> None:
-        """Sort particles into cells and gather positions (and types) into cell order."""
-        _, self._cell_start, self._order = assign_cells(state.positions, state.box, self._n_cells)
-        gather_wrapped(state.positions, self._order, state.box, self._sorted_pos)
-        self._sorted_types = state.types[self._order]
-        if self._sweep:
-            self._sorted_masses = self._particle_masses[self._order]
+        """Sort particles into cells and gather positions, types and masses into cell order."""
+        sort_cells(
+            state.positions,
+            state.types,
+            self._particle_masses,
+            state.box,
+            self._n_cells,
+            *self._cell_buffers,
+            self._sorted_pos,
+            self._sorted_types,
+            self._sorted_masses,
+        )
 
     # ---- forces ----------------------------------------------------------------------------
-    def _noise_key(self, counter: int) -> np.uint64 | None:
-        if not self._noise:
-            return None
+    def _noise_key(self, counter: int) -> np.uint64:
         return np.uint64(step_key(np.uint64(self.seed), np.int64(counter)))
 
-    def _forces(
-        self, state: State, dissipation_velocities: np.ndarray, counter: int, observe: bool = True
+    def _pair_pass(
+        self,
+        kind: int,
+        state: State,
+        velocities: np.ndarray,
+        counter: int,
+        observe: bool,
+        out3: np.ndarray,
+        out1: np.ndarray,
+        out6: np.ndarray,
     ) -> None:
-        """Total force into ``self._force`` (original order); the state is sorted already.
-        With ``observe``, also the pair energies and virials of this step."""
+        """One pass of the pair traversal over the sorted state (arrays in cell order)."""
         t = self.tables
-        if self._pair_par is not None:
-            gather_rows(dissipation_velocities, self._order, self._sorted_vel)
-        cell_pair_forces(
-            self._sorted_pos,
-            self._sorted_vel,
-            self._sorted_types,
-            self._order,
-            state.box,
+        runs, n_runs, shifts, unique_images, parallel_layers = self._cell_geometry
+        pair_kernel(
+            kind,
             self._n_cells[0],
             self._n_cells[1] * self._n_cells[2],
-            self._parallel_layers,
-            self._cell_start,
-            self._runs,
-            self._n_runs,
-            self._image_shifts,
-            t.pair_table_index,
-            t.cutoff2,
-            t.inv_dr,
-            t.force,
-            t.energy,
-            self._pair_par,
-            self._pair_perp,
-            self._root_par,
-            self._root_perp,
-            self._noise_key(counter) if self._pair_par is not None else None,
-            math.sqrt(2.0 * self.kT / self.dt),
-            self._sorted_force,
-            self._energy if observe else None,
-            self._virial if observe else None,
+            parallel_layers,
+            self._sorted_pos,
+            velocities,
+            self._sorted_types,
+            self._cell_buffers[3],
+            self._sorted_masses,
+            state.box,
+            (self._cell_buffers[1], runs, n_runs, shifts, unique_images),
+            (t.pair_table_index, t.cutoff2, t.inv_dr, t.force, t.energy),
+            self._friction_tables,
+            self._friction_flags,
+            (self._noise_key(counter), self._noise_scale, self.kT, self.dt),
+            observe,
+            (out3, out1, out6, np.zeros(1, dtype=np.int64), np.zeros((1, 2), dtype=np.int64)),
         )
-        scatter_rows(self._sorted_force, self._order, self._force)
+
+    def _forces(self, state: State, counter: int) -> None:
+        """Total force into ``self._force`` (original order) with the pair energies and virials;
+        the state is sorted already. The friction of ``vv`` sees the state's velocities."""
+        order = self._cell_buffers[3]
+        if self._vv_friction:
+            gather_rows(state.velocities, order, self._sorted_vel)
+        self._pair_pass(
+            FORCES,
+            state,
+            self._sorted_vel,
+            counter,
+            True,
+            self._sorted_force,
+            self._energy,
+            self._virial,
+        )
+        scatter_rows(self._sorted_force, order, self._force)
         if state.bonds.shape[0]:
-            b = self.bond_tables
+            kind, params, force_table, energy_table = self._bond_kernel_tables
             broken = bond_forces(
                 state.positions,
                 state.box,
                 state.bonds,
                 state.bond_types,
-                b.kind,
-                b.params,
-                b.force,
-                b.energy,
+                kind,
+                params,
+                force_table,
+                energy_table,
                 self._force,
                 self._bond_energy,
                 self._bond_virial,
             )
             if broken >= 0:
-                i, j = state.bonds[broken]
-                raise SimulationBlowUp(
-                    counter,
-                    "bond length",
-                    f"bond {broken} ({i}-{j}) stretched beyond its maximum extension",
-                    self._fix_advice(),
-                )
+                raise self._bond_blow_up(counter, state, broken)
 
-    def _shardlow(self, state: State, counter: int, observe: bool = True) -> None:
-        """Exact dissipative–random pair update over Δt (the state is sorted already)."""
-        t = self.tables
-        gather_rows(state.velocities, self._order, self._sorted_vel)
-        cell_shardlow_sweep(
-            self._sorted_pos,
-            self._sorted_vel,
-            self._sorted_types,
-            self._order,
-            self._sorted_masses,
-            state.box,
-            self._n_cells[0],
-            self._n_cells[1] * self._n_cells[2],
-            self._parallel_layers,
-            self._cell_start,
-            self._runs,
-            self._n_runs,
-            self._image_shifts,
-            t.pair_table_index,
-            t.cutoff2,
-            t.inv_dr,
-            self._decay_par,
-            self._decay_perp,
-            self._reduced_mass,
-            self._noise_key(counter),
-            self.kT,
-            self.dt,
-            self._sweep_virial if observe else None,
+    def _bond_blow_up(self, step: int, state: State, broken: int) -> SimulationBlowUp:
+        i, j = state.bonds[broken]
+        return SimulationBlowUp(
+            step,
+            "bond length",
+            f"bond {broken} ({i}-{j}) stretched beyond its maximum extension",
+            self._fix_advice(),
         )
-        scatter_rows(self._sorted_vel, self._order, state.velocities)
 
     def _fix_advice(self) -> str:
-        bond = ""
-        period = getattr(self, "_bond_period", None)
-        if period is not None and self.dt > period[0] / 20.0:
-            bond = (
-                f"; the stiffest bond (type {period[1]!r}) oscillates with period "
-                f"{period[0]:.3g} ps, resolve it with dt <= period/20 = {period[0] / 20.0:.3g} ps"
-            )
-        if self.integrator == "vv":
-            return (
-                f"reduce dpd.dt (now {self.dt:g} ps), or use dpd.integrator = 'shardlow' "
-                f"(stable at high friction){bond}"
-            )
-        return (
-            f"reduce dpd.dt (now {self.dt:g} ps){bond}; check the initial state for overlaps and "
-            "the conservative force for a too steep core"
-        )
+        return fix_advice(self.integrator, self.dt, getattr(self, "_bond_period", None))
 
     def forces(self, state: State, step: int | None = None) -> np.ndarray:
         """Total force (N, 3) in kJ mol⁻¹ nm⁻¹ on every particle of ``state``, with the noise of
@@ -513,7 +409,7 @@ class DPDEngine:
         conservative and bonded parts act as forces (friction and noise are pair updates)."""
         self._setup(state)
         self._reset_bond_accumulators(state)
-        self._forces(state, state.velocities, state.step if step is None else int(step))
+        self._forces(state, state.step if step is None else int(step))
         return self._force.copy()
 
     def current_forces(self) -> np.ndarray:
@@ -540,73 +436,52 @@ class DPDEngine:
         run (from a sampler): it uses buffers of its own, not those of the run.
         """
         n = state.n_particles
-        if state.types.max() >= len(self.model.bead_types):
-            raise EngineError(
-                f"state has bead type index {state.types.max()}, the model only "
-                f"{len(self.model.bead_types)} types"
-            )
+        self._check_types(state)
         self._check_box(state.box)
-        n_cells = cell_grid(state.box, self.tables.max_cutoff)
-        if n_cells[0] >= 5 and n_cells[0] % 2:
-            n_cells[0] -= 1  # the engine's grid (see _setup)
-        runs, n_runs, shifts, unique_images, _ = layered_cell_runs(n_cells)
+        n_cells = self._grid(state.box)  # the engine's grid (see _setup)
+        runs, n_runs, shifts, unique_images, parallel_layers = layered_cell_runs(n_cells)
         _, cell_start, order = assign_cells(state.positions, state.box, n_cells)
         sorted_pos = np.empty((n, 3))
         gather_wrapped(state.positions, order, state.box, sorted_pos)
         sorted_types = state.types[order]
         sorted_vel = np.zeros((n, 3))
-        if self._pair_par is not None:
+        if self._vv_friction:
             v = state.velocities if velocities is None else np.asarray(velocities, np.float64)
             if v.shape != (n, 3):
                 raise EngineError(f"velocities must have shape ({n}, 3), got {v.shape}")
             gather_rows(np.ascontiguousarray(v), order, sorted_vel)
-        cell_of_slot = np.repeat(np.arange(cell_start.shape[0] - 1), np.diff(cell_start))
         t = self.tables
-        image_shifts = shifts if unique_images else None
+        geometry = (runs, n_runs, shifts, bool(unique_images))
+        tables = (t.pair_table_index, t.cutoff2, t.inv_dr, t.force, t.energy)
         counts = cell_pair_counts(
             sorted_pos,
             sorted_types,
             state.box,
-            cell_of_slot,
+            n_cells,
+            parallel_layers,
             cell_start,
-            runs,
-            n_runs,
-            image_shifts,
-            t.pair_table_index,
-            t.cutoff2,
+            geometry,
+            tables,
         )
         offsets = np.zeros(n + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets[1:])
-        n_pairs = int(offsets[-1])
-        ids = np.empty((n_pairs, 2), dtype=np.int64)
-        forces = np.empty((n_pairs, 3))
-        distances = np.empty(n_pairs)
         counter = state.step if step is None else int(step)
-        cell_pair_list(
+        ids, forces, distances = cell_pair_list(
             sorted_pos,
             sorted_vel,
             sorted_types,
             order,
             state.box,
-            cell_of_slot,
+            n_cells,
+            bool(parallel_layers),
             cell_start,
-            runs,
-            n_runs,
-            image_shifts,
-            t.pair_table_index,
-            t.cutoff2,
-            t.inv_dr,
-            t.force,
-            self._pair_par,
-            self._pair_perp,
-            self._root_par,
-            self._root_perp,
-            self._noise_key(counter) if self._pair_par is not None else None,
-            math.sqrt(2.0 * self.kT / self.dt),
+            geometry,
+            tables,
+            self._friction_tables,
+            self._friction_flags,
+            self._noise_key(counter),
+            self._noise_scale,
             offsets,
-            ids,
-            forces,
-            distances,
         )
         swap = ids[:, 0] > ids[:, 1]
         ids[swap] = ids[swap][:, ::-1]
@@ -663,70 +538,79 @@ class DPDEngine:
         np.add.at(laplacian, j, per_bond)
         return forces, laplacian
 
-    def _thermo(self, state: State) -> tuple:
-        m = self._particle_masses
-        v = state.velocities
-        mv2 = (m[:, None] * v * v).sum(0)
-        kinetic = 0.5 * float(mv2.sum())
-        dof = 3 * state.n_particles - 3
-        # one particle has no internal degree of freedom: its kinetic temperature is undefined
-        kT_kin = float(mv2.sum()) / dof if dof > 0 else math.nan
-        virial = self._virial.sum(0)
-        potential = float(self._energy.sum())
-        if state.bonds.shape[0]:
-            virial = virial + self._bond_virial.sum(0)
-            potential += float(self._bond_energy.sum())
-        if self._sweep_virial is not None:
-            virial = virial + self._sweep_virial.sum(0)
-        tensor = virial.copy()
-        tensor[:3] += mv2
-        tensor /= state.volume
-        pressure = float(tensor[:3].sum() / 3.0)
-        kT_conf = math.nan
-        fc = lap = None
+    def _thermo(self, state: State) -> ThermoRecord:
+        """The thermo record of the (sorted) state, from the latest force evaluation."""
         if self._has_conservative:
-            t = self.tables
-            lap = np.empty(state.n_particles)
-            fc = np.empty_like(state.positions)
-            cell_conservative_observables(
-                self._sorted_pos,
-                self._sorted_types,
-                state.box,
-                self._n_cells[0],
-                self._n_cells[1] * self._n_cells[2],
-                self._parallel_layers,
-                self._cell_start,
-                self._runs,
-                self._n_runs,
-                self._image_shifts,
-                t.pair_table_index,
-                t.cutoff2,
-                t.inv_dr,
-                t.force,
-                fc,
-                lap,
+            self._pair_pass(
+                CONSERVATIVE,
+                state,
+                self._sorted_vel,
+                state.step,
+                False,
+                self._conservative_force,
+                self._laplacian,
+                self._virial,
             )
-        if state.bonds.shape[0]:
-            # the identity <|∇U|²> = k_BT <∇²U> holds for the whole potential: bonds included
-            fb, lb = self._bond_configurational(state)
-            fc = fb if fc is None else fc + fb
-            lap = lb if lap is None else lap + lb
-        if fc is not None:
-            denominator = float(lap.sum())
-            if denominator != 0.0:
-                kT_conf = float((fc * fc).sum()) / denominator
-        momentum = (m[:, None] * v).sum(0)
-        return (
-            state.step,
+        row = np.empty(RECORD_COLUMNS)
+        self._reset_bond_accumulators_if_missing(state)
+        thermo_record(
+            row,
             state.time,
-            kT_kin,
-            kT_conf,
-            pressure,
-            tensor,
-            potential,
-            kinetic,
-            momentum,
+            state.velocities,
+            self._particle_masses,
+            state.box,
+            self._energy,
+            self._virial,
+            bool(state.bonds.shape[0]),
+            self._bond_energy,
+            self._bond_virial,
+            self._sweep,
+            self._sweep_virial,
+            self._conservative_force,
+            self._laplacian,
+            self._has_conservative,
         )
+        record = self._record(state.step, row)
+        if state.bonds.shape[0]:
+            record = record._replace(kT_configurational=self._bonded_kT_configurational(state))
+        return record
+
+    def _reset_bond_accumulators_if_missing(self, state: State) -> None:
+        if not hasattr(self, "_bond_energy") or self._bond_energy.shape[0] != state.n_particles:
+            self._reset_bond_accumulators(state)
+
+    @staticmethod
+    def _record(step: int, row: np.ndarray) -> ThermoRecord:
+        return ThermoRecord(
+            step=int(step),
+            time=float(row[0]),
+            kT_kinetic=float(row[1]),
+            kT_configurational=float(row[2]),
+            pressure=float(row[3]),
+            pressure_tensor=row[4:10].copy(),
+            potential_energy=float(row[10]),
+            kinetic_energy=float(row[11]),
+            momentum=row[12:15].copy(),
+        )
+
+    def _bonded_kT_configurational(self, state: State) -> float:
+        """k_BT_conf = Σ|∇U|² / Σ∇²U of pairs and bonds together: the identity
+        <|∇U|²> = k_BT <∇²U> holds for the whole potential. The pair parts are those of the
+        latest thermo evaluation (cell order), scattered to particle order."""
+        fb, lb = self._bond_configurational(state)
+        fc, lap = fb, lb
+        if self._has_conservative:
+            order = self._cell_buffers[3]
+            pair_force = np.empty_like(fb)
+            pair_force[order] = self._conservative_force
+            pair_lap = np.empty_like(lb)
+            pair_lap[order] = self._laplacian
+            fc = pair_force + fb
+            lap = pair_lap + lb
+        denominator = float(lap.sum())
+        if denominator == 0.0:
+            return math.nan
+        return float((fc * fc).sum()) / denominator
 
     # ---- run -------------------------------------------------------------------------------
     def run(
@@ -738,46 +622,49 @@ class DPDEngine:
         samplers: Sequence[Sampler] = (),
         progress: bool = False,
         description: str = "dpd",
+        steps_per_call: int | None = None,
+        parallel: bool | None = None,
     ) -> RunResult:
         """Advance a copy of ``state`` by ``steps`` steps; the input state is not modified.
 
         Thermo is recorded at the start and after every ``thermo_interval``-th step (by the
         absolute step counter). Raises :class:`SimulationBlowUp` when the run becomes unphysical.
+
+        The steps run in compiled calls of up to ``steps_per_call`` steps each (default: about
+        2·10⁶ particle-steps a call), each ending where a sampler is due; ``parallel`` chooses
+        the threaded or the serial compiled loop (default: threaded from
+        ``PARALLEL_FROM_PARTICLES`` particles on, when numba has more than one thread). Neither
+        changes the trajectory by a bit.
         """
         if steps < 0:
             raise EngineError(f"steps = {steps}: must be >= 0")
         if thermo_interval < 1:
             raise EngineError(f"thermo_interval = {thermo_interval}: must be >= 1")
+        if steps_per_call is not None and steps_per_call < 1:
+            raise EngineError(f"steps_per_call = {steps_per_call}: must be >= 1")
         state = state.copy()
         self._setup(state)
         n = state.n_particles
         inv_mass = 1.0 / self._particle_masses
         dt = self.dt
-        predicted = np.empty_like(state.velocities) if self._pair_par is not None else None
 
         self._reset_bond_accumulators(state)
         carried = state.forces
-        self._forces(state, state.velocities, state.step)
+        self._forces(state, state.step)
         if carried is not None and carried.shape == self._force.shape:
             # keep the dissipative and random parts of the step that produced this state
             self._force[:] = carried
-        if self._sweep_virial is not None:
-            self._sweep_virial.fill(0.0)
+        self._sweep_virial.fill(0.0)
         records = [self._thermo(state)]
-        kT_start = records[0][2] if math.isfinite(records[0][2]) else 0.0
+        kT_start = records[0].kT_kinetic if math.isfinite(records[0].kT_kinetic) else 0.0
         if self.kT > 0.0:
             # a start hotter than the bath (a quench) cools down: that is not a runaway
             kT_reference = max(self.kT, kT_start)
         else:
             # no heat bath: the kinetic energy can at most take up the energy there is at start
             dof = max(3 * n - 3, 1)
-            kT_reference = max(kT_start, 2.0 * abs(records[0][6]) / dof, 1e-12)
+            kT_reference = max(kT_start, 2.0 * abs(records[0].potential_energy) / dof, 1e-12)
         kT_limit = self.max_temperature_ratio * kT_reference
-        max_step2 = self._cell_edge**2
-        # conservative substeps h = Δt/n inside each step (shardlow and nve only)
-        n_sub = self.conservative_substeps
-        h = dt / n_sub
-        half_h = 0.5 * h
 
         # to name overlaps if the run blows up at once: the largest kick of the starting forces,
         # F Δt/m (nm/ps), and the largest pair energy one particle owns at the start (kJ/mol)
@@ -785,6 +672,17 @@ class DPDEngine:
         start_kick = (float(kicks.max()), int(kicks.argmax()), state.step)
         start_energy = float(self._energy.max())
         thermal_speed = math.sqrt(kT_reference * float(inv_mass.max()))
+
+        if parallel is None:
+            parallel = n >= PARALLEL_FROM_PARTICLES and numba.get_num_threads() > 1
+        advance = advance_parallel if parallel else advance_serial
+        per_call = steps_per_call or max(1, PARTICLE_STEPS_PER_CALL // n)
+        # with bonds, the configurational temperature of a record is finished in Python
+        stop_at_thermo = bool(state.bonds.shape[0])
+        t = self.tables
+        integrator_flags = (self._vv_friction, self._sweep, self._has_conservative)
+        record_steps = np.empty(per_call // thermo_interval + 1, dtype=np.int64)
+        rows = np.empty((record_steps.shape[0], RECORD_COLUMNS))
 
         started = _time.perf_counter()
         bar = tqdm(
@@ -795,77 +693,89 @@ class DPDEngine:
             mininterval=0.5,
             leave=False,
         )
+        remaining = steps
         try:
-            for _ in range(steps):
-                step = state.step + 1
-                observe = step % thermo_interval == 0
-                if self._sweep:
-                    self._shardlow(state, step, observe)
-                for sub in range(n_sub):
-                    step2 = kick_drift(
-                        state.positions, state.velocities, self._force, inv_mass, half_h, h
-                    )
-                    if not step2 < max_step2:
-                        self._raise_jump(step, step2)
-                    self._sort(state)
-                    if state.bonds.shape[0]:
-                        self._reset_bond_accumulators(state)
-                    last = sub == n_sub - 1
-                    if predicted is not None:
-                        predict_velocity(
-                            state.velocities,
-                            self._force,
-                            inv_mass,
-                            (self.lambda_ - 0.5) * dt,
-                            predicted,
-                        )
-                        self._forces(state, predicted, step, observe)
-                    else:
-                        self._forces(state, state.velocities, step, observe and last)
-                    kick(state.velocities, self._force, inv_mass, half_h)
-                state.step = step
-                state.time += dt
-                if observe:
-                    rec = self._thermo(state)
-                    if not math.isfinite(rec[7]) or not math.isfinite(rec[4]):
-                        raise SimulationBlowUp(
-                            step,
-                            "kinetic temperature",
-                            "velocities or forces became non-finite",
-                            self._fix_advice(),
-                        )
-                    if rec[2] > kT_limit:
-                        raise SimulationBlowUp(
-                            step,
-                            "kinetic temperature",
-                            f"k_BT = {rec[2]:.4g} kJ/mol, above {self.max_temperature_ratio:g}× "
-                            f"the reference {kT_reference:.4g}",
-                            self._fix_advice(),
-                        )
-                    records.append(rec)
+            while remaining > 0:
+                chunk = min(remaining, per_call)
                 for sampler in samplers:
-                    if step % sampler.interval == 0:
+                    chunk = min(chunk, sampler.interval - state.step % sampler.interval)
+                done, n_records, time, status, index, value = advance(
+                    chunk,
+                    state.step,
+                    state.time,
+                    thermo_interval,
+                    stop_at_thermo,
+                    integrator_flags,
+                    self.conservative_substeps,
+                    dt,
+                    self.lambda_,
+                    np.uint64(self.seed),
+                    self.kT,
+                    self._noise_scale,
+                    self._cell_edge**2,
+                    kT_limit,
+                    state.positions,
+                    state.velocities,
+                    self._force,
+                    inv_mass,
+                    self._particle_masses,
+                    state.types,
+                    state.box,
+                    self._n_cells,
+                    self._cell_geometry,
+                    self._cell_buffers,
+                    self._sorted_pos,
+                    self._sorted_vel,
+                    self._sorted_force,
+                    self._sorted_types,
+                    self._sorted_masses,
+                    self._energy,
+                    self._virial,
+                    self._sweep_virial,
+                    self._conservative_force,
+                    self._laplacian,
+                    t.pair_table_index,
+                    t.cutoff2,
+                    t.inv_dr,
+                    t.force,
+                    t.energy,
+                    self._friction_tables,
+                    self._friction_flags,
+                    state.bonds,
+                    state.bond_types,
+                    self._bond_kernel_tables,
+                    self._bond_energy,
+                    self._bond_virial,
+                    record_steps,
+                    rows,
+                )
+                for k in range(n_records):
+                    records.append(self._record(record_steps[k], rows[k]))
+                state.step += done
+                state.time = time
+                remaining -= done
+                if status != OK:
+                    raise self._blow_up(status, state, index, value, kT_reference)
+                if stop_at_thermo and n_records and record_steps[n_records - 1] == state.step:
+                    kT_conf = self._bonded_kT_configurational(state)
+                    records[-1] = records[-1]._replace(kT_configurational=kT_conf)
+                for sampler in samplers:
+                    if state.step % sampler.interval == 0:
                         sampler.sample(state)
-                bar.update(1)
+                bar.update(done)
         except SimulationBlowUp as exc:
-            # within the first steps, from a start whose forces kick particles far beyond the
-            # thermal speed: name the overlap rather than only the time step
-            largest, i, first = start_kick
-            overlap = largest > 3.0 * thermal_speed and start_energy > 10.0 * kT_reference
-            if exc.step - first <= 10 and overlap:
-                f_max = largest / (dt * inv_mass[i])
-                raise SimulationBlowUp(
-                    exc.step,
-                    exc.quantity,
-                    f"{exc.detail}, at step {exc.step - first} of the run, where particle "
-                    f"{i} feels |F| = {f_max:.4g} kJ/mol/nm, a kick F dt/m = {largest:.3g} "
-                    f"nm/ps per step against a thermal speed of {thermal_speed:.3g} nm/ps, and "
-                    f"a particle's pairs hold {start_energy:.4g} kJ/mol: the initial state has "
-                    "overlapping particles",
-                    "relax the start first (a few steps with a much smaller dpd.dt or a soft "
-                    "potential, or an energy minimisation) or place the particles apart; "
-                    + self._fix_advice(),
-                ) from None
+            renamed = overlap_blow_up(
+                exc,
+                start_kick,
+                start_energy,
+                thermal_speed,
+                kT_reference,
+                dt,
+                float(inv_mass[start_kick[1]]),
+                self._fix_advice(),
+            )
+            if renamed is not None:
+                raise renamed from None
             raise
         finally:
             bar.close()
@@ -873,35 +783,32 @@ class DPDEngine:
         state.forces = self._force.copy()
         return RunResult(
             state=state,
-            thermo=_stack(records),
+            thermo=stack_records(records),
             steps=steps,
             wall_time=wall,
         )
 
-    def _raise_jump(self, step: int, step2: float) -> None:
-        if math.isnan(step2):
-            raise SimulationBlowUp(
-                step, "position", "a coordinate became NaN or infinite", self._fix_advice()
+    def _blow_up(
+        self, status: int, state: State, index: int, value: float, kT_reference: float
+    ) -> SimulationBlowUp:
+        """The :class:`SimulationBlowUp` of a compiled loop's status at the step after
+        ``state.step`` (the step that blew up)."""
+        step = state.step + 1
+        if status == JUMP:
+            return jump_blow_up(step, value, self._cell_edge, self._fix_advice())
+        if status == BOND_BROKEN:
+            return self._bond_blow_up(step, state, index)
+        if status == NON_FINITE:
+            return SimulationBlowUp(
+                step,
+                "kinetic temperature",
+                "velocities or forces became non-finite",
+                self._fix_advice(),
             )
-        raise SimulationBlowUp(
+        return SimulationBlowUp(
             step,
-            "displacement",
-            f"a particle moved {math.sqrt(step2):.3g} nm in one step, more than a cell "
-            f"({self._cell_edge:.3g} nm)",
+            "kinetic temperature",
+            f"k_BT = {value:.4g} kJ/mol, above {self.max_temperature_ratio:g}× the reference "
+            f"{kT_reference:.4g}",
             self._fix_advice(),
         )
-
-
-def _stack(records: list[tuple]) -> ThermoSeries:
-    cols = list(zip(*records, strict=True))
-    return ThermoSeries(
-        step=np.array(cols[0], dtype=np.int64),
-        time=np.array(cols[1]),
-        kT_kinetic=np.array(cols[2]),
-        kT_configurational=np.array(cols[3]),
-        pressure=np.array(cols[4]),
-        pressure_tensor=np.array(cols[5]).reshape(-1, 6),
-        potential_energy=np.array(cols[6]),
-        kinetic_energy=np.array(cols[7]),
-        momentum=np.array(cols[8]).reshape(-1, 3),
-    )

@@ -21,7 +21,7 @@ that drives OpenMM runs on while a mapper thread is in a kernel:
   centres; rows sorted by J, so the list does not depend on the cell order.
 * :func:`bead_pair_forces`: F_IJ = Σ_{i∈I, j∈J} f_ij of Lennard-Jones (or WCA) atom pairs, from
   a cell list over atoms (atoms gathered into cell order) and the DPD engine's layered half
-  stencil (:func:`mzdpd.kernels.pair_forces.layered_cell_runs`): each atom pair is visited
+  stencil (:func:`mzdpd.kernels.cells.layered_cell_runs`): each atom pair is visited
   once, its force added with the sign of its bead order to the slot of (min(I, J), max(I, J))
   in the bead-pair list (a binary search; atom pairs whose bead pair is not in the list are
   dropped).
@@ -32,7 +32,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .pair_forces import wrapped
+from .cells import wrapped
 
 #: 2^(1/3): the squared WCA cutoff is 2^(1/3) σ².
 _WCA_R2 = 2.0 ** (1.0 / 3.0)
@@ -222,7 +222,7 @@ def bead_pair_forces(
     The atom cell list (``cell_of``, ``cell_start``, ``cell_members`` of
     :func:`mzdpd.kernels.cells.assign_cells`, cells of edge ≥ ``cutoff``) and its layered half
     stencil (``runs``, ``n_runs``, ``image_shifts``, ``unique_images`` of
-    :func:`mzdpd.kernels.pair_forces.layered_cell_runs`) visit every atom pair once. The
+    :func:`mzdpd.kernels.cells.layered_cell_runs`) visit every atom pair once. The
     bead-pair list (``pair_start``, ``pair_j``) is that of :func:`bead_pairs_within`; an atom
     pair i ∈ I, j ∈ J adds ±f_ij to the slot of (min(I, J), max(I, J)), found by binary search
     in that bead's row, and is dropped when the bead pair is not listed.

@@ -41,14 +41,13 @@ from typing import Any
 
 import numpy as np
 
-from mzdpd.kernels.cells import assign_cells, cell_grid, cell_neighbor_table
+from mzdpd.kernels.cells import assign_cells, cell_grid, cell_neighbor_table, layered_cell_runs
 from mzdpd.kernels.mapping import (
     bead_centres,
     bead_pair_forces,
     bead_pairs_within,
     bead_weighted_sums,
 )
-from mzdpd.kernels.pair_forces import layered_cell_runs
 from mzdpd.mapping.scheme import MappingError, MappingScheme
 
 __all__ = ["CGFrame", "Mapper"]
