@@ -1,5 +1,22 @@
-"""mzdpd.dpd: the built-in DPD engine, its observables and its starting states."""
+"""mzdpd.dpd: the built-in DPD engine (docs/design.md §6).
 
-from mzdpd.dpd.engine import EngineError, State
+:class:`State` (state.py), :class:`DPDEngine` (engine.py), the thermo series (thermo.py) and
+the blow-up diagnosis (blowup.py).
+"""
 
-__all__ = ["EngineError", "State"]
+from .blowup import SimulationBlowUp
+from .engine import INTEGRATORS, DPDEngine, RunResult, Sampler
+from .state import EngineError, State
+from .thermo import ThermoRecord, ThermoSeries
+
+__all__ = [
+    "INTEGRATORS",
+    "DPDEngine",
+    "EngineError",
+    "RunResult",
+    "Sampler",
+    "SimulationBlowUp",
+    "State",
+    "ThermoRecord",
+    "ThermoSeries",
+]
