@@ -3,7 +3,8 @@
 Every one derives from :class:`MzdpdError`, whose message is one line naming the file or
 config key concerned and what to do; :mod:`mzdpd.cli` maps them to exit statuses in one place.
 Several also derive from the builtin they were before this base existed (``ValueError``,
-``RuntimeError``), so code that catches those keeps working.
+``RuntimeError``), so code that catches those keeps working. Every warning mzdpd issues (a
+result that is usable but suspect) derives from :class:`MzdpdWarning`.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ __all__ = [
     "ModelError",
     "MzdpdError",
     "MzdpdIOError",
+    "MzdpdWarning",
     "one_line",
 ]
 
@@ -51,6 +53,11 @@ def one_line(text: object, *, collapse: bool = False) -> str:
 
 class MzdpdError(Exception):
     """Base of every error mzdpd raises for bad input or a request it cannot carry out."""
+
+
+class MzdpdWarning(UserWarning):
+    """Base of every warning mzdpd issues: the run goes on, but a result is suspect or a later
+    step will not be possible; the message says what to check or change."""
 
 
 class MzdpdIOError(MzdpdError):

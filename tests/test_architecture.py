@@ -8,16 +8,25 @@ and each of its imports, in function bodies too, is checked against three rules:
 
 Today's violations that other work is removing are listed in :data:`KNOWN_VIOLATIONS`. The
 test fails on a violation not in the set, and on an entry of the set that no longer occurs,
-so the set shrinks to empty as that work lands.
+so the set shrinks to empty as that work lands (issue 14 emptied it).
+
+A fourth rule needs the classes themselves, so every module under mzdpd/ is imported for it:
+(iv) every public exception class mzdpd defines derives from :class:`mzdpd.errors.MzdpdError`
+     and every warning class from :class:`mzdpd.errors.MzdpdWarning` (the CLI maps the one base
+     to exit statuses; a caller catches every mzdpd error with one class).
 """
 
 from __future__ import annotations
 
 import ast
+import importlib
+import inspect
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+
+from mzdpd.errors import MzdpdError, MzdpdWarning
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -223,3 +232,55 @@ def test_allowed_imports_are_not_violations():
         Import("mzdpd.workflows.md", "mzdpd.workflows._stages", None, "f:3"),
     ]
     assert violations(allowed) == {}
+
+
+def foreign_exceptions(classes: list[type]) -> list[str]:
+    """The public exception and warning classes in ``classes`` off mzdpd's bases (rule iv).
+
+    Private classes (``_Problem``: control flow inside one module) and ``BaseException``-only
+    signals (:class:`mzdpd.interrupts.Terminated`, a ``KeyboardInterrupt``) are not errors.
+    """
+    out = []
+    for cls in classes:
+        if cls.__name__.startswith("_") or not issubclass(cls, Exception):
+            continue
+        base = MzdpdWarning if issubclass(cls, Warning) else MzdpdError
+        if not issubclass(cls, base):
+            out.append(f"{cls.__module__}.{cls.__qualname__} does not derive from {base.__name__}")
+    return out
+
+
+def _defined_exceptions() -> list[type]:
+    classes = []
+    for module in sorted(m for m in SOURCES if SOURCES[m].is_relative_to(ROOT / "mzdpd")):
+        namespace = vars(importlib.import_module(module))
+        classes += [
+            c
+            for c in namespace.values()
+            if inspect.isclass(c) and issubclass(c, BaseException) and c.__module__ == module
+        ]
+    return classes
+
+
+def test_every_error_and_warning_derives_from_the_mzdpd_bases():
+    classes = _defined_exceptions()
+    assert {"PairMemoryError", "InitialStateError", "MemoryKernelWarning"} <= {
+        c.__name__ for c in classes
+    }
+    assert foreign_exceptions(classes) == []
+
+
+def test_the_base_rule_catches_a_foreign_class():
+    class StrayError(ValueError):
+        pass
+
+    class StrayWarning(UserWarning):
+        pass
+
+    class _Internal(ValueError):
+        pass
+
+    found = foreign_exceptions([StrayError, StrayWarning, _Internal, KeyboardInterrupt])
+    assert len(found) == 2
+    assert "StrayError does not derive from MzdpdError" in found[0]
+    assert "StrayWarning does not derive from MzdpdWarning" in found[1]

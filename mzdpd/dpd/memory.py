@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mzdpd.errors import EngineError
 from mzdpd.kernels.memory import (
     auxiliary_second_moments,
     carry_over,
@@ -45,8 +46,8 @@ from mzdpd.kernels.rng import mix64, step_key
 _MEMORY_STREAM = np.uint64(0x6D656D6F72790000)  # "memory"
 
 
-class PairMemoryError(ValueError):
-    """The memory kernel tables or the pair state are inconsistent."""
+class PairMemoryError(EngineError):
+    """The memory kernel tables or the pair state are inconsistent (an :class:`EngineError`)."""
 
 
 @dataclass(frozen=True, eq=False)

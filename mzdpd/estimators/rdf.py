@@ -31,7 +31,7 @@ import h5py
 import numpy as np
 
 from mzdpd.analysis import RadialDistribution, RDFResult
-from mzdpd.errors import EstimatorError
+from mzdpd.errors import EstimatorError, MzdpdWarning
 from mzdpd.io.h5md import read_h5md
 
 __all__ = [
@@ -48,7 +48,7 @@ MOLECULE_DATASET = "mapping/molecule_of_bead"
 _CHUNK_BYTES = 32 * 2**20
 
 
-class EstimatorWarning(UserWarning):
+class EstimatorWarning(MzdpdWarning):
     """An estimate is usable but suspect (cutoff where g ≠ 1, extrapolated core, ...)."""
 
 

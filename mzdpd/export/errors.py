@@ -13,5 +13,5 @@ class OpenMMExportError(ExportError):
     """The model (or state) cannot be exported to OpenMM; the message names what and why."""
 
 
-class OpenMMExportWarning(UserWarning):
+class OpenMMExportWarning(mzdpd.errors.MzdpdWarning):
     """Part of the model is not exported to OpenMM (e.g. the transverse friction γ⊥)."""

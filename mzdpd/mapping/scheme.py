@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from mzdpd.errors import MappingError
+from mzdpd.errors import MappingError, MzdpdWarning
 from mzdpd.io.atomic import atomic_write_json
 
 __all__ = [
@@ -49,7 +49,7 @@ _FORMAT = "mzdpd-mapping-scheme"
 _SHOW = 5  # how many offending atoms an error message lists
 
 
-class MappingWarning(UserWarning):
+class MappingWarning(MzdpdWarning):
     """Mapping went ahead but something downstream will not be possible (e.g. no forces)."""
 
 
