@@ -1,5 +1,5 @@
 """Benchmark: the estimators on the production star-melt MD output, error against wall time as a
-function of the MD trajectory length used (issue 4, DESIGN §5, §7).
+function of the MD trajectory length used (issue 4, docs/design.md §5, §7).
 
 Input: ``<md-dir>/cg.h5md`` (100 star-centre beads, frames every 0.05 ps, group
 ``trajectory``, bead forces and pair forces) of the ``star_melt`` MD scene. For each fraction
@@ -11,14 +11,14 @@ f of the frames (the first f·T frames) it times and scores
 * **FM**: force matching of the mapped bead forces (:func:`force_matching_from_h5md`);
 * **GK**: Green–Kubo γ∥(r), γ⊥(r) from the pair forces (:func:`friction_from_h5md`).
 
-Error of a potential (DESIGN §7): a CG run with it (the MD box and its last frame, engine
+Error of a potential (docs/design.md §7): a CG run with it (the MD box and its last frame, engine
 ``shardlow``) gives g_CG, and ε = ∫|g_CG − g_MD| dr / ∫ g_MD dr over [0, r_c] against the RDF
 of *all* MD frames; its noise is √(2/π) ∫ √(σ_CG² + σ_MD²) dr / ∫ g_MD dr. For IBI the run is
 the best iteration's own (no extra run). Error of the friction: the relative difference of the
 pair-averaged γ (weights: the origin counts n(r) of the bins) to the estimate from all frames
 (the largest fraction with ``--quick``), and its relative block error.
 
-Cutoff (DESIGN §5): r_c must lie where g(r) has reached 1. ``--cutoff auto`` takes the first
+Cutoff (docs/design.md §5): r_c must lie where g(r) has reached 1. ``--cutoff auto`` takes the first
 upward crossing of g = 1 after the first minimum of the full-length RDF (linear interpolation
 between bin centres); a ``cutoff_check`` row reports g there and at 7 nm ≈ 7 σ, and
 Boltzmann inversion's own 4-bin check. The pair forces of the file are recorded up to their
@@ -500,7 +500,7 @@ def main(argv: list[str] | None = None) -> None:
         emit(rows, row)
 
     if not args.no_rc7:
-        # DESIGN §5: a cutoff inside the structure (7 nm, where g = 0.85) stalls IBI
+        # docs/design.md §5: a cutoff inside the structure (7 nm, where g = 0.85) stalls IBI
         t = time.perf_counter()
         ibi = IterativeBoltzmannInversion(
             r,

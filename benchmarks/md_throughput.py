@@ -4,7 +4,7 @@ The production scene's melt (100 stars, f = 12, n = 5: 6100 beads, ρσ³ = 0.85
 Δt = 0.005 τ) on the OpenMM CPU platform with 2 threads, NVE with the MD stage's integrator.
 Three configurations: plain MD; MD with the CG mapping reporter (bead positions, velocities,
 forces) every ``cg_interval`` steps; and MD with the mapping and the bead pair forces F_IJ
-(DESIGN §4), each writing its H5MD file as the MD stage does.
+(docs/design.md §4), each writing its H5MD file as the MD stage does.
 
 How it is timed: one Simulation runs blocks of ``--block`` steps, the configuration changing
 from block to block (plain, mapped, mapped + pair forces, plain, ...) for ``--rounds`` rounds,

@@ -1,4 +1,4 @@
-"""Benchmark: the Grest–Kremer star melt in OpenMM against LAMMPS (issue 3, DESIGN §3).
+"""Benchmark: the Grest–Kremer star melt in OpenMM against LAMMPS (issue 3, docs/design.md §3).
 
 The reference state of data/reference/star_melt_f12_n5_lammps.json: 27 stars of a core
 and f = 12 arms of n = 5 beads (1647 beads), ρσ³ = 0.85, k_BT = ε, WCA between all pairs and

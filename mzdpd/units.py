@@ -1,4 +1,4 @@
-"""Units and physical constants (OpenMM conventions, DESIGN §1).
+"""Units and physical constants (OpenMM conventions, docs/design.md §1).
 
 Length nm, time ps, mass amu (g/mol), energy kJ/mol, temperature K.
 """

@@ -187,8 +187,8 @@ def test_two_type_closed_loop_reaches_every_target_within_noise(mixture_target):
 
 
 def test_cutoff_inside_the_structure_does_not_converge(mixture_target):
-    """DESIGN §5: with r_c = 0.8 nm, where every g_ab ≈ 1.2, the shift U(r_c) = 0 removes the
-    structure beyond r_c and IBI stays far above the noise; at r_c = 1 nm (g ≈ 1.03) the same
+    """docs/design.md §5: with r_c = 0.8 nm, where every g_ab ≈ 1.2, the shift U(r_c) = 0 removes
+    the structure beyond r_c and IBI stays far above the noise; at r_c = 1 nm (g ≈ 1.03) the same
     IBI reaches the noise in a few iterations."""
     inside = make_mixture_ibi(mixture_target, cutoff=0.8, max_iterations=10)
     outside = make_mixture_ibi(mixture_target, cutoff=1.0, max_iterations=10)

@@ -1,4 +1,4 @@
-"""OpenMM systems of DESIGN §3 (issue 3): builds, force fields, parameter read-back and the
+"""OpenMM systems of docs/design.md §3 (issue 3): builds, force fields, parameter read-back and the
 finite-difference virial pressure, on tiny systems with the double-precision Reference
 platform."""
 
@@ -100,7 +100,7 @@ def test_star_melt_seed_determinism(melt):
 
 
 def test_star_melt_energy_is_wca_plus_fene(melt):
-    """The model energy (OpenMM + shift) against the formulas of DESIGN §3, in numpy."""
+    """The model energy (OpenMM + shift) against the formulas of docs/design.md §3, in numpy."""
     x, box = melt.positions, melt.box
     _, _, d = pairs_within(x, box, WCA_CUTOFF)
     r2 = np.einsum("ij,ij->i", d, d)

@@ -1,4 +1,4 @@
-"""The workflow runner: cache keys, manifests, reruns, interrupted stages (DESIGN §8)."""
+"""The workflow runner: cache keys, manifests, reruns, interrupted stages (docs/design.md §8)."""
 
 from __future__ import annotations
 

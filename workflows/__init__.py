@@ -1,4 +1,4 @@
-"""The stage graphs of mzdpd (installed as ``mzdpd.workflows``; DESIGN §8).
+"""The stage graphs of mzdpd (installed as ``mzdpd.workflows``; docs/design.md §8).
 
 One module per workflow, each defining ``WORKFLOW``, a :class:`mzdpd.pipeline.graph.Workflow`
 holding its stages and, as literals the config reads without importing the module

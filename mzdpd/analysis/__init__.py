@@ -1,4 +1,4 @@
-"""Analysis: the quantities measured on trajectories, CG and mapped MD alike (DESIGN §6, §7).
+"""Analysis: quantities measured on trajectories, CG and mapped MD alike (docs/design.md §6, §7).
 
 * :mod:`mzdpd.analysis.statistics` — block averages and block errors of correlated series
   (:func:`block_average`, :func:`block_error`, :class:`ContiguousBlocks`);

@@ -1,4 +1,4 @@
-"""Time correlations: mean squared displacement and velocity autocorrelation (DESIGN §6, §7).
+"""Time correlations: mean squared displacement, velocity autocorrelation (docs/design.md §6, §7).
 
 Two estimators of the same multiple-origin quantities, giving the same result types
 (:class:`MSDResult`, :class:`VACFResult`) with the same particle subsets (round-robin within each
@@ -19,7 +19,7 @@ type, by index), so a CG run and an MD trajectory mapped to CG beads are measure
 and :func:`summed_autocorrelation`, the multiple-origin autocorrelation of a whole series summed
 over particles and components (the time-scale diagnostic of the Green–Kubo friction).
 
-Units (DESIGN §1): lengths nm, times ps, velocities nm/ps. Result arrays are read-only.
+Units (docs/design.md §1): lengths nm, times ps, velocities nm/ps. Result arrays are read-only.
 Everything is deterministic and independent of the number of numba threads.
 """
 

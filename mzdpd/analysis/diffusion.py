@@ -1,4 +1,4 @@
-"""Self-diffusion coefficients from the MSD (Einstein) and the VACF (Green–Kubo) (DESIGN §7).
+"""Self-diffusion coefficients from the MSD (Einstein) and VACF (Green–Kubo) (docs/design.md §7).
 
 * :func:`diffusion_coefficient` — from an :class:`~mzdpd.analysis.correlation.MSDResult`,
   MSD(t) ≈ 6 D t + c, error from the disjoint particle subsets;
@@ -7,7 +7,7 @@
   :class:`~mzdpd.analysis.correlation.VACFResult`;
 * :func:`einstein_fit_mask` — the lags of the Einstein fit (shared with the validation).
 
-Units (DESIGN §1): t ps, MSD nm², VACF nm²/ps², D nm²/ps.
+Units (docs/design.md §1): t ps, MSD nm², VACF nm²/ps², D nm²/ps.
 """
 
 from __future__ import annotations

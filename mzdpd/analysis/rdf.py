@@ -1,5 +1,5 @@
 """Radial distribution functions g_ab(r) by particle-type pair, streamed frame by frame
-(DESIGN §6, §7).
+(docs/design.md §6, §7).
 
 Configure, feed frames, read a frozen result::
 
@@ -8,8 +8,8 @@ Configure, feed frames, read a frozen result::
         rdf.accumulate(frame.positions, frame.box, types)
     g = rdf.result()                     # RDFResult
 
-Units (DESIGN §1): lengths nm. Result arrays are read-only. Memory is bounded independently of
-the run length: at most 64 contiguous sub-block sums are kept for the error bars
+Units (docs/design.md §1): lengths nm. Result arrays are read-only. Memory is bounded
+independently of the run length: at most 64 contiguous sub-block sums are kept for the error bars
 (:class:`~mzdpd.analysis.statistics.ContiguousBlocks`). The pair histogram is the numba kernel
 :func:`mzdpd.kernels.rdf.pair_distance_histogram`.
 """

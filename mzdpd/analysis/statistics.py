@@ -1,4 +1,4 @@
-"""Averages with honest error bars for correlated time series (DESIGN §6, §7).
+"""Averages with honest error bars for correlated time series (docs/design.md §6, §7).
 
 * :func:`block_average` — mean and block-average standard error of one stored series;
 * :func:`block_error` — the standard error std(ddof=1)/√n over block estimates that are already

@@ -1,4 +1,4 @@
-"""mzdpd.config: schema and loading of scenes (DESIGN §8).
+"""mzdpd.config: schema and loading of scenes (docs/design.md §8).
 
 A scene is a TOML file validated completely, before anything runs, into frozen typed objects::
 

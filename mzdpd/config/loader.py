@@ -1,4 +1,4 @@
-"""Reading and validating scene files (DESIGN §8).
+"""Reading and validating scene files (docs/design.md §8).
 
 :func:`load_scene` reads a TOML file, :func:`parse_scene` validates an already parsed dict; both
 return a frozen :class:`~mzdpd.config.schema.Scene` or raise

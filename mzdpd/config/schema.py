@@ -1,4 +1,4 @@
-"""The scene schema: typed, frozen pydantic models of a scene TOML file (DESIGN §8).
+"""The scene schema: typed, frozen pydantic models of a scene TOML file (docs/design.md §8).
 
 A scene has one table per concern; the ``[scene]`` table names the workflow, and
 :data:`WORKFLOW_TABLES` (read from the ``tables`` of each ``workflows/<name>.py``) says which
@@ -891,7 +891,7 @@ PotentialRoute = Literal["bi", "ibi", "fm"]
 
 
 class EstimateTable(_Table):
-    """``[estimate]``: from the mapped trajectory to the CG model (DESIGN §5)."""
+    """``[estimate]``: from the mapped trajectory to the CG model (docs/design.md §5)."""
 
     potential: PotentialRoute = Field(
         "bi", description="conservative potential of the model: bi, ibi or fm"
@@ -918,7 +918,7 @@ FrictionVariant = Literal["radial+transverse", "radial", "rescaled"]
 
 
 class ValidateTable(_Table):
-    """``[validate]``: what the validation compares and sweeps (DESIGN §7)."""
+    """``[validate]``: what the validation compares and sweeps (docs/design.md §7)."""
 
     friction_variants: tuple[FrictionVariant, ...] = Field(
         ("radial+transverse", "radial", "rescaled"),

@@ -1,4 +1,4 @@
-"""The workflows a scene may name and the tables each needs, read from ``workflows/`` (DESIGN §8).
+"""The workflows a scene may name, the tables each needs, from ``workflows/`` (docs/design.md §8).
 
 A workflow is defined in one place, its file ``workflows/<name>.py``::
 

@@ -1,4 +1,4 @@
-"""Estimators of the CG model from mapped data (DESIGN §5).
+"""Estimators of the CG model from mapped data (docs/design.md §5).
 
 * :mod:`mzdpd.estimators.rdf` — RDF per bead-type pair from a CG H5MD file
   (:func:`rdf_from_h5md`), and the estimators' :class:`EstimatorError` / :class:`EstimatorWarning`;

@@ -1,5 +1,5 @@
 """The CG model from the estimators: one conservative potential and one friction per type pair
-(DESIGN §5, §6).
+(docs/design.md §5, §6).
 
 :func:`assemble_model` combines, for every unordered bead-type pair (a, b),
 

@@ -1,4 +1,4 @@
-"""Boltzmann inversion of a radial distribution function into a pair potential (DESIGN §5).
+"""Boltzmann inversion of a radial distribution function into a pair potential (docs/design.md §5).
 
     U₀(r) = −k_BT ln g(r)            (kJ/mol; r in nm, k_BT in kJ/mol)
     f(r)  = −dU₀/dr                  (kJ mol⁻¹ nm⁻¹; f > 0 is repulsive)
@@ -27,8 +27,8 @@ warning when f₀ < 0 beyond its noise (``n_sigma`` σ_f; a note otherwise). U a
 (f(0) = f₀ + s r₀), f is continuous at r₀, and U and f are smooth (C¹ in U) there when the
 fitted slope was kept. A Groot–Warren force a(1 − r/r_c) is continued exactly.
 
-Cutoff check (DESIGN §5): the mean ḡ of the ``cutoff_check_bins`` bins nearest to r_c (either
-side; σ_ḡ = √(Σσ_k²)/n) must be 1 within its noise,
+Cutoff check (docs/design.md §5): the mean ḡ of the ``cutoff_check_bins`` bins nearest to r_c
+(either side; σ_ḡ = √(Σσ_k²)/n) must be 1 within its noise,
 ``|ḡ − 1| <= max(n_sigma σ_ḡ, cutoff_tolerance)``; otherwise the shift
 U(r_c) = 0 removes a structured, non-zero potential beyond r_c and IBI started from this table
 stalls, so an :class:`EstimatorWarning` says so (and the table's ``warnings`` lists it).

@@ -1,5 +1,5 @@
 """The mean-force field's part of the bead forces, so that time-scale diagnostics see the
-fluctuating force only (DESIGN §5).
+fluctuating force only (docs/design.md §5).
 
 The bead force of the mapping is F_I = Σ_J F_IJ. Its conservative, mean-force part is
 Σ_J m(r_IJ) e_IJ, m(r) = ⟨e·F_IJ | r⟩ the radial mean pair force (kJ mol⁻¹ nm⁻¹), estimated

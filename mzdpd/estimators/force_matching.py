@@ -1,4 +1,4 @@
-"""Force matching (multiscale coarse-graining, MS-CG) of mapped bead forces (DESIGN §5).
+"""Force matching (multiscale coarse-graining, MS-CG) of mapped bead forces (docs/design.md §5).
 
 The mapped force on bead I, F_I = Σ_{i∈I} f_i (kJ mol⁻¹ nm⁻¹), is fitted in the least-squares
 sense by a sum of central pair forces::

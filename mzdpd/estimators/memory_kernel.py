@@ -48,7 +48,7 @@ by far more than the p ln N an independent-noise criterion charges.
 plateau γ_X(r) where one was reached (a warning names the bins where they differ by more
 than 3 combined errors). The trapezoid sum of a mode, a Δt (1 + q)/(2(1 − q)), q = e^{−Δt/τ},
 exceeds a τ by (Δt/τ)²/12 only, so a resolved kernel (Δt_s ≤ τ_F/5) compares within 0.4 %.
-A kernel with a negative tail (real dynamics: the plateau problem, DESIGN §5) cannot be
+A kernel with a negative tail (real dynamics: the plateau problem, docs/design.md §5) cannot be
 represented by positive modes; restrict the fit to the lags before the decay (``fit_max_lag``).
 
 Units: nm, ps, amu, kJ/mol. Kernels amu ps⁻², friction amu ps⁻¹, τ ps.

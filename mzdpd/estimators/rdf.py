@@ -1,4 +1,4 @@
-"""Radial distribution functions per bead-type pair from a CG H5MD file (DESIGN §5).
+"""Radial distribution functions per bead-type pair from a CG H5MD file (docs/design.md §5).
 
 :func:`rdf_from_h5md` streams the frames of a CG trajectory (written by the offline mapper or the
 on-the-fly reporter) through :class:`mzdpd.analysis.RadialDistribution`::

@@ -1,4 +1,4 @@
-"""H5MD 1.1 trajectories: an atomic writer and a reader (DESIGN §2).
+"""H5MD 1.1 trajectories: an atomic writer and a reader (docs/design.md §2).
 
 Layout written by :class:`H5MDWriter` (units of :mod:`mzdpd.units`: nm, ps, amu, kJ/mol)::
 
@@ -13,7 +13,7 @@ Layout written by :class:`H5MDWriter` (units of :mod:`mzdpd.units`: nm, ps, amu,
         mass                 (N,) amu
     observables/<name>/      step (T,), time (T,) ps, value (T, ...) with a ``unit`` attribute
     parameters/mzdpd         group, attrs version (mzdpd) and provenance (JSON string)
-    pair_forces/             CG bead-pair forces F_IJ (DESIGN §4), written by
+    pair_forces/             CG bead-pair forces F_IJ (docs/design.md §4), written by
                              :meth:`H5MDWriter.append_pair_forces`, read by
                              :func:`read_pair_forces`; frames in increasing step:
         step                 (T,) int64

@@ -1,7 +1,7 @@
 """Multiple-origin time correlations of pair forces along pair trajectories (numba kernels).
 
 Arrays in, arrays out; no configuration, no I/O. Used by
-:mod:`mzdpd.estimators.friction.accumulator` (DESIGN §5).
+:mod:`mzdpd.estimators.friction.accumulator` (docs/design.md §5).
 
 The input is a block of frames of pair rows, sorted by pair key and then by frame (stable), so
 the rows of one pair are consecutive and in time order. Row ``j`` at frame t and row ``j − k``

@@ -1,7 +1,7 @@
 """Atom-to-bead mapping kernels (numba): centres of mass, summed forces, bead-pair forces.
 
 Arrays in, arrays out; no configuration, no I/O. Units are those of the inputs (nm, nm/ps,
-kJ/(mol nm), amu). DESIGN §4.
+kJ/(mol nm), amu). docs/design.md §4.
 
 Beads are given in CSR form: the atoms of bead ``I`` are
 ``bead_atoms[bead_start[I]:bead_start[I + 1]]`` (in increasing atom index); the first of them

@@ -3,7 +3,7 @@
 The random number of pair (i, j) at force evaluation ``step`` is a pure function
 ξ = hash(seed, step, min(i, j), max(i, j), component), so it does not depend on thread count,
 loop order or which particle of the pair computes it, and ξ_ij = ξ_ji by construction (the
-antisymmetry ξ_ij = −ξ_ji of DESIGN §6 is carried by e_ij = −e_ji).
+antisymmetry ξ_ij = −ξ_ji of docs/design.md §6 is carried by e_ij = −e_ji).
 
 The mixer is the SplitMix64 finaliser (Steele, Lea & Flood 2014), a bijection on 64-bit words
 with full avalanche; it is chained over (seed, step) once per step and over the pair key once per

@@ -1,4 +1,4 @@
-"""Atom-to-bead mapping (DESIGN §4): schemes, the per-frame mapper and offline mapping.
+"""Atom-to-bead mapping (docs/design.md §4): schemes, the per-frame mapper and offline mapping.
 
 * :class:`MappingScheme`: which atoms make up each bead (per molecule, explicit groups, star
   arms), saved and loaded as JSON.

@@ -1,4 +1,4 @@
-"""Map atomistic frames onto beads: centres, velocities, forces and bead-pair forces (DESIGN §4).
+"""Atomistic frames mapped onto beads: centres, velocities, forces, pair forces (docs/design.md §4).
 
 Configure a :class:`Mapper` once (scheme, non-bonded parameters, CG cutoff), then call
 :meth:`Mapper.map_frame` per frame; it returns a frozen :class:`CGFrame`. The OpenMM reporter

@@ -1,4 +1,4 @@
-"""Offline mapping of an atomistic trajectory that MDAnalysis reads (DESIGN §4).
+"""Offline mapping of an atomistic trajectory that MDAnalysis reads (docs/design.md §4).
 
 :func:`map_trajectory` reads any trajectory MDAnalysis reads (H5MD, GROMACS TRR, LAMMPS dump,
 ...) with ``MDAnalysis.Universe(topology, trajectory)``, maps every ``stride``-th frame with a

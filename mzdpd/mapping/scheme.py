@@ -1,4 +1,4 @@
-"""Mapping schemes: which atoms make up each coarse-grained bead (DESIGN §4).
+"""Mapping schemes: which atoms make up each coarse-grained bead (docs/design.md §4).
 
 A :class:`MappingScheme` assigns every atom to exactly one bead and every bead a type and a
 molecule. Build one with :meth:`MappingScheme.per_molecule` (one bead per molecule, the

@@ -1,4 +1,4 @@
-"""OpenMM reporters that map on the fly and store trajectories as H5MD (DESIGN §3, §4).
+"""OpenMM reporters that map on the fly and store trajectories as H5MD (docs/design.md §3, §4).
 
 Each follows OpenMM's reporter protocol (``describeNextReport(simulation)`` and
 ``report(simulation, state)``), so it can be added to any ``openmm.app.Simulation``. Reports
@@ -280,7 +280,7 @@ class ThermoReporter:
     virial pressure (kJ mol⁻¹ nm⁻³) every ``interval`` steps.
 
     ``pressure(context, kinetic_energy)`` computes the pressure; ``energy_shift`` adds what the
-    force field's reported energy lacks (the +ε per WCA pair inside the cutoff, DESIGN §3).
+    force field's reported energy lacks (the +ε per WCA pair inside the cutoff, docs/design.md §3).
     """
 
     def __init__(

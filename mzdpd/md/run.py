@@ -1,6 +1,6 @@
 """The MD stage: minimise, equilibrate (Langevin), produce (momentum conserving), map on the fly.
 
-Protocol (DESIGN §3):
+Protocol (docs/design.md §3):
 
 1. local energy minimisation of the built configuration;
 2. Langevin equilibration (``LangevinMiddleIntegrator``) at the state point;

@@ -1,7 +1,7 @@
-"""OpenMM systems of DESIGN §3: the Grest–Kremer star melt and TraPPE-UA neopentane.
+"""OpenMM systems of docs/design.md §3: the Grest–Kremer star melt and TraPPE-UA neopentane.
 
-Units are OpenMM's (DESIGN §1): nm, ps, amu, kJ/mol, K. The star melt is a reduced Lennard-Jones
-scene with σ = 1 nm, ε = 1 kJ/mol, m = 1 amu, so τ = 1 ps and k_BT = 1 kJ/mol.
+Units are OpenMM's (docs/design.md §1): nm, ps, amu, kJ/mol, K. The star melt is a reduced
+Lennard-Jones scene with σ = 1 nm, ε = 1 kJ/mol, m = 1 amu, so τ = 1 ps and k_BT = 1 kJ/mol.
 
 * :func:`build_star_melt` — a core bead with f arms of n beads per star. WCA between **all**
   bead pairs, bonded ones included, as an OpenMM ``NonbondedForce`` cut at r_c = 2^(1/6) σ
@@ -484,8 +484,8 @@ def build_star_melt(
     kT: float = 1.0,
     seed: int,
 ) -> MDSystem:
-    """A Grest–Kremer star-polymer melt (DESIGN §3), reduced LJ units σ = 1 nm, ε = 1 kJ/mol,
-    m = 1 amu (τ = 1 ps).
+    """A Grest–Kremer star-polymer melt (docs/design.md §3), reduced LJ units σ = 1 nm,
+    ε = 1 kJ/mol, m = 1 amu (τ = 1 ps).
 
     Each star is a core bead and ``arms`` arms of ``beads_per_arm`` beads (atoms: core first,
     then arm by arm outward; ``arms=0`` gives a plain WCA fluid). Cubic box

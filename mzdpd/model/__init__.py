@@ -1,4 +1,4 @@
-"""The CG model: bead types, pair forces, friction and bonds (DESIGN §6)."""
+"""The CG model: bead types, pair forces, friction and bonds (docs/design.md §6)."""
 
 from mzdpd.model.cgmodel import (
     BondType,

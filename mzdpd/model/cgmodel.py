@@ -1,4 +1,4 @@
-"""The coarse-grained model: the DPD engine's one input (DESIGN §6).
+"""The coarse-grained model: the DPD engine's one input (docs/design.md §6).
 
 A :class:`CGModel` names the bead types and their masses, and for each unordered pair of types
 the conservative force f(r), the radial friction γ∥(r) and the transverse friction γ⊥(r), all

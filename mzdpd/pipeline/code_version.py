@@ -1,4 +1,4 @@
-"""The code version of a stage: a hash of every mzdpd module its entry point imports (DESIGN §8).
+"""A stage's code version: a hash of every mzdpd module its entry point imports (docs/design.md §8).
 
 A stage's cache key holds the SHA-256 of the source of the modules its ``run`` entry point
 needs, so a fix in any of them reruns the stage and a change anywhere else does not. The

@@ -7,7 +7,7 @@ scene's outputs need are found.
 
 A stage names the dotted config paths it reads (``"dpd"``, ``"estimate.rdf"``,
 ``"scene.seed"``): those values, the cache keys of its inputs and the stage's code version make
-its cache key (DESIGN §8), so changing a key reruns exactly the stages that read it and what
+its cache key (docs/design.md §8), so changing a key reruns exactly the stages that read it and what
 depends on them. ``needs`` may be a function of the scene, so a stage can do without an input
 the scene makes unnecessary (no friction estimate when the friction is given).
 """

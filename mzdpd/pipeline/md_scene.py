@@ -1,7 +1,7 @@
 """The ``md`` workflow: build an OpenMM system from the scene, run the MD protocol and map it
-on the fly to CG beads (DESIGN §3, §4). Outputs go to ``<run>/md/`` (see :mod:`mzdpd.md.run`),
-with ``scheme.json`` (the mapping) and ``system.xml`` (the serialized OpenMM System, for
-``mzdpd map md/atoms.h5md --system md/system.xml``).
+on the fly to CG beads (docs/design.md §3, §4). Outputs go to ``<run>/md/`` (see
+:mod:`mzdpd.md.run`), with ``scheme.json`` (the mapping) and ``system.xml`` (the serialized
+OpenMM System, for ``mzdpd map md/atoms.h5md --system md/system.xml``).
 """
 
 from __future__ import annotations

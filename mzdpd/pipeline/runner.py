@@ -1,4 +1,4 @@
-"""Run a scene's workflow: cache keys, manifests, reruns of what changed (DESIGN §8).
+"""Run a scene's workflow: cache keys, manifests, reruns of what changed (docs/design.md §8).
 
 Each stage works in ``<run>/<stage>/``. Its cache key is the SHA-256 of the stage name and
 code version, the mzdpd version, the config values the stage reads and the keys of its inputs.

@@ -1,4 +1,4 @@
-"""Validation of a CG model against its MD reference (DESIGN §7).
+"""Validation of a CG model against its MD reference (docs/design.md §7).
 
 * :mod:`mzdpd.validation.metrics` — metrics with errors: :func:`rdf_error`,
   :func:`relative_error`, :func:`pressure_error`, :func:`vacf_error`, :func:`speedup` (the

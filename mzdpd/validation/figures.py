@@ -1,4 +1,4 @@
-"""Validation figures (DESIGN §7), each returned as PNG bytes for the report.
+"""Validation figures (docs/design.md §7), each returned as PNG bytes for the report.
 
 Arrays in, PNG bytes out: each function draws one figure with matplotlib's Agg canvas (no
 pyplot, no global state, no display) and returns the encoded PNG. matplotlib is imported on the

@@ -1,4 +1,4 @@
-"""Validation metrics of a CG model against its MD reference (DESIGN §7), each with its error.
+"""Validation metrics of a CG model against its MD reference, with errors (docs/design.md §7).
 
 Arrays in, numbers out; NumPy only, no configuration, no I/O. Every metric is a frozen
 :class:`Metric` ``(value, error)``; ``error`` is one standard error obtained by linear (first
@@ -15,7 +15,7 @@ Metrics
 The quantities compared (RDF, MSD, VACF, D) are computed by :mod:`mzdpd.analysis`, by the same
 estimators on the MD side (the mapped CG trajectory) and the CG side.
 
-Units (DESIGN §1): r nm, t ps, MSD nm², VACF nm²/ps², D nm²/ps, pressure kJ mol⁻¹ nm⁻³.
+Units (docs/design.md §1): r nm, t ps, MSD nm², VACF nm²/ps², D nm²/ps, pressure kJ mol⁻¹ nm⁻³.
 """
 
 from __future__ import annotations
@@ -236,7 +236,7 @@ def rdf_error(
     g_cg : CG g(r) on ``r``, or on ``r_cg`` when given (then linearly interpolated onto ``r``;
         constant below ``r_cg[0]``, where g ≈ 0 in the core).
     g_md : (n,) MD g(r) on ``r``.
-    r_max : upper limit, nm (the CG cutoff r_c by DESIGN §7). Must lie within ``r`` and
+    r_max : upper limit, nm (the CG cutoff r_c by docs/design.md §7). Must lie within ``r`` and
         ``r_cg``.
     g_cg_err, g_md_err : block-average standard errors of the curves (same shapes), or None.
     r_cg : grid of ``g_cg`` (nm) if it differs from ``r``.

@@ -1,4 +1,4 @@
-"""The validation report (DESIGN §7): ``report.html``, ``report.md`` and ``metrics.json``.
+"""The validation report (docs/design.md §7): ``report.html``, ``report.md`` and ``metrics.json``.
 
 :func:`write_report` takes the metrics, tables, figures (PNG bytes, e.g. from
 :mod:`mzdpd.validation.figures`), notes and run information and writes, into one folder:
@@ -48,7 +48,7 @@ __all__ = [
     "write_report",
 ]
 
-#: Metric keys every report must have (DESIGN §7).
+#: Metric keys every report must have (docs/design.md §7).
 REQUIRED_METRICS = (
     "rdf_error",
     "pressure_md",
@@ -266,7 +266,7 @@ def _check_metrics(metrics: Mapping[str, Any]) -> None:
     if missing:
         raise ValueError(
             f"the report metrics lack the required key(s) {', '.join(missing)}; every report "
-            f"needs {', '.join(REQUIRED_METRICS)} (DESIGN §7)"
+            f"needs {', '.join(REQUIRED_METRICS)} (docs/design.md §7)"
         )
     evr = metrics["error_vs_runtime"]
     if not isinstance(evr, Mapping) or not evr:

@@ -1,4 +1,4 @@
-"""Error against run time of the CG engine (DESIGN §7): one run per (integrator, Δt).
+"""Error against run time of the CG engine (docs/design.md §7): one run per (integrator, Δt).
 
 :func:`engine_sweep` runs :class:`~mzdpd.dpd.engine.DPDEngine` on the same model and starting
 state for each variant, over the same simulated time, and measures each run against the

@@ -1,4 +1,4 @@
-"""Green–Kubo pair friction of the CG model and its time-scale diagnostic (DESIGN §5).
+"""Green–Kubo pair friction of the CG model and its time-scale diagnostic (docs/design.md §5).
 
 * :mod:`~mzdpd.estimators.friction.accumulator` — :class:`GreenKuboFriction`, the pair-force
   correlation accumulator (estimator conventions in its module doc) → :class:`FrictionResult`;

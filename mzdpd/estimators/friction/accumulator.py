@@ -1,4 +1,4 @@
-"""Green–Kubo friction of CG bead pairs: the pair-force correlation accumulator (DESIGN §5).
+"""Green–Kubo friction of CG bead pairs: the pair-force correlation accumulator (docs/design.md §5).
 
 Friction (Hijón, Español, Vanden-Eijnden & Delgado-Buscalioni, Faraday Discuss. 144, 301,
 2010). From a series of CG pair forces F_IJ (pairs I < J within r_c, frames every Δt_s) and the

@@ -1,4 +1,4 @@
-"""Smooth friction γ(r) through the Green–Kubo points, vanishing at r_c (DESIGN §5).
+"""Smooth friction γ(r) through the Green–Kubo points, vanishing at r_c (docs/design.md §5).
 
 The γ(r) points that reached their plateau are fitted by weighted least squares to
 γ₀ (1 − r/r_c)^s (s free, or fixed with ``exponent``) → :class:`~mzdpd.model.WeightFriction`,

@@ -1,4 +1,4 @@
-"""Green–Kubo friction from a CG H5MD file, in bounded memory (DESIGN §5).
+"""Green–Kubo friction from a CG H5MD file, in bounded memory (docs/design.md §5).
 
 Two passes over the pair forces in chunks: the conditional mean force first, then the
 correlations (:class:`~mzdpd.estimators.friction.GreenKuboFriction`).

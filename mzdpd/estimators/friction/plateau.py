@@ -1,4 +1,4 @@
-"""Plateau rules of the Green–Kubo running integral (DESIGN §5, the plateau problem).
+"""Plateau rules of the Green–Kubo running integral (docs/design.md §5, the plateau problem).
 
 The running integral I(K) of :class:`~mzdpd.estimators.friction.GreenKuboFriction` is read
 at a plateau lag K*, chosen by one of these rules (σ are block errors, see the accumulator):
@@ -7,7 +7,7 @@ at a plateau lag K*, chosen by one of these rules (σ are block errors, see the 
 the running integral stops increasing, I(K + w) − I(K) ≤ n_σ σ (σ the block error of that
 difference, w = ``window`` lags, n_σ = ``n_sigma``). It covers a flat plateau (the slope is
 within its noise) and the unconstrained-MD case in which the integral has a maximum and then
-decays over the momentum relaxation time (the plateau problem, DESIGN §5): the estimate is
+decays over the momentum relaxation time (the plateau problem, docs/design.md §5): the estimate is
 taken before the decay. γ is the largest I in the flat window [K*, K* + w] (I(K*) itself on a
 decaying integral; on one still rising within its noise a value nearer its end, which reduces
 the truncation bias of taking I(K*)), and τ its lag. ``plateau="maximum"``: K* is the lag of

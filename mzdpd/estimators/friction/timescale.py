@@ -1,4 +1,4 @@
-"""Time-scale separation of the Markovian friction: τ_F of the force against τ_v (DESIGN §5).
+"""Time-scale separation of the Markovian friction: τ_F of the force vs τ_v (docs/design.md §5).
 
 :func:`timescale_separation` compares the correlation time τ_F of the
 fluctuating bead force (the total minus the mean-force field Σ_J m(r_IJ) e_IJ) with the

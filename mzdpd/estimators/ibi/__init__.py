@@ -1,4 +1,4 @@
-"""Iterative Boltzmann inversion (IBI) with the built-in DPD engine (DESIGN §5).
+"""Iterative Boltzmann inversion (IBI) with the built-in DPD engine (docs/design.md §5).
 
 * :mod:`~mzdpd.estimators.ibi.driver` — :class:`IterativeBoltzmannInversion`: the iterations,
   their errors and the stop rules (module doc);

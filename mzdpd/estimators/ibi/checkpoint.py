@@ -1,4 +1,4 @@
-"""IBI checkpoints: one ``.npz`` per finished iteration (DESIGN §5).
+"""IBI checkpoints: one ``.npz`` per finished iteration (docs/design.md §5).
 
 Checkpoints. With ``checkpoint_dir``, each finished iteration k is written atomically
 (:func:`mzdpd.io.atomic.atomic_output`) to ``iteration_{k:03d}.npz``: its record (every pair),

@@ -1,4 +1,4 @@
-"""Iterative Boltzmann inversion (IBI) with the built-in DPD engine: the driver (DESIGN §5).
+"""Iterative Boltzmann inversion (IBI) with the built-in DPD engine: the driver (docs/design.md §5).
 
 One potential per unordered bead-type pair (a, b), all updated from one engine run per
 iteration. The single-type form (a 1-D target g(r), one pair A–A) is the special case T = 1.
@@ -40,8 +40,8 @@ Convergence (exact criterion). After iteration k:
   |ε_{k−1}^p − ε_{k−2}^p| <= noise_target^p and |ε_k^p − ε_{k−2}^p| <= noise_target^p
   (noise_target^p = √(2/π) ∫ σ_target^p dr / ∫ g_target^p dr): each of the last two changes
   and their sum are below the noise of the target; stop, not converged, with a warning (often a
-  cutoff where g(r_c) ≠ 1, see DESIGN §5). (The sum matters for a short, noisy target: an error
-  that falls steadily by somewhat less than noise_target per iteration is still converging.)
+  cutoff where g(r_c) ≠ 1, see docs/design.md §5). (The sum matters for a short, noisy target: an
+  error that falls steadily by somewhat less than noise_target per iteration is still converging.)
 * **diverged** when the aggregate ε grew in 3 iterations in a row, or when the engine run of an
   iteration blew up (:class:`~mzdpd.dpd.engine.SimulationBlowUp`, the updated potentials too
   steep for ``dt``; if that happens in the first iteration, with nothing to keep, the
@@ -655,7 +655,7 @@ class IterativeBoltzmannInversion:
                 f"{last.error_noise:.3g} (pairs not converged: {', '.join(open_pairs)}): the "
                 f"error moved by less than the target noise ({self.target_noise:.3g}) over two "
                 "iterations; "
-                "check g(r_c) = 1 and the cutoff (DESIGN §5)"
+                "check g(r_c) = 1 and the cutoff (docs/design.md §5)"
             )
         elif status == "max_iterations":
             messages.append(

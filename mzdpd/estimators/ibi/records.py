@@ -1,4 +1,4 @@
-"""What an IBI run records: per pair and iteration, per iteration, and the result (DESIGN §5)."""
+"""What an IBI run records: per pair and iteration, per iteration, in all (docs/design.md §5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The IBI update rule: U_{k+1} from U_k and the measured g_k (DESIGN §5).
+"""The IBI update rule: U_{k+1} from U_k and the measured g_k (docs/design.md §5).
 
 From U_k^p and the g_k^p and P_k measured with it in iteration k, per pair p::
 

@@ -1,4 +1,4 @@
-"""Export a CG model to LAMMPS and read back what LAMMPS wrote (issue 7; DESIGN §2, §6).
+"""Export a CG model to LAMMPS and read back what LAMMPS wrote (issue 7; docs/design.md §2, §6).
 
 :func:`export_lammps` writes one directory that LAMMPS runs as it stands::
 
@@ -18,8 +18,8 @@ back in mzdpd units so the same estimators measure both engines.
 
 Units
 -----
-mzdpd works in nm, ps, amu, kJ/mol (DESIGN §1); LAMMPS has no such unit set, so every number is
-converted explicitly by a :class:`LammpsUnits` (factor = LAMMPS units per mzdpd unit):
+mzdpd works in nm, ps, amu, kJ/mol (docs/design.md §1); LAMMPS has no such unit set, so every number
+is converted explicitly by a :class:`LammpsUnits` (factor = LAMMPS units per mzdpd unit):
 
 * ``"lj"`` (default): LAMMPS reduced units with σ = 1 nm, ε = 1 kJ/mol, m = 1 amu, hence
   τ = σ √(m/ε) = 1 ps and k_B = 1. Lengths, times, masses, energies, forces, frictions and
@@ -58,7 +58,7 @@ potentials (Groot–Warren) whose U(0) is finite and that do reach r → 0.
 
 Friction
 --------
-mzdpd's pair friction (DESIGN §6) is F^D = −γ∥(r)(e·v)e − γ⊥(r)(1 − ee)·v with random force
+mzdpd's pair friction (docs/design.md §6) is F^D = −γ∥(r)(e·v)e − γ⊥(r)(1 − ee)·v with random force
 variance 2k_BTγ/Δt. LAMMPS ``pair_style dpd/ext/tstat`` (DPD-BASIC package) computes, with
 w = 1 − r/r_c and per-pair ``gamma``, ``gamma_perp``, ``s``, ``s_perp``:
 

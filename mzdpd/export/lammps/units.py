@@ -1,7 +1,7 @@
 """LAMMPS unit styles and the number formats of the written files.
 
-mzdpd works in nm, ps, amu, kJ/mol (DESIGN §1); LAMMPS has no such unit set, so every number is
-converted explicitly by a :class:`LammpsUnits` (factor = LAMMPS units per mzdpd unit); the
+mzdpd works in nm, ps, amu, kJ/mol (docs/design.md §1); LAMMPS has no such unit set, so every number
+is converted explicitly by a :class:`LammpsUnits` (factor = LAMMPS units per mzdpd unit); the
 styles ``"lj"`` and ``"real"`` are described in :mod:`mzdpd.export.lammps`.
 """
 

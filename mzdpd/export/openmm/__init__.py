@@ -1,4 +1,4 @@
-"""Export a :class:`~mzdpd.model.cgmodel.CGModel` to OpenMM (issue #7, DESIGN §2, §6).
+"""Export a :class:`~mzdpd.model.cgmodel.CGModel` to OpenMM (issue #7, docs/design.md §2, §6).
 
 :func:`export_openmm` writes, next to each other (``FILE.xml`` is the path given)::
 
@@ -74,7 +74,7 @@ or an ideal-gas start :meth:`State.random` of ``n_beads`` beads at ``density`` (
 ``box`` (nm) with velocities at ``kT``; a random start is energy-minimised by the script before
 the run (``minimize`` in the metadata) because tabulated cores can overlap.
 
-Units are OpenMM's, as mzdpd's (DESIGN §1): nm, ps, amu, kJ/mol, K = kT/k_B.
+Units are OpenMM's, as mzdpd's (docs/design.md §1): nm, ps, amu, kJ/mol, K = kT/k_B.
 """
 
 from mzdpd.export.errors import OpenMMExportError, OpenMMExportWarning

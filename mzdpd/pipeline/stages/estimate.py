@@ -1,4 +1,4 @@
-"""Estimator stages (DESIGN §5): ``rdf`` (the target), ``bi``, ``fm`` and ``ibi`` (the
+"""Estimator stages (docs/design.md §5): ``rdf`` (the target), ``bi``, ``fm`` and ``ibi`` (the
 conservative potentials), ``friction`` (Green–Kubo γ∥, γ⊥), ``model`` (the CG model the
 engine runs) and ``potential`` (workflow ``static``: the potentials without friction)."""
 

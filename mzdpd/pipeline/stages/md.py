@@ -1,5 +1,5 @@
 """Stage ``md``: build the OpenMM system, run the MD protocol and map it on the fly
-(DESIGN §3, §4); resumes from its checkpoints."""
+(docs/design.md §3, §4); resumes from its checkpoints."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Stage ``validate`` (DESIGN §7): the CG model against the MD data, each with its error.
+"""Stage ``validate`` (docs/design.md §7): the CG model against the MD data, each with its error.
 
 * the MD reference from the mapped trajectory: g(r) (stage ``rdf``), MSD, D and VACF of the
   beads measured the same way as in the engine, the MD pressure;
