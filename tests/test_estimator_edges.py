@@ -290,6 +290,7 @@ def test_ibi_on_an_impossible_target_stops_and_says_so(hard_core_target):
     assert result.status == "stalled" and not result.converged
     assert result.best.error > 10 * result.best.error_noise  # far from the target: said
     assert any("pairs not converged: A-A" in str(w.message) for w in record)
+    assert any("move estimate.cutoff out" in str(w.message) for w in record)  # what to do
 
 
 def test_ibi_refuses_a_huge_alpha(hard_core_target):

@@ -266,7 +266,9 @@ def _check_metrics(metrics: Mapping[str, Any]) -> None:
     if missing:
         raise ValueError(
             f"the report metrics lack the required key(s) {', '.join(missing)}; every report "
-            f"needs {', '.join(REQUIRED_METRICS)} (docs/design.md §7)"
+            f"needs {', '.join(REQUIRED_METRICS)}: give each (a Metric, a {{'value', 'error'}} "
+            "mapping, a number, or None for one that was not measured), with error_vs_runtime "
+            "a mapping of table names to lists of rows"
         )
     evr = metrics["error_vs_runtime"]
     if not isinstance(evr, Mapping) or not evr:

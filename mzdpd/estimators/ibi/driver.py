@@ -654,8 +654,10 @@ class IterativeBoltzmannInversion:
                 f"IBI stalled at error {last.error:.3g} > {self.convergence_factor:g} x noise "
                 f"{last.error_noise:.3g} (pairs not converged: {', '.join(open_pairs)}): the "
                 f"error moved by less than the target noise ({self.target_noise:.3g}) over two "
-                "iterations; "
-                "check g(r_c) = 1 and the cutoff (docs/design.md §5)"
+                "iterations; the usual cause is a cutoff where g(r) has not reached 1: compare "
+                "g at the cutoff with 1 (the bi table warns when it differs) and move "
+                "estimate.cutoff out to where g(r) = 1 within its noise, or sample the target "
+                "longer if its noise is large"
             )
         elif status == "max_iterations":
             messages.append(
