@@ -1,4 +1,4 @@
-"""Mapping schemes: which atoms make up each coarse-grained bead (DESIGN §4).
+"""Mapping schemes: which atoms make up each coarse-grained bead (docs/design.md §4).
 
 A :class:`MappingScheme` assigns every atom to exactly one bead and every bead a type and a
 molecule. Build one with :meth:`MappingScheme.per_molecule` (one bead per molecule, the
@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from mzdpd.errors import MappingError
+from mzdpd.errors import MappingError, MzdpdWarning
 from mzdpd.io.atomic import atomic_write_json
 
 __all__ = [
@@ -49,7 +49,7 @@ _FORMAT = "mzdpd-mapping-scheme"
 _SHOW = 5  # how many offending atoms an error message lists
 
 
-class MappingWarning(UserWarning):
+class MappingWarning(MzdpdWarning):
     """Mapping went ahead but something downstream will not be possible (e.g. no forces)."""
 
 
