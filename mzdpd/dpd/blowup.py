@@ -1,6 +1,6 @@
-"""Blow-up diagnosis of a DPD run (docs/design.md §6): :class:`SimulationBlowUp` and the messages that
-name the step, the quantity and the fix (a shorter time step, an unresolved bond, an
-overlapping start)."""
+"""Blow-up diagnosis of a DPD run (docs/design.md §6): :class:`SimulationBlowUp` and the
+messages that name the step, the quantity and the fix (a shorter time step, an unresolved bond,
+an overlapping start)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The built-in DPD engine (docs/design.md §6): configure a :class:`DPDEngine`, then :meth:`~DPDEngine.run`.
+"""The built-in DPD engine (docs/design.md §6): configure a :class:`DPDEngine`, then
+:meth:`~DPDEngine.run`.
 
 Equations of motion, per pair within its cutoff (e = r_ij/r_ij, v_ij = v_i − v_j):
 

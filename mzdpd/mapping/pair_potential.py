@@ -1,4 +1,4 @@
-"""Pair forces of a trajectory from another engine, without an OpenMM System (DESIGN §4).
+"""Pair forces of a trajectory from another engine, without an OpenMM System (docs/design.md §4).
 
 A LAMMPS (or any other) run has no serialised ``openmm.System``; its pair potential is given
 instead as a table per atom-type pair, :class:`PairPotential`, in the trajectory's own units
