@@ -12,11 +12,15 @@ with γ₀ in amu ps⁻¹ and a dimensionless exponent s (s = 2 is Groot–Warre
     rms_error      = sqrt( mean_k (γ_fit(r_k) − γ(r_k))² )                 (amu ps⁻¹)
     relative_error = ∫₀^{r_c} |γ_fit − γ| dr / ∫₀^{r_c} |γ| dr              (trapezoid rule)
 
-For a fixed s the least-squares γ₀ is closed form, γ₀ = Σ_k γ_k w_k^s / Σ_k w_k^{2s}. With s
-free the fit is variable projection: γ₀(s) is eliminated in closed form and the residual
-‖γ₀(s) w^s − γ‖ is minimised over s ≥ 0 by ``scipy.optimize.least_squares`` (started from the
-best point of a coarse scan over s, so a local minimum is not taken for the global one); this is
-exactly the two-parameter nonlinear least-squares problem in (γ₀, s).
+The least squares itself is :func:`least_squares_weight_form`, the one weight-form fitter of the
+project: the Green–Kubo weight fit (:func:`mzdpd.estimators.fit_friction`, weights 1/σ² and
+bin-averaged basis) and :func:`fit_weight_form` (unit weights on a grid) both call it. For a
+fixed s the weighted least-squares γ₀ is closed form, γ₀ = Σ_k v_k γ_k φ_k / Σ_k v_k φ_k² with
+φ_k = w_k^s (v the weights). With s free the fit is variable projection: γ₀(s) is eliminated in
+closed form and χ²(s) = Σ_k v_k (γ_k − γ₀(s) φ_k)² is minimised over s ∈ [0, s_max] by a scan of
+step 0.05 followed by Brent's bounded method between the scan neighbours of the best scan point
+(so a local minimum is not taken for the global one); this is exactly the two-parameter
+nonlinear least-squares problem in (γ₀, s).
 
 :func:`fit_model_friction` gives the weight form of both frictions (γ∥ and γ⊥) of every pair of
 a :class:`~mzdpd.model.cgmodel.CGModel`. A friction the model already holds in the weight form
@@ -34,12 +38,98 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import minimize_scalar
 
 from mzdpd.model.cgmodel import CGModel, ModelTables, WeightFriction
 
 #: exponents above this are not physical weight forms (γ would vanish almost everywhere)
 MAX_EXPONENT = 32.0
+
+#: step of the exponent scan that brackets the minimum of χ²(s) before Brent's method refines it
+EXPONENT_SCAN_STEP = 0.05
+
+
+@dataclass(frozen=True, eq=False)
+class WeightFormLeastSquares:
+    """The weighted least-squares γ₀ φ(s) through points γ_k: the raw fit, before any policy.
+
+    ``gamma0`` (amu/ps) is the unconstrained least-squares amplitude (it may be < 0 for noisy
+    points), ``exponent`` s the fitted or fixed exponent, ``chi2`` = Σ_k v_k (γ_k − γ₀ φ_k)²,
+    ``basis`` φ_k = ⟨x^s⟩_k and ``basis_log`` ⟨x^s ln x⟩_k (x = 1 − r/r_c, averaged over a
+    point's bin samples; ∂(γ₀ φ_k)/∂s = γ₀ ``basis_log``), for a Gauss–Newton covariance.
+    """
+
+    gamma0: float
+    exponent: float
+    chi2: float
+    basis: np.ndarray
+    basis_log: np.ndarray
+
+
+def least_squares_weight_form(
+    r: np.ndarray,
+    gamma: np.ndarray,
+    cutoff: float,
+    *,
+    weights: np.ndarray | None = None,
+    exponent: float | None = None,
+    max_exponent: float = MAX_EXPONENT,
+    bin_weights: np.ndarray | None = None,
+) -> WeightFormLeastSquares:
+    """Weighted least squares of points γ_k (amu ps⁻¹) by γ₀ ⟨(1 − r/r_c)^s⟩_k.
+
+    ``r`` (P,) radii in nm, or (P, M) radii of the samples averaged into each point with
+    ``bin_weights`` (P, M) their counts (the model is then averaged the same way,
+    φ_k = Σ_m b_km x_km^s / Σ_m b_km); all radii in [0, r_c]. ``weights`` v_k (default 1).
+    s is fitted on [0, ``max_exponent``] unless ``exponent`` fixes it. No input checks beyond
+    what the arithmetic needs: the callers validate their own inputs.
+    """
+    y = np.asarray(gamma, dtype=np.float64)
+    v = np.ones_like(y) if weights is None else np.asarray(weights, dtype=np.float64)
+    x = 1.0 - np.asarray(r, dtype=np.float64) / cutoff
+    if x.ndim == 1:
+        x = x[:, None]
+        b = np.ones_like(x)
+    else:
+        b = np.asarray(bin_weights, dtype=np.float64)
+    b = b / b.sum(1, keepdims=True)
+    x = np.clip(x, 0.0, None)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_x = np.where(x > 0.0, np.log(np.where(x > 0.0, x, 1.0)), 0.0)
+
+    def averaged(s: float) -> tuple[np.ndarray, np.ndarray]:
+        # numpy's 0**0 = 1 keeps s = 0 (a step friction) exact at x = 0; x^s ln x -> 0 there
+        xs = x**s
+        return (b * xs).sum(1), (b * xs * log_x).sum(1)
+
+    def gamma0_at(s: float) -> tuple[float, float]:
+        phi = averaged(s)[0]
+        den = float(np.sum(v * phi * phi))
+        g0 = float(np.sum(v * phi * y) / den) if den > 0.0 else 0.0
+        return g0, float(np.sum(v * (y - g0 * phi) ** 2))
+
+    if exponent is None:
+        grid = np.linspace(0.0, max_exponent, round(max_exponent / EXPONENT_SCAN_STEP) + 1)
+        chi = np.array([gamma0_at(s)[1] for s in grid])
+        k = int(np.argmin(chi))
+        lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+        s_best = float(grid[k])
+        if hi > lo:
+            opt = minimize_scalar(
+                lambda s: gamma0_at(s)[1],
+                bounds=(lo, hi),
+                method="bounded",
+                options={"xatol": 1e-10},
+            )
+            # Brent's bounded method never evaluates the bracket ends: keep a scan point at
+            # the bound (s = 0, a step friction) when it is the better one
+            if float(opt.fun) <= chi[k]:
+                s_best = float(opt.x)
+    else:
+        s_best = float(exponent)
+    g0, chi2 = gamma0_at(s_best)
+    basis, basis_log = averaged(s_best)
+    return WeightFormLeastSquares(g0, s_best, chi2, basis, basis_log)
 
 
 @dataclass(frozen=True)
@@ -87,18 +177,6 @@ def _validated(r: np.ndarray, gamma: np.ndarray, cutoff: float) -> tuple[np.ndar
     return r[inside], gamma[inside]
 
 
-def _basis(r: np.ndarray, cutoff: float, exponent: float) -> np.ndarray:
-    # numpy's 0**0 = 1 keeps s = 0 (a step friction) exact at the last grid point, which
-    # CGModel.tabulate fills with the value just below r_c
-    return np.power(np.clip(1.0 - r / cutoff, 0.0, None), exponent)
-
-
-def _gamma0(phi: np.ndarray, gamma: np.ndarray) -> float:
-    # least squares of γ ≈ γ0 φ with γ0 >= 0 (γ >= 0 and φ >= 0 make the unconstrained one >= 0)
-    den = float(phi @ phi)
-    return max(0.0, float(phi @ gamma) / den) if den > 0.0 else 0.0
-
-
 def _errors(r: np.ndarray, gamma: np.ndarray, fitted: np.ndarray) -> tuple[float, float]:
     diff = fitted - gamma
     rms = float(np.sqrt(np.mean(diff**2)))
@@ -123,27 +201,10 @@ def fit_weight_form(
     if not np.any(gamma > 0.0):
         return WeightFormFit(0.0, 2.0 if exponent is None else float(exponent), 0.0, 0.0)
 
-    if exponent is None:
-
-        def residual(s: np.ndarray) -> np.ndarray:
-            phi = _basis(r, cutoff, float(s[0]))
-            return _gamma0(phi, gamma) * phi - gamma
-
-        scan = np.linspace(0.0, MAX_EXPONENT, 129)
-        cost = [float(np.sum(residual(np.array([s])) ** 2)) for s in scan]
-        s0 = float(scan[int(np.argmin(cost))])
-        sol = least_squares(
-            residual, x0=[s0], bounds=([0.0], [MAX_EXPONENT]), xtol=1e-14, ftol=1e-14, gtol=1e-14
-        )
-        s_fit = float(sol.x[0])
-        if float(np.sum(residual(np.array([s0])) ** 2)) < float(np.sum(sol.fun**2)):
-            s_fit = s0
-    else:
-        s_fit = float(exponent)
-
-    phi = _basis(r, cutoff, s_fit)
-    g0 = _gamma0(phi, gamma)
-    rms, rel = _errors(r, gamma, g0 * phi)
+    # γ >= 0 and φ >= 0 make the unconstrained least-squares γ₀ >= 0; max() only guards rounding
+    fit = least_squares_weight_form(r, gamma, cutoff, exponent=exponent)
+    g0, s_fit = max(0.0, fit.gamma0), fit.exponent
+    rms, rel = _errors(r, gamma, g0 * fit.basis)
     return WeightFormFit(gamma=g0, exponent=s_fit, rms_error=rms, relative_error=rel)
 
 

@@ -17,10 +17,15 @@ import numpy as np
 
 from mzdpd.estimators.friction.common import read_only
 from mzdpd.model.cgmodel import TabulatedFriction, WeightFriction
+from mzdpd.model.friction_fit import least_squares_weight_form
 
 __all__ = ["FIT_METHODS", "FrictionFit", "fit_friction"]
 
 FIT_METHODS = ("weight", "spline")
+
+#: upper bound of the fitted exponent s: noisy Green–Kubo points are not let run to the
+#: steep weights the grid fit of model.friction_fit allows
+MAX_EXPONENT = 8.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,60 +89,43 @@ def fit_friction(
         raise ValueError(f"r must lie in [0, r_c = {cutoff}) nm")
     w = 1.0 / sig**2
     if method == "weight":
-        if bin_r is None:
-            xs_bin = (1.0 - r / cutoff)[:, None]
-            ws_bin = np.ones_like(xs_bin)
-        else:
-            xs_bin = 1.0 - np.asarray(bin_r, dtype=np.float64) / cutoff
-            ws_bin = np.asarray(bin_weights, dtype=np.float64)
-            if xs_bin.shape != ws_bin.shape or xs_bin.shape[0] != r.size:
+        radii, counts = r, None
+        if bin_r is not None:
+            radii = np.asarray(bin_r, dtype=np.float64)
+            counts = np.asarray(bin_weights, dtype=np.float64)
+            if radii.shape != counts.shape or radii.ndim != 2 or radii.shape[0] != r.size:
                 raise ValueError("bin_r and bin_weights must be (P, M) alike, P = len(r)")
-            if np.any(xs_bin < 0.0) or np.any(ws_bin < 0.0) or np.any(ws_bin.sum(1) <= 0.0):
+            if np.any(radii > cutoff) or np.any(counts < 0.0) or np.any(counts.sum(1) <= 0.0):
                 raise ValueError("bin_r must lie in [0, r_c] and bin_weights be >= 0, > 0 per bin")
-        ws_bin = ws_bin / ws_bin.sum(1, keepdims=True)
-
-        def averaged(s: float) -> tuple[np.ndarray, np.ndarray]:
-            """⟨x^s⟩ and ⟨x^s ln x⟩ per point (x = 1 − r/r_c; x ln x → 0 at x = 0)."""
-            xs = xs_bin**s
-            with np.errstate(divide="ignore", invalid="ignore"):
-                log_x = np.where(xs_bin > 0.0, np.log(np.where(xs_bin > 0.0, xs_bin, 1.0)), 0.0)
-            return (ws_bin * xs).sum(1), (ws_bin * xs * log_x).sum(1)
-
-        def gamma0_at(s: float) -> tuple[float, float]:
-            basis = averaged(s)[0]
-            g0 = float(np.sum(w * basis * y) / np.sum(w * basis * basis))
-            return g0, float(np.sum(w * (y - g0 * basis) ** 2))
-
         if exponent is None:
             if r.size < 2:
                 raise ValueError("fitting the exponent needs at least 2 points")
-            from scipy.optimize import minimize_scalar
-
-            grid = np.linspace(0.0, 8.0, 161)
-            chi = np.array([gamma0_at(s)[1] for s in grid])
-            k = int(np.argmin(chi))
-            lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
-            if hi > lo:
-                opt = minimize_scalar(
-                    lambda s: gamma0_at(s)[1],
-                    bounds=(lo, hi),
-                    method="bounded",
-                    options={"xatol": 1e-10},
-                )
-                s_best = float(opt.x)
-            else:
-                s_best = float(grid[k])
             n_par = 2
         else:
             if not (math.isfinite(exponent) and exponent >= 0.0):
                 raise ValueError(f"exponent = {exponent}: must be finite and >= 0")
-            s_best = float(exponent)
             n_par = 1
-        g0, chi2 = gamma0_at(s_best)
+        # the one weight-form least squares of the project (model.friction_fit), here with
+        # weights 1/σ² and the bin-averaged basis
+        ls = least_squares_weight_form(
+            radii,
+            y,
+            cutoff,
+            weights=w,
+            exponent=exponent,
+            max_exponent=MAX_EXPONENT,
+            bin_weights=counts,
+        )
+        g0, s_best, chi2, basis, basis_log = (
+            ls.gamma0,
+            ls.exponent,
+            ls.chi2,
+            ls.basis,
+            ls.basis_log,
+        )
         dof = r.size - n_par
         chi2_red = chi2 / dof if dof > 0 else math.nan
         scale = max(1.0, chi2_red) if math.isfinite(chi2_red) else 1.0
-        basis, basis_log = averaged(s_best)
         if n_par == 2:
             jac = np.stack([basis, g0 * basis_log], axis=1)
             normal = jac.T @ (w[:, None] * jac)
