@@ -265,15 +265,15 @@ def friction_at(result: Any, lag: int, cutoff: float) -> dict[str, Any]:
         w = n[ok] / n[ok].sum()
         mean = float(np.sum(w * g[ok]))
         err = float(np.sqrt(np.sum((w * ge[ok]) ** 2)))
-        key = "par" if name == "parallel" else "perp"
-        out[f"gamma_{key}"] = mean
-        out[f"gamma_{key}_error"] = err
+        key = f"friction_{name}"
+        out[f"{key}"] = mean
+        out[f"{key}_error"] = err
         # the same average at the last lag: how far the slow creep takes the running integral
         g_end = np.asarray(getattr(result, f"running_{name}")[-1])
         end_ok = ok & np.isfinite(g_end)
-        out[f"gamma_{key}_at_max_lag"] = float(np.sum(n[end_ok] * g_end[end_ok]) / n[end_ok].sum())
-        out[f"gamma_{key}_r"] = [r4(x) for x in np.where(ok, g, np.nan)]
-        out[f"gamma_{key}_r_error"] = [r4(x) for x in np.where(ok, ge, np.nan)]
+        out[f"{key}_at_max_lag"] = float(np.sum(n[end_ok] * g_end[end_ok]) / n[end_ok].sum())
+        out[f"{key}_r"] = [r4(x) for x in np.where(ok, g, np.nan)]
+        out[f"{key}_r_error"] = [r4(x) for x in np.where(ok, ge, np.nan)]
         if ok.sum() >= 2:
             fit = fit_friction(np.asarray(result.r_mean)[ok], g[ok], ge[ok], cutoff)
             out[f"fit_{key}"] = {
@@ -473,13 +473,13 @@ def main(argv: list[str] | None = None) -> None:
         at = friction_at(res, lag, gk_cutoff)
         ts = timescale_separation(md.path, frames=slice(0, min(n, 8000)), max_lag=200, warn=False)
         row = {"row": "gk", **base, "wall_s": r4(gk_s)}
-        for key in ("par", "perp"):
-            value, err = at[f"gamma_{key}"], at[f"gamma_{key}_error"]
-            reference = gk_reference[f"gamma_{key}"]
-            row[f"gamma_{key}"] = r4(value)
-            row[f"gamma_{key}_error"] = r4(err)
-            row[f"gamma_{key}_rel_error"] = r4(err / value)
-            row[f"gamma_{key}_rel_diff_to_reference"] = r4(value / reference - 1.0)
+        for key in ("friction_parallel", "friction_perpendicular"):
+            value, err = at[f"{key}"], at[f"{key}_error"]
+            reference = gk_reference[f"{key}"]
+            row[f"{key}"] = r4(value)
+            row[f"{key}_error"] = r4(err)
+            row[f"{key}_rel_error"] = r4(err / value)
+            row[f"{key}_rel_diff_to_reference"] = r4(value / reference - 1.0)
         row.update(
             {
                 "tau_star_ps": r4(at["tau_star_ps"]),
@@ -489,11 +489,11 @@ def main(argv: list[str] | None = None) -> None:
                 "separation_ratio": r4(ts.ratio),
                 "markovian_justified": ts.separated,
                 "max_lag_ps": r4(args.gk_max_lag * md.sample_dt),
-                "gamma_par_at_max_lag": r4(at["gamma_par_at_max_lag"]),
-                "gamma_perp_at_max_lag": r4(at["gamma_perp_at_max_lag"]),
+                "friction_parallel_at_max_lag": r4(at["friction_parallel_at_max_lag"]),
+                "friction_perpendicular_at_max_lag": r4(at["friction_perpendicular_at_max_lag"]),
                 **{k: v for k, v in at.items() if k.startswith(("fit_", "bins_", "gk_"))},
-                "gamma_par_r": at["gamma_par_r"],
-                "gamma_perp_r": at["gamma_perp_r"],
+                "friction_parallel_r": at["friction_parallel_r"],
+                "friction_perpendicular_r": at["friction_perpendicular_r"],
                 "r_nm": [r4(x) for x in res.r],
             }
         )
@@ -581,14 +581,14 @@ def figure(rows: list[dict[str, Any]], path: Path) -> None:
     gk = [x for x in rows if x["row"] == "gk"]
     if gk:
         wall = [x["wall_s"] for x in gk]
-        for key, sym in (("par", r"\parallel"), ("perp", r"\perp")):
+        for key, sym in (("friction_parallel", r"\parallel"), ("friction_perpendicular", r"\perp")):
             ax2.plot(
                 wall,
-                [x[f"gamma_{key}_rel_error"] for x in gk],
+                [x[f"{key}_rel_error"] for x in gk],
                 "o-",
                 label=rf"$\gamma_{sym}$ relative block error",
             )
-            diff = [abs(x[f"gamma_{key}_rel_diff_to_reference"] or 0.0) for x in gk]
+            diff = [abs(x[f"{key}_rel_diff_to_reference"] or 0.0) for x in gk]
             keep = [(w, d) for w, d in zip(wall, diff, strict=True) if d > 0]
             if keep:
                 ax2.plot(

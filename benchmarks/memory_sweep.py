@@ -41,9 +41,11 @@ DT = 0.04
 
 
 def gw_model(friction: bool = True) -> CGModel:
-    gamma = WeightFriction(4.5) if friction else None
+    friction_parallel = WeightFriction(4.5) if friction else None
     return CGModel(
-        ("A",), (1.0,), (PairInteraction("A", "A", RC, GrootWarrenForce(25.0), gamma, None),)
+        ("A",),
+        (1.0,),
+        (PairInteraction("A", "A", RC, GrootWarrenForce(25.0), friction_parallel, None),),
     )
 
 

@@ -87,9 +87,11 @@ def main() -> None:
                     largest = dt
                 row = {
                     "integrator": kind if gamma == 0 else integrator,
-                    "gamma": gamma,
+                    "friction_parallel": gamma,
                     "a": a,
-                    "gamma_dt_over_m_at_largest": None if largest is None else gamma * largest,
+                    "friction_parallel_dt_over_m_at_largest": None
+                    if largest is None
+                    else gamma * largest,
                     "largest_stable_dt": largest,
                     "kT_error_at_largest": None if largest is None else per_dt[largest]["kT_error"],
                     "runs": {str(k): v for k, v in per_dt.items()},
@@ -146,7 +148,7 @@ def _figure(rows, args) -> None:
         sel = [r for r in rows if r["integrator"] in (integrator, "nve")]
         grid = np.full((len(args.stiffness), len(args.gammas)), np.nan)
         for r in sel:
-            i, j = args.stiffness.index(r["a"]), args.gammas.index(r["gamma"])
+            i, j = args.stiffness.index(r["a"]), args.gammas.index(r["friction_parallel"])
             if r["largest_stable_dt"] is not None:
                 grid[i, j] = r["largest_stable_dt"]
         im = ax.imshow(

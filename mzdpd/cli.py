@@ -169,11 +169,14 @@ def _export(args) -> int:
         print(f"{path}: OpenMM System of {result.n_particles} particles ({args.model})")
         for f in result.friction:
             print(
-                f"  friction {f.pair}: gamma_par fit relative error {f.relative_error:.3g}, "
-                f"rms {f.rms_error:.3g} amu/ps"
+                f"  friction {f.pair}: friction_parallel fit relative error "
+                f"{f.relative_error:.3g}, rms {f.rms_error:.3g} amu/ps"
             )
         for lost in result.unexported_perpendicular:
-            print(f"  friction {lost.pair}: gamma_perp not exported (OpenMM form has none)")
+            print(
+                f"  friction {lost.pair}: friction_perpendicular not exported "
+                "(OpenMM form has none)"
+            )
         return 0
 
     from mzdpd.export.lammps import export_lammps, run_lammps

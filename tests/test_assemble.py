@@ -198,7 +198,7 @@ def test_bad_friction_tables_are_refused_naming_the_pair(fluid):
     nan = good.copy()
     nan[3] = np.nan
     cases = [
-        ((r, nan), "pair A-A: the gamma_par table holds NaN"),
+        ((r, nan), "pair A-A: the friction_parallel table holds NaN"),
         ((r[:-2], good[:-2]), "short of the pair cutoff"),
         ((r, good + 0.1), "does not vanish at the cutoff"),
         ((r, good - 0.5), "is negative"),
@@ -206,7 +206,9 @@ def test_bad_friction_tables_are_refused_naming_the_pair(fluid):
     for table, message in cases:
         with pytest.raises(ValueError, match=message):
             assemble_model(bi, MASS, bead_types="A", friction=PairFriction(table))
-        with pytest.raises(ValueError, match=message.replace("gamma_par", "gamma_perp")):
+        with pytest.raises(
+            ValueError, match=message.replace("friction_parallel", "friction_perpendicular")
+        ):
             assemble_model(bi, MASS, bead_types="A", friction=PairFriction(good_table(), table))
     # a transverse table that is bad is irrelevant to the radial variant
     assemble_model(bi, MASS, bead_types="A", friction=PairFriction(1.0, (r, nan)), variant="radial")
@@ -219,8 +221,8 @@ def test_bad_friction_tables_are_refused_naming_the_pair(fluid):
     )
     # a Green–Kubo fit or result made with another cutoff than the pair's
     gk = fluid["gk"]
-    ok = np.isfinite(gk.gamma_parallel) & (gk.gamma_parallel > 0)
-    fit = fit_friction(gk.r_mean[ok], gk.gamma_parallel[ok], gk.gamma_parallel_error[ok], RC)
+    ok = np.isfinite(gk.friction_parallel) & (gk.friction_parallel > 0)
+    fit = fit_friction(gk.r_mean[ok], gk.friction_parallel[ok], gk.friction_parallel_error[ok], RC)
     with pytest.raises(ValueError, match="beyond the pair cutoff"):
         assemble_model(_bi_with_cutoff(fluid, 0.4), MASS, bead_types="A", friction=fit)
     with pytest.raises(ValueError, match="estimated with cutoff 1 nm"):

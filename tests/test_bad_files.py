@@ -560,7 +560,7 @@ def _from_trajectory(tmp_path: Path, mapping_files: Path, **trajectory) -> Path:
             "kT": 2.5,
             **trajectory,
         },
-        "estimate": {"friction": {"method": "given", "gamma": 1.0}},
+        "estimate": {"friction": {"method": "given", "friction_parallel": 1.0}},
         "dpd": {"integrator": "vv", "dt": 0.01, "steps": 10},
     }
     data["scene"]["output_dir"] = str(tmp_path / "run")
@@ -743,7 +743,7 @@ def test_from_trajectory_run_on_positions_only(tmp_path, capsys):
     data = {
         "scene": {"name": "ft", "workflow": "from_trajectory", "seed": 1},
         "trajectory": {"file": str(traj), "topology": str(top), "cg_cutoff": 1.5, "kT": 2.5},
-        "estimate": {"friction": {"method": "given", "gamma": 1.0}},
+        "estimate": {"friction": {"method": "given", "friction_parallel": 1.0}},
         "dpd": {"integrator": "vv", "dt": 0.01, "steps": 200},
         "validate": {
             "sweep_integrators": ["vv"],

@@ -94,8 +94,8 @@ def test_default_scene_loads_with_the_groot_warren_numbers():
     pair = model.pairs[("A", "A")]
     assert pair is model.pair("A", "A")
     assert pair.conservative == "groot_warren" and pair.a == 25.0
-    assert pair.friction == "groot_warren" and pair.gamma == 4.5
-    assert pair.gamma_perpendicular == 0.0 and pair.cutoff == 1.0
+    assert pair.friction == "groot_warren" and pair.friction_parallel == 4.5
+    assert pair.friction_perpendicular == 0.0 and pair.cutoff == 1.0
     dpd = scene.dpd
     assert dpd.integrator == "shardlow"
     assert dpd.dt == 0.04 and dpd.lambda_ == 0.5
@@ -202,9 +202,17 @@ def test_workflow_registry_matches_the_literal():
         (("dpd", "observables", "rdf"), 1, f"{SRC}: dpd.observables.rdf = 1: must be true or"),
         (("model", "cutoff"), 6.0, f"{SRC}: model.cutoff = 6.0: must be < half the smallest"),
         (("model", "pairs", "A-A", "cutoff"), 5.0, f'{SRC}: model.pairs."A-A".cutoff = 5.0:'),
-        (("model", "pairs", "A-A", "gamma"), -4.5, f'{SRC}: model.pairs."A-A".gamma = -4.5:'),
+        (
+            ("model", "pairs", "A-A", "friction_parallel"),
+            -4.5,
+            f'{SRC}: model.pairs."A-A".friction_parallel = -4.5:',
+        ),
         (("model", "pairs", "A-A", "a"), -1, f'{SRC}: model.pairs."A-A".a = -1: must be >= 0'),
-        (("model", "pairs", "A-A", "gamma_perpendicular"), -1.0, "gamma_perpendicular = -1.0"),
+        (
+            ("model", "pairs", "A-A", "friction_perpendicular"),
+            -1.0,
+            "friction_perpendicular = -1.0",
+        ),
         (("system", "kT"), -1.0, f"{SRC}: system.kT = -1.0: must be >= 0"),
         (("system", "temperature"), 300.0, f"{SRC}: system.temperature = 300.0: give exactly"),
         (("system", "beads", "A", "count"), 0, f"{SRC}: system.beads.A.count = 0: must be >= 1"),
@@ -338,8 +346,8 @@ def test_pairs_and_file_are_exclusive(base):
 
 
 def test_groot_warren_parameters_are_required(base):
-    err = refused(mutate(base, ("model", "pairs", "A-A", "gamma"), delete=True))
-    assert str(err).startswith(f'{SRC}: model.pairs."A-A".gamma: missing; required')
+    err = refused(mutate(base, ("model", "pairs", "A-A", "friction_parallel"), delete=True))
+    assert str(err).startswith(f'{SRC}: model.pairs."A-A".friction_parallel: missing; required')
     data = mutate(base, ("model", "pairs", "A-A", "conservative"), "none")
     assert 'model.pairs."A-A".a = 25.0: only allowed' in str(refused(data))
 
@@ -347,10 +355,29 @@ def test_groot_warren_parameters_are_required(base):
 def test_nve_with_friction_is_refused(base):
     err = refused(mutate(base, ("dpd", "integrator"), "nve"))
     assert str(err).startswith(f'{SRC}: dpd.integrator = "nve": nve has no thermostat')
-    assert "set gamma = 0 or use vv/shardlow" in str(err)
+    assert "set both to 0 or use vv/shardlow" in str(err)
     data = mutate(base, ("dpd", "integrator"), "nve")
-    data["model"]["pairs"]["A-A"]["gamma"] = 0.0
+    data["model"]["pairs"]["A-A"]["friction_parallel"] = 0.0
     assert parse_scene(data, SRC).dpd.integrator == "nve"
+
+
+@pytest.mark.parametrize(
+    ("path", "new"),
+    [
+        (("model", "pairs", "A-A", "gamma"), "friction_parallel"),
+        (("model", "pairs", "A-A", "gamma_perpendicular"), "friction_perpendicular"),
+        (("estimate", "friction", "gamma"), "friction_parallel"),
+        (("estimate", "ibi", "gamma"), "friction_parallel"),
+    ],
+)
+def test_old_friction_keys_name_their_new_key(base, path, new):
+    """The keys renamed to the one friction vocabulary fail with one line naming the new key."""
+    data = mutate(base, path, 4.5)
+    lines = str(refused(data)).splitlines()
+    where = ".".join(f'"{p}"' if "-" in p else p for p in path)
+    assert any(
+        line.startswith(f"{SRC}: {where}") and f'renamed: write "{new}"' in line for line in lines
+    ), lines
 
 
 def test_missing_tables(base):

@@ -193,7 +193,7 @@ def green_kubo(n_frames: int):
 def test_green_kubo_on_too_short_a_trajectory_names_the_lag_it_needs():
     # 30 frames: the lags run out (lag 29) before the integral of a τ = 8-frame force flattens
     result, _ = green_kubo(30)
-    assert not np.any(result.reached_plateau) and np.all(np.isnan(result.gamma_parallel))
+    assert not np.any(result.reached_plateau) and np.all(np.isnan(result.friction_parallel))
     message = next(w for w in result.warnings if w.startswith("γ∥"))
     assert "plateau not reached, the trajectory is too short" in message
     assert "up to lag 29, τ = 1.45 ps), so the plateau lies beyond lag 29" in message
@@ -204,11 +204,11 @@ def test_green_kubo_on_too_short_a_trajectory_names_the_lag_it_needs():
     k = int(re.search(r"flattens at lag K\* = (\d+) \(τ = ", message).group(1))
     assert 29 >= k >= 16  # 2 to 3.6 correlation times of a τ = 8 force
     assert f"need {16 * (k + 5)} frames" in message and "(120 frames" in message
-    assert np.isnan(result.gamma_parallel[0])
+    assert np.isnan(result.friction_parallel[0])
     # long enough: the plateau is reached and holds the exact integral
     result, exact = green_kubo(2000)
     assert result.reached_plateau_parallel[0]
-    assert abs(result.gamma_parallel[0] / exact - 1) < 0.1
+    assert abs(result.friction_parallel[0] / exact - 1) < 0.1
     assert result.plateau_time_parallel[0] >= k * 0.05
 
 

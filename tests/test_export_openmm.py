@@ -249,7 +249,7 @@ def test_perpendicular_friction_warned_not_dropped(tmp_path):
         out = export_openmm(model, tmp_path / "m.xml", kT=1.0, dt=0.01, state=bonded_state(1))
     (lost,) = out.unexported_perpendicular
     assert lost.pair == "A-B" and lost.gamma0 == pytest.approx(1.0) and lost.exponent == 2.0
-    with pytest.raises(OpenMMExportError, match="gamma_perp"):
+    with pytest.raises(OpenMMExportError, match="friction_perpendicular"):
         export_openmm(
             model, tmp_path / "s.xml", kT=1.0, dt=0.01, state=bonded_state(1), strict=True
         )

@@ -198,9 +198,9 @@ def test_closed_loop_recovers_engine_friction(dpd_run):
         assert np.all(tau[strong] <= 2 * DT + 1e-12)  # before the decay, not after it
         assert np.all(tau[well] <= gk.window * DT + 1e-12)
     components = (
-        (GAMMA_PAR, result.gamma_parallel, result.gamma_parallel_error,
+        (GAMMA_PAR, result.friction_parallel, result.friction_parallel_error,
          result.running_parallel, result.running_parallel_error),
-        (GAMMA_PERP, result.gamma_perpendicular, result.gamma_perpendicular_error,
+        (GAMMA_PERP, result.friction_perpendicular, result.friction_perpendicular_error,
          result.running_perpendicular, result.running_perpendicular_error),
     )  # fmt: skip
     for gamma0, gamma, err, running, running_err in components:
@@ -218,7 +218,7 @@ def test_closed_loop_recovers_engine_friction(dpd_run):
     fit_par, fit_perp = result.fit_parallel, result.fit_perpendicular
     assert abs(fit_par.gamma0 / GAMMA_PAR - 1) < 0.10 and abs(fit_par.exponent - 2) < 0.2
     assert abs(fit_perp.gamma0 / GAMMA_PERP - 1) < 0.10 and abs(fit_perp.exponent - 2) < 0.2
-    assert result.friction_parallel.friction(np.array([RC]), RC)[0] == 0.0
+    assert result.term_parallel.friction(np.array([RC]), RC)[0] == 0.0
     # the other plateau rule and projection agree where the data are good (the maximum of a
     # flat, noisy integral may fall on the last lags: such bins are reported as not reached)
     for options, n_common in (({"plateau": "maximum"}, 4), ({"projection": "instantaneous"}, 6)):
@@ -229,10 +229,10 @@ def test_closed_loop_recovers_engine_friction(dpd_run):
         both = well & other.reached_plateau
         assert both.sum() >= n_common, options
         np.testing.assert_allclose(
-            other.gamma_parallel[both], result.gamma_parallel[both], rtol=0.05
+            other.friction_parallel[both], result.friction_parallel[both], rtol=0.05
         )
         np.testing.assert_allclose(
-            other.gamma_perpendicular[both], result.gamma_perpendicular[both], rtol=0.05
+            other.friction_perpendicular[both], result.friction_perpendicular[both], rtol=0.05
         )
 
 
@@ -255,9 +255,9 @@ def test_too_short_trajectory_reports_no_plateau(dpd_run):
         result = gk.compute(fit="weight")
     assert not np.any(result.reached_plateau_parallel)
     assert not np.any(result.reached_plateau_perpendicular)
-    assert np.all(np.isnan(result.gamma_parallel))
+    assert np.all(np.isnan(result.friction_parallel))
     assert np.all(np.isnan(result.plateau_time_parallel))
-    assert result.fit_parallel is None and result.friction_parallel is None
+    assert result.fit_parallel is None and result.term_parallel is None
     assert any("no friction table" in w for w in result.warnings)
 
 
@@ -284,8 +284,8 @@ def test_results_bit_identical_for_1_and_2_threads(dpd_run):
         "running_parallel",
         "running_perpendicular",
         "running_parallel_error",
-        "gamma_parallel",
-        "gamma_perpendicular",
+        "friction_parallel",
+        "friction_perpendicular",
         "survival",
         "mean_force",
     ):
@@ -384,10 +384,14 @@ def test_correlated_force_plateau_after_the_rise():
     result = gk.compute(fit=None, warn=False)
     assert result.reached_plateau[0] and not result.reached_plateau[1]  # bin 1 has no pairs
     for gamma, err, tau in (
-        (result.gamma_parallel[0], result.gamma_parallel_error[0], result.plateau_time_parallel[0]),
         (
-            result.gamma_perpendicular[0],
-            result.gamma_perpendicular_error[0],
+            result.friction_parallel[0],
+            result.friction_parallel_error[0],
+            result.plateau_time_parallel[0],
+        ),
+        (
+            result.friction_perpendicular[0],
+            result.friction_perpendicular_error[0],
             result.plateau_time_perpendicular[0],
         ),
     ):
@@ -431,9 +435,9 @@ def test_knee_rule_takes_the_fast_part_of_a_two_time_scale_force():
     knee = results["knee"]
     assert knee.reached_plateau_parallel[0] and knee.reached_plateau_perpendicular[0]
     assert knee.plateau_time_parallel[0] <= 0.5  # soon after the fast rise (the tail: 2 ps)
-    assert abs(knee.gamma_parallel[0] / exact_fast - 1) < 0.15  # 1.37 at the last lag
-    assert abs(knee.gamma_perpendicular[0] / exact_fast - 1) < 0.15
-    assert knee.running_parallel[-1, 0] > 1.2 * knee.gamma_parallel[0]  # the tail is there
+    assert abs(knee.friction_parallel[0] / exact_fast - 1) < 0.15  # 1.37 at the last lag
+    assert abs(knee.friction_perpendicular[0] / exact_fast - 1) < 0.15
+    assert knee.running_parallel[-1, 0] > 1.2 * knee.friction_parallel[0]  # the tail is there
 
 
 @pytest.mark.filterwarnings("ignore::mzdpd.estimators.friction.GreenKuboWarning")
@@ -443,7 +447,7 @@ def test_slow_force_reports_no_plateau_within_lags():
     gk.accumulate(pf, pos, box)
     with pytest.warns(GreenKuboWarning, match=r"no plateau within .* r = 0–0.5 nm \(bins 0\)"):
         result = gk.compute(fit=None)
-    assert not result.reached_plateau_parallel[0] and math.isnan(result.gamma_parallel[0])
+    assert not result.reached_plateau_parallel[0] and math.isnan(result.friction_parallel[0])
     assert np.isfinite(result.running_parallel[-1, 0])  # the integral is still reported
 
 

@@ -122,7 +122,7 @@ def test_two_modes_recovered_within_errors(two_modes):
         mk, mk_err = getattr(fit, f"markovian_{name}"), getattr(fit, f"markovian_{name}_error")
         # (on 6 other seeds (Σaτ − γ)/σ had rms 1.14 over 48 bins, largest 2.9; here 3.3)
         assert np.all(np.abs(mk - gamma_true) < 3.5 * mk_err), (name, mk, gamma_true, mk_err)
-        plateau, p_err = getattr(res, f"gamma_{name}"), getattr(res, f"gamma_{name}_error")
+        plateau, p_err = getattr(res, f"friction_{name}"), getattr(res, f"friction_{name}_error")
         ok = np.isfinite(plateau)
         assert ok.any()
         assert np.all(np.abs(mk[ok] - plateau[ok]) < 3 * np.hypot(mk_err[ok], p_err[ok]))
@@ -140,7 +140,9 @@ def test_running_integral_is_green_kubo_running_friction(two_modes):
         np.testing.assert_allclose(
             res.running_integral(name), getattr(gk, f"running_{name}"), rtol=1e-12, atol=1e-12
         )
-        np.testing.assert_array_equal(getattr(res, f"gamma_{name}"), getattr(gk, f"gamma_{name}"))
+        np.testing.assert_array_equal(
+            getattr(res, f"friction_{name}"), getattr(gk, f"friction_{name}")
+        )
     np.testing.assert_array_equal(res.n_origins, gk.n_origins)
 
 
@@ -212,7 +214,7 @@ def test_file_round_trip_with_units(two_modes, tmp_path):
     out = write_memory_kernel(res, tmp_path / "kernel.h5")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["kernel.h5"]  # no temporary left
     back = read_memory_kernel(out)
-    for name in ("kernel_parallel", "kernel_perpendicular_error", "lag_time", "gamma_parallel"):
+    for name in ("kernel_parallel", "kernel_perpendicular_error", "lag_time", "friction_parallel"):
         np.testing.assert_array_equal(getattr(back, name), getattr(res, name))
     for name in ("tau", "amplitude_parallel", "markovian_perpendicular", "coefficients_parallel"):
         np.testing.assert_array_equal(getattr(back.fit, name), getattr(res.fit, name))

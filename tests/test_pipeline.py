@@ -85,7 +85,7 @@ def test_cache_keys_change_exactly_when_they_must(tmp_path):
 
 
 def test_stages_a_scene_does_not_need_do_not_run():
-    given = scene_with(estimate__friction={"method": "given", "gamma": 5.0})
+    given = scene_with(estimate__friction={"method": "given", "friction_parallel": 5.0})
     names = [s.name for s in Pipeline(given, Path("unused")).stages]
     assert "friction" not in names and "ibi" not in names
     assert [s.name for s in Pipeline(given, Path("unused"), until="model").stages] == [
@@ -366,7 +366,7 @@ compare = ["bi"]
 bins = 40
 [estimate.friction]
 method = "given"
-gamma = 20.0
+friction_parallel = 20.0
 
 [dpd]
 integrator = "shardlow"

@@ -373,6 +373,14 @@ def _allowed_keys(loc: Sequence[Any]) -> str:
     return ", ".join(info.alias or name for name, info in annotation.model_fields.items())
 
 
+#: scene keys renamed to the project's one name of the quantity: an old key is refused with a
+#: one-line error naming its new name (a silent alias would leave two names in users' scenes)
+RENAMED_KEYS = {
+    "gamma": "friction_parallel",
+    "gamma_perpendicular": "friction_perpendicular",
+}
+
+
 def _messages(exc: ValidationError, source: str) -> list[str]:
     unknown: list[str] = []
     other: list[str] = []
@@ -391,7 +399,10 @@ def _messages(exc: ValidationError, source: str) -> list[str]:
             allowed = _allowed_keys(loc[:-1])
             text = f"unknown key; allowed keys here: {allowed}" if allowed else "unknown key"
             key = loc[-1] if loc else None
-            if isinstance(key, str) and allowed:
+            renamed = RENAMED_KEYS.get(key) if isinstance(key, str) else None
+            if renamed is not None and renamed in allowed.split(", "):
+                text = f'renamed: write "{renamed}" (the same quantity, amu/ps)'
+            elif isinstance(key, str) and allowed:
                 close = difflib.get_close_matches(key, allowed.split(", "), n=1)
                 if close:
                     text += f'; did you mean "{close[0]}"?'

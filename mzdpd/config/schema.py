@@ -432,7 +432,7 @@ def pair_key_text(pair: tuple[str, str]) -> str:
 class PairSpec(_Table):
     """``[model.pairs."X-Y"]``: the DPD interaction of one unordered pair of bead types.
 
-    ``a`` is None unless ``conservative = "groot_warren"``; ``gamma`` is None unless
+    ``a`` is None unless ``conservative = "groot_warren"``; ``friction_parallel`` is None unless
     ``friction = "groot_warren"``. After loading, ``cutoff`` is always set (the model's default
     cutoff when the pair gives none).
     """
@@ -444,12 +444,12 @@ class PairSpec(_Table):
         None, ge=0, description="Groot-Warren repulsion in kJ/mol/nm, f(r) = a (1 - r/rc)"
     )
     friction: Literal["groot_warren", "none"] = Field(
-        description="friction kernel: groot_warren gamma(r) = gamma (1 - r/rc)^2, or none"
+        description="friction kernel: groot_warren gamma(r) = gamma0 (1 - r/rc)^2, or none"
     )
-    gamma: Real | None = Field(
-        None, ge=0, description="parallel friction in amu/ps, gamma (1 - r/rc)^2"
+    friction_parallel: Real | None = Field(
+        None, ge=0, description="parallel friction gamma0 in amu/ps, gamma0 (1 - r/rc)^2"
     )
-    gamma_perpendicular: Real = Field(
+    friction_perpendicular: Real = Field(
         0.0, ge=0, description="perpendicular friction in amu/ps, same (1 - r/rc)^2 weight"
     )
     cutoff: Real | None = Field(None, gt=0, description="cutoff of this pair in nm")
@@ -470,17 +470,17 @@ class PairSpec(_Table):
             problems.append(
                 _Problem(("a",), 'only allowed with conservative = "groot_warren"', self.a)
             )
-        if self.friction == "groot_warren" and self.gamma is None:
+        if self.friction == "groot_warren" and self.friction_parallel is None:
             problems.append(
                 _Problem(
-                    ("gamma",),
+                    ("friction_parallel",),
                     'missing; required with friction = "groot_warren": a number >= 0 '
                     "(parallel friction in amu/ps)",
                     show=False,
                 )
             )
         if self.friction == "none":
-            for key in ("gamma", "gamma_perpendicular"):
+            for key in ("friction_parallel", "friction_perpendicular"):
                 if key in self.model_fields_set:
                     problems.append(
                         _Problem(
@@ -496,7 +496,7 @@ class PairSpec(_Table):
     def has_friction(self) -> bool:
         """True if the pair has a friction (and so a random force) that is not zero."""
         return self.friction == "groot_warren" and (
-            (self.gamma or 0.0) > 0 or self.gamma_perpendicular > 0
+            (self.friction_parallel or 0.0) > 0 or self.friction_perpendicular > 0
         )
 
 
@@ -839,8 +839,10 @@ class IbiTable(_Table):
         2000, ge=0, le=_INT_MAX, description="engine steps discarded per iteration"
     )
     dt: Real = Field(0.02, gt=0, description="engine time step of the IBI runs in ps")
-    gamma: Real = Field(
-        10.0, gt=0, description="DPD thermostat friction of the IBI runs in amu/ps (statics only)"
+    friction_parallel: Real = Field(
+        10.0,
+        gt=0,
+        description="parallel DPD thermostat friction of the IBI runs in amu/ps (statics only)",
     )
     pressure_correction: StrictBool = Field(
         False, description="linear pressure correction toward the MD pressure"
@@ -863,11 +865,15 @@ class FrictionTable(_Table):
 
     method: Literal["green_kubo", "given", "none"] = Field(
         "green_kubo",
-        description="green_kubo = estimate from the pair forces; given = the gamma keys; "
+        description="green_kubo = estimate from the pair forces; given = the friction_* keys; "
         "none = no friction (statics only)",
     )
-    gamma: Real | None = Field(None, ge=0, description="given radial friction in amu/ps")
-    gamma_perpendicular: Real = Field(0.0, ge=0, description="given transverse friction in amu/ps")
+    friction_parallel: Real | None = Field(
+        None, ge=0, description="given parallel friction in amu/ps"
+    )
+    friction_perpendicular: Real = Field(
+        0.0, ge=0, description="given perpendicular friction in amu/ps"
+    )
     bins: StrictInt = Field(20, ge=2, le=10000, description="distance bins of gamma(r)")
     max_lag_ps: Real = Field(1.0, gt=0, description="longest correlation time in ps")
     fit: Literal["weight", "spline"] = Field(
@@ -881,9 +887,13 @@ class FrictionTable(_Table):
     )
 
     @model_validator(mode="after")
-    def _given_needs_gamma(self) -> FrictionTable:
-        if self.method == "given" and self.gamma is None:
-            raise _Problem(("gamma",), 'missing; method = "given" needs gamma (amu/ps)', show=False)
+    def _given_needs_friction(self) -> FrictionTable:
+        if self.method == "given" and self.friction_parallel is None:
+            raise _Problem(
+                ("friction_parallel",),
+                'missing; method = "given" needs friction_parallel (amu/ps)',
+                show=False,
+            )
         return self
 
 
@@ -914,6 +924,8 @@ class EstimateTable(_Table):
         return tuple(dict.fromkeys((self.potential, *self.compare)))
 
 
+# "radial+transverse", "radial" and "rescaled" name friction variants of the model (both
+# frictions, friction_parallel only, both rescaled), not quantities: they stay as they are
 FrictionVariant = Literal["radial+transverse", "radial", "rescaled"]
 
 
@@ -1043,8 +1055,9 @@ class Scene(_Table):
                         _Problem(
                             ("dpd", "integrator"),
                             f"nve has no thermostat but model.pairs.{_quote(name)} has friction "
-                            f"(gamma = {pair.gamma:g}, gamma_perpendicular = "
-                            f"{pair.gamma_perpendicular:g}); set gamma = 0 or use vv/shardlow",
+                            f"(friction_parallel = {pair.friction_parallel:g}, "
+                            f"friction_perpendicular = {pair.friction_perpendicular:g}); set both "
+                            "to 0 or use vv/shardlow",
                             "nve",
                         )
                     )

@@ -365,15 +365,15 @@ def _pair_friction(
             )
         if source.fit_parallel is None:
             raise ValueError(
-                f"pair {pair}: the Green-Kubo result has no gamma_par fit (too few bins reached "
-                "a plateau, see its warnings); sample longer or give the friction"
+                f"pair {pair}: the Green-Kubo result has no friction_parallel fit (too few bins "
+                "reached a plateau, see its warnings); sample longer or give the friction"
             )
         par: Any = source.fit_parallel
         perp: Any = source.fit_perpendicular
         if variant == "radial+transverse" and perp is None:
             raise ValueError(
-                f"pair {pair}: the Green-Kubo result has no gamma_perp fit (too few bins reached "
-                "a plateau); use variant='radial' or sample longer"
+                f"pair {pair}: the Green-Kubo result has no friction_perpendicular fit (too few "
+                "bins reached a plateau); use variant='radial' or sample longer"
             )
         info = {"source": "green_kubo", "green_kubo": _gk_details(source)}
     elif isinstance(source, PairFriction):
@@ -384,10 +384,10 @@ def _pair_friction(
         info = {"source": "given"}
     if par is None and perp is None:
         return None, None, {"source": "none"}
-    par_term = None if par is None else _term(par, pair, "gamma_par", cutoff)
+    par_term = None if par is None else _term(par, pair, "friction_parallel", cutoff)
     perp_term = None
     if variant == "radial+transverse" and perp is not None:
-        perp_term = _term(perp, pair, "gamma_perp", cutoff)
+        perp_term = _term(perp, pair, "friction_perpendicular", cutoff)
     if scale != 1.0:
         par_term = None if par_term is None else _scaled(par_term, scale)
         perp_term = None if perp_term is None else _scaled(perp_term, scale)

@@ -67,6 +67,7 @@ import numpy as np
 
 from mzdpd.analysis import block_error
 from mzdpd.estimators.friction import FrictionResult, GreenKuboFriction, GreenKuboWarning
+from mzdpd.estimators.friction.common import friction_dataset
 from mzdpd.io.atomic import atomic_h5
 from mzdpd.io.h5md import read_h5md, read_pair_forces
 
@@ -174,7 +175,7 @@ class PairMemoryKernelResult:
     Per bin (n_bins,): ``r`` centres, ``edges``, ``r_mean``, ``n_origins``; per lag and bin
     ((L + 1, n_bins)): ``kernel_parallel``, ``kernel_perpendicular`` (amu ps⁻²) with block
     errors; ``lag_time`` (L + 1,) ps. The Green–Kubo plateau friction of the same data
-    ``gamma_parallel``/``_perpendicular`` (amu ps⁻¹, NaN where not reached) with errors.
+    ``friction_parallel``/``_perpendicular`` (amu ps⁻¹, NaN where not reached) with errors.
     Sampling check: ``tau_force`` τ_F of the pair-averaged kernel (ps, the smaller of the two
     components), ``tau_force_parallel``/``_perpendicular`` per bin, ``sampling_resolved`` =
     Δt_s ≤ τ_F/5. ``fit`` the multi-exponential representation (None when not fitted);
@@ -190,10 +191,10 @@ class PairMemoryKernelResult:
     kernel_parallel_error: np.ndarray
     kernel_perpendicular: np.ndarray
     kernel_perpendicular_error: np.ndarray
-    gamma_parallel: np.ndarray
-    gamma_parallel_error: np.ndarray
-    gamma_perpendicular: np.ndarray
-    gamma_perpendicular_error: np.ndarray
+    friction_parallel: np.ndarray
+    friction_parallel_error: np.ndarray
+    friction_perpendicular: np.ndarray
+    friction_perpendicular_error: np.ndarray
     tau_force: float
     tau_force_parallel: np.ndarray
     tau_force_perpendicular: np.ndarray
@@ -454,7 +455,8 @@ def fit_memory_kernel(
     nan_modes = np.full(tau.size, np.nan)
     nan_amp = np.full((tau.size, n_b), np.nan)
     errors = {"tau": nan_modes, "par": nan_amp, "perp": nan_amp,
-              "gpar": np.full(n_b, np.nan), "gperp": np.full(n_b, np.nan)}  # fmt: skip
+              "friction_parallel": np.full(n_b, np.nan),
+              "friction_perpendicular": np.full(n_b, np.nan)}  # fmt: skip
     if block_kernels is not None:
         jp, jt = (np.asarray(b, dtype=np.float64) for b in block_kernels)
         g = jp.shape[0]
@@ -477,8 +479,8 @@ def fit_memory_kernel(
             "tau": jack(taus),
             "par": jack(apar),
             "perp": jack(aperp),
-            "gpar": jack(np.einsum("gk,gkb->gb", taus, apar)),
-            "gperp": jack(np.einsum("gk,gkb->gb", taus, aperp)),
+            "friction_parallel": jack(np.einsum("gk,gkb->gb", taus, apar)),
+            "friction_perpendicular": jack(np.einsum("gk,gkb->gb", taus, aperp)),
         }
     return MemoryKernelFit(
         tau=_read_only(tau),
@@ -488,9 +490,9 @@ def fit_memory_kernel(
         amplitude_perpendicular=_read_only(amp_perp),
         amplitude_perpendicular_error=_read_only(errors["perp"]),
         markovian_parallel=_read_only(tau @ amp_par),
-        markovian_parallel_error=_read_only(errors["gpar"]),
+        markovian_parallel_error=_read_only(errors["friction_parallel"]),
         markovian_perpendicular=_read_only(tau @ amp_perp),
-        markovian_perpendicular_error=_read_only(errors["gperp"]),
+        markovian_perpendicular_error=_read_only(errors["friction_perpendicular"]),
         chi2_reduced=float(chi2_best / dof) if dof > 0 else math.nan,
         residual_rms_parallel=_read_only(residual[0]),
         residual_rms_perpendicular=_read_only(residual[1]),
@@ -705,8 +707,8 @@ class PairMemoryKernel:
                         "against the block errors"
                     )
                 for name, gamma, gerr in (
-                    ("parallel", fr.gamma_parallel, fr.gamma_parallel_error),
-                    ("perpendicular", fr.gamma_perpendicular, fr.gamma_perpendicular_error),
+                    ("parallel", fr.friction_parallel, fr.friction_parallel_error),
+                    ("perpendicular", fr.friction_perpendicular, fr.friction_perpendicular_error),
                 ):
                     mk = getattr(fit, f"markovian_{name}")
                     mk_err = getattr(fit, f"markovian_{name}_error")
@@ -734,10 +736,10 @@ class PairMemoryKernel:
             kernel_parallel_error=_read_only(e_par),
             kernel_perpendicular=_read_only(k_perp),
             kernel_perpendicular_error=_read_only(e_perp),
-            gamma_parallel=fr.gamma_parallel,
-            gamma_parallel_error=fr.gamma_parallel_error,
-            gamma_perpendicular=fr.gamma_perpendicular,
-            gamma_perpendicular_error=fr.gamma_perpendicular_error,
+            friction_parallel=fr.friction_parallel,
+            friction_parallel_error=fr.friction_parallel_error,
+            friction_perpendicular=fr.friction_perpendicular,
+            friction_perpendicular_error=fr.friction_perpendicular_error,
             tau_force=tau_f,
             tau_force_parallel=_read_only(tau_bins[: self.n_bins]),
             tau_force_perpendicular=_read_only(tau_bins[self.n_bins :]),
@@ -766,10 +768,10 @@ _RESULT_UNITS = {
     "kernel_parallel_error": "amu ps-2",
     "kernel_perpendicular": "amu ps-2",
     "kernel_perpendicular_error": "amu ps-2",
-    "gamma_parallel": "amu ps-1",
-    "gamma_parallel_error": "amu ps-1",
-    "gamma_perpendicular": "amu ps-1",
-    "gamma_perpendicular_error": "amu ps-1",
+    "friction_parallel": "amu ps-1",
+    "friction_parallel_error": "amu ps-1",
+    "friction_perpendicular": "amu ps-1",
+    "friction_perpendicular_error": "amu ps-1",
     "tau_force_parallel": "ps",
     "tau_force_perpendicular": "ps",
 }
@@ -840,7 +842,7 @@ def read_memory_kernel(path: str | os.PathLike[str]) -> PairMemoryKernelResult:
     with f:
         if f.attrs.get("format") != FILE_FORMAT:
             raise ValueError(f"{p}: not a memory-kernel file (write it with write_memory_kernel)")
-        fields: dict[str, Any] = {n: _read_only(f[n][()]) for n in _RESULT_UNITS}
+        fields: dict[str, Any] = {n: _read_only(friction_dataset(f, n)) for n in _RESULT_UNITS}
         fields.update({n: float(f.attrs[n]) for n in _RESULT_ATTRS})
         fields["sampling_resolved"] = bool(f.attrs["sampling_resolved"])
         fields["n_frames"] = int(f.attrs["n_frames"])

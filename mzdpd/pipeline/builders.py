@@ -32,10 +32,10 @@ def build_model(scene) -> CGModel:
         )
         parallel = perpendicular = None
         if spec.friction == "groot_warren":
-            if spec.gamma:
-                parallel = WeightFriction(float(spec.gamma))
-            if spec.gamma_perpendicular:
-                perpendicular = WeightFriction(float(spec.gamma_perpendicular))
+            if spec.friction_parallel:
+                parallel = WeightFriction(float(spec.friction_parallel))
+            if spec.friction_perpendicular:
+                perpendicular = WeightFriction(float(spec.friction_perpendicular))
         pairs.append(
             PairInteraction(a, b, float(spec.cutoff), conservative, parallel, perpendicular)
         )

@@ -199,10 +199,10 @@ def potentials_figure(
 
 def friction_figure(
     r: Any,
-    gamma_parallel: Any,
-    gamma_parallel_error: Any | None,
-    gamma_perpendicular: Any | None = None,
-    gamma_perpendicular_error: Any | None = None,
+    friction_parallel: Any,
+    friction_parallel_error: Any | None,
+    friction_perpendicular: Any | None = None,
+    friction_perpendicular_error: Any | None = None,
     *,
     fits: Iterable[Curve | Sequence[Any]] = (),
     cutoff: float | None = None,
@@ -211,12 +211,19 @@ def friction_figure(
     """γ∥(r) and γ⊥(r) (amu/ps against r, nm) from Green–Kubo, points with ±1σ bands (NaN bins,
     where no plateau was reached, are left out), and smooth ``fits`` as lines."""
     fig, (ax,) = _figure()
-    parallel = Curve("γ∥ (Green–Kubo)", r, gamma_parallel, gamma_parallel_error)
+    parallel = Curve(
+        "friction_parallel γ∥ (Green–Kubo)", r, friction_parallel, friction_parallel_error
+    )
     _plot(ax, parallel, style="o-", color="C0")
-    if gamma_perpendicular is not None:
+    if friction_perpendicular is not None:
         _plot(
             ax,
-            Curve("γ⊥ (Green–Kubo)", r, gamma_perpendicular, gamma_perpendicular_error),
+            Curve(
+                "friction_perpendicular γ⊥ (Green–Kubo)",
+                r,
+                friction_perpendicular,
+                friction_perpendicular_error,
+            ),
             style="s-",
             color="C1",
         )

@@ -107,7 +107,7 @@ class FrictionResult:
     """Green–Kubo pair friction by distance bin (conventions in the module doc).
 
     Per bin (n_bins,): ``r`` centres, ``r_mean`` mean r_IJ(0) of the origins (NaN if empty),
-    ``n_origins`` lag-0 samples, ``gamma_parallel``/``gamma_perpendicular`` (amu/ps; NaN where
+    ``n_origins`` lag-0 samples, ``friction_parallel``/``friction_perpendicular`` (amu/ps; NaN where
     the plateau was not reached) with block errors, ``plateau_time_*`` τ (ps; NaN where not
     reached) and ``reached_plateau_*``. Per lag and bin ((max_lag + 1, n_bins)):
     ``running_parallel``/``running_perpendicular`` the running integrals I(K) (NaN where a lag
@@ -124,10 +124,10 @@ class FrictionResult:
     edges: np.ndarray
     r_mean: np.ndarray
     n_origins: np.ndarray
-    gamma_parallel: np.ndarray
-    gamma_parallel_error: np.ndarray
-    gamma_perpendicular: np.ndarray
-    gamma_perpendicular_error: np.ndarray
+    friction_parallel: np.ndarray
+    friction_parallel_error: np.ndarray
+    friction_perpendicular: np.ndarray
+    friction_perpendicular_error: np.ndarray
     plateau_time_parallel: np.ndarray
     plateau_time_perpendicular: np.ndarray
     reached_plateau_parallel: np.ndarray
@@ -159,11 +159,13 @@ class FrictionResult:
         return self.reached_plateau_parallel & self.reached_plateau_perpendicular
 
     @property
-    def friction_parallel(self) -> WeightFriction | TabulatedFriction | None:
+    def term_parallel(self) -> WeightFriction | TabulatedFriction | None:
+        """The model term of ``fit_parallel`` (None without a fit)."""
         return None if self.fit_parallel is None else self.fit_parallel.term
 
     @property
-    def friction_perpendicular(self) -> WeightFriction | TabulatedFriction | None:
+    def term_perpendicular(self) -> WeightFriction | TabulatedFriction | None:
+        """The model term of ``fit_perpendicular`` (None without a fit)."""
         return None if self.fit_perpendicular is None else self.fit_perpendicular.term
 
 
@@ -760,10 +762,10 @@ class GreenKuboFriction:
             edges=read_only(self.edges),
             r_mean=read_only(r_mean),
             n_origins=read_only(n_origins),
-            gamma_parallel=read_only(par[2]),
-            gamma_parallel_error=read_only(par[3]),
-            gamma_perpendicular=read_only(perp[2]),
-            gamma_perpendicular_error=read_only(perp[3]),
+            friction_parallel=read_only(par[2]),
+            friction_parallel_error=read_only(par[3]),
+            friction_perpendicular=read_only(perp[2]),
+            friction_perpendicular_error=read_only(perp[3]),
             plateau_time_parallel=read_only(par[4]),
             plateau_time_perpendicular=read_only(perp[4]),
             reached_plateau_parallel=read_only(par[5]),

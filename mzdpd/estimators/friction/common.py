@@ -9,11 +9,35 @@ import numpy as np
 
 from mzdpd.estimators.rdf import EstimatorWarning
 
-__all__ = ["GreenKuboWarning", "bin_ranges", "read_only"]
+__all__ = [
+    "LEGACY_FRICTION_NAMES",
+    "GreenKuboWarning",
+    "bin_ranges",
+    "friction_dataset",
+    "read_only",
+]
 
 
 class GreenKuboWarning(EstimatorWarning):
     """A Green–Kubo estimate is unreliable (no plateau, too short, poor time-scale separation)."""
+
+
+#: HDF5 dataset names of the Green–Kubo γ∥, γ⊥ (amu/ps) in files written before the project
+#: settled on friction_parallel / friction_perpendicular; read, never written
+LEGACY_FRICTION_NAMES = {
+    "friction_parallel": "gamma_parallel",
+    "friction_parallel_error": "gamma_parallel_error",
+    "friction_perpendicular": "gamma_perpendicular",
+    "friction_perpendicular_error": "gamma_perpendicular_error",
+}
+
+
+def friction_dataset(group: Any, name: str) -> np.ndarray:
+    """Dataset ``name`` of an open h5py group, or its old name (:data:`LEGACY_FRICTION_NAMES`)
+    in a file written before the rename."""
+    if name not in group and LEGACY_FRICTION_NAMES.get(name, name) in group:
+        name = LEGACY_FRICTION_NAMES[name]
+    return group[name][()]
 
 
 def read_only(a: Any) -> np.ndarray:

@@ -15,7 +15,12 @@ __all__ = ["LammpsFriction", "friction_comment", "friction_style", "lammps_frict
 @dataclass(frozen=True)
 class LammpsFriction:
     """One pair's ``dpd/ext/tstat`` coefficients in LAMMPS units: γ, γ⊥ (energy·time/length²)
-    and the weight exponents s, s⊥ (= the weight-form exponent / 2)."""
+    and the weight exponents s, s⊥ (= the weight-form exponent / 2).
+
+    The field names are LAMMPS's own ``pair_coeff`` arguments of ``dpd/ext/tstat`` (gamma,
+    gamma_perp, s, s_perp, in LAMMPS units), kept so the deck reads against the LAMMPS manual;
+    in mzdpd's own units these are friction_parallel and friction_perpendicular.
+    """
 
     gamma: float
     gamma_perp: float
@@ -52,12 +57,12 @@ def friction_comment(fit: PairFrictionFit) -> str | None:
     note = []
     if par is not None:
         note.append(
-            f"gamma_par(r) = {par.gamma:.6g} (1-r/rc)^{par.exponent:.6g} amu/ps, "
+            f"friction_parallel(r) = {par.gamma:.6g} (1-r/rc)^{par.exponent:.6g} amu/ps, "
             f"rms {par.rms_error:.3g} amu/ps, rel {par.relative_error:.3g}"
         )
     if perp is not None:
         note.append(
-            f"gamma_perp(r) = {perp.gamma:.6g} (1-r/rc)^{perp.exponent:.6g} amu/ps, "
+            f"friction_perpendicular(r) = {perp.gamma:.6g} (1-r/rc)^{perp.exponent:.6g} amu/ps, "
             f"rms {perp.rms_error:.3g} amu/ps, rel {perp.relative_error:.3g}"
         )
     return f"# {fit.pair} friction fit: " + "; ".join(note)

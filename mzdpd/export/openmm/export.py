@@ -127,8 +127,8 @@ def export_openmm(
         for f in friction:
             if f.relative_error > max_friction_error:
                 raise OpenMMExportError(
-                    f"pair {f.pair}: gamma_par(r) is {100 * f.relative_error:.3g} % (L1) away from "
-                    f"OpenMM's form gamma0 (1 - r/rc)^2, above max_friction_error = "
+                    f"pair {f.pair}: friction_parallel(r) is {100 * f.relative_error:.3g} % (L1) "
+                    f"away from OpenMM's form gamma0 (1 - r/rc)^2, above max_friction_error = "
                     f"{max_friction_error:g}; the OpenMM friction would be wrong"
                 )
     tables = pair_tables(model, int(table_points), int(engine_table_points))
@@ -208,8 +208,8 @@ def export_metadata(
         "openmm_seed": openmm_seed(result.seed),
         "minimize": bool(random_start),
         "max_cutoff": model.max_cutoff,
-        "friction_model": "openmm.DPDIntegrator: gamma_par(r) = 2 mu f (1 - r/rc)^2 per type "
-        "pair, f in ps-1, mu the reduced mass; no gamma_perp",
+        "friction_model": "openmm.DPDIntegrator: friction_parallel(r) = 2 mu f (1 - r/rc)^2 per "
+        "type pair, f in ps-1, mu the reduced mass; no friction_perpendicular",
         "units": {
             "length": "nm",
             "time": "ps",

@@ -105,15 +105,15 @@ def frictions(
             )
     if lost:
         text = "; ".join(
-            f"{u.pair}: gamma_perp ~ {u.gamma0:.4g} (1 - r/rc)^{u.exponent:.3g} amu/ps "
+            f"{u.pair}: friction_perpendicular ~ {u.gamma0:.4g} (1 - r/rc)^{u.exponent:.3g} amu/ps "
             f"(mean {u.mean:.4g})"
             for u in lost
         )
         message = (
-            "OpenMM's DPDIntegrator has only a radial friction: the transverse friction "
-            f"gamma_perp(r) of {len(lost)} pair(s) is NOT exported ({text}); the OpenMM run "
-            "keeps the structure and pressure but its dynamics (diffusion, viscosity) lack "
-            "that friction"
+            "OpenMM's DPDIntegrator has only a radial friction: the perpendicular friction "
+            f"friction_perpendicular(r) of {len(lost)} pair(s) is NOT exported ({text}); the "
+            "OpenMM run keeps the structure and pressure but its dynamics (diffusion, "
+            "viscosity) lack that friction"
         )
         if strict:
             raise OpenMMExportError(message + " (strict=True)")

@@ -134,7 +134,7 @@ def run_ibi(context) -> dict[str, Any]:
         scene.estimate.cutoff,
         bead_type=tuple(names) if len(names) > 1 else names[0],
         mass=tuple(sp["bead_type_masses"]) if len(names) > 1 else sp["bead_type_masses"][0],
-        friction=WeightFriction(ibi.gamma),
+        friction=WeightFriction(ibi.friction_parallel),
         alpha=ibi.alpha,
         max_iterations=ibi.max_iterations,
         pressure_target=pressure.get("mean") if ibi.pressure_correction else None,
@@ -215,16 +215,16 @@ def run_friction(context) -> dict[str, Any]:
     if result.fit_parallel is None:
         raise EstimatorError(
             "Green–Kubo friction: too few distance bins reached their plateau for a fit of "
-            "gamma_parallel; use a longer MD run, fewer estimate.friction.bins, a longer "
+            "friction_parallel; use a longer MD run, fewer estimate.friction.bins, a longer "
             'estimate.friction.max_lag_ps or estimate.friction.plateau = "knee"'
         )
     with atomic_h5(context.folder / FRICTION_FILE) as f:
         for name, unit in (
             ("r", "nm"),
-            ("gamma_parallel", "amu ps-1"),
-            ("gamma_parallel_error", "amu ps-1"),
-            ("gamma_perpendicular", "amu ps-1"),
-            ("gamma_perpendicular_error", "amu ps-1"),
+            ("friction_parallel", "amu ps-1"),
+            ("friction_parallel_error", "amu ps-1"),
+            ("friction_perpendicular", "amu ps-1"),
+            ("friction_perpendicular_error", "amu ps-1"),
             ("plateau_time_parallel", "ps"),
             ("plateau_time_perpendicular", "ps"),
             ("n_origins", "1"),
@@ -270,8 +270,8 @@ def friction_source(context):
         return None
     if fr.method == "given":
         return PairFriction(
-            WeightFriction(fr.gamma) if fr.gamma else None,
-            WeightFriction(fr.gamma_perpendicular) if fr.gamma_perpendicular else None,
+            WeightFriction(fr.friction_parallel) if fr.friction_parallel else None,
+            WeightFriction(fr.friction_perpendicular) if fr.friction_perpendicular else None,
         )
     return PairFriction(*load_friction_terms(context.input("friction") / FRICTION_FILE))
 

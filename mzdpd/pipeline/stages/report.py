@@ -10,6 +10,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from mzdpd.estimators.friction.common import friction_dataset
 from mzdpd.pipeline.runner import read_manifest
 from mzdpd.pipeline.stages.validate import CURVES_FILE, VALIDATION_FILE
 
@@ -30,8 +31,8 @@ ESTIMATOR_COLUMNS = (
     "rdf_s",
     "diffusion_rel_error",
     "diffusion_s",
-    "gamma_rel_error",
-    "gamma_s",
+    "friction_parallel_rel_error",
+    "friction_s",
 )
 VARIANT_COLUMNS = (
     "potential",
@@ -98,18 +99,23 @@ def _figures(curves: Path, metrics: dict[str, Any], cutoff: float):
         if "friction" in f:
             fr = f["friction"]
             fits = [
-                Curve("fit gamma_par", fr["fit_r"][()], fr["fit_parallel"][()]),
-                Curve("fit gamma_perp", fr["fit_r"][()], fr["fit_perpendicular"][()]),
+                Curve("fit friction_parallel", fr["fit_r"][()], fr["fit_parallel"][()]),
+                Curve("fit friction_perpendicular", fr["fit_r"][()], fr["fit_perpendicular"][()]),
             ]
             out.append(
                 ReportFigure(
                     "friction",
                     friction_figure(
                         fr["r"][()],
-                        fr["gamma_parallel"][()],
-                        fr["gamma_parallel_error"][()],
-                        fr["gamma_perpendicular"][()],
-                        fr["gamma_perpendicular_error"][()],
+                        *(
+                            friction_dataset(fr, name)
+                            for name in (
+                                "friction_parallel",
+                                "friction_parallel_error",
+                                "friction_perpendicular",
+                                "friction_perpendicular_error",
+                            )
+                        ),
                         fits=fits,
                         cutoff=cutoff,
                     ),
@@ -154,7 +160,7 @@ def _figures(curves: Path, metrics: dict[str, Any], cutoff: float):
         for name, key in (
             ("g(r)", "rdf_error"),
             ("D_MD", "diffusion_rel_error"),
-            ("gamma_par", "gamma_rel_error"),
+            ("friction_parallel", "friction_parallel_rel_error"),
         )
         if any(np.isfinite(r[key] or np.nan) for r in estimators)
     ]
@@ -167,7 +173,7 @@ def _figures(curves: Path, metrics: dict[str, Any], cutoff: float):
                 ylabel="error against the full-length estimate",
                 title="Estimators: error against MD length",
             ),
-            "Estimators: error of g(r), D and gamma against the MD length used",
+            "Estimators: error of g(r), D and friction_parallel against the MD length used",
         )
     )
     return out

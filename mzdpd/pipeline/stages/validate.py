@@ -302,7 +302,8 @@ def _estimator_rows(
         d = relative_error(md["D"].value, md["D"].error, D_md.value, None)
         row["diffusion_md"], row["diffusion_rel_error"] = md["D"].value, d.value
         row["diffusion_s"] = time.perf_counter() - t0
-        row["gamma_parallel_max"] = row["gamma_rel_error"] = row["gamma_s"] = math.nan
+        row["friction_parallel_max"] = row["friction_parallel_rel_error"] = math.nan
+        row["friction_s"] = math.nan
         if gamma_full is not None:
             fr = est.friction
             t0 = time.perf_counter()
@@ -318,16 +319,17 @@ def _estimator_rows(
                     fit=fr.fit,
                     plateau=fr.plateau,
                 )
-            row["gamma_s"] = time.perf_counter() - t0
+            row["friction_s"] = time.perf_counter() - t0
             if result.fit_parallel is not None:
                 grid = np.linspace(0.0, est.cutoff, 201)
                 g_max = float(np.nanmax(result.fit_parallel(grid, est.cutoff)))
-                row["gamma_parallel_max"] = g_max
-                row["gamma_rel_error"] = abs(g_max / gamma_full - 1.0)
+                row["friction_parallel_max"] = g_max
+                row["friction_parallel_rel_error"] = abs(g_max / gamma_full - 1.0)
         rows.append(row)
         context.log(
             f"MD fraction {fraction:g}: rdf_error {row['rdf_error']:.3g}, "
-            f"|dD/D| {row['diffusion_rel_error']:.3g}, |dgamma/gamma| {row['gamma_rel_error']:.3g}"
+            f"|dD/D| {row['diffusion_rel_error']:.3g}, "
+            f"|d friction_parallel / friction_parallel| {row['friction_parallel_rel_error']:.3g}"
         )
     return rows
 
