@@ -230,3 +230,16 @@ def test_file_round_trip_with_units(two_modes, tmp_path):
         with h5py.File(tmp_path / "other.h5", "w"):
             pass
         read_memory_kernel(tmp_path / "other.h5")
+
+
+def test_file_written_before_the_friction_rename_is_read(two_modes, tmp_path):
+    """A file with the old dataset names gamma_parallel, ... reads as one with friction_*."""
+    _, _, res = two_modes
+    out = write_memory_kernel(res, tmp_path / "kernel.h5")
+    with h5py.File(out, "a") as f:
+        for side in ("parallel", "perpendicular"):
+            for tail in ("", "_error"):
+                f.move(f"friction_{side}{tail}", f"gamma_{side}{tail}")
+    back = read_memory_kernel(out)
+    for name in ("friction_parallel", "friction_perpendicular_error"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(res, name))
