@@ -64,6 +64,8 @@ __all__ = [
 ]
 
 #: Friction variants of :func:`assemble_model`.
+# the variant names say which frictions a model keeps (both, or friction_parallel only); they
+# name variants, not quantities, so they keep their radial/transverse words
 FRICTION_VARIANTS = ("radial+transverse", "radial")
 #: PotentialTable.method → potential route.
 ROUTES = {
