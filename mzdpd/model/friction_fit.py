@@ -17,10 +17,10 @@ project: the Green–Kubo weight fit (:func:`mzdpd.estimators.fit_friction`, wei
 bin-averaged basis) and :func:`fit_weight_form` (unit weights on a grid) both call it. For a
 fixed s the weighted least-squares γ₀ is closed form, γ₀ = Σ_k v_k γ_k φ_k / Σ_k v_k φ_k² with
 φ_k = w_k^s (v the weights). With s free the fit is variable projection: γ₀(s) is eliminated in
-closed form and χ²(s) = Σ_k v_k (γ_k − γ₀(s) φ_k)² is minimised over s ∈ [0, s_max] by a scan of
-step 0.05 followed by Brent's bounded method between the scan neighbours of the best scan point
-(so a local minimum is not taken for the global one); this is exactly the two-parameter
-nonlinear least-squares problem in (γ₀, s).
+closed form and χ²(s) = Σ_k v_k (γ_k − γ₀(s) φ_k)² is minimised over s ∈ [0, s_max] by a scan
+of step 0.25 (0.05 for the Green–Kubo points) followed by Brent's bounded method between the scan
+neighbours of the best scan point (so a local minimum is not taken for the global one); this is
+exactly the two-parameter nonlinear least-squares problem in (γ₀, s).
 
 :func:`fit_model_friction` gives the weight form of both frictions (γ∥ and γ⊥) of every pair of
 a :class:`~mzdpd.model.cgmodel.CGModel`. A friction the model already holds in the weight form
@@ -45,8 +45,9 @@ from mzdpd.model.cgmodel import CGModel, ModelTables, WeightFriction
 #: exponents above this are not physical weight forms (γ would vanish almost everywhere)
 MAX_EXPONENT = 32.0
 
-#: step of the exponent scan that brackets the minimum of χ²(s) before Brent's method refines it
-EXPONENT_SCAN_STEP = 0.05
+#: default step of the exponent scan that brackets the minimum of χ²(s) before Brent's method
+#: refines it (the Green–Kubo fit, on noisy points and s <= 8, scans finer)
+EXPONENT_SCAN_STEP = 0.25
 
 
 @dataclass(frozen=True, eq=False)
@@ -74,6 +75,7 @@ def least_squares_weight_form(
     weights: np.ndarray | None = None,
     exponent: float | None = None,
     max_exponent: float = MAX_EXPONENT,
+    scan_step: float = EXPONENT_SCAN_STEP,
     bin_weights: np.ndarray | None = None,
 ) -> WeightFormLeastSquares:
     """Weighted least squares of points γ_k (amu ps⁻¹) by γ₀ ⟨(1 − r/r_c)^s⟩_k.
@@ -81,8 +83,9 @@ def least_squares_weight_form(
     ``r`` (P,) radii in nm, or (P, M) radii of the samples averaged into each point with
     ``bin_weights`` (P, M) their counts (the model is then averaged the same way,
     φ_k = Σ_m b_km x_km^s / Σ_m b_km); all radii in [0, r_c]. ``weights`` v_k (default 1).
-    s is fitted on [0, ``max_exponent``] unless ``exponent`` fixes it. No input checks beyond
-    what the arithmetic needs: the callers validate their own inputs.
+    s is fitted on [0, ``max_exponent``] (scan of step ``scan_step``, then Brent's method
+    between the neighbours of the best scan point) unless ``exponent`` fixes it. No input checks
+    beyond what the arithmetic needs: the callers validate their own inputs.
     """
     y = np.asarray(gamma, dtype=np.float64)
     v = np.ones_like(y) if weights is None else np.asarray(weights, dtype=np.float64)
@@ -97,20 +100,32 @@ def least_squares_weight_form(
     with np.errstate(divide="ignore", invalid="ignore"):
         log_x = np.where(x > 0.0, np.log(np.where(x > 0.0, x, 1.0)), 0.0)
 
-    def averaged(s: float) -> tuple[np.ndarray, np.ndarray]:
-        # numpy's 0**0 = 1 keeps s = 0 (a step friction) exact at x = 0; x^s ln x -> 0 there
+    single = x.shape[1] == 1  # a value at r, not a bin average: b = 1, the same numbers faster
+
+    def basis_at(s: float) -> np.ndarray:
+        # numpy's 0**0 = 1 keeps s = 0 (a step friction) exact at x = 0
         xs = x**s
-        return (b * xs).sum(1), (b * xs * log_x).sum(1)
+        return xs[:, 0] if single else (b * xs).sum(1)
+
+    def averaged(s: float) -> tuple[np.ndarray, np.ndarray]:
+        # x^s ln x -> 0 at x = 0
+        xs = x**s
+        return basis_at(s), (b * xs * log_x).sum(1)
 
     def gamma0_at(s: float) -> tuple[float, float]:
-        phi = averaged(s)[0]
+        phi = basis_at(s)
         den = float(np.sum(v * phi * phi))
         g0 = float(np.sum(v * phi * y) / den) if den > 0.0 else 0.0
         return g0, float(np.sum(v * (y - g0 * phi) ** 2))
 
     if exponent is None:
-        grid = np.linspace(0.0, max_exponent, round(max_exponent / EXPONENT_SCAN_STEP) + 1)
-        chi = np.array([gamma0_at(s)[1] for s in grid])
+        grid = np.linspace(0.0, max_exponent, round(max_exponent / scan_step) + 1)
+        # the scan in one array operation, (scan points, P); Brent below refines by gamma0_at
+        powers = x[None, :, :] ** grid[:, None, None]
+        phis = powers[:, :, 0] if single else (b[None] * powers).sum(2)
+        den = (v * phis * phis).sum(1)
+        g0s = np.divide((v * phis * y).sum(1), den, out=np.zeros_like(den), where=den > 0.0)
+        chi = (v * (y - g0s[:, None] * phis) ** 2).sum(1)
         k = int(np.argmin(chi))
         lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
         s_best = float(grid[k])
@@ -123,7 +138,7 @@ def least_squares_weight_form(
             )
             # Brent's bounded method never evaluates the bracket ends: keep a scan point at
             # the bound (s = 0, a step friction) when it is the better one
-            if float(opt.fun) <= chi[k]:
+            if float(opt.fun) <= gamma0_at(s_best)[1]:
                 s_best = float(opt.x)
     else:
         s_best = float(exponent)

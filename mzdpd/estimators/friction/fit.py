@@ -26,6 +26,8 @@ FIT_METHODS = ("weight", "spline")
 #: upper bound of the fitted exponent s: noisy Green–Kubo points are not let run to the
 #: steep weights the grid fit of model.friction_fit allows
 MAX_EXPONENT = 8.0
+#: step of the exponent scan before Brent's method (fine: χ²(s) of few noisy points is shallow)
+SCAN_STEP = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,6 +116,7 @@ def fit_friction(
             weights=w,
             exponent=exponent,
             max_exponent=MAX_EXPONENT,
+            scan_step=SCAN_STEP,
             bin_weights=counts,
         )
         g0, s_best, chi2, basis, basis_log = (
