@@ -118,3 +118,18 @@ def test_model_weight_form_is_taken_as_it_is_unless_another_exponent_is_imposed(
     ref = fit_weight_form(r, table, RC, exponent=2.0)
     assert forced.parallel == ref
     assert forced.parallel.exponent == 2.0 and 0.05 < forced.parallel.relative_error < 0.5
+
+
+def test_green_kubo_and_grid_fits_agree_on_the_same_points():
+    """fit_friction (weights 1/σ²) with one σ for all points is the unweighted fit_weight_form:
+    both are the one least squares of γ₀ (1 − r/r_c)^s, so they find the same γ₀ and s."""
+    from mzdpd.estimators import fit_friction
+
+    rng = np.random.default_rng(3)
+    r = np.linspace(0.05, 1.2, 40)
+    gamma = 12.0 * (1.0 - r / RC) ** 1.8 * (1.0 + 0.05 * rng.standard_normal(r.size))
+    grid = fit_weight_form(r, gamma, RC)
+    gk = fit_friction(r, gamma, np.full(r.size, 0.3), RC)
+    assert gk.exponent == pytest.approx(grid.exponent, abs=1e-6)
+    assert gk.gamma0 == pytest.approx(grid.gamma, rel=1e-6)
+    assert grid.exponent == pytest.approx(1.8, abs=0.2)
