@@ -205,11 +205,11 @@ def _leftovers(run: Path) -> list[str]:
 # ---- comparing two runs ---------------------------------------------------------------------
 
 
-def _without_timings(value):
+def _without_timings(value, ignore: re.Pattern = TIMING):
     if isinstance(value, dict):
-        return {k: _without_timings(v) for k, v in value.items() if not TIMING.search(k)}
+        return {k: _without_timings(v, ignore) for k, v in value.items() if not ignore.search(k)}
     if isinstance(value, list):
-        return [_without_timings(v) for v in value]
+        return [_without_timings(v, ignore) for v in value]
     return value
 
 
@@ -228,7 +228,7 @@ def _h5_items(path: Path) -> dict[str, object]:
     return items
 
 
-def _differences(a: Path, b: Path) -> list[str]:
+def _differences(a: Path, b: Path, ignore: re.Pattern = TIMING) -> list[str]:
     """What differs between the same artifact of two runs (empty if bit-identical)."""
     if a.suffix in (".h5", ".h5md"):
         x, y = _h5_items(a), _h5_items(b)
@@ -237,8 +237,8 @@ def _differences(a: Path, b: Path) -> list[str]:
             x, y = dict(fa), dict(fb)
     elif a.suffix == ".json":
         x, y = (
-            _without_timings(json.loads(a.read_text())),
-            _without_timings(json.loads(b.read_text())),
+            _without_timings(json.loads(a.read_text()), ignore),
+            _without_timings(json.loads(b.read_text()), ignore),
         )
         return [] if x == y else [f"{a.name}: JSON differs beyond timings"]
     else:
@@ -256,7 +256,9 @@ def _differences(a: Path, b: Path) -> list[str]:
     return out
 
 
-def _assert_same_artifacts(reference: Path, run: Path, stages=STAGES) -> None:
+def _assert_same_artifacts(
+    reference: Path, run: Path, stages=STAGES, ignore: re.Pattern = TIMING
+) -> None:
     problems = []
     for stage in stages:
         manifest = json.loads((reference / stage / "manifest.json").read_text())
@@ -265,7 +267,8 @@ def _assert_same_artifacts(reference: Path, run: Path, stages=STAGES) -> None:
         assert theirs["key"] == manifest["key"], f"{stage}: other cache key"
         for name in manifest["files"]:
             problems += [
-                f"{stage}/{p}" for p in _differences(reference / stage / name, run / stage / name)
+                f"{stage}/{p}"
+                for p in _differences(reference / stage / name, run / stage / name, ignore)
             ]
     assert not problems, "not bit-identical to the uninterrupted run:\n" + "\n".join(problems)
 
@@ -627,4 +630,5 @@ def test_a_fresh_run_in_another_process_with_other_thread_counts_is_bit_identica
         _command(scene, run), env=env, capture_output=True, text=True, timeout=600
     )
     assert done.returncode == 0, done.stdout + done.stderr
-    _assert_same_artifacts(reference, run)
+    # the JSON records its timings and the thread count it ran with: run metadata, not results
+    _assert_same_artifacts(reference, run, ignore=re.compile(rf"{TIMING.pattern}|^threads$"))
