@@ -22,6 +22,20 @@ bit-identical. The whole step runs compiled, many steps per call
 (:mod:`mzdpd.kernels.stepper`), with one pair traversal for forces, sweep and observables
 (:mod:`mzdpd.kernels.traversal`).
 
+Pairwise memory (a model with :class:`~mzdpd.model.MemoryModes`, issue 15): every pair within
+its cutoff carries auxiliary variables ζ_k (:mod:`mzdpd.dpd.memory`), and step s is the
+splitting
+
+    C(Δt/2) pairs in key order;  [shardlow: pair sweep Δt];  velocity Verlet Δt;
+    pair list of the new positions (ζ carried over, new pairs drawn from N(0, k_BT));
+    C(Δt/2) in reverse key order, fused with the exact OU update of ζ over Δt,
+
+C the exact coupling rotation of (v_ij, ζ) of :func:`mzdpd.kernels.memory.memory_sweep`. The
+pair list comes from the engine's own traversal (kind ``PAIR_KEYS``) over the cells the step
+has just sorted. The memory sub-steps run from Python around a compiled call of one step (the
+pair list changes every step and the coupling needs it); the thermo of a step is recorded
+before its last C(Δt/2). The memory force does not enter the virial (pressure) yet.
+
 Units: nm, ps, amu, kJ/mol; kT in kJ/mol, pressure in kJ mol⁻¹ nm⁻³.
 """
 
@@ -46,6 +60,7 @@ from mzdpd.kernels.cells import (
     layered_cell_runs,
     scatter_rows,
 )
+from mzdpd.kernels.memory import traversal_pair_keys
 from mzdpd.kernels.pair_list import cell_pair_counts, cell_pair_list
 from mzdpd.kernels.rng import step_key
 from mzdpd.kernels.stepper import (
@@ -63,6 +78,7 @@ from mzdpd.kernels.traversal import CONSERVATIVE, FORCES, pair_kernel
 from mzdpd.model.cgmodel import CGModel
 
 from .blowup import SimulationBlowUp, fix_advice, jump_blow_up, overlap_blow_up
+from .memory import MemoryKernelTables, PairMemory
 from .state import EngineError, State
 from .thermo import ThermoRecord, ThermoSeries, stack_records
 
@@ -158,6 +174,11 @@ class DPDEngine:
             raise EngineError(f"kT = {kT} kJ/mol: must be finite and >= 0")
         if not 0.0 <= lambda_ <= 1.0:
             raise EngineError(f"lambda = {lambda_}: must lie in [0, 1]")
+        if integrator == "nve" and model.memory is not None:
+            raise EngineError(
+                "integrator 'nve' has no friction: the model has memory modes (model.memory); "
+                "use 'shardlow' or 'vv', or drop the memory from the model"
+            )
         if integrator == "nve" and model.has_friction:
             raise EngineError(
                 "integrator 'nve' has no friction: the model has friction; use 'vv' or "
@@ -182,6 +203,7 @@ class DPDEngine:
         self.bond_tables = model.tabulate_bonds(table_points) if model.bond_types else None
         self.masses = np.asarray(model.masses, dtype=np.float64)
         t = self.tables
+        self.memory_tables = self._memory_kernel_tables(table_points)
         has_friction = integrator != "nve" and model.has_friction
         noise = has_friction and self.kT > 0.0
         has_perp = has_friction and t.friction_perpendicular is not None
@@ -228,6 +250,55 @@ class DPDEngine:
                 np.zeros((1, 2)),
                 np.zeros((1, 2)),
             )
+
+    # ---- pairwise memory -------------------------------------------------------------------
+    def _memory_kernel_tables(self, table_points: int) -> MemoryKernelTables | None:
+        """The model's memory amplitudes on the grid and rows of the pair tables."""
+        tables = self.model.tabulate_memory(table_points)
+        if tables is None:
+            return None
+        return MemoryKernelTables(
+            tables.relaxation_times,
+            tables.amplitude_parallel,
+            tables.amplitude_perpendicular,
+            self.tables.pair_table_index,
+            self.tables.cutoff,
+        )
+
+    def _memory_keys(self, state: State) -> np.ndarray:
+        """Sorted keys i·N + j of the pairs within their cutoff, from the engine's traversal of
+        the cells as last sorted (the state's current positions)."""
+        t = self.tables
+        runs, n_runs, shifts, unique_images, parallel_layers = self._cell_geometry
+        return traversal_pair_keys(
+            self._n_cells[0],
+            self._n_cells[1] * self._n_cells[2],
+            parallel_layers,
+            self._sorted_pos,
+            self._sorted_vel,
+            self._sorted_types,
+            self._cell_buffers[3],
+            self._sorted_masses,
+            state.box,
+            (self._cell_buffers[1], runs, n_runs, shifts, unique_images),
+            (t.pair_table_index, t.cutoff2, t.inv_dr, t.force, t.energy),
+            self._friction_tables,
+            self._friction_flags,
+            (self._noise_key(0), self._noise_scale, self.kT, self.dt),
+        )
+
+    def _start_memory(self, state: State) -> PairMemory | None:
+        """The auxiliary variables of the run: the state's (carried over to the current pair
+        list), or drawn fresh from N(0, k_BT) (keyed by the state's step)."""
+        if self.memory_tables is None:
+            return None
+        memory = PairMemory(self.memory_tables, state.n_particles, self.kT, self.dt, self.seed)
+        if state.memory_pairs is not None and state.memory_auxiliary is not None:
+            memory.restore(state.memory_pairs, state.memory_auxiliary)
+        memory.set_pairs(self._memory_keys(state), state.step)
+        state.memory_pairs = memory.keys
+        state.memory_auxiliary = memory.zeta
+        return memory
 
     # ---- cells -----------------------------------------------------------------------------
     def _check_box(self, box: np.ndarray) -> None:
@@ -678,6 +749,10 @@ class DPDEngine:
             parallel = n >= PARALLEL_FROM_PARTICLES and numba.get_num_threads() > 1
         advance = advance_parallel if parallel else advance_serial
         per_call = steps_per_call or max(1, PARTICLE_STEPS_PER_CALL // n)
+        memory = self._start_memory(state)
+        if memory is not None:
+            per_call = 1  # the memory sub-steps wrap each compiled step
+        half_dt = 0.5 * dt
         # with bonds, the configurational temperature of a record is finished in Python
         stop_at_thermo = bool(state.bonds.shape[0])
         t = self.tables
@@ -700,6 +775,15 @@ class DPDEngine:
                 chunk = min(remaining, per_call)
                 for sampler in samplers:
                     chunk = min(chunk, sampler.interval - state.step % sampler.interval)
+                if memory is not None:
+                    memory.couple(
+                        state.positions,
+                        state.velocities,
+                        self._particle_masses,
+                        state.types,
+                        state.box,
+                        half_dt,
+                    )
                 done, n_records, time, status, index, value = advance(
                     chunk,
                     state.step,
@@ -757,6 +841,21 @@ class DPDEngine:
                 remaining -= done
                 if status != OK:
                     raise self._blow_up(status, state, index, value, kT_reference)
+                if memory is not None:
+                    memory.set_pairs(self._memory_keys(state), state.step)
+                    memory.couple(
+                        state.positions,
+                        state.velocities,
+                        self._particle_masses,
+                        state.types,
+                        state.box,
+                        half_dt,
+                        True,
+                        state.step,
+                        dt,
+                    )
+                    state.memory_pairs = memory.keys
+                    state.memory_auxiliary = memory.zeta
                 if stop_at_thermo and n_records and record_steps[n_records - 1] == state.step:
                     kT_conf = self._bonded_kT_configurational(state)
                     records[-1] = records[-1]._replace(kT_configurational=kT_conf)

@@ -15,7 +15,8 @@ and one step of Δt is
 Consecutive steps compose to the symmetric (Strang) splitting
 OU(Δt/2) C(Δt/2) VV(Δt) C(Δt/2) OU(Δt/2): two OU half steps in a row are one OU step of Δt in
 law. The OU sub-step of pair p commutes with the coupling of every other pair, so it is fused
-into the reverse sweep. Not yet wired into :class:`~mzdpd.dpd.engine.DPDEngine`.
+into the reverse sweep. :class:`~mzdpd.dpd.engine.DPDEngine` runs a model with memory modes
+this way, with its own pair traversal for the pair list (see its module doc).
 
 Pairs entering the list draw ζ fresh from N(0, k_BT). Under exp(−β(H + Σ|ζ|²/2)) each ζ_p is
 N(0, k_BT) and independent of everything else, whatever r, so a fresh draw is a Gibbs step on
@@ -176,6 +177,31 @@ class PairMemory:
         # i and j of each key, as the sweeps take them (no integer division per pair and sweep)
         self._first = np.empty(0, dtype=np.int64)
         self._second = np.empty(0, dtype=np.int64)
+        self._ou_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def restore(self, keys: np.ndarray, zeta: np.ndarray) -> None:
+        """Take over the pair list ``keys`` and its ζ (P, K, 3) of an earlier run (a state's
+        ``memory_pairs``, ``memory_auxiliary``), to be carried over by :meth:`set_pairs`."""
+        keys = np.ascontiguousarray(keys, dtype=np.int64)
+        zeta = np.ascontiguousarray(zeta, dtype=np.float64)
+        if keys.ndim != 1 or zeta.shape != (keys.shape[0], self.tables.n_modes, 3):
+            raise PairMemoryError(
+                f"memory state: {keys.shape} pair keys and ζ of shape {zeta.shape}; need (P,) "
+                f"and (P, {self.tables.n_modes}, 3) (the state comes from a model with "
+                "another number of memory modes: drop state.memory_pairs/memory_auxiliary)"
+            )
+        if keys.size and (
+            keys[0] < 0 or keys[-1] >= self.n_particles**2 or np.any(np.diff(keys) <= 0)
+        ):
+            raise PairMemoryError(
+                "memory state: memory_pairs must be strictly increasing keys i*N + j of this "
+                f"system (N = {self.n_particles})"
+            )
+        if not np.all(np.isfinite(zeta)):
+            raise PairMemoryError("memory state: memory_auxiliary holds NaN or inf")
+        self.keys = keys
+        self.zeta = zeta
+        self._first, self._second = np.divmod(keys, self.n_particles)
 
     # ---- noise keys: one stream for the OU sub-steps, one for fresh draws ------------------
     def _relax_key(self, step: int) -> np.uint64:
@@ -185,8 +211,14 @@ class PairMemory:
         return np.uint64(step_key(self._stream, np.int64(2 * step + 1)))
 
     def _ou(self, duration: float) -> tuple[np.ndarray, np.ndarray]:
+        # the engine asks for the same two durations every step: keep them
+        cached = self._ou_cache.get(duration)
+        if cached is not None:
+            return cached
         decay = np.exp(-duration / self.tables.relaxation_times)
         amplitude = np.sqrt(self.kT * -np.expm1(-2.0 * duration / self.tables.relaxation_times))
+        if len(self._ou_cache) < 8:
+            self._ou_cache[duration] = (decay, amplitude)
         return decay, amplitude
 
     # ---- sub-steps -------------------------------------------------------------------------

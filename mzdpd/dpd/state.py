@@ -19,7 +19,10 @@ class State:
     """Positions (N, 3) nm, unwrapped (any periodic image); velocities (N, 3) nm/ps; box edges
     (3,) nm; bead type index per particle; bonds (M, 2) with their bond type index (M,); the step
     counter and time (ps). ``forces`` (N, 3), when present, are the total forces of this state,
-    carried over so that a continued run is the same as an uninterrupted one."""
+    carried over so that a continued run is the same as an uninterrupted one. With a model
+    with memory, ``memory_pairs`` (P,) int64 keys i·N + j (i < j) and ``memory_auxiliary``
+    (P, K, 3) √(kJ/mol) are the auxiliary variables ζ of those pairs (:mod:`mzdpd.dpd.memory`),
+    carried over the same way (None: drawn fresh from N(0, k_BT) at the start of a run)."""
 
     positions: np.ndarray
     velocities: np.ndarray
@@ -30,6 +33,8 @@ class State:
     step: int = 0
     time: float = 0.0
     forces: np.ndarray | None = None
+    memory_pairs: np.ndarray | None = None
+    memory_auxiliary: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.positions = np.ascontiguousarray(self.positions, dtype=np.float64)
@@ -76,6 +81,10 @@ class State:
             bonds=self.bonds.copy(),
             bond_types=self.bond_types.copy(),
             forces=None if self.forces is None else self.forces.copy(),
+            memory_pairs=None if self.memory_pairs is None else self.memory_pairs.copy(),
+            memory_auxiliary=(
+                None if self.memory_auxiliary is None else self.memory_auxiliary.copy()
+            ),
         )
 
     @classmethod

@@ -44,6 +44,7 @@ import numpy as np
 
 from .cells import assign_cells, cell_neighbor_table
 from .rng import mix64, pair_key
+from .traversal import PAIR_COUNT, PAIR_KEYS, sweep_layers
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 _S32 = np.uint64(32)
@@ -489,3 +490,103 @@ def auxiliary_second_moments(zeta: np.ndarray) -> np.ndarray:
         for k in range(n_modes):
             out[k] += zeta[p, k, 0] ** 2 + zeta[p, k, 1] ** 2 + zeta[p, k, 2] ** 2
     return out / (3.0 * n_pairs)
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def traversal_pair_keys(
+    n_layers: int,
+    cells_per_layer: int,
+    parallel_layers: bool,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    types: np.ndarray,
+    ids: np.ndarray,
+    masses: np.ndarray,
+    box: np.ndarray,
+    geometry: tuple,
+    pair_tables: tuple,
+    friction_tables: tuple,
+    friction_flags: tuple,
+    parameters: tuple,
+) -> np.ndarray:
+    """The strictly increasing keys i·N + j (i < j, original indices) of every pair within its
+    cutoff, from the engine's own pair traversal (:func:`~mzdpd.kernels.traversal.sweep_layers`
+    with ``PAIR_COUNT``, then ``PAIR_KEYS``) over the cell-sorted state: arrays in cell order,
+    ``ids[p]`` the original index of slot p; the arguments are those of the engine's force pass.
+
+    The keys come out grouped by the slot that owns the pair; a counting sort by i (serial,
+    O(P)) and an insertion sort of each i's few keys (parallel over i) put them in key order,
+    the same bits for any number of threads.
+    """
+    n = positions.shape[0]
+    counts = np.zeros(n, dtype=np.int64)
+    rows = np.zeros((1, 1), dtype=np.int64)
+    none3 = np.zeros((1, 3))
+    none1 = np.zeros(1)
+    none6 = np.zeros((1, 6))
+    sweep_layers(
+        PAIR_COUNT,
+        n_layers,
+        cells_per_layer,
+        parallel_layers,
+        positions,
+        velocities,
+        types,
+        ids,
+        masses,
+        box,
+        geometry,
+        pair_tables,
+        friction_tables,
+        friction_flags,
+        parameters,
+        False,
+        (none3, none1, none6, counts, rows),
+    )
+    offsets = np.empty(n, dtype=np.int64)
+    total = 0
+    for p in range(n):
+        offsets[p] = total
+        total += counts[p]
+    owned = np.empty((total, 1), dtype=np.int64)
+    sweep_layers(
+        PAIR_KEYS,
+        n_layers,
+        cells_per_layer,
+        parallel_layers,
+        positions,
+        velocities,
+        types,
+        ids,
+        masses,
+        box,
+        geometry,
+        pair_tables,
+        friction_tables,
+        friction_flags,
+        parameters,
+        False,
+        (none3, none1, none6, offsets, owned),
+    )
+    # counting sort by the first index i = key // N
+    start = np.zeros(n + 1, dtype=np.int64)
+    for a in range(total):
+        start[owned[a, 0] // n + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    fill = start[:n].copy()
+    keys = np.empty(total, dtype=np.int64)
+    for a in range(total):
+        key = owned[a, 0]
+        i = key // n
+        keys[fill[i]] = key
+        fill[i] += 1
+    for i in nb.prange(n):
+        for a in range(start[i] + 1, start[i + 1]):
+            v = keys[a]
+            b = a - 1
+            while b >= start[i] and keys[b] > v:
+                keys[b + 1] = keys[b]
+                b -= 1
+            keys[b + 1] = v
+    return keys

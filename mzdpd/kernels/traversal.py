@@ -16,6 +16,8 @@ cutoff test, and the type-pair row t. Each pair within its cutoff is handed to t
 * ``CONSERVATIVE``: −∇U and ∇²U per particle, for the configurational temperature.
 * ``PAIR_COUNT`` and ``PAIR_ROWS``: the pairs each slot owns, counted, then written one row
   each (force, distance, original indices) at the slot's offset.
+* ``PAIR_KEYS``: after ``PAIR_COUNT``, the key i·N + j (original indices, i < j) of each pair
+  at the slot's offset: the pair list of the pairwise memory (:mod:`mzdpd.kernels.memory`).
 
 ``kind`` is a constant at every call site and the traversal is inlined there, so the compiler
 folds the dispatch away: each kernel is the loop with its evaluator and nothing else. To add a
@@ -44,6 +46,7 @@ SWEEP = 1
 CONSERVATIVE = 2
 PAIR_COUNT = 3
 PAIR_ROWS = 4
+PAIR_KEYS = 5
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
@@ -77,7 +80,9 @@ def traverse_layer(
     (set, when ``observe``); SWEEP: ``velocities`` updated, ``out6`` virial (set, when
     ``observe``); CONSERVATIVE: ``out3`` −∇U and ``out1`` ∇²U (added); PAIR_COUNT: ``offsets[p]``
     the number of pairs p owns; PAIR_ROWS: rows ``offsets[p]``… of ``pair_ids`` (original
-    indices), ``out3`` (force on the first from the second) and ``out1`` (distance).
+    indices), ``out3`` (force on the first from the second) and ``out1`` (distance);
+    PAIR_KEYS: ``pair_ids[offsets[p] + m, 0]`` the key min·N + max of the original indices of
+    the m-th pair p owns (N = len(positions)).
     """
     cell_start, runs, n_runs, image_shifts, unique_images = geometry
     pair_table_index, cutoff2, inv_dr, force_table, energy_table = pair_tables
@@ -108,7 +113,7 @@ def traverse_layer(
         wxz = 0.0
         wyz = 0.0
         row = 0
-        if kind == PAIR_ROWS:
+        if kind == PAIR_ROWS or kind == PAIR_KEYS:
             row = offsets[p]
         for q in range(n_runs[c]):
             first = p + 1 if q == 0 else cell_start[runs[c, q, 0]]
@@ -135,6 +140,13 @@ def traverse_layer(
                 if r2 >= cutoff2[t]:
                     continue
                 if kind == PAIR_COUNT:
+                    row += 1
+                elif kind == PAIR_KEYS:
+                    ids_s = ids[s]
+                    if idi < ids_s:
+                        pair_ids[row, 0] = idi * positions.shape[0] + ids_s
+                    else:
+                        pair_ids[row, 0] = ids_s * positions.shape[0] + idi
                     row += 1
                 elif kind == FORCES or kind == PAIR_ROWS:
                     fx, fy, fz, sg, r = pair_force(

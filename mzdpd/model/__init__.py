@@ -12,15 +12,18 @@ from mzdpd.model.cgmodel import (
     TabulatedFriction,
     WeightFriction,
 )
+from mzdpd.model.memory_modes import MemoryModes, PairMemoryModes
 
 __all__ = [
     "BondType",
     "CGModel",
     "GrootWarrenForce",
+    "MemoryModes",
     "ModelError",
     "ModelFileError",
     "ModelTables",
     "PairInteraction",
+    "PairMemoryModes",
     "TabulatedForce",
     "TabulatedFriction",
     "WeightFriction",

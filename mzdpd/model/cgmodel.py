@@ -26,6 +26,14 @@ from mzdpd import __version__
 from mzdpd.errors import ModelError
 from mzdpd.io.atomic import atomic_output
 from mzdpd.io.errors import MzdpdIOError, hdf5_problem
+from mzdpd.model.memory_modes import (
+    MemoryModes,
+    MemoryTables,
+    check_memory_types,
+    read_memory,
+    tabulate_memory,
+    write_memory,
+)
 
 FORMAT_NAME = "mzdpd-cgmodel"
 FORMAT_VERSION = 1
@@ -251,6 +259,7 @@ class CGModel:
     pairs: tuple[PairInteraction, ...]
     bond_types: tuple[BondType, ...] = ()
     provenance: dict[str, Any] = field(default_factory=dict)
+    memory: MemoryModes | None = None  # pairwise memory modes (memory_modes.py), optional
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "bead_types", tuple(self.bead_types))
@@ -285,6 +294,8 @@ class CGModel:
         names = [b.name for b in self.bond_types]
         if len(set(names)) != len(names):
             raise ModelError(f"bond type names repeat: {names}")
+        if self.memory is not None:
+            check_memory_types(self.memory, self.bead_types)
 
     # ---- queries ---------------------------------------------------------------------------
     def type_index(self, name: str) -> int:
@@ -366,6 +377,14 @@ class CGModel:
             n_points=n_points,
         )
 
+    def tabulate_memory(self, n_points: int = 2001) -> MemoryTables | None:
+        """The memory amplitudes a_Xk(r) on the grid of :meth:`tabulate` (same rows, same
+        ``n_points``), or None for a model without memory."""
+        if self.memory is None:
+            return None
+        cutoffs = np.array([p.cutoff for p in self.pairs])
+        return tabulate_memory(self.memory, self.pairs, cutoffs, n_points)
+
     def tabulate_bonds(self, n_points: int = 2001) -> BondTables:
         """Bond types in the form of :func:`mzdpd.kernels.bonds.bond_forces`."""
         from mzdpd.kernels.bonds import FENE, HARMONIC, TABLE
@@ -427,6 +446,7 @@ class CGModel:
                 if b.kind == "table":
                     g.create_dataset("r", data=b.r).attrs["unit"] = "nm"
                     g.create_dataset("force", data=b.force_values).attrs["unit"] = "kJ mol-1 nm-1"
+            write_memory(root, self.memory)
         return path
 
     @classmethod
@@ -491,7 +511,9 @@ class CGModel:
                         )
                     )
                 provenance = json.loads(root.attrs.get("provenance", "{}"))
+                memory = read_memory(root)
             except (
+                ModelError,
                 KeyError,
                 OSError,
                 RuntimeError,
@@ -505,7 +527,7 @@ class CGModel:
                     "); rewrite it with CGModel.save (or rerun the model stage)"
                 ) from None
         try:
-            return cls(bead_types, masses, tuple(pairs), tuple(bond_types), provenance)
+            return cls(bead_types, masses, tuple(pairs), tuple(bond_types), provenance, memory)
         except ModelError as exc:
             raise ModelFileError(f"{path}: holds an invalid CG model: {exc}; rewrite it") from None
 
