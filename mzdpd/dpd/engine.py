@@ -60,7 +60,7 @@ from mzdpd.kernels.cells import (
     layered_cell_runs,
     scatter_rows,
 )
-from mzdpd.kernels.memory import traversal_pair_keys
+from mzdpd.kernels.memory import traversal_pair_keys, traversal_pair_keys_serial
 from mzdpd.kernels.pair_list import cell_pair_counts, cell_pair_list
 from mzdpd.kernels.rng import step_key
 from mzdpd.kernels.stepper import (
@@ -265,12 +265,14 @@ class DPDEngine:
             self.tables.cutoff,
         )
 
-    def _memory_keys(self, state: State) -> np.ndarray:
+    def _memory_keys(self, state: State, parallel: bool = True) -> np.ndarray:
         """Sorted keys i·N + j of the pairs within their cutoff, from the engine's traversal of
-        the cells as last sorted (the state's current positions)."""
+        the cells as last sorted (the state's current positions); ``parallel`` as in
+        :meth:`run` (the same keys either way)."""
         t = self.tables
         runs, n_runs, shifts, unique_images, parallel_layers = self._cell_geometry
-        return traversal_pair_keys(
+        kernel = traversal_pair_keys if parallel else traversal_pair_keys_serial
+        return kernel(
             self._n_cells[0],
             self._n_cells[1] * self._n_cells[2],
             parallel_layers,
@@ -287,7 +289,7 @@ class DPDEngine:
             (self._noise_key(0), self._noise_scale, self.kT, self.dt),
         )
 
-    def _start_memory(self, state: State) -> PairMemory | None:
+    def _start_memory(self, state: State, parallel: bool) -> PairMemory | None:
         """The auxiliary variables of the run: the state's (carried over to the current pair
         list), or drawn fresh from N(0, k_BT) (keyed by the state's step)."""
         if self.memory_tables is None:
@@ -295,7 +297,7 @@ class DPDEngine:
         memory = PairMemory(self.memory_tables, state.n_particles, self.kT, self.dt, self.seed)
         if state.memory_pairs is not None and state.memory_auxiliary is not None:
             memory.restore(state.memory_pairs, state.memory_auxiliary)
-        memory.set_pairs(self._memory_keys(state), state.step)
+        memory.set_pairs(self._memory_keys(state, parallel), state.step)
         state.memory_pairs = memory.keys
         state.memory_auxiliary = memory.zeta
         return memory
@@ -749,7 +751,7 @@ class DPDEngine:
             parallel = n >= PARALLEL_FROM_PARTICLES and numba.get_num_threads() > 1
         advance = advance_parallel if parallel else advance_serial
         per_call = steps_per_call or max(1, PARTICLE_STEPS_PER_CALL // n)
-        memory = self._start_memory(state)
+        memory = self._start_memory(state, parallel)
         if memory is not None:
             per_call = 1  # the memory sub-steps wrap each compiled step
         half_dt = 0.5 * dt
@@ -842,7 +844,7 @@ class DPDEngine:
                 if status != OK:
                     raise self._blow_up(status, state, index, value, kT_reference)
                 if memory is not None:
-                    memory.set_pairs(self._memory_keys(state), state.step)
+                    memory.set_pairs(self._memory_keys(state, parallel), state.step)
                     memory.couple(
                         state.positions,
                         state.velocities,

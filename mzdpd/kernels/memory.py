@@ -38,6 +38,7 @@ deterministic; the parallel ones give the same bits for any number of threads.
 from __future__ import annotations
 
 import math
+import types
 
 import numba as nb
 import numpy as np
@@ -492,8 +493,7 @@ def auxiliary_second_moments(zeta: np.ndarray) -> np.ndarray:
     return out / (3.0 * n_pairs)
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
-def traversal_pair_keys(
+def _traversal_pair_keys(
     n_layers: int,
     cells_per_layer: int,
     parallel_layers: bool,
@@ -516,7 +516,8 @@ def traversal_pair_keys(
 
     The keys come out grouped by the slot that owns the pair; a counting sort by i (serial,
     O(P)) and an insertion sort of each i's few keys (parallel over i) put them in key order,
-    the same bits for any number of threads.
+    the same bits for any number of threads. Compiled twice, like the engine's step loop:
+    :func:`traversal_pair_keys` (threads) and :func:`traversal_pair_keys_serial`.
     """
     n = positions.shape[0]
     counts = np.zeros(n, dtype=np.int64)
@@ -590,3 +591,17 @@ def traversal_pair_keys(
                 b -= 1
             keys[b + 1] = v
     return keys
+
+
+def _compiled(name: str, parallel: bool):
+    """``_traversal_pair_keys`` compiled under its own name (each variant has its own cache)."""
+    source = _traversal_pair_keys
+    code = source.__code__.replace(co_name=name, co_qualname=name)
+    function = types.FunctionType(code, source.__globals__, name, source.__defaults__)
+    function.__qualname__ = name
+    function.__doc__ = source.__doc__
+    return nb.njit(cache=True, parallel=parallel, error_model="numpy")(function)
+
+
+traversal_pair_keys = _compiled("traversal_pair_keys", True)
+traversal_pair_keys_serial = _compiled("traversal_pair_keys_serial", False)

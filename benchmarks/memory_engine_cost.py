@@ -1,0 +1,69 @@
+"""Cost per step of the DPD engine with K = 1, 2 pairwise memory modes against the Markovian
+engine (issue 15, target ≤ 2×), for the Groot–Warren fluid (density 3, r_c = 1 nm, shardlow,
+Δt = 0.02 ps) at N = 10³ and 10⁴. The machine is shared: the variants are timed in alternating
+rounds in one process and the ratio of each round's times is quoted (median over rounds).
+
+    python benchmarks/memory_engine_cost.py [--rounds 5] [--steps 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from cg_models import RC, gw_model
+
+from mzdpd.dpd.engine import DPDEngine, State
+from mzdpd.model import MemoryModes, PairMemoryModes
+
+
+def memory(n_modes: int) -> MemoryModes:
+    tau = np.array([0.05, 0.5][:n_modes])
+    r = np.linspace(0.0, RC, 21)
+    profile = (1.0 - r / RC) ** 2
+    a = np.outer([40.0, 4.0][:n_modes], profile)
+    return MemoryModes(tau, (PairMemoryModes("A", "A", r, a, 0.5 * a),))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=40)
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000])
+    args = parser.parse_args()
+    for n in args.sizes:
+        box = (n / 3.0) ** (1.0 / 3.0)
+        state = State.random(gw_model(), [n], box, 1.0, 1)
+        engines = {"markov": DPDEngine(gw_model(), dt=0.02, kT=1.0, seed=2)}
+        for k in (1, 2):
+            model = replace(gw_model(), memory=memory(k))
+            engines[f"K={k}"] = DPDEngine(model, dt=0.02, kT=1.0, seed=2)
+        starts = {}
+        for name, engine in engines.items():  # compile and equilibrate a little
+            starts[name] = engine.run(state, 20).state
+        times: dict[str, list[float]] = {name: [] for name in engines}
+        for _ in range(args.rounds):
+            for name, engine in engines.items():
+                t0 = time.perf_counter()
+                engine.run(starts[name], args.steps)
+                times[name].append((time.perf_counter() - t0) / args.steps * 1e6)
+        base = times["markov"]
+        line = [f"N = {n}: markov {statistics.median(base):.0f} us/step"]
+        for name in ("K=1", "K=2"):
+            ratios = [t / b for t, b in zip(times[name], base, strict=True)]
+            line.append(
+                f"{name} {statistics.median(times[name]):.0f} us/step, ratio median "
+                f"{statistics.median(ratios):.2f} (range {min(ratios):.2f}-{max(ratios):.2f})"
+            )
+        print("; ".join(line), flush=True)
+
+
+if __name__ == "__main__":
+    main()
