@@ -4,6 +4,11 @@ engine (issue 15, target ≤ 2×), for the Groot–Warren fluid (density 3, r_c 
 rounds in one process and the ratio of each round's times is quoted (median over rounds).
 
     python benchmarks/memory_engine_cost.py [--rounds 5] [--steps 40]
+
+Measured 2026-12-17 on the shared 2-core machine (load ≈ 3.5), 5 rounds of 40 steps, median
+ratio memory/Markovian (range): N = 10³ K = 1 1.96 (1.85–2.32), K = 2 2.08 (1.93–2.28);
+N = 10⁴ K = 1 2.68 (2.38–8.62), K = 2 2.43 (2.22–9.68). The memory path runs one compiled step
+per call with the coupling sweeps (serial) and the pair keys around it, from Python.
 """
 
 from __future__ import annotations

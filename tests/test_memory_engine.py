@@ -1,6 +1,6 @@
 """Pairwise memory by auxiliary variables (mzdpd.kernels.memory, mzdpd.dpd.memory) on tiny
-systems, with a brute-force O(N²) driver here (soft Groot–Warren force, velocity Verlet): the
-engine wiring comes later.
+systems, with a brute-force O(N²) driver here (soft Groot–Warren force, velocity Verlet); the
+same sub-steps inside DPDEngine are tested in tests/test_memory_in_engine.py.
 
 Checked: the coupling sub-step is the exact flow of the linear equations; momentum; k_BT and
 equipartition of ζ with pairs entering and leaving (skin 0 and a skin); the pair force
