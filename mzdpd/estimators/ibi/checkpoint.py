@@ -41,6 +41,9 @@ def save_iteration(
         "pressure": it.pressure,
         "pressure_error": it.pressure_error,
         "pressure_shift": it.pressure_shift,
+        "production_steps": it.production_steps,
+        "equilibration_steps": it.equilibration_steps,
+        "wall_s": it.wall_s,
         "positions": state.positions,
         "velocities": state.velocities,
         "box": state.box,
@@ -87,6 +90,11 @@ def load_iterations(
                     pressure=float(d["pressure"]),
                     pressure_error=float(d["pressure_error"]),
                     pressure_shift=float(d["pressure_shift"]),
+                    production_steps=int(d["production_steps"]) if "production_steps" in d else 0,
+                    equilibration_steps=(
+                        int(d["equilibration_steps"]) if "equilibration_steps" in d else 0
+                    ),
+                    wall_s=float(d["wall_s"]) if "wall_s" in d else 0.0,
                 )
             )
             if i == len(files) - 1:

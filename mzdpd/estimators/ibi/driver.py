@@ -11,12 +11,21 @@ Start. U₀^p = :func:`~mzdpd.estimators.boltzmann.boltzmann_inversion` of the t
 (−k_BT ln g with its repulsive core where g is not reliably positive).
 
 Iteration k. Run the engine (integrator ``"shardlow"``, friction ``friction``) with the force
-tables of every U_k^p: ``equilibration_steps`` steps, then ``production_steps`` steps sampling
+tables of every U_k^p: ``equilibration_steps`` steps, then n_k production steps sampling
 every g_k^p every ``rdf_interval`` steps in the bins of the target (block errors over
 ``n_blocks`` blocks) and the mean pressure P_k (thermo every ``rdf_interval`` steps). Then
-update every potential by the rule of :mod:`mzdpd.estimators.ibi.update` (damping ``alpha``,
-``smooth_window``, the optional pressure ramp). With ``checkpoint_dir`` every finished
-iteration is saved (:mod:`mzdpd.estimators.ibi.checkpoint`) and a rerun resumes from the last.
+update every potential by the rule of :mod:`mzdpd.estimators.ibi.update` (damping α per bin,
+``smooth_window``, the optional pressure ramp). n_0 = ``production_steps``; n_k doubles (at
+most ``max_production_steps``) when the last step's improvement is within a few noise units
+(:mod:`mzdpd.estimators.ibi.stopping`). With ``checkpoint_dir`` every finished iteration is
+saved (:mod:`mzdpd.estimators.ibi.checkpoint`) and a rerun resumes from the last.
+
+Damping. α = ``alpha`` (default 1, the plain IBI step) in every bin, halved in the bins whose
+update changed sign since the previous iteration without shrinking below half its size,
+counting only bins where g_k − g_target is beyond 2 √(σ_k² + σ_target²) in both
+(``damp_oscillations``; a residual within the noise flips sign at random and is not an
+oscillation), and regrown by 1.25 (up to ``alpha``) where it kept its sign. The per-bin α is a
+function of the recorded g_k, so a resumed run rebuilds it.
 
 Error and its noise. Per pair p, with ∫ over the target bins (r < r_max)::
 
@@ -32,21 +41,22 @@ P_ab = N_a N_b), i.e. it is the error of the total pair distribution::
 
 For one type ε_k = ε_k^p.
 
-Convergence (exact criterion). After iteration k:
+Its standard error (the run's sampling noise alone, first order, bins independent)::
 
-* **converged** when every pair has ε_k^p <= ``convergence_factor`` · noise_k^p (default 2):
-  every residual is within the statistical noise of its RDFs; stop.
-* **stalled** when every pair not yet converged has |ε_k^p − ε_{k−1}^p| <= noise_target^p,
-  |ε_{k−1}^p − ε_{k−2}^p| <= noise_target^p and |ε_k^p − ε_{k−2}^p| <= noise_target^p
-  (noise_target^p = √(2/π) ∫ σ_target^p dr / ∫ g_target^p dr): each of the last two changes
-  and their sum are below the noise of the target; stop, not converged, with a warning (often a
-  cutoff where g(r_c) ≠ 1, see DESIGN §5). (The sum matters for a short, noisy target: an error
-  that falls steadily by somewhat less than noise_target per iteration is still converging.)
-* **diverged** when the aggregate ε grew in 3 iterations in a row, or when the engine run of an
-  iteration blew up (:class:`~mzdpd.dpd.engine.SimulationBlowUp`, the updated potentials too
-  steep for ``dt``; if that happens in the first iteration, with nothing to keep, the
-  exception propagates); stop with a warning.
-* otherwise stop after ``max_iterations`` runs with a warning.
+    σ_k^p = dr √(Σ_j σ_k,j^p²) / ∫ g_target^p dr        (aggregate: the same pair weights)
+
+Stopping (exact rules in :mod:`mzdpd.estimators.ibi.stopping`). ``stop_rule =
+"noise_difference"`` (default): converged when every pair has ε_k^p <= ``convergence_factor``
+· noise_k^p (default 2); stalled only when the last two runs had the maximum length and no open
+pair improved by more than σ_diff = √(σ_k² + σ_{k−1}²) (the noise of the *difference* of two
+runs) in either of the last two iterations; diverged when the aggregate ε grew beyond σ_diff
+3 iterations in a row, or when the engine run of an iteration blew up
+(:class:`~mzdpd.dpd.engine.SimulationBlowUp`, the updated potentials too steep for ``dt``; if
+that happens in the first iteration, with nothing to keep, the exception propagates); else stop
+after ``max_iterations`` runs or ``max_total_steps`` engine steps. ``stop_rule =
+"target_noise"``: the rule before issue 17 (fixed run length, stalled when the error moved by
+less than the target's noise over two iterations), kept for comparison. A stall warning gives
+g(r_c) of every pair whose target is not flat at the cutoff (DESIGN §5).
 
 The result's ``best_index`` is the iteration of smallest aggregate ε, and the result's pair
 interactions are that iteration's potentials (the set that produced its g_k, all pairs together
@@ -59,6 +69,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 import warnings as _warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -72,11 +83,14 @@ from mzdpd.dpd.engine import DPDEngine, SimulationBlowUp, State
 from mzdpd.estimators.boltzmann import PotentialTable, boltzmann_inversion, to_pair_interaction
 from mzdpd.estimators.ibi.checkpoint import load_iterations, save_iteration
 from mzdpd.estimators.ibi.records import IBIIteration, IBIPairRecord, IBIResult
+from mzdpd.estimators.ibi.stopping import IterationErrors, StopRule, StopRuleName, error_sigma
 from mzdpd.estimators.ibi.update import (
+    damp_oscillations,
     force_from_potential,
     pair_update,
     pressure_ramp,
     shift_to_cutoff,
+    updated_bins,
 )
 from mzdpd.estimators.rdf import EstimatorError, EstimatorWarning
 from mzdpd.model.cgmodel import (
@@ -148,8 +162,16 @@ class IterativeBoltzmannInversion:
     mass : bead mass, amu: one value for every type or one per type.
     friction : the runs' parallel friction (amu/ps): one term for every pair or a mapping per
         pair (it does not change the static target, only how fast it is sampled).
-    alpha : IBI damping α in (0, 1].
+    alpha : IBI damping α in (0, 1] (halved per bin where the update oscillates unless
+        ``damp_oscillations`` is False).
     max_iterations : maximum number of engine runs (iterations), including resumed ones.
+    max_production_steps : longest production run of an iteration (default 8 x
+        ``production_steps``; equal to it: fixed length).
+    max_total_steps : budget of engine steps (production + equilibration) over all iterations
+        (None: no budget).
+    stop_rule : ``"noise_difference"`` (default) or ``"target_noise"`` (the rule before issue
+        17: fixed run length); see :mod:`mzdpd.estimators.ibi.stopping`.
+    growth_sigmas, stall_sigmas : the rule's thresholds in units of σ_diff.
     pressure_target, pressure_alpha : the optional pressure ramp (None: off), one A for all
         pairs.
     smooth_window : running-mean window of the update ΔU in bins (0: off; see
@@ -176,8 +198,14 @@ class IterativeBoltzmannInversion:
         bead_type: str | Sequence[str] = "A",
         mass: float | Sequence[float] = 1.0,
         friction: FrictionTerm | Mapping[tuple[str, str], FrictionTerm] = _DEFAULT_FRICTION,
-        alpha: float = 0.5,
+        alpha: float = 1.0,
         max_iterations: int = 20,
+        max_production_steps: int | None = None,
+        max_total_steps: int | None = None,
+        stop_rule: StopRuleName = "noise_difference",
+        damp_oscillations: bool = True,
+        growth_sigmas: float = 3.0,
+        stall_sigmas: float = 1.0,
         pressure_target: float | None = None,
         pressure_alpha: float = 0.1,
         smooth_window: int = 0,
@@ -251,6 +279,25 @@ class IterativeBoltzmannInversion:
         self.n_sigma = float(n_sigma)
         self.g_floor = float(g_floor)
         self.convergence_factor = float(convergence_factor)
+        self.max_production_steps = int(
+            8 * self.production_steps if max_production_steps is None else max_production_steps
+        )
+        if self.max_production_steps < self.production_steps:
+            raise EstimatorError(
+                f"IBI: max_production_steps = {self.max_production_steps} is below "
+                f"production_steps = {self.production_steps}"
+            )
+        if stop_rule not in ("noise_difference", "target_noise"):
+            raise EstimatorError(
+                f"IBI: stop_rule = {stop_rule!r} must be noise_difference or target_noise"
+            )
+        if max_total_steps is not None and max_total_steps < 1:
+            raise EstimatorError(f"IBI: max_total_steps = {max_total_steps} must be >= 1")
+        self.max_total_steps = None if max_total_steps is None else int(max_total_steps)
+        self.stop_rule_name = stop_rule
+        self.damp_oscillating_bins = bool(damp_oscillations)
+        self.growth_sigmas = float(growth_sigmas)
+        self.stall_sigmas = float(stall_sigmas)
 
         self.pairs: tuple[_Pair, ...] = tuple(
             self._make_pair(a, b, g_all[a, b], ge_all[a, b], cutoff, friction)
@@ -258,6 +305,20 @@ class IterativeBoltzmannInversion:
             for b in range(a, n_types)
         )
         self._counts = np.ones(len(self.pairs))  # pair counts P_p, set by run()
+        self.stop_rule = StopRule(
+            base_steps=self.production_steps,
+            max_steps=(
+                self.production_steps if stop_rule == "target_noise" else self.max_production_steps
+            ),
+            max_iterations=self.max_iterations,
+            max_total_steps=self.max_total_steps,
+            convergence_factor=self.convergence_factor,
+            growth_sigmas=self.growth_sigmas,
+            stall_sigmas=self.stall_sigmas,
+            rule=stop_rule,
+            target_noise=tuple(p.target_noise for p in self.pairs),
+        )
+        self._reset_damping()
 
     @classmethod
     def from_rdf(
@@ -403,6 +464,42 @@ class IterativeBoltzmannInversion:
         noise = _SQRT_2_PI * float(np.sum(np.hypot(g_error, p.g_target_error)) * self.dr)
         return eps, noise / p.norm
 
+    def pair_error_sigma(self, pair: int, g_error: np.ndarray) -> float:
+        """σ^p of ε^p from the block errors of a measured g of pair ``pair`` (module docstring)."""
+        return error_sigma(np.asarray(g_error), self.dr, self.pairs[pair].norm)
+
+    # ---- per-bin damping -------------------------------------------------------------------
+    def _reset_damping(self) -> None:
+        self._alpha_bins = [np.full(p.k_end, self.alpha) for p in self.pairs]
+        self._signs: list[np.ndarray | None] = [None] * len(self.pairs)
+
+    def _damp(self, i: int, g: np.ndarray, g_error: np.ndarray) -> np.ndarray:
+        """α per bin of pair ``i`` for the update from this g (and the sign it leaves)."""
+        p = self.pairs[i]
+        if not self.damp_oscillating_bins:
+            return self._alpha_bins[i]
+        ok = updated_bins(
+            g, g_error, p.g_target, p.g_target_error, p.k_end,
+            n_sigma=self.n_sigma, g_floor=self.g_floor,
+        )  # fmt: skip
+        # the sign of the update where it is beyond the noise (2 σ of g_k − g_target): a bin whose
+        # residual is noise flips sign at random, and damping it would only slow the rest
+        k = p.k_end
+        diff = g[:k] - p.g_target[:k]
+        significant = ok & (np.abs(diff) > 2.0 * np.hypot(g_error[:k], p.g_target_error[:k]))
+        safe = np.where(significant, g[:k], 1.0) / np.where(significant, p.g_target[:k], 1.0)
+        sign = np.where(significant, np.log(safe), 0.0)
+        self._alpha_bins[i] = damp_oscillations(
+            self._alpha_bins[i], sign, self._signs[i], alpha_min=self.alpha / 64.0,
+            alpha_max=self.alpha,
+        )  # fmt: skip
+        self._signs[i] = sign
+        return self._alpha_bins[i]
+
+    def alpha_bins(self, pair: int = 0) -> np.ndarray:
+        """The current α per bin (bins below r_c) of pair ``pair``."""
+        return self._alpha_bins[pair].copy()
+
     def error(self, g: np.ndarray, g_error: np.ndarray) -> tuple[float, float]:
         """(ε, noise) of a measured RDF against the target: for a 1-D g of a single-type IBI
         the pair's; for (T, T, n) arrays the pair-count weighted aggregate (module docstring),
@@ -436,8 +533,12 @@ class IterativeBoltzmannInversion:
         g_error: np.ndarray,
         pressure: float,
         density: float,
+        alpha_bins: Sequence[np.ndarray] | None = None,
     ) -> tuple[Any, float, Any]:
         """U_{k+1} from U_k and g_k (and P_k): (U_{k+1}, pressure ramp A, bins updated).
+
+        ``alpha_bins``: α per bin below r_c, one array per pair (the run's per-bin damping);
+        None: the scalar ``alpha`` everywhere.
 
         Single type: ``u`` and ``g`` 1-D, U_{k+1} an array and the bins an int. Several types:
         ``u`` one array per pair, ``g`` (T, T, n); U_{k+1} and the bins are lists per pair.
@@ -452,7 +553,7 @@ class IterativeBoltzmannInversion:
             gs = [np.asarray(g)[p.a, p.b] for p in self.pairs]
             ges = [np.asarray(g_error)[p.a, p.b] for p in self.pairs]
         out, n_up = [], []
-        for p, up, gp, gep in zip(self.pairs, us, gs, ges, strict=True):
+        for i, (p, up, gp, gep) in enumerate(zip(self.pairs, us, gs, ges, strict=True)):
             v, n = pair_update(
                 np.asarray(up, dtype=np.float64),
                 gp,
@@ -462,7 +563,7 @@ class IterativeBoltzmannInversion:
                 self.r,
                 p.grid,
                 p.k_end,
-                alpha=self.alpha,
+                alpha=self.alpha if alpha_bins is None else alpha_bins[i],
                 kT=self.kT,
                 n_sigma=self.n_sigma,
                 g_floor=self.g_floor,
@@ -477,8 +578,9 @@ class IterativeBoltzmannInversion:
         return out, a, n_up
 
     def _iterate(
-        self, index: int, potentials: list[np.ndarray], state: State
+        self, index: int, potentials: list[np.ndarray], state: State, production_steps: int
     ) -> tuple[IBIIteration, list[np.ndarray], State]:
+        t0 = time.perf_counter()
         engine = DPDEngine(
             self._model(potentials),
             integrator="shardlow",
@@ -495,7 +597,7 @@ class IterativeBoltzmannInversion:
         rdf = RadialDistribution(len(self.bead_types), self.r_max, self.r.size)
         run = engine.run(
             state,
-            self.production_steps,
+            production_steps,
             thermo_interval=self.rdf_interval,
             samplers=[RDFSampler(rdf, self.rdf_interval)],
         )
@@ -506,7 +608,10 @@ class IterativeBoltzmannInversion:
         p_err = float(np.std(blocks, ddof=1) / math.sqrt(blocks.size)) if blocks.size > 1 else 0.0
         density = run.state.n_particles / run.state.volume
         g_all, ge_all = np.array(res.g), np.array(res.g_error)
-        u_next, a, n_up = self.update(potentials, g_all, ge_all, pressure, density)
+        alpha_bins = [
+            self._damp(i, g_all[p.a, p.b], ge_all[p.a, p.b]) for i, p in enumerate(self.pairs)
+        ]
+        u_next, a, n_up = self.update(potentials, g_all, ge_all, pressure, density, alpha_bins)
         records, per = [], []
         for i, pair in enumerate(self.pairs):
             g, ge = g_all[pair.a, pair.b], ge_all[pair.a, pair.b]
@@ -535,6 +640,9 @@ class IterativeBoltzmannInversion:
             pressure=pressure,
             pressure_error=p_err,
             pressure_shift=a,
+            production_steps=int(production_steps),
+            equilibration_steps=self.equilibration_steps,
+            wall_s=time.perf_counter() - t0,
         )
         return record, u_next, run.state
 
@@ -542,27 +650,48 @@ class IterativeBoltzmannInversion:
     def _converged(self, it: IBIIteration) -> list[bool]:
         return [p.error <= self.convergence_factor * p.error_noise for p in it.pairs]
 
+    def _cutoff_note(self) -> str:
+        """g(r_c) of every pair (the target near its cutoff): IBI cannot flatten a g that is
+        not 1 at r_c with a potential that is 0 there (DESIGN §5)."""
+        parts = []
+        for p in self.pairs:
+            gc, sc = p.bi_table.g_at_cutoff, p.bi_table.g_at_cutoff_error
+            if gc is None:
+                continue
+            inside = sc is not None and abs(gc - 1.0) > max(3.0 * sc, 0.01)
+            parts.append(
+                f"g(r_c = {p.cutoff:g} nm) = {gc:.3g}"
+                + (f" ± {sc:.2g}" if sc is not None else "")
+                + (f" for {p.name}" if len(self.pairs) > 1 else "")
+                + (" (the cutoff is inside the structure)" if inside else "")
+            )
+        return (", ".join(parts) or "check g(r_c) = 1") + " (DESIGN §5)"
+
+    def history(self, records: Sequence[IBIIteration]) -> list[IterationErrors]:
+        """The records as the stop rule reads them (:mod:`mzdpd.estimators.ibi.stopping`)."""
+        w = self._counts * np.array([p.norm for p in self.pairs])
+        out = []
+        for it in records:
+            sigma = tuple(self.pair_error_sigma(i, rec.rdf_error) for i, rec in enumerate(it.pairs))
+            # the aggregate's σ: pair weights as for ε, independent pairs
+            agg_sigma = float(np.sqrt(np.sum((w * np.array(sigma)) ** 2)) / np.sum(w))
+            steps = it.production_steps or self.production_steps
+            eq = it.equilibration_steps if it.production_steps else self.equilibration_steps
+            out.append(
+                IterationErrors(
+                    error=tuple(rec.error for rec in it.pairs),
+                    noise=tuple(rec.error_noise for rec in it.pairs),
+                    sigma=sigma,
+                    aggregate=it.error,
+                    aggregate_sigma=agg_sigma,
+                    production_steps=steps,
+                    total_steps=steps + eq,
+                )
+            )
+        return out
+
     def _status(self, records: list[IBIIteration]) -> str | None:
-        eps = [it.error for it in records]
-        done = self._converged(records[-1])
-        if all(done):
-            return "converged"
-        if len(eps) >= 4 and all(eps[-i] > eps[-i - 1] for i in (1, 2, 3)):
-            return "diverged"
-        if len(records) >= 3:
-            stalled = True
-            for i, p in enumerate(self.pairs):
-                if done[i]:
-                    continue
-                e = [it.pairs[i].error for it in records[-3:]]
-                steps = (e[2] - e[1], e[1] - e[0], e[2] - e[0])
-                if max(abs(x) for x in steps) > p.target_noise:
-                    stalled = False
-            if stalled:
-                return "stalled"
-        if len(records) >= self.max_iterations:
-            return "max_iterations"
-        return None
+        return self.stop_rule.status(self.history(records))
 
     def run(
         self, initial_state: State, checkpoint_dir: str | os.PathLike[str] | None = None
@@ -606,12 +735,17 @@ class IterativeBoltzmannInversion:
             state = initial_state.copy()
         else:
             records, u, state = loaded
+        self._reset_damping()
+        for it in records:  # rebuild the per-bin damping the recorded g_k left
+            for i, rec in enumerate(it.pairs):
+                self._damp(i, np.asarray(rec.rdf_g), np.asarray(rec.rdf_error))
         status = self._status(records) if records else None
         blow_up = None
         while status is None:
             index = len(records)
+            steps = self.stop_rule.next_steps(self.history(records))
             try:
-                record, u, state = self._iterate(index, u, state)
+                record, u, state = self._iterate(index, u, state, steps)
             except SimulationBlowUp as exc:
                 if not records:
                     raise SimulationBlowUp(
@@ -650,18 +784,27 @@ class IterativeBoltzmannInversion:
                 "lower alpha or sample longer"
             )
         elif status == "stalled":
+            moved = (
+                f"less than the target noise ({self.target_noise:.3g}) over two iterations"
+                if self.stop_rule_name == "target_noise"
+                else "no more than the noise of the difference of two runs over two "
+                f"iterations at the longest run ({self.max_production_steps} steps)"
+            )
             messages.append(
                 f"IBI stalled at error {last.error:.3g} > {self.convergence_factor:g} x noise "
                 f"{last.error_noise:.3g} (pairs not converged: {', '.join(open_pairs)}): the "
-                f"error moved by less than the target noise ({self.target_noise:.3g}) over two "
-                "iterations; "
-                "check g(r_c) = 1 and the cutoff (DESIGN §5)"
+                f"error moved by {moved}; {self._cutoff_note()}"
             )
-        elif status == "max_iterations":
+        elif status in ("max_iterations", "max_steps"):
+            budget = (
+                f"{self.max_iterations} iterations"
+                if status == "max_iterations"
+                else f"the budget of {self.max_total_steps} engine steps"
+            )
             messages.append(
-                f"IBI did not converge in {self.max_iterations} iterations: error "
+                f"IBI did not converge in {budget}: error "
                 f"{last.error:.3g} > {self.convergence_factor:g} x noise {last.error_noise:.3g}"
-                f" (pairs not converged: {', '.join(open_pairs)})"
+                f" (pairs not converged: {', '.join(open_pairs)}); {self._cutoff_note()}"
             )
         for m in messages[n_bi:]:
             _warnings.warn(m, EstimatorWarning, stacklevel=2)

@@ -60,6 +60,9 @@ class IBIIteration:
         (:mod:`mzdpd.estimators.ibi.driver`; for one type, those of the one pair).
     pressure, pressure_error : mean P_k and its block error, kJ mol⁻¹ nm⁻³.
     pressure_shift : amplitude A of the pressure ramp applied after this iteration (kJ/mol).
+    production_steps, equilibration_steps : the engine steps of this iteration's run (0: not
+        recorded, a checkpoint written before issue 17).
+    wall_s : wall-clock seconds of the iteration (engine runs and update).
 
     ``r``, ``potential``, ``force``, ``rdf_g``, ``rdf_error`` and ``n_updated`` are those of the
     one pair of a single-type IBI (an error with several pairs: use :meth:`pair`).
@@ -72,6 +75,9 @@ class IBIIteration:
     pressure: float
     pressure_error: float
     pressure_shift: float
+    production_steps: int = 0
+    equilibration_steps: int = 0
+    wall_s: float = 0.0
 
     def pair(self, a: str, b: str) -> IBIPairRecord:
         """The record of bead types ``a`` and ``b`` (either order)."""
@@ -126,7 +132,7 @@ class IBIResult:
     iterations : every iteration run (including resumed ones), in order.
     best_index : index into ``iterations`` of the smallest aggregate ε.
     converged : True when the convergence criterion was met (by every pair).
-    status : ``"converged" | "stalled" | "diverged" | "max_iterations"``.
+    status : ``"converged" | "stalled" | "diverged" | "max_iterations" | "max_steps"``.
     interactions : one :class:`~mzdpd.model.PairInteraction` per type pair, from the best
         iteration (conservative table and the runs' friction).
     tables : their :class:`~mzdpd.estimators.boltzmann.PotentialTable`, in the same order.

@@ -1,0 +1,142 @@
+"""The IBI stop and run-length rule (issue 17), driven through the rule itself on synthetic
+(error, noise) sequences, and the per-bin damping and peak-keeping smoothing of the update."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mzdpd.estimators.ibi.stopping import IterationErrors, StopRule
+from mzdpd.estimators.ibi.update import damp_oscillations, running_mean, savitzky_golay
+
+BASE, MAX = 1000, 8000
+
+
+def drive(rule: StopRule, error_of, floor: float = 0.002, sigma_1000: float = 0.01):
+    """Run the rule on a synthetic IBI: iteration k's error is ``error_of(k)`` plus Gaussian
+    noise σ = sigma_1000 √(1000 / n_k) (a run of n_k steps), its floor ``floor``. Returns the
+    status, the history and the run lengths."""
+    rng = np.random.default_rng(1)
+    history: list[IterationErrors] = []
+    while True:
+        n = rule.next_steps(history)
+        s = sigma_1000 * math.sqrt(BASE / n)
+        e = error_of(len(history)) + s * rng.standard_normal()
+        history.append(
+            IterationErrors((e,), (floor + s,), (s,), e, s, production_steps=n, total_steps=n)
+        )
+        status = rule.status(history)
+        if status is not None:
+            return status, history
+        assert len(history) < 10_000
+
+
+def rule(**kw) -> StopRule:
+    opts = dict(base_steps=BASE, max_steps=MAX, max_iterations=200)
+    opts.update(kw)
+    return StopRule(**opts)
+
+
+def test_does_not_stop_while_the_error_falls_by_more_than_the_noise_of_the_difference():
+    """The issue's case: an error that falls by ~0.005 per iteration with a run noise 0.01 at
+    the base length. The old rule (target noise 0.0145) stalls at once; the new rule lengthens
+    the runs and follows the fall to the floor."""
+    fall = lambda k: max(0.011, 0.11 - 0.005 * k)  # noqa: E731
+    status, history = drive(rule(), fall)
+    old, old_history = drive(rule(rule="target_noise", target_noise=(0.0145,)), fall)
+    assert old == "stalled" and len(old_history) <= 5
+    assert status == "converged", [round(h.aggregate, 4) for h in history]
+    # it converged where the floor is, ~15+ iterations in: near the end of the true fall
+    assert len(history) >= 15
+    assert history[-1].production_steps > BASE  # the runs grew as the steps got small
+
+
+def test_never_stops_as_stalled_before_the_runs_are_longest_and_flat():
+    """Checked at every prefix of a fall slower than the base noise: while some of the last two
+    steps exceed σ_diff, or the runs are not yet at their longest, the status is not stalled."""
+    r = rule()
+    _, history = drive(r, lambda k: max(0.03, 0.2 - 0.004 * k))
+    for k in range(2, len(history)):
+        h = history[: k + 1]
+        if r.status(h) == "stalled":
+            assert h[-1].production_steps == h[-2].production_steps == MAX
+            for j in (k, k - 1):
+                d = h[j - 1].error[0] - h[j].error[0]
+                assert d <= math.hypot(h[j].sigma[0], h[j - 1].sigma[0])
+
+
+def test_a_flat_error_above_the_floor_stalls_after_the_runs_reach_their_maximum():
+    """A residual that does not move (a cutoff inside the structure): the runs double to the
+    maximum, then it stops as stalled, long before max_iterations."""
+    status, history = drive(rule(), lambda k: 0.08)
+    steps = [h.production_steps for h in history]
+    assert status == "stalled", steps
+    assert steps[-1] == steps[-2] == MAX
+    assert steps == sorted(steps) and steps[0] == BASE
+    assert len(history) < 20
+
+
+def test_budgets_are_honoured():
+    """A slow endless fall stops at max_iterations; with a step budget at max_steps, having
+    spent at least the budget and less than the budget plus one longest run."""
+    slow = lambda k: 0.5 * math.exp(-0.01 * k) + 0.3  # noqa: E731
+    status, history = drive(rule(max_iterations=12, growth_sigmas=0.0), slow, sigma_1000=1e-4)
+    assert status == "max_iterations" and len(history) == 12
+    status, history = drive(rule(max_total_steps=30_000), slow, sigma_1000=1e-4)
+    spent = sum(h.total_steps for h in history)
+    assert status == "max_steps"
+    assert 30_000 <= spent < 30_000 + MAX
+
+
+def test_diverged_needs_growth_beyond_the_noise():
+    """Three rises by less than σ_diff are noise, three rises by 10 σ_diff diverge."""
+    r = rule()
+
+    def hist(errors, s):
+        return [IterationErrors((e,), (1e-4,), (s,), e, s, BASE, BASE) for e in errors]
+
+    rising = [0.1, 0.11, 0.12, 0.13]
+    assert r.status(hist(rising, 0.001)) == "diverged"
+    assert r.status(hist(rising, 0.05)) != "diverged"
+
+
+def test_run_length_doubles_only_when_the_step_is_within_the_noise():
+    r = rule()
+
+    def two(e0, e1, s, n=BASE):
+        return [IterationErrors((e,), (1e-4,), (s,), e, s, n, n) for e in (e0, e1)]
+
+    assert r.next_steps(two(0.2, 0.1, 0.001)) == BASE  # a step of 70 σ_diff: keep
+    assert r.next_steps(two(0.2, 0.199, 0.001)) == 2 * BASE  # 0.7 σ_diff: double
+    assert r.next_steps(two(0.2, 0.199, 0.001, n=MAX)) == MAX  # capped
+
+
+def test_damping_halves_alpha_only_where_the_update_oscillates():
+    a = np.ones(5)
+    # bins: same sign, flip, flip that shrank to a fifth (a dying overshoot), not updated, same
+    now, before = np.array([1, -1, 0.2, 0, -1]), np.array([1, 1, -1, 1, -1])
+    a1 = damp_oscillations(a, now, before, alpha_min=0.1)
+    np.testing.assert_array_equal(a1, [1, 0.5, 1, 1, 1])
+    regrown = damp_oscillations(a1, now, now, alpha_min=0.1, alpha_max=1.0)
+    np.testing.assert_array_equal(regrown, [1, 0.625, 1, 1, 1])
+    a2 = a1
+    for _ in range(10):
+        a2 = damp_oscillations(a2, np.array([-1] * 5), np.array([1] * 5), alpha_min=0.1)
+    np.testing.assert_allclose(a2, 0.1)
+
+
+def test_smoothing_keeps_the_height_of_a_peak_the_running_mean_flattens():
+    """A Gaussian first peak of ln(g/g_t) (4 bins wide) keeps its height within 3 % under the
+    local-cubic smoothing over 7 bins; the running mean over 7 bins lowers it by > 8 %."""
+    x = np.arange(60, dtype=float)
+    peak = np.exp(-0.5 * ((x - 20) / 4.0) ** 2)
+    assert abs(savitzky_golay(peak, 7)[20] - 1.0) < 0.03
+    assert running_mean(peak, 7)[20] < 0.92
+
+
+@pytest.mark.parametrize("bad", [dict(base_steps=0), dict(base_steps=MAX + 1)])
+def test_bad_rule_settings(bad):
+    with pytest.raises(ValueError):
+        rule(**bad)
