@@ -521,3 +521,33 @@ def test_fuzz_only_config_errors(base, data):
     else:
         scene_data = data.draw(_VALUES)
     _check(scene_data)
+
+
+def _star_scene() -> dict[str, Any]:
+    with open(ROOT / "configs" / "star_melt_small.toml", "rb") as fh:
+        return tomllib.load(fh)
+
+
+def test_best_route_is_the_default_of_the_star_scenes_and_needs_candidates():
+    """estimate.potential = "best" picks among estimate.compare: the shipped star scenes use it,
+    its routes are the candidates, and an empty compare is refused naming the key."""
+    for name in ("star_melt_small.toml", "star_melt.toml"):
+        scene = load_scene(ROOT / "configs" / name)
+        assert scene.estimate.potential == "best"
+        assert scene.estimate.routes == scene.estimate.compare and len(scene.estimate.routes) >= 2
+    data = _star_scene()
+    data["estimate"]["compare"] = []
+    with pytest.raises(ConfigError, match=r"estimate\.compare.*best"):
+        parse_scene(data, SRC)
+    data["estimate"].update(potential="fm", compare=["bi", "fm"])
+    assert parse_scene(data, SRC).estimate.routes == ("fm", "bi")
+
+
+def test_ibi_run_length_settings():
+    data = _star_scene()
+    data["estimate"]["ibi"] = {"steps": 5000, "max_steps": 4000}
+    with pytest.raises(ConfigError, match=r"estimate\.ibi\.max_steps.*>= steps"):
+        parse_scene(data, SRC)
+    data["estimate"]["ibi"] = {"steps": 5000}
+    ibi = parse_scene(data, SRC).estimate.ibi
+    assert ibi.alpha == 1.0 and ibi.max_steps is None and ibi.max_total_steps is None

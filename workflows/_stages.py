@@ -79,13 +79,29 @@ def _with_friction(scene) -> tuple[str, ...]:
     return ("friction",) if scene.estimate.friction.method == "green_kubo" else ()
 
 
+def _model_routes(scene) -> tuple[str, ...]:
+    """The routes the model stage reads: the chosen one, or for ``potential = "best"`` the
+    target RDF and every candidate (it runs each one briefly to choose)."""
+    est = scene.estimate
+    return ("rdf", *est.routes) if est.potential == "best" else (est.potential,)
+
+
 def model(source: str) -> Stage:
+    # "best" runs the candidates briefly: its settings and the candidates enter the key, for
+    # every potential, since the config keys are fixed per stage
     return Stage(
         "model",
         f"{_S}.estimate:run_model",
-        lambda scene: (source, scene.estimate.potential, *_with_friction(scene)),
-        ("estimate.potential", "estimate.friction"),
-        description="the CG model: chosen potential and friction",
+        lambda scene: (source, *_model_routes(scene), *_with_friction(scene)),
+        (
+            "estimate.potential",
+            "estimate.compare",
+            "estimate.select_ps",
+            "estimate.select_dt",
+            "estimate.friction",
+            "scene.seed",
+        ),
+        description="the CG model: chosen potential (or the best of compare) and friction",
         libraries=NUMERIC,
     )
 

@@ -832,9 +832,26 @@ class RdfEstimateTable(_Table):
 class IbiTable(_Table):
     """``[estimate.ibi]``: iterative Boltzmann inversion with the built-in engine."""
 
-    alpha: Real = Field(0.2, gt=0, le=1, description="update damping alpha")
-    max_iterations: StrictInt = Field(10, ge=1, le=1000, description="iteration limit")
-    steps: StrictInt = Field(20000, ge=100, le=_INT_MAX, description="engine steps per iteration")
+    alpha: Real = Field(
+        1.0,
+        gt=0,
+        le=1,
+        description="update damping alpha, halved per bin where the update oscillates",
+    )
+    max_iterations: StrictInt = Field(20, ge=1, le=1000, description="iteration limit")
+    steps: StrictInt = Field(
+        20000, ge=100, le=_INT_MAX, description="production steps of the first iteration"
+    )
+    max_steps: StrictInt | None = Field(
+        None,
+        ge=100,
+        le=_INT_MAX,
+        description="longest production run of an iteration, default 8 x steps (runs double "
+        "when the error's step is within the noise)",
+    )
+    max_total_steps: StrictInt | None = Field(
+        None, ge=100, le=_INT_MAX, description="engine-step budget of all iterations, default none"
+    )
     equilibration_steps: StrictInt = Field(
         2000, ge=0, le=_INT_MAX, description="engine steps discarded per iteration"
     )
@@ -846,8 +863,18 @@ class IbiTable(_Table):
         False, description="linear pressure correction toward the MD pressure"
     )
     smooth_window: StrictInt = Field(
-        0, ge=0, le=1000, description="running-mean window of the update in bins, 0 = none"
+        7,
+        ge=0,
+        le=1000,
+        description="window in bins of the local-cubic (Savitzky-Golay) smoothing of the "
+        "update, <= 3 = none",
     )
+
+    @model_validator(mode="after")
+    def _max_steps_not_below_steps(self) -> IbiTable:
+        if self.max_steps is not None and self.max_steps < self.steps:
+            raise _Problem(("max_steps",), f"must be >= steps ({self.steps})", self.max_steps)
+        return self
 
 
 class FmTable(_Table):
@@ -893,11 +920,27 @@ PotentialRoute = Literal["bi", "ibi", "fm"]
 class EstimateTable(_Table):
     """``[estimate]``: from the mapped trajectory to the CG model (DESIGN §5)."""
 
-    potential: PotentialRoute = Field(
-        "bi", description="conservative potential of the model: bi, ibi or fm"
+    potential: PotentialRoute | Literal["best"] = Field(
+        "bi",
+        description="conservative potential of the model: bi, ibi, fm, or best = the route of "
+        "compare with the lowest RDF error in a short engine run (ties within the errors broken "
+        "by the D error)",
     )
     compare: tuple[PotentialRoute, ...] = Field(
-        (), description="further potentials made and compared in the report"
+        (),
+        description="further potentials made and compared in the report (with potential = best: "
+        "the candidates)",
+    )
+    select_ps: Real = Field(
+        100.0,
+        gt=0,
+        description="potential = best: simulated time in ps of each candidate's selection run",
+    )
+    select_dt: Real = Field(
+        0.02,
+        gt=0,
+        description="potential = best: time step in ps of the selection runs (Shardlow "
+        "integrator, stable at the Green-Kubo friction)",
     )
     cutoff: Real | None = Field(
         None, gt=0, description="CG cutoff r_c in nm, default the mapping's cg_cutoff"
@@ -908,10 +951,23 @@ class EstimateTable(_Table):
     fm: FmTable = Field(default_factory=FmTable, description="force-matching settings")
     friction: FrictionTable = Field(default_factory=FrictionTable, description="friction")
 
+    @model_validator(mode="after")
+    def _best_needs_candidates(self) -> EstimateTable:
+        if self.potential == "best" and not self.compare:
+            raise _Problem(
+                ("compare",),
+                'is empty; potential = "best" chooses among the routes of compare: list them, '
+                'e.g. compare = ["bi", "ibi", "fm"]',
+                show=False,
+            )
+        return self
+
     @property
     def routes(self) -> tuple[str, ...]:
-        """The potential routes to make: the model's first, then those compared."""
-        return tuple(dict.fromkeys((self.potential, *self.compare)))
+        """The potential routes to make: the model's first, then those compared (with
+        potential = best: the candidates of compare)."""
+        first = () if self.potential == "best" else (self.potential,)
+        return tuple(dict.fromkeys((*first, *self.compare)))
 
 
 FrictionVariant = Literal["radial+transverse", "radial", "rescaled"]

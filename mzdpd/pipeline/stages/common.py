@@ -217,3 +217,34 @@ def load_potentials(path: Path) -> dict[tuple[str, str], PotentialTable]:
 def type_pairs(type_names: tuple[str, ...]) -> list[tuple[int, int]]:
     n = len(type_names)
     return [(i, j) for i in range(n) for j in range(i, n)]
+
+
+def md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
+    """MSD, D and VACF of the mapped MD beads, by the engine's estimator: the multiple-origin
+    MSD up to ``max_lag_ps`` (at most a quarter of the frames), D from the Einstein fit over 20–80
+    % of the longest lag (the CG side's default range when the lags match) with the error from
+    disjoint particle subsets."""
+    from mzdpd.analysis import diffusion_coefficient, msd_vacf_from_trajectory
+    from mzdpd.estimators import EstimatorError
+    from mzdpd.io.h5md import read_h5md
+    from mzdpd.validation.metrics import DiffusionMetric
+
+    sp = state_point(context)
+    cg = read_h5md(cg_trajectory(context), group="trajectory", frames=frames)
+    dt = sp["cg_sample_dt"]
+    max_lag = max(4, min(cg.n_frames // 4, round(max_lag_ps / dt)))
+    msd, vacf = msd_vacf_from_trajectory(
+        cg.position, cg.velocity, dt, max_lag, box=cg.box[0], types=cg.species
+    )
+    try:
+        fit = diffusion_coefficient(msd)
+    except ValueError as exc:
+        raise EstimatorError(
+            f"{cg_trajectory(context)}: {cg.n_frames} frames every {dt:g} ps are too few for "
+            f"the MSD up to {max_lag_ps:g} ps ({exc}); map a longer trajectory or store "
+            "frames more often"
+        ) from None
+    d = DiffusionMetric(
+        fit.D, fit.D_error, fit_range=tuple(fit.fit_range), error_method=fit.error_method
+    )
+    return {"msd": msd, "vacf": vacf, "D": d, "n_frames": cg.n_frames}

@@ -5,6 +5,7 @@ engine runs) and ``potential`` (workflow ``static``: the potentials without fric
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from typing import Any
 
@@ -137,6 +138,8 @@ def run_ibi(context) -> dict[str, Any]:
         friction=WeightFriction(ibi.gamma),
         alpha=ibi.alpha,
         max_iterations=ibi.max_iterations,
+        max_production_steps=ibi.max_steps,
+        max_total_steps=ibi.max_total_steps,
         pressure_target=pressure.get("mean") if ibi.pressure_correction else None,
         smooth_window=ibi.smooth_window,
         dt=ibi.dt,
@@ -163,6 +166,10 @@ def run_ibi(context) -> dict[str, Any]:
     with atomic_h5(context.folder / "iterations.h5") as f:
         f["error"] = result.errors
         f["error_noise"] = np.array([it.error_noise for it in result.iterations])
+        f["error_sigma"] = np.array(
+            [h.aggregate_sigma for h in estimator.history(result.iterations)]
+        )
+        f["production_steps"] = np.array([it.production_steps for it in result.iterations])
         f["pressure"] = np.array([it.pressure for it in result.iterations])
         f["pressure"].attrs["unit"] = "kJ mol-1 nm-3"
         for a, b in tables:
@@ -310,18 +317,156 @@ def build_cg_model(context, route: str, variant: str = "radial+transverse", scal
     )
 
 
+SELECTION_FILE = "route_selection.json"
+
+
+def choose_route(candidates: list[dict[str, Any]]) -> tuple[str, str]:
+    """The route of the lowest RDF error among ``candidates`` (dicts with ``potential``,
+    ``rdf_error``, ``rdf_error_err``, ``diffusion_rel_error``; unstable runs have NaN errors and
+    never win while another is stable), ties broken by the D error: every route whose RDF error
+    is within √(σ_i² + σ_best²) of the lowest is tied, and the tied one with the smallest
+    |D_CG/D_MD − 1| wins (a NaN D error counts as the largest). Returns (route, reason)."""
+
+    def finite(x: Any) -> float:
+        x = float(x) if x is not None else math.nan
+        return x if math.isfinite(x) else math.inf
+
+    stable = [c for c in candidates if math.isfinite(finite(c["rdf_error"]))]
+    if not stable:
+        raise EstimatorError(
+            'estimate.potential = "best": every candidate route blew up in its selection run '
+            f"({[c['potential'] for c in candidates]}); name a route or lower dpd.dt"
+        )
+    best = min(stable, key=lambda c: finite(c["rdf_error"]))
+    s_best = finite(best.get("rdf_error_err")) if best.get("rdf_error_err") is not None else 0.0
+    tied = []
+    for c in stable:
+        s_c = c.get("rdf_error_err") or 0.0
+        if finite(c["rdf_error"]) - finite(best["rdf_error"]) <= math.hypot(s_best, s_c):
+            tied.append(c)
+    winner = min(tied, key=lambda c: (finite(c.get("diffusion_rel_error")), finite(c["rdf_error"])))
+    others = [c for c in stable if c is not winner]
+    if not others:
+        return winner["potential"], f"{winner['potential']}: the only stable candidate"
+    runner = min(others, key=lambda c: finite(c["rdf_error"]))
+    if len(tied) > 1:
+        names = ", ".join(c["potential"] for c in tied)
+        reason = (
+            f"{winner['potential']}: RDF errors of {names} tied within their uncertainties "
+            f"(lowest {finite(best['rdf_error']):.3g}); the lowest D error "
+            f"{finite(winner.get('diffusion_rel_error')):.3g} decides"
+        )
+    else:
+        reason = (
+            f"{winner['potential']}: RDF error {finite(winner['rdf_error']):.3g} ± "
+            f"{s_best:.2g}, lower than {runner['potential']} "
+            f"({finite(runner['rdf_error']):.3g} ± {runner.get('rdf_error_err') or 0.0:.2g}) by "
+            f"{finite(runner['rdf_error']) - finite(winner['rdf_error']):.3g}"
+        )
+    return winner["potential"], reason
+
+
+def select_route(context) -> dict[str, Any]:
+    """``estimate.potential = "best"``: one short engine run per candidate of
+    ``estimate.compare`` (its potential with the radial + transverse friction, Shardlow with
+    Δt = ``estimate.select_dt``, ``estimate.select_ps`` of production after a tenth of that of
+    equilibration, from the last mapped MD frame) against the target
+    RDF and the MD diffusion coefficient; :func:`choose_route` picks the model's route. Writes
+    ``route_selection.json`` and returns its content."""
+    from mzdpd.io.atomic import atomic_write_json, finite_or_none
+    from mzdpd.pipeline.stages.common import md_dynamics
+    from mzdpd.validation.sweep import engine_sweep
+
+    scene, sp = context.scene, state_point(context)
+    est = scene.estimate
+    target = load_rdf(context.input("rdf") / RDF_FILE)
+    max_lag = est.select_ps / 4.0
+    d_md = md_dynamics(context, skipped_frames(context), max_lag_ps=max_lag)["D"]
+    start = cg_start_state(context)
+    rows = []
+    for route in est.routes:
+        result = engine_sweep(
+            build_cg_model(context, route),
+            start,
+            sp["kT"],
+            [("shardlow", est.select_dt)],
+            est.select_ps,
+            seed=scene.scene.seed,
+            reference_rdf=(target["r"], target["g"], target["g_error"]),
+            reference_diffusion=(d_md.value, d_md.error),
+            equilibration_ps=0.1 * est.select_ps,
+            rdf_r_max=float(target["edges"][-1]),
+            max_lag_ps=max_lag,
+            fit_range=tuple(d_md.fit_range),
+        )
+        row = result.rows[0]
+        rows.append(
+            {
+                "potential": route,
+                **{
+                    k: row.get(k)
+                    for k in (
+                        "status",
+                        "rdf_error",
+                        "rdf_error_err",
+                        "diffusion",
+                        "diffusion_err",
+                        "diffusion_rel_error",
+                        "diffusion_rel_error_err",
+                        "simulated_ps",
+                        "wall_s",
+                    )
+                },
+            }
+        )
+        context.log(
+            f"selection run {route}: rdf_error {row['rdf_error']:.3g}, D error "
+            f"{row.get('diffusion_rel_error', math.nan):.3g}"
+        )
+    winner, reason = choose_route(rows)
+    out = {
+        "winner": winner,
+        "reason": reason,
+        "select_ps": est.select_ps,
+        "diffusion_md": {"value": d_md.value, "error": d_md.error},
+        "candidates": rows,
+    }
+    atomic_write_json(context.folder / SELECTION_FILE, finite_or_none(out))
+    return out
+
+
 def run_model(context) -> dict[str, Any]:
-    """The CG model: the chosen potential and the friction, with provenance."""
+    """The CG model: the chosen potential (``best``: the winner of :func:`select_route`) and
+    the friction, with provenance."""
     route = context.scene.estimate.potential
+    out: dict[str, Any] = {}
+    if route == "best":
+        selection = select_route(context)
+        route = selection["winner"]
+        out["selection"] = {k: selection[k] for k in ("winner", "reason", "candidates")}
+        context.log(f"best route: {selection['reason']}")
     model = build_cg_model(context, route)
     model.save(context.folder / MODEL_FILE)
-    return {"potential": route, "friction": context.scene.estimate.friction.method}
+    return {"potential": route, "friction": context.scene.estimate.friction.method, **out}
+
+
+def model_route(context) -> str:
+    """The potential route of the model stage's model (for ``best``, the route it chose)."""
+    route = context.scene.estimate.potential
+    if route != "best":
+        return route
+    return context.input_summary("model")["potential"]
 
 
 def run_potential(context) -> dict[str, Any]:
     """Workflow ``static``: the potentials of every route in one file (groups
     ``<route>_<a>-<b>``), and a model of the chosen one (friction as configured)."""
     est = context.scene.estimate
+    if est.potential == "best":
+        raise EstimatorError(
+            'estimate.potential = "best" needs the engine runs of a dynamics workflow; the '
+            "static workflow has none: name a route (bi, ibi or fm)"
+        )
     tables = {}
     for route in est.routes:
         for (a, b), table in load_potentials(context.input(route) / POTENTIAL_FILE).items():

@@ -23,13 +23,12 @@ from typing import Any
 import h5py
 import numpy as np
 
-from mzdpd.estimators import EstimatorError
 from mzdpd.io.atomic import atomic_h5, atomic_write_json, finite_or_none
-from mzdpd.io.h5md import read_h5md
 from mzdpd.pipeline.stages.common import (
     cg_start_state,
     cg_trajectory,
     load_rdf,
+    md_dynamics,
     skipped_frames,
     state_point,
 )
@@ -39,39 +38,11 @@ from mzdpd.pipeline.stages.estimate import (
     RDF_FILE,
     build_cg_model,
     load_potentials,
+    model_route,
 )
 
 VALIDATION_FILE = "validation.json"
 CURVES_FILE = "curves.h5"
-
-
-def _md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
-    """MSD, D and VACF of the mapped MD beads, by the engine's estimator: the multiple-origin
-    MSD up to ``max_lag_ps`` (at most a quarter of the frames), D from the Einstein fit over 20–80
-    % of the longest lag (the CG side's default range when the lags match) with the error from
-    disjoint particle subsets."""
-    from mzdpd.analysis import diffusion_coefficient, msd_vacf_from_trajectory
-    from mzdpd.validation.metrics import DiffusionMetric
-
-    sp = state_point(context)
-    cg = read_h5md(cg_trajectory(context), group="trajectory", frames=frames)
-    dt = sp["cg_sample_dt"]
-    max_lag = max(4, min(cg.n_frames // 4, round(max_lag_ps / dt)))
-    msd, vacf = msd_vacf_from_trajectory(
-        cg.position, cg.velocity, dt, max_lag, box=cg.box[0], types=cg.species
-    )
-    try:
-        fit = diffusion_coefficient(msd)
-    except ValueError as exc:
-        raise EstimatorError(
-            f"{cg_trajectory(context)}: {cg.n_frames} frames every {dt:g} ps are too few for "
-            f"the MSD up to {max_lag_ps:g} ps ({exc}); map a longer trajectory or store "
-            "frames more often"
-        ) from None
-    d = DiffusionMetric(
-        fit.D, fit.D_error, fit_range=tuple(fit.fit_range), error_method=fit.error_method
-    )
-    return {"msd": msd, "vacf": vacf, "D": d, "n_frames": cg.n_frames}
 
 
 def _curve(result, name: str) -> np.ndarray:
@@ -90,6 +61,38 @@ def _cg_observables(folder) -> dict[str, Any]:
             if group in f:
                 out[group] = {n: f[group][n][()] for n in names}
     out["summary"] = json.loads((folder / "summary.json").read_text())
+    return out
+
+
+def _route_choice(
+    context, route: str, variant_rows: list[dict[str, Any]], notes: list[str]
+) -> dict[str, Any]:
+    """Which potential route the model has and why: the model stage's selection for
+    ``estimate.potential = "best"`` (its short runs), checked against this stage's full-length
+    variant runs (radial + transverse friction) of every route."""
+    out: dict[str, Any] = {"value": route, "chosen_by": context.scene.estimate.potential}
+    selection = context.input_summary("model").get("selection")
+    if selection is None:
+        return out
+    out["reason"] = selection["reason"]
+    out["selection_runs"] = selection["candidates"]
+    notes.append(f'model potential "best": {selection["reason"]} (selection runs)')
+    full = {
+        row["potential"]: row
+        for row in variant_rows
+        if row["friction"] == "radial+transverse" and math.isfinite(row.get("rdf_error", math.nan))
+    }
+    if route in full and len(full) > 1:
+        lowest = min(full, key=lambda k: full[k]["rdf_error"])
+        out["lowest_rdf_error_in_validation"] = lowest
+        if lowest != route:
+            a, b = full[route], full[lowest]
+            notes.append(
+                f'model potential "best" = {route}, but in the full-length validation runs '
+                f"{lowest} has the lower RDF error ({b['rdf_error']:.3g} against "
+                f"{a['rdf_error']:.3g}): the selection runs (estimate.select_ps) may be too "
+                "short to tell them apart"
+            )
     return out
 
 
@@ -114,7 +117,7 @@ def run(context) -> dict[str, Any]:
     cg = _cg_observables(context.input("dpd"))
     # the MD MSD over the lags of the CG MSD, so both D come from the same fit range
     md_lag_ps = float(cg["msd"]["lag_time"][-1])
-    md = _md_dynamics(context, frames, max_lag_ps=md_lag_ps)
+    md = md_dynamics(context, frames, max_lag_ps=md_lag_ps)
     D_md = md["D"]
     if abs(md["D"].fit_range[1] - 0.8 * md_lag_ps) > 0.05 * md_lag_ps:
         notes.append(
@@ -221,7 +224,8 @@ def run(context) -> dict[str, Any]:
     # ---- error against run time: the engine ------------------------------------------------
     dts = val.sweep_dt or tuple(dpd.dt * f for f in (0.5, 1.0, 2.0, 4.0))
     sweep_ps = val.sweep_ps or cg_ps
-    model = build_cg_model(context, scene.estimate.potential)
+    route = model_route(context)
+    model = build_cg_model(context, route)
     sweep = engine_sweep(
         model,
         start,
@@ -254,6 +258,7 @@ def run(context) -> dict[str, Any]:
         "kT": sp["kT"],
         "error_vs_runtime": {"engine": engine_rows, "estimators": estimator_rows},
         "variants": variant_rows,
+        "model_potential": _route_choice(context, route, variant_rows, notes),
     }
     atomic_write_json(
         context.folder / VALIDATION_FILE, finite_or_none({"metrics": metrics, "notes": notes})
@@ -298,7 +303,7 @@ def _estimator_rows(
         err = rdf_error(target["r"], rdf.g[0, 0], target["g"][0, 0], est.cutoff, rdf.g_error[0, 0])
         row["rdf_error"], row["rdf_s"] = err.value, time.perf_counter() - t0
         t0 = time.perf_counter()
-        md = _md_dynamics(context, sel, max_lag_ps=max_lag_ps)
+        md = md_dynamics(context, sel, max_lag_ps=max_lag_ps)
         d = relative_error(md["D"].value, md["D"].error, D_md.value, None)
         row["diffusion_md"], row["diffusion_rel_error"] = md["D"].value, d.value
         row["diffusion_s"] = time.perf_counter() - t0
