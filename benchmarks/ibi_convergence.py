@@ -1,0 +1,163 @@
+"""Benchmark (issue 17): IBI error against wall time, the old stop rule against the new one.
+
+The target: a melt of 64 Grest–Kremer stars (f = 6 arms of n = 4 beads, ρσ³ = 0.85, k_BT = ε),
+simulated with OpenMM by mzdpd's own ``md`` stage and mapped to one bead per star on the fly,
+then the ``rdf`` stage (the scene is configs/star_melt_small.toml with 64 stars, written to the
+run folder; ``--run-dir`` reuses a folder, so the MD runs once). Both IBI runs start from the
+same BI potential and the same mapped MD frame, r_c = ``--cutoff`` (6 σ = 6 nm by default):
+
+* ``old``: the rule before issue 17: α = 0.2, fixed 400 ps runs (20000 steps of 0.02 ps),
+  stalled when the error moved by less than the target noise over two iterations;
+* ``new``: α = 1 with per-bin damping where the update oscillates, Savitzky–Golay smoothing
+  (7 bins), runs that double (to 8×) when a step is within the noise of the difference, stalled
+  only at the longest runs.
+
+For each it prints, per iteration, the cumulative wall time, the run length and
+ε = ∫|g_CG − g_MD| dr / ∫ g_MD dr over the whole target range and over the first shell
+[0, ``--shell``], then one JSON line per rule.
+
+Reproduce:
+    python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench     # full (tens of minutes)
+    python benchmarks/ibi_convergence.py --smoke                        # a 2-minute smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENE = ROOT / "configs" / "star_melt_small.toml"
+
+
+def parse(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--run-dir", type=Path, default=None, help="run folder (default: a temp dir)")
+    p.add_argument("--stars", type=int, default=64)
+    p.add_argument("--cutoff", type=float, default=6.0, help="IBI cutoff r_c in nm (= σ)")
+    p.add_argument("--shell", type=float, default=3.5, help="end of the first shell in nm")
+    p.add_argument("--md-steps", type=int, default=200000, help="MD production steps")
+    p.add_argument("--md-equil", type=int, default=20000, help="MD equilibration steps")
+    p.add_argument("--steps", type=int, default=20000, help="IBI production steps (first)")
+    p.add_argument("--max-iterations", type=int, default=20)
+    p.add_argument("--rules", default="old,new")
+    p.add_argument("--smoke", action="store_true", help="tiny MD and IBI runs (a check only)")
+    return p.parse_args(argv)
+
+
+def scene_text(args: argparse.Namespace) -> str:
+    text = SCENE.read_text()
+    cg_cutoff = max(args.cutoff + 1.0, 4.8)
+    for pattern, value in (
+        (r"^name = .*$", 'name = "ibi_convergence"'),
+        (r"^n_stars = .*$", f"n_stars = {args.stars}"),
+        (r"^cg_cutoff = .*$", f"cg_cutoff = {cg_cutoff}"),
+        (r"^cutoff = .*$", f"cutoff = {args.cutoff}"),
+        (r"^production_steps = .*$", f"production_steps = {args.md_steps}"),
+        (r"^equilibration_steps = 20000.*$", f"equilibration_steps = {args.md_equil}"),
+        (r"^checkpoint_interval = .*$", f"checkpoint_interval = {max(args.md_steps // 4, 100)}"),
+        (r"^atom_interval = .*$", f"atom_interval = {max(args.md_steps // 4, 100)}"),
+    ):
+        text, n = re.subn(pattern, value, text, count=1, flags=re.M)
+        if n != 1:
+            raise SystemExit(f"{SCENE}: no line matches {pattern!r}; update the benchmark")
+    return text
+
+
+def target(args: argparse.Namespace, run_dir: Path):
+    from mzdpd.config import load_scene
+    from mzdpd.dpd.initial_state import state_from_h5md
+    from mzdpd.pipeline.runner import Pipeline
+    from mzdpd.pipeline.stages.common import CG_TRAJECTORY, STATE_POINT, load_rdf
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / "ibi_convergence.toml"
+    path.write_text(scene_text(args))
+    scene = load_scene(path)
+    Pipeline(scene, run_dir / "run", until="rdf").run(echo=lambda m: print(m, file=sys.stderr))
+    rdf = load_rdf(run_dir / "run" / "rdf" / "rdf.h5")
+    sp = json.loads((run_dir / "run" / "md" / STATE_POINT).read_text())
+    start = state_from_h5md(run_dir / "run" / "md" / CG_TRAJECTORY, group="trajectory", wrap=True)
+    return rdf, sp, start
+
+
+def run_rule(rule: str, args, rdf, sp, start) -> dict:
+    from mzdpd.estimators import IterativeBoltzmannInversion
+    from mzdpd.model import WeightFriction
+
+    options = {
+        "old": dict(alpha=0.2, stop_rule="target_noise", damp_oscillations=False, smooth_window=0),
+        "new": dict(alpha=1.0, smooth_window=7),
+    }[rule]
+    ibi = IterativeBoltzmannInversion(
+        rdf["r"],
+        rdf["g"][0, 0],
+        rdf["g_error"][0, 0],
+        sp["kT"],
+        args.cutoff,
+        bead_type=rdf["type_names"][0],
+        mass=sp["bead_type_masses"][0],
+        friction=WeightFriction(10.0),
+        max_iterations=args.max_iterations,
+        dt=0.02,
+        equilibration_steps=args.steps // 10,
+        production_steps=args.steps,
+        seed=2026,
+        **options,
+    )
+    r, g_md = np.asarray(rdf["r"]), np.asarray(rdf["g"][0, 0])
+    shell = r < args.shell
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = ibi.run(start)
+    rows, wall = [], 0.0
+    for it in result.iterations:
+        wall += it.wall_s
+        eps_shell = float(np.sum(np.abs(it.rdf_g[shell] - g_md[shell])) / np.sum(g_md[shell]))
+        rows.append(
+            {
+                "iteration": it.index,
+                "wall_s": round(wall, 2),
+                "production_steps": it.production_steps,
+                "error": round(it.error, 5),
+                "noise": round(it.error_noise, 5),
+                "error_first_shell": round(eps_shell, 5),
+            }
+        )
+        print(f"{rule:>4} {json.dumps(rows[-1])}", file=sys.stderr)
+    best = result.best
+    return {
+        "rule": rule,
+        "status": result.status,
+        "iterations": len(result.iterations),
+        "wall_s": round(time.perf_counter() - t0, 2),
+        "best_iteration": result.best_index,
+        "best_error": best.error,
+        "best_error_first_shell": rows[result.best_index]["error_first_shell"],
+        "noise": best.error_noise,
+        "trace": rows,
+    }
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    if args.smoke:
+        args.md_steps, args.md_equil, args.steps, args.max_iterations = 4000, 2000, 500, 3
+    run_dir = args.run_dir or Path(tempfile.mkdtemp(prefix="ibi_convergence_"))
+    rdf, sp, start = target(args, run_dir)
+    for rule in args.rules.split(","):
+        print(json.dumps(run_rule(rule.strip(), args, rdf, sp, start)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
