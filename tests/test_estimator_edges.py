@@ -285,8 +285,9 @@ def test_ibi_that_blows_up_in_its_first_iteration_raises_naming_it(hard_core_tar
 
 
 def test_ibi_on_an_impossible_target_stops_and_says_so(hard_core_target):
+    # runs may double once (to 600 steps): the stall rule needs two runs at the longest length
     with pytest.warns(EstimatorWarning, match=r"IBI stalled at error") as record:
-        result = run_ibi(hard_core_target, 0.02)
+        result = run_ibi(hard_core_target, 0.02, max_production_steps=600)
     assert result.status == "stalled" and not result.converged
     assert result.best.error > 10 * result.best.error_noise  # far from the target: said
     assert any("pairs not converged: A-A" in str(w.message) for w in record)
