@@ -55,7 +55,7 @@ def parse(argv=None) -> argparse.Namespace:
 
 def scene_text(args: argparse.Namespace) -> str:
     text = SCENE.read_text()
-    cg_cutoff = max(args.cutoff + 1.0, 4.8)
+    cg_cutoff = args.cutoff + 0.1  # the 64-star box edge is 12.3 nm: below its half
     for pattern, value in (
         (r"^name = .*$", 'name = "ibi_convergence"'),
         (r"^n_stars = .*$", f"n_stars = {args.stars}"),
