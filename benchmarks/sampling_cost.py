@@ -1,0 +1,123 @@
+"""Cost of the engine's MSD/VACF sampling against its stepping (issue #16 item 2).
+
+Runs the CG model of a finished run folder (``model/model.h5``, started from the last frame of
+``md/cg.h5md``) with the star_melt_small ``[dpd]`` settings by default (shardlow, Δt = 0.02 ps,
+MSD and VACF every 5 steps over 400 lags), in one process, three ways:
+
+* ``plain``: no samplers (the stepping alone);
+* ``empty``: a sampler that does nothing, every ``interval`` steps (what breaking the compiled
+  loop at each sample costs by itself);
+* ``correlation``: the MSD and VACF samplers the ``dpd`` stage builds.
+
+Each is timed ``repeats`` times (best kept: the machine may be shared), after a warm-up run that
+loads the kernels. Sampling cost = (t_correlation − t_plain) / t_plain. Runs whichever ``mzdpd``
+is importable, so the linear correlator of an older tree can be timed with PYTHONPATH.
+
+Reproduce (after ``mzdpd run configs/star_melt_small.toml --out RUN --until dpd``):
+    python benchmarks/sampling_cost.py RUN --threads 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import time
+from pathlib import Path
+
+import numba
+
+
+class _Empty:
+    def __init__(self, interval: int) -> None:
+        self.interval = interval
+
+    def sample(self, state) -> None:
+        pass
+
+
+def _correlation_sampler(n: int, types, lags: int, interval: int, dt: float):
+    from mzdpd.analysis import (
+        CorrelationSampler,
+        MeanSquaredDisplacement,
+        VelocityAutocorrelation,
+    )
+
+    kwargs = {"types": types}
+    if "linear_lags" in inspect.signature(MeanSquaredDisplacement).parameters:
+        kwargs["linear_lags"] = ARGS.linear_lags
+    msd = MeanSquaredDisplacement(n, lags, interval * dt, **kwargs)
+    vacf = VelocityAutocorrelation(n, lags, interval * dt, **kwargs)
+    return CorrelationSampler(msd, vacf, interval)
+
+
+def main() -> None:
+    global ARGS
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run", type=Path, help="run folder with model/ and md/ (or map/)")
+    parser.add_argument("--integrator", default="shardlow")
+    parser.add_argument("--dt", type=float, default=0.02)
+    parser.add_argument("--steps", type=int, default=20000)
+    parser.add_argument("--interval", type=int, default=5)
+    parser.add_argument("--lags", type=int, default=400)
+    parser.add_argument("--linear-lags", type=int, default=32)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1)
+    ARGS = args = parser.parse_args()
+
+    from mzdpd.dpd.engine import DPDEngine
+    from mzdpd.dpd.initial_state import state_from_h5md
+    from mzdpd.model import CGModel
+
+    numba.set_num_threads(args.threads)
+    model = CGModel.load(args.run / "model" / "model.h5")
+    candidates = (args.run / "md" / "cg.h5md", args.run / "map" / "cg.h5md")
+    trajectory = next(p for p in candidates if p.is_file())
+    start = state_from_h5md(trajectory, group="trajectory", wrap=True)
+    engine = DPDEngine(model, integrator=args.integrator, dt=args.dt, kT=1.0, seed=2026)
+    start = engine.run(start, 200).state
+
+    def timed(make_samplers) -> tuple[float, float]:
+        best_wall = best_cpu = float("inf")
+        for _ in range(args.repeats):
+            samplers = make_samplers()
+            cpu0, wall0 = time.process_time(), time.perf_counter()
+            engine.run(start, args.steps, thermo_interval=20, samplers=samplers)
+            best_wall = min(best_wall, time.perf_counter() - wall0)
+            best_cpu = min(best_cpu, time.process_time() - cpu0)
+        return best_wall, best_cpu
+
+    n = start.n_particles
+    modes = {
+        "plain": list,
+        "empty": lambda: [_Empty(args.interval)],
+        "correlation": lambda: [
+            _correlation_sampler(n, start.types, args.lags, args.interval, args.dt)
+        ],
+    }
+    # load every kernel before timing
+    for make in modes.values():
+        engine.run(start, 2 * args.interval, samplers=make())
+    results = {name: timed(make) for name, make in modes.items()}
+    plain_wall, plain_cpu = results["plain"]
+    row = {
+        "n_particles": n,
+        "threads": numba.get_num_threads(),
+        "steps": args.steps,
+        "interval": args.interval,
+        "lags": args.lags,
+        "linear_lags": args.linear_lags,
+        **{f"{k}_us_per_step": round(v[0] / args.steps * 1e6, 2) for k, v in results.items()},
+        **{f"{k}_cpu_us_per_step": round(v[1] / args.steps * 1e6, 2) for k, v in results.items()},
+        "loop_break_cost": round(results["empty"][0] / plain_wall - 1.0, 4),
+        "sampling_cost": round(results["correlation"][0] / plain_wall - 1.0, 4),
+        "sampling_cost_cpu": round(results["correlation"][1] / plain_cpu - 1.0, 4),
+    }
+    print(json.dumps(row), flush=True)
+
+
+ARGS: argparse.Namespace
+
+
+if __name__ == "__main__":
+    main()
