@@ -29,6 +29,7 @@ import math
 import warnings
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from mzdpd.analysis._arrays import divide_or_zero, read_only
@@ -48,6 +49,11 @@ __all__ = [
 #: :func:`unwrap_positions` warns when a particle moves more than this fraction of a box edge
 #: between frames (the minimum image fails beyond one half).
 UNWRAP_WARN_FRACTION = 0.4
+
+#: Below this many particles the streaming correlators' kernels run on one numba thread: waking
+#: a second thread for every frame cost 55 times the stepping of a 32-bead melt on 2 loaded
+#: cores (benchmarks/sampling_cost.py: 6.5 ms per step against 0.12 ms; 53 μs on one thread).
+PARALLEL_FROM_PARTICLES = 2000
 
 
 @dataclass(frozen=True)
@@ -173,7 +179,14 @@ class _RingCorrelator:
         head = self._n_frames % self.n_lags
         self._ring[head] = values
         n_valid = min(self._n_frames + 1, self.n_lags)
-        self._sums += self._kernel(self._ring, head, n_valid, self._groups, self._n_groups)
+        threads = numba.get_num_threads()
+        if self.n_particles < PARALLEL_FROM_PARTICLES and threads > 1:
+            numba.set_num_threads(1)  # the sums do not depend on the thread count
+        try:
+            sums = self._kernel(self._ring, head, n_valid, self._groups, self._n_groups)
+        finally:
+            numba.set_num_threads(threads)
+        self._sums += sums
         self._n_origins[:n_valid] += 1
         self._n_frames += 1
 
