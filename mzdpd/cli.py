@@ -25,8 +25,23 @@ EXIT_TERMINATED = 143
 EXIT_INTERNAL = 1
 
 
+def interrupt_behind(exc: BaseException) -> BaseException | None:
+    """The SIGINT/SIGTERM interrupt that ``exc`` stands for, if any: the exception itself, or one
+    in its cause/context chain. A signal that lands while a compiled (numba) function returns
+    makes CPython raise ``SystemError: ... returned a result with an exception set`` with the
+    KeyboardInterrupt as its cause; that is an interrupt, not a bug."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, (Terminated, KeyboardInterrupt)):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
 def exit_status(exc: BaseException) -> int:
     """The exit status of a command that ``exc`` ended: the one table of them."""
+    exc = interrupt_behind(exc) or exc
     from mzdpd.dpd.engine import SimulationBlowUp
     from mzdpd.errors import MzdpdError
 
@@ -397,6 +412,13 @@ def _main(args) -> int:
         reason = exc.strerror or str(exc)
         return fail(f"{name}: {reason}" if name else reason, exc)
     except Exception as exc:
+        interrupt = interrupt_behind(exc)
+        if isinstance(interrupt, Terminated):
+            return fail(
+                "terminated (SIGTERM); finished outputs are kept, partial ones removed", interrupt
+            )
+        if isinstance(interrupt, KeyboardInterrupt):
+            return fail("interrupted; finished outputs are kept, partial ones removed", interrupt)
         # a bug: one line instead of a traceback, which MZDPD_DEBUG=1 shows
         if os.environ.get("MZDPD_DEBUG"):
             raise

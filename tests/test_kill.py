@@ -243,6 +243,10 @@ def _differences(a: Path, b: Path, ignore: re.Pattern = TIMING) -> list[str]:
         return [] if x == y else [f"{a.name}: JSON differs beyond timings"]
     else:
         return [] if a.read_bytes() == b.read_bytes() else [f"{a.name}: bytes differ"]
+    # timings stored as arrays (an IBI iteration's wall_s): the last name of the key decides
+    x, y = (
+        {k: v for k, v in d.items() if not ignore.search(re.split(r"[/@]", k)[-1])} for d in (x, y)
+    )
     out = [f"{a.name}: {k} only in one run" for k in sorted(set(x) ^ set(y))]
     for key in sorted(set(x) & set(y)):
         u, v = np.asarray(x[key]), np.asarray(y[key])

@@ -1031,7 +1031,7 @@ PotentialRoute = Literal["bi", "ibi", "fm"]
 class EstimateTable(_Table):
     """``[estimate]``: from the mapped trajectory to the CG model (docs/design.md §5)."""
 
-    potential: PotentialRoute | Literal["best"] = Field(
+    potential: Literal["bi", "ibi", "fm", "best"] = Field(
         "bi",
         description="conservative potential of the model: bi, ibi, fm, or best = the route of "
         "compare with the lowest RDF error in a short engine run (ties within the errors broken "
