@@ -4,6 +4,7 @@ killed run that resumes to the same files as an uninterrupted one."""
 from __future__ import annotations
 
 import os
+import threading
 
 import h5py
 import numpy as np
@@ -250,3 +251,51 @@ def test_segments_join_block_by_block(tmp_path, monkeypatch):
     for k, frame in enumerate(frames):
         np.testing.assert_array_equal(out_pairs.frame(k).pairs, frame.pairs)
         np.testing.assert_array_equal(out_pairs.frame(k).values, frame.values)
+
+
+def test_a_starved_idle_priority_mapper_is_raised_to_normal_priority(melt):
+    """An idle-priority worker gets no cycles on a machine whose cores are all busy, and OpenMM,
+    waiting for a free queue slot, would stall with it: when the oldest frame waits longer than
+    ``starved_after_s`` the worker goes back to SCHED_OTHER, and every frame is still written, in
+    order. The segment selector below holds the worker on its first frame until the driving
+    thread has given up waiting, as a starved worker would be held."""
+    from mzdpd.md.reporters import CGMappingReporter, idle_priority_available
+
+    assert idle_priority_available()
+    scheme = MappingScheme.per_molecule(melt.molecule_of_atom, melt.masses)
+    release = threading.Event()
+    written: list[int] = []
+
+    class Segment:
+        def append(self, step, *args, **kwargs):
+            written.append(step)
+
+    def writer_for_step(step):
+        release.wait(timeout=30.0)
+        return Segment()
+
+    reporter = CGMappingReporter(
+        Mapper(scheme, None, 1.0),
+        10,
+        writer_for_step,
+        0.005,
+        background=True,
+        max_pending=1,
+        starved_after_s=0.2,
+    )
+    x = melt.positions
+    box = np.asarray(melt.box, dtype=float)
+    v = np.zeros_like(x)
+    try:
+        assert reporter._pool.submit(lambda: os.sched_getscheduler(0)).result() == os.SCHED_IDLE
+        reporter._submit(0, x, v, np.zeros_like(x), box)
+        timer = threading.Timer(1.0, release.set)
+        timer.start()
+        reporter._submit(10, x, v, np.zeros_like(x), box)  # waits > 0.2 s: raises the worker
+        policy = reporter._pool.submit(lambda: os.sched_getscheduler(0)).result()
+    finally:
+        release.set()
+        reporter.close()
+    assert reporter.worker_raised
+    assert policy == os.SCHED_OTHER
+    assert written == [0, 10]

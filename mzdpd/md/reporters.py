@@ -50,15 +50,35 @@ def idle_priority_available() -> bool:
     return bool(result and result[0])
 
 
-def _mapper_thread_setup() -> None:
+#: Seconds the thread driving OpenMM waits for the oldest queued frame before it decides the
+#: idle-priority mapper is starved and raises it to normal priority.
+STARVED_MAPPER_WAIT_S = 2.0
+
+
+def _mapper_thread_setup(native_ids: list[int]) -> None:
     """The mapper worker maps on one numba thread (numba's thread count is per calling thread)
     at idle priority: it uses the cycles OpenMM's threads leave idle between their barriers
     and never delays them. At normal priority it preempted them mid-step, and with two
-    OpenMM threads on two cores a frame with pair forces cost more than mapping inline."""
+    OpenMM threads on two cores a frame with pair forces cost more than mapping inline.
+    Its kernel thread id goes to ``native_ids`` so that a starved worker can be raised
+    (:meth:`CGMappingReporter._wait_for_oldest`)."""
     import numba
 
     numba.set_num_threads(1)
+    native_ids.append(threading.get_native_id())
     lower_to_idle_priority()
+
+
+def raise_to_normal_priority(native_id: int) -> bool:
+    """Move the thread ``native_id`` back to Linux's normal class (``SCHED_OTHER``). Returns
+    whether it could."""
+    if not hasattr(os, "sched_setscheduler"):
+        return False
+    try:
+        os.sched_setscheduler(native_id, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        return False
+    return True
 
 
 def _steps_to_next(simulation, interval: int) -> int:
@@ -130,6 +150,7 @@ class CGMappingReporter:
         half_kick: np.ndarray | None = None,
         background: bool = False,
         max_pending: int = 8,
+        starved_after_s: float = STARVED_MAPPER_WAIT_S,
     ):
         self.mapper = mapper
         self.interval = int(interval)
@@ -146,11 +167,15 @@ class CGMappingReporter:
         self._pool = None
         self._pending: deque[Future] = deque()
         self._max_pending = int(max_pending)
+        self._worker_ids: list[int] = []
+        self.starved_after_s = float(starved_after_s)
+        self.worker_raised = False  # whether a starved idle-priority worker was raised
         if background:
             self._pool = ThreadPoolExecutor(
                 max_workers=1,
                 thread_name_prefix="mzdpd-mapper",
                 initializer=_mapper_thread_setup,
+                initargs=(self._worker_ids,),
             )
 
     def describeNextReport(self, simulation):
@@ -190,7 +215,7 @@ class CGMappingReporter:
             self._map_and_write(step, positions, velocities, forces, box)
             return
         while len(self._pending) >= self._max_pending:
-            self._pending.popleft().result()
+            self._wait_for_oldest()
         self._pending.append(
             self._pool.submit(self._map_and_write, step, positions, velocities, forces, box)
         )
@@ -219,7 +244,24 @@ class CGMappingReporter:
         (re-raising a worker's error)."""
         self._close_open_frame()
         while self._pending:
-            self._pending.popleft().result()
+            self._wait_for_oldest()
+
+    def _wait_for_oldest(self) -> None:
+        """Wait for the oldest queued frame (re-raising its error). An idle-priority worker
+        runs only on a core nobody else wants: on a machine whose cores other processes keep
+        busy it gets no cycles at all, and OpenMM, waiting here for a free queue slot, stalls
+        with it (seen at a load of 12 on 2 cores: 11 CPU-s of MD in 20 minutes, and an
+        interrupted run could not finish its last frames). After ``starved_after_s`` the
+        worker is raised to normal priority for the rest of the run: then it competes with
+        OpenMM as inline mapping would, which is slower on an idle machine but never stalls."""
+        oldest = self._pending[0]
+        if not self.worker_raised:
+            try:
+                oldest.result(timeout=self.starved_after_s)
+            except TimeoutError:
+                if not oldest.done():  # (done: the frame's own error, re-raised below)
+                    self.worker_raised = any(raise_to_normal_priority(t) for t in self._worker_ids)
+        self._pending.popleft().result()
 
     def close(self) -> None:
         """Flush, then stop the worker thread."""

@@ -517,6 +517,11 @@ def run_md(
     finally:
         cg_reporter.close()
         numba.set_num_threads(numba_threads)
+        if cg_reporter.worker_raised:
+            log.warning(
+                "the idle-priority mapping worker got no CPU (other processes keep every core "
+                "busy) and was raised to normal priority; the MD ran slower than on an idle machine"
+            )
 
     # ---- join segments and summarise -------------------------------------------------------
     cg_frames = _join_segments(cg_segments.existing(), out_dir / "cg.h5md", cg_writer, True)
