@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import importlib.metadata
 import os
 import shutil
 import subprocess
@@ -65,15 +66,29 @@ def _lammps_env() -> dict[str, str]:
     return env
 
 
+def _libmpi_candidates() -> list[Path]:
+    names = ("libmpi.so.12", "libmpi.so")
+    found: list[Path] = []
+    try:
+        dist = importlib.metadata.distribution("mpich")
+        files = dist.files or []
+        for name in names:
+            found += [Path(dist.locate_file(f)) for f in files if Path(str(f)).name == name]
+    except importlib.metadata.PackageNotFoundError:
+        pass
+    return found + [Path(sys.prefix) / "lib" / name for name in names]
+
+
 def open_lammps_library(cmdargs: Sequence[str] = ("-log", "none", "-screen", "none")):
     """A ``lammps.lammps`` instance of the wheel in this process (one MPI rank).
 
     The wheel's ``liblammps.so`` links ``libmpi.so.12``, which the ``mpich`` wheel puts into
     ``<prefix>/lib``, off the loader path: it is loaded first (RTLD_GLOBAL) so that LAMMPS
-    finds it. Raises ``OSError`` if LAMMPS cannot be loaded.
+    finds it. The library is looked up in the files the ``mpich`` distribution installed, then
+    in ``sys.prefix/lib`` (a venv that takes its packages from another environment, e.g. by a
+    ``.pth`` file, has none of its own). Raises ``OSError`` if LAMMPS cannot be loaded.
     """
-    for name in ("libmpi.so.12", "libmpi.so"):
-        lib = Path(sys.prefix) / "lib" / name
+    for lib in _libmpi_candidates():
         if lib.is_file():
             ctypes.CDLL(str(lib), mode=ctypes.RTLD_GLOBAL)
             break
