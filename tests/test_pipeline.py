@@ -429,3 +429,45 @@ def test_a_change_in_the_code_a_stage_runs_makes_it_stale(tmp_path, monkeypatch)
     clear_caches()
     status = Pipeline(scene_with(), tmp_path / "run", workflow=workflow).status()[0]
     assert status.state == "stale" and "code changed" in status.reason
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_best_route_runs_the_candidates_and_the_model_is_the_winner(tiny_run, tmp_path):
+    """``estimate.potential = "best"`` in the mzdpd workflow: the model stage runs each
+    candidate of ``estimate.compare``, writes route_selection.json, and builds the model of the
+    route ``choose_route`` picks from those rows; the validation names the route and why. The
+    tiny run's folder is copied, so only the stages the change touches run again."""
+    import shutil
+
+    from mzdpd.cli import main
+    from mzdpd.pipeline.stages.estimate import choose_route
+
+    scene, run = tiny_run
+    best_run = tmp_path / "run"
+    shutil.copytree(run, best_run)
+    text = scene.read_text().replace('potential = "bi"\ncompare = ["ibi"]', "")
+    text = text.replace(
+        "[estimate]\n",
+        '[estimate]\npotential = "best"\ncompare = ["bi", "ibi"]\nselect_ps = 10.0\n',
+    )
+    best_scene = tmp_path / "best.toml"
+    best_scene.write_text(text)
+    assert main(["run", str(best_scene), "--out", str(best_run), "--quiet"]) == 0
+
+    selection = json.loads((best_run / "model" / "route_selection.json").read_text())
+    assert [c["potential"] for c in selection["candidates"]] == ["bi", "ibi"]
+    assert selection["winner"] == choose_route(selection["candidates"])[0]
+    model = json.loads((best_run / "model" / MANIFEST).read_text())["summary"]
+    assert model["potential"] == selection["winner"]
+    validation = json.loads((best_run / "validate" / "validation.json").read_text())
+    chosen = validation["metrics"]["model_potential"]
+    assert chosen["value"] == selection["winner"] and chosen["chosen_by"] == "best"
+    assert chosen["selection_runs"] == selection["candidates"]
+    assert any(selection["reason"] in note for note in validation["notes"])
+    report = json.loads((best_run / "report" / "metrics.json").read_text())
+    assert report["metrics"]["model_potential"] == selection["winner"]
+    # the MD, its mapping and the estimators were not redone
+    for stage in ("md", "rdf", "bi", "ibi", "friction"):
+        before = json.loads((run / stage / MANIFEST).read_text())
+        after = json.loads((best_run / stage / MANIFEST).read_text())
+        assert after == before, stage
