@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import mzdpd.errors
-
-
-class ExportError(mzdpd.errors.ExportError):
-    """A model (or state) cannot be exported: the message names what and why."""
+from mzdpd.errors import ExportError  # one class, one name: the exporters raise the base's
 
 
 class OpenMMExportError(ExportError):
