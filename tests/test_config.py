@@ -578,3 +578,51 @@ def test_ibi_run_length_settings():
     data["estimate"]["ibi"] = {"steps": 5000}
     ibi = parse_scene(data, SRC).estimate.ibi
     assert ibi.alpha == 1.0 and ibi.max_steps is None and ibi.max_total_steps is None
+
+
+# ---- [estimate.friction] method = "memory" ---------------------------------------------------
+
+ESTIMATING = {
+    "scene": {"name": "memory", "workflow": "mzdpd", "seed": 1},
+    "md": {
+        "system": "star_melt",
+        "dt": 0.005,
+        "equilibration_steps": 10,
+        "production_steps": 100,
+        "star_melt": {"n_stars": 4, "arms": 3, "beads_per_arm": 2},
+    },
+    "mapping": {"cg_cutoff": 2.0},
+    "estimate": {"potential": "bi"},
+    "dpd": {"integrator": "shardlow", "dt": 0.02, "steps": 100},
+}
+
+
+def memory_scene(**friction: Any) -> dict[str, Any]:
+    data = copy.deepcopy(ESTIMATING)
+    data["estimate"]["friction"] = {"method": "memory", **friction}
+    return data
+
+
+def test_memory_friction_defaults_to_auto_modes():
+    fr = parse_scene(memory_scene(), SRC).estimate.friction
+    assert fr.method == "memory" and fr.modes == "auto" and fr.fit_max_lag_ps is None
+    assert fr.estimates_friction
+    fr = parse_scene(memory_scene(modes=3, fit_max_lag_ps=0.25), SRC).estimate.friction
+    assert fr.modes == 3 and fr.fit_max_lag_ps == 0.25
+    assert not parse_scene(ESTIMATING, SRC).estimate.friction.method == "memory"
+
+
+@pytest.mark.parametrize("value", ["two", 0, 9, True, 2.0, -1])
+def test_bad_memory_modes_name_the_key(value):
+    err = refused(memory_scene(modes=value))
+    assert str(err).startswith(f"{SRC}: estimate.friction.modes = ")
+    assert '"auto" or a whole number' in str(err) and "\n" not in str(err)
+
+
+def test_memory_keys_are_refused_without_method_memory():
+    data = memory_scene(modes=2)
+    data["estimate"]["friction"]["method"] = "green_kubo"
+    err = refused(data)
+    assert str(err).startswith(f"{SRC}: estimate.friction.modes = 2: is only read with method")
+    err = refused(memory_scene(fit_max_lag_ps=5.0, max_lag_ps=1.0))
+    assert str(err).startswith(f"{SRC}: estimate.friction.fit_max_lag_ps = 5.0: must be <=")

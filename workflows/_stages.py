@@ -76,7 +76,7 @@ def estimators(source: str) -> tuple[Stage, ...]:
 
 
 def _with_friction(scene) -> tuple[str, ...]:
-    return ("friction",) if scene.estimate.friction.method == "green_kubo" else ()
+    return ("friction",) if scene.estimate.friction.estimates_friction else ()
 
 
 def _model_routes(scene) -> tuple[str, ...]:

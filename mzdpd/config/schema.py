@@ -988,13 +988,50 @@ class FmTable(_Table):
     r_min: Real = Field(0.0, ge=0, description="smallest distance of the basis in nm")
 
 
+#: The most memory modes ``[estimate.friction] modes`` may ask for.
+MAX_MEMORY_MODES = 8
+#: The modes tried by ``modes = "auto"`` (the fit's selection rule picks the fewest that fit).
+AUTO_MEMORY_MODES = 4
+
+
+def _memory_modes(value: Any) -> Any:
+    if value == "auto":
+        return value
+    if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= MAX_MEMORY_MODES:
+        return value
+    raise _Problem(
+        (), f'must be "auto" or a whole number of memory modes from 1 to {MAX_MEMORY_MODES}', value
+    )
+
+
+#: ``modes``: a number of modes or "auto", checked before pydantic's union (whose errors would
+#: name its tags instead of the key)
+MemoryModesSetting = Annotated[int | Literal["auto"], BeforeValidator(_memory_modes)]
+#: the keys of [estimate.friction] that only method = "memory" reads
+MEMORY_KEYS = ("modes", "fit_max_lag_ps")
+
+
 class FrictionTable(_Table):
     """``[estimate.friction]``: the pair friction of the CG model."""
 
-    method: Literal["green_kubo", "given", "none"] = Field(
+    method: Literal["green_kubo", "memory", "given", "none"] = Field(
         "green_kubo",
-        description="green_kubo = estimate from the pair forces; given = the friction_* keys; "
-        "none = no friction (statics only)",
+        description="green_kubo = estimate from the pair forces; memory = the Green-Kubo "
+        "friction and the pair memory kernel K(r, t) from the pair forces, the model carrying "
+        "the kernel as exponential modes; given = the friction_* keys; none = no friction "
+        "(statics only)",
+    )
+    modes: MemoryModesSetting = Field(
+        "auto",
+        description='method = "memory": the number of exponential memory modes, or auto (up '
+        f"to {AUTO_MEMORY_MODES}, the fewest consistent with the kernel's block errors); a "
+        "number n fits up to n modes by the same rule",
+    )
+    fit_max_lag_ps: Real | None = Field(
+        None,
+        gt=0,
+        description='method = "memory": the longest lag in ps the memory-kernel fit uses '
+        "(default max_lag_ps; shorter leaves out a negative or noisy tail)",
     )
     friction_parallel: Real | None = Field(
         None, ge=0, description="given parallel friction in amu/ps"
@@ -1022,7 +1059,29 @@ class FrictionTable(_Table):
                 'missing; method = "given" needs friction_parallel (amu/ps)',
                 show=False,
             )
+        if self.method != "memory":
+            # a default value is allowed (the canonical slices carry every key)
+            for key in MEMORY_KEYS:
+                if getattr(self, key) != type(self).model_fields[key].default:
+                    raise _Problem(
+                        (key,),
+                        f'is only read with method = "memory" (method is "{self.method}"): '
+                        'remove it or set method = "memory"',
+                        getattr(self, key),
+                    )
+        if self.fit_max_lag_ps is not None and self.fit_max_lag_ps > self.max_lag_ps:
+            raise _Problem(
+                ("fit_max_lag_ps",),
+                f"must be <= max_lag_ps ({self.max_lag_ps:g} ps): the kernel is measured only "
+                "up to that lag",
+                self.fit_max_lag_ps,
+            )
         return self
+
+    @property
+    def estimates_friction(self) -> bool:
+        """True when the friction is estimated from the pair forces (green_kubo, memory)."""
+        return self.method in ("green_kubo", "memory")
 
 
 PotentialRoute = Literal["bi", "ibi", "fm"]
@@ -1200,7 +1259,8 @@ class Scene(_Table):
                     _Problem(
                         ("estimate", "friction", "method"),
                         f'"none" leaves the CG model without a thermostat; dpd.integrator = '
-                        f'"{self.dpd.integrator}" needs friction: use "green_kubo" or "given"',
+                        f'"{self.dpd.integrator}" needs friction: use "green_kubo", "memory" or '
+                        '"given"',
                         "none",
                     )
                 )

@@ -115,30 +115,31 @@ def check_scene(scene, stages: Iterable[str] | None = None) -> list[str]:
         f"pair forces {pair_forces}"
     ]
     est = scene.estimate
-    if est is not None and est.friction.method == "green_kubo" and runs("friction"):
+    if est is not None and est.friction.estimates_friction and runs("friction"):
+        method = est.friction.method
         fix = 'or give the friction (estimate.friction.method = "given" with gamma)'
         if info.pair_force_cutoff is None:
             raise ConfigError(
-                f'{src}: estimate.friction.method = "green_kubo" needs the bead pair forces: '
+                f'{src}: estimate.friction.method = "{method}" needs the bead pair forces: '
                 "give trajectory.system (an OpenMM System XML) or trajectory.pair_potential "
                 f"(LJ/WCA per atom-type pair), {fix}"
             )
         for what, present in (("velocities", info.velocities), ("forces", info.forces)):
             if not present:
                 raise ConfigError(
-                    f'{src}: estimate.friction.method = "green_kubo" needs the {what} of the '
+                    f'{src}: estimate.friction.method = "{method}" needs the {what} of the '
                     f"atoms (time-scale check) but {trajectory} has none; write them to the "
                     f"trajectory, {fix}"
                 )
         if len(info.bead_types) != 1:
             raise ConfigError(
-                f'{src}: estimate.friction.method = "green_kubo" handles one bead type, the '
+                f'{src}: estimate.friction.method = "{method}" handles one bead type, the '
                 f"scheme {t.scheme!r} makes {len(info.bead_types)} "
                 f"({', '.join(info.bead_types)}); {fix}"
             )
         if info.n_frames < 2:
             raise ConfigError(
-                f'{src}: estimate.friction.method = "green_kubo" needs a time series but '
+                f'{src}: estimate.friction.method = "{method}" needs a time series but '
                 f"{trajectory} has {info.n_frames} frame; {fix}"
             )
     if est is not None and "fm" in est.routes and runs("fm") and not info.forces:
