@@ -31,7 +31,22 @@ refused with a :class:`ValueError` naming the pair (fit the Green–Kubo bins wi
 :class:`~mzdpd.estimators.FrictionResult` must come from the pair's cutoff (its weight form
 γ₀ (1 − r/r_c)^s is defined on its own r_c).
 
-Units: r nm, f kJ mol⁻¹ nm⁻¹, U kJ/mol, γ amu ps⁻¹, masses amu.
+Memory (issue 15; docs/design.md §11). :func:`memory_modes_from_fit` turns the positive
+multi-exponential fit of a :class:`~mzdpd.estimators.memory_kernel.PairMemoryKernel`,
+K_X(r, t) ≈ Σ_k a_Xk(r) e^{−t/τ_k}, into the model's :class:`~mzdpd.model.MemoryModes` (the
+same τ_k; a_Xk(r) sampled from the fit's smooth profiles, zero at r_c), and
+``assemble_model(..., memory=...)`` attaches it. **A memory model carries its whole friction
+in the memory**: the kernel is the whole fluctuating-force correlation of the pair, from t = 0
+on, and its integral Σ_k a_Xk(r) τ_k is the Green–Kubo friction itself, so a Markovian DPD
+friction beside it would count the friction twice. The pipeline therefore assembles a memory
+model with no Markovian friction (``friction=None``); its Markovian limit,
+:func:`markovian_limit`, is the same potential with γ_X(r) = Σ_k a_Xk(r) τ_k (what the LAMMPS
+and OpenMM exporters write, since neither has pairwise memory). A fast mode (τ_k below the
+engine's Δt) is integrated exactly by the engine's Ornstein–Uhlenbeck update, so no part of
+the kernel needs splitting off as an instantaneous friction.
+
+Units: r nm, f kJ mol⁻¹ nm⁻¹, U kJ/mol, γ amu ps⁻¹, masses amu; memory amplitudes
+amu ps⁻², decay times ps.
 """
 
 from __future__ import annotations
@@ -43,7 +58,7 @@ import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -53,15 +68,26 @@ from mzdpd.estimators.force_matching import ForceMatchingResult
 from mzdpd.estimators.friction import FrictionFit, FrictionResult
 from mzdpd.estimators.ibi import IBIResult
 from mzdpd.io.atomic import dumps_json, finite_or_none
-from mzdpd.model.cgmodel import CGModel, TabulatedFriction, WeightFriction
+from mzdpd.model.cgmodel import CGModel, PairInteraction, TabulatedFriction, WeightFriction
+from mzdpd.model.memory_modes import MemoryModes, PairMemoryModes
+
+if TYPE_CHECKING:
+    from mzdpd.estimators.memory_kernel import MemoryKernelFit
 
 __all__ = [
     "FRICTION_VARIANTS",
+    "MEMORY_PROFILE_POINTS",
     "ROUTES",
     "PairFriction",
     "assemble_model",
     "file_sha256",
+    "markovian_limit",
+    "memory_modes_from_fit",
 ]
+
+#: Radii per amplitude profile a_Xk(r) sampled from a memory-kernel fit's smooth profiles (the
+#: fit's own bin radii are added, so Σ a τ there is kept exactly).
+MEMORY_PROFILE_POINTS = 64
 
 #: Friction variants of :func:`assemble_model`.
 # the variant names say which frictions a model keeps (both, or friction_parallel only); they
@@ -433,6 +459,7 @@ def assemble_model(
     estimator_settings: Mapping[str, Any] | None = None,
     provenance: Mapping[str, Any] | None = None,
     input_files: Mapping[str, str | os.PathLike[str]] | None = None,
+    memory: MemoryModes | None = None,
 ) -> CGModel:
     """A :class:`~mzdpd.model.CGModel` from a conservative potential and a friction per pair.
 
@@ -460,6 +487,9 @@ def assemble_model(
         ``"assembly"`` entry added (it must not have one).
     input_files : ``{name: path}`` of the files the estimates came from (the CG trajectory...);
         their SHA-256 and sizes are recorded.
+    memory : pairwise memory modes (:func:`memory_modes_from_fit`), attached to the model; the
+        engine adds their friction Σ_k a_k τ_k to the Markovian ``friction``, so a memory that
+        carries the whole friction goes with ``friction=None`` (module docstring).
 
     Returns
     -------
@@ -557,5 +587,135 @@ def assemble_model(
             "assemble_model: the provenance already has an 'assembly' entry; pass the provenance "
             "of the inputs, not that of an assembled model"
         )
+    if memory is not None:
+        assembly["memory"] = {
+            "n_modes": memory.n_modes,
+            "relaxation_times": [float(t) for t in memory.relaxation_times],
+            "pairs": [p.name for p in memory.pairs],
+            "with_markovian_friction": any(
+                p.friction_parallel is not None or p.friction_perpendicular is not None
+                for p in pairs
+            ),
+        }
     base["assembly"] = assembly
-    return CGModel(types, mass_list, tuple(pairs), provenance=_jsonable(base))
+    return CGModel(types, mass_list, tuple(pairs), provenance=_jsonable(base), memory=memory)
+
+
+# ---------------------------------------------------------------------------------------------
+# Memory
+# ---------------------------------------------------------------------------------------------
+
+
+def memory_modes_from_fit(
+    fit: MemoryKernelFit,
+    type_a: str,
+    type_b: str,
+    cutoff: float,
+    *,
+    radii: np.ndarray | None = None,
+    n_points: int = MEMORY_PROFILE_POINTS,
+) -> MemoryModes:
+    """The model memory of one pair from a memory-kernel fit (module docstring).
+
+    τ_k are the fit's ``tau``; a∥k(r), a⊥k(r) (amu ps⁻²) are the fit's smooth profiles
+    (:meth:`~mzdpd.estimators.memory_kernel.MemoryKernelFit.amplitude`) sampled on
+    ``n_points`` radii over the fitted range and at ``radii`` (nm; the kernel's bin radii
+    ``r_mean``, so that Σ_k a_k τ_k there equals the fit's ``markovian_*``), held at the first
+    value down to r = 0, and going linearly to zero from the last fitted radius to ``cutoff``
+    (nm): the memory of a pair, like its DPD friction, vanishes where the pair leaves the
+    cutoff.
+    """
+    rc = float(cutoff)
+    if not (math.isfinite(rc) and rc > 0.0):
+        raise ValueError(f"memory_modes_from_fit: cutoff = {cutoff} nm must be > 0")
+    if fit.n_modes < 1:
+        raise ValueError("memory_modes_from_fit: the fit has no modes")
+    knots = np.asarray(fit.knots, dtype=np.float64)
+    lo, hi = float(knots[0]), float(knots[-1])
+    if not hi < rc:
+        raise ValueError(
+            f"memory_modes_from_fit: the fit reaches r = {hi:.6g} nm, not below the cutoff "
+            f"{rc:.6g} nm; estimate the kernel with the model's cutoff"
+        )
+    r_bins = np.zeros(0) if radii is None else np.asarray(radii, dtype=np.float64).ravel()
+    inner = np.linspace(lo, hi, max(2, int(n_points))) if hi > lo else np.array([lo])
+    r = np.unique(np.concatenate([[0.0], inner, r_bins[np.isfinite(r_bins)]]))
+    r = r[(r >= 0.0) & (r < rc)]
+    amplitudes = []
+    for component in ("parallel", "perpendicular"):
+        a = np.maximum(np.asarray(fit.amplitude(r, component), dtype=np.float64), 0.0)
+        amplitudes.append(np.concatenate([a, np.zeros((a.shape[0], 1))], axis=1))
+    pair = PairMemoryModes(
+        type_a=type_a,
+        type_b=type_b,
+        r=np.append(r, rc),
+        amplitude_parallel=amplitudes[0],
+        amplitude_perpendicular=amplitudes[1],
+    )
+    return MemoryModes(relaxation_times=np.asarray(fit.tau, dtype=np.float64), pairs=(pair,))
+
+
+def _with_memory_friction(
+    term: WeightFriction | TabulatedFriction | None,
+    gamma_r: np.ndarray,
+    gamma: np.ndarray,
+    cutoff: float,
+) -> TabulatedFriction | WeightFriction | None:
+    """``term`` + the memory's Σ a τ, tabulated on the memory's radii (and the term's own)."""
+    if not np.any(gamma > 0.0):
+        return term
+    r = gamma_r
+    if isinstance(term, TabulatedFriction):
+        r = np.unique(np.concatenate([r, np.asarray(term.r, dtype=np.float64)]))
+        r = r[r <= cutoff]
+    total = np.interp(r, gamma_r, gamma)
+    if term is not None:
+        total = total + term.friction(np.minimum(r, np.nextafter(cutoff, 0.0)), cutoff)
+        total[r >= cutoff] = 0.0
+    return TabulatedFriction(r, total)
+
+
+def markovian_limit(model: CGModel) -> CGModel:
+    """``model`` without its memory, each pair's friction γ_X(r) = Σ_k a_Xk(r) τ_k added to its
+    Markovian friction (the memoryless limit, ∫₀^∞ K_X dt); a model without memory is
+    returned as it is. The provenance records ``"markovian_limit_of_memory"``."""
+    memory = model.memory
+    if memory is None:
+        return model
+    pairs = []
+    for p in model.pairs:
+        modes = memory.for_pair(p.type_a, p.type_b)
+        if modes is None:
+            pairs.append(p)
+            continue
+        r = np.asarray(modes.r, dtype=np.float64)
+        rc = float(p.cutoff)
+        r = r[r < rc]
+        r = np.append(r, rc) if r.size else np.array([0.0, rc])
+        tau = np.asarray(memory.relaxation_times, dtype=np.float64)
+        friction = []
+        for component, term in (
+            ("parallel", p.friction_parallel),
+            ("perpendicular", p.friction_perpendicular),
+        ):
+            gamma = tau @ modes.amplitude(r, rc, component)
+            friction.append(_with_memory_friction(term, r, gamma, rc))
+        pairs.append(
+            PairInteraction(
+                type_a=p.type_a,
+                type_b=p.type_b,
+                cutoff=p.cutoff,
+                conservative=p.conservative,
+                friction_parallel=friction[0],
+                friction_perpendicular=friction[1],
+            )
+        )
+    provenance = dict(model.provenance)
+    provenance["markovian_limit_of_memory"] = {
+        "n_modes": memory.n_modes,
+        "relaxation_times": [float(t) for t in memory.relaxation_times],
+        "rule": "friction_X(r) = sum_k a_Xk(r) tau_k added to the Markovian friction",
+    }
+    return CGModel(
+        model.bead_types, model.masses, tuple(pairs), model.bond_types, _jsonable(provenance)
+    )

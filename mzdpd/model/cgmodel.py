@@ -36,7 +36,14 @@ from mzdpd.model.memory_modes import (
 )
 
 FORMAT_NAME = "mzdpd-cgmodel"
-FORMAT_VERSION = 1
+#: The newest model-file version this reader reads; a newer file is refused, not half read.
+#: Version 2 adds the group ``memory`` (pairwise memory modes): a model with memory is written
+#: as version 2 so that a reader that does not know memory refuses it rather than running the
+#: model without its memory; a model without memory is written as version 1, as before, and
+#: every reader reads it.
+FORMAT_VERSION = 2
+#: The version of a file without memory.
+FORMAT_VERSION_WITHOUT_MEMORY = 1
 
 
 class ModelFileError(MzdpdIOError):
@@ -420,7 +427,9 @@ class CGModel:
         with atomic_output(path) as tmp, h5py.File(tmp, "w") as f:
             root = f.create_group("cgmodel")
             root.attrs["format"] = FORMAT_NAME
-            root.attrs["format_version"] = FORMAT_VERSION
+            root.attrs["format_version"] = (
+                FORMAT_VERSION if self.memory is not None else FORMAT_VERSION_WITHOUT_MEMORY
+            )
             root.attrs["mzdpd_version"] = __version__
             root.attrs["provenance"] = json.dumps(self.provenance, sort_keys=True, default=str)
             root.create_dataset("bead_types", data=np.array(self.bead_types, dtype="S"))
@@ -480,6 +489,17 @@ class CGModel:
                 raise ModelFileError(
                     f"{path}: not an mzdpd CG model (an HDF5 file without the /cgmodel group); "
                     "write it with CGModel.save (or rerun the model stage)"
+                )
+            version = root.attrs.get("format_version", FORMAT_VERSION_WITHOUT_MEMORY)
+            try:
+                version = int(version)
+            except (TypeError, ValueError):
+                version = -1
+            if not 1 <= version <= FORMAT_VERSION:
+                raise ModelFileError(
+                    f"{path}: CG model file format version {root.attrs.get('format_version')!r}; "
+                    f"this mzdpd ({__version__}) reads versions 1 to {FORMAT_VERSION}: read it "
+                    "with the mzdpd that wrote it (a newer one), or rerun the model stage"
                 )
             try:
                 bead_types = tuple(s.decode() for s in root["bead_types"][()])

@@ -1,6 +1,7 @@
 """Estimator stages (docs/design.md §5): ``rdf`` (the target), ``bi``, ``fm`` and ``ibi`` (the
-conservative potentials), ``friction`` (Green–Kubo γ∥, γ⊥), ``model`` (the CG model the
-engine runs) and ``potential`` (workflow ``static``: the potentials without friction)."""
+conservative potentials), ``friction`` (Green–Kubo γ∥, γ⊥; with ``method = "memory"`` also the
+pair memory kernel and its exponential modes), ``model`` (the CG model the engine runs) and
+``potential`` (workflow ``static``: the potentials without friction)."""
 
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ from mzdpd.pipeline.stages.common import (
 RDF_FILE = "rdf.h5"
 POTENTIAL_FILE = "potential.h5"
 FRICTION_FILE = "friction.h5"
+MEMORY_KERNEL_FILE = "memory_kernel.h5"
 MODEL_FILE = "model.h5"
 
 
@@ -199,7 +201,7 @@ def run_friction(context) -> dict[str, Any]:
     fr = scene.estimate.friction
     if len(sp["bead_types"]) != 1:
         raise EstimatorError(
-            "estimate.friction.method = green_kubo: the Green–Kubo stage handles one bead "
+            f"estimate.friction.method = {fr.method}: the Green–Kubo stage handles one bead "
             f"type, this trajectory has {len(sp['bead_types'])}; give the friction instead"
         )
     max_lag = max(2, round(fr.max_lag_ps / sp["cg_sample_dt"]))
@@ -219,6 +221,7 @@ def run_friction(context) -> dict[str, Any]:
         separation = timescale_separation(
             cg_trajectory(context), frames=frames, max_lag=max_lag, warn=True
         )
+        memory = _memory_kernel(context, max_lag, frames) if fr.method == "memory" else None
     if result.fit_parallel is None:
         raise EstimatorError(
             "Green–Kubo friction: too few distance bins reached their plateau for a fit of "
@@ -255,7 +258,7 @@ def run_friction(context) -> dict[str, Any]:
                 "exponent_error": fit.exponent_error,
                 "chi2_reduced": fit.chi2_reduced,
             }
-    return {
+    out = {
         "fits": fits,
         "timescale_ratio": separation.ratio,
         "tau_force_ps": separation.tau_force,
@@ -263,6 +266,95 @@ def run_friction(context) -> dict[str, Any]:
         "separated": bool(separation.separated),
         "warnings": _collect(caught, context),
     }
+    if memory is not None:
+        from mzdpd.estimators.memory_kernel import write_memory_kernel
+
+        write_memory_kernel(memory, context.folder / MEMORY_KERNEL_FILE)
+        out["memory"] = memory_summary(memory)
+        m = out["memory"]
+        sampling = "resolved" if m["sampling"]["resolved"] else "too coarse"
+        context.log(
+            f"memory kernel: {m['n_modes']} mode(s), tau = "
+            f"{', '.join(f'{t:.3g}' for t in m['relaxation_times_ps'])} ps, chi2/dof "
+            f"{m['chi2_reduced']:.3g}; sampling {sampling}"
+            f" (dt_s = {m['sampling']['sample_dt_ps']:.3g} ps, tau_F = "
+            f"{m['sampling']['tau_force_ps']:.3g} ps)"
+        )
+    return out
+
+
+def _memory_kernel(context, max_lag: int, frames):
+    """``method = "memory"``: the pair memory kernel K∥(r, t), K⊥(r, t) of the mapped pair
+    forces over the Green–Kubo lags, with its exponential fit (``modes``: "auto" tries up to
+    ``AUTO_MEMORY_MODES``; a number n up to n, the fit's selection rule choosing)."""
+    from mzdpd.config.schema import AUTO_MEMORY_MODES
+    from mzdpd.estimators.memory_kernel import PairMemoryKernel
+
+    scene, sp = context.scene, state_point(context)
+    fr = scene.estimate.friction
+    fit_max_lag = None
+    if fr.fit_max_lag_ps is not None:
+        fit_max_lag = min(max_lag, max(1, round(fr.fit_max_lag_ps / sp["cg_sample_dt"])))
+    estimator = PairMemoryKernel(
+        scene.estimate.cutoff,
+        fr.bins,
+        sp["kT"],
+        max_lag,
+        max_modes=AUTO_MEMORY_MODES if fr.modes == "auto" else int(fr.modes),
+        fit_max_lag=fit_max_lag,
+        plateau=fr.plateau,
+    )
+    result = estimator.compute(cg_trajectory(context), frames=frames)
+    if result.fit is None:
+        raise EstimatorError(
+            'estimate.friction.method = "memory": the memory kernel could not be fitted by '
+            f"positive exponential modes ({'; '.join(result.warnings) or 'no data'}); use a "
+            'longer MD run, fewer estimate.friction.bins, or method = "green_kubo"'
+        )
+    return result
+
+
+def memory_summary(result) -> dict[str, Any]:
+    """What the friction stage reports of a :class:`PairMemoryKernelResult`: the modes (n, τ_k
+    with errors, χ²/dof, the selection), the sampling check, and the Markovian limit Σ a τ
+    against the Green–Kubo plateau γ (bins where a plateau was reached): the ratio of their
+    sums over those bins and the largest |Σ a τ − γ| in combined errors."""
+    fit = result.fit
+    out: dict[str, Any] = {
+        "n_modes": fit.n_modes,
+        "relaxation_times_ps": [float(t) for t in fit.tau],
+        "relaxation_times_error_ps": [float(t) for t in fit.tau_error],
+        "chi2_reduced": float(fit.chi2_reduced),
+        "candidate_chi2_reduced": [float(x) for x in fit.candidate_chi2_reduced],
+        "selection_rule": fit.selection_rule,
+        "fit_lags": int(fit.fit_lags),
+        "sampling": {
+            "sample_dt_ps": float(result.sample_dt),
+            "tau_force_ps": float(result.tau_force),
+            "resolved": bool(result.sampling_resolved),
+            "rule": "sample_dt <= tau_F / 5",
+        },
+        "warnings": list(result.warnings),
+    }
+    limit = {}
+    for which in ("parallel", "perpendicular"):
+        mk = np.asarray(getattr(fit, f"markovian_{which}"), dtype=np.float64)
+        mk_err = np.asarray(getattr(fit, f"markovian_{which}_error"), dtype=np.float64)
+        gk = np.asarray(getattr(result, f"friction_{which}"), dtype=np.float64)
+        gk_err = np.asarray(getattr(result, f"friction_{which}_error"), dtype=np.float64)
+        ok = np.isfinite(mk) & np.isfinite(gk)
+        entry: dict[str, Any] = {"bins_compared": int(ok.sum())}
+        if ok.any():
+            comb = np.hypot(np.where(np.isfinite(gk_err), gk_err, 0.0), np.nan_to_num(mk_err))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dev = np.abs(mk - gk) / comb
+            entry["sum_a_tau_over_plateau"] = float(mk[ok].sum() / gk[ok].sum())
+            entry["max_deviation_sigma"] = float(np.nanmax(np.where(ok, dev, np.nan)))
+            entry["sum_a_tau_max"] = float(np.nanmax(mk[ok]))
+            entry["plateau_max"] = float(np.nanmax(gk[ok]))
+        limit[which] = entry
+    out["markovian_limit"] = limit
+    return out
 
 
 def friction_source(context):
@@ -283,19 +375,52 @@ def friction_source(context):
     return PairFriction(*load_friction_terms(context.input("friction") / FRICTION_FILE))
 
 
-def build_cg_model(context, route: str, variant: str = "radial+transverse", scale: float = 1.0):
+def model_memory(context):
+    """The :class:`~mzdpd.model.MemoryModes` of ``method = "memory"`` from the friction stage's
+    ``memory_kernel.h5`` (:func:`~mzdpd.estimators.assemble.memory_modes_from_fit`), or None."""
+    if context.scene.estimate.friction.method != "memory":
+        return None
+    from mzdpd.estimators.assemble import memory_modes_from_fit
+    from mzdpd.estimators.memory_kernel import read_memory_kernel
+
+    kernel = read_memory_kernel(context.input("friction") / MEMORY_KERNEL_FILE)
+    (bead_type,) = state_point(context)["bead_types"]  # the friction stage has one bead type
+    return memory_modes_from_fit(
+        kernel.fit, bead_type, bead_type, context.scene.estimate.cutoff, radii=kernel.r_mean
+    )
+
+
+def build_cg_model(
+    context,
+    route: str,
+    variant: str = "radial+transverse",
+    scale: float = 1.0,
+    *,
+    memory: bool | None = None,
+):
     """The :class:`~mzdpd.model.CGModel` of potential ``route`` and a friction variant
-    (``"radial"`` drops γ⊥, ``scale`` multiplies both), with its provenance."""
+    (``"radial"`` drops γ⊥, ``scale`` multiplies both), with its provenance.
+
+    ``memory`` (default: ``method = "memory"``) gives the model the memory modes of the
+    friction stage instead of the Markovian Green–Kubo friction: the memory carries the whole
+    friction (docs/design.md §11; :mod:`mzdpd.estimators.assemble`), so the variant and scale
+    apply to the Markovian model only. ``memory=False`` is that Markovian model (the Green–Kubo
+    friction of the same stage)."""
     from mzdpd.estimators.assemble import assemble_model
 
     sp = state_point(context)
     scene = context.scene
     est = scene.slice("estimate")
+    with_memory = scene.estimate.friction.method == "memory" if memory is None else memory
+    modes = model_memory(context) if with_memory else None
+    if with_memory and modes is None:
+        raise EstimatorError('a memory model needs estimate.friction.method = "memory"')
     return assemble_model(
         load_potentials(context.input(route) / POTENTIAL_FILE),
         sp["bead_type_masses"],
         bead_types=sp["bead_types"],
-        friction=friction_source(context),
+        friction=None if modes is not None else friction_source(context),
+        memory=modes,
         variant=variant,
         friction_scale=scale,
         estimator_settings={
@@ -386,7 +511,8 @@ def select_route(context) -> dict[str, Any]:
     rows = []
     for route in est.routes:
         result = engine_sweep(
-            build_cg_model(context, route),
+            # the Markovian model (Green–Kubo friction): the choice is about the structure
+            build_cg_model(context, route, memory=False),
             start,
             sp["kT"],
             [("shardlow", est.select_dt)],
@@ -447,6 +573,12 @@ def run_model(context) -> dict[str, Any]:
         context.log(f"best route: {selection['reason']}")
     model = build_cg_model(context, route)
     model.save(context.folder / MODEL_FILE)
+    if model.memory is not None:
+        out["memory"] = {
+            "n_modes": model.memory.n_modes,
+            "relaxation_times_ps": [float(t) for t in model.memory.relaxation_times],
+            "markovian_friction": "none: the memory carries the whole friction",
+        }
     return {"potential": route, "friction": context.scene.estimate.friction.method, **out}
 
 

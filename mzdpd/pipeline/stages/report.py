@@ -45,6 +45,18 @@ VARIANT_COLUMNS = (
     "wall_s",
 )
 
+#: the side-by-side table of a model with memory (rows of the variants table)
+MEMORY_COLUMNS = (
+    "friction",
+    "rdf_error",
+    "diffusion",
+    "diffusion_err",
+    "diffusion_rel_error",
+    "vacf_error",
+    "pressure",
+    "pressure_err",
+)
+
 
 def _rows(rows: list[dict[str, Any]], columns: tuple[str, ...]) -> list[list[Any]]:
     return [[row.get(c) for c in columns] for row in rows]
@@ -218,6 +230,25 @@ def write(run_dir: Path, folder: Path, scene_name: str, cutoff: float) -> dict[s
             "each a CG run of the dpd stage's length",
         ),
     ]
+    if isinstance(metrics.get("memory"), dict):
+        memory = metrics["memory"]
+        side = [
+            row
+            for row in metrics["variants"]
+            if row["potential"] == memory.get("potential")
+            and row["friction"] in ("memory", "radial+transverse")
+        ]
+        tau = ", ".join(f"{t:.3g}" for t in memory.get("relaxation_times_ps", []))
+        tables.append(
+            ReportTable(
+                "Memory model and its Markovian limit",
+                list(MEMORY_COLUMNS),
+                _rows(side, MEMORY_COLUMNS),
+                f"{memory.get('n_modes')} memory modes (tau = {tau} ps) against the same potential "
+                "with the Green-Kubo friction; same length, seed and dt (the memory force is not "
+                "in the pressure yet)",
+            )
+        )
     stages = {}
     for p in sorted(run_dir.iterdir()):
         m = read_manifest(p) if p.is_dir() else None

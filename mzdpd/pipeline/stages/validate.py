@@ -6,6 +6,11 @@
 * variants side by side: each potential route (``estimate.compare``) × each friction variant
   (``validate.friction_variants``: radial + transverse, radial only, rescaled so that D_CG
   matches D_MD), each one engine run of the ``dpd`` length;
+* a model with memory (``estimate.friction.method = "memory"``) beside its Markovian limit: the
+  same potential with the Green–Kubo friction instead of the memory, run as the ``dpd`` stage
+  runs (same length, seed, Δt, observables; folder ``markovian/``) and measured the same way
+  (RDF error, D and its error, VACF error, pressure). Both are rows of the variants table
+  (friction ``"memory"`` and ``"radial+transverse"``) and ``metrics.memory`` holds them;
 * error against run time: the engine (integrator × Δt: errors of k_BT, g(r) and D against
   wall time) and the estimators (MD length used against the errors of g(r), γ and D).
 
@@ -34,6 +39,7 @@ from mzdpd.pipeline.stages.common import (
 )
 from mzdpd.pipeline.stages.estimate import (
     FRICTION_FILE,
+    MODEL_FILE,
     POTENTIAL_FILE,
     RDF_FILE,
     build_cg_model,
@@ -43,6 +49,10 @@ from mzdpd.pipeline.stages.estimate import (
 
 VALIDATION_FILE = "validation.json"
 CURVES_FILE = "curves.h5"
+#: the folder (in the validate stage's) of a memory model's Markovian-limit run
+MARKOVIAN_FOLDER = "markovian"
+#: friction column of the memory model's row in the variants table
+MEMORY_VARIANT = "memory"
 
 
 def _curve(result, name: str) -> np.ndarray:
@@ -101,8 +111,7 @@ def _metric(m) -> dict[str, float]:
 
 
 def run(context) -> dict[str, Any]:
-    from mzdpd.validation.metrics import pressure_error, rdf_error, relative_error, speedup
-    from mzdpd.validation.metrics import vacf_error as vacf_error_of
+    from mzdpd.validation.metrics import speedup
     from mzdpd.validation.sweep import engine_sweep
 
     scene, sp = context.scene, state_point(context)
@@ -125,35 +134,13 @@ def run(context) -> dict[str, Any]:
             f"{0.8 * md_lag_ps:.3g} ps: the MD trajectory is too short for the CG lags"
         )
     summary = cg["summary"]
-    rdf_err = rdf_error(
-        r,
-        cg["rdf"]["g"][0, 0],
-        g_md,
-        r_cut,
-        cg["rdf"]["g_error"][0, 0],
-        g_md_err,
-        r_cg=cg["rdf"]["r"],
-    )
-    D_cg = summary.get("diffusion_msd", {})
-    diffusion_rel = relative_error(
-        D_cg.get("D", math.nan), D_cg.get("error"), D_md.value, D_md.error
-    )
-    vacf = None
+    p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}
+    measured = _measure(cg, md, target, r_cut, p_md)
+    rdf_err, D_cg, diffusion_rel = measured["rdf"], measured["D_cg"], measured["D_rel"]
+    vacf, p_cg, p_err = measured["vacf"], summary["pressure"], measured["p_err"]
     if md["vacf"] is None:
         notes.append("VACF: the MD trajectory holds no velocities; not compared")
-    else:
-        vacf = vacf_error_of(
-            _curve(md["vacf"], "lag_time"),
-            cg["vacf"]["vacf"][0] if cg["vacf"]["vacf"].ndim > 1 else cg["vacf"]["vacf"],
-            _curve(md["vacf"], "vacf"),
-            t_cg=cg["vacf"]["lag_time"],
-        )
-    p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}
-    p_cg = summary["pressure"]
-    p_err = None
-    if p_md["mean"] is not None and math.isfinite(p_md["mean"]) and p_md["mean"] != 0:
-        p_err = pressure_error(p_cg["mean"], p_cg["error"], p_md["mean"], p_md["error"])
-    else:
+    if p_err is None:
         notes.append("pressure: no MD pressure (give trajectory.pressure); not compared")
     dpd_manifest = context.manifests["dpd"]
     cg_simulated = (dpd.steps + dpd.equilibration_steps) * dpd.dt
@@ -187,13 +174,24 @@ def run(context) -> dict[str, Any]:
     reference_rdf = (r, g_md, g_md_err)
     reference_D = (D_md.value, D_md.error)
     variants = val.friction_variants if scene.estimate.friction.method != "none" else ()
+    memory = None
+    if scene.estimate.friction.method == "memory":
+        memory = _memory_side_by_side(context, cg, md, target, r_cut, p_md, notes)
+        variant_rows.extend(memory.pop("rows"))
     for route in scene.estimate.routes:
         for variant in variants:
+            if (
+                memory is not None
+                and route == memory["potential"]
+                and variant == "radial+transverse"
+            ):
+                continue  # its Markovian-limit run above is this variant
             scale = 1.0
             base = "radial+transverse" if variant == "rescaled" else variant
             row = None
             for attempt in range(2 if variant == "rescaled" else 1):
-                model = build_cg_model(context, route, base, scale)
+                # the variants are Markovian models (the Green–Kubo friction)
+                model = build_cg_model(context, route, base, scale, memory=False)
                 result = engine_sweep(
                     model,
                     start,
@@ -260,6 +258,8 @@ def run(context) -> dict[str, Any]:
         "variants": variant_rows,
         "model_potential": _route_choice(context, route, variant_rows, notes),
     }
+    if memory is not None:
+        metrics["memory"] = memory
     atomic_write_json(
         context.folder / VALIDATION_FILE, finite_or_none({"metrics": metrics, "notes": notes})
     )
@@ -270,6 +270,186 @@ def run(context) -> dict[str, Any]:
         "speedup": None if speed is None else speed.value,
         "notes": notes,
     }
+
+
+def _measure(cg, md, target, r_cut, p_md) -> dict[str, Any]:
+    """The headline measurements of one CG run (observables and summary of
+    :func:`_cg_observables`) against the MD: RDF error, D_CG (MSD fit of the run) and
+    |D_CG/D_MD − 1|, VACF error (None without MD velocities), pressure error (None without an
+    MD pressure)."""
+    from mzdpd.validation.metrics import pressure_error, rdf_error, relative_error
+    from mzdpd.validation.metrics import vacf_error as vacf_error_of
+
+    summary = cg["summary"]
+    out: dict[str, Any] = {}
+    out["rdf"] = rdf_error(
+        target["r"],
+        cg["rdf"]["g"][0, 0],
+        target["g"][0, 0],
+        r_cut,
+        cg["rdf"]["g_error"][0, 0],
+        target["g_error"][0, 0],
+        r_cg=cg["rdf"]["r"],
+    )
+    D_md = md["D"]
+    D_cg = summary.get("diffusion_msd", {})
+    out["D_cg"] = D_cg
+    out["D_rel"] = relative_error(
+        D_cg.get("D", math.nan), D_cg.get("error"), D_md.value, D_md.error
+    )
+    out["vacf"] = None
+    if md["vacf"] is not None:
+        out["vacf"] = vacf_error_of(
+            _curve(md["vacf"], "lag_time"),
+            cg["vacf"]["vacf"][0] if cg["vacf"]["vacf"].ndim > 1 else cg["vacf"]["vacf"],
+            _curve(md["vacf"], "vacf"),
+            t_cg=cg["vacf"]["lag_time"],
+        )
+    p_cg = summary["pressure"]
+    out["p_err"] = None
+    if p_md["mean"] is not None and math.isfinite(p_md["mean"]) and p_md["mean"] != 0:
+        out["p_err"] = pressure_error(p_cg["mean"], p_cg["error"], p_md["mean"], p_md["error"])
+    return out
+
+
+def _headline(measured: dict[str, Any], summary: dict[str, Any]) -> dict[str, Any]:
+    """The headline keys of ``metrics`` for one run (as the top level of ``metrics`` has them)."""
+    D_cg, p_cg = measured["D_cg"], summary["pressure"]
+    return {
+        "rdf_error": _metric(measured["rdf"]),
+        "diffusion_cg": {"value": D_cg.get("D", math.nan), "error": D_cg.get("error", math.nan)},
+        "diffusion_rel_error": _metric(measured["D_rel"]),
+        "vacf_error": _metric(measured["vacf"]) if measured["vacf"] is not None else None,
+        "pressure_cg": {"value": p_cg["mean"], "error": p_cg["error"]},
+        "pressure_rel_error": _metric(measured["p_err"]) if measured["p_err"] is not None else None,
+    }
+
+
+def _side_row(
+    route: str, friction: str, measured: dict[str, Any], summary: dict[str, Any], kT: float
+) -> dict[str, Any]:
+    """A variants-table row of one of the side-by-side runs (the keys of the sweep rows it
+    shares, plus the VACF error)."""
+    from mzdpd.validation.metrics import relative_error
+
+    D_cg, p_cg = measured["D_cg"], summary["pressure"]
+    kT_run = summary.get("kT_kinetic", {})
+    kT_err = relative_error(kT_run.get("mean", math.nan), kT_run.get("error"), kT, None)
+    vacf, rdf, d_rel = measured["vacf"], measured["rdf"], measured["D_rel"]
+    return {
+        "potential": route,
+        "friction": friction,
+        "friction_scale": 1.0,
+        "status": "ok",
+        "integrator": summary.get("integrator"),
+        "dt": summary.get("dt"),
+        "steps": summary.get("steps"),
+        "wall_s": summary.get("wall_time_s"),
+        "kT_mean": kT_run.get("mean"),
+        "kT_error": kT_err.value,
+        "kT_error_err": kT_err.error,
+        "pressure": p_cg["mean"],
+        "pressure_err": p_cg["error"],
+        "rdf_error": float(rdf.value),
+        "rdf_error_err": float(rdf.error),
+        "diffusion": D_cg.get("D", math.nan),
+        "diffusion_err": D_cg.get("error", math.nan),
+        "diffusion_rel_error": float(d_rel.value),
+        "diffusion_rel_error_err": float(d_rel.error),
+        "vacf_error": None if vacf is None else float(vacf.value),
+        "vacf_error_err": None if vacf is None else float(vacf.error),
+    }
+
+
+def _memory_side_by_side(context, cg, md, target, r_cut, p_md, notes) -> dict[str, Any]:
+    """``metrics.memory``: the memory model (the ``dpd`` stage's run) and its Markovian limit
+    (the Green–Kubo friction, run here as the ``dpd`` stage runs), measured alike; ``rows``
+    (popped by the caller) are their variants-table rows."""
+    from mzdpd.model import CGModel
+    from mzdpd.pipeline.dpd_scene import run_cg
+    from mzdpd.pipeline.stages.dpd import cg_settings
+
+    scene, sp = context.scene, state_point(context)
+    model = CGModel.load(context.input("model") / MODEL_FILE)
+    route = model_route(context)
+    markovian = build_cg_model(context, route, memory=False)
+    folder = context.folder / MARKOVIAN_FOLDER
+    run_cg(
+        markovian,
+        cg_start_state(context),
+        folder,
+        kT=sp["kT"],
+        dpd=cg_settings(context),
+        seed=scene.scene.seed,
+        name=f"{scene.scene.name} (Markovian limit)",
+        provenance={"stage": "validate", "model": markovian.provenance, "dpd": scene.slice("dpd")},
+        progress=context.progress,
+        log=context.log,
+    )
+    cg_markov = _cg_observables(folder)
+    measured = {
+        MEMORY_VARIANT: _measure(cg, md, target, r_cut, p_md),
+        "radial+transverse": _measure(cg_markov, md, target, r_cut, p_md),
+    }
+    summaries = {MEMORY_VARIANT: cg["summary"], "radial+transverse": cg_markov["summary"]}
+    rows = [
+        _side_row(route, name, measured[name], summaries[name], sp["kT"])
+        for name in (MEMORY_VARIANT, "radial+transverse")
+    ]
+    mem, mk = rows
+    context.log(
+        f"memory model: D error {mem['diffusion_rel_error']:.3g}, VACF error "
+        f"{mem['vacf_error'] if mem['vacf_error'] is not None else math.nan:.3g}; Markovian "
+        f"limit: D error {mk['diffusion_rel_error']:.3g}, VACF error "
+        f"{mk['vacf_error'] if mk['vacf_error'] is not None else math.nan:.3g}"
+    )
+    notes.append(
+        f"memory model ({model.memory.n_modes} modes, tau = "
+        f"{', '.join(f'{t:.3g}' for t in model.memory.relaxation_times)} ps) against its "
+        f"Markovian limit (Green–Kubo friction), same run length, seed and dt: "
+        f"|D_CG/D_MD - 1| = {mem['diffusion_rel_error']:.3g} against "
+        f"{mk['diffusion_rel_error']:.3g}; the memory force does not enter the engine's "
+        "pressure (virial) yet"
+    )
+    return {
+        "potential": route,
+        "n_modes": model.memory.n_modes,
+        "relaxation_times_ps": [float(t) for t in model.memory.relaxation_times],
+        "markovian": _headline(measured["radial+transverse"], summaries["radial+transverse"]),
+        "memory": _headline(measured[MEMORY_VARIANT], summaries[MEMORY_VARIANT]),
+        "kernel": _kernel_summary(context),
+        "rows": rows,
+    }
+
+
+def _kernel_summary(context) -> dict[str, Any]:
+    """The friction stage's account of the kernel fit (modes, χ²/dof, sampling, Σ a τ)."""
+    summary = context.input_summary("friction").get("memory", {})
+    keep = ("chi2_reduced", "sampling", "markovian_limit", "relaxation_times_error_ps")
+    return {k: summary[k] for k in keep if k in summary}
+
+
+def validation_of_model(model_path) -> dict[str, Any] | None:
+    """The ``metrics`` of the validation that ran ``model_path`` when it is a pipeline model
+    (``RUN/model/model.h5``) whose run folder holds a finished validate stage of that very model
+    (its manifest's input key of ``model`` is the model stage's key); else None."""
+    from pathlib import Path
+
+    from mzdpd.pipeline.runner import read_manifest
+
+    model_path = Path(model_path).resolve()
+    stage, run_dir = model_path.parent, model_path.parent.parent
+    model_manifest = read_manifest(stage)
+    validate_manifest = read_manifest(run_dir / "validate")
+    if not model_manifest or not validate_manifest or stage.name != "model":
+        return None
+    inputs = validate_manifest.get("key_record", {}).get("inputs", {})
+    if inputs.get("model") != model_manifest.get("key"):
+        return None
+    path = run_dir / "validate" / VALIDATION_FILE
+    if not path.is_file():
+        return None
+    return json.loads(path.read_text()).get("metrics")
 
 
 def _estimator_rows(
