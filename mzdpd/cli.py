@@ -180,6 +180,26 @@ def _export_parser(sub) -> None:
     export.add_argument("--ranks", type=int, default=1, help="MPI ranks of --run (mpirun)")
 
 
+def _memory_validation(model_path: Path) -> dict[str, float]:
+    """The D errors of the Markovian and the memory model in the validation of the run that
+    made ``model_path`` (``RUN/model/model.h5``), for the exporters' notes; {} if none."""
+    from mzdpd.pipeline.stages.validate import validation_of_model
+
+    metrics = validation_of_model(model_path) or {}
+    memory = metrics.get("memory")
+    if not isinstance(memory, dict):
+        return {}
+    out = {}
+    for key, which in (
+        ("markovian_diffusion_error", "markovian"),
+        ("memory_diffusion_error", "memory"),
+    ):
+        value = (memory.get(which) or {}).get("diffusion_rel_error") or {}
+        if isinstance(value, dict) and value.get("value") is not None:
+            out[key] = float(value["value"])
+    return out
+
+
 def _export(args) -> int:
     from mzdpd.model import CGModel
     from mzdpd.units import kelvin_to_kT
@@ -187,6 +207,8 @@ def _export(args) -> int:
     model = CGModel.load(args.model)
     kT = args.kT if args.kT is not None else kelvin_to_kT(args.temperature)
     common = {"kT": kT, "dt": args.dt, "seed": args.seed}
+    if model.memory is not None:
+        common.update(_memory_validation(args.model))
     if args.state is not None:
         common["state"] = args.state
     if args.n_beads is not None:
@@ -210,6 +232,8 @@ def _export(args) -> int:
                 f"  friction {lost.pair}: friction_perpendicular not exported "
                 "(OpenMM form has none)"
             )
+        for note in result.notes:
+            print(f"  note: {note}")
         return 0
 
     from mzdpd.export.lammps import export_lammps, run_lammps
@@ -241,6 +265,8 @@ def _export(args) -> int:
                 f"interpolation error {p.table_interpolation_error:.2g} (r^2-weighted), "
                 f"{p.table_interpolation_max_error:.2g} of max |f| at most (near r_in)"
             )
+    for note in result.notes:
+        print(f"  note: {note}")
     print(f"  run: {result.shell_command(args.ranks)}")
     if args.run:
         run = run_lammps(result, n_ranks=args.ranks)

@@ -490,15 +490,16 @@ class CGModel:
                     f"{path}: not an mzdpd CG model (an HDF5 file without the /cgmodel group); "
                     "write it with CGModel.save (or rerun the model stage)"
                 )
-            version = root.attrs.get("format_version", FORMAT_VERSION_WITHOUT_MEMORY)
+            given = root.attrs.get("format_version", FORMAT_VERSION_WITHOUT_MEMORY)
             try:
-                version = int(version)
+                version = int(given)
             except (TypeError, ValueError):
                 version = -1
             if not 1 <= version <= FORMAT_VERSION:
+                shown = version if version != -1 else repr(given)
                 raise ModelFileError(
-                    f"{path}: CG model file format version {root.attrs.get('format_version')!r}; "
-                    f"this mzdpd ({__version__}) reads versions 1 to {FORMAT_VERSION}: read it "
+                    f"{path}: CG model file format version {shown}; this mzdpd "
+                    f"({__version__}) reads versions 1 to {FORMAT_VERSION}: read it "
                     "with the mzdpd that wrote it (a newer one), or rerun the model stage"
                 )
             try:

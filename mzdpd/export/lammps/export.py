@@ -29,6 +29,7 @@ from mzdpd.export.lammps.result import LammpsExport, PairExport
 from mzdpd.export.lammps.state import starting_state
 from mzdpd.export.lammps.tables import pair_table_section, write_bond_tables, write_pair_tables
 from mzdpd.export.lammps.units import LAMMPS_UNITS
+from mzdpd.export.memory import without_memory
 from mzdpd.io.atomic import atomic_write_text
 from mzdpd.model.cgmodel import CGModel
 from mzdpd.model.friction_fit import fit_model_friction
@@ -58,6 +59,8 @@ def export_lammps(
     neighbor_skin: float | None = None,
     exponent_parallel: float | None = None,
     exponent_perpendicular: float | None = None,
+    markovian_diffusion_error: float | None = None,
+    memory_diffusion_error: float | None = None,
 ) -> LammpsExport:
     """Write ``model`` as a LAMMPS input deck into ``out_dir`` (see the module docstring).
 
@@ -82,11 +85,19 @@ def export_lammps(
     neighbor_skin : Verlet skin, nm (default 0.3 × the largest cutoff; lists checked every step).
     exponent_parallel, exponent_perpendicular : fix the weight exponent of the friction fits
         (e.g. 2 to force ``dpd/tstat``); None fits it.
+    markovian_diffusion_error, memory_diffusion_error : for a model with memory, which LAMMPS
+        cannot integrate and which is exported as its Markovian limit γ = Σ a τ
+        (:mod:`mzdpd.export.memory`): the |D_CG/D_MD − 1| of the Markovian and the memory model
+        in the run's validation, quoted in the notes (``LammpsExport.notes``, the input
+        script's header and ``export.json``).
 
     Raises :class:`ExportError` for what LAMMPS cannot run (unknown units, friction without a
     temperature, a bonded model without a state, a cutoff beyond half the box...).
     """
     u = _checked_units(units)
+    model, notes = without_memory(
+        model, "LAMMPS", markovian_diffusion_error, memory_diffusion_error
+    )
     _check_run(model, kT, dt, steps, thermo_interval, sample_interval)
     if lammps_table_points < 2 or table_points < 3:
         raise ExportError("table_points >= 3 and lammps_table_points >= 2 are needed")
@@ -154,6 +165,7 @@ def export_lammps(
         bond_lines=bond_style_lines(model, u, table_points),
         state_source=state_source,
     )
+    script[1:1] = [f"# NOTE: {n}" for n in notes]
     input_script = write_input_script(out / "in.mzdpd", script)
     box = np.asarray(state.box, dtype=np.float64)
     result = LammpsExport(
@@ -182,6 +194,7 @@ def export_lammps(
         sample_interval=int(sample_interval),
         seed=run.seed,
         state_source=state_source,
+        notes=notes,
     )
     _write_summary(result, model)
     return result
@@ -260,6 +273,7 @@ def _write_summary(result: LammpsExport, model: CGModel) -> None:
         "steps": result.steps,
         "seed_lammps": result.seed,
         "state": result.state_source,
+        "notes": list(result.notes),
         "model_provenance": model.provenance,
     }
     atomic_write_text(result.summary_file, json.dumps(summary, indent=2, default=str) + "\n")

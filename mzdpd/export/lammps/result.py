@@ -61,6 +61,8 @@ class LammpsExport:
     sample_interval: int
     seed: int  # the LAMMPS seed in [1, 9e8]
     state_source: str
+    #: what the export changed (a memory model written as its Markovian limit)
+    notes: tuple[str, ...] = ()
 
     def fit_errors(self) -> dict[str, dict[str, dict[str, float]]]:
         """Per pair, per friction (parallel, perpendicular): γ₀ (amu/ps), exponent, RMS error

@@ -14,6 +14,7 @@ import numpy as np
 
 from mzdpd import __version__
 from mzdpd.export.errors import OpenMMExportError
+from mzdpd.export.memory import without_memory
 from mzdpd.export.openmm.integrator import (
     PairFrictionExport,
     UnexportedFriction,
@@ -58,6 +59,8 @@ class OpenMMExport:
     unexported_perpendicular: tuple[UnexportedFriction, ...]
     force_table_error: dict[str, float]
     energy_table_error: dict[str, float]
+    #: what the export changed (a memory model written as its Markovian limit)
+    notes: tuple[str, ...] = ()
 
     @property
     def max_friction_error(self) -> float:
@@ -85,6 +88,7 @@ class OpenMMExport:
             "unexported_perpendicular": [u.__dict__.copy() for u in self.unexported_perpendicular],
             "force_table_error": dict(self.force_table_error),
             "energy_table_error": dict(self.energy_table_error),
+            "notes": list(self.notes),
         }
 
 
@@ -104,6 +108,8 @@ def export_openmm(
     strict: bool = False,
     max_friction_error: float | None = None,
     script_name: str = "run_openmm.py",
+    markovian_diffusion_error: float | None = None,
+    memory_diffusion_error: float | None = None,
 ) -> OpenMMExport:
     """Write ``model`` as an OpenMM System + DPDIntegrator + initial State + run script.
 
@@ -114,9 +120,16 @@ def export_openmm(
     ``engine_table_points``: the engine's table resolution that is reproduced.
     ``strict``: a γ⊥ that cannot be exported is an error, not a warning.
     ``max_friction_error``: raise when a pair's γ∥ fit has a larger relative L1 error.
+    A model with memory, which OpenMM cannot integrate, is exported as its Markovian limit
+    γ = Σ a τ (:mod:`mzdpd.export.memory`), said in ``notes``, the metadata and the run script;
+    ``markovian_diffusion_error``, ``memory_diffusion_error`` (|D_CG/D_MD − 1| of the Markovian
+    and the memory model in the run's validation) are quoted there when given.
     Raises :class:`OpenMMExportError` naming what cannot be exported.
     """
     openmm = import_openmm()
+    model, notes = without_memory(
+        model, "OpenMM", markovian_diffusion_error, memory_diffusion_error
+    )
     path = Path(path)
     if path.suffix != ".xml":
         raise OpenMMExportError(f"{path}: the OpenMM System file must end in .xml")
@@ -171,10 +184,11 @@ def export_openmm(
         unexported_perpendicular=lost,
         force_table_error=tables.force_error,
         energy_table_error=tables.energy_error,
+        notes=notes,
     )
     metadata = export_metadata(openmm, model, state, result, files, random_start)
     atomic_write_text(files["metadata"], json.dumps(metadata, indent=2, default=str) + "\n")
-    write_run_script(files["script"], path.name)
+    write_run_script(files["script"], path.name, notes)
     return result
 
 
@@ -218,6 +232,7 @@ def export_metadata(
             "pressure": "kJ mol-1 nm-3",
             "friction": "amu ps-1 (openmm: ps-1)",
         },
+        "notes": list(result.notes),
         "export": result.as_dict(),
         "model_provenance": model.provenance,
     }

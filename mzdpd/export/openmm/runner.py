@@ -4,6 +4,7 @@ pressure), RDF and MSD to an npz."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from mzdpd import __version__
@@ -12,9 +13,13 @@ from mzdpd.io.atomic import atomic_write_text
 __all__ = ["RUN_SCRIPT", "write_run_script"]
 
 
-def write_run_script(path: Path, system_file: str) -> Path:
-    """Write :data:`RUN_SCRIPT` to ``path``, its default System file ``system_file``."""
+def write_run_script(path: Path, system_file: str, notes: Sequence[str] = ()) -> Path:
+    """Write :data:`RUN_SCRIPT` to ``path``, its default System file ``system_file``, with
+    ``notes`` (what the export changed) as comments below the first line."""
     text = RUN_SCRIPT.replace("@SYSTEM@", system_file).replace("@VERSION@", __version__)
+    if notes:
+        first, _, rest = text.partition("\n")
+        text = "\n".join([first, *(f"# NOTE: {n}" for n in notes), rest])
     atomic_write_text(path, text)
     return path
 
