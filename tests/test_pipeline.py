@@ -429,3 +429,143 @@ def test_a_change_in_the_code_a_stage_runs_makes_it_stale(tmp_path, monkeypatch)
     clear_caches()
     status = Pipeline(scene_with(), tmp_path / "run", workflow=workflow).status()[0]
     assert status.state == "stale" and "code changed" in status.reason
+
+
+# ---- memory (issue 15): estimate -> model -> dpd -> validate with method = "memory" ---------
+
+TINY_MEMORY = """
+[scene]
+name = "tiny_memory"
+workflow = "mzdpd"
+seed = 5
+
+[md]
+system = "star_melt"
+dt = 0.005
+equilibration_steps = 300
+production_steps = 2000
+cg_interval = 2
+atom_interval = 2000
+thermo_interval = 100
+checkpoint_interval = 2000
+threads = 1
+
+[md.star_melt]
+n_stars = 12
+arms = 3
+beads_per_arm = 3
+
+[mapping]
+cg_cutoff = 2.4
+
+[estimate]
+potential = "bi"
+[estimate.rdf]
+bins = 40
+[estimate.friction]
+method = "memory"
+modes = "auto"
+bins = 6
+max_lag_ps = 0.5
+
+[dpd]
+integrator = "shardlow"
+dt = 0.02
+steps = 300
+equilibration_steps = 30
+thermo_interval = 10
+trajectory_interval = 0
+
+[validate]
+friction_variants = ["radial+transverse", "radial"]
+sweep_integrators = ["shardlow"]
+sweep_dt = [0.02]
+sweep_ps = 2.0
+md_fractions = [1.0]
+"""
+
+
+def _memory_outputs(run: Path) -> dict[str, np.ndarray]:
+    """The physics outputs of the memory run: kernel and fit, the model's memory, both CG
+    runs' observables, the side-by-side metrics."""
+    import h5py
+
+    from mzdpd.model import CGModel
+
+    out: dict[str, np.ndarray] = {}
+
+    def collect(prefix: str, path: Path) -> None:
+        with h5py.File(path, "r") as f:
+            f.visititems(
+                lambda name, obj: (
+                    out.__setitem__(f"{prefix}/{name}", obj[()])
+                    if isinstance(obj, h5py.Dataset)
+                    else None
+                )
+            )
+
+    collect("kernel", run / "friction" / "memory_kernel.h5")
+    collect("dpd", run / "dpd" / "observables.h5")
+    collect("markovian", run / "validate" / "markovian" / "observables.h5")
+    memory = CGModel.load(run / "model" / "model.h5").memory
+    out["model/tau"] = memory.relaxation_times
+    out["model/amplitude_parallel"] = memory.pairs[0].amplitude_parallel
+    metrics = json.loads((run / "validate" / "validation.json").read_text())["metrics"]
+    for side in ("memory", "markovian"):
+        for key, value in metrics["memory"][side].items():
+            if isinstance(value, dict):
+                out[f"metrics/{side}/{key}"] = np.array(value["value"], dtype=float)
+    return out
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_memory_friction_runs_through_the_pipeline_beside_its_markovian_limit(tmp_path):
+    import h5py
+
+    from mzdpd.cli import main
+    from mzdpd.model import CGModel
+    from mzdpd.model.cgmodel import FORMAT_VERSION
+
+    scene = tmp_path / "tiny_memory.toml"
+    scene.write_text(TINY_MEMORY)
+    run = tmp_path / "run"
+    assert main(["run", str(scene), "--out", str(run), "--quiet"]) == 0
+    # the friction stage: Green–Kubo friction (the Markovian model) and the memory kernel
+    assert (run / "friction" / "friction.h5").is_file()
+    manifest = json.loads((run / "friction" / MANIFEST).read_text())
+    assert "memory_kernel.h5" in manifest["files"]
+    memory_summary = manifest["summary"]["memory"]
+    assert memory_summary["n_modes"] >= 1
+    assert memory_summary["sampling"]["resolved"]  # cg_interval 2: Δt_s = 0.01 ps
+    assert set(memory_summary["markovian_limit"]) == {"parallel", "perpendicular"}
+    # the model carries the memory, and the whole friction is in it
+    model = CGModel.load(run / "model" / "model.h5")
+    assert model.memory is not None and model.memory.n_modes == memory_summary["n_modes"]
+    assert not model.has_friction
+    with h5py.File(run / "model" / "model.h5", "r") as f:
+        assert f["cgmodel"].attrs["format_version"] == FORMAT_VERSION
+    # the validation: the memory model and its Markovian limit side by side
+    metrics = json.loads((run / "report" / "metrics.json").read_text())["metrics"]
+    rows = {(v["potential"], v["friction"]): v for v in metrics["variants"]}
+    assert set(rows) == {("bi", "memory"), ("bi", "radial+transverse"), ("bi", "radial")}
+    for key in (("bi", "memory"), ("bi", "radial+transverse")):
+        for column in ("rdf_error", "diffusion", "diffusion_rel_error", "vacf_error", "pressure"):
+            assert np.isfinite(rows[key][column]), (key, column)
+    memory = metrics["memory"]
+    assert memory["n_modes"] == model.memory.n_modes
+    assert memory["relaxation_times_ps"] == pytest.approx(list(model.memory.relaxation_times))
+    for side in ("memory", "markovian"):
+        assert set(memory[side]) >= {"rdf_error", "diffusion_rel_error", "vacf_error"}
+    assert memory["memory"]["diffusion_rel_error"]["value"] == pytest.approx(
+        rows[("bi", "memory")]["diffusion_rel_error"]
+    )
+    assert memory["memory"]["diffusion_rel_error"]["value"] == pytest.approx(
+        metrics["diffusion_rel_error"]
+    )  # the headline is the model's own run, the memory model
+    # a rerun of everything after the MD is bit-identical
+    first = _memory_outputs(run)
+    assert main(["run", str(scene), "--out", str(run), "--quiet", "--force", "friction"]) == 0
+    second = _memory_outputs(run)
+    assert first.keys() == second.keys()
+    for name in first:
+        np.testing.assert_array_equal(first[name], second[name], err_msg=name)
