@@ -250,3 +250,29 @@ def test_segments_join_block_by_block(tmp_path, monkeypatch):
     for k, frame in enumerate(frames):
         np.testing.assert_array_equal(out_pairs.frame(k).pairs, frame.pairs)
         np.testing.assert_array_equal(out_pairs.frame(k).values, frame.values)
+
+
+def test_plain_stepping_is_timed_after_the_production_and_changes_no_output(
+    melt, tmp_path, monkeypatch
+):
+    """The MD cost of the speed-up: the production dynamics alone, timed after the production
+    from its final state, so the trajectories equal those of a run without the timing block."""
+    timed = run_md(melt, settings(), mapper_for(melt), tmp_path / "timed").summary
+    plain = timed["plain_stepping"]
+    assert plain["steps"] % md_run.PLAIN_TIMING_BLOCK == 0
+    assert plain["wall_seconds"] >= md_run.PLAIN_TIMING_SECONDS or (
+        plain["steps"] == md_run.PLAIN_TIMING_MAX_STEPS
+    )
+    assert plain["simulated_ps"] == pytest.approx(plain["steps"] * 0.005)
+    per_ps = plain["cpu_seconds"] / plain["simulated_ps"]
+    assert plain["cpu_seconds_per_ps"] == pytest.approx(per_ps)
+    assert plain["cpu_seconds"] > 0 and plain["threads"] == 1
+    monkeypatch.setattr(md_run, "time_plain_stepping", lambda *args, **kw: None)
+    untimed = run_md(melt, settings(), mapper_for(melt), tmp_path / "untimed").summary
+    assert untimed["plain_stepping"] is None
+    for name in ("cg.h5md", "atoms.h5md"):
+        with h5py.File(tmp_path / "timed" / name) as a, h5py.File(tmp_path / "untimed" / name) as b:
+            for element in ("position", "velocity", "force"):
+                path = f"particles/trajectory/{element}/value"
+                np.testing.assert_array_equal(a[path][()], b[path][()])
+    assert timed["temperature"] == untimed["temperature"]

@@ -113,6 +113,10 @@ class RunResult:
     thermo: ThermoSeries
     steps: int
     wall_time: float  # s
+    #: the time of the stepping alone: ``wall_time`` and the process CPU time of the run less
+    #: the time spent in the samplers (s; numba compilation on a first call is included)
+    stepping_wall_time: float = math.nan
+    stepping_cpu_time: float = math.nan
 
     @property
     def steps_per_second(self) -> float:
@@ -763,6 +767,8 @@ class DPDEngine:
         rows = np.empty((record_steps.shape[0], RECORD_COLUMNS))
 
         started = _time.perf_counter()
+        started_cpu = _time.process_time()
+        sampling_wall = sampling_cpu = 0.0
         bar = tqdm(
             total=steps,
             disable=not progress,
@@ -861,9 +867,13 @@ class DPDEngine:
                 if stop_at_thermo and n_records and record_steps[n_records - 1] == state.step:
                     kT_conf = self._bonded_kT_configurational(state)
                     records[-1] = records[-1]._replace(kT_configurational=kT_conf)
-                for sampler in samplers:
-                    if state.step % sampler.interval == 0:
-                        sampler.sample(state)
+                if samplers:
+                    wall0, cpu0 = _time.perf_counter(), _time.process_time()
+                    for sampler in samplers:
+                        if state.step % sampler.interval == 0:
+                            sampler.sample(state)
+                    sampling_wall += _time.perf_counter() - wall0
+                    sampling_cpu += _time.process_time() - cpu0
                 bar.update(done)
         except SimulationBlowUp as exc:
             renamed = overlap_blow_up(
@@ -882,12 +892,15 @@ class DPDEngine:
         finally:
             bar.close()
         wall = _time.perf_counter() - started
+        cpu = _time.process_time() - started_cpu
         state.forces = self._force.copy()
         return RunResult(
             state=state,
             thermo=stack_records(records),
             steps=steps,
             wall_time=wall,
+            stepping_wall_time=wall - sampling_wall,
+            stepping_cpu_time=cpu - sampling_cpu,
         )
 
     def _blow_up(

@@ -27,7 +27,9 @@ Reference) a killed and resumed run is bit-identical to an uninterrupted one of 
 
 Outputs (in the MD stage folder): ``cg.h5md`` (CG trajectory and pair forces), ``atoms.h5md``
 (sparse atomistic trajectory), ``md_thermo.h5`` and ``md_summary.json`` (energies, temperature,
-pressure, the NVE energy drift).
+pressure, the NVE energy drift, the production's CPU and wall seconds, and ``plain_stepping``:
+the cost of the production dynamics alone, timed after the production by
+:func:`time_plain_stepping`, for the CG speed-up).
 """
 
 from __future__ import annotations
@@ -517,6 +519,8 @@ def run_md(
     finally:
         cg_reporter.close()
         numba.set_num_threads(numba_threads)
+    # the cost of the production dynamics alone, after the production: its outputs are complete
+    plain = time_plain_stepping(simulation.context, integrator, settings.dt)
 
     # ---- join segments and summarise -------------------------------------------------------
     cg_frames = _join_segments(cg_segments.existing(), out_dir / "cg.h5md", cg_writer, True)
@@ -527,6 +531,7 @@ def run_md(
     summary = _md_summary(md_system, settings, series, cg_frames, atom_frames)
     summary["production_cpu_seconds"] = cpu_seconds
     summary["production_wall_seconds"] = wall_seconds
+    summary["plain_stepping"] = plain
     with atomic_output(out_dir / "md_thermo.h5") as tmp:
         import h5py
 
@@ -549,6 +554,60 @@ def run_md(
     progress_file.unlink(missing_ok=True)
     shutil.rmtree(work, ignore_errors=True)
     return MDRunResult(out_dir, summary)
+
+
+#: the plain-stepping timing of :func:`time_plain_stepping`: at least this many seconds of
+#: wall time, in blocks of this many steps, at most this many steps
+PLAIN_TIMING_SECONDS = 1.0
+PLAIN_TIMING_BLOCK = 100
+PLAIN_TIMING_MAX_STEPS = 20000
+
+
+def time_plain_stepping(
+    context: openmm.Context,
+    integrator: openmm.Integrator,
+    dt: float,
+    *,
+    min_seconds: float = PLAIN_TIMING_SECONDS,
+    block: int = PLAIN_TIMING_BLOCK,
+    max_steps: int = PLAIN_TIMING_MAX_STEPS,
+) -> dict[str, Any]:
+    """The cost of the production dynamics alone: ``integrator.step`` on ``context`` with no
+    reporter (no mapping, pressure evaluation or H5MD writing), in blocks of ``block`` steps
+    until ``min_seconds`` of wall time or ``max_steps`` steps, after 10 untimed steps.
+
+    Run after the production, from its final state (so the production and its outputs are
+    those of a run without it; the context is left advanced). Returns the steps, the process
+    CPU seconds (every OpenMM thread) and wall seconds, each also per simulated ps (s/ps),
+    the platform and its thread count.
+    """
+    integrator.step(10)  # neighbour lists and caches of the context, untimed
+    steps = 0
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    while True:
+        integrator.step(block)
+        steps += block
+        wall = time.perf_counter() - wall0
+        if wall >= min_seconds or steps >= max_steps:
+            break
+    cpu = time.process_time() - cpu0
+    platform = context.getPlatform()
+    threads = None
+    if platform.getName() == "CPU":
+        threads = int(platform.getPropertyValue(context, "Threads"))
+    simulated = steps * dt
+    return {
+        "steps": steps,
+        "simulated_ps": simulated,
+        "cpu_seconds": cpu,
+        "wall_seconds": wall,
+        "cpu_seconds_per_ps": cpu / simulated,
+        "wall_seconds_per_ps": wall / simulated,
+        "platform": platform.getName(),
+        "threads": threads,
+        "integrator": type(integrator).__name__,
+        "when": "after the production, from its final state; no reporters",
+    }
 
 
 def _md_summary(md_system, settings, series, cg_frames, atom_frames) -> dict[str, Any]:

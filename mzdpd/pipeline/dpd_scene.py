@@ -6,7 +6,8 @@ Outputs in the run folder, each written under a temporary name and renamed when 
 * ``trajectory.h5md``  H5MD trajectory of the production run (group ``trajectory``, so
                        ``MDAnalysis.Universe("trajectory.h5md")`` opens it), unwrapped positions
 * ``observables.h5``   thermo series, RDF, MSD, VACF, each dataset with a ``unit`` attribute
-* ``summary.json``     averages with block errors, diffusion coefficients and run speed
+* ``summary.json``     averages with block errors, diffusion coefficients, run speed, the
+                       start-up (compilation) and the stepping cost alone (s per ps)
 
 The pipeline's runner then writes the stage's ``manifest.json`` (files with their SHA-256,
 cache key, timings) last.
@@ -132,6 +133,7 @@ def run_cg(
         f"kT = {kT:g} kJ/mol, {numba.get_num_threads()} threads"
     )
     started = time.perf_counter()
+    startup = engine_startup(engine, state)
     if dpd.equilibration_steps:
         equilibrated = engine.run(
             state,
@@ -205,9 +207,63 @@ def run_cg(
     wall = time.perf_counter() - started
 
     summary = _summary(name, engine, production, rdf, msd, vacf, wall)
+    summary["startup"] = startup
+    summary["stepping"] = stepping_cost(production, engine.dt)
     _write_observables(out_dir / "observables.h5", production, rdf, msd, vacf, provenance)
     atomic_write_json(out_dir / "summary.json", finite_or_none(summary))
     return DPDSceneResult(out_dir, summary)
+
+
+def engine_startup(engine: DPDEngine, state: State) -> dict[str, Any]:
+    """The engine's start-up, timed apart from the run: one step from a copy of ``state``
+    (the run that follows is the same without it), which compiles the stepping loop or loads
+    it from numba's cache. Returns its wall and CPU seconds and the state of numba's cache for
+    the loop (numba's dispatcher statistics): ``"cold"`` (compiled now, then cached),
+    ``"warm"`` (loaded from the cache) or ``"in process"`` (compiled earlier in this process).
+    """
+    from mzdpd.kernels import stepper
+
+    loops = (stepper.advance_serial, stepper.advance_parallel)
+
+    def counts() -> tuple[int, int]:
+        hits = sum(sum(d.stats.cache_hits.values()) for d in loops)
+        misses = sum(sum(d.stats.cache_misses.values()) for d in loops)
+        return hits, misses
+
+    hits, misses = counts()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    engine.run(state, 1, thermo_interval=1)
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    hits_after, misses_after = counts()
+    if misses_after > misses:
+        cache = "cold"
+    elif hits_after > hits:
+        cache = "warm"
+    else:
+        cache = "in process"
+    return {"wall_seconds": wall, "cpu_seconds": cpu, "numba_cache": cache}
+
+
+def stepping_cost(production: RunResult, dt: float) -> dict[str, Any]:
+    """The production's stepping cost alone (the engine's time less its samplers'; compilation
+    happened in :func:`engine_startup`): seconds in total and per simulated ps (s/ps) and per
+    particle and ps (s per bead-ps), wall and process CPU."""
+    simulated = production.steps * dt
+    n = production.state.n_particles
+    out: dict[str, Any] = {
+        "steps": int(production.steps),
+        "simulated_ps": simulated,
+        "n_particles": int(n),
+        "wall_seconds": production.stepping_wall_time,
+        "cpu_seconds": production.stepping_cpu_time,
+        "threads": numba.get_num_threads(),
+    }
+    for kind in ("wall", "cpu"):
+        seconds = out[f"{kind}_seconds"]
+        per_ps = seconds / simulated if simulated > 0 else math.nan
+        out[f"{kind}_seconds_per_ps"] = per_ps
+        out[f"{kind}_seconds_per_bead_ps"] = per_ps / n if n else math.nan
+    return out
 
 
 def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:

@@ -15,6 +15,8 @@ def run(context) -> dict[str, Any]:
     point = summary.pop("state_point")
     point["md_cpu_seconds"] = summary["production_cpu_seconds"]
     point["md_wall_seconds"] = summary["production_wall_seconds"]
+    # the production dynamics alone (no mapping, pressure or writing): the speed-up's MD side
+    point["md_plain_stepping"] = summary.get("plain_stepping")
     write_state_point(context.folder, **point)
     for warning in summary.get("warnings", []):
         context.log(f"warning: {warning}")
@@ -24,4 +26,5 @@ def run(context) -> dict[str, Any]:
         "energy_drift_kT_per_atom_per_ns": summary.get("energy_drift_kT_per_atom_per_ns"),
         "cg_frames": summary["cg_frames"],
         "production_cpu_seconds": summary["production_cpu_seconds"],
+        "plain_stepping": summary.get("plain_stepping"),
     }
