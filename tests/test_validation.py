@@ -32,6 +32,7 @@ from mzdpd.validation.metrics import (
     rdf_error,
     relative_error,
     speedup,
+    stepping_speedup,
     vacf_error,
 )
 from mzdpd.validation.report import REQUIRED_METRICS, ReportFigure, ReportTable, write_report
@@ -148,6 +149,25 @@ def test_speedup_arithmetic():
     assert m.error == pytest.approx(3600.0 * math.hypot(0.01, 0.02), rel=1e-12)
     with pytest.raises(ValueError, match="cg_simulated_ps"):
         speedup(1.0, 1.0, 1.0, 0.0)
+
+
+def test_stepping_speedup_parts_and_projection():
+    # MD: 800 atoms at 2.0 CPU s/ps; CG: 32 beads at 0.004 CPU s/ps (32 stars of 25 atoms)
+    m, parts = stepping_speedup(2.0, 1.0, 800, 0.004, 0.002, 32, n_molecules=32)
+    assert m.value == pytest.approx(500.0, rel=1e-12) and math.isnan(m.error)
+    assert parts["wall_speedup"] == pytest.approx(500.0, rel=1e-12)
+    assert parts["md_cpu_seconds_per_atom_ps"] == pytest.approx(2.0 / 800, rel=1e-12)
+    assert parts["cg_cpu_seconds_per_bead_ps"] == pytest.approx(0.004 / 32, rel=1e-12)
+    # per particle: the coarse-graining factor 25 atoms per bead taken out
+    assert parts["per_particle_ratio"] == pytest.approx(500.0 * 32 / 800, rel=1e-12)
+    projection = parts["projection"]
+    assert projection["atoms"] == pytest.approx(2.5e6) and projection["beads"] == pytest.approx(1e5)
+    assert projection["md_cpu_seconds_per_ps"] == pytest.approx(2.0 * 1e5 / 32, rel=1e-12)
+    assert projection["speedup"] == pytest.approx(m.value, rel=1e-12)
+    assert "units" in parts and "value" not in parts  # the report keeps the dict whole
+    assert parts["definition"].startswith("speed-up = ") and "\n" not in parts["definition"]
+    with pytest.raises(ValueError, match="cg_cpu_seconds_per_ps"):
+        stepping_speedup(2.0, 1.0, 800, 0.0, 0.0, 32)
 
 
 # ---- VACF error --------------------------------------------------------------------------------

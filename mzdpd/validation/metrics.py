@@ -11,6 +11,9 @@ Metrics
 * :func:`vacf_error` — L1 distance of the normalised velocity autocorrelations over the first
   correlation times.
 * :func:`speedup` — (MD CPU seconds per simulated ps) / (CG CPU seconds per simulated ps).
+* :func:`stepping_speedup` — the honest speed-up: :func:`speedup` of the production stepping
+  alone on both sides (plain MD, the CG engine at its Δt without compilation or observables),
+  with its parts (per particle, projected to a large melt).
 
 The quantities compared (RDF, MSD, VACF, D) are computed by :mod:`mzdpd.analysis`, by the same
 estimators on the MD side (the mapped CG trajectory) and the CG side.
@@ -35,6 +38,7 @@ __all__ = [
     "rdf_error",
     "relative_error",
     "speedup",
+    "stepping_speedup",
     "vacf_error",
 ]
 
@@ -371,6 +375,95 @@ def speedup(
         _error_or_zero(cg_cpu_seconds_error) / float(cg_cpu_seconds),
     )
     return Metric(value=value, error=value * rel)
+
+
+#: One line the report prints under the speed-up.
+STEPPING_SPEEDUP_DEFINITION = (
+    "speed-up = (MD CPU-s per simulated ps, production stepping alone: no mapping, pressure or "
+    "writing) / (CG CPU-s per simulated ps, the engine's stepping at the model's time step "
+    "without compilation or observables), CPU-s summed over threads"
+)
+
+
+def stepping_speedup(
+    md_cpu_seconds_per_ps: float,
+    md_wall_seconds_per_ps: float,
+    n_atoms: int,
+    cg_cpu_seconds_per_ps: float,
+    cg_wall_seconds_per_ps: float,
+    n_beads: int,
+    *,
+    n_molecules: int | None = None,
+    projected_molecules: float = 1e5,
+) -> tuple[Metric, dict[str, Any]]:
+    """The honest speed-up of a CG model over its MD and its parts (dimensionless)::
+
+        S = c_MD / c_CG
+
+    with c the CPU seconds per simulated ps of each production's stepping alone (MD: the
+    integrator without reporters; CG: the engine's stepping calls at the model's Δt, excluding
+    numba compilation and the samplers). Also
+
+    * per particle: c_MD / N_atoms (s per mapped-atom-ps) against c_CG / N_beads (s per
+      bead-ps), and their ratio, S_particle = S N_beads / N_atoms;
+    * projected to ``projected_molecules`` molecules (stars) of the same composition
+      (N_atoms / n_molecules atoms and N_beads / n_molecules beads each), assuming both costs
+      linear in N at fixed density: c_MD and c_CG scaled by the molecule count, so the projected
+      speed-up is S itself (the small-N overhead of either engine is carried along, not removed);
+      without ``n_molecules`` the projection is to ``projected_molecules`` beads.
+
+    Returns ``(Metric(S), parts)``, ``parts`` a JSON-able dict with ``units`` and ``definition``
+    (one line). A single timing has no error estimate: the error is NaN.
+    """
+    values = {
+        "md_cpu_seconds_per_ps": md_cpu_seconds_per_ps,
+        "cg_cpu_seconds_per_ps": cg_cpu_seconds_per_ps,
+        "n_atoms": n_atoms,
+        "n_beads": n_beads,
+    }
+    for name, v in values.items():
+        if not (math.isfinite(float(v)) and float(v) > 0.0):
+            raise ValueError(f"{name} must be positive and finite, got {v}")
+    md_cpu, cg_cpu = float(md_cpu_seconds_per_ps), float(cg_cpu_seconds_per_ps)
+    md_wall, cg_wall = float(md_wall_seconds_per_ps), float(cg_wall_seconds_per_ps)
+    value = md_cpu / cg_cpu
+    md_atom, cg_bead = md_cpu / n_atoms, cg_cpu / n_beads
+    scale = projected_molecules / (n_molecules if n_molecules else n_beads)
+    parts: dict[str, Any] = {
+        "definition": STEPPING_SPEEDUP_DEFINITION,
+        "md_cpu_seconds_per_ps": md_cpu,
+        "md_wall_seconds_per_ps": md_wall,
+        "cg_cpu_seconds_per_ps": cg_cpu,
+        "cg_wall_seconds_per_ps": cg_wall,
+        "wall_speedup": md_wall / cg_wall if cg_wall > 0 else math.nan,
+        "n_atoms": int(n_atoms),
+        "n_beads": int(n_beads),
+        "md_cpu_seconds_per_atom_ps": md_atom,
+        "cg_cpu_seconds_per_bead_ps": cg_bead,
+        "per_particle_ratio": md_atom / cg_bead,
+        "projection": {
+            "molecules": projected_molecules if n_molecules else None,
+            "beads": n_beads * scale,
+            "atoms": n_atoms * scale,
+            "md_cpu_seconds_per_ps": md_cpu * scale,
+            "cg_cpu_seconds_per_ps": cg_cpu * scale,
+            "speedup": value,
+            "assumption": "MD and CG costs both linear in N at fixed density (the measured "
+            "per-particle costs times the projected particle counts)",
+        },
+        "units": {
+            "md_cpu_seconds_per_ps": "CPU s / ps",
+            "md_wall_seconds_per_ps": "s / ps",
+            "cg_cpu_seconds_per_ps": "CPU s / ps",
+            "cg_wall_seconds_per_ps": "s / ps",
+            "md_cpu_seconds_per_atom_ps": "CPU s / (atom ps)",
+            "cg_cpu_seconds_per_bead_ps": "CPU s / (bead ps)",
+            "speedup": "1",
+            "wall_speedup": "1",
+            "per_particle_ratio": "1",
+        },
+    }
+    return Metric(value=value, error=math.nan), parts
 
 
 # ---------------------------------------------------------------------------------------------

@@ -17,6 +17,7 @@ def run(context) -> dict[str, Any]:
     point["md_wall_seconds"] = summary["production_wall_seconds"]
     # the production dynamics alone (no mapping, pressure or writing): the speed-up's MD side
     point["md_plain_stepping"] = summary.get("plain_stepping")
+    point["md_dt"] = summary["dt_ps"]
     write_state_point(context.folder, **point)
     for warning in summary.get("warnings", []):
         context.log(f"warning: {warning}")

@@ -101,7 +101,7 @@ def _metric(m) -> dict[str, float]:
 
 
 def run(context) -> dict[str, Any]:
-    from mzdpd.validation.metrics import pressure_error, rdf_error, relative_error, speedup
+    from mzdpd.validation.metrics import pressure_error, rdf_error, relative_error
     from mzdpd.validation.metrics import vacf_error as vacf_error_of
     from mzdpd.validation.sweep import engine_sweep
 
@@ -155,15 +155,7 @@ def run(context) -> dict[str, Any]:
         p_err = pressure_error(p_cg["mean"], p_cg["error"], p_md["mean"], p_md["error"])
     else:
         notes.append("pressure: no MD pressure (give trajectory.pressure); not compared")
-    dpd_manifest = context.manifests["dpd"]
-    cg_simulated = (dpd.steps + dpd.equilibration_steps) * dpd.dt
-    speed = None
-    if sp.get("md_cpu_seconds"):
-        speed = speedup(
-            sp["md_cpu_seconds"], sp["simulated_ps"], dpd_manifest["cpu_seconds"], cg_simulated
-        )
-    else:
-        notes.append("speed-up: the trajectory came without its MD cost; not measured")
+    speed_metrics = speedup_metrics(context, sp, summary, notes)
     timescale = None
     if "friction" in context.inputs:
         with h5py.File(context.input("friction") / FRICTION_FILE, "r") as f:
@@ -253,7 +245,7 @@ def run(context) -> dict[str, Any]:
         "diffusion_cg": {"value": D_cg.get("D", math.nan), "error": D_cg.get("error", math.nan)},
         "diffusion_rel_error": _metric(diffusion_rel),
         "vacf_error": _metric(vacf) if vacf is not None else None,
-        "speedup": _metric(speed) if speed is not None else None,
+        **speed_metrics,
         "timescale_separation": timescale,
         "kT": sp["kT"],
         "error_vs_runtime": {"engine": engine_rows, "estimators": estimator_rows},
@@ -267,9 +259,74 @@ def run(context) -> dict[str, Any]:
     return {
         "rdf_error": rdf_err.value,
         "diffusion_rel_error": diffusion_rel.value,
-        "speedup": None if speed is None else speed.value,
+        "speedup": (speed_metrics["speedup"] or {}).get("value"),
         "notes": notes,
     }
+
+
+def _molecule_count(scene) -> int | None:
+    """Molecules (stars) of the ``[md]`` system, for the speed-up's projection; None without."""
+    md = scene.md
+    if md is None:
+        return None
+    if md.system == "star_melt" and md.star_melt is not None:
+        return int(md.star_melt.n_stars)
+    if md.system == "neopentane" and md.neopentane is not None:
+        return int(md.neopentane.n_molecules)
+    return None
+
+
+def speedup_metrics(
+    context, sp: dict[str, Any], summary: dict[str, Any], notes: list[str]
+) -> dict[str, Any]:
+    """``speedup`` (the production stepping cost per ps of the plain MD against that of the CG
+    engine at the model's Δt: :func:`~mzdpd.validation.metrics.stepping_speedup`), its parts
+    (``speedup_parts``: per particle, the projection to 10⁵ molecules, the CG start-up), and
+    ``stage_cpu_ratio``: the older whole-stage number (MD production CPU, mapping and writing
+    included, per ps against the ``dpd`` stage's CPU per ps, compilation and observables
+    included), kept only under that name. A trajectory from another engine has no MD cost:
+    speedup None, with a note."""
+    from mzdpd.validation.metrics import speedup, stepping_speedup
+
+    out: dict[str, Any] = {"speedup": None, "speedup_parts": None, "stage_cpu_ratio": None}
+    dpd = context.scene.dpd
+    dt = summary.get("dt", dpd.dt)
+    if not sp.get("md_cpu_seconds"):
+        notes.append(
+            "speed-up: the trajectory came from another engine, without its MD cost; not measured"
+        )
+        return out
+    cg_simulated = (dpd.steps + dpd.equilibration_steps) * dt
+    ratio = speedup(
+        sp["md_cpu_seconds"],
+        sp["simulated_ps"],
+        context.manifests["dpd"]["cpu_seconds"],
+        cg_simulated,
+    )
+    out["stage_cpu_ratio"] = _metric(ratio)
+    plain, stepping = sp.get("md_plain_stepping"), summary.get("stepping")
+    if not plain or not stepping or not stepping.get("cpu_seconds_per_ps"):
+        notes.append(
+            "speed-up: the MD or dpd stage predates the stepping timings; rerun them "
+            "(mzdpd run SCENE --force md) for the speed-up"
+        )
+        return out
+    metric, parts = stepping_speedup(
+        plain["cpu_seconds_per_ps"],
+        plain["wall_seconds_per_ps"],
+        int(sp.get("n_atoms") or 0),
+        stepping["cpu_seconds_per_ps"],
+        stepping["wall_seconds_per_ps"],
+        int(stepping["n_particles"]),
+        n_molecules=_molecule_count(context.scene),
+    )
+    parts["md_timing"] = plain
+    parts["cg_timing"] = stepping
+    parts["cg_startup"] = summary.get("startup")
+    parts["stage_cpu_ratio"] = ratio.value
+    parts["units"]["stage_cpu_ratio"] = "1"
+    out["speedup"], out["speedup_parts"] = _metric(metric), parts
+    return out
 
 
 def _estimator_rows(
