@@ -264,6 +264,19 @@ def test_error_message_format_examples(base):
     assert str(err).startswith(f'{SRC}: model.pairs."A-A".a: missing; required')
 
 
+def test_dpd_dt_auto_needs_an_md_reference_and_a_bad_dt_names_the_key(base):
+    with open(ROOT / "configs" / "star_melt_small.toml", "rb") as fh:
+        melt = tomllib.load(fh)
+    assert parse_scene(mutate(melt, ("dpd", "dt"), "auto"), SRC).dpd.dt == "auto"
+    # the dpd workflow has no MD to choose a time step against
+    err = refused(mutate(base, ("dpd", "dt"), "auto"))
+    assert str(err).startswith(f'{SRC}: dpd.dt = "auto": "auto" needs an MD reference')
+    for bad in ("fast", "Auto", [0.02], 0, True):
+        err = refused(mutate(melt, ("dpd", "dt"), bad))
+        assert len(err.errors) == 1 and str(err).startswith(f"{SRC}: dpd.dt = ")
+        assert 'or "auto"' in str(err)
+
+
 def test_value_is_shortened(base):
     err = refused(mutate(base, ("dpd", "dt"), "x" * 500))
     value = str(err).split(" = ", 1)[1].split(": must", 1)[0]
@@ -276,7 +289,8 @@ def test_typo_reports_the_unknown_key_before_the_missing_one(base):
     err = refused(data)
     assert str(err).startswith(f"{SRC}: dpd.dtt: unknown key")
     assert any(
-        line.startswith(f"{SRC}: dpd.dt: missing; required: a number > 0") for line in err.errors
+        line.startswith(f'{SRC}: dpd.dt: missing; required: a number or "auto" (time step in ps')
+        for line in err.errors
     )
 
 
@@ -457,7 +471,9 @@ def test_load_reports_the_path_as_given(tmp_path, monkeypatch):
     Path("configs/x.toml").write_text(text)
     with pytest.raises(ConfigError) as info:
         load_scene("configs/x.toml")
-    assert str(info.value) == "configs/x.toml: dpd.dt = -0.01: must be > 0 (time step in ps)"
+    assert (
+        str(info.value) == 'configs/x.toml: dpd.dt = -0.01: must be > 0 (time step in ps) or "auto"'
+    )
 
 
 # --------------------------------------------------------------------------------------------

@@ -311,6 +311,8 @@ def _walk(loc: Sequence[Any]) -> tuple[FieldInfo | None, Any]:
 def _phrase(annotation: Any) -> str:
     if annotation is None:
         return "a valid value"
+    if get_origin(annotation) in (Union, types.UnionType):  # e.g. a number or "auto"
+        return " or ".join(_phrase(_strip(a)) for a in get_args(annotation))
     if get_origin(annotation) is Literal:
         choices = [json.dumps(c) for c in get_args(annotation)]
         return "one of " + ", ".join(choices) if len(choices) > 1 else choices[0]

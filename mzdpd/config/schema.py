@@ -153,6 +153,30 @@ def _path_string(value: Any) -> Any:
 #: A path given as a non-empty string; relative paths are relative to the current directory.
 PathString = Annotated[Path, BeforeValidator(_path_string)]
 
+#: What ``dpd.dt = "auto"`` means, ending its error messages.
+AUTO_DT_MEANING = (
+    '"auto": the largest time step of a short engine sweep over validate.sweep_dt whose errors '
+    "stay within the MD noise"
+)
+
+
+def _time_step(value: Any) -> Any:
+    """A time step in ps (a finite number > 0, stored as float) or ``"auto"``."""
+    if value == "auto" and isinstance(value, str):
+        return value
+    x = _finite_number(value)
+    if x is None:
+        raise _Problem(
+            (), f'must be a number (time step in ps) or "auto" ({AUTO_DT_MEANING})', value
+        )
+    if not x > 0.0:
+        raise _Problem((), 'must be > 0 (time step in ps) or "auto"', value)
+    return x
+
+
+#: A time step in ps, or ``"auto"`` (chosen by the pipeline's ``timestep`` stage).
+TimeStep = Annotated[float | Literal["auto"], BeforeValidator(_time_step)]
+
 
 class _Table(BaseModel):
     """Base of every scene model: frozen, unknown keys refused."""
@@ -621,7 +645,11 @@ class DpdTable(_Table):
         description="vv = Groot-Warren velocity Verlet, shardlow = Shardlow splitting, "
         "nve = no thermostat"
     )
-    dt: Real = Field(gt=0, description="time step in ps")
+    dt: TimeStep = Field(
+        description='time step in ps, or "auto": the largest step of a short engine sweep over '
+        "validate.sweep_dt whose errors stay within the MD noise (workflows that have an MD "
+        "reference); steps and intervals stay step counts"
+    )
     lambda_: Real = Field(
         0.5, alias="lambda", ge=0, le=1, description="Groot-Warren velocity-Verlet lambda"
     )
@@ -1169,6 +1197,16 @@ class Scene(_Table):
         problems: list[_Problem] = []
         if self.system is not None and self.model is not None:
             problems += self._check_pairs(self.system, self.model, written)
+        if self.dpd is not None and self.dpd.dt == "auto" and self.estimate is None:
+            # "auto" is chosen against the MD reference the estimators read
+            problems.append(
+                _Problem(
+                    ("dpd", "dt"),
+                    f'"auto" needs an MD reference (workflow "mzdpd" or "from_trajectory"), '
+                    f'not workflow "{self.scene.workflow}": give the time step in ps',
+                    self.dpd.dt,
+                )
+            )
         if self.system is not None and self.dpd is not None:
             half = min(self.system.box) / 2
             r_max = self.dpd.observables.rdf_r_max
