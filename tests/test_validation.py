@@ -36,7 +36,7 @@ from mzdpd.validation.metrics import (
     vacf_error,
 )
 from mzdpd.validation.report import REQUIRED_METRICS, ReportFigure, ReportTable, write_report
-from mzdpd.validation.sweep import SWEEP_COLUMNS, engine_sweep
+from mzdpd.validation.sweep import DT_RULE, SWEEP_COLUMNS, engine_sweep, recommend_dt
 
 REFERENCE = Path(__file__).resolve().parents[1] / "data" / "reference" / "gw_fluid_lammps.json"
 
@@ -361,6 +361,50 @@ def test_engine_sweep_blow_up_is_an_unstable_row(sweep):
     assert "blew up" in row["message"]
     assert math.isnan(row["kT_error"]) and math.isnan(row["rdf_error"])
     assert result.runs[-1].status == "unstable" and result.runs[-1].rdf is None
+
+
+def test_recommended_dt_of_the_sweep_rejects_the_hot_and_the_unstable_steps(sweep):
+    """Groot–Warren vv runs > 5 % hot at Δt = 0.09 and blows up at 0.6: the rule keeps a step
+    below both."""
+    result, _ = sweep
+    choice = recommend_dt(result.rows, "vv")
+    assert choice.dt in (0.01, 0.05) and choice.reference_dt == 0.01
+    checks = {c["dt"]: c for c in choice.checks}
+    assert set(checks) == {0.01, 0.05, 0.09, 0.6}
+    assert "kT" in checks[0.09]["failed"] and checks[0.6]["failed"] == ["unstable"]
+    assert choice.rule == DT_RULE and "." in choice.reason
+    assert choice.as_dict()["dt"] == choice.dt
+
+
+def _row(dt, kT_error=0.0, rdf=0.05, d=1.0, status="ok"):
+    return {
+        "integrator": "shardlow",
+        "dt": dt,
+        "status": status,
+        "kT_error": kT_error,
+        "kT_error_err": 0.002,
+        "rdf_error": rdf,
+        "rdf_error_err": 0.005,
+        "diffusion": d,
+        "diffusion_err": 0.02,
+    }
+
+
+def test_recommended_dt_is_the_largest_of_an_unbroken_run_of_passing_steps():
+    rows = [_row(0.01), _row(0.02, 0.012), _row(0.04, rdf=0.07), _row(0.08)]
+    choice = recommend_dt(rows, "shardlow")
+    # 0.02: 1.2 % is within 1 % + 2 x 0.2 %; 0.04: RDF 0.07 > 0.05 + 2 x 0.007 fails, and the
+    # passing 0.08 above it is not taken
+    assert choice.dt == 0.02
+    assert [c["failed"] for c in choice.checks] == [[], [], ["rdf"], []]
+    rows = [_row(0.01), _row(0.02, d=1.07), _row(0.04, status="unstable")]
+    choice = recommend_dt(rows, "shardlow")
+    assert choice.dt == 0.01 and choice.checks[1]["failed"] == ["diffusion"]
+    # the reference itself too hot: no choice, and the reason says what to do
+    choice = recommend_dt([_row(0.01, 0.03), _row(0.02)], "shardlow")
+    assert choice.dt is None and "sweep smaller time steps" in choice.reason
+    with pytest.raises(ValueError, match="vv"):
+        recommend_dt(rows, "vv")
 
 
 # ---- figures and report ------------------------------------------------------------------------

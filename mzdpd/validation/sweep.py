@@ -14,6 +14,10 @@ reference (the MD target, or the smallest-Δt run):
 A run that blows up (:class:`~mzdpd.dpd.engine.SimulationBlowUp`) gives a row with
 ``status = "unstable"`` and the engine's message, not an exception.
 
+:func:`recommend_dt` reads the rows of one integrator and picks the largest (so the cheapest:
+the cost per simulated ps goes as 1/Δt) time step whose errors stay within the noise
+(:data:`DT_RULE`); ``dpd.dt = "auto"`` runs the dpd stage at it.
+
 Units: Δt and times ps, k_BT kJ/mol, pressure kJ mol⁻¹ nm⁻³, D nm²/ps, wall time s.
 """
 
@@ -40,7 +44,15 @@ from mzdpd.dpd.engine import INTEGRATORS, DPDEngine, SimulationBlowUp, State, Th
 from mzdpd.model.cgmodel import CGModel
 from mzdpd.validation.metrics import rdf_error, relative_error
 
-__all__ = ["SWEEP_COLUMNS", "SweepResult", "SweepRun", "engine_sweep"]
+__all__ = [
+    "DT_RULE",
+    "SWEEP_COLUMNS",
+    "SweepResult",
+    "SweepRun",
+    "TimeStepChoice",
+    "engine_sweep",
+    "recommend_dt",
+]
 
 #: Keys of every row, in table order. ``<name>_err`` is the standard error of ``<name>``.
 SWEEP_COLUMNS = (
@@ -417,3 +429,130 @@ def engine_sweep(
     finally:
         numba.set_num_threads(previous_threads)
     return SweepResult(rows=rows, runs=runs, columns=SWEEP_COLUMNS, units=dict(SWEEP_UNITS))
+
+
+# ---------------------------------------------------------------------------------------------
+# the largest safe time step
+
+#: Tolerance of the thermostat error |⟨k_BT⟩/k_BT − 1| of :func:`recommend_dt`.
+KT_TOLERANCE = 0.01
+#: Standard errors of slack in every comparison of :func:`recommend_dt`.
+NOISE_SIGMAS = 2.0
+
+#: The rule of :func:`recommend_dt`, in one sentence.
+DT_RULE = (
+    "the largest swept time step (cost per ps goes as 1/dt, so the cheapest) at which it and "
+    "every smaller one ran stably with |<k_BT>/k_BT - 1| <= 1 % + 2 sigma, RDF error <= that "
+    "of the smallest dt + 2 sigma and |D - D(smallest dt)| <= 2 sigma, sigma combining the "
+    "standard errors of the runs compared"
+)
+
+
+@dataclass(frozen=True)
+class TimeStepChoice:
+    """What :func:`recommend_dt` chose: ``dt`` (ps; None when not even the smallest step meets
+    the rule), the ``integrator``, the reference (smallest) step ``reference_dt``, the
+    ``rule`` (one sentence), and per swept step a check ``{"dt", "passed", "failed"}`` with
+    ``failed`` the criteria it misses (``unstable``, ``kT``, ``rdf``, ``diffusion``)."""
+
+    dt: float | None
+    integrator: str
+    reference_dt: float | None
+    rule: str
+    checks: tuple[dict[str, Any], ...]
+    reason: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "dt": self.dt,
+            "integrator": self.integrator,
+            "reference_dt": self.reference_dt,
+            "rule": self.rule,
+            "checks": [dict(c) for c in self.checks],
+            "reason": self.reason,
+            "units": {"dt": "ps", "reference_dt": "ps"},
+        }
+
+
+def _finite(x: Any) -> bool:
+    return x is not None and isinstance(x, int | float) and math.isfinite(float(x))
+
+
+def _sigma(*errors: Any) -> float:
+    """√(Σ σ²) of the finite errors (a missing error counts as 0)."""
+    return math.sqrt(sum(float(e) ** 2 for e in errors if _finite(e)))
+
+
+def _failed(row: dict[str, Any], ref: dict[str, Any], kT_tolerance: float, n: float) -> list[str]:
+    if row.get("status") != "ok":
+        return ["unstable"]
+    failed = []
+    kT_err = row.get("kT_error")
+    if not _finite(kT_err) or kT_err > kT_tolerance + n * _sigma(row.get("kT_error_err")):
+        failed.append("kT")
+    if _finite(row.get("rdf_error")) and _finite(ref.get("rdf_error")):
+        slack = n * _sigma(row.get("rdf_error_err"), ref.get("rdf_error_err"))
+        if row["rdf_error"] > ref["rdf_error"] + slack:
+            failed.append("rdf")
+    if _finite(row.get("diffusion")) and _finite(ref.get("diffusion")):
+        slack = n * _sigma(row.get("diffusion_err"), ref.get("diffusion_err"))
+        if abs(row["diffusion"] - ref["diffusion"]) > slack:
+            failed.append("diffusion")
+    return failed
+
+
+def recommend_dt(
+    rows: Sequence[dict[str, Any]],
+    integrator: str,
+    *,
+    kT_tolerance: float = KT_TOLERANCE,
+    n_sigma: float = NOISE_SIGMAS,
+) -> TimeStepChoice:
+    """The cheapest time step of an :func:`engine_sweep` whose errors stay within the noise.
+
+    Of the ``rows`` of ``integrator``, sorted by Δt, the smallest Δt is the reference (its
+    time-step error is the smallest there is). A step passes when its run was stable and
+
+    * |⟨k_BT⟩/k_BT − 1| ≤ ``kT_tolerance`` + n σ (σ: that error's standard error);
+    * its RDF error against the MD target ≤ that of the reference + n σ (σ combining both
+      runs' standard errors): the time step adds no structural error beyond the model's own;
+    * |D − D_ref| ≤ n σ (both D errors combined);
+
+    with n = ``n_sigma``. The choice is the largest Δt such that it and every smaller step pass
+    (a failure at some Δt is not forgiven by a pass at a larger one); the cost per simulated ps
+    goes as 1/Δt, so it is the cheapest. None when the reference itself fails (stated in
+    ``reason``). Criteria without data (no reference RDF, no D) are not applied.
+    """
+    mine = sorted((r for r in rows if r.get("integrator") == integrator), key=lambda r: r["dt"])
+    if not mine:
+        raise ValueError(f"no sweep rows of integrator {integrator!r}")
+    ref = mine[0]
+    checks: list[dict[str, Any]] = []
+    chosen: float | None = None
+    prefix = True
+    for row in mine:
+        failed = _failed(row, ref, kT_tolerance, n_sigma)
+        checks.append({"dt": float(row["dt"]), "passed": not failed, "failed": failed})
+        prefix = prefix and not failed
+        if prefix:
+            chosen = float(row["dt"])
+    if chosen is None:
+        reason = (
+            f"the smallest swept dt, {ref['dt']:g} ps, fails ({', '.join(checks[0]['failed'])}): "
+            "sweep smaller time steps"
+        )
+    else:
+        larger = [c for c in checks if c["dt"] > chosen]
+        reason = f"dt = {chosen:g} ps" + (
+            f"; {larger[0]['dt']:g} ps fails ({', '.join(larger[0]['failed'])})"
+            if larger and larger[0]["failed"]
+            else ("; the largest swept" if not larger else "")
+        )
+    return TimeStepChoice(
+        dt=chosen,
+        integrator=integrator,
+        reference_dt=float(ref["dt"]),
+        rule=DT_RULE,
+        checks=tuple(checks),
+        reason=reason,
+    )
