@@ -318,6 +318,22 @@ def test_mzdpd_workflow_writes_a_report_with_finite_metrics(tiny_run):
         "timescale_separation",
     ):
         assert math.isfinite(metrics[key]), key
+    # the honest speed-up: plain MD stepping against the engine's stepping, both per ps
+    parts = metrics["speedup_parts"]
+    assert metrics["speedup"] == pytest.approx(
+        parts["md_cpu_seconds_per_ps"] / parts["cg_cpu_seconds_per_ps"], rel=1e-9
+    )
+    assert parts["definition"] and parts["units"]["cg_cpu_seconds_per_bead_ps"]
+    assert parts["n_atoms"] == 120 and parts["n_beads"] == 12
+    assert parts["md_timing"]["steps"] > 0 and parts["cg_timing"]["steps"] == 1000
+    assert parts["cg_startup"]["numba_cache"] in ("cold", "warm", "in process")
+    assert parts["projection"]["molecules"] == 1e5 and parts["projection"]["beads"] == 1e5
+    # the whole-stage ratio counts mapping, writing, compilation and observables: lower
+    assert math.isfinite(metrics["stage_cpu_ratio"])
+    assert metrics["stage_cpu_ratio"] < metrics["speedup"]
+    assert metrics["dt_cg"] == 0.02 and metrics["dt_md"] == 0.005
+    recommended = metrics["recommended_dt"]
+    assert recommended["dt"] in (0.02, 0.04, None) and recommended["rule"]
     rows = metrics["error_vs_runtime"]
     assert len(rows["engine"]) == 4 and len(rows["estimators"]) == 2
     assert all(math.isfinite(r["wall_s"]) for r in rows["engine"])
@@ -339,6 +355,30 @@ def test_second_run_does_no_work_and_a_new_dpd_dt_reruns_only_dynamics(tiny_run,
     pipeline = Pipeline(parse_scene_file(changed), run)
     stale = [s.name for s in pipeline.status() if s.state != "done"]
     assert stale == ["dpd", "validate", "report"]
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_dpd_dt_auto_runs_the_dpd_stage_at_a_swept_dt_it_records(tiny_run):
+    """dt = "auto": the timestep stage sweeps validate.sweep_dt, writes its choice, and the dpd
+    stage runs at it; the other stages are reused."""
+    from mzdpd.pipeline.stages.timestep import TIMESTEP_FILE
+
+    scene, run = tiny_run
+    auto = scene.parent / "auto.toml"
+    auto.write_text(TINY.replace("dt = 0.02\nsteps", 'dt = "auto"\nsteps'))
+    pipeline = Pipeline(parse_scene_file(auto), run, until="dpd")
+    assert [s.name for s in pipeline.status() if s.state != "done"] == ["timestep", "dpd"]
+    pipeline.run(echo=lambda message: None)
+    record = json.loads((run / "timestep" / TIMESTEP_FILE).read_text())
+    choice = record["choice"]
+    assert choice["dt"] in (0.02, 0.04) and record["candidates"] == [0.02, 0.04]
+    assert choice["integrator"] == "shardlow" and choice["rule"]
+    assert [c["dt"] for c in choice["checks"]] == [0.02, 0.04]
+    summary = json.loads((run / "dpd" / "summary.json").read_text())
+    assert summary["dt"] == choice["dt"] and summary["steps"] == 1000
+    # a numeric dt needs no timestep stage
+    numeric = Pipeline(parse_scene_file(scene), run)
+    assert "timestep" not in [s.name for s in numeric.stages]
 
 
 def parse_scene_file(path):

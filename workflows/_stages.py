@@ -116,13 +116,26 @@ def potential(source: str) -> Stage:
     )
 
 
+def _with_timestep(scene) -> tuple[str, ...]:
+    """The timestep stage, when the scene asks for the time step to be chosen."""
+    return ("timestep",) if scene.dpd is not None and scene.dpd.dt == "auto" else ()
+
+
 def dynamics(source: str) -> tuple[Stage, ...]:
-    """dpd, validate and report after the model."""
+    """timestep (for dpd.dt = "auto"), dpd, validate and report after the model."""
     return (
+        Stage(
+            "timestep",
+            f"{_S}.timestep:run",
+            (source, "rdf", "model"),
+            ("dpd", "validate.sweep_dt", "validate.sweep_ps", "scene.seed"),
+            description='the largest safe time step of the model (dpd.dt = "auto")',
+            libraries=NUMERIC,
+        ),
         Stage(
             "dpd",
             f"{_S}.dpd:run",
-            (source, "rdf", "model"),
+            lambda scene: (source, "rdf", "model", *_with_timestep(scene)),
             ("dpd", "scene.seed"),
             libraries=NUMERIC,
         ),
@@ -136,6 +149,7 @@ def dynamics(source: str) -> tuple[Stage, ...]:
                 "dpd",
                 *scene.estimate.routes,
                 *_with_friction(scene),
+                *_with_timestep(scene),
             ),
             ("validate", "dpd", "scene.seed", "estimate.compare", "estimate.friction"),
             libraries=NUMERIC,

@@ -25,9 +25,14 @@ def run_scene_model(context) -> dict[str, Any]:
 
 
 def cg_settings(context):
-    """The ``[dpd]`` table with the RDF measured on the grid of the MD target RDF."""
+    """The ``[dpd]`` table with the RDF measured on the grid of the MD target RDF, and for
+    ``dt = "auto"`` the time step the ``timestep`` stage chose."""
+    from mzdpd.pipeline.stages.timestep import auto_dt, read_choice
+
     edges = load_rdf(context.input("rdf") / RDF_FILE)["edges"] if "rdf" in context.inputs else None
     dpd = context.scene.dpd
+    if auto_dt(context.scene):
+        dpd = dpd.model_copy(update={"dt": read_choice(context.input("timestep"))["dt"]})
     if edges is None:
         return dpd
     observables = dpd.observables.model_copy(
@@ -54,4 +59,6 @@ def run(context) -> dict[str, Any]:
         progress=context.progress,
         log=context.log,
     )
-    return _summary(result)
+    out = _summary(result)
+    out["dt"] = result.summary["dt"]
+    return out

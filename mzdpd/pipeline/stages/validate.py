@@ -112,9 +112,11 @@ def run(context) -> dict[str, Any]:
     r, g_md, g_md_err = target["r"], target["g"][0, 0], target["g_error"][0, 0]
     r_cut = scene.estimate.cutoff
     frames = skipped_frames(context)
-    cg_ps = dpd.steps * dpd.dt
     # ---- the CG run of stage dpd ----------------------------------------------------------
     cg = _cg_observables(context.input("dpd"))
+    # the time step the dpd stage ran at (dpd.dt, or the timestep stage's for "auto")
+    dpd = dpd.model_copy(update={"dt": float(cg["summary"]["dt"])})
+    cg_ps = dpd.steps * dpd.dt
     # the MD MSD over the lags of the CG MSD, so both D come from the same fit range
     md_lag_ps = float(cg["msd"]["lag_time"][-1])
     md = md_dynamics(context, frames, max_lag_ps=md_lag_ps)
@@ -232,6 +234,7 @@ def run(context) -> dict[str, Any]:
         **same_fit,
     )
     engine_rows = sweep.rows
+    time_steps = time_step_metrics(context, sp, dpd, engine_rows, notes)
 
     # ---- error against run time: the estimators (MD length used) -------------------------
     estimator_rows = _estimator_rows(context, val.md_fractions, target, D_md, frames, md_lag_ps)
@@ -246,6 +249,7 @@ def run(context) -> dict[str, Any]:
         "diffusion_rel_error": _metric(diffusion_rel),
         "vacf_error": _metric(vacf) if vacf is not None else None,
         **speed_metrics,
+        **time_steps,
         "timescale_separation": timescale,
         "kT": sp["kT"],
         "error_vs_runtime": {"engine": engine_rows, "estimators": estimator_rows},
@@ -327,6 +331,36 @@ def speedup_metrics(
     parts["units"]["stage_cpu_ratio"] = "1"
     out["speedup"], out["speedup_parts"] = _metric(metric), parts
     return out
+
+
+def time_step_metrics(
+    context, sp: dict[str, Any], dpd, engine_rows: list[dict[str, Any]], notes: list[str]
+) -> dict[str, Any]:
+    """``dt_cg`` (the dpd stage's time step), ``dt_md`` (the MD's; None for a trajectory from
+    elsewhere), and ``recommended_dt``: :func:`~mzdpd.validation.sweep.recommend_dt` of the
+    engine sweep's rows of ``dpd.integrator`` (None if the sweep has none), with the
+    ``timestep`` stage's choice under ``auto`` when ``dpd.dt = "auto"``."""
+    from mzdpd.pipeline.stages.timestep import auto_dt, read_choice
+    from mzdpd.validation.sweep import recommend_dt
+
+    recommended = None
+    if any(row["integrator"] == dpd.integrator for row in engine_rows):
+        recommended = recommend_dt(engine_rows, dpd.integrator).as_dict()
+        notes.append(f"time step ({dpd.integrator}): {recommended['reason']} by the engine sweep")
+        if recommended["dt"] is not None and recommended["dt"] < dpd.dt:
+            notes.append(
+                f"the dpd stage ran at dt = {dpd.dt:g} ps, above the sweep's recommended "
+                f"{recommended['dt']:g} ps"
+            )
+    else:
+        notes.append(
+            f"time step: the engine sweep has no {dpd.integrator} runs (validate."
+            "sweep_integrators); no recommendation"
+        )
+    if auto_dt(context.scene):
+        recommended = dict(recommended or {})
+        recommended["auto"] = read_choice(context.input("timestep"))
+    return {"dt_cg": dpd.dt, "dt_md": sp.get("md_dt"), "recommended_dt": recommended}
 
 
 def _estimator_rows(
