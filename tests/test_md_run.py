@@ -260,8 +260,10 @@ def test_plain_stepping_is_timed_after_the_production_and_changes_no_output(
     timed = run_md(melt, settings(), mapper_for(melt), tmp_path / "timed").summary
     plain = timed["plain_stepping"]
     assert plain["steps"] % md_run.PLAIN_TIMING_BLOCK == 0
-    assert plain["wall_seconds"] >= md_run.PLAIN_TIMING_SECONDS or (
-        plain["steps"] == md_run.PLAIN_TIMING_MAX_STEPS
+    assert (
+        plain["cpu_seconds"] >= md_run.PLAIN_TIMING_SECONDS
+        or plain["steps"] == md_run.PLAIN_TIMING_MAX_STEPS
+        or plain["wall_seconds"] >= 10 * md_run.PLAIN_TIMING_SECONDS
     )
     assert plain["simulated_ps"] == pytest.approx(plain["steps"] * 0.005)
     per_ps = plain["cpu_seconds"] / plain["simulated_ps"]

@@ -327,6 +327,7 @@ def test_mzdpd_workflow_writes_a_report_with_finite_metrics(tiny_run):
     assert parts["n_atoms"] == 120 and parts["n_beads"] == 12
     assert parts["md_timing"]["steps"] > 0 and parts["cg_timing"]["steps"] == 1000
     assert parts["cg_startup"]["numba_cache"] in ("cold", "warm", "in process")
+    assert parts["cg_plain_timing"]["steps"] >= 200 and math.isfinite(parts["plain_speedup"])
     assert parts["projection"]["molecules"] == 1e5 and parts["projection"]["beads"] == 1e5
     # the whole-stage ratio counts mapping, writing, compilation and observables: lower
     assert math.isfinite(metrics["stage_cpu_ratio"])

@@ -1127,10 +1127,16 @@ class ValidateTable(_Table):
         ("vv", "shardlow"), description="integrators of the error-against-run-time sweep"
     )
     sweep_dt: tuple[Real, ...] = Field(
-        (), description="time steps of the sweep in ps, default dpd.dt x (0.5, 1, 2, 4)"
+        (),
+        description="time steps of the sweep in ps, default dpd.dt x (0.5, 1, 2, 4); with "
+        'dpd.dt = "auto" also the candidates it is chosen among (default 0.005 to 0.16 ps, '
+        "doubling)",
     )
     sweep_ps: Real | None = Field(
-        None, gt=0, description="simulated time of each sweep run in ps, default dpd steps x dt"
+        None,
+        gt=0,
+        description="simulated time of each sweep run in ps, default dpd steps x dt (for "
+        'dpd.dt = "auto": x the smallest candidate)',
     )
     md_fractions: tuple[Real, ...] = Field(
         (0.125, 0.25, 0.5, 1.0),

@@ -556,8 +556,9 @@ def run_md(
     return MDRunResult(out_dir, summary)
 
 
-#: the plain-stepping timing of :func:`time_plain_stepping`: at least this many seconds of
-#: wall time, in blocks of this many steps, at most this many steps
+#: the plain-stepping timing of :func:`time_plain_stepping`: at least this many CPU seconds
+#: (on a shared machine the wall time runs ahead of the CPU time), in blocks of this many
+#: steps, at most this many steps or 10 times this many wall seconds
 PLAIN_TIMING_SECONDS = 1.0
 PLAIN_TIMING_BLOCK = 100
 PLAIN_TIMING_MAX_STEPS = 20000
@@ -574,7 +575,8 @@ def time_plain_stepping(
 ) -> dict[str, Any]:
     """The cost of the production dynamics alone: ``integrator.step`` on ``context`` with no
     reporter (no mapping, pressure evaluation or H5MD writing), in blocks of ``block`` steps
-    until ``min_seconds`` of wall time or ``max_steps`` steps, after 10 untimed steps.
+    until ``min_seconds`` of process CPU time (or ``max_steps`` steps, or ten times
+    ``min_seconds`` of wall time), after 10 untimed steps.
 
     Run after the production, from its final state (so the production and its outputs are
     those of a run without it; the context is left advanced). Returns the steps, the process
@@ -587,10 +589,9 @@ def time_plain_stepping(
     while True:
         integrator.step(block)
         steps += block
-        wall = time.perf_counter() - wall0
-        if wall >= min_seconds or steps >= max_steps:
+        cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+        if cpu >= min_seconds or steps >= max_steps or wall >= 10.0 * min_seconds:
             break
-    cpu = time.process_time() - cpu0
     platform = context.getPlatform()
     threads = None
     if platform.getName() == "CPU":

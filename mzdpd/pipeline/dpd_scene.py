@@ -209,6 +209,7 @@ def run_cg(
     summary = _summary(name, engine, production, rdf, msd, vacf, wall)
     summary["startup"] = startup
     summary["stepping"] = stepping_cost(production, engine.dt)
+    summary["plain_stepping"] = plain_stepping_cost(engine, production.state)
     _write_observables(out_dir / "observables.h5", production, rdf, msd, vacf, provenance)
     atomic_write_json(out_dir / "summary.json", finite_or_none(summary))
     return DPDSceneResult(out_dir, summary)
@@ -264,6 +265,39 @@ def stepping_cost(production: RunResult, dt: float) -> dict[str, Any]:
         out[f"{kind}_seconds_per_ps"] = per_ps
         out[f"{kind}_seconds_per_bead_ps"] = per_ps / n if n else math.nan
     return out
+
+
+#: :func:`plain_stepping_cost` runs for about this many CPU seconds, at most this many steps
+PLAIN_STEPPING_SECONDS = 0.5
+PLAIN_STEPPING_MAX_STEPS = 100_000
+
+
+def plain_stepping_cost(
+    engine: DPDEngine,
+    state: State,
+    *,
+    min_seconds: float = PLAIN_STEPPING_SECONDS,
+    max_steps: int = PLAIN_STEPPING_MAX_STEPS,
+) -> dict[str, Any] | None:
+    """The engine's stepping with no sampler (so the longest compiled calls), from a copy of
+    ``state`` (the final state of the production, whose outputs it leaves as they are), the CG
+    counterpart of the MD stage's plain block: runs of 200, then more steps (at least twice as
+    many each time) until one takes ``min_seconds`` CPU seconds (or ten times that in wall
+    time, or ``max_steps`` steps); the cost of that last run as :func:`stepping_cost`. None if
+    it blows up."""
+    from mzdpd.dpd.engine import SimulationBlowUp
+
+    steps = 200
+    try:
+        while True:
+            result = engine.run(state, steps, thermo_interval=steps)
+            cpu = result.stepping_cpu_time
+            if cpu >= min_seconds or steps >= max_steps or result.wall_time >= 10 * min_seconds:
+                return stepping_cost(result, engine.dt)
+            wanted = 1.2 * steps * min_seconds / cpu if cpu > 0 else 4 * steps
+            steps = int(min(max_steps, max(2 * steps, wanted)))
+    except SimulationBlowUp:
+        return None
 
 
 def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:

@@ -326,6 +326,14 @@ def speedup_metrics(
     )
     parts["md_timing"] = plain
     parts["cg_timing"] = stepping
+    # the engine without samplers (the longest compiled calls), as the MD side runs: the
+    # speed-up the dynamics alone gives
+    cg_plain = summary.get("plain_stepping")
+    parts["cg_plain_timing"] = cg_plain
+    parts["plain_speedup"] = None
+    if cg_plain and cg_plain.get("cpu_seconds_per_ps"):
+        parts["plain_speedup"] = plain["cpu_seconds_per_ps"] / cg_plain["cpu_seconds_per_ps"]
+        parts["units"]["plain_speedup"] = "1"
     parts["cg_startup"] = summary.get("startup")
     parts["stage_cpu_ratio"] = ratio.value
     parts["units"]["stage_cpu_ratio"] = "1"
