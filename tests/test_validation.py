@@ -32,10 +32,11 @@ from mzdpd.validation.metrics import (
     rdf_error,
     relative_error,
     speedup,
+    stepping_speedup,
     vacf_error,
 )
 from mzdpd.validation.report import REQUIRED_METRICS, ReportFigure, ReportTable, write_report
-from mzdpd.validation.sweep import SWEEP_COLUMNS, engine_sweep
+from mzdpd.validation.sweep import DT_RULE, SWEEP_COLUMNS, engine_sweep, recommend_dt
 
 REFERENCE = Path(__file__).resolve().parents[1] / "data" / "reference" / "gw_fluid_lammps.json"
 
@@ -148,6 +149,25 @@ def test_speedup_arithmetic():
     assert m.error == pytest.approx(3600.0 * math.hypot(0.01, 0.02), rel=1e-12)
     with pytest.raises(ValueError, match="cg_simulated_ps"):
         speedup(1.0, 1.0, 1.0, 0.0)
+
+
+def test_stepping_speedup_parts_and_projection():
+    # MD: 800 atoms at 2.0 CPU s/ps; CG: 32 beads at 0.004 CPU s/ps (32 stars of 25 atoms)
+    m, parts = stepping_speedup(2.0, 1.0, 800, 0.004, 0.002, 32, n_molecules=32)
+    assert m.value == pytest.approx(500.0, rel=1e-12) and math.isnan(m.error)
+    assert parts["wall_speedup"] == pytest.approx(500.0, rel=1e-12)
+    assert parts["md_cpu_seconds_per_atom_ps"] == pytest.approx(2.0 / 800, rel=1e-12)
+    assert parts["cg_cpu_seconds_per_bead_ps"] == pytest.approx(0.004 / 32, rel=1e-12)
+    # per particle: the coarse-graining factor 25 atoms per bead taken out
+    assert parts["per_particle_ratio"] == pytest.approx(500.0 * 32 / 800, rel=1e-12)
+    projection = parts["projection"]
+    assert projection["atoms"] == pytest.approx(2.5e6) and projection["beads"] == pytest.approx(1e5)
+    assert projection["md_cpu_seconds_per_ps"] == pytest.approx(2.0 * 1e5 / 32, rel=1e-12)
+    assert projection["speedup"] == pytest.approx(m.value, rel=1e-12)
+    assert "units" in parts and "value" not in parts  # the report keeps the dict whole
+    assert parts["definition"].startswith("speed-up = ") and "\n" not in parts["definition"]
+    with pytest.raises(ValueError, match="cg_cpu_seconds_per_ps"):
+        stepping_speedup(2.0, 1.0, 800, 0.0, 0.0, 32)
 
 
 # ---- VACF error --------------------------------------------------------------------------------
@@ -341,6 +361,50 @@ def test_engine_sweep_blow_up_is_an_unstable_row(sweep):
     assert "blew up" in row["message"]
     assert math.isnan(row["kT_error"]) and math.isnan(row["rdf_error"])
     assert result.runs[-1].status == "unstable" and result.runs[-1].rdf is None
+
+
+def test_recommended_dt_of_the_sweep_rejects_the_hot_and_the_unstable_steps(sweep):
+    """Groot–Warren vv runs > 5 % hot at Δt = 0.09 and blows up at 0.6: the rule keeps a step
+    below both."""
+    result, _ = sweep
+    choice = recommend_dt(result.rows, "vv")
+    assert choice.dt in (0.01, 0.05) and choice.reference_dt == 0.01
+    checks = {c["dt"]: c for c in choice.checks}
+    assert set(checks) == {0.01, 0.05, 0.09, 0.6}
+    assert "kT" in checks[0.09]["failed"] and checks[0.6]["failed"] == ["unstable"]
+    assert choice.rule == DT_RULE and "." in choice.reason
+    assert choice.as_dict()["dt"] == choice.dt
+
+
+def _row(dt, kT_error=0.0, rdf=0.05, d=1.0, status="ok"):
+    return {
+        "integrator": "shardlow",
+        "dt": dt,
+        "status": status,
+        "kT_error": kT_error,
+        "kT_error_err": 0.002,
+        "rdf_error": rdf,
+        "rdf_error_err": 0.005,
+        "diffusion": d,
+        "diffusion_err": 0.02,
+    }
+
+
+def test_recommended_dt_is_the_largest_of_an_unbroken_run_of_passing_steps():
+    rows = [_row(0.01), _row(0.02, 0.012), _row(0.04, rdf=0.07), _row(0.08)]
+    choice = recommend_dt(rows, "shardlow")
+    # 0.02: 1.2 % is within 1 % + 2 x 0.2 %; 0.04: RDF 0.07 > 0.05 + 2 x 0.007 fails, and the
+    # passing 0.08 above it is not taken
+    assert choice.dt == 0.02
+    assert [c["failed"] for c in choice.checks] == [[], [], ["rdf"], []]
+    rows = [_row(0.01), _row(0.02, d=1.07), _row(0.04, status="unstable")]
+    choice = recommend_dt(rows, "shardlow")
+    assert choice.dt == 0.01 and choice.checks[1]["failed"] == ["diffusion"]
+    # the reference itself too hot: no choice, and the reason says what to do
+    choice = recommend_dt([_row(0.01, 0.03), _row(0.02)], "shardlow")
+    assert choice.dt is None and "sweep smaller time steps" in choice.reason
+    with pytest.raises(ValueError, match="vv"):
+        recommend_dt(rows, "vv")
 
 
 # ---- figures and report ------------------------------------------------------------------------

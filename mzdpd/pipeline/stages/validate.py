@@ -111,7 +111,6 @@ def _metric(m) -> dict[str, float]:
 
 
 def run(context) -> dict[str, Any]:
-    from mzdpd.validation.metrics import speedup
     from mzdpd.validation.sweep import engine_sweep
 
     scene, sp = context.scene, state_point(context)
@@ -121,9 +120,11 @@ def run(context) -> dict[str, Any]:
     r, g_md, g_md_err = target["r"], target["g"][0, 0], target["g_error"][0, 0]
     r_cut = scene.estimate.cutoff
     frames = skipped_frames(context)
-    cg_ps = dpd.steps * dpd.dt
     # ---- the CG run of stage dpd ----------------------------------------------------------
     cg = _cg_observables(context.input("dpd"))
+    # the time step the dpd stage ran at (dpd.dt, or the timestep stage's for "auto")
+    dpd = dpd.model_copy(update={"dt": float(cg["summary"]["dt"])})
+    cg_ps = dpd.steps * dpd.dt
     # the MD MSD over the lags of the CG MSD, so both D come from the same fit range
     md_lag_ps = float(cg["msd"]["lag_time"][-1])
     md = md_dynamics(context, frames, max_lag_ps=md_lag_ps)
@@ -142,15 +143,7 @@ def run(context) -> dict[str, Any]:
         notes.append("VACF: the MD trajectory holds no velocities; not compared")
     if p_err is None:
         notes.append("pressure: no MD pressure (give trajectory.pressure); not compared")
-    dpd_manifest = context.manifests["dpd"]
-    cg_simulated = (dpd.steps + dpd.equilibration_steps) * dpd.dt
-    speed = None
-    if sp.get("md_cpu_seconds"):
-        speed = speedup(
-            sp["md_cpu_seconds"], sp["simulated_ps"], dpd_manifest["cpu_seconds"], cg_simulated
-        )
-    else:
-        notes.append("speed-up: the trajectory came without its MD cost; not measured")
+    speed_metrics = speedup_metrics(context, sp, summary, notes)
     timescale = None
     if "friction" in context.inputs:
         with h5py.File(context.input("friction") / FRICTION_FILE, "r") as f:
@@ -238,6 +231,7 @@ def run(context) -> dict[str, Any]:
         **same_fit,
     )
     engine_rows = sweep.rows
+    time_steps = time_step_metrics(context, sp, dpd, engine_rows, notes)
 
     # ---- error against run time: the estimators (MD length used) -------------------------
     estimator_rows = _estimator_rows(context, val.md_fractions, target, D_md, frames, md_lag_ps)
@@ -251,7 +245,8 @@ def run(context) -> dict[str, Any]:
         "diffusion_cg": {"value": D_cg.get("D", math.nan), "error": D_cg.get("error", math.nan)},
         "diffusion_rel_error": _metric(diffusion_rel),
         "vacf_error": _metric(vacf) if vacf is not None else None,
-        "speedup": _metric(speed) if speed is not None else None,
+        **speed_metrics,
+        **time_steps,
         "timescale_separation": timescale,
         "kT": sp["kT"],
         "error_vs_runtime": {"engine": engine_rows, "estimators": estimator_rows},
@@ -267,9 +262,112 @@ def run(context) -> dict[str, Any]:
     return {
         "rdf_error": rdf_err.value,
         "diffusion_rel_error": diffusion_rel.value,
-        "speedup": None if speed is None else speed.value,
+        "speedup": (speed_metrics["speedup"] or {}).get("value"),
         "notes": notes,
     }
+
+
+def _molecule_count(scene) -> int | None:
+    """Molecules (stars) of the ``[md]`` system, for the speed-up's projection; None without."""
+    md = scene.md
+    if md is None:
+        return None
+    if md.system == "star_melt" and md.star_melt is not None:
+        return int(md.star_melt.n_stars)
+    if md.system == "neopentane" and md.neopentane is not None:
+        return int(md.neopentane.n_molecules)
+    return None
+
+
+def speedup_metrics(
+    context, sp: dict[str, Any], summary: dict[str, Any], notes: list[str]
+) -> dict[str, Any]:
+    """``speedup`` (the production stepping cost per ps of the plain MD against that of the CG
+    engine at the model's Δt: :func:`~mzdpd.validation.metrics.stepping_speedup`), its parts
+    (``speedup_parts``: per particle, the projection to 10⁵ molecules, the CG start-up), and
+    ``stage_cpu_ratio``: the older whole-stage number (MD production CPU, mapping and writing
+    included, per ps against the ``dpd`` stage's CPU per ps, compilation and observables
+    included), kept only under that name. A trajectory from another engine has no MD cost:
+    speedup None, with a note."""
+    from mzdpd.validation.metrics import speedup, stepping_speedup
+
+    out: dict[str, Any] = {"speedup": None, "speedup_parts": None, "stage_cpu_ratio": None}
+    dpd = context.scene.dpd
+    dt = summary.get("dt", dpd.dt)
+    if not sp.get("md_cpu_seconds"):
+        notes.append(
+            "speed-up: the trajectory came from another engine, without its MD cost; not measured"
+        )
+        return out
+    cg_simulated = (dpd.steps + dpd.equilibration_steps) * dt
+    ratio = speedup(
+        sp["md_cpu_seconds"],
+        sp["simulated_ps"],
+        context.manifests["dpd"]["cpu_seconds"],
+        cg_simulated,
+    )
+    out["stage_cpu_ratio"] = _metric(ratio)
+    plain, stepping = sp.get("md_plain_stepping"), summary.get("stepping")
+    if not plain or not stepping or not stepping.get("cpu_seconds_per_ps"):
+        notes.append(
+            "speed-up: the MD or dpd stage predates the stepping timings; rerun them "
+            "(mzdpd run SCENE --force md) for the speed-up"
+        )
+        return out
+    metric, parts = stepping_speedup(
+        plain["cpu_seconds_per_ps"],
+        plain["wall_seconds_per_ps"],
+        int(sp.get("n_atoms") or 0),
+        stepping["cpu_seconds_per_ps"],
+        stepping["wall_seconds_per_ps"],
+        int(stepping["n_particles"]),
+        n_molecules=_molecule_count(context.scene),
+    )
+    parts["md_timing"] = plain
+    parts["cg_timing"] = stepping
+    # the engine without samplers (the longest compiled calls), as the MD side runs: the
+    # speed-up the dynamics alone gives
+    cg_plain = summary.get("plain_stepping")
+    parts["cg_plain_timing"] = cg_plain
+    parts["plain_speedup"] = None
+    if cg_plain and cg_plain.get("cpu_seconds_per_ps"):
+        parts["plain_speedup"] = plain["cpu_seconds_per_ps"] / cg_plain["cpu_seconds_per_ps"]
+        parts["units"]["plain_speedup"] = "1"
+    parts["cg_startup"] = summary.get("startup")
+    parts["stage_cpu_ratio"] = ratio.value
+    parts["units"]["stage_cpu_ratio"] = "1"
+    out["speedup"], out["speedup_parts"] = _metric(metric), parts
+    return out
+
+
+def time_step_metrics(
+    context, sp: dict[str, Any], dpd, engine_rows: list[dict[str, Any]], notes: list[str]
+) -> dict[str, Any]:
+    """``dt_cg`` (the dpd stage's time step), ``dt_md`` (the MD's; None for a trajectory from
+    elsewhere), and ``recommended_dt``: :func:`~mzdpd.validation.sweep.recommend_dt` of the
+    engine sweep's rows of ``dpd.integrator`` (None if the sweep has none), with the
+    ``timestep`` stage's choice under ``auto`` when ``dpd.dt = "auto"``."""
+    from mzdpd.pipeline.stages.timestep import auto_dt, read_choice
+    from mzdpd.validation.sweep import recommend_dt
+
+    recommended = None
+    if any(row["integrator"] == dpd.integrator for row in engine_rows):
+        recommended = recommend_dt(engine_rows, dpd.integrator).as_dict()
+        notes.append(f"time step ({dpd.integrator}): {recommended['reason']} by the engine sweep")
+        if recommended["dt"] is not None and recommended["dt"] < dpd.dt:
+            notes.append(
+                f"the dpd stage ran at dt = {dpd.dt:g} ps, above the sweep's recommended "
+                f"{recommended['dt']:g} ps"
+            )
+    else:
+        notes.append(
+            f"time step: the engine sweep has no {dpd.integrator} runs (validate."
+            "sweep_integrators); no recommendation"
+        )
+    if auto_dt(context.scene):
+        recommended = dict(recommended or {})
+        recommended["auto"] = read_choice(context.input("timestep"))
+    return {"dt_cg": dpd.dt, "dt_md": sp.get("md_dt"), "recommended_dt": recommended}
 
 
 def _measure(cg, md, target, r_cut, p_md) -> dict[str, Any]:
