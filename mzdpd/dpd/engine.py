@@ -350,7 +350,8 @@ class DPDEngine:
         self._sorted_masses = np.empty(n)
         self._force = np.zeros((n, 3))
         self._energy = np.zeros(n)
-        self._virial = np.zeros((n, 6))
+        # column 6: the conservative pair virial of the thermo's CONSERVATIVE pass
+        self._virial = np.zeros((n, 7))
         self._sweep_virial = np.zeros((n, 6))
         self._conservative_force = np.zeros((n, 3))
         self._laplacian = np.zeros(n)
@@ -653,18 +654,22 @@ class DPDEngine:
         if not hasattr(self, "_bond_energy") or self._bond_energy.shape[0] != state.n_particles:
             self._reset_bond_accumulators(state)
 
-    @staticmethod
-    def _record(step: int, row: np.ndarray) -> ThermoRecord:
+    def _record(self, step: int, row: np.ndarray) -> ThermoRecord:
+        # the model's volume term Π₀ = −dU₀/dV: a pressure without a force
+        volume_pressure = self.model.volume_pressure
+        tensor = row[4:10].copy()
+        tensor[:3] += volume_pressure
         return ThermoRecord(
             step=int(step),
             time=float(row[0]),
             kT_kinetic=float(row[1]),
             kT_configurational=float(row[2]),
-            pressure=float(row[3]),
-            pressure_tensor=row[4:10].copy(),
+            pressure=float(row[3]) + volume_pressure,
+            pressure_tensor=tensor,
             potential_energy=float(row[10]),
             kinetic_energy=float(row[11]),
             momentum=row[12:15].copy(),
+            pressure_conservative=float(row[15]) + volume_pressure,
         )
 
     def _bonded_kT_configurational(self, state: State) -> float:

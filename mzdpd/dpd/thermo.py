@@ -22,6 +22,7 @@ class ThermoRecord(NamedTuple):
     potential_energy: float  # kJ/mol
     kinetic_energy: float  # kJ/mol
     momentum: np.ndarray  # (3,) amu nm/ps
+    pressure_conservative: float  # kJ mol⁻¹ nm⁻³
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,7 +34,14 @@ class ThermoSeries:
     kT_configurational = Σ|∇U|² / Σ∇²U over pairs and bonds (kJ/mol; NaN without conservative
     forces),
     pressure = (Σ m v² + Σ_pairs r_ij·F_ij) / (3V) with all force parts (kJ mol⁻¹ nm⁻³),
-    potential and kinetic energy (kJ/mol), total momentum (amu nm/ps).
+    potential and kinetic energy (kJ/mol), total momentum (amu nm/ps),
+    pressure_conservative = (Σ m v² + Σ_pairs r_ij·F^C_ij + Σ_bonds r_ij·F^b_ij) / (3V), the
+    virial of the conservative pair and bond forces only (kJ mol⁻¹ nm⁻³): the pressure of the
+    model's Hamiltonian, the one to compare with the MD's. The dissipative and random parts of
+    ``pressure`` (or Shardlow's sweep impulses) average to zero only as Δt → 0; their mean is a
+    time-step artefact. (The memory force enters neither.) Both pressures (and the tensor's
+    diagonal) include the model's volume term Π₀ = −dU₀/dV (``CGModel.volume_pressure``, 0
+    unless a pressure correction set it).
     """
 
     step: np.ndarray
@@ -45,6 +53,7 @@ class ThermoSeries:
     potential_energy: np.ndarray
     kinetic_energy: np.ndarray
     momentum: np.ndarray  # (T, 3)
+    pressure_conservative: np.ndarray
 
     @property
     def total_energy(self) -> np.ndarray:
@@ -66,4 +75,5 @@ def stack_records(records: list[ThermoRecord]) -> ThermoSeries:
         potential_energy=np.array([r.potential_energy for r in records]),
         kinetic_energy=np.array([r.kinetic_energy for r in records]),
         momentum=np.array([r.momentum for r in records]).reshape(-1, 3),
+        pressure_conservative=np.array([r.pressure_conservative for r in records]),
     )

@@ -44,7 +44,8 @@ NON_FINITE = 3
 TOO_HOT = 4
 
 # columns of a thermo record row
-RECORD_COLUMNS = 15  # time, kT_kin, kT_conf, pressure, tensor (6), U, K, momentum (3)
+# time, kT_kin, kT_conf, pressure, tensor (6), U, K, momentum (3), conservative pressure
+RECORD_COLUMNS = 16
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -192,7 +193,9 @@ def thermo_into(
 ) -> None:
     """One thermo record (see :class:`mzdpd.dpd.thermo.ThermoSeries`) into ``record``.
     ``conservative_force`` and ``laplacian`` hold −∇U and ∇²U of the pairs (any order),
-    used when ``with_conservative``; k_BT_conf is NaN otherwise."""
+    used when ``with_conservative``; k_BT_conf is NaN otherwise. Column 15, the conservative
+    pressure (Σ m v² + Σ_pairs r·F^C + Σ_bonds r·F_b)/(3V), reads the pair part from
+    ``virial[:, 6]`` (the CONSERVATIVE pass's; zero without conservative pair forces)."""
     n = velocities.shape[0]
     mv2x = 0.0
     mv2y = 0.0
@@ -216,6 +219,10 @@ def thermo_into(
         for k in range(6):
             w[k] += virial[i, k]
     potential = pairwise_sum(energy, 0, n)
+    w_conservative = 0.0
+    if virial.shape[1] > 6:
+        for i in range(n):
+            w_conservative += virial[i, 6]
     if with_bonds:
         wb = np.zeros(6)
         for i in range(n):
@@ -223,6 +230,7 @@ def thermo_into(
                 wb[k] += bond_virial[i, k]
         for k in range(6):
             w[k] = w[k] + wb[k]
+        w_conservative += wb[0] + wb[1] + wb[2]
         potential += pairwise_sum(bond_energy, 0, n)
     if with_sweep:
         ws = np.zeros(6)
@@ -257,6 +265,7 @@ def thermo_into(
     record[12] = px
     record[13] = py
     record[14] = pz
+    record[15] = (mv2 + w_conservative) / (3.0 * volume)
 
 
 def _advance(

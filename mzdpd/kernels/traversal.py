@@ -13,7 +13,9 @@ cutoff test, and the type-pair row t. Each pair within its cutoff is handed to t
 * ``SWEEP``: the exact Shardlow update of the pair's relative velocity
   (:func:`~mzdpd.kernels.integrate.shardlow_pair_update`), in place, in sweep order; the virial
   r ⊗ (μ Δu)/Δt.
-* ``CONSERVATIVE``: −∇U and ∇²U per particle, for the configurational temperature.
+* ``CONSERVATIVE``: −∇U and ∇²U per particle, for the configurational temperature, and the
+  conservative pair virial Σ r_ij·F^C_ij of the pairs each slot owns (for the conservative
+  pressure), when ``out6`` has a seventh column.
 * ``PAIR_COUNT`` and ``PAIR_ROWS``: the pairs each slot owns, counted, then written one row
   each (force, distance, original indices) at the slot's offset.
 * ``PAIR_KEYS``: after ``PAIR_COUNT``, the key i·N + j (original indices, i < j) of each pair
@@ -78,7 +80,9 @@ def traverse_layer(
     ``friction_flags`` = (has friction forces, has γ⊥, has noise). Outputs by kind:
     FORCES: ``out3`` force (added), ``out1`` pair energy and ``out6`` virial of the pairs p owns
     (set, when ``observe``); SWEEP: ``velocities`` updated, ``out6`` virial (set, when
-    ``observe``); CONSERVATIVE: ``out3`` −∇U and ``out1`` ∇²U (added); PAIR_COUNT: ``offsets[p]``
+    ``observe``); CONSERVATIVE: ``out3`` −∇U and ``out1`` ∇²U (added), and ``out6[p, 6]`` the
+    conservative virial Σ r_ps·F^C_ps = Σ f(r) r of the pairs p owns (set, when ``out6`` has
+    seven columns; kJ/mol); PAIR_COUNT: ``offsets[p]``
     the number of pairs p owns; PAIR_ROWS: rows ``offsets[p]``… of ``pair_ids`` (original
     indices), ``out3`` (force on the first from the second) and ``out1`` (distance);
     PAIR_KEYS: ``pair_ids[offsets[p] + m, 0]`` the key min·N + max of the original indices of
@@ -112,6 +116,7 @@ def traverse_layer(
         wxy = 0.0
         wxz = 0.0
         wyz = 0.0
+        w_conservative = 0.0
         row = 0
         if kind == PAIR_ROWS or kind == PAIR_KEYS:
             row = offsets[p]
@@ -219,6 +224,8 @@ def traverse_layer(
                         wyz += dy * jz * inv_dt
                 elif kind == CONSERVATIVE:
                     scale, lap = conservative_observables(r2, t, inv_dr, force_table)
+                    # r·F^C = (f/r) r² of the pair: the conservative part of the virial
+                    w_conservative += scale * r2
                     out3[p, 0] += scale * dx
                     out3[p, 1] += scale * dy
                     out3[p, 2] += scale * dz
@@ -229,6 +236,8 @@ def traverse_layer(
                     out1[s] += lap
         if kind == PAIR_COUNT:
             offsets[p] = row
+        elif kind == CONSERVATIVE and out6.shape[1] > 6:
+            out6[p, 6] = w_conservative
         elif kind == FORCES:
             out3[p, 0] += fxi
             out3[p, 1] += fyi

@@ -260,6 +260,11 @@ class CGModel:
     bond_types: tuple[BondType, ...] = ()
     provenance: dict[str, Any] = field(default_factory=dict)
     memory: MemoryModes | None = None  # pairwise memory modes (memory_modes.py), optional
+    #: Π₀ = −dU₀/dV (kJ mol⁻¹ nm⁻³) of a volume term U₀(V) of the Hamiltonian (Das & Andersen
+    #: 2010) at the model's state point: no force, a constant the engine adds to its pressures
+    #: (``[estimate.pressure] route = "volume"``; mzdpd.estimators.ibi.pressure_matching).
+    #: Its provenance (route, fitted value) is under ``provenance["pressure_correction"]``.
+    volume_pressure: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "bead_types", tuple(self.bead_types))
@@ -296,6 +301,11 @@ class CGModel:
             raise ModelError(f"bond type names repeat: {names}")
         if self.memory is not None:
             check_memory_types(self.memory, self.bead_types)
+        object.__setattr__(self, "volume_pressure", float(self.volume_pressure))
+        if not math.isfinite(self.volume_pressure):
+            raise ModelError(
+                f"volume_pressure = {self.volume_pressure}: must be finite (kJ/mol/nm^3)"
+            )
 
     # ---- queries ---------------------------------------------------------------------------
     def type_index(self, name: str) -> int:
@@ -423,6 +433,8 @@ class CGModel:
             root.attrs["format_version"] = FORMAT_VERSION
             root.attrs["mzdpd_version"] = __version__
             root.attrs["provenance"] = json.dumps(self.provenance, sort_keys=True, default=str)
+            root.attrs["volume_pressure"] = self.volume_pressure
+            root.attrs["volume_pressure_unit"] = "kJ mol-1 nm-3"
             root.create_dataset("bead_types", data=np.array(self.bead_types, dtype="S"))
             m = root.create_dataset("masses", data=np.array(self.masses))
             m.attrs["unit"] = "amu"
@@ -512,6 +524,7 @@ class CGModel:
                     )
                 provenance = json.loads(root.attrs.get("provenance", "{}"))
                 memory = read_memory(root)
+                volume_pressure = float(root.attrs.get("volume_pressure", 0.0))
             except (
                 ModelError,
                 KeyError,
@@ -527,7 +540,15 @@ class CGModel:
                     "); rewrite it with CGModel.save (or rerun the model stage)"
                 ) from None
         try:
-            return cls(bead_types, masses, tuple(pairs), tuple(bond_types), provenance, memory)
+            return cls(
+                bead_types,
+                masses,
+                tuple(pairs),
+                tuple(bond_types),
+                provenance,
+                memory,
+                volume_pressure,
+            )
         except ModelError as exc:
             raise ModelFileError(f"{path}: holds an invalid CG model: {exc}; rewrite it") from None
 

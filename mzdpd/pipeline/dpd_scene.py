@@ -218,7 +218,13 @@ def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
     out["dt"] = engine.dt
     out["n_particles"] = int(production.state.n_particles)
     out["steps"] = int(production.steps)
-    for name in ("kT_kinetic", "kT_configurational", "pressure", "potential_energy"):
+    for name in (
+        "kT_kinetic",
+        "kT_configurational",
+        "pressure",
+        "pressure_conservative",
+        "potential_energy",
+    ):
         mean, err = block_average(getattr(th, name)[samples])
         out[name] = {"mean": mean, "error": err}
     out["kT_target"] = engine.kT
@@ -252,6 +258,7 @@ def _write_observables(path: Path, production: RunResult, rdf, msd, vacf, proven
         "kT_kinetic": "kJ mol-1",
         "kT_configurational": "kJ mol-1",
         "pressure": "kJ mol-1 nm-3",
+        "pressure_conservative": "kJ mol-1 nm-3",
         "pressure_tensor": "kJ mol-1 nm-3",
         "potential_energy": "kJ mol-1",
         "kinetic_energy": "kJ mol-1",
@@ -309,6 +316,8 @@ def format_summary(summary: dict[str, Any]) -> str:
         f"  k_BT configurational {pm(summary['kT_configurational'])} kJ/mol",
         f"  pressure            {pm(summary['pressure'], 3)} kJ/mol/nm^3",
     ]
+    if "pressure_conservative" in summary:
+        lines.append(f"  pressure (conserv.) {pm(summary['pressure_conservative'], 3)} kJ/mol/nm^3")
     if "diffusion_msd" in summary:
         d = summary["diffusion_msd"]
         lines.append(f"  D (MSD)             {d['D']:.4g} ± {d['error']:.2g} nm^2/ps")

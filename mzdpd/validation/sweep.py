@@ -60,6 +60,8 @@ SWEEP_COLUMNS = (
     "kT_configurational_err",
     "pressure",
     "pressure_err",
+    "pressure_conservative",
+    "pressure_conservative_err",
     "rdf_error",
     "rdf_error_err",
     "rdf_noise_floor",
@@ -82,6 +84,8 @@ SWEEP_UNITS = {
     "kT_configurational_err": "kJ/mol",
     "pressure": "kJ/mol/nm^3",
     "pressure_err": "kJ/mol/nm^3",
+    "pressure_conservative": "kJ/mol/nm^3",
+    "pressure_conservative_err": "kJ/mol/nm^3",
     "diffusion": "nm^2/ps",
     "diffusion_err": "nm^2/ps",
 }
@@ -389,6 +393,8 @@ def engine_sweep(
             row["kT_configurational"], row["kT_configurational_err"] = conf, conf_err
             pressure, pressure_err = block_average(th.pressure[records])
             row["pressure"], row["pressure_err"] = pressure, pressure_err
+            p_cons, p_cons_err = block_average(th.pressure_conservative[records])
+            row["pressure_conservative"], row["pressure_conservative_err"] = p_cons, p_cons_err
 
             rdf_res = None
             if rdf is not None and rdf.n_frames:

@@ -13,7 +13,8 @@ Start. U₀^p = :func:`~mzdpd.estimators.boltzmann.boltzmann_inversion` of the t
 Iteration k. Run the engine (integrator ``"shardlow"``, friction ``friction``) with the force
 tables of every U_k^p: ``equilibration_steps`` steps, then n_k production steps sampling
 every g_k^p every ``rdf_interval`` steps in the bins of the target (block errors over
-``n_blocks`` blocks) and the mean pressure P_k (thermo every ``rdf_interval`` steps). Then
+``n_blocks`` blocks) and the mean conservative pressure P_k (thermo every ``rdf_interval``
+steps; the virial of the conservative forces, :class:`~mzdpd.dpd.thermo.ThermoSeries`). Then
 update every potential by the rule of :mod:`mzdpd.estimators.ibi.update` (damping α per bin,
 ``smooth_window``, the optional pressure ramp). n_0 = ``production_steps``; n_k doubles (at
 most ``max_production_steps``) when the last step's improvement is within a few noise units
@@ -602,7 +603,8 @@ class IterativeBoltzmannInversion:
             samplers=[RDFSampler(rdf, self.rdf_interval)],
         )
         res = rdf.result(self.n_blocks)
-        p = np.asarray(run.thermo.pressure)[1:]
+        # the conservative virial: the mean of the dissipative and random parts is a Δt artefact
+        p = np.asarray(run.thermo.pressure_conservative)[1:]
         pressure = float(np.mean(p))
         blocks = np.array([b.mean() for b in np.array_split(p, self.n_blocks) if b.size])
         p_err = float(np.std(blocks, ddof=1) / math.sqrt(blocks.size)) if blocks.size > 1 else 0.0

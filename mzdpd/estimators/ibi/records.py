@@ -58,7 +58,7 @@ class IBIIteration:
     pairs : one :class:`IBIPairRecord` per unordered type pair (a <= b by type index).
     error, error_noise : the pair-count weighted aggregate ε_k and noise_k
         (:mod:`mzdpd.estimators.ibi.driver`; for one type, those of the one pair).
-    pressure, pressure_error : mean P_k and its block error, kJ mol⁻¹ nm⁻³.
+    pressure, pressure_error : mean conservative pressure P_k and its block error, kJ mol⁻¹ nm⁻³.
     pressure_shift : amplitude A of the pressure ramp applied after this iteration (kJ/mol).
     production_steps, equilibration_steps : the engine steps of this iteration's run (0: not
         recorded, a checkpoint written before issue 17).

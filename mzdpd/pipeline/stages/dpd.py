@@ -12,7 +12,14 @@ from mzdpd.pipeline.stages.estimate import MODEL_FILE, RDF_FILE
 
 def _summary(result) -> dict[str, Any]:
     s = result.summary
-    keep = ("kT_kinetic", "pressure", "diffusion_msd", "wall_time_s", "particle_steps_per_s")
+    keep = (
+        "kT_kinetic",
+        "pressure",
+        "pressure_conservative",
+        "diffusion_msd",
+        "wall_time_s",
+        "particle_steps_per_s",
+    )
     return {k: s[k] for k in keep if k in s}
 
 

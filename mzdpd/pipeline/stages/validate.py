@@ -96,12 +96,30 @@ def _route_choice(
     return out
 
 
+def _conservative_pressure(summary: dict[str, Any], p_md: dict[str, Any], notes: list[str]):
+    """(P_CG conservative as {"mean", "error"}, its relative error against P_MD or None): the
+    virial of the conservative forces is the model's pressure; the mean of the dissipative and
+    random parts is a time-step artefact (:class:`mzdpd.dpd.thermo.ThermoSeries`). A dpd summary
+    from before the conservative pressure existed falls back on the total, with a note."""
+    from mzdpd.validation.metrics import pressure_error
+
+    p_cons = summary.get("pressure_conservative")
+    if p_cons is None:
+        p_cons = summary["pressure"]
+        notes.append("pressure: the dpd run has no conservative pressure; compared the total")
+    if p_md["mean"] is None or not math.isfinite(p_md["mean"]) or p_md["mean"] == 0:
+        notes.append("pressure: no MD pressure (give trajectory.pressure); not compared")
+        return p_cons, None
+    err = pressure_error(p_cons["mean"], p_cons["error"], p_md["mean"], p_md["error"])
+    return p_cons, err
+
+
 def _metric(m) -> dict[str, float]:
     return {"value": float(m.value), "error": float(m.error)}
 
 
 def run(context) -> dict[str, Any]:
-    from mzdpd.validation.metrics import pressure_error, rdf_error, relative_error, speedup
+    from mzdpd.validation.metrics import rdf_error, relative_error, speedup
     from mzdpd.validation.metrics import vacf_error as vacf_error_of
     from mzdpd.validation.sweep import engine_sweep
 
@@ -150,11 +168,7 @@ def run(context) -> dict[str, Any]:
         )
     p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}
     p_cg = summary["pressure"]
-    p_err = None
-    if p_md["mean"] is not None and math.isfinite(p_md["mean"]) and p_md["mean"] != 0:
-        p_err = pressure_error(p_cg["mean"], p_cg["error"], p_md["mean"], p_md["error"])
-    else:
-        notes.append("pressure: no MD pressure (give trajectory.pressure); not compared")
+    p_cons, p_err = _conservative_pressure(summary, p_md, notes)
     dpd_manifest = context.manifests["dpd"]
     cg_simulated = (dpd.steps + dpd.equilibration_steps) * dpd.dt
     speed = None
@@ -248,6 +262,7 @@ def run(context) -> dict[str, Any]:
         "rdf_error": _metric(rdf_err),
         "pressure_md": {"value": p_md["mean"], "error": p_md["error"]},
         "pressure_cg": {"value": p_cg["mean"], "error": p_cg["error"]},
+        "pressure_cg_conservative": {"value": p_cons["mean"], "error": p_cons["error"]},
         "pressure_rel_error": _metric(p_err) if p_err is not None else None,
         "diffusion_md": _metric(D_md),
         "diffusion_cg": {"value": D_cg.get("D", math.nan), "error": D_cg.get("error", math.nan)},
