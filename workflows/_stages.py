@@ -83,7 +83,11 @@ def _model_routes(scene) -> tuple[str, ...]:
     """The routes the model stage reads: the chosen one, or for ``potential = "best"`` the
     target RDF and every candidate (it runs each one briefly to choose)."""
     est = scene.estimate
-    return ("rdf", *est.routes) if est.potential == "best" else (est.potential,)
+    routes = ("rdf", *est.routes) if est.potential == "best" else (est.potential,)
+    # the pressure correction runs the engine against the target RDF
+    if est.pressure.route != "none" and "rdf" not in routes:
+        routes = ("rdf", *routes)
+    return routes
 
 
 def model(source: str) -> Stage:
@@ -99,9 +103,11 @@ def model(source: str) -> Stage:
             "estimate.select_ps",
             "estimate.select_dt",
             "estimate.friction",
+            "estimate.pressure",
             "scene.seed",
         ),
-        description="the CG model: chosen potential (or the best of compare) and friction",
+        description="the CG model: chosen potential (or the best of compare), friction and "
+        "pressure correction",
         libraries=NUMERIC,
     )
 

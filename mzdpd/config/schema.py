@@ -1025,6 +1025,34 @@ class FrictionTable(_Table):
         return self
 
 
+class PressureTable(_Table):
+    """``[estimate.pressure]``: the pressure correction the model stage applies after the
+    structural route (mzdpd.estimators.ibi.pressure_matching; docs/design.md §5)."""
+
+    route: Literal["none", "ramp", "volume"] = Field(
+        "none",
+        description="none; ramp = a linear ramp A (1 - r/r_c) on every pair, A driven by the "
+        "MD pressure (Newton steps from the ramp's virial derivative) with IBI steps that "
+        "restore g(r); volume = a volume term U0(V) whose -dU0/dV is fitted to the MD "
+        "pressure at this state point (no forces; says nothing about compressibility)",
+    )
+    iterations: StrictInt = Field(6, ge=1, le=100, description="ramp: most engine runs")
+    tolerance: Real = Field(
+        0.05, gt=0, lt=1, description="ramp: relative pressure error that ends the iterations"
+    )
+    restore_structure: StrictBool = Field(
+        True, description="ramp: an IBI step on g(r) with every pressure step"
+    )
+    relaxation: Real = Field(1.0, gt=0, le=1, description="ramp: factor on the Newton step of A")
+    steps: StrictInt = Field(
+        5000, ge=100, le=_INT_MAX, description="production steps of each engine run"
+    )
+    equilibration_steps: StrictInt = Field(
+        500, ge=0, le=_INT_MAX, description="engine steps discarded before each run"
+    )
+    dt: Real = Field(0.02, gt=0, description="engine time step of the runs in ps (Shardlow)")
+
+
 PotentialRoute = Literal["bi", "ibi", "fm"]
 
 
@@ -1061,6 +1089,9 @@ class EstimateTable(_Table):
     ibi: IbiTable = Field(default_factory=IbiTable, description="IBI settings")
     fm: FmTable = Field(default_factory=FmTable, description="force-matching settings")
     friction: FrictionTable = Field(default_factory=FrictionTable, description="friction")
+    pressure: PressureTable = Field(
+        default_factory=PressureTable, description="pressure correction of the model"
+    )
 
     @model_validator(mode="after")
     def _best_needs_candidates(self) -> EstimateTable:

@@ -446,8 +446,109 @@ def run_model(context) -> dict[str, Any]:
         out["selection"] = {k: selection[k] for k in ("winner", "reason", "candidates")}
         context.log(f"best route: {selection['reason']}")
     model = build_cg_model(context, route)
+    model, pressure = correct_pressure(context, model)
+    if pressure is not None:
+        out["pressure_correction"] = pressure
     model.save(context.folder / MODEL_FILE)
     return {"potential": route, "friction": context.scene.estimate.friction.method, **out}
+
+
+PRESSURE_FILE = "pressure_matching.json"
+
+
+def correct_pressure(context, model):
+    """``[estimate.pressure]``: the model with its pressure correction toward the MD pressure
+    (route ``ramp`` or ``volume``, :mod:`mzdpd.estimators.ibi.pressure_matching`), recorded in
+    the model's provenance (``pressure_correction``) and in ``pressure_matching.json``; the
+    model unchanged and None for route ``none``."""
+    import dataclasses
+
+    from mzdpd.estimators.ibi.pressure_matching import match_pressure_ramp, measure_model
+    from mzdpd.io.atomic import atomic_write_json, finite_or_none
+
+    cfg = context.scene.estimate.pressure
+    if cfg.route == "none":
+        return model, None
+    sp = state_point(context)
+    p_md = (sp.get("pressure") or {}).get("mean")
+    if p_md is None or not math.isfinite(p_md) or p_md == 0.0:
+        raise EstimatorError(
+            f'estimate.pressure.route = "{cfg.route}" needs the MD pressure, and this '
+            "trajectory has none: give trajectory.pressure or set estimate.pressure.route = none"
+        )
+    target = load_rdf(context.input("rdf") / RDF_FILE)
+    start = cg_start_state(context)
+    runs = {"dt": cfg.dt, "equilibration_steps": cfg.equilibration_steps}
+    seed = context.scene.scene.seed
+    if cfg.route == "ramp":
+        result = match_pressure_ramp(
+            model,
+            start,
+            sp["kT"],
+            p_md,
+            target["r"],
+            target["g"],
+            target["g_error"],
+            iterations=cfg.iterations,
+            tolerance=cfg.tolerance,
+            restore_structure=cfg.restore_structure,
+            relaxation=cfg.relaxation,
+            production_steps=cfg.steps,
+            seed=seed,
+            log=context.log,
+            **runs,
+        )
+        best = result.steps[result.best]
+        if result.message is not None:
+            context.log(f"warning: {result.message}")
+        record = {
+            "route": "ramp",
+            "status": result.status,
+            "message": result.message,
+            "amplitude": result.amplitude,
+            "amplitude_unit": "kJ mol-1",
+            "best_step": result.best,
+            "pressure_md": p_md,
+            "pressure_cg": best.pressure,
+            "pressure_cg_error": best.pressure_error,
+            "rdf_error": best.rdf_error,
+            "rdf_noise": best.rdf_noise,
+            "steps": [dataclasses.asdict(s) for s in result.steps],
+        }
+        corrected = result.model
+    else:
+        m = measure_model(
+            model,
+            start,
+            sp["kT"],
+            float(target["edges"][-1]),
+            target["r"].size,
+            production_steps=cfg.steps,
+            seed=seed,
+            **runs,
+        )
+        volume_pressure = p_md - (m.pressure - model.volume_pressure)
+        record = {
+            "route": "volume",
+            "volume_pressure": volume_pressure,
+            "volume_pressure_unit": "kJ mol-1 nm-3",
+            "pressure_md": p_md,
+            "pressure_cg_pair_model": m.pressure - model.volume_pressure,
+            "pressure_cg_pair_model_error": m.pressure_error,
+            "note": "Pi0 = -dU0/dV fitted to P_MD at this state point by construction; no "
+            "force, the structure is the pair model's; compressibility not fitted",
+        }
+        corrected = dataclasses.replace(model, volume_pressure=volume_pressure)
+        context.log(
+            f"pressure volume term: P_CG(pairs) = {record['pressure_cg_pair_model']:.4g} ± "
+            f"{m.pressure_error:.2g}, P_MD = {p_md:.4g}: Pi0 = {volume_pressure:.4g} kJ/mol/nm^3"
+        )
+    corrected = dataclasses.replace(
+        corrected, provenance={**corrected.provenance, "pressure_correction": record}
+    )
+    atomic_write_json(context.folder / PRESSURE_FILE, finite_or_none(record))
+    summary = {k: v for k, v in record.items() if k != "steps"}
+    return corrected, summary
 
 
 def model_route(context) -> str:

@@ -114,6 +114,34 @@ def _conservative_pressure(summary: dict[str, Any], p_md: dict[str, Any], notes:
     return p_cons, err
 
 
+def _pressure_route(context, notes: list[str]) -> dict[str, Any]:
+    """The model's pressure correction (``[estimate.pressure]``, the model stage's record):
+    ``value`` the route, with its correction (ramp amplitude A in kJ/mol, or the volume term
+    Π₀ = −dU₀/dV in kJ mol⁻¹ nm⁻³). The compressibility is not compared: a Kirkwood–Buff
+    integral of the RDFs of a box of a few dozen beads is dominated by its finite size."""
+    record = context.input_summary("model").get("pressure_correction")
+    if record is None:
+        return {"value": "none"}
+    out = {"value": record["route"], **{k: v for k, v in record.items() if k != "route"}}
+    if record["route"] == "volume":
+        notes.append(
+            f"pressure: the model has a volume term Pi0 = -dU0/dV = "
+            f"{record['volume_pressure']:.4g} kJ/mol/nm^3 fitted to P_MD at this state point "
+            "(no force; the compressibility is the pair model's, not the MD's)"
+        )
+    else:
+        notes.append(
+            f"pressure: the model has a pressure ramp A (1 - r/r_c), A = "
+            f"{record['amplitude']:.4g} kJ/mol ({record['status']}); the variant runs use the "
+            "uncorrected potentials"
+        )
+    notes.append(
+        "compressibility: not compared (a Kirkwood-Buff integral of the RDF of so few beads "
+        "in a finite box is not a reliable estimate)"
+    )
+    return out
+
+
 def _metric(m) -> dict[str, float]:
     return {"value": float(m.value), "error": float(m.error)}
 
@@ -264,6 +292,7 @@ def run(context) -> dict[str, Any]:
         "pressure_cg": {"value": p_cg["mean"], "error": p_cg["error"]},
         "pressure_cg_conservative": {"value": p_cons["mean"], "error": p_cons["error"]},
         "pressure_rel_error": _metric(p_err) if p_err is not None else None,
+        "pressure_route": _pressure_route(context, notes),
         "diffusion_md": _metric(D_md),
         "diffusion_cg": {"value": D_cg.get("D", math.nan), "error": D_cg.get("error", math.nan)},
         "diffusion_rel_error": _metric(diffusion_rel),
