@@ -106,6 +106,52 @@ def _route_choice(
     return out
 
 
+def _conservative_pressure(summary: dict[str, Any], p_md: dict[str, Any], notes: list[str]):
+    """(P_CG conservative as {"mean", "error"}, its relative error against P_MD or None): the
+    virial of the conservative forces is the model's pressure; the mean of the dissipative and
+    random parts is a time-step artefact (:class:`mzdpd.dpd.thermo.ThermoSeries`). A dpd summary
+    from before the conservative pressure existed falls back on the total, with a note."""
+    from mzdpd.validation.metrics import pressure_error
+
+    p_cons = summary.get("pressure_conservative")
+    if p_cons is None:
+        p_cons = summary["pressure"]
+        notes.append("pressure: the dpd run has no conservative pressure; compared the total")
+    if p_md["mean"] is None or not math.isfinite(p_md["mean"]) or p_md["mean"] == 0:
+        notes.append("pressure: no MD pressure (give trajectory.pressure); not compared")
+        return p_cons, None
+    err = pressure_error(p_cons["mean"], p_cons["error"], p_md["mean"], p_md["error"])
+    return p_cons, err
+
+
+def _pressure_route(context, notes: list[str]) -> dict[str, Any]:
+    """The model's pressure correction (``[estimate.pressure]``, the model stage's record):
+    ``value`` the route, with its correction (ramp amplitude A in kJ/mol, or the volume term
+    Π₀ = −dU₀/dV in kJ mol⁻¹ nm⁻³). The compressibility is not compared: a Kirkwood–Buff
+    integral of the RDFs of a box of a few dozen beads is dominated by its finite size."""
+    record = context.input_summary("model").get("pressure_correction")
+    if record is None:
+        return {"value": "none"}
+    out = {"value": record["route"], **{k: v for k, v in record.items() if k != "route"}}
+    if record["route"] == "volume":
+        notes.append(
+            f"pressure: the model has a volume term Pi0 = -dU0/dV = "
+            f"{record['volume_pressure']:.4g} kJ/mol/nm^3 fitted to P_MD at this state point "
+            "(no force; the compressibility is the pair model's, not the MD's)"
+        )
+    else:
+        notes.append(
+            f"pressure: the model has a pressure ramp A (1 - r/r_c), A = "
+            f"{record['amplitude']:.4g} kJ/mol ({record['status']}); the variant runs use the "
+            "uncorrected potentials"
+        )
+    notes.append(
+        "compressibility: not compared (a Kirkwood-Buff integral of the RDF of so few beads "
+        "in a finite box is not a reliable estimate)"
+    )
+    return out
+
+
 def _metric(m) -> dict[str, float]:
     return {"value": float(m.value), "error": float(m.error)}
 
@@ -141,8 +187,7 @@ def run(context) -> dict[str, Any]:
     vacf, p_cg, p_err = measured["vacf"], summary["pressure"], measured["p_err"]
     if md["vacf"] is None:
         notes.append("VACF: the MD trajectory holds no velocities; not compared")
-    if p_err is None:
-        notes.append("pressure: no MD pressure (give trajectory.pressure); not compared")
+    p_cons, p_err = _conservative_pressure(summary, p_md, notes)
     speed_metrics = speedup_metrics(context, sp, summary, notes)
     timescale = None
     if "friction" in context.inputs:
@@ -240,7 +285,9 @@ def run(context) -> dict[str, Any]:
         "rdf_error": _metric(rdf_err),
         "pressure_md": {"value": p_md["mean"], "error": p_md["error"]},
         "pressure_cg": {"value": p_cg["mean"], "error": p_cg["error"]},
+        "pressure_cg_conservative": {"value": p_cons["mean"], "error": p_cons["error"]},
         "pressure_rel_error": _metric(p_err) if p_err is not None else None,
+        "pressure_route": _pressure_route(context, notes),
         "diffusion_md": _metric(D_md),
         "diffusion_cg": {"value": D_cg.get("D", math.nan), "error": D_cg.get("error", math.nan)},
         "diffusion_rel_error": _metric(diffusion_rel),
@@ -403,7 +450,9 @@ def _measure(cg, md, target, r_cut, p_md) -> dict[str, Any]:
             _curve(md["vacf"], "vacf"),
             t_cg=cg["vacf"]["lag_time"],
         )
-    p_cg = summary["pressure"]
+    # the model's pressure is the conservative virial's (the dissipative and random mean is a
+    # time-step artefact); a dpd summary from before it existed has only the total
+    p_cg = summary.get("pressure_conservative") or summary["pressure"]
     out["p_err"] = None
     if p_md["mean"] is not None and math.isfinite(p_md["mean"]) and p_md["mean"] != 0:
         out["p_err"] = pressure_error(p_cg["mean"], p_cg["error"], p_md["mean"], p_md["error"])
@@ -419,6 +468,11 @@ def _headline(measured: dict[str, Any], summary: dict[str, Any]) -> dict[str, An
         "diffusion_rel_error": _metric(measured["D_rel"]),
         "vacf_error": _metric(measured["vacf"]) if measured["vacf"] is not None else None,
         "pressure_cg": {"value": p_cg["mean"], "error": p_cg["error"]},
+        "pressure_cg_conservative": (
+            {"value": p_cons["mean"], "error": p_cons["error"]}
+            if (p_cons := summary.get("pressure_conservative"))
+            else None
+        ),
         "pressure_rel_error": _metric(measured["p_err"]) if measured["p_err"] is not None else None,
     }
 
