@@ -72,7 +72,7 @@ cg_cutoff = 2.4
 potential = "bi"
 compare = ["ibi"]
 [estimate.rdf]
-bins = 40
+bins = 20  # at 40 the MD's g(r) noise hid BI's error and IBI stopped after one iteration
 [estimate.ibi]
 max_iterations = 3
 steps = 10000
@@ -80,6 +80,7 @@ equilibration_steps = 100
 [estimate.friction]
 bins = 6
 max_lag_ps = 0.5
+plateau = "knee"  # 15 ps of 12 stars: the plateau rule's flat window depends on the trajectory
 
 [dpd]
 integrator = "shardlow"

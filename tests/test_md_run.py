@@ -250,3 +250,30 @@ def test_segments_join_block_by_block(tmp_path, monkeypatch):
     for k, frame in enumerate(frames):
         np.testing.assert_array_equal(out_pairs.frame(k).pairs, frame.pairs)
         np.testing.assert_array_equal(out_pairs.frame(k).values, frame.values)
+
+
+def test_nve_production_starts_at_the_canonical_mean_energy(melt, tmp_path):
+    """The NVE production runs at E* = ⟨U⟩ + (f/2) k_BT of the equilibration's second half, not
+    at the energy the Langevin run ended with (which differs from E* by a thermal fluctuation,
+    √(k_BT² C_V) ~ several k_BT here): the production's total energy stays at E*, to the
+    integrator's energy fluctuation, and the summary records the target and the measured k_BT."""
+    import h5py as h5
+
+    s = settings(equilibration_steps=600, thermo_interval=10)
+    summary = run_md(melt, s, mapper_for(melt), tmp_path / "md").summary
+    start = summary["nve_start"]
+    dof = md_run.degrees_of_freedom(melt.system)
+    assert start["samples"] == 30 and start["dof"] == dof
+    assert start["energy"] == pytest.approx(start["potential_mean"] + 0.5 * dof * melt.kT)
+    assert start["error"] > 0 and start["velocity_scale"] != 1.0
+    with h5.File(tmp_path / "md" / "md_thermo.h5") as f:
+        energy = f["total_energy"][()]
+    # the equilibrated state's own energy: U at the start plus its kinetic energy before scaling
+    equilibrated = start["potential_start"] + start["kinetic_before"]
+    assert abs(equilibrated - start["energy"]) > 0.5 * melt.kT  # the fluctuation removed
+    # velocity Verlet's energy fluctuates by ~0.05 k_BT here (dt = 0.005 ps); the Langevin end
+    # state was 5.5 k_BT off E*
+    np.testing.assert_allclose(energy, start["energy"], rtol=0, atol=0.3 * melt.kT)
+    assert summary["kT_target"] == melt.kT
+    kT = summary["kT_measured"]
+    assert kT["mean"] == pytest.approx(summary["temperature"]["mean"] * 0.0083144626, rel=1e-6)

@@ -27,7 +27,12 @@ Reference) a killed and resumed run is bit-identical to an uninterrupted one of 
 
 Outputs (in the MD stage folder): ``cg.h5md`` (CG trajectory and pair forces), ``atoms.h5md``
 (sparse atomistic trajectory), ``md_thermo.h5`` and ``md_summary.json`` (energies, temperature,
-pressure, the NVE energy drift).
+pressure, the NVE energy drift, the measured k_BT and the NVE start's energy target).
+
+The NVE production starts at the canonical mean energy of the state point: the equilibration
+records ⟨U⟩ over its second half, and the final velocities (centre-of-mass momentum removed)
+are scaled so that U + K = ⟨U⟩ + (f/2) k_BT (:func:`canonical_energy_target`); without this the
+production keeps whatever energy the Langevin run ended with, and T_NVE wandered by ±1 %.
 """
 
 from __future__ import annotations
@@ -329,6 +334,17 @@ def run_md(
                 "or remove it to start again"
             )
 
+    if energy_shift is None and md_system.nonbonded.shifted:
+        # OpenMM's NonbondedForce energy lacks the shift of a cut-and-shifted LJ (WCA: +ε per
+        # pair inside the cutoff); without it the NVE energy jumps whenever a pair crosses r_c
+        from mzdpd.md.systems import lj_shift_energy
+
+        def energy_shift(positions, box):
+            return lj_shift_energy(positions, box, md_system.nonbonded)
+
+    dof = degrees_of_freedom(md_system.system)
+    energy_target_file = work / "nve_energy_target.json"
+
     # ---- minimise and equilibrate (done once; the equilibrated state is kept) ------------
     if not equilibrated_file.exists():
         integrator = openmm.LangevinMiddleIntegrator(
@@ -341,7 +357,12 @@ def run_md(
         if settings.minimize:
             openmm.LocalEnergyMinimizer.minimize(context, settings.minimize_tolerance)
         context.setVelocitiesToTemperature(temperature, _openmm_seed(settings.seed, 2))
-        _step_with_bar(integrator, settings.equilibration_steps, progress, "MD equilibrate")
+        potentials = _equilibrate(context, integrator, settings, energy_shift, progress)
+        # the record first: an equilibrated state on disk always has its energy target
+        atomic_write_json(
+            energy_target_file,
+            finite_or_none(canonical_energy_target(potentials, dof, md_system.kT)),
+        )
         state = context.getState(getPositions=True, getVelocities=True)
         with atomic_output(equilibrated_file) as tmp:
             tmp.write_text(openmm.XmlSerializer.serialize(state))
@@ -359,6 +380,7 @@ def run_md(
         md_system.topology, md_system.system, integrator, platform, properties
     )
     done_steps = int(state_record.get("production_step", 0))
+    nve_start = state_record.get("nve_start")
     if done_steps and checkpoint_file.exists():
         simulation.loadCheckpoint(str(checkpoint_file))
         if simulation.currentStep != done_steps:
@@ -379,6 +401,14 @@ def run_md(
         simulation.context.setVelocities(v)
         if md_system.system.getNumConstraints():
             simulation.context.applyVelocityConstraints(1e-6)
+        if settings.production == "nve":
+            start = (
+                json.loads(energy_target_file.read_text())
+                if energy_target_file.is_file()
+                else {"energy": None}  # equilibrated by an mzdpd that kept no target
+            )
+            v, start = _start_at_energy(simulation.context, md_system, start, energy_shift)
+            nve_start = start
         if kick is not None:  # leapfrog starts from v(−Δt/2), so that its v(0) is this one
             f = simulation.context.getState(getForces=True).getForces(asNumpy=True)
             f = np.asarray(f.value_in_unit(unit.kilojoule_per_mole / unit.nanometer))
@@ -433,17 +463,7 @@ def run_md(
         def pressure(context, kinetic_energy):
             return estimator.from_context(context)
 
-    if energy_shift is None and md_system.nonbonded.shifted:
-        # OpenMM's NonbondedForce energy lacks the shift of a cut-and-shifted LJ (WCA: +ε per
-        # pair inside the cutoff); without it the NVE energy jumps whenever a pair crosses r_c
-        from mzdpd.md.systems import lj_shift_energy
-
-        def energy_shift(positions, box):
-            return lj_shift_energy(positions, box, md_system.nonbonded)
-
-    thermo = ThermoReporter(
-        settings.thermo_interval, degrees_of_freedom(md_system.system), pressure, energy_shift
-    )
+    thermo = ThermoReporter(settings.thermo_interval, dof, pressure, energy_shift)
     thermo.rows = [
         tuple(math.nan if x is None else x for x in row) for row in state_record.get("thermo", [])
     ]
@@ -493,6 +513,7 @@ def run_md(
                     "production_step": done_steps,
                     "production_cpu_seconds": cpu_seconds,
                     "production_wall_seconds": wall_seconds,
+                    "nve_start": nve_start,
                     # JSON has no NaN: a missing value (no pressure estimator) is null
                     "thermo": [
                         [x if math.isfinite(x) else None for x in row] for row in thermo.rows
@@ -527,6 +548,8 @@ def run_md(
     summary = _md_summary(md_system, settings, series, cg_frames, atom_frames)
     summary["production_cpu_seconds"] = cpu_seconds
     summary["production_wall_seconds"] = wall_seconds
+    if nve_start is not None:
+        summary["nve_start"] = nve_start
     with atomic_output(out_dir / "md_thermo.h5") as tmp:
         import h5py
 
@@ -566,6 +589,13 @@ def _md_summary(md_system, settings, series, cg_frames, atom_frames) -> dict[str
     for name in ("temperature", "pressure", "potential_energy"):
         mean, err = block_average(series[name])
         out[name] = {"mean": mean, "error": err}
+    # the state point the MD actually sampled: k_B ⟨T_kin⟩ of the production (kJ/mol), and
+    # the k_BT it was set up for
+    out["kT_target"] = float(md_system.kT)
+    out["kT_measured"] = {
+        "mean": out["temperature"]["mean"] * BOLTZMANN_KJ_PER_MOL_K,
+        "error": out["temperature"]["error"] * BOLTZMANN_KJ_PER_MOL_K,
+    }
     if settings.production == "nve" and t_ps.size >= 4:
         # least-squares slope of E(t) and its standard error, in k_BT per atom per ns
         coef, cov = np.polyfit(t_ps, series["total_energy"], 1, cov=True)
@@ -585,6 +615,116 @@ def _md_summary(md_system, settings, series, cg_frames, atom_frames) -> dict[str
             log.warning(message)
             out["warnings"] = [message]
     return out
+
+
+def _potential_energy(context: openmm.Context, energy_shift) -> float:
+    """The potential energy of the context's state (kJ/mol) as the thermo log counts it (with
+    the cut-and-shift correction ``energy_shift`` where the force field lacks it)."""
+    state = context.getState(
+        getEnergy=True,
+        getPositions=energy_shift is not None,
+        enforcePeriodicBox=energy_shift is not None,
+    )
+    u = state.getPotentialEnergy().value_in_unit(unit.kilojoule_per_mole)
+    if energy_shift is not None:
+        from mzdpd.md.reporters import state_arrays
+
+        positions, _, _, box = state_arrays(state)
+        u += float(energy_shift(positions, box))
+    return float(u)
+
+
+def _equilibrate(context, integrator, settings: MDSettings, energy_shift, progress: bool):
+    """Run the Langevin equilibration; returns the potential energies (kJ/mol) sampled every
+    ``thermo_interval`` steps over its second half (the first half relaxes the minimised
+    start), for the canonical mean energy the NVE production starts at."""
+    from tqdm.auto import tqdm
+
+    n = settings.equilibration_steps
+    first = n // 2
+    _step_with_bar(integrator, first, progress, "MD equilibrate")
+    interval = max(1, settings.thermo_interval)
+    potentials = []
+    with tqdm(
+        total=n,
+        initial=first,
+        disable=not progress,
+        desc="MD equilibrate",
+        unit="step",
+        leave=False,
+    ) as bar:
+        done = first
+        while done < n:
+            k = min(interval, n - done)
+            integrator.step(k)
+            done += k
+            bar.update(k)
+            potentials.append(_potential_energy(context, energy_shift))
+    return np.asarray(potentials)
+
+
+def canonical_energy_target(potentials: np.ndarray, dof: int, kT: float) -> dict[str, Any]:
+    """The canonical mean energy the NVE production starts at (kJ/mol)::
+
+        E* = ⟨U⟩ + (f/2) k_BT,   δE* = δ⟨U⟩
+
+    ⟨U⟩ is the mean potential energy over the second half of the Langevin equilibration and δ⟨U⟩
+    its block-average standard error (10 contiguous blocks); the kinetic part is the exact
+    canonical mean of the f = 3N − constraints − 3 degrees of freedom the production keeps (its
+    centre of mass is at rest), so it adds no noise. With fewer than 2 samples (a too short
+    equilibration) the target is None and the production keeps the equilibrated energy.
+    """
+    from mzdpd.analysis import block_average
+
+    u = np.asarray(potentials, dtype=np.float64)
+    record: dict[str, Any] = {"estimator": "<U>_eq2 + (f/2) kT", "samples": int(u.size)}
+    if u.size < 2:
+        record.update(energy=None, error=None)
+        return record
+    mean, err = block_average(u, n_blocks=min(10, u.size))
+    record.update(
+        energy=mean + 0.5 * dof * kT,
+        error=err,
+        potential_mean=mean,
+        kinetic_canonical=0.5 * dof * kT,
+        dof=int(dof),
+        kT=float(kT),
+    )
+    return record
+
+
+def _start_at_energy(context, md_system, target: dict[str, Any], energy_shift):
+    """Rescale the context's (on-step, centre-of-mass-free) velocities by one factor λ so that
+    U(x) + λ² K = E*, the canonical mean energy of :func:`canonical_energy_target`: the NVE
+    production then runs at the state point's mean energy, not at the energy the Langevin
+    equilibration happened to end with (whose spread, ~√(k_B T² C_V), moved T_NVE by ±1 %
+    between runs of star_melt). A uniform scale keeps the momentum at zero and the velocity
+    constraints satisfied. Returns the velocities (nm/ps, (N, 3)) and the record of the start."""
+    v = context.getState(getVelocities=True).getVelocities(asNumpy=True)
+    v = np.asarray(v.value_in_unit(unit.nanometer / unit.picosecond))
+    m = np.asarray(md_system.masses, dtype=np.float64)[:, None]
+    kinetic = 0.5 * float((m * v * v).sum())
+    potential = _potential_energy(context, energy_shift)
+    record = dict(target, potential_start=potential, kinetic_before=kinetic)
+    energy = target.get("energy")
+    if energy is None:
+        record.update(velocity_scale=1.0, note="no energy target: equilibrated energy kept")
+        return v, record
+    wanted = energy - potential
+    if not wanted > 0.0 or kinetic <= 0.0:
+        message = (
+            f"the NVE start: the canonical mean energy {energy:.6g} kJ/mol lies below the "
+            f"equilibrated state's potential energy {potential:.6g} kJ/mol; the equilibrated "
+            "energy is kept (lengthen md.equilibration_steps)"
+        )
+        log.warning(message)
+        record.update(velocity_scale=1.0, note=message)
+        return v, record
+    scale = math.sqrt(wanted / kinetic)
+    v = scale * v
+    context.setVelocities(v)
+    record.update(velocity_scale=scale, kinetic_after=wanted, energy_start=energy)
+    return v, record
 
 
 def _openmm_seed(seed: int, stream: int) -> int:
