@@ -507,3 +507,22 @@ def test_write_report_refuses_missing_metric_keys(tmp_path):
     with pytest.raises(ValueError, match="not PNG"):
         write_report(tmp_path / "r", "t", report_metrics(), figures=[ReportFigure("x", b"GIF8")])
     assert not (tmp_path / "r").exists()
+
+
+def test_the_state_point_is_the_md_measured_kT_after_nve():
+    """After an NVE production every later stage works at the MD's measured k_BT (its kinetic
+    temperature), the state point the data describe; a thermostatted (Nosé–Hoover) MD keeps the
+    nominal one, which its measured mean only estimates; a summary without a usable temperature
+    falls back to the nominal k_BT."""
+    from mzdpd.pipeline.md_scene import state_point_kT
+    from mzdpd.units import BOLTZMANN_KJ_PER_MOL_K
+
+    summary = {"kT_measured": {"mean": 0.98, "error": 0.004}}
+    assert state_point_kT(summary, "nve", 1.0) == (0.98, summary["kT_measured"])
+    assert state_point_kT(summary, "nose_hoover", 1.0) == (1.0, summary["kT_measured"])
+    old = {"temperature": {"mean": 118.6, "error": 0.3}}  # written before kT_measured existed
+    kT, measured = state_point_kT(old, "nve", 120.27 * BOLTZMANN_KJ_PER_MOL_K)
+    assert kT == pytest.approx(118.6 * BOLTZMANN_KJ_PER_MOL_K)
+    assert measured["error"] == pytest.approx(0.3 * BOLTZMANN_KJ_PER_MOL_K)
+    nan = {"temperature": {"mean": float("nan"), "error": float("nan")}}
+    assert state_point_kT(nan, "nve", 1.0) == (1.0, None)

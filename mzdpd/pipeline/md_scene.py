@@ -142,8 +142,11 @@ def run_md_into(scene, stage_dir: Path, *, progress: bool = True, log=print) -> 
     atomic_write_text(stage_dir / "system.xml", openmm.XmlSerializer.serialize(md_system.system))
     summary = dict(md_summary)
     summary["scene"] = scene.scene.name
+    kT, kT_measured = state_point_kT(summary, md.production, scene_kT(scene))
     summary["state_point"] = {
-        "kT": scene_kT(scene),
+        "kT": kT,
+        "kT_nominal": scene_kT(scene),
+        "kT_md_measured": kT_measured,
         "box": [float(x) for x in md_system.box],
         "bead_types": list(scheme.bead_type_names),
         "bead_type_masses": _type_masses(scheme),
@@ -158,6 +161,39 @@ def run_md_into(scene, stage_dir: Path, *, progress: bool = True, log=print) -> 
     }
     atomic_write_json(stage_dir / "md_summary.json", finite_or_none(summary))
     return summary
+
+
+def state_point_kT(
+    summary: dict[str, Any], production: str, kT_nominal: float
+) -> tuple[float, dict[str, float] | None]:
+    """The k_BT every later stage uses (kJ/mol), and the MD's measured one (mean, error).
+
+    The measured k_BT = k_B ⟨T_kin⟩ of the production (``kT_measured`` of the MD summary, or its
+    ``temperature`` from an MD summary written before that key existed). An NVE production has
+    no thermostat: its temperature is whatever its energy gives (the production starts at the
+    canonical mean energy, but a finite run still lands ± its fluctuation off), so the
+    estimators (U = −k_BT ln g, γ = ∫⟨δF δF⟩/k_BT), the CG engine's target and the validation
+    take the measured k_BT, the state point the MD data describe. A Nosé–Hoover production holds
+    the nominal k_BT, which its measured mean only estimates: the nominal one is used.
+    """
+    from mzdpd.units import BOLTZMANN_KJ_PER_MOL_K
+
+    measured = summary.get("kT_measured")
+    if measured is None and summary.get("temperature"):
+        t = summary["temperature"]
+        measured = {
+            "mean": t["mean"] * BOLTZMANN_KJ_PER_MOL_K,
+            "error": t["error"] * BOLTZMANN_KJ_PER_MOL_K,
+        }
+    usable = (
+        measured is not None
+        and measured.get("mean") is not None
+        and np.isfinite(measured["mean"])
+        and measured["mean"] > 0.0
+    )
+    if production == "nve" and usable:
+        return float(measured["mean"]), measured
+    return float(kT_nominal), measured if usable else None
 
 
 def _type_masses(scheme) -> list[float]:

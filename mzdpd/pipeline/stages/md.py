@@ -20,6 +20,8 @@ def run(context) -> dict[str, Any]:
         context.log(f"warning: {warning}")
     return {
         "temperature_K": summary["temperature"],
+        "kT": point["kT"],  # of every later stage: the measured one after an NVE production
+        "kT_md_measured": point["kT_md_measured"],
         "pressure": summary["pressure"],
         "energy_drift_kT_per_atom_per_ns": summary.get("energy_drift_kT_per_atom_per_ns"),
         "cg_frames": summary["cg_frames"],

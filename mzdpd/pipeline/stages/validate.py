@@ -108,6 +108,12 @@ def run(context) -> dict[str, Any]:
     scene, sp = context.scene, state_point(context)
     val, dpd = scene.validate_, scene.dpd
     notes: list[str] = []
+    measured, nominal = sp.get("kT_md_measured"), sp.get("kT_nominal", sp["kT"])
+    if measured is not None and sp["kT"] != nominal:
+        notes.append(
+            f"state point: validated at the MD's measured k_BT = {measured['mean']:.5g} ± "
+            f"{measured['error']:.2g} kJ/mol (NVE production; nominal {nominal:.5g} kJ/mol)"
+        )
     target = load_rdf(context.input("rdf") / RDF_FILE)
     r, g_md, g_md_err = target["r"], target["g"][0, 0], target["g_error"][0, 0]
     r_cut = scene.estimate.cutoff
@@ -255,7 +261,11 @@ def run(context) -> dict[str, Any]:
         "vacf_error": _metric(vacf) if vacf is not None else None,
         "speedup": _metric(speed) if speed is not None else None,
         "timescale_separation": timescale,
+        # the k_BT of the CG runs and of the estimators (the MD's measured one after an NVE
+        # production, see mzdpd.pipeline.md_scene.state_point_kT), and what it came from
         "kT": sp["kT"],
+        "kT_md_measured": sp.get("kT_md_measured"),
+        "kT_nominal": sp.get("kT_nominal", sp["kT"]),
         "error_vs_runtime": {"engine": engine_rows, "estimators": estimator_rows},
         "variants": variant_rows,
         "model_potential": _route_choice(context, route, variant_rows, notes),
