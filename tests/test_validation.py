@@ -526,3 +526,62 @@ def test_the_state_point_is_the_md_measured_kT_after_nve():
     assert measured["error"] == pytest.approx(0.3 * BOLTZMANN_KJ_PER_MOL_K)
     nan = {"temperature": {"mean": float("nan"), "error": float("nan")}}
     assert state_point_kT(nan, "nve", 1.0) == (1.0, None)
+
+
+def test_blocking_error_covers_the_spread_of_an_ar1_series():
+    """An AR(1) series x_t = φ x_{t−1} + ε_t (φ = 0.95: correlation time ~20 samples) has the
+    variance of its mean σ²/n · (1 + φ)/(1 − φ). The blocking error finds it (within its own
+    scatter), and over independent series |mean| < error in about 68 % of them; the naive
+    standard error σ/√n covers far less."""
+    from mzdpd.analysis import blocking_average
+
+    phi, n, sigma = 0.95, 4096, 1.0
+    exact = sigma / math.sqrt(n) * math.sqrt((1 + phi) / (1 - phi))
+    rng = np.random.default_rng(7)
+    covered, naive_covered, errors = 0, 0, []
+    trials = 150
+    for _ in range(trials):
+        eps = rng.normal(0.0, sigma * math.sqrt(1 - phi**2), n)
+        x = np.empty(n)
+        x[0] = rng.normal(0.0, sigma)
+        for t in range(1, n):
+            x[t] = phi * x[t - 1] + eps[t]
+        b = blocking_average(x)
+        assert b.plateau and b.block_size >= 16
+        errors.append(b.standard_error)
+        covered += abs(b.mean) < b.error
+        naive_covered += abs(b.mean) < x.std(ddof=1) / math.sqrt(n)
+    assert np.median(errors) == pytest.approx(exact, rel=0.2)
+    assert 0.58 < covered / trials < 0.80
+    assert naive_covered / trials < 0.35
+
+
+def test_time_block_error_of_D_covers_collective_motion_the_subsets_miss():
+    """Particles that share one random walk (collective motion, as all beads of a short MD
+    share its time window) besides their own: D = D_common + D_own. The particle-subset error
+    sees only the particles' own scatter and misses the common part; the scatter of D over
+    independent time blocks covers the true D in about 68 % of independent trajectories."""
+    from mzdpd.analysis import (
+        diffusion_coefficient,
+        diffusion_time_blocks,
+        msd_vacf_from_trajectory,
+    )
+
+    dt, n_frames, n_particles = 0.1, 2400, 32
+    d_common, d_own = 0.02, 0.02
+    rng = np.random.default_rng(3)
+    block_hits = subset_hits = 0
+    trials = 40
+    for _ in range(trials):
+        common = np.cumsum(rng.normal(0, math.sqrt(2 * d_common * dt), (n_frames, 1, 3)), axis=0)
+        own = np.cumsum(rng.normal(0, math.sqrt(2 * d_own * dt), (n_frames, n_particles, 3)), 0)
+        x = common + own
+        msd, _ = msd_vacf_from_trajectory(x, None, dt, 150)
+        fit = diffusion_coefficient(msd)
+        blocks = diffusion_time_blocks(x, dt, fit.fit_range)
+        assert blocks.n_blocks == 8 and blocks.block_ps >= 2 * fit.fit_range[1]
+        truth = d_common + d_own
+        block_hits += abs(fit.D - truth) < max(blocks.error, fit.D_error)
+        subset_hits += abs(fit.D - truth) < fit.D_error
+    assert block_hits / trials > 0.55
+    assert subset_hits / trials < 0.45

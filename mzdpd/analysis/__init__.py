@@ -1,7 +1,8 @@
 """Analysis: quantities measured on trajectories, CG and mapped MD alike (docs/design.md §6, §7).
 
 * :mod:`mzdpd.analysis.statistics` — block averages and block errors of correlated series
-  (:func:`block_average`, :func:`block_error`, :class:`ContiguousBlocks`);
+  (:func:`block_average`, :func:`blocking_average`, :func:`block_error`,
+  :class:`ContiguousBlocks`);
 * :mod:`mzdpd.analysis.rdf` — radial distribution functions by type pair
   (:class:`RadialDistribution` → :class:`RDFResult`);
 * :mod:`mzdpd.analysis.correlation` — MSD and VACF, streamed (:class:`MeanSquaredDisplacement`,
@@ -28,19 +29,30 @@ from mzdpd.analysis.correlation import (
     unwrap_positions,
 )
 from mzdpd.analysis.diffusion import (
+    DiffusionBlocks,
     DiffusionResult,
     diffusion_coefficient,
     diffusion_from_msd,
+    diffusion_time_blocks,
     einstein_fit_mask,
     green_kubo_diffusion,
 )
 from mzdpd.analysis.rdf import RadialDistribution, RDFResult
 from mzdpd.analysis.samplers import CorrelationSampler, RDFSampler
-from mzdpd.analysis.statistics import ContiguousBlocks, block_average, block_error
+from mzdpd.analysis.statistics import (
+    BlockingResult,
+    ContiguousBlocks,
+    block_average,
+    block_error,
+    blocking_average,
+    student_t_factor,
+)
 
 __all__ = [
+    "BlockingResult",
     "ContiguousBlocks",
     "CorrelationSampler",
+    "DiffusionBlocks",
     "DiffusionResult",
     "MSDResult",
     "MeanSquaredDisplacement",
@@ -51,11 +63,14 @@ __all__ = [
     "VelocityAutocorrelation",
     "block_average",
     "block_error",
+    "blocking_average",
     "diffusion_coefficient",
     "diffusion_from_msd",
+    "diffusion_time_blocks",
     "einstein_fit_mask",
     "green_kubo_diffusion",
     "msd_vacf_from_trajectory",
+    "student_t_factor",
     "summed_autocorrelation",
     "unwrap_positions",
 ]

@@ -5,7 +5,9 @@
 * :func:`diffusion_from_msd` — the same fit for an MSD held as arrays;
 * :func:`green_kubo_diffusion` — D = (1/3) ∫ ⟨v(t)·v(0)⟩ dt from a
   :class:`~mzdpd.analysis.correlation.VACFResult`;
-* :func:`einstein_fit_mask` — the lags of the Einstein fit (shared with the validation).
+* :func:`einstein_fit_mask` — the lags of the Einstein fit (shared with the validation);
+* :func:`diffusion_time_blocks` — D in independent time blocks of a trajectory, the error of D
+  that covers a second run (time-correlated and collective fluctuations included).
 
 Units (docs/design.md §1): t ps, MSD nm², VACF nm²/ps², D nm²/ps.
 """
@@ -18,12 +20,20 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mzdpd.analysis._arrays import divide_or_zero
-from mzdpd.analysis.correlation import MSDResult, VACFResult
+from mzdpd.analysis.correlation import (
+    MSDResult,
+    VACFResult,
+    msd_vacf_from_trajectory,
+    unwrap_positions,
+)
+from mzdpd.analysis.statistics import student_t_factor
 
 __all__ = [
+    "DiffusionBlocks",
     "DiffusionResult",
     "diffusion_coefficient",
     "diffusion_from_msd",
+    "diffusion_time_blocks",
     "einstein_fit_mask",
     "green_kubo_diffusion",
 ]
@@ -257,3 +267,72 @@ def green_kubo_diffusion(
         method="green-kubo",
         error_method=error_method,
     )
+
+
+@dataclass(frozen=True)
+class DiffusionBlocks:
+    """D measured separately in contiguous, non-overlapping time blocks of one trajectory.
+
+    Attributes
+    ----------
+    D_blocks : (n_blocks,) the Einstein D of each block, nm²/ps.
+    block_ps : length of a block, ps.
+    fit_range : the lags of every block's fit, ps.
+    standard_error : std(D_blocks, ddof=1)/√n_blocks, nm²/ps (NaN with fewer than 2 blocks).
+    error : the standard error times the Student-t factor of n_blocks (a one-σ interval that
+        accounts for the scatter being estimated from few blocks), nm²/ps.
+    """
+
+    D_blocks: np.ndarray
+    block_ps: float
+    fit_range: tuple[float, float]
+    standard_error: float
+    error: float
+
+    @property
+    def n_blocks(self) -> int:
+        return int(self.D_blocks.size)
+
+
+def diffusion_time_blocks(
+    positions: np.ndarray,
+    dt: float,
+    fit_range: tuple[float, float],
+    *,
+    box: np.ndarray | None = None,
+    max_blocks: int = 8,
+    block_factor: float = 2.0,
+) -> DiffusionBlocks:
+    """Self-diffusion coefficients of independent time blocks of a trajectory (nm²/ps).
+
+    The trajectory (positions (T, N, 3) nm, frames ``dt`` ps apart; wrapped into ``box`` or
+    unwrapped) is cut into n contiguous, non-overlapping blocks of at least ``block_factor`` ×
+    t_max (t_max: the end of ``fit_range``), n = min(``max_blocks``, ⌊T dt / (block_factor
+    t_max)⌋). In each block the multiple-origin MSD (origins and ends inside the block) is
+    fitted by MSD ≈ 6 D t + c over ``fit_range``. Blocks longer than the fit's largest lag, and
+    that lag longer than the velocity decorrelation (the fit window must be diffusive), make the
+    block estimates nearly independent, so their scatter holds every fluctuation a second run
+    sees: time-correlated, collective (all particles share one time window) and particle
+    noise; the error of the particle subsets misses the first two (a second star_melt_small run
+    differed by 2.4 of those errors). Error: std(D_b, ddof=1)/√n × t_{0.84, n−1}. Fewer than 2
+    blocks fit: ``D_blocks`` holds what there is and the errors are NaN.
+    """
+    # unwrapped once over the whole trajectory, so each block starts where the last ended
+    x = unwrap_positions(np.asarray(positions, dtype=np.float64), box)
+    n_frames = x.shape[0]
+    t_min, t_max = (float(v) for v in fit_range)
+    block_frames = max(math.ceil(block_factor * t_max / dt) + 1, 4)
+    n_blocks = min(int(max_blocks), n_frames // block_frames)
+    max_lag = min(math.ceil(t_max / dt) + 1, block_frames - 1)
+    values = []
+    for b in range(n_blocks):
+        block = x[b * block_frames : (b + 1) * block_frames]
+        msd, _ = msd_vacf_from_trajectory(block, None, dt, max_lag, n_subsets=1)
+        values.append(diffusion_coefficient(msd, (t_min, t_max)).D)
+    d_blocks = np.asarray(values, dtype=np.float64)
+    if d_blocks.size >= 2:
+        se = float(np.std(d_blocks, ddof=1) / math.sqrt(d_blocks.size))
+        err = se * student_t_factor(d_blocks.size)
+    else:
+        se = err = math.nan
+    return DiffusionBlocks(d_blocks, block_frames * dt, (t_min, t_max), se, err)

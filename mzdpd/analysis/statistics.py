@@ -3,6 +3,11 @@
 * :func:`block_average` — mean and block-average standard error of one stored series;
 * :func:`block_error` — the standard error std(ddof=1)/√n over block estimates that are already
   made (e.g. one running integral per block), NaN-aware;
+* :func:`blocking_average` — mean and standard error of a correlated series by the
+  Flyvbjerg–Petersen blocking transformation, the block size chosen automatically (Jonsson's
+  test of the lag-1 autocorrelation), with the Student-t factor of its number of blocks;
+* :func:`student_t_factor` — the factor that turns a standard error from n estimates into a
+  one-σ (68.3 %) confidence half-width;
 * :class:`ContiguousBlocks` — a streaming accumulator of per-frame arrays that keeps sums over
   contiguous runs of frames in bounded memory, for block errors and block jackknifes of
   quantities accumulated over a run of any length.
@@ -11,10 +16,19 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MAX_SUB_BLOCKS", "ContiguousBlocks", "block_average", "block_error"]
+__all__ = [
+    "MAX_SUB_BLOCKS",
+    "BlockingResult",
+    "ContiguousBlocks",
+    "block_average",
+    "block_error",
+    "blocking_average",
+    "student_t_factor",
+]
 
 #: Most contiguous sub-blocks a :class:`ContiguousBlocks` keeps; ``n_blocks`` may be at most half
 #: of it.
@@ -38,6 +52,106 @@ def block_average(series: np.ndarray, n_blocks: int = 10) -> tuple[float, float]
     usable = x[: x.size - x.size % n_blocks]
     means = usable.reshape(n_blocks, -1).mean(axis=1)
     return mean, float(means.std(ddof=1) / math.sqrt(n_blocks))
+
+
+#: Two-sided coverage of one standard deviation of a normal distribution.
+ONE_SIGMA = math.erf(1.0 / math.sqrt(2.0))
+
+
+def student_t_factor(n: int, coverage: float = ONE_SIGMA) -> float:
+    """t_{(1+coverage)/2, n−1}: the factor by which the standard error s/√n of the mean of n
+    independent estimates must grow to cover the true mean with probability ``coverage``
+    (default one σ, 68.3 %) when s is itself estimated from the n values. 1.32 for n = 3, 1.15
+    for n = 5, → 1 for large n; NaN for n < 2."""
+    from scipy.stats import t
+
+    if n < 2:
+        return math.nan
+    return float(t.ppf(0.5 * (1.0 + coverage), n - 1))
+
+
+@dataclass(frozen=True)
+class BlockingResult:
+    """Mean of a correlated series and its error by blocking.
+
+    Attributes
+    ----------
+    mean : the mean of the finite samples (units of the series).
+    error : t-factor × √(s_j² / (n_j − 1)) at the chosen level j (units of the series); NaN for
+        fewer than 4 samples.
+    standard_error : √(s_j² / (n_j − 1)), without the Student-t factor.
+    block_size : samples per block at the chosen level (2^j).
+    n_blocks : blocks at the chosen level.
+    plateau : True when Jonsson's test found a level whose blocks are uncorrelated; False when
+        every level is still correlated (the series is too short for its correlation time, and
+        the error, taken at the last level with 4 blocks, is a lower bound).
+    """
+
+    mean: float
+    error: float
+    standard_error: float
+    block_size: int
+    n_blocks: int
+    plateau: bool
+
+
+#: χ² quantile of the blocking test (Jonsson 2018 uses 0.99).
+_BLOCKING_QUANTILE = 0.99
+
+
+def blocking_average(series: np.ndarray) -> BlockingResult:
+    """Mean and error of a correlated time series by the Flyvbjerg–Petersen blocking
+    transformation (J. Chem. Phys. 91, 461 (1989)), the level chosen automatically.
+
+    Level k holds n_k block means of 2^k consecutive samples (pairs of level k − 1 averaged, an
+    odd last sample dropped). The variance of the mean, s_k²/(n_k − 1) with s_k² the (ddof 0)
+    variance of the level's block means, rises with k until the blocks are longer than the
+    correlation time and then stays on a plateau. The plateau's first level j is the smallest
+    with M_j = Σ_{k≥j} n_k (γ_k / s_k²)² < χ²_{0.99}(d − j), γ_k the lag-1 autocovariance of the
+    level's block means (M. Jonsson, Phys. Rev. E 98, 043304 (2018)): the blocks from level j on
+    show no lag-1 correlation. The error is that level's standard error times the Student-t
+    factor of its n_j blocks (:func:`student_t_factor`). NaN samples are ignored.
+    """
+    from scipy.stats import chi2
+
+    x = np.asarray(series, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return BlockingResult(math.nan, math.nan, math.nan, 1, 0, False)
+    mean = float(x.mean())
+    if x.size < 4:
+        return BlockingResult(mean, math.nan, math.nan, 1, int(x.size), False)
+    levels: list[tuple[int, float, float]] = []  # (n_k, s_k², γ_k)
+    while x.size >= 4:
+        n = x.size
+        mu = x.mean()
+        d = x - mu
+        levels.append((n, float(d @ d) / n, float(d[:-1] @ d[1:]) / n))
+        if n % 2:
+            x = x[:-1]
+        x = 0.5 * (x[0::2] + x[1::2])
+    n_k = np.array([lv[0] for lv in levels], dtype=np.float64)
+    s2 = np.array([lv[1] for lv in levels])
+    gamma = np.array([lv[2] for lv in levels])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(s2 > 0, n_k * (gamma / s2) ** 2, 0.0)
+    m = np.cumsum(terms[::-1])[::-1]
+    depth = len(levels)
+    chosen, plateau = depth - 1, False
+    for j in range(depth):
+        if m[j] < chi2.ppf(_BLOCKING_QUANTILE, depth - j):
+            chosen, plateau = j, True
+            break
+    n_j = int(n_k[chosen])
+    standard_error = math.sqrt(s2[chosen] / (n_j - 1))
+    return BlockingResult(
+        mean=mean,
+        error=standard_error * student_t_factor(n_j),
+        standard_error=standard_error,
+        block_size=2**chosen,
+        n_blocks=n_j,
+        plateau=plateau,
+    )
 
 
 def block_error(blocks: np.ndarray) -> np.ndarray:

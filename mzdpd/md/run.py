@@ -575,7 +575,7 @@ def run_md(
 
 
 def _md_summary(md_system, settings, series, cg_frames, atom_frames) -> dict[str, Any]:
-    from mzdpd.analysis import block_average
+    from mzdpd.analysis import blocking_average
 
     n_atoms = md_system.positions.shape[0]
     t_ps = series["step"] * settings.dt
@@ -587,8 +587,18 @@ def _md_summary(md_system, settings, series, cg_frames, atom_frames) -> dict[str
         "atom_frames": atom_frames,
     }
     for name in ("temperature", "pressure", "potential_energy"):
-        mean, err = block_average(series[name])
-        out[name] = {"mean": mean, "error": err}
+        # the block size from the blocking plateau (longer than the series' correlation
+        # time), not 10 fixed blocks: two same-seed star_melt_small runs gave pressures 1.8 of
+        # the fixed-block errors apart
+        b = blocking_average(series[name])
+        out[name] = {
+            "mean": b.mean,
+            "error": b.error,
+            "error_method": "blocking (Flyvbjerg-Petersen, Jonsson's test, Student-t)",
+            "block_samples": b.block_size,
+            "n_blocks": b.n_blocks,
+            "plateau": b.plateau,
+        }
     # the state point the MD actually sampled: k_B ⟨T_kin⟩ of the production (kJ/mol), and
     # the k_BT it was set up for
     out["kT_target"] = float(md_system.kT)

@@ -222,9 +222,18 @@ def type_pairs(type_names: tuple[str, ...]) -> list[tuple[int, int]]:
 def md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
     """MSD, D and VACF of the mapped MD beads, by the engine's estimator: the multiple-origin
     MSD up to ``max_lag_ps`` (at most a quarter of the frames), D from the Einstein fit over 20–80
-    % of the longest lag (the CG side's default range when the lags match) with the error from
-    disjoint particle subsets."""
-    from mzdpd.analysis import diffusion_coefficient, msd_vacf_from_trajectory
+    % of the longest lag (the CG side's default range when the lags match).
+
+    D's error is the larger of the scatter of D over independent time blocks
+    (:func:`~mzdpd.analysis.diffusion_time_blocks`: blocks of twice the fit's largest lag,
+    Student-t factor; it holds the time-correlated and collective fluctuations a second run
+    sees) and the particle-subset error; with fewer than 2 blocks only the latter exists and
+    ``"D_blocks"`` says so."""
+    from mzdpd.analysis import (
+        diffusion_coefficient,
+        diffusion_time_blocks,
+        msd_vacf_from_trajectory,
+    )
     from mzdpd.estimators import EstimatorError
     from mzdpd.io.h5md import read_h5md
     from mzdpd.validation.metrics import DiffusionMetric
@@ -244,7 +253,10 @@ def md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
             f"the MSD up to {max_lag_ps:g} ps ({exc}); map a longer trajectory or store "
             "frames more often"
         ) from None
-    d = DiffusionMetric(
-        fit.D, fit.D_error, fit_range=tuple(fit.fit_range), error_method=fit.error_method
-    )
-    return {"msd": msd, "vacf": vacf, "D": d, "n_frames": cg.n_frames}
+    blocks = diffusion_time_blocks(cg.position, dt, fit.fit_range, box=cg.box[0])
+    error, method = fit.D_error, fit.error_method
+    if math.isfinite(blocks.error) and blocks.error >= fit.D_error:
+        error = blocks.error
+        method = f"time blocks ({blocks.n_blocks} of {blocks.block_ps:.3g} ps, Student-t)"
+    d = DiffusionMetric(fit.D, error, fit_range=tuple(fit.fit_range), error_method=method)
+    return {"msd": msd, "vacf": vacf, "D": d, "D_blocks": blocks, "n_frames": cg.n_frames}

@@ -130,6 +130,7 @@ def run(context) -> dict[str, Any]:
             f"D_MD is fitted up to {md['D'].fit_range[1]:.3g} ps, D_CG up to "
             f"{0.8 * md_lag_ps:.3g} ps: the MD trajectory is too short for the CG lags"
         )
+    notes += _md_length_notes(md, sp)
     summary = cg["summary"]
     rdf_err = rdf_error(
         r,
@@ -280,6 +281,38 @@ def run(context) -> dict[str, Any]:
         "speedup": None if speed is None else speed.value,
         "notes": notes,
     }
+
+
+#: Relative error of D_MD above which the validation says the MD is too short for D.
+D_RELATIVE_ERROR_NOTE = 0.05
+
+
+def _md_length_notes(md: dict[str, Any], sp: dict[str, Any]) -> list[str]:
+    """Notes where the MD is too short for a headline quantity's error bar: D_MD of relative
+    error above 5 % or from fewer than 2 independent time blocks, a pressure series whose
+    blocking found no plateau."""
+    notes = []
+    d, blocks = md["D"], md.get("D_blocks")
+    if blocks is not None and blocks.n_blocks < 2:
+        notes.append(
+            f"D_MD: the MD holds {blocks.n_blocks} time block(s) of {blocks.block_ps:.3g} ps "
+            f"(twice the fit's largest lag, {d.fit_range[1]:.3g} ps): too short for an error "
+            "that covers a second run (the particle-subset error is given); run the MD longer"
+        )
+    if d.value and abs(d.error / d.value) > D_RELATIVE_ERROR_NOTE:
+        notes.append(
+            f"D_MD = {d.value:.4g} ± {d.error:.2g} nm²/ps ({d.error_method}): relative error "
+            f"{abs(d.error / d.value):.0%} > {D_RELATIVE_ERROR_NOTE:.0%}, the MD is too short "
+            "for D; compare D_CG with care or run the MD longer"
+        )
+    p = sp.get("pressure") or {}
+    if p.get("plateau") is False:
+        notes.append(
+            f"P_MD: the blocking of the MD pressure series found no plateau ({p.get('n_blocks')} "
+            "blocks left): the MD is too short for the pressure's correlation time and its error "
+            "is a lower bound; run the MD longer"
+        )
+    return notes
 
 
 def _estimator_rows(
