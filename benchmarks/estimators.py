@@ -1,8 +1,9 @@
 """Benchmark: the estimators on the production star-melt MD output, error against wall time as a
 function of the MD trajectory length used (issue 4, docs/design.md §5, §7).
 
-Input: ``<md-dir>/cg.h5md`` (100 star-centre beads, frames every 0.05 ps, group
-``trajectory``, bead forces and pair forces) of the ``star_melt`` MD scene. For each fraction
+Input: ``RUN/md/cg.h5md`` (100 star-centre beads, frames every 0.05 ps, group
+``trajectory``, bead forces and pair forces) of the ``star_melt`` MD scene, in a run folder made
+by ``mzdpd run configs/star_melt.toml --out RUN --until md`` (``--run-dir RUN``). For each fraction
 f of the frames (the first f·T frames) it times and scores
 
 * **BI**: the RDF of those frames and U = −k_BT ln g (:func:`boltzmann_inversion`);
@@ -39,8 +40,9 @@ against wall time, ``--figure`` (default benchmarks/out/estimators.png; not comm
 
 Reproduce (one numba thread: the CPU is shared)::
 
-    nice python benchmarks/estimators.py                 # ~5 min: fractions 1/8, 1/4, 1/2, 1
-    nice python benchmarks/estimators.py --quick         # ~1 min: 1/16, 1/8, 1/4, short runs
+    mzdpd run configs/star_melt.toml --out RUN --until md          # the MD (once)
+    nice python benchmarks/estimators.py --run-dir RUN          # ~5 min: fractions 1/8 .. 1
+    nice python benchmarks/estimators.py --run-dir RUN --quick  # ~1 min: 1/16, 1/8, 1/4
 """
 
 from __future__ import annotations
@@ -80,7 +82,13 @@ SQRT_2_PI = math.sqrt(2.0 / math.pi)
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--md-dir", type=Path, default=Path("/tmp/star_melt_run/md"))
+    p.add_argument(
+        "--run-dir",
+        type=Path,
+        required=True,
+        help="run folder holding md/cg.h5md of the star_melt scene; make it with: "
+        "mzdpd run configs/star_melt.toml --out RUN --until md",
+    )
     p.add_argument("--fractions", default=None, help="MD fractions (default 1/8,1/4,1/2,1)")
     p.add_argument("--cutoff", default="auto", help="CG cutoff r_c in nm, or auto (docstring)")
     p.add_argument("--kT", type=float, default=1.0, help="k_BT of the MD run, kJ/mol (1)")
@@ -161,7 +169,10 @@ class MDFile:
 def open_md(md_dir: Path, mass: float | None) -> MDFile:
     path = md_dir / "cg.h5md"
     if not path.is_file():
-        raise SystemExit(f"{path}: no CG trajectory; run the star_melt MD scene first")
+        raise SystemExit(
+            f"{path}: no CG trajectory; make the run folder with: mzdpd run "
+            f"configs/star_melt.toml --out {md_dir.parent} --until md"
+        )
     with h5py.File(path, "r") as f:
         g = f["particles/trajectory"]
         n_frames, n_beads = g["position/value"].shape[:2]
@@ -298,7 +309,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parse(argv)
     numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
     warnings.simplefilter("ignore", EstimatorWarning)  # the rows carry what matters
-    md = open_md(args.md_dir, args.mass)
+    md = open_md(args.run_dir / "md", args.mass)
     rows: list[dict[str, Any]] = []
     r_max = math.floor((0.5 * float(md.box.min()) - 1e-6) / args.bin) * args.bin
     n_bins = round(r_max / args.bin)

@@ -40,7 +40,13 @@ SCENE = ROOT / "configs" / "star_melt_small.toml"
 
 def parse(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--run-dir", type=Path, default=None, help="run folder (default: a temp dir)")
+    p.add_argument(
+        "--run-dir",
+        type=Path,
+        default=None,
+        help="folder the benchmark makes its own MD run in (and reuses on a rerun); default: a "
+        "new temporary folder",
+    )
     p.add_argument("--stars", type=int, default=64)
     p.add_argument("--cutoff", type=float, default=6.0, help="IBI cutoff r_c in nm (= σ)")
     p.add_argument("--shell", type=float, default=3.5, help="end of the first shell in nm")

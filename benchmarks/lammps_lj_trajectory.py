@@ -112,7 +112,9 @@ steps = 2000
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument(
+        "--out", type=Path, required=True, help="folder the LAMMPS run and its files are written to"
+    )
     parser.add_argument("--steps", type=int, default=8000, help="NVE steps dumped")
     parser.add_argument("--every", type=int, default=20, help="steps between dumped frames")
     args = parser.parse_args()

@@ -13,8 +13,8 @@ Each is timed ``repeats`` times (best kept: the machine may be shared), after a 
 loads the kernels. Sampling cost = (t_correlation − t_plain) / t_plain. Runs whichever ``mzdpd``
 is importable, so the linear correlator of an older tree can be timed with PYTHONPATH.
 
-Reproduce (after ``mzdpd run configs/star_melt_small.toml --out RUN --until dpd``):
-    python benchmarks/sampling_cost.py RUN --threads 1
+Reproduce (after ``mzdpd run configs/star_melt_small.toml --out RUN --until model``):
+    python benchmarks/sampling_cost.py --run-dir RUN --threads 1
 """
 
 from __future__ import annotations
@@ -54,7 +54,13 @@ def _correlation_sampler(n: int, types, lags: int, interval: int, dt: float):
 def main() -> None:
     global ARGS
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run", type=Path, help="run folder with model/ and md/ (or map/)")
+    parser.add_argument(
+        "--run-dir",
+        type=Path,
+        required=True,
+        help="run folder with model/model.h5 and md/ (or map/) cg.h5md; make it with: "
+        "mzdpd run configs/star_melt_small.toml --out RUN --until model",
+    )
     parser.add_argument("--integrator", default="shardlow")
     parser.add_argument("--dt", type=float, default=0.02)
     parser.add_argument("--steps", type=int, default=20000)
@@ -70,9 +76,15 @@ def main() -> None:
     from mzdpd.model import CGModel
 
     numba.set_num_threads(args.threads)
-    model = CGModel.load(args.run / "model" / "model.h5")
-    candidates = (args.run / "md" / "cg.h5md", args.run / "map" / "cg.h5md")
-    trajectory = next(p for p in candidates if p.is_file())
+    model_file = args.run_dir / "model" / "model.h5"
+    candidates = (args.run_dir / "md" / "cg.h5md", args.run_dir / "map" / "cg.h5md")
+    trajectory = next((p for p in candidates if p.is_file()), None)
+    if not model_file.is_file() or trajectory is None:
+        raise SystemExit(
+            f"{args.run_dir}: no model/model.h5 or md/cg.h5md; make the run folder with: "
+            f"mzdpd run configs/star_melt_small.toml --out {args.run_dir} --until model"
+        )
+    model = CGModel.load(model_file)
     start = state_from_h5md(trajectory, group="trajectory", wrap=True)
     engine = DPDEngine(model, integrator=args.integrator, dt=args.dt, kT=1.0, seed=2026)
     start = engine.run(start, 200).state
