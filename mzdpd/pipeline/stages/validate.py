@@ -162,6 +162,12 @@ def run(context) -> dict[str, Any]:
     scene, sp = context.scene, state_point(context)
     val, dpd = scene.validate_, scene.dpd
     notes: list[str] = []
+    kT_measured, nominal = sp.get("kT_md_measured"), sp.get("kT_nominal", sp["kT"])
+    if kT_measured is not None and sp["kT"] != nominal:
+        notes.append(
+            f"state point: validated at the MD's measured k_BT = {kT_measured['mean']:.5g} ± "
+            f"{kT_measured['error']:.2g} kJ/mol (NVE production; nominal {nominal:.5g} kJ/mol)"
+        )
     target = load_rdf(context.input("rdf") / RDF_FILE)
     r, g_md, g_md_err = target["r"], target["g"][0, 0], target["g_error"][0, 0]
     r_cut = scene.estimate.cutoff
@@ -180,6 +186,7 @@ def run(context) -> dict[str, Any]:
             f"D_MD is fitted up to {md['D'].fit_range[1]:.3g} ps, D_CG up to "
             f"{0.8 * md_lag_ps:.3g} ps: the MD trajectory is too short for the CG lags"
         )
+    notes += _md_length_notes(md, sp)
     summary = cg["summary"]
     p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}
     measured = _measure(cg, md, target, r_cut, p_md)
@@ -295,7 +302,11 @@ def run(context) -> dict[str, Any]:
         **speed_metrics,
         **time_steps,
         "timescale_separation": timescale,
+        # the k_BT of the CG runs and of the estimators (the MD's measured one after an NVE
+        # production, see mzdpd.pipeline.md_scene.state_point_kT), and what it came from
         "kT": sp["kT"],
+        "kT_md_measured": sp.get("kT_md_measured"),
+        "kT_nominal": sp.get("kT_nominal", sp["kT"]),
         "error_vs_runtime": {"engine": engine_rows, "estimators": estimator_rows},
         "variants": variant_rows,
         "model_potential": _route_choice(context, route, variant_rows, notes),
@@ -602,6 +613,38 @@ def validation_of_model(model_path) -> dict[str, Any] | None:
     if not path.is_file():
         return None
     return json.loads(path.read_text()).get("metrics")
+
+
+#: Relative error of D_MD above which the validation says the MD is too short for D.
+D_RELATIVE_ERROR_NOTE = 0.05
+
+
+def _md_length_notes(md: dict[str, Any], sp: dict[str, Any]) -> list[str]:
+    """Notes where the MD is too short for a headline quantity's error bar: D_MD of relative
+    error above 5 % or from fewer than 2 independent time blocks, a pressure series whose
+    blocking found no plateau."""
+    notes = []
+    d, blocks = md["D"], md.get("D_blocks")
+    if blocks is not None and blocks.n_blocks < 2:
+        notes.append(
+            f"D_MD: the MD holds {blocks.n_blocks} time block(s) of {blocks.block_ps:.3g} ps "
+            f"(twice the fit's largest lag, {d.fit_range[1]:.3g} ps): too short for an error "
+            "that covers a second run (the particle-subset error is given); run the MD longer"
+        )
+    if d.value and abs(d.error / d.value) > D_RELATIVE_ERROR_NOTE:
+        notes.append(
+            f"D_MD = {d.value:.4g} ± {d.error:.2g} nm²/ps ({d.error_method}): relative error "
+            f"{abs(d.error / d.value):.0%} > {D_RELATIVE_ERROR_NOTE:.0%}, the MD is too short "
+            "for D; compare D_CG with care or run the MD longer"
+        )
+    p = sp.get("pressure") or {}
+    if p.get("plateau") is False:
+        notes.append(
+            f"P_MD: the blocking of the MD pressure series found no plateau ({p.get('n_blocks')} "
+            "blocks left): the MD is too short for the pressure's correlation time and its error "
+            "is a lower bound; run the MD longer"
+        )
+    return notes
 
 
 def _estimator_rows(
