@@ -507,3 +507,263 @@ def test_write_report_refuses_missing_metric_keys(tmp_path):
     with pytest.raises(ValueError, match="not PNG"):
         write_report(tmp_path / "r", "t", report_metrics(), figures=[ReportFigure("x", b"GIF8")])
     assert not (tmp_path / "r").exists()
+
+
+# ---- the diffusive window, the verdict, and a report without raw blobs --------------------------
+
+
+def test_the_diffusive_window_check_tells_diffusive_from_ballistic_and_caged_msd():
+    from mzdpd.analysis.diffusion import diffusive_window, local_msd_exponent
+
+    # Langevin particle: MSD = 6 D (t − τ (1 − e^{−t/τ})), ballistic for t ≪ τ, diffusive for t ≫ τ
+    tau, D = 0.5, 0.2
+    t = np.linspace(0.0, 100.0, 2001)
+    msd = 6.0 * D * (t - tau * (1.0 - np.exp(-t / tau)))
+    alpha = local_msd_exponent(t, msd)
+    assert np.isnan(alpha[0])  # t = 0 has no logarithm
+    assert abs(alpha[1] - 2.0) < 0.1 and abs(alpha[-1] - 1.0) < 0.01  # α ≈ 2 − t/(3τ) early
+    late = diffusive_window(t, msd, (20.0, 80.0))
+    assert late.diffusive and abs(late.exponent - 1.0) < 0.05
+    early = diffusive_window(t, msd, (0.05, 1.0))
+    assert not early.diffusive and early.local_max > 1.5
+    # a sub-diffusive (caged) MSD ∝ t^0.7 is refused and its exponent measured
+    caged = diffusive_window(t, 0.3 * t**0.7, (20.0, 80.0))
+    assert not caged.diffusive
+    assert abs(caged.exponent - 0.7) < 1e-9 and abs(caged.local_min - 0.7) < 1e-6
+    # the tolerance decides: 0.7 is within 0.35 of 1
+    assert diffusive_window(t, 0.3 * t**0.7, (20.0, 80.0), tolerance=0.35).diffusive
+
+
+def test_the_verdict_rule_passes_warns_and_fails_by_the_tolerances():
+    from mzdpd.validation.verdict import classify, headline, merge_tolerances
+
+    assert classify(0.04, 0.01, 0.05) == "pass"
+    assert classify(0.08, 0.001, 0.05) == "warn"  # within warn_factor = 2 of the tolerance
+    assert classify(0.3, 0.2, 0.05) == "warn"  # excess within 2 sigma: this run cannot tell
+    assert classify(0.3, 0.01, 0.05) == "fail"
+    assert classify(0.3, 0.01, 0.05, noise_floor=0.2) == "warn"  # the MD is too noisy
+    assert classify(math.nan, 0.01, 0.05) == "n/a"
+    with pytest.raises(ValueError, match=r"validate\.tolerances\.rdf: no such tolerance"):
+        merge_tolerances({"rdf": 0.1})
+
+    metrics = {
+        "rdf_error": {"value": 0.03, "error": 0.004},
+        "rdf_noise_floor": 0.01,
+        "diffusion_md": 0.010,
+        "diffusion_cg": 0.013,
+        "diffusion_rel_error": 0.3,
+        "uncertainties": {
+            "diffusion_md": 0.0002,
+            "diffusion_cg": 0.0003,
+            "diffusion_rel_error": 0.04,
+        },
+        "pressure_md": {"value": 4.9, "error": 0.02},
+        "pressure_cg": {"value": 1.1, "error": 0.01},
+        "pressure_cg_conservative": {"value": 4.8, "error": 0.03},
+        "speedup": 16.5,
+    }
+    rows = {r.quantity: r for r in headline(metrics)}
+    assert rows["g(r)"].status == "pass"
+    assert rows["D (self-diffusion)"].status == "fail"
+    assert rows["D (self-diffusion)"].error_sigma == 0.04  # from metrics.uncertainties
+    assert math.isclose(rows["D (self-diffusion)"].noise_floor, 0.02)  # σ(D_MD)/D_MD
+    # the conservative CG pressure is compared, 4.8 against 4.9: 2 % off
+    assert rows["pressure"].status == "pass" and "conservative" in rows["pressure"].comment
+    assert math.isclose(rows["pressure"].error, 0.1 / 4.9)
+    assert rows["VACF"].status == "n/a"
+    assert rows["speed-up"].status == "pass"
+    looser = {r.quantity: r for r in headline(metrics, {"diffusion_rel_error": 0.35})}
+    assert looser["D (self-diffusion)"].status == "pass"
+    assert {r.quantity: r for r in headline(metrics, {"speedup_min": 20})}["speed-up"].status == (
+        "warn"
+    )
+
+
+class _TextOf:
+    """The visible text of an HTML page, by the standard library's parser."""
+
+    def __init__(self, page: str):
+        from html.parser import HTMLParser
+
+        chunks: list[str] = []
+
+        class Parser(HTMLParser):
+            def handle_data(self, data):
+                chunks.append(data)
+
+        Parser().feed(page)
+        self.text = "\n".join(chunks)
+
+
+def rich_metrics() -> dict:
+    """Metrics with the keys other stages add (nested dicts, lists of rows, strings)."""
+    metrics = {key: None for key in REQUIRED_METRICS}
+    metrics.update(
+        {
+            "rdf_error": 0.062,
+            "rdf_noise_floor": 0.04,
+            "rdf_peak_md": {"r_nm": 3.1, "g": 1.45},
+            "rdf_peak_cg": {"r_nm": 3.0, "g": 1.40},
+            "diffusion_md": 0.0035,
+            "diffusion_cg": 0.0034,
+            "diffusion_rel_error": 0.025,
+            "vacf_error": 0.098,
+            "vacf_noise_floor": 0.01,
+            "vacf_decay_time_md": 0.12,
+            "vacf_decay_time_cg": 0.10,
+            "pressure_md": 4.9,
+            "pressure_cg": 1.15,
+            "speedup": 16.5,
+            "uncertainties": {"rdf_error": 0.0072, "diffusion_md": 0.00037, "pressure_md": 0.019},
+            "timescale_separation": {"tau_force_ps": 0.039, "tau_velocity_ps": 0.19},
+            "model_potential": {
+                "value": "fm",
+                "chosen_by": "best",
+                "selection_runs": [{"potential": "bi", "rdf_error": 0.13, "rdf_error_err": 0.01}],
+            },
+            "coarse_graining": {
+                "n_atoms": 800,
+                "n_beads": 32,
+                "bead_types": ["A"],
+                "bead_masses_amu": [25.0],
+                "mapping": "molecule",
+                "box_nm": [9.8, 9.8, 9.8],
+                "dt_cg_ps": 0.02,
+                "friction": "green_kubo",
+            },
+            "diffusive_window": {
+                "tolerance": 0.1,
+                "md": {"fit_range": [8.0, 32.0], "diffusive": False, "local_min": 0.7},
+            },
+            "speedup_parts": {
+                "definition": "MD stepping CPU s per ps over CG stepping CPU s per ps",
+                "md_cpu_s_per_ps": 0.15,
+                "cg_cpu_s_per_ps": 0.009,
+                "projection": {"n_stars": 100000, "speedup": 40.0},
+                "units": {"md_cpu_s_per_ps": "s/ps", "cg_cpu_s_per_ps": "s/ps"},
+            },
+            "recommended_dt": {"value": 0.04, "rule": "largest Δt within the MD noise"},
+            "dt_cg": 0.02,
+            "dt_md": 0.005,
+            "pressure_route": "ramp",
+            "memory": {
+                "n_modes": 2,
+                "relaxation_times_ps": [0.01, 0.08],
+                "markovian": {"rdf_error": 0.06, "diffusion_rel_error": 0.2},
+                "memory": {
+                    "rdf_error": {"value": 0.05, "error": 0.01},
+                    "diffusion_rel_error": 0.05,
+                },
+            },
+            "some_future_key": {"nested": [{"a": 1}, {"a": 2}], "list": [1.0, 2.0]},
+            "error_vs_runtime": {"engine": [{"integrator": "vv", "dt": 0.01, "kT_error": 0.001}]},
+            "variants": [
+                {"potential": "fm", "friction": "memory", "rdf_error": 0.05, "rdf_error_err": 0.01},
+                {"potential": "fm", "friction": "radial+transverse", "rdf_error": 0.06},
+            ],
+        }
+    )
+    return metrics
+
+
+def test_the_report_opens_with_the_verdict_and_prints_no_raw_dict_or_list(tmp_path, pngs):
+    from mzdpd.validation.report import rows_table
+
+    metrics = rich_metrics()
+    variants = rows_table(
+        "Variants",
+        metrics["variants"],
+        [("potential", "potential"), ("friction", "friction"), ("rdf_error", "RDF error")],
+    )
+    files = write_report(
+        tmp_path / "report",
+        "star melt",
+        metrics,
+        [variants],
+        [ReportFigure("rdf", pngs["rdf"], "g(r)")],
+        ["a note"],
+        {"stages": {"md": {"wall_s": 40.0, "cpu_s": 52.0}}, "seeds": [1, 2], "inputs": {"a": "b"}},
+        tolerances={"rdf_error": 0.07},
+    )
+    page = files.html.read_text()
+    text = _TextOf(page).text
+    for blob in ("{'", '{"', "[{", "['", "{}", "[]"):
+        assert blob not in text, blob
+    # the verdict comes first: the section, then everything else
+    assert page.index("Verdict") < page.index("Variants") < page.index("All metrics")
+    assert page.index("a note") < page.index("Variants")
+    assert "800 atoms → 32 beads" in text and 'mapping "molecule"' in text
+    assert "Δt_CG = 0.02 ps" in text and "recommended Δt_CG = 0.04 ps" in text
+    # the ± column is filled from metrics.uncertainties: 0.062 ± 0.0072
+    assert "0.062 ± 0.0072" in text
+    assert "MD stepping CPU s per ps over CG stepping CPU s per ps" in text
+    assert "Memory model against its Markovian limit" in text
+    # variants: one row per potential × friction, value ± error merged in one cell
+    assert "0.05 ± 0.01" in text and "radial+transverse" in text
+    # run info as stage | wall s | CPU s
+    assert re.search(r"<th>stage</th><th>wall s</th><th>CPU s</th>", page)
+    summary = json.loads(files.metrics.read_text())
+    verdict = {row["quantity"]: row["status"] for row in summary["verdict"]}
+    assert verdict["g(r)"] == "pass"  # 0.062 within the given tolerance 0.07
+    assert verdict["pressure"] == "fail" and verdict["speed-up"] == "pass"
+    assert summary["tolerances"]["rdf_error"] == 0.07
+    markdown = files.markdown.read_text()
+    assert markdown.index("## Verdict") < markdown.index("## Variants")
+
+
+def test_a_report_of_minimal_metrics_marks_every_quantity_not_measured(tmp_path):
+    metrics = {key: None for key in REQUIRED_METRICS}
+    metrics["error_vs_runtime"] = {}
+    files = write_report(tmp_path / "r", "minimal", metrics)
+    summary = json.loads(files.metrics.read_text())
+    assert [row["status"] for row in summary["verdict"]] == ["n/a"] * 5
+    assert "Verdict: 5 n/a" in files.html.read_text()
+
+
+def test_tolerances_are_a_validate_table_with_one_line_errors():
+    import tomllib
+
+    from mzdpd.config import ConfigError, parse_scene
+
+    root = Path(__file__).resolve().parents[1]
+    with open(root / "configs" / "star_melt_small.toml", "rb") as fh:
+        data = tomllib.load(fh)
+    scene = parse_scene(data, "star.toml")
+    assert scene.validate_.tolerances.rdf_error == 0.05
+    data["validate"]["tolerances"] = {"rdf_error": 0.1, "diffusion": 0.2}
+    with pytest.raises(ConfigError) as info:
+        parse_scene(data, "star.toml")
+    assert str(info.value).startswith("star.toml: validate.tolerances.diffusion: unknown key")
+    assert "\n" not in str(info.value)
+    data["validate"]["tolerances"] = {"rdf_error": -0.1}
+    with pytest.raises(ConfigError, match=r"validate.tolerances.rdf_error = -0.1: must be > 0"):
+        parse_scene(data, "star.toml")
+
+
+def test_dynamics_and_green_kubo_figures_are_png(pngs):
+    t = np.linspace(0.0, 40.0, 801)
+    c = 3.0 * np.exp(-t / 0.2) * np.cos(t / 0.3)
+    vacf = figures.vacf_figure(("MD", t, c, 0.01 + 0 * t), [("CG", t, 0.9 * c)], t_window=0.4)
+    tau = 0.5
+    msd = 6.0 * 0.2 * (t - tau * (1.0 - np.exp(-t / tau)))
+    msd_png = figures.msd_figure([("MD", t, msd, 0.01 * msd), ("CG", t, 1.1 * msd)], [(8, 32)])
+    lag = np.linspace(0.0, 1.0, 21)
+    r = np.linspace(1.5, 4.5, 10)
+    running = 40.0 * (1.0 - np.exp(-lag[:, None] / 0.05)) * np.exp(-r[None, :] / 4.0)
+    running[:, 0] = np.nan  # a bin without samples
+    gk = figures.green_kubo_figure(
+        lag,
+        r,
+        running,
+        0.05 * running,
+        np.where(r > 2.0, 0.2, np.nan),
+        0.5 * running,
+        None,
+        np.full(r.size, 0.3),
+        bead_force_acf=(lag, np.exp(-lag / 0.04)),
+        bead_velocity_acf=(lag, np.exp(-lag / 0.2)),
+    )
+    for png in (vacf, msd_png, gk):
+        assert png.startswith(PNG) and len(png) > 5000
+    again = figures.msd_figure([("MD", t, msd, 0.01 * msd), ("CG", t, 1.1 * msd)], [(8, 32)])
+    assert again == msd_png

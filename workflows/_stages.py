@@ -144,7 +144,7 @@ def dynamics(source: str) -> tuple[Stage, ...]:
             "report",
             f"{_S}.report:run",
             ("validate",),
-            (),
+            ("validate.tolerances",),
             libraries=("matplotlib",),
         ),
     )

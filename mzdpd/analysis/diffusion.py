@@ -5,7 +5,9 @@
 * :func:`diffusion_from_msd` — the same fit for an MSD held as arrays;
 * :func:`green_kubo_diffusion` — D = (1/3) ∫ ⟨v(t)·v(0)⟩ dt from a
   :class:`~mzdpd.analysis.correlation.VACFResult`;
-* :func:`einstein_fit_mask` — the lags of the Einstein fit (shared with the validation).
+* :func:`einstein_fit_mask` — the lags of the Einstein fit (shared with the validation);
+* :func:`local_msd_exponent`, :func:`diffusive_window` — α(t) = d ln MSD / d ln t and whether
+  the fit window is diffusive (α within a tolerance of 1).
 
 Units (docs/design.md §1): t ps, MSD nm², VACF nm²/ps², D nm²/ps.
 """
@@ -22,10 +24,13 @@ from mzdpd.analysis.correlation import MSDResult, VACFResult
 
 __all__ = [
     "DiffusionResult",
+    "DiffusiveWindow",
     "diffusion_coefficient",
     "diffusion_from_msd",
+    "diffusive_window",
     "einstein_fit_mask",
     "green_kubo_diffusion",
+    "local_msd_exponent",
 ]
 
 
@@ -256,4 +261,86 @@ def green_kubo_diffusion(
         fit_range=(float(tm[0]), float(tm[-1])),
         method="green-kubo",
         error_method=error_method,
+    )
+
+
+def local_msd_exponent(lag_time: np.ndarray, msd: np.ndarray) -> np.ndarray:
+    """The local exponent of the MSD, α(t) = d ln MSD / d ln t (dimensionless).
+
+    α = 2 in the ballistic regime, α = 1 where the motion is diffusive (MSD ∝ t), α < 1 where it
+    is sub-diffusive (caged, or a polymer's internal modes still relaxing). Central differences
+    on the log–log curve (one-sided at the ends); NaN where t ≤ 0 or MSD ≤ 0."""
+    t = np.asarray(lag_time, dtype=np.float64)
+    y = np.asarray(msd, dtype=np.float64)
+    if t.shape != y.shape or t.ndim != 1:
+        raise ValueError(f"lag_time and msd must be 1-d of one shape, got {t.shape}, {y.shape}")
+    alpha = np.full(t.shape, np.nan)
+    keep = np.flatnonzero((t > 0.0) & (y > 0.0) & np.isfinite(y))
+    if keep.size >= 2:
+        alpha[keep] = np.gradient(np.log(y[keep]), np.log(t[keep]))
+    return alpha
+
+
+@dataclass(frozen=True)
+class DiffusiveWindow:
+    """Whether the MSD is diffusive over the lags of an Einstein fit.
+
+    ``fit_range`` (ps) the window; ``exponent`` the secant exponent over it,
+    ln(MSD(t₂)/MSD(t₁)) / ln(t₂/t₁); ``local_min``/``local_max`` the range of the local exponent
+    :func:`local_msd_exponent` inside it; ``diffusive`` is True when all three lie within
+    ``tolerance`` of 1 (a fit outside the diffusive regime gives an apparent D that depends on
+    the window)."""
+
+    fit_range: tuple[float, float]
+    exponent: float
+    local_min: float
+    local_max: float
+    tolerance: float
+    diffusive: bool
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "fit_range": list(self.fit_range),
+            "exponent": self.exponent,
+            "local_min": self.local_min,
+            "local_max": self.local_max,
+            "tolerance": self.tolerance,
+            "diffusive": self.diffusive,
+        }
+
+
+def diffusive_window(
+    lag_time: np.ndarray,
+    msd: np.ndarray,
+    fit_range: tuple[float, float],
+    tolerance: float = 0.1,
+) -> DiffusiveWindow:
+    """Check that the MSD is diffusive over ``fit_range`` (ps): the local exponent
+    α(t) = d ln MSD / d ln t within ``tolerance`` of 1 at every lag of the window, and so the
+    secant exponent over the window (:class:`DiffusiveWindow`)."""
+    t = np.asarray(lag_time, dtype=np.float64)
+    y = np.asarray(msd, dtype=np.float64)
+    mask = einstein_fit_mask(t, fit_range)
+    alpha = local_msd_exponent(t, y)[mask]
+    tm, ym = t[mask], y[mask]
+    if tm[0] > 0.0 and ym[0] > 0.0 and ym[-1] > 0.0:
+        exponent = float(math.log(ym[-1] / ym[0]) / math.log(tm[-1] / tm[0]))
+    else:
+        exponent = math.nan
+    finite = alpha[np.isfinite(alpha)]
+    low = float(finite.min()) if finite.size else math.nan
+    high = float(finite.max()) if finite.size else math.nan
+    diffusive = bool(
+        finite.size
+        and abs(exponent - 1.0) <= tolerance
+        and abs(low - 1.0) <= tolerance
+        and abs(high - 1.0) <= tolerance
+    )
+    return DiffusiveWindow(
+        fit_range=(float(tm[0]), float(tm[-1])),
+        exponent=exponent,
+        local_min=low,
+        local_max=high,
+        tolerance=float(tolerance),
+        diffusive=diffusive,
     )

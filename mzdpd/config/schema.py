@@ -71,6 +71,7 @@ __all__ = [
     "Scene",
     "SceneTable",
     "SystemTable",
+    "ToleranceTable",
     "TrajectoryTable",
     "ValidateTable",
     "Workflow",
@@ -1086,8 +1087,43 @@ class EstimateTable(_Table):
 FrictionVariant = Literal["radial+transverse", "radial", "rescaled"]
 
 
+class ToleranceTable(_Table):
+    """``[validate.tolerances]``: the tolerances of the report's verdict (docs/design.md §7).
+
+    A headline error ε ± σ *passes* when ε ≤ its tolerance τ; it *warns* when τ < ε ≤
+    ``warn_factor`` × τ, or when ε − ``n_sigma`` σ ≤ τ (the excess is within the uncertainty:
+    the run cannot tell); otherwise it *fails*. The speed-up passes at or above ``speedup_min``,
+    warns between 1 and it, and fails below 1 (the CG model is slower than the MD)."""
+
+    rdf_error: Real = Field(
+        0.05, gt=0, description="tolerance of the RDF error ∫|g_CG − g_MD| dr / ∫g_MD dr"
+    )
+    diffusion_rel_error: Real = Field(
+        0.10, gt=0, description="tolerance of |D_CG/D_MD − 1|, the diffusion coefficient"
+    )
+    vacf_error: Real = Field(
+        0.10, gt=0, description="tolerance of the L1 error of the normalised VACF"
+    )
+    pressure_rel_error: Real = Field(
+        0.05, gt=0, description="tolerance of |P_CG/P_MD − 1|, the virial pressure"
+    )
+    speedup_min: Real = Field(
+        10.0, gt=0, description="the smallest speed-up (MD CPU s/ps over CG CPU s/ps) that passes"
+    )
+    warn_factor: Real = Field(
+        2.0, ge=1, description="an error up to warn_factor × its tolerance warns instead of failing"
+    )
+    n_sigma: Real = Field(
+        2.0, ge=0, description="an error within n_sigma standard errors of its tolerance warns"
+    )
+
+
 class ValidateTable(_Table):
     """``[validate]``: what the validation compares and sweeps (docs/design.md §7)."""
+
+    tolerances: ToleranceTable = Field(
+        default_factory=ToleranceTable, description="tolerances of the report's verdict"
+    )
 
     friction_variants: tuple[FrictionVariant, ...] = Field(
         ("radial+transverse", "radial", "rescaled"),

@@ -26,10 +26,13 @@ __all__ = [
     "Curve",
     "error_vs_runtime_figure",
     "friction_figure",
+    "green_kubo_figure",
+    "msd_figure",
     "msd_vacf_figure",
     "potentials_figure",
     "rdf_figure",
     "sweep_series",
+    "vacf_figure",
 ]
 
 _DPI = 110
@@ -83,6 +86,27 @@ def _figure(n_panels: int = 1):
     return fig, axes
 
 
+def _stacked(
+    n_columns: int = 1, height_ratios: tuple[float, float] = (2.2, 1.0), widen: float = 1.0
+):
+    """A figure of two rows (a main panel over a smaller one sharing its x axis) in each of
+    ``n_columns`` columns, ``widen`` × the panel width (room for a legend beside it); axes in
+    row-major order."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    width, height = _PANEL[0] * n_columns * widen, _PANEL[1] * 1.35
+    fig = Figure(figsize=(width, height), dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(2, n_columns, height_ratios=height_ratios)
+    axes = []
+    for row in range(2):
+        for col in range(n_columns):
+            share = axes[col] if row == 1 else None
+            axes.append(fig.add_subplot(grid[row, col], sharex=share))
+    return fig, axes
+
+
 def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=_DPI, metadata={"Software": None})
@@ -106,11 +130,16 @@ def _plot(ax, curve: Curve, *, style: str = "-", color=None, mask_positive: bool
         ax.fill_between(x, lower, upper, color=line.get_color(), alpha=0.25, lw=0)
 
 
-def _finish(fig, axes, title: str) -> bytes:
-    for ax in axes:
+def _finish(fig, axes, title: str, *, outside: bool = False) -> bytes:
+    """Legends (beside the first axes, outside it, with ``outside``: many curves), grids and
+    the title; the PNG bytes."""
+    for k, ax in enumerate(axes):
         handles, _ = ax.get_legend_handles_labels()
         if handles:
-            ax.legend(fontsize=8, frameon=False)
+            if outside and k == 0:
+                ax.legend(fontsize=7, frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1))
+            else:
+                ax.legend(fontsize=8, frameon=False)
         ax.grid(alpha=0.3, lw=0.5)
     fig.suptitle(title)
     return _png(fig)
@@ -124,22 +153,52 @@ def rdf_figure(
     cg: Iterable[Curve | Sequence[Any]],
     *,
     cutoff: float | None = None,
+    difference: bool = True,
     title: str = "Radial distribution function: MD against CG",
 ) -> bytes:
-    """g(r) of the MD reference (black) and of CG variants, with ±1σ block-error bands.
+    """g(r) of the MD reference (black) and of CG variants, with ±1σ block-error bands; with
+    ``difference`` a panel below shows g_CG − g_MD of each CG curve (interpolated onto the MD
+    grid) against the MD band ±σ_MD around zero, so a systematic deviation stands out from the
+    noise.
 
     ``md``, ``cg``: curves of r (nm) and g(r) (dimensionless); ``cutoff`` (nm) marks the CG
     cutoff r_c, the upper limit of the RDF error."""
-    fig, (ax,) = _figure()
-    _plot(ax, _curve(md), color="black")
-    for c in _curves(cg):
-        _plot(ax, c, style="--")
+    md_c = _curve(md)
+    cg_c = _curves(cg)
+    if difference and cg_c:
+        fig, (ax, ax_d) = _stacked(widen=1.45 if len(cg_c) > 2 else 1.0)
+    else:
+        fig, (ax,) = _figure()
+        ax_d = None
+    _plot(ax, md_c, color="black")
+    for k, c in enumerate(cg_c):
+        _plot(ax, c, style="--", color=f"C{k}")
     if cutoff is not None:
         ax.axvline(float(cutoff), color="grey", lw=0.8, ls=":", label=f"r_c = {cutoff:g} nm")
     ax.axhline(1.0, color="grey", lw=0.5)
-    ax.set_xlabel("r (nm)")
     ax.set_ylabel("g(r) (dimensionless)")
-    return _finish(fig, [ax], title)
+    axes = [ax]
+    if ax_d is None:
+        ax.set_xlabel("r (nm)")
+    else:
+        r, g, err = md_c.arrays()
+        if err is not None:
+            ax_d.fill_between(r, -err, err, color="black", alpha=0.15, lw=0, label="±σ of g_MD")
+        for k, c in enumerate(cg_c):
+            x, y, _ = c.arrays()
+            keep = np.isfinite(x) & np.isfinite(y)
+            if keep.sum() < 2:
+                continue
+            inside = (r >= x[keep][0]) & (r <= x[keep][-1])
+            diff = np.where(inside, np.interp(r, x[keep], y[keep]) - g, np.nan)
+            ax_d.plot(r, diff, "--", color=f"C{k}", lw=1.2)
+        ax_d.axhline(0.0, color="grey", lw=0.5)
+        if cutoff is not None:
+            ax_d.axvline(float(cutoff), color="grey", lw=0.8, ls=":")
+        ax_d.set_xlabel("r (nm)")
+        ax_d.set_ylabel("g_CG − g_MD")
+        axes.append(ax_d)
+    return _finish(fig, axes, title, outside=len(cg_c) > 2)
 
 
 def _potential_limits(curves: list[Curve]) -> tuple[float, float]:
@@ -363,3 +422,215 @@ def _number(v: Any) -> float:
 
 def _short(v: Any) -> str:
     return f"{v:g}" if isinstance(v, int | float) else str(v)
+
+
+# ---------------------------------------------------------------------------------------------
+# dynamics on time axes that follow the decay
+
+
+def _positive_lags(c: Curve) -> Curve:
+    """The curve without lag 0 (and negative lags), for a logarithmic time axis."""
+    x, y, err = c.arrays()
+    keep = x > 0.0
+    return Curve(c.label, x[keep], y[keep], None if err is None else err[keep])
+
+
+def vacf_figure(
+    md: Curve | Sequence[Any] | None,
+    cg: Iterable[Curve | Sequence[Any]],
+    *,
+    t_window: float | None = None,
+    title: str = "Velocity autocorrelation of the beads: MD against CG",
+) -> bytes:
+    """The VACF C(t) = ⟨v(t)·v(0)⟩ on a logarithmic lag-time axis (the decay, typically well
+    under a picosecond, and the slow tail both visible), in two panels: normalised
+    Ĉ(t) = C(t)/C(0) (dimensionless) and unnormalised C(t) (nm²/ps²; C(0) = 3 k_BT/m). The MD
+    reference (black, if given) with its ±1σ band; ``t_window`` (ps) shades the lags of the VACF
+    error. Lag 0 is left out (log axis)."""
+    fig, (ax_n, ax_u) = _figure(2)
+    curves = ([] if md is None else [("md", _curve(md))]) + [("cg", c) for c in _curves(cg)]
+    k_cg = 0
+    for side, c in curves:
+        x, y, err = c.arrays()
+        if not y.size or y[0] == 0.0:
+            continue
+        color = "black" if side == "md" else f"C{k_cg}"
+        style = "-" if side == "md" else "--"
+        k_cg += side == "cg"
+        norm = Curve(c.label, x, y / y[0], None if err is None else err / abs(y[0]))
+        _plot(ax_n, _positive_lags(norm), style=style, color=color)
+        _plot(ax_u, _positive_lags(c), style=style, color=color)
+    for ax in (ax_n, ax_u):
+        ax.set_xscale("log")
+        ax.axhline(0.0, color="grey", lw=0.5)
+        ax.set_xlabel("lag time t (ps, log scale)")
+        if t_window is not None and t_window > 0.0:
+            ax.axvspan(
+                ax.get_xlim()[0],
+                float(t_window),
+                color="grey",
+                alpha=0.08,
+                lw=0,
+                label=f"VACF error window (≤ {t_window:.3g} ps)",
+            )
+    ax_n.axhline(math.exp(-1.0), color="grey", lw=0.6, ls=":", label="1/e")
+    ax_n.set_ylabel("C(t)/C(0) (dimensionless)")
+    ax_n.set_title("normalised", fontsize=10)
+    ax_u.set_ylabel("C(t) = ⟨v(t)·v(0)⟩ (nm²/ps²)")
+    ax_u.set_title("unnormalised", fontsize=10)
+    return _finish(fig, [ax_n, ax_u], title)
+
+
+def msd_figure(
+    msd: Iterable[Curve | Sequence[Any]],
+    fit_windows: Sequence[tuple[float, float] | None] = (),
+    *,
+    tolerance: float = 0.1,
+    title: str = "Mean squared displacement and its local exponent",
+) -> bytes:
+    """MSD(t) (nm², log–log) of each curve with its Einstein fit window shaded in the curve's
+    colour (``fit_windows[k]`` (t₁, t₂) ps for curve k, None: none), and below it the local
+    exponent α(t) = d ln MSD / d ln t with the band 1 ± ``tolerance``: the fit measures a
+    diffusion coefficient only where α stays in the band (α = 2 ballistic, α < 1 sub-diffusive).
+    Lag 0 is left out."""
+    from mzdpd.analysis.diffusion import local_msd_exponent
+
+    fig, (ax, ax_a) = _stacked()
+    windows = list(fit_windows)
+    for k, c in enumerate(_curves(msd)):
+        color = "black" if k == 0 else f"C{k - 1}"
+        style = "-" if k == 0 else "--"
+        c = _positive_lags(c)
+        _plot(ax, c, style=style, color=color, mask_positive=True)
+        x, y, _ = c.arrays()
+        ax_a.plot(x, local_msd_exponent(x, y), style, color=color, lw=1.2, label=c.label)
+        window = windows[k] if k < len(windows) else None
+        if window is not None and all(np.isfinite(window)):
+            for a in (ax, ax_a):
+                a.axvspan(
+                    float(window[0]),
+                    float(window[1]),
+                    color=color,
+                    alpha=0.10,
+                    lw=0,
+                    label=f"fit window, {c.label}" if a is ax else None,
+                )
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_ylabel("MSD (nm²)")
+    ax_a.axhspan(
+        1.0 - tolerance,
+        1.0 + tolerance,
+        color="green",
+        alpha=0.12,
+        lw=0,
+        label=f"diffusive: α = 1 ± {tolerance:g}",
+    )
+    ax_a.axhline(1.0, color="green", lw=0.6)
+    ax_a.axhline(2.0, color="grey", lw=0.5, ls=":")
+    ax_a.set_ylim(0.0, 2.2)
+    ax_a.set_xlabel("lag time t (ps, log scale)")
+    ax_a.set_ylabel("α = d ln MSD / d ln t")
+    return _finish(fig, [ax, ax_a], title)
+
+
+def green_kubo_figure(
+    lag_time: Any,
+    r: Any,
+    running_parallel: Any,
+    running_parallel_error: Any | None,
+    plateau_time_parallel: Any,
+    running_perpendicular: Any | None = None,
+    running_perpendicular_error: Any | None = None,
+    plateau_time_perpendicular: Any | None = None,
+    *,
+    bead_force_acf: tuple[Any, Any] | None = None,
+    bead_velocity_acf: tuple[Any, Any] | None = None,
+    title: str = "Green–Kubo friction: force autocorrelation and running integral per distance",
+) -> bytes:
+    """Per distance bin (colour: r, nm) the pair-force autocorrelation, normalised,
+    K(t)/K(0) with K(t) ∝ dI/dt, and the running Green–Kubo integral I(t) = ∫₀ᵗ ⟨δF(s)δF(0)⟩
+    ds / k_BT (amu/ps) of the parallel (solid) and perpendicular (dotted) friction, the chosen
+    plateau τ* marked on each (the friction read there is γ(r) = I(τ*)). Arrays: ``lag_time``
+    (L,) ps; ``r`` (n_bins,) nm; running integrals and errors (L, n_bins) amu/ps; plateau times
+    (n_bins,) ps, NaN where none was reached. ``bead_force_acf``/``bead_velocity_acf``: (t, Ĉ)
+    of the single-bead force and velocity ACFs (the time-scale separation τ_F/τ_v), drawn in
+    the first panel. Lag 0 is left out (log time axis)."""
+    from matplotlib import cm
+    from matplotlib.colors import Normalize
+
+    t = np.asarray(lag_time, dtype=np.float64)
+    r = np.asarray(r, dtype=np.float64)
+    fig, (ax_k, ax_i) = _figure(2)
+    finite_r = r[np.isfinite(r)]
+    norm = Normalize(float(finite_r.min()), float(finite_r.max())) if finite_r.size else None
+    cmap = cm.viridis
+    pos = t > 0.0
+    components = [(running_parallel, running_parallel_error, plateau_time_parallel, "-", "o")]
+    if running_perpendicular is not None:
+        components.append(
+            (
+                running_perpendicular,
+                running_perpendicular_error,
+                plateau_time_perpendicular,
+                ":",
+                "s",
+            )
+        )
+    marked = set()
+    for k in range(r.size):
+        color = cmap(norm(r[k])) if norm is not None else "C0"
+        for n, (run, run_err, tau, style, marker) in enumerate(components):
+            y = np.asarray(run, dtype=np.float64)[:, k]
+            if not np.isfinite(y).any():
+                continue
+            e = None if run_err is None else np.asarray(run_err, dtype=np.float64)[:, k]
+            ax_i.plot(t[pos], y[pos], style, color=color, lw=1.1)
+            if e is not None and n == 0:
+                ax_i.fill_between(t[pos], (y - e)[pos], (y + e)[pos], color=color, alpha=0.15, lw=0)
+            if n == 0:
+                acf = np.concatenate([[2.0 * y[0]], np.diff(y)])  # I = Σ c − c₀/2
+                if np.isfinite(acf[0]) and acf[0] != 0.0:
+                    ax_k.plot(t[pos], (acf / acf[0])[pos], "-", color=color, lw=1.0)
+            tau_k = np.asarray(tau, dtype=np.float64)[k] if tau is not None else np.nan
+            if np.isfinite(tau_k) and tau_k > 0.0:
+                label = None
+                if marker not in marked:
+                    marked.add(marker)
+                    which = "∥" if n == 0 else "⊥"
+                    label = f"plateau τ*, γ{which} = I(τ*)"
+                ax_i.plot(
+                    [tau_k],
+                    [np.interp(tau_k, t, y)],
+                    marker,
+                    color=color,
+                    mec="black",
+                    mew=0.6,
+                    ms=5,
+                    label=label,
+                )
+    ax_i.plot([], [], "-", color="grey", label="γ∥ running integral")
+    if len(components) > 1:
+        ax_i.plot([], [], ":", color="grey", label="γ⊥ running integral")
+    for series, style, label in (
+        (bead_force_acf, "--", "single-bead force ACF"),
+        (bead_velocity_acf, "-.", "single-bead velocity ACF"),
+    ):
+        if series is not None:
+            ts, cs = (np.asarray(a, dtype=np.float64) for a in series)
+            keep = ts > 0.0
+            ax_k.plot(ts[keep], cs[keep], style, color="black", lw=1.3, label=label)
+    ax_k.plot([], [], "-", color="grey", label="pair-force ACF, per bin")
+    ax_k.axhline(0.0, color="grey", lw=0.5)
+    ax_k.set_ylabel("K(t)/K(0) (dimensionless)")
+    ax_k.set_title("force autocorrelation", fontsize=10)
+    ax_i.axhline(0.0, color="grey", lw=0.5)
+    ax_i.set_ylabel("I(t) (amu/ps)")
+    ax_i.set_title("running Green–Kubo integral", fontsize=10)
+    for ax in (ax_k, ax_i):
+        ax.set_xscale("log")
+        ax.set_xlabel("lag time t (ps, log scale)")
+    if norm is not None:
+        mappable = cm.ScalarMappable(norm=norm, cmap=cmap)
+        fig.colorbar(mappable, ax=[ax_k, ax_i], label="pair distance r (nm)", pad=0.01)
+    return _finish(fig, [ax_k, ax_i], title)

@@ -70,10 +70,13 @@ class RDFErrorMetric(Metric):
 class VACFErrorMetric(Metric):
     """:func:`vacf_error` with its integration limit ``t_max`` (ps) and how it was chosen
     (``"given"``, ``"decay"``: where C_MD(t)/C_MD(0) first falls below the level, or ``"all"``:
-    the whole common range, the MD VACF never decayed that far)."""
+    the whole common range, the MD VACF never decayed that far), and ``noise_floor``, the value
+    expected from the curve errors alone if both were the same function (as in
+    :class:`RDFErrorMetric`; NaN without curve errors)."""
 
     t_max: float = math.nan
     t_max_rule: str = ""
+    noise_floor: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -452,5 +455,7 @@ def vacf_error(
                 f"t_max = {t_max_used:g} ps must lie in ({t[0]:g}, {t_end:g}] ps, the common "
                 "range of the curves"
             )
-    value, error, _ = _l1_ratio(t, norm_cg, norm_md, t_max_used, cg_err, md_err, t_cg_arr, True)
-    return VACFErrorMetric(value=value, error=error, t_max=t_max_used, t_max_rule=rule)
+    value, error, floor = _l1_ratio(t, norm_cg, norm_md, t_max_used, cg_err, md_err, t_cg_arr, True)
+    return VACFErrorMetric(
+        value=value, error=error, t_max=t_max_used, t_max_rule=rule, noise_floor=floor
+    )

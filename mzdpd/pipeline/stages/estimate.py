@@ -238,6 +238,20 @@ def run_friction(context) -> dict[str, Any]:
         ):
             f[name] = np.asarray(getattr(result, name))
             f[name].attrs["unit"] = unit
+        # the running integrals I(K) per bin and the normalised force and velocity ACFs behind
+        # the plateaus and tau_F / tau_v, for the report's figure
+        for name, unit in (
+            ("lag_time", "ps"),
+            ("running_parallel", "amu ps-1"),
+            ("running_parallel_error", "amu ps-1"),
+            ("running_perpendicular", "amu ps-1"),
+            ("running_perpendicular_error", "amu ps-1"),
+        ):
+            f[name] = np.asarray(getattr(result, name))
+            f[name].attrs["unit"] = unit
+        for name in ("lag_time", "force_acf", "velocity_acf"):
+            f[f"timescale/{name}"] = np.asarray(getattr(separation, name))
+            f[f"timescale/{name}"].attrs["unit"] = "ps" if name == "lag_time" else "1"
         save_friction_fits(f, scene.estimate.cutoff, result.fit_parallel, result.fit_perpendicular)
         f.attrs["tau_force_ps"] = separation.tau_force
         f.attrs["tau_velocity_ps"] = separation.tau_velocity

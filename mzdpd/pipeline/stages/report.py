@@ -1,5 +1,8 @@
 """Stage ``report``: ``report.html`` (self-contained), ``report.md`` and ``metrics.json`` from
-the outputs of stage ``validate``; ``mzdpd report RUN`` writes them again."""
+the outputs of stage ``validate``; ``mzdpd report RUN`` writes them again.
+
+The verdict's tolerances are the config key ``validate.tolerances`` of this stage (changing
+them rewrites the report only)."""
 
 from __future__ import annotations
 
@@ -15,50 +18,63 @@ from mzdpd.pipeline.runner import read_manifest
 from mzdpd.pipeline.stages.validate import CURVES_FILE, VALIDATION_FILE
 
 ENGINE_COLUMNS = (
-    "integrator",
-    "dt",
-    "status",
-    "wall_s",
-    "kT_error",
-    "rdf_error",
-    "diffusion",
-    "diffusion_rel_error",
+    ("integrator", "integrator"),
+    ("dt", "Δt (ps)"),
+    ("status", "status"),
+    ("wall_s", "wall (s)"),
+    ("kT_error", "|⟨k_BT⟩/k_BT − 1|"),
+    ("rdf_error", "RDF error"),
+    ("rdf_noise_floor", "RDF noise floor"),
+    ("diffusion", "D (nm²/ps)"),
+    ("diffusion_rel_error", "|D_CG/D_MD − 1|"),
 )
 ESTIMATOR_COLUMNS = (
-    "md_fraction",
-    "md_ps",
-    "rdf_error",
-    "rdf_s",
-    "diffusion_rel_error",
-    "diffusion_s",
-    "friction_parallel_rel_error",
-    "friction_s",
+    ("md_fraction", "MD fraction"),
+    ("md_ps", "MD used (ps)"),
+    ("rdf_error", "g(r) error"),
+    ("rdf_s", "g(r) (s)"),
+    ("diffusion_rel_error", "|ΔD_MD/D_MD|"),
+    ("diffusion_s", "D (s)"),
+    ("friction_parallel_rel_error", "|Δγ∥/γ∥|"),
+    ("friction_s", "γ (s)"),
 )
 VARIANT_COLUMNS = (
-    "potential",
-    "friction",
-    "friction_scale",
-    "rdf_error",
-    "diffusion",
-    "diffusion_rel_error",
-    "kT_error",
-    "wall_s",
+    ("potential", "potential"),
+    ("friction", "friction"),
+    ("friction_scale", "friction scale"),
+    ("rdf_error", "RDF error"),
+    ("diffusion", "D (nm²/ps)"),
+    ("diffusion_rel_error", "|D_CG/D_MD − 1|"),
+    ("vacf_error", "VACF error"),
+    ("pressure", "P (kJ mol⁻¹ nm⁻³)"),
+    ("pressure_conservative", "P conservative (kJ mol⁻¹ nm⁻³)"),
+    ("kT_error", "|⟨k_BT⟩/k_BT − 1|"),
+    ("wall_s", "wall (s)"),
 )
 
 
-def _rows(rows: list[dict[str, Any]], columns: tuple[str, ...]) -> list[list[Any]]:
-    return [[row.get(c) for c in columns] for row in rows]
+def _attr_range(group, name: str) -> tuple[float, float] | None:
+    if name not in group.attrs:
+        return None
+    a = np.asarray(group.attrs[name], dtype=np.float64)
+    return (float(a[0]), float(a[1])) if a.size == 2 else None
 
 
-def _figures(curves: Path, metrics: dict[str, Any], cutoff: float):
+def _dataset(group, name: str) -> np.ndarray | None:
+    return group[name][()] if name in group else None
+
+
+def _figures(curves: Path, metrics: dict[str, Any], cutoff: float | None):
     from mzdpd.validation.figures import (
         Curve,
         error_vs_runtime_figure,
         friction_figure,
-        msd_vacf_figure,
+        green_kubo_figure,
+        msd_figure,
         potentials_figure,
         rdf_figure,
         sweep_series,
+        vacf_figure,
     )
     from mzdpd.validation.report import ReportFigure
 
@@ -79,7 +95,10 @@ def _figures(curves: Path, metrics: dict[str, Any], cutoff: float):
                     cg_curves,
                     cutoff=cutoff,
                 ),
-                "g(r) of the bead centres: the MD target against the CG runs",
+                "g(r) of the bead centres, the MD target (black, ±1σ block-error band) against "
+                "the CG model and each variant run; below, g_CG − g_MD against the MD band "
+                "around zero. Look for: the first peak's height and position, and a difference "
+                "that leaves the band (a systematic structural error, not noise).",
             )
         )
         if "potential" in f:
@@ -93,7 +112,9 @@ def _figures(curves: Path, metrics: dict[str, Any], cutoff: float):
                 ReportFigure(
                     "potentials",
                     potentials_figure(pots, forces),
-                    "Pair potentials and forces of each route",
+                    "Pair potential U(r) (kJ/mol) and force −dU/dr (kJ mol⁻¹ nm⁻¹) of each "
+                    "route. Look for: routes that agree on the repulsive core and the well, and "
+                    "a force that goes smoothly to zero at the cutoff.",
                 )
             )
         if "friction" in f:
@@ -119,29 +140,86 @@ def _figures(curves: Path, metrics: dict[str, Any], cutoff: float):
                         fits=fits,
                         cutoff=cutoff,
                     ),
-                    "Green–Kubo pair friction with block errors",
+                    "Green–Kubo pair friction γ∥(r), γ⊥(r) (amu/ps) per distance bin with block "
+                    "errors, and the smooth fits the CG model uses. Look for: fits that follow "
+                    "the points within their errors; bins left out reached no plateau.",
                 )
             )
-        msd = [
-            Curve("MD", md["msd_t"][()], md["msd"][()]),
-            Curve("CG", cg["msd_t"][()], cg["msd"][()]),
+            if "running_parallel" in fr and "lag_time" in fr:
+                ts = fr["timescale"] if "timescale" in fr else None
+                out.append(
+                    ReportFigure(
+                        "green_kubo",
+                        green_kubo_figure(
+                            fr["lag_time"][()],
+                            fr["r"][()],
+                            fr["running_parallel"][()],
+                            _dataset(fr, "running_parallel_error"),
+                            fr["plateau_time_parallel"][()],
+                            _dataset(fr, "running_perpendicular"),
+                            _dataset(fr, "running_perpendicular_error"),
+                            _dataset(fr, "plateau_time_perpendicular"),
+                            bead_force_acf=(
+                                (ts["lag_time"][()], ts["force_acf"][()]) if ts else None
+                            ),
+                            bead_velocity_acf=(
+                                (ts["lag_time"][()], ts["velocity_acf"][()]) if ts else None
+                            ),
+                        ),
+                        "Left: the pair-force autocorrelation per distance bin (colour: r), "
+                        "normalised, with the single-bead force and velocity ACFs (their decay "
+                        "times are τ_F and τ_v). Right: the running Green–Kubo integral I(t) "
+                        "(amu/ps) of γ∥ (solid, ±1σ) and γ⊥ (dotted), the chosen plateau τ* "
+                        "marked. Look for: a force ACF that decays well before the velocity "
+                        "ACF (a Markovian friction is justified) and a flat I(t) at τ* (a "
+                        "friction that does not depend on where it is read).",
+                    )
+                )
+        msd = [Curve("MD", md["msd_t"][()], md["msd"][()], _dataset(md, "msd_error"))]
+        msd.append(Curve("CG", cg["msd_t"][()], cg["msd"][()]))
+        windows = [
+            _attr_range(md, "diffusion_fit_range_ps"),
+            _attr_range(cg, "diffusion_fit_range_ps"),
         ]
-        vacf = [Curve("CG", cg["vacf_t"][()], cg["vacf"][()])]
-        if "vacf" in md:  # an MD trajectory without velocities has none
-            vacf.insert(0, Curve("MD", md["vacf_t"][()], md["vacf"][()]))
+        tolerance = (metrics.get("diffusive_window") or {}).get("tolerance", 0.1)
         out.append(
             ReportFigure(
-                "dynamics",
-                msd_vacf_figure(msd, vacf),
-                "Mean squared displacement and VACF of the beads",
+                "msd",
+                msd_figure(msd, windows, tolerance=tolerance),
+                "Mean squared displacement of the beads (nm², log–log; MD black with ±1σ "
+                "from particle subsets) with the Einstein fit window of each shaded, and below "
+                "its local exponent α = d ln MSD / d ln t. Look for: α inside the green band "
+                f"(1 ± {tolerance:g}) over the shaded window; where it is below, the motion is "
+                "still sub-diffusive and D is an apparent, window-dependent value.",
             )
         )
-    engine = metrics["error_vs_runtime"]["engine"]
+        vacf_md = None
+        if "vacf" in md:  # an MD trajectory without velocities has none
+            vacf_md = Curve("MD", md["vacf_t"][()], md["vacf"][()], _dataset(md, "vacf_error"))
+        t_window = metrics.get("vacf_t_max_ps")
+        out.append(
+            ReportFigure(
+                "vacf",
+                vacf_figure(
+                    vacf_md,
+                    [Curve("CG", cg["vacf_t"][()], cg["vacf"][()])],
+                    t_window=t_window if isinstance(t_window, float) else None,
+                ),
+                "Velocity autocorrelation of the beads on a logarithmic lag axis, normalised "
+                "C(t)/C(0) (left) and in nm²/ps² (right; C(0) = 3k_BT/M), MD black with ±1σ "
+                "from particle subsets; the shaded lags are those of the VACF error. Look for: "
+                "the decay time (1/e line) and the depth of the negative back-scattering lobe; "
+                "a CG VACF that decays too slowly means too little friction.",
+            )
+        )
+    engine = metrics["error_vs_runtime"].get("engine", [])
     for y, label in (
         ("kT_error", "|<k_BT>/k_BT - 1|"),
         ("rdf_error", "RDF error"),
         ("diffusion_rel_error", "|D_CG/D_MD - 1|"),
     ):
+        if not engine:
+            break
         out.append(
             ReportFigure(
                 f"engine_{y}",
@@ -151,10 +229,11 @@ def _figures(curves: Path, metrics: dict[str, Any], cutoff: float):
                     ylabel=label,
                     title=f"CG engine: {label} against run time",
                 ),
-                f"Engine sweep (integrator x time step): {label} against wall time",
+                f"Engine sweep (integrator × time step, labels Δt): {label} against wall time. "
+                "Look for: the cheapest point whose error is still as low as the smallest Δt's.",
             )
         )
-    estimators = metrics["error_vs_runtime"]["estimators"]
+    estimators = metrics["error_vs_runtime"].get("estimators", [])
     series = [
         Curve(name, [r["md_ps"] for r in estimators], [r[key] for r in estimators])
         for name, key in (
@@ -162,20 +241,23 @@ def _figures(curves: Path, metrics: dict[str, Any], cutoff: float):
             ("D_MD", "diffusion_rel_error"),
             ("friction_parallel", "friction_parallel_rel_error"),
         )
-        if any(np.isfinite(r[key] or np.nan) for r in estimators)
+        if any(np.isfinite(r.get(key) or np.nan) for r in estimators)
     ]
-    out.append(
-        ReportFigure(
-            "estimators",
-            error_vs_runtime_figure(
-                series,
-                xlabel="MD trajectory used (ps)",
-                ylabel="error against the full-length estimate",
-                title="Estimators: error against MD length",
-            ),
-            "Estimators: error of g(r), D and friction_parallel against the MD length used",
+    if series:
+        out.append(
+            ReportFigure(
+                "estimators",
+                error_vs_runtime_figure(
+                    series,
+                    xlabel="MD trajectory used (ps)",
+                    ylabel="error against the full-length estimate",
+                    title="Estimators: error against MD length",
+                ),
+                "Error of g(r), D and friction_parallel from the first part of the MD against "
+                "the whole trajectory. Look for: errors that fall as the MD grows; a flat curve "
+                "near the full length means the MD is long enough for that estimator.",
+            )
         )
-    )
     return out
 
 
@@ -185,8 +267,15 @@ def _value(entry: Any) -> Any:
     return entry
 
 
-def write(run_dir: Path, folder: Path, scene_name: str, cutoff: float) -> dict[str, Any]:
-    from mzdpd.validation.report import ReportTable, write_report
+def write(
+    run_dir: Path,
+    folder: Path,
+    scene_name: str,
+    cutoff: float | None,
+    tolerances: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    from mzdpd.validation.report import ReportTable, rows_table, write_report
+    from mzdpd.validation.verdict import headline
 
     data = json.loads((run_dir / "validate" / VALIDATION_FILE).read_text())
     metrics = data["metrics"]
@@ -194,30 +283,37 @@ def write(run_dir: Path, folder: Path, scene_name: str, cutoff: float) -> dict[s
     if isinstance(metrics.get("timescale_separation"), dict):
         flat["timescale_separation"] = metrics["timescale_separation"]["timescale_ratio"]
     flat["error_vs_runtime"] = metrics["error_vs_runtime"]
-    flat["variants"] = metrics["variants"]
+    flat["variants"] = metrics.get("variants", [])
     flat["uncertainties"] = {
         k: v.get("error") for k, v in metrics.items() if isinstance(v, dict) and "error" in v
     }
-    tables = [
-        ReportTable(
+    tables: list[ReportTable] = []
+    if flat["variants"]:
+        tables.append(
+            rows_table(
+                "Variants: potential × friction",
+                flat["variants"],
+                VARIANT_COLUMNS,
+                "one row per potential route and friction variant, each a CG run of the dpd "
+                "stage's length from the same start and seed; ± one standard error",
+            )
+        )
+    for name, rows, columns, caption in (
+        (
             "CG engine: error against run time",
-            list(ENGINE_COLUMNS),
-            _rows(metrics["error_vs_runtime"]["engine"], ENGINE_COLUMNS),
+            metrics["error_vs_runtime"].get("engine", []),
+            ENGINE_COLUMNS,
             "one run per integrator and time step, same simulated time",
         ),
-        ReportTable(
+        (
             "Estimators: error against MD length",
-            list(ESTIMATOR_COLUMNS),
-            _rows(metrics["error_vs_runtime"]["estimators"], ESTIMATOR_COLUMNS),
+            metrics["error_vs_runtime"].get("estimators", []),
+            ESTIMATOR_COLUMNS,
             "errors against the estimate from the whole trajectory; times in s",
         ),
-        ReportTable(
-            "Potentials and friction variants",
-            list(VARIANT_COLUMNS),
-            _rows(metrics["variants"], VARIANT_COLUMNS),
-            "each a CG run of the dpd stage's length",
-        ),
-    ]
+    ):
+        if rows:
+            tables.append(rows_table(name, rows, columns, caption))
     stages = {}
     for p in sorted(run_dir.iterdir()):
         m = read_manifest(p) if p.is_dir() else None
@@ -232,30 +328,45 @@ def write(run_dir: Path, folder: Path, scene_name: str, cutoff: float) -> dict[s
         figures,
         data.get("notes", []),
         {"run_dir": str(run_dir), "stages": stages},
+        tolerances=tolerances,
     )
-    headline = {
+    summary: dict[str, Any] = {
+        row.quantity: f"{row.status} ({row.error:.4g})" for row in headline(flat, tolerances)
+    }
+    summary = {
         "RDF error": flat["rdf_error"],
         "|D_CG/D_MD - 1|": flat["diffusion_rel_error"],
         "speed-up": flat.get("speedup"),
+        **{f"verdict {k}": v for k, v in summary.items()},
     }
-    for row in metrics["variants"]:
-        headline[f"|D_CG/D_MD - 1| ({row['potential']}, {row['friction']})"] = row.get(
+    for row in metrics.get("variants", []):
+        summary[f"|D_CG/D_MD - 1| ({row['potential']}, {row['friction']})"] = row.get(
             "diffusion_rel_error"
         )
     return {
-        "headline": {k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in headline.items()},
+        "headline": {k: (f"{v:.4g}" if isinstance(v, float) else v) for k, v in summary.items()},
         "report": str(folder / "report.html"),
     }
 
 
+def _tolerances(scene) -> dict[str, Any] | None:
+    table = getattr(scene, "validate_", None)
+    return None if table is None else table.tolerances.model_dump()
+
+
 def run(context) -> dict[str, Any]:
     return write(
-        context.run_dir, context.folder, context.scene.scene.name, context.scene.estimate.cutoff
+        context.run_dir,
+        context.folder,
+        context.scene.scene.name,
+        context.scene.estimate.cutoff,
+        _tolerances(context.scene),
     )
 
 
 def rewrite_report(run_dir: Path) -> str:
-    """``mzdpd report RUN``: write the report of a finished validation again."""
+    """``mzdpd report RUN``: write the report of a finished validation again (with the
+    tolerances the report stage last used, else the defaults)."""
     run_dir = Path(run_dir)
     manifest = read_manifest(run_dir / "validate")
     if manifest is None:
@@ -265,5 +376,9 @@ def rewrite_report(run_dir: Path) -> str:
     # the CG cutoff is a config key of the rdf stage (validate does not read it)
     rdf = read_manifest(run_dir / "rdf") or {}
     cutoff = rdf.get("key_record", {}).get("config", {}).get("estimate.cutoff")
-    summary = write(run_dir, run_dir / "report", Path(manifest["scene"]).stem, cutoff)
+    report = read_manifest(run_dir / "report") or {}
+    tolerances = report.get("key_record", {}).get("config", {}).get("validate.tolerances")
+    summary = write(
+        run_dir, run_dir / "report", Path(manifest["scene"]).stem, cutoff, tolerances or None
+    )
     return f"report written: {summary['report']}"

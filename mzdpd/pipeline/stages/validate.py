@@ -147,6 +147,7 @@ def run(context) -> dict[str, Any]:
             cg["vacf"]["vacf"][0] if cg["vacf"]["vacf"].ndim > 1 else cg["vacf"]["vacf"],
             _curve(md["vacf"], "vacf"),
             t_cg=cg["vacf"]["lag_time"],
+            c_md_err=subset_error(md["vacf"].subset_vacf, md["vacf"].subset_size),
         )
     p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}
     p_cg = summary["pressure"]
@@ -260,6 +261,7 @@ def run(context) -> dict[str, Any]:
         "variants": variant_rows,
         "model_potential": _route_choice(context, route, variant_rows, notes),
     }
+    metrics.update(_report_context(context, md, cg, rdf_err, vacf, notes))
     atomic_write_json(
         context.folder / VALIDATION_FILE, finite_or_none({"metrics": metrics, "notes": notes})
     )
@@ -270,6 +272,126 @@ def run(context) -> dict[str, Any]:
         "speedup": None if speed is None else speed.value,
         "notes": notes,
     }
+
+
+def subset_error(subsets: np.ndarray, sizes: np.ndarray) -> np.ndarray | None:
+    """Standard error per lag of a correlation curve from its disjoint particle subsets
+    ((n_types, n_subsets, L) curves, (n_types, n_subsets) sizes; one type or all pooled with
+    particle-number weights): std(subset curves, ddof=1)/√n_subsets; None with < 2 subsets."""
+    subsets = np.asarray(subsets, dtype=np.float64)
+    sizes = np.asarray(sizes, dtype=np.float64)
+    weight = sizes.sum(axis=0)
+    keep = weight > 0
+    if keep.sum() < 2:
+        return None
+    pooled = (sizes[:, :, None] * subsets).sum(axis=0)[keep] / weight[keep][:, None]
+    return np.std(pooled, axis=0, ddof=1) / math.sqrt(pooled.shape[0])
+
+
+#: The MSD is diffusive where its local exponent d ln MSD / d ln t lies within this of 1.
+DIFFUSIVE_TOLERANCE = 0.1
+
+
+def _report_context(context, md, cg, rdf_err, vacf, notes: list[str]) -> dict[str, Any]:
+    """What the report's verdict needs beyond the metrics: what was coarse-grained and how
+    (``coarse_graining``), the noise floors of the RDF and VACF errors, and whether the MSD fit
+    windows are diffusive (``diffusive_window``, with a note where not, and the statement that
+    no Yeh–Hummer finite-size correction is applied)."""
+    from mzdpd.analysis.diffusion import diffusive_window
+
+    scene, sp = context.scene, state_point(context)
+    dpd, est = scene.dpd, scene.estimate
+    md_dt = scene.md.dt if scene.md is not None else None  # None: a trajectory from elsewhere
+    mapping = scene.mapping.scheme if scene.mapping is not None else None
+    coarse = {
+        "n_atoms": sp.get("n_atoms"),
+        "n_beads": int(sum(sp.get("bead_counts", []))),
+        "bead_types": list(sp.get("bead_types", [])),
+        "bead_masses_amu": list(sp.get("bead_type_masses", [])),
+        "mapping": mapping,
+        "box_nm": list(sp.get("box", [])),
+        "md_ps": sp.get("simulated_ps"),
+        "cg_sample_dt_ps": sp.get("cg_sample_dt"),
+        "dt_md_ps": md_dt,
+        "dt_cg_ps": dpd.dt,
+        "integrator": dpd.integrator,
+        "cg_ps": dpd.steps * dpd.dt,
+        "potential": model_route(context),
+        "friction": est.friction.method,
+        "cutoff_nm": est.cutoff,
+        "kT": sp.get("kT"),
+        "temperature_md_K": (sp.get("temperature") or {}).get("mean"),
+    }
+    if sp.get("md_cpu_seconds") and sp.get("simulated_ps"):
+        coarse["md_cpu_s_per_ps"] = sp["md_cpu_seconds"] / sp["simulated_ps"]
+    cg_simulated = (dpd.steps + dpd.equilibration_steps) * dpd.dt
+    coarse["cg_cpu_s_per_ps"] = context.manifests["dpd"]["cpu_seconds"] / cg_simulated
+    out: dict[str, Any] = {"coarse_graining": coarse}
+    out["rdf_noise_floor"] = float(rdf_err.noise_floor)
+    target = load_rdf(context.input("rdf") / RDF_FILE)
+    out["rdf_peak_md"] = _peak(target["r"], target["g"][0, 0])
+    out["rdf_peak_cg"] = _peak(cg["rdf"]["r"], cg["rdf"]["g"][0, 0])
+    if vacf is not None:
+        out["vacf_noise_floor"] = float(vacf.noise_floor)
+        out["vacf_t_max_ps"] = float(vacf.t_max)
+        out["vacf_decay_time_md"] = _decay_time(
+            _curve(md["vacf"], "lag_time"), _curve(md["vacf"], "vacf")
+        )
+    out["vacf_decay_time_cg"] = _decay_time(cg["vacf"]["lag_time"], _curve_1d(cg["vacf"]["vacf"]))
+    windows: dict[str, Any] = {"tolerance": DIFFUSIVE_TOLERANCE}
+    fit_md = tuple(md["D"].fit_range)
+    fit_cg = tuple(cg["summary"].get("diffusion_msd", {}).get("fit_range_ps", fit_md))
+    for side, t, y, fit in (
+        ("md", _curve(md["msd"], "lag_time"), _curve(md["msd"], "msd"), fit_md),
+        ("cg", cg["msd"]["lag_time"], _curve_1d(cg["msd"]["msd"]), fit_cg),
+    ):
+        try:
+            w = diffusive_window(t, y, fit, DIFFUSIVE_TOLERANCE)
+        except ValueError:
+            continue
+        windows[side] = w.as_dict()
+        if not w.diffusive:
+            notes.append(
+                f"D_{side.upper()}: the MSD is not diffusive over its fit window "
+                f"{w.fit_range[0]:.3g}–{w.fit_range[1]:.3g} ps (local exponent d ln MSD/d ln t "
+                f"{w.local_min:.2f} to {w.local_max:.2f}, over the window {w.exponent:.2f}; "
+                f"diffusive is 1 ± {DIFFUSIVE_TOLERANCE:g}): D is an apparent, window-dependent "
+                "value; longer runs and lags would reach the diffusive regime"
+            )
+    box = coarse["box_nm"]
+    windows["yeh_hummer_applied"] = False
+    notes.append(
+        "D_CG and D_MD are compared in the same box"
+        + (f" (L = {min(box):.3g} nm)" if box else "")
+        + " without the Yeh–Hummer finite-size correction ΔD = 2.837 k_BT/(6πηL): it needs the "
+        "shear viscosities, which are not estimated; absolute D values carry that box-size offset"
+    )
+    out["diffusive_window"] = windows
+    return out
+
+
+def _peak(r: np.ndarray, g: np.ndarray) -> dict[str, float]:
+    """The main peak of g(r): its position (nm) and height."""
+    k = int(np.nanargmax(g))
+    return {"r_nm": float(r[k]), "g": float(g[k])}
+
+
+def _decay_time(t: np.ndarray, c: np.ndarray) -> float:
+    """The first lag (ps) where C(t)/C(0) falls below 1/e (linear interpolation); NaN if never."""
+    c = np.asarray(c, dtype=np.float64)
+    if not c.size or c[0] == 0.0:
+        return math.nan
+    x = c / c[0] - math.exp(-1.0)
+    below = np.flatnonzero(x < 0.0)
+    if not below.size or below[0] == 0:
+        return math.nan
+    k = int(below[0])
+    return float(t[k - 1] + (t[k] - t[k - 1]) * x[k - 1] / (x[k - 1] - x[k]))
+
+
+def _curve_1d(a: np.ndarray) -> np.ndarray:
+    a = np.asarray(a)
+    return a[0] if a.ndim > 1 else a
 
 
 def _estimator_rows(
@@ -344,14 +466,24 @@ def _write_curves(context, md, cg, target, curves, sweep) -> None:
         g = f.create_group("md")
         g["r"], g["g"], g["g_error"] = target["r"], target["g"][0, 0], target["g_error"][0, 0]
         g["msd_t"], g["msd"] = _curve(md["msd"], "lag_time"), _curve(md["msd"], "msd")
+        msd_err = subset_error(md["msd"].subset_msd, md["msd"].subset_size)
+        if msd_err is not None:
+            g["msd_error"] = msd_err
         if md["vacf"] is not None:
             g["vacf_t"], g["vacf"] = _curve(md["vacf"], "lag_time"), _curve(md["vacf"], "vacf")
+            vacf_err = subset_error(md["vacf"].subset_vacf, md["vacf"].subset_size)
+            if vacf_err is not None:
+                g["vacf_error"] = vacf_err
+        g.attrs["diffusion_fit_range_ps"] = list(md["D"].fit_range)
         g = f.create_group("cg")
         g["r"], g["g"] = cg["rdf"]["r"], cg["rdf"]["g"][0, 0]
         g["g_error"] = cg["rdf"]["g_error"][0, 0]
         for name in ("msd", "vacf"):
             data = cg[name][name]
             g[f"{name}_t"], g[name] = cg[name]["lag_time"], data[0] if data.ndim > 1 else data
+        fit_cg = cg["summary"].get("diffusion_msd", {}).get("fit_range_ps")
+        if fit_cg is not None:
+            g.attrs["diffusion_fit_range_ps"] = list(fit_cg)
         for key, values in curves.items():
             grp = f.require_group(key)
             for name, value in values.items():
