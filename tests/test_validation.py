@@ -717,7 +717,7 @@ def test_a_report_of_minimal_metrics_marks_every_quantity_not_measured(tmp_path)
     files = write_report(tmp_path / "r", "minimal", metrics)
     summary = json.loads(files.metrics.read_text())
     assert [row["status"] for row in summary["verdict"]] == ["n/a"] * 5
-    assert "Verdict: 5 n/a" in files.html.read_text()
+    assert "<strong>5 n/a</strong>" in files.html.read_text()
 
 
 def test_tolerances_are_a_validate_table_with_one_line_errors():

@@ -276,7 +276,7 @@ def _slug(name: str) -> str:
 
 
 def _md_cell(text: str) -> str:
-    return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " ")
+    return str(text).replace("\\", "\\\\").replace("|", "\\|").replace("\n", " — ")
 
 
 def _md_table(headers: list[str], rows: list[list[str]]) -> list[str]:
@@ -297,7 +297,10 @@ def _html_cell(text: str) -> str:
     cls = _STATUS_CLASS.get(text)
     if cls is not None:
         return f'<td class="status {cls}">{_esc(text)}</td>'
-    return f"<td>{_esc(text)}</td>"
+    # a second line (after a newline) is a smaller sub-line, e.g. a quantity's error measure
+    first, _, rest = str(text).partition("\n")
+    sub = f'<br><span class="sub">{_esc(rest)}</span>' if rest else ""
+    return f"<td>{_esc(first)}{sub}</td>"
 
 
 def _html_table(headers: list[str], rows: list[list[str]], css: str = "") -> str:
@@ -320,10 +323,9 @@ td:first-child, th:first-child { text-align: left; }
 table.info td { text-align: left; }
 table.headline { width: 100%; }
 table.headline td:nth-child(2), table.headline td:nth-child(3),
-table.headline td:nth-child(5) { white-space: nowrap; }
-table.headline td:nth-child(4) { font-size: .85em; color: #444; }
-table.headline td:last-child { text-align: left; color: #555; font-size: .85em;
-  min-width: 16em; }
+table.headline td:nth-child(4) { white-space: nowrap; }
+table.headline td:last-child { text-align: left; color: #555; font-size: .85em; width: 28%; }
+span.sub { font-size: .8em; color: #555; white-space: nowrap; }
 table.metrics td:last-child { text-align: left; }
 td.status { font-weight: bold; text-align: center; }
 td.pass { background: #d9f2d9; color: #175e17; }
@@ -543,7 +545,7 @@ def _verdict_blocks(
 ) -> tuple[list[_Block], list[dict[str, Any]]]:
     rows = headline(metrics, tol)
     counts = {s: sum(r.status == s for r in rows) for s in ("pass", "warn", "fail", "n/a")}
-    summary = "Verdict: " + ", ".join(f"{n} {s}" for s, n in counts.items() if n)
+    summary = ", ".join(f"{n} {s}" for s, n in counts.items() if n)
     blocks = [
         _Block("section_start", css="verdict"),
         _Block("h2", "Verdict"),
@@ -558,10 +560,9 @@ def _verdict_blocks(
     for r in rows:
         table.append(
             [
-                r.quantity,
+                f"{r.quantity}\n{r.metric}",
                 r.md,
                 r.cg,
-                r.metric,
                 pm(r.error, r.error_sigma),
                 fmt(r.noise_floor, 3),
                 r.tolerance,
@@ -572,10 +573,9 @@ def _verdict_blocks(
     blocks.append(
         _table_block(
             [
-                "quantity",
+                "quantity, error measure",
                 "MD",
                 "CG",
-                "error measure",
                 "error ± σ",
                 "MD noise floor",
                 "tolerance",

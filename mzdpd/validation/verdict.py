@@ -173,10 +173,7 @@ def _row(
     )
     notes = [comment] if comment else []
     if _finite(noise_floor) and noise_floor >= tol[tol_key]:
-        notes.append(
-            f"the MD noise floor {noise_floor:.3g} reaches the tolerance {tol[tol_key]:g}: the "
-            "MD is too short to test this at that tolerance"
-        )
+        notes.append("MD noise floor ≥ tolerance: the MD is too short to test this")
     if status == "n/a":
         notes.append("not measured")
     return HeadlineRow(
@@ -252,7 +249,7 @@ def headline(
             tol,
             _relative_error(metrics, "diffusion_md"),
             (
-                f"the MSD of {' and '.join(not_diffusive)} is not diffusive over the fit window"
+                f"MSD of {' and '.join(not_diffusive)} not diffusive over the fit window"
                 if not_diffusive
                 else ""
             ),
