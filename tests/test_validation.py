@@ -562,21 +562,19 @@ def test_the_verdict_rule_passes_warns_and_fails_by_the_tolerances():
         "pressure_cg_conservative": {"value": 4.8, "error": 0.03},
         "speedup": 16.5,
     }
-    rows = {r.quantity: r for r in headline(metrics)}
-    assert rows["g(r)"].status == "pass"
-    assert rows["D (self-diffusion)"].status == "fail"
-    assert rows["D (self-diffusion)"].error_sigma == 0.04  # from metrics.uncertainties
-    assert math.isclose(rows["D (self-diffusion)"].noise_floor, 0.02)  # σ(D_MD)/D_MD
+    rows = {r.key: r for r in headline(metrics)}
+    assert rows["rdf"].status == "pass"
+    assert rows["diffusion"].status == "fail"
+    assert rows["diffusion"].error_sigma == 0.04  # from metrics.uncertainties
+    assert math.isclose(rows["diffusion"].noise_floor, 0.02)  # σ(D_MD)/D_MD
     # the conservative CG pressure is compared, 4.8 against 4.9: 2 % off
     assert rows["pressure"].status == "pass" and "conservative" in rows["pressure"].comment
     assert math.isclose(rows["pressure"].error, 0.1 / 4.9)
-    assert rows["VACF"].status == "n/a"
-    assert rows["speed-up"].status == "pass"
-    looser = {r.quantity: r for r in headline(metrics, {"diffusion_rel_error": 0.35})}
-    assert looser["D (self-diffusion)"].status == "pass"
-    assert {r.quantity: r for r in headline(metrics, {"speedup_min": 20})}["speed-up"].status == (
-        "warn"
-    )
+    assert rows["vacf"].status == "n/a"
+    assert rows["speedup"].status == "pass"
+    looser = {r.key: r for r in headline(metrics, {"diffusion_rel_error": 0.35})}
+    assert looser["diffusion"].status == "pass"
+    assert {r.key: r for r in headline(metrics, {"speedup_min": 20})}["speedup"].status == ("warn")
 
 
 class _TextOf:
@@ -694,18 +692,18 @@ def test_the_report_opens_with_the_verdict_and_prints_no_raw_dict_or_list(tmp_pa
     assert page.index("a note") < page.index("Variants")
     assert "800 atoms → 32 beads" in text and 'mapping "molecule"' in text
     assert "Δt_CG = 0.02 ps" in text and "recommended Δt_CG = 0.04 ps" in text
-    # the ± column is filled from metrics.uncertainties: 0.062 ± 0.0072
-    assert "0.062 ± 0.0072" in text
+    # the ± column is filled from metrics.uncertainties: 0.062 ± 0.0072, to the error's digits
+    assert "0.0620 ± 0.0072" in text
     assert "MD stepping CPU s per ps over CG stepping CPU s per ps" in text
     assert "Memory model against its Markovian limit" in text
     # variants: one row per potential × friction, value ± error merged in one cell
-    assert "0.05 ± 0.01" in text and "radial+transverse" in text
+    assert "0.050 ± 0.010" in text and "radial+transverse" in text
     # run info as stage | wall s | CPU s
     assert re.search(r"<th>stage</th><th>wall s</th><th>CPU s</th>", page)
     summary = json.loads(files.metrics.read_text())
-    verdict = {row["quantity"]: row["status"] for row in summary["verdict"]}
-    assert verdict["g(r)"] == "pass"  # 0.062 within the given tolerance 0.07
-    assert verdict["pressure"] == "fail" and verdict["speed-up"] == "pass"
+    verdict = {row["key"]: row["status"] for row in summary["verdict"]}
+    assert verdict["rdf"] == "pass"  # 0.062 within the given tolerance 0.07
+    assert verdict["pressure"] == "fail" and verdict["speedup"] == "pass"
     assert summary["tolerances"]["rdf_error"] == 0.07
     markdown = files.markdown.read_text()
     assert markdown.index("## Verdict") < markdown.index("## Variants")

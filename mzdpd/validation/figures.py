@@ -219,6 +219,33 @@ def _potential_limits(curves: list[Curve]) -> tuple[float, float]:
     return low - 0.08 * span, top + 0.08 * span
 
 
+def _force_limits(
+    forces: list[Curve], potentials: list[Curve], u_top: float
+) -> tuple[float, float] | None:
+    """Default f axis: the range of each force where its potential (same label and grid) is
+    below the top of the U axis, so the steep (often extrapolated) core does not flatten the
+    well's force; None when no force has a matching potential."""
+    by_label = {c.label: c for c in potentials}
+    lows, highs = [], []
+    for c in forces:
+        p = by_label.get(c.label)
+        if p is None:
+            continue
+        x, f, _ = c.arrays()
+        xp, u, _ = p.arrays()
+        if xp.shape != x.shape:
+            continue
+        keep = np.isfinite(f) & np.isfinite(u) & (u <= u_top)
+        if keep.any():
+            lows.append(float(f[keep].min()))
+            highs.append(float(f[keep].max()))
+    if not lows:
+        return None
+    low, high = min(min(lows), 0.0), max(highs)
+    span = max(high - low, 1e-12)
+    return low - 0.08 * span, high + 0.08 * span
+
+
 def potentials_figure(
     potentials: Iterable[Curve | Sequence[Any]],
     forces: Iterable[Curve | Sequence[Any]] | None = None,
@@ -231,7 +258,8 @@ def potentials_figure(
     overlaid, with error bands where given; with ``forces`` a second panel beside it shows
     f(r) = −dU/dr (kJ mol⁻¹ nm⁻¹). ``ylim`` (kJ/mol) overrides the default U range, which stops
     at max(10 kJ/mol, 5 × the well depth) so the well stays visible under a steep core;
-    ``force_ylim`` (kJ mol⁻¹ nm⁻¹) sets the force range (default: automatic)."""
+    ``force_ylim`` (kJ mol⁻¹ nm⁻¹) sets the force range (default: the forces where each
+    route's potential lies inside the U range)."""
     u_curves = _curves(potentials)
     f_curves = None if forces is None else _curves(forces)
     fig, axes = _figure(1 if f_curves is None else 2)
@@ -248,6 +276,8 @@ def potentials_figure(
         for c in f_curves:
             _plot(ax_f, c)
         ax_f.axhline(0.0, color="grey", lw=0.5)
+        if force_ylim is None:
+            force_ylim = _force_limits(f_curves, u_curves, ax.get_ylim()[1])
         if force_ylim is not None:
             ax_f.set_ylim(*force_ylim)
         ax_f.set_xlabel("r (nm)")
@@ -578,6 +608,7 @@ def green_kubo_figure(
             )
         )
     marked = set()
+    tops: list[float] = []
     for k in range(r.size):
         color = cmap(norm(r[k])) if norm is not None else "C0"
         for n, (run, run_err, tau, style, marker) in enumerate(components):
@@ -586,7 +617,10 @@ def green_kubo_figure(
                 continue
             e = None if run_err is None else np.asarray(run_err, dtype=np.float64)[:, k]
             ax_i.plot(t[pos], y[pos], style, color=color, lw=1.1)
-            if e is not None and n == 0:
+            tops.append(float(np.nanmax(np.abs(y[pos]))) if pos.any() else 0.0)
+            # a band only where it is informative: a bin with few pairs has errors of the size
+            # of the integral and would hide the others
+            if e is not None and n == 0 and np.nanmedian(np.abs(e / y)[pos]) < 0.3:
                 ax_i.fill_between(t[pos], (y - e)[pos], (y + e)[pos], color=color, alpha=0.15, lw=0)
             if n == 0:
                 acf = np.concatenate([[2.0 * y[0]], np.diff(y)])  # I = Σ c − c₀/2
@@ -625,6 +659,9 @@ def green_kubo_figure(
     ax_k.set_ylabel("K(t)/K(0) (dimensionless)")
     ax_k.set_title("force autocorrelation", fontsize=10)
     ax_i.axhline(0.0, color="grey", lw=0.5)
+    finite_tops = [x for x in tops if math.isfinite(x)]
+    if finite_tops:
+        ax_i.set_ylim(min(0.0, ax_i.get_ylim()[0]), 1.15 * max(finite_tops))
     ax_i.set_ylabel("I(t) (amu/ps)")
     ax_i.set_title("running Green–Kubo integral", fontsize=10)
     for ax in (ax_k, ax_i):

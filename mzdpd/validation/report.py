@@ -300,7 +300,12 @@ def _html_cell(text: str) -> str:
     # a second line (after a newline) is a smaller sub-line, e.g. a quantity's error measure
     first, _, rest = str(text).partition("\n")
     sub = f'<br><span class="sub">{_esc(rest)}</span>' if rest else ""
-    return f"<td>{_esc(first)}{sub}</td>"
+    css = "" if _NUMERIC.match(first) else ' class="text"'
+    return f"<td{css}>{_esc(first)}{sub}</td>"
+
+
+#: A cell that starts like a number (or is empty, "–") is right-aligned; text is left-aligned.
+_NUMERIC = re.compile(r"^\s*([−+-]?[\d.]|–|$)")
 
 
 def _html_table(headers: list[str], rows: list[list[str]], css: str = "") -> str:
@@ -321,10 +326,13 @@ th, td { border: 1px solid #ccc; padding: .25em .6em; text-align: right; }
 th { background: #f0f0f0; }
 td:first-child, th:first-child { text-align: left; }
 table.info td { text-align: left; }
+td { white-space: nowrap; }
 table.headline { width: 100%; }
-table.headline td:nth-child(2), table.headline td:nth-child(3),
-table.headline td:nth-child(4) { white-space: nowrap; }
-table.headline td:last-child { text-align: left; color: #555; font-size: .85em; width: 28%; }
+table.headline td:last-child, table.headline th:last-child { text-align: left; }
+table.headline td:last-child { color: #555; font-size: .85em; white-space: normal;
+  min-width: 13em; }
+td.text { text-align: left; }
+table.metrics td:last-child, table.info td { white-space: normal; }
 span.sub { font-size: .8em; color: #555; white-space: nowrap; }
 table.metrics td:last-child { text-align: left; }
 td.status { font-weight: bold; text-align: center; }
@@ -560,7 +568,7 @@ def _verdict_blocks(
     for r in rows:
         table.append(
             [
-                f"{r.quantity}\n{r.metric}",
+                f"{r.quantity} ({r.unit})\n{r.metric}" if r.unit else f"{r.quantity}\n{r.metric}",
                 r.md,
                 r.cg,
                 pm(r.error, r.error_sigma),

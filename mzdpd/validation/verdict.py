@@ -46,11 +46,14 @@ STATUSES = ("pass", "warn", "fail", "n/a")
 
 @dataclass(frozen=True)
 class HeadlineRow:
-    """One line of the verdict: the quantity, the MD and CG values (already formatted, with
-    units), the error ε and its standard error σ (dimensionless, NaN where not measured), the
-    MD noise floor (same scale as ε), the tolerance, the status and a comment."""
+    """One line of the verdict: ``key`` (``"rdf"``, ``"diffusion"``, ``"vacf"``,
+    ``"pressure"``, ``"speedup"``), the quantity and the unit of its MD and CG values (already
+    formatted), the error ε and its standard error σ (dimensionless, NaN where not measured),
+    the MD noise floor (same scale as ε), the tolerance, the status and a comment."""
 
+    key: str
     quantity: str
+    unit: str
     md: str
     cg: str
     metric: str
@@ -133,10 +136,18 @@ def fmt(x: Any, digits: int = 4) -> str:
 
 
 def pm(value: float, error: float, unit: str = "") -> str:
-    """``"value ± error unit"`` (the error in 2 significant figures), "–" without a value."""
+    """``"value ± error unit"``: the error in 2 significant figures and the value rounded to
+    the same decimal place (4 significant figures without an error); "–" without a value."""
     if not _finite(value):
         return "–"
-    text = f"{value:.4g}" + (f" ± {error:.2g}" if _finite(error) else "")
+    if _finite(error) and error > 0.0:
+        decimals = 1 - math.floor(math.log10(error))
+        if 0 <= decimals <= 8 and abs(value) < 1e6:
+            text = f"{value:.{decimals}f} ± {error:.{decimals}f}"
+        else:
+            text = f"{value:.4g} ± {error:.2g}"
+    else:
+        text = f"{value:.4g}"
     return f"{text} {unit}".rstrip()
 
 
@@ -151,7 +162,9 @@ def _sub(metrics: Mapping[str, Any], key: str) -> Mapping[str, Any]:
 
 
 def _row(
+    key_: str,
     quantity: str,
+    unit: str,
     md: str,
     cg: str,
     metric: str,
@@ -177,7 +190,9 @@ def _row(
     if status == "n/a":
         notes.append("not measured")
     return HeadlineRow(
+        key=key_,
         quantity=quantity,
+        unit=unit,
         md=md,
         cg=cg,
         metric=metric,
@@ -218,7 +233,9 @@ def headline(
     rows = []
     rows.append(
         _row(
+            "rdf",
             "g(r)",
+            "",
             _peak(metrics.get("rdf_peak_md")),
             _peak(metrics.get("rdf_peak_cg")),
             "∫|g_CG − g_MD| dr / ∫g_MD dr",
@@ -239,9 +256,11 @@ def headline(
     ]
     rows.append(
         _row(
-            "D (self-diffusion)",
-            pm(d_md, d_md_err, "nm²/ps"),
-            pm(d_cg, d_cg_err, "nm²/ps"),
+            "diffusion",
+            "D",
+            "nm²/ps",
+            pm(d_md, d_md_err),
+            pm(d_cg, d_cg_err),
             "|D_CG/D_MD − 1|",
             metrics,
             "diffusion_rel_error",
@@ -257,7 +276,9 @@ def headline(
     )
     rows.append(
         _row(
+            "vacf",
             "VACF",
+            "",
             _decay(value_error(metrics, "vacf_decay_time_md")[0]),
             _decay(value_error(metrics, "vacf_decay_time_cg")[0]),
             "∫|ĉ_CG − ĉ_MD| dt / ∫|ĉ_MD| dt",
@@ -297,8 +318,10 @@ def headline(
     rows.append(
         _row(
             "pressure",
-            pm(p_md, p_md_err, "kJ mol⁻¹ nm⁻³"),
-            pm(p_cg, p_cg_err, "kJ mol⁻¹ nm⁻³"),
+            "pressure",
+            "kJ mol⁻¹ nm⁻³",
+            pm(p_md, p_md_err),
+            pm(p_cg, p_cg_err),
             "|P_CG/P_MD − 1|",
             pressure_metrics,
             "pressure_rel_error",
@@ -321,9 +344,11 @@ def headline(
     definition = _sub(metrics, "speedup_parts").get("definition")
     rows.append(
         HeadlineRow(
+            key="speedup",
             quantity="speed-up",
-            md=f"{md_cost:.3g} CPU s/ps" if _finite(md_cost) else "–",
-            cg=f"{cg_cost:.3g} CPU s/ps" if _finite(cg_cost) else "–",
+            unit="CPU s per ps",
+            md=fmt(md_cost, 3),
+            cg=fmt(cg_cost, 3),
             metric="S = (MD CPU s/ps) / (CG CPU s/ps)",
             error=s,
             error_sigma=s_err,

@@ -331,7 +331,7 @@ def write(
         tolerances=tolerances,
     )
     summary: dict[str, Any] = {
-        row.quantity: f"{row.status} ({row.error:.4g})" for row in headline(flat, tolerances)
+        row.key: f"{row.status} ({row.error:.4g})" for row in headline(flat, tolerances)
     }
     summary = {
         "RDF error": flat["rdf_error"],
