@@ -107,6 +107,16 @@ def _stacked(
     return fig, axes
 
 
+def _log_time_axis(ax) -> None:
+    """A logarithmic lag-time axis with plain tick labels (0.1, 1, 10) and no minor labels,
+    which overlap when the axis spans less than two decades."""
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g}"))
+    ax.xaxis.set_minor_formatter(NullFormatter())
+
+
 def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=_DPI, metadata={"Software": None})
@@ -491,7 +501,7 @@ def vacf_figure(
         _plot(ax_n, _positive_lags(norm), style=style, color=color)
         _plot(ax_u, _positive_lags(c), style=style, color=color)
     for ax in (ax_n, ax_u):
-        ax.set_xscale("log")
+        _log_time_axis(ax)
         ax.axhline(0.0, color="grey", lw=0.5)
         ax.set_xlabel("lag time t (ps, log scale)")
         if t_window is not None and t_window > 0.0:
@@ -545,7 +555,7 @@ def msd_figure(
                     lw=0,
                     label=f"fit window, {c.label}" if a is ax else None,
                 )
-    ax.set_xscale("log")
+    _log_time_axis(ax)
     ax.set_yscale("log")
     ax.set_ylabel("MSD (nm²)")
     ax_a.axhspan(
@@ -620,7 +630,9 @@ def green_kubo_figure(
             tops.append(float(np.nanmax(np.abs(y[pos]))) if pos.any() else 0.0)
             # a band only where it is informative: a bin with few pairs has errors of the size
             # of the integral and would hide the others
-            if e is not None and n == 0 and np.nanmedian(np.abs(e / y)[pos]) < 0.3:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                relative = np.nanmedian(np.abs(e / y)[pos]) if e is not None else np.inf
+            if n == 0 and relative < 0.3:
                 ax_i.fill_between(t[pos], (y - e)[pos], (y + e)[pos], color=color, alpha=0.15, lw=0)
             if n == 0:
                 acf = np.concatenate([[2.0 * y[0]], np.diff(y)])  # I = Σ c − c₀/2
@@ -665,7 +677,7 @@ def green_kubo_figure(
     ax_i.set_ylabel("I(t) (amu/ps)")
     ax_i.set_title("running Green–Kubo integral", fontsize=10)
     for ax in (ax_k, ax_i):
-        ax.set_xscale("log")
+        _log_time_axis(ax)
         ax.set_xlabel("lag time t (ps, log scale)")
     if norm is not None:
         mappable = cm.ScalarMappable(norm=norm, cmap=cmap)

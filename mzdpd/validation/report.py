@@ -323,14 +323,14 @@ h2 { font-size: 1.25em; margin-top: 1.8em; }
 h3 { font-size: 1.05em; margin: 1em 0 .3em; }
 table { border-collapse: collapse; margin: .6em 0; font-size: .9em; }
 th, td { border: 1px solid #ccc; padding: .25em .6em; text-align: right; }
-th { background: #f0f0f0; }
+th { background: #f0f0f0; text-align: left; vertical-align: bottom; }
 td:first-child, th:first-child { text-align: left; }
 table.info td { text-align: left; }
 td { white-space: nowrap; }
 table.headline { width: 100%; }
 table.headline td:last-child, table.headline th:last-child { text-align: left; }
 table.headline td:last-child { color: #555; font-size: .85em; white-space: normal;
-  min-width: 13em; }
+  width: 20%; }
 td.text { text-align: left; }
 table.metrics td:last-child, table.info td { white-space: normal; }
 span.sub { font-size: .8em; color: #555; white-space: nowrap; }
