@@ -765,3 +765,15 @@ def test_dynamics_and_green_kubo_figures_are_png(pngs):
         assert png.startswith(PNG) and len(png) > 5000
     again = figures.msd_figure([("MD", t, msd, 0.01 * msd), ("CG", t, 1.1 * msd)], [(8, 32)])
     assert again == msd_png
+
+
+def test_engine_sweep_figure_draws_the_rows_of_a_sweep():
+    rows = [
+        {"integrator": "vv", "dt": 0.01, "wall_s": 0.3, "kT_error": 0.004, "rdf_error": 0.05,
+         "rdf_noise_floor": 0.04, "diffusion_rel_error": 0.1, "diffusion_rel_error_err": 0.05},
+        {"integrator": "shardlow", "dt": 0.04, "wall_s": 0.1, "kT_error": 0.01, "rdf_error": 0.06,
+         "rdf_noise_floor": 0.04, "diffusion_rel_error": 0.2},
+        {"integrator": "vv", "dt": 0.6, "status": "unstable", "wall_s": 0.0},
+    ]  # fmt: skip
+    png = figures.engine_sweep_figure(rows)
+    assert png.startswith(PNG) and png == figures.engine_sweep_figure(rows)

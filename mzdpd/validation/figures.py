@@ -24,6 +24,7 @@ import numpy as np
 
 __all__ = [
     "Curve",
+    "engine_sweep_figure",
     "error_vs_runtime_figure",
     "friction_figure",
     "green_kubo_figure",
@@ -108,8 +109,8 @@ def _stacked(
 
 
 def _log_time_axis(ax) -> None:
-    """A logarithmic lag-time axis with plain tick labels (0.1, 1, 10) and no minor labels,
-    which overlap when the axis spans less than two decades."""
+    """A logarithmic time axis (lag or wall time) with plain tick labels (0.1, 1, 10) and no
+    minor labels, which overlap when the axis spans less than two decades."""
     from matplotlib.ticker import FuncFormatter, NullFormatter
 
     ax.set_xscale("log")
@@ -382,6 +383,15 @@ def error_vs_runtime_figure(
     should state the units, e.g. ``"CG wall time (s)"``. On log axes non-positive points are
     left out (a zero error cannot be drawn there)."""
     fig, (ax,) = _figure()
+    _runtime_panel(ax, series, xlog=xlog, ylog=ylog)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    return _finish(fig, [ax], title)
+
+
+def _runtime_panel(
+    ax, series: Iterable[Curve | Sequence[Any]], *, xlog: bool = True, ylog: bool = True
+) -> None:
     for k, c in enumerate(_curves(series)):
         x, y, err = c.arrays()
         keep = np.isfinite(x) & np.isfinite(y)
@@ -411,12 +421,41 @@ def error_vs_runtime_figure(
                     color=f"C{k}",
                 )
     if xlog:
-        ax.set_xscale("log")
+        _log_time_axis(ax)
     if ylog:
         ax.set_yscale("log")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    return _finish(fig, [ax], title)
+
+
+def engine_sweep_figure(
+    rows: Sequence[Mapping[str, Any]],
+    *,
+    title: str = "CG engine: errors against run time, per integrator and time step",
+) -> bytes:
+    """Three panels against the wall time of each engine-sweep run (s, log): the thermostat
+    error |⟨k_BT⟩/k_BT − 1|, the RDF error with the runs' mean RDF noise floor (dashed: an error
+    at the floor is as good as the run can tell) and |D_CG/D_MD − 1|; one series per
+    integrator, each point labelled with its Δt (ps), ±1σ bars."""
+    fig, axes = _figure(3)
+    for ax, (y, label) in zip(
+        axes,
+        (
+            ("kT_error", "|⟨k_BT⟩/k_BT − 1|"),
+            ("rdf_error", "RDF error"),
+            ("diffusion_rel_error", "|D_CG/D_MD − 1|"),
+        ),
+        strict=True,
+    ):
+        _runtime_panel(ax, sweep_series(rows, "wall_s", y))
+        if y == "rdf_error":
+            floors = [_number(r.get("rdf_noise_floor")) for r in rows]
+            floors = [f for f in floors if math.isfinite(f) and f > 0.0]
+            if floors:
+                ax.axhline(
+                    float(np.mean(floors)), color="grey", ls="--", lw=0.9, label="noise floor"
+                )
+        ax.set_xlabel("wall time (s)")
+        ax.set_ylabel(label)
+    return _finish(fig, axes, title)
 
 
 def sweep_series(

@@ -67,13 +67,13 @@ def _dataset(group, name: str) -> np.ndarray | None:
 def _figures(curves: Path, metrics: dict[str, Any], cutoff: float | None):
     from mzdpd.validation.figures import (
         Curve,
+        engine_sweep_figure,
         error_vs_runtime_figure,
         friction_figure,
         green_kubo_figure,
         msd_figure,
         potentials_figure,
         rdf_figure,
-        sweep_series,
         vacf_figure,
     )
     from mzdpd.validation.report import ReportFigure
@@ -213,24 +213,15 @@ def _figures(curves: Path, metrics: dict[str, Any], cutoff: float | None):
             )
         )
     engine = metrics["error_vs_runtime"].get("engine", [])
-    for y, label in (
-        ("kT_error", "|<k_BT>/k_BT - 1|"),
-        ("rdf_error", "RDF error"),
-        ("diffusion_rel_error", "|D_CG/D_MD - 1|"),
-    ):
-        if not engine:
-            break
+    if engine:
         out.append(
             ReportFigure(
-                f"engine_{y}",
-                error_vs_runtime_figure(
-                    sweep_series(engine, "wall_s", y),
-                    xlabel="wall time (s)",
-                    ylabel=label,
-                    title=f"CG engine: {label} against run time",
-                ),
-                f"Engine sweep (integrator × time step, labels Δt): {label} against wall time. "
-                "Look for: the cheapest point whose error is still as low as the smallest Δt's.",
+                "engine_sweep",
+                engine_sweep_figure(engine),
+                "Engine sweep (one run per integrator × time step, labels Δt in ps): the "
+                "thermostat, RDF and D errors against the wall time of each run. Look for: the "
+                "cheapest (leftmost) point whose errors are still those of the smallest Δt; an "
+                "RDF error at the dashed noise floor cannot be improved by a smaller Δt.",
             )
         )
     estimators = metrics["error_vs_runtime"].get("estimators", [])
