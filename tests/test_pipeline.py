@@ -366,7 +366,10 @@ def test_dpd_dt_auto_runs_the_dpd_stage_at_a_swept_dt_it_records(tiny_run):
 
     scene, run = tiny_run
     auto = scene.parent / "auto.toml"
-    auto.write_text(TINY.replace("dt = 0.02\nsteps", 'dt = "auto"\nsteps'))
+    # 100 ps per swept dt: the kT check (1 % + 2 sigma) needs it with 12 beads, whose kinetic
+    # temperature over 10 ps scattered by 15 % between two noise seeds from the same start
+    text = TINY.replace("dt = 0.02\nsteps", 'dt = "auto"\nsteps')
+    auto.write_text(text.replace("sweep_ps = 10.0", "sweep_ps = 100.0"))
     pipeline = Pipeline(parse_scene_file(auto), run, until="dpd")
     assert [s.name for s in pipeline.status() if s.state != "done"] == ["timestep", "dpd"]
     pipeline.run(echo=lambda message: None)
