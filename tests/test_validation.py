@@ -640,7 +640,16 @@ def rich_metrics() -> dict:
                 "projection": {"n_stars": 100000, "speedup": 40.0},
                 "units": {"md_cpu_s_per_ps": "s/ps", "cg_cpu_s_per_ps": "s/ps"},
             },
-            "recommended_dt": {"value": 0.04, "rule": "largest Δt within the MD noise"},
+            "recommended_dt": {
+                "dt": 0.04,
+                "rule": "the largest swept Δt within the noise of the smallest",
+                "reason": "0.04 ps: the largest that passes",
+                "checks": [
+                    {"dt": 0.02, "passed": True, "failed": []},
+                    {"dt": 0.08, "failed": ["kT"]},
+                ],
+                "units": {"dt": "ps"},
+            },
             "dt_cg": 0.02,
             "dt_md": 0.005,
             "pressure_route": "ramp",
@@ -692,6 +701,7 @@ def test_the_report_opens_with_the_verdict_and_prints_no_raw_dict_or_list(tmp_pa
     assert page.index("a note") < page.index("Variants")
     assert "800 atoms → 32 beads" in text and 'mapping "molecule"' in text
     assert "Δt_CG = 0.02 ps" in text and "recommended Δt_CG = 0.04 ps" in text
+    assert "Rule: the largest swept Δt within the noise of the smallest." in text
     # the ± column is filled from metrics.uncertainties: 0.062 ± 0.0072, to the error's digits
     assert "0.0620 ± 0.0072" in text
     assert "MD stepping CPU s per ps over CG stepping CPU s per ps" in text

@@ -489,11 +489,19 @@ def _what_sentence(cg: Mapping[str, Any]) -> str:
 
 
 def _dt_text(value: Any) -> str:
+    """A time step: a number (ps) or a mapping with ``value`` or ``dt`` (None: no step met
+    the rule of ``metrics.recommended_dt``)."""
     if isinstance(value, Mapping):
         v = value.get("value", value.get("dt"))
-        rule = value.get("rule")
-        return f"{fmt(v)} ps" + (f" ({rule})" if rule else "")
+        if v is None:
+            return "none (no swept Δt meets the rule)"
+        return f"{fmt(v)} ps"
     return f"{fmt(value)} ps" if _finite(value) else str(value)
+
+
+def _first(metrics: Mapping[str, Any], key: str, fallback: Any) -> Any:
+    v = metrics.get(key)
+    return fallback if v is None else v
 
 
 def _model_sentence(metrics: Mapping[str, Any], cg: Mapping[str, Any]) -> str:
@@ -518,13 +526,13 @@ def _model_sentence(metrics: Mapping[str, Any], cg: Mapping[str, Any]) -> str:
     elif friction:
         names = {"green_kubo": "Green–Kubo pair friction (Markovian DPD)", "none": "no friction"}
         parts.append("friction " + names.get(str(friction), str(friction)))
-    dt_cg = metrics.get("dt_cg", cg.get("dt_cg_ps"))
+    dt_cg = _first(metrics, "dt_cg", cg.get("dt_cg_ps"))
     if dt_cg is not None:
         text = f"Δt_CG = {_dt_text(dt_cg)}"
         if cg.get("integrator"):
             text += f" ({cg['integrator']})"
         parts.append(text)
-    dt_md = metrics.get("dt_md", cg.get("dt_md_ps"))
+    dt_md = _first(metrics, "dt_md", cg.get("dt_md_ps"))
     if dt_md is not None:
         parts.append(f"Δt_MD = {_dt_text(dt_md)}")
     if metrics.get("recommended_dt") is not None:
@@ -595,6 +603,14 @@ def _verdict_blocks(
         )
     )
     blocks.append(_Block("caption", _RULE.format(**tol)))
+    recommended = metrics.get("recommended_dt")
+    if isinstance(recommended, Mapping) and (recommended.get("rule") or recommended.get("reason")):
+        text = "Recommended Δt_CG: " + _dt_text(recommended)
+        if recommended.get("reason"):
+            text += f" — {recommended['reason']}"
+        if recommended.get("rule"):
+            text += f". Rule: {recommended['rule']}."
+        blocks.append(_Block("caption", text))
     if notes:
         blocks.append(_Block("notes", "Notes and warnings", items=tuple(notes)))
     blocks.append(_Block("section_end"))
