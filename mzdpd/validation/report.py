@@ -309,10 +309,15 @@ _NUMERIC = re.compile(r"^\s*([−+-]?[\d.]|–|$)")
 
 
 def _html_table(headers: list[str], rows: list[list[str]], css: str = "") -> str:
+    if len(headers) >= 10:  # many columns: a smaller font, and a scroll bar before overflow
+        css = f"{css} wide".strip()
     cls = f' class="{css}"' if css else ""
     head = "".join(f"<th>{_esc(h)}</th>" for h in headers)
     body = "\n".join("<tr>" + "".join(_html_cell(c) for c in row) + "</tr>" for row in rows)
-    return f"<table{cls}>\n<thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n</tbody>\n</table>"
+    return (
+        f'<div class="scroll"><table{cls}>\n<thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n'
+        "</tbody>\n</table></div>"
+    )
 
 
 _CSS = """
@@ -332,6 +337,8 @@ table.headline td:last-child, table.headline th:last-child { text-align: left; }
 table.headline td:last-child { color: #555; font-size: .85em; white-space: normal;
   width: 20%; }
 td.text { text-align: left; }
+div.scroll { overflow-x: auto; }
+table.wide { font-size: .8em; }
 table.metrics td:last-child, table.info td { white-space: normal; }
 span.sub { font-size: .8em; color: #555; white-space: nowrap; }
 table.metrics td:last-child { text-align: left; }
@@ -603,6 +610,9 @@ def _verdict_blocks(
         )
     )
     blocks.append(_Block("caption", _RULE.format(**tol)))
+    parts = metrics.get("speedup_parts")
+    if isinstance(parts, Mapping) and parts.get("definition"):
+        blocks.append(_Block("caption", f"Speed-up: {parts['definition']}"))
     recommended = metrics.get("recommended_dt")
     if isinstance(recommended, Mapping) and (recommended.get("rule") or recommended.get("reason")):
         text = "Recommended Δt_CG: " + _dt_text(recommended)
@@ -685,6 +695,17 @@ def _metrics_blocks(metrics: Mapping[str, Any]) -> list[_Block]:
     return blocks
 
 
+_MEMORY_LABELS = {
+    "rdf_error": "RDF error",
+    "diffusion_cg": "D_CG (nm²/ps)",
+    "diffusion_rel_error": "|D_CG/D_MD − 1|",
+    "vacf_error": "VACF error",
+    "pressure_cg": "P_CG (kJ mol⁻¹ nm⁻³)",
+    "pressure_cg_conservative": "P_CG conservative (kJ mol⁻¹ nm⁻³)",
+    "pressure_rel_error": "|P_CG/P_MD − 1|",
+}
+
+
 def _memory_blocks(memory: Any) -> list[_Block]:
     if not isinstance(memory, Mapping) or not memory:
         return []
@@ -705,7 +726,7 @@ def _memory_blocks(memory: Any) -> list[_Block]:
             keys += [k for k in memory[s] if k not in keys and not k.endswith("_err")]
         rows = []
         for k in keys:
-            line = [k]
+            line = [_MEMORY_LABELS.get(k, k)]
             for s in sides:
                 entry = memory[s]
                 v, e = value_error(entry, k)

@@ -341,7 +341,6 @@ def headline(
     else:
         status = "fail"
     md_cost, cg_cost = _cost_per_ps(metrics, "md"), _cost_per_ps(metrics, "cg")
-    definition = _sub(metrics, "speedup_parts").get("definition")
     rows.append(
         HeadlineRow(
             key="speedup",
@@ -355,7 +354,7 @@ def headline(
             noise_floor=math.nan,
             tolerance=f"≥ {tol['speedup_min']:g}",
             status=status,
-            comment=str(definition) if definition else ("not measured" if status == "n/a" else ""),
+            comment="not measured" if status == "n/a" else "",
         )
     )
     return rows
