@@ -327,6 +327,39 @@ def test_mzdpd_workflow_writes_a_report_with_finite_metrics(tiny_run):
 
 
 @pytest.mark.filterwarnings("ignore")
+def test_the_report_of_the_tiny_run_opens_with_its_verdict_and_draws_the_dynamics(tiny_run):
+    import h5py
+
+    _, run = tiny_run
+    summary = json.loads((run / "report" / "metrics.json").read_text())
+    verdict = {row["key"]: row for row in summary["verdict"]}
+    assert set(verdict) == {"rdf", "diffusion", "vacf", "pressure", "speedup"}
+    assert all(row["status"] in ("pass", "warn", "fail") for row in verdict.values())
+    assert summary["tolerances"]["rdf_error"] == 0.05  # the [validate.tolerances] default
+    metrics = summary["metrics"]
+    # the MSD fit windows are checked, and the check is in the metrics and the notes
+    windows = metrics["diffusive_window"]
+    for side in ("md", "cg"):
+        assert windows[side]["diffusive"] == (
+            abs(windows[side]["local_min"] - 1) <= 0.1
+            and abs(windows[side]["local_max"] - 1) <= 0.1
+            and abs(windows[side]["exponent"] - 1) <= 0.1
+        )
+    assert any("Yeh–Hummer" in n for n in summary["notes"])
+    assert metrics["coarse_graining"]["n_atoms"] > metrics["coarse_graining"]["n_beads"] > 0
+    # the figures' data: MD error bands, the running Green–Kubo integrals per bin
+    with h5py.File(run / "validate" / "curves.h5", "r") as f:
+        assert f["md/vacf_error"].shape == f["md/vacf"].shape
+        assert np.all(f["md/vacf_error"][1:] > 0)
+        fr = f["friction"]
+        assert fr["running_parallel"].shape == (fr["lag_time"].size, fr["r"].size)
+    for name in ("rdf", "msd", "vacf", "green_kubo", "engine_sweep"):
+        assert (run / "report" / f"{name}.png").is_file(), name
+    html = (run / "report" / "report.html").read_text()
+    assert html.index("Verdict") < html.index("Figures")
+
+
+@pytest.mark.filterwarnings("ignore")
 def test_second_run_does_no_work_and_a_new_dpd_dt_reruns_only_dynamics(tiny_run, capsys):
     from mzdpd.cli import main
 
