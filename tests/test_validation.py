@@ -652,6 +652,9 @@ def rich_metrics() -> dict:
             },
             "dt_cg": 0.02,
             "dt_md": 0.005,
+            "kT": 0.9905,
+            "kT_nominal": 1.0,
+            "kT_md_measured": {"mean": 0.9905, "error": 0.0011},
             "pressure_route": "ramp",
             "memory": {
                 "n_modes": 2,
@@ -702,6 +705,7 @@ def test_the_report_opens_with_the_verdict_and_prints_no_raw_dict_or_list(tmp_pa
     assert "800 atoms → 32 beads" in text and 'mapping "molecule"' in text
     assert "Δt_CG = 0.02 ps" in text and "recommended Δt_CG = 0.04 ps" in text
     assert "Rule: the largest swept Δt within the noise of the smallest." in text
+    assert "k_BT = 0.9905 kJ/mol (the MD's measured; nominal 1)" in text
     # the ± column is filled from metrics.uncertainties: 0.062 ± 0.0072, to the error's digits
     assert "0.0620 ± 0.0072" in text
     assert "MD stepping CPU s per ps over CG stepping CPU s per ps" in text

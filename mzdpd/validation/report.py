@@ -551,7 +551,11 @@ def _model_sentence(metrics: Mapping[str, Any], cg: Mapping[str, Any]) -> str:
         parts.append(f"CG run {cg['cg_ps']:.4g} ps")
     kt = _scalar(metrics, "kT")
     if _finite(kt):
-        parts.append(f"k_BT = {kt:.4g} kJ/mol")
+        nominal = _scalar(metrics, "kT_nominal")
+        if _finite(nominal) and abs(nominal - kt) > 1e-12 * abs(nominal):
+            parts.append(f"k_BT = {kt:.5g} kJ/mol (the MD's measured; nominal {nominal:.5g})")
+        else:
+            parts.append(f"k_BT = {kt:.4g} kJ/mol")
     return "Model: " + "; ".join(parts) + "." if parts else ""
 
 

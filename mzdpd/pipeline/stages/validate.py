@@ -302,6 +302,9 @@ def _report_context(context, md, cg, rdf_err, vacf, notes: list[str]) -> dict[st
     scene, sp = context.scene, state_point(context)
     dpd, est = scene.dpd, scene.estimate
     md_dt = scene.md.dt if scene.md is not None else None  # None: a trajectory from elsewhere
+    # the time step the dpd stage ran at (its summary; dpd.dt may be "auto")
+    cg_dt = cg["summary"].get("dt", dpd.dt)
+    cg_dt = float(cg_dt) if isinstance(cg_dt, int | float) else None
     mapping = scene.mapping.scheme if scene.mapping is not None else None
     coarse = {
         "n_atoms": sp.get("n_atoms"),
@@ -313,9 +316,9 @@ def _report_context(context, md, cg, rdf_err, vacf, notes: list[str]) -> dict[st
         "md_ps": sp.get("simulated_ps"),
         "cg_sample_dt_ps": sp.get("cg_sample_dt"),
         "dt_md_ps": md_dt,
-        "dt_cg_ps": dpd.dt,
+        "dt_cg_ps": cg_dt,
         "integrator": dpd.integrator,
-        "cg_ps": dpd.steps * dpd.dt,
+        "cg_ps": dpd.steps * cg_dt if cg_dt else None,
         "potential": model_route(context),
         "friction": est.friction.method,
         "cutoff_nm": est.cutoff,
@@ -324,8 +327,9 @@ def _report_context(context, md, cg, rdf_err, vacf, notes: list[str]) -> dict[st
     }
     if sp.get("md_cpu_seconds") and sp.get("simulated_ps"):
         coarse["md_cpu_s_per_ps"] = sp["md_cpu_seconds"] / sp["simulated_ps"]
-    cg_simulated = (dpd.steps + dpd.equilibration_steps) * dpd.dt
-    coarse["cg_cpu_s_per_ps"] = context.manifests["dpd"]["cpu_seconds"] / cg_simulated
+    if cg_dt:
+        cg_simulated = (dpd.steps + dpd.equilibration_steps) * cg_dt
+        coarse["cg_cpu_s_per_ps"] = context.manifests["dpd"]["cpu_seconds"] / cg_simulated
     out: dict[str, Any] = {"coarse_graining": coarse}
     out["rdf_noise_floor"] = float(rdf_err.noise_floor)
     target = load_rdf(context.input("rdf") / RDF_FILE)
