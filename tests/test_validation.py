@@ -791,3 +791,14 @@ def test_engine_sweep_figure_draws_the_rows_of_a_sweep():
     ]  # fmt: skip
     png = figures.engine_sweep_figure(rows)
     assert png.startswith(PNG) and png == figures.engine_sweep_figure(rows)
+
+
+def test_a_rewritten_report_removes_only_its_own_old_figures(tmp_path, pngs):
+    folder = tmp_path / "report"
+    metrics = {key: None for key in REQUIRED_METRICS}
+    metrics["error_vs_runtime"] = {}
+    write_report(folder, "t", metrics, figures=[ReportFigure("old", pngs["rdf"])])
+    (folder / "mine.png").write_bytes(pngs["rdf"])  # not the report's
+    write_report(folder, "t", metrics, figures=[ReportFigure("new", pngs["rdf"])])
+    assert not (folder / "old.png").exists()
+    assert (folder / "new.png").is_file() and (folder / "mine.png").is_file()

@@ -35,6 +35,7 @@ from __future__ import annotations
 import base64
 import dataclasses
 import html
+import json
 import math
 import os
 import re
@@ -794,6 +795,21 @@ def _run_info_blocks(info: Mapping[str, Any]) -> list[_Block]:
 # ---------------------------------------------------------------------------------------------
 
 
+def _remove_old_figures(folder: Path, keep: set[str]) -> None:
+    """Delete the PNGs a previous report in ``folder`` listed in its ``metrics.json`` and this
+    one does not write (e.g. after ``mzdpd report RUN`` with another set of figures); files the
+    report did not write are never touched."""
+    try:
+        previous = json.loads((folder / "metrics.json").read_text())
+        files = [v["file"] for v in previous.get("figures", {}).values()]
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return
+    for name in files:
+        path = folder / str(name)
+        if str(name) not in keep and path.parent == folder and path.suffix == ".png":
+            path.unlink(missing_ok=True)
+
+
 def _check_metrics(metrics: Mapping[str, Any]) -> None:
     if not isinstance(metrics, Mapping):
         raise ValueError(f"metrics must be a mapping of metric names, got {type(metrics).__name__}")
@@ -910,6 +926,7 @@ def write_report(
     blocks += _run_info_blocks(info)
 
     folder.mkdir(parents=True, exist_ok=True)
+    _remove_old_figures(folder, {f"{slug}.png" for slug in slugs})
     figure_paths = []
     for f, slug in zip(figures, slugs, strict=True):
         path = folder / f"{slug}.png"
