@@ -780,9 +780,21 @@ def rich_metrics() -> dict:
                 "projection": {"n_stars": 100000, "speedup": 40.0},
                 "units": {"md_cpu_s_per_ps": "s/ps", "cg_cpu_s_per_ps": "s/ps"},
             },
-            "recommended_dt": {"value": 0.04, "rule": "largest Δt within the MD noise"},
+            "recommended_dt": {
+                "dt": 0.04,
+                "rule": "the largest swept Δt within the noise of the smallest",
+                "reason": "0.04 ps: the largest that passes",
+                "checks": [
+                    {"dt": 0.02, "passed": True, "failed": []},
+                    {"dt": 0.08, "failed": ["kT"]},
+                ],
+                "units": {"dt": "ps"},
+            },
             "dt_cg": 0.02,
             "dt_md": 0.005,
+            "kT": 0.9905,
+            "kT_nominal": 1.0,
+            "kT_md_measured": {"mean": 0.9905, "error": 0.0011},
             "pressure_route": "ramp",
             "memory": {
                 "n_modes": 2,
@@ -832,6 +844,8 @@ def test_the_report_opens_with_the_verdict_and_prints_no_raw_dict_or_list(tmp_pa
     assert page.index("a note") < page.index("Variants")
     assert "800 atoms → 32 beads" in text and 'mapping "molecule"' in text
     assert "Δt_CG = 0.02 ps" in text and "recommended Δt_CG = 0.04 ps" in text
+    assert "Rule: the largest swept Δt within the noise of the smallest." in text
+    assert "k_BT = 0.9905 kJ/mol (the MD's measured; nominal 1)" in text
     # the ± column is filled from metrics.uncertainties: 0.062 ± 0.0072, to the error's digits
     assert "0.0620 ± 0.0072" in text
     assert "MD stepping CPU s per ps over CG stepping CPU s per ps" in text
@@ -917,3 +931,14 @@ def test_engine_sweep_figure_draws_the_rows_of_a_sweep():
     ]  # fmt: skip
     png = figures.engine_sweep_figure(rows)
     assert png.startswith(PNG) and png == figures.engine_sweep_figure(rows)
+
+
+def test_a_rewritten_report_removes_only_its_own_old_figures(tmp_path, pngs):
+    folder = tmp_path / "report"
+    metrics = {key: None for key in REQUIRED_METRICS}
+    metrics["error_vs_runtime"] = {}
+    write_report(folder, "t", metrics, figures=[ReportFigure("old", pngs["rdf"])])
+    (folder / "mine.png").write_bytes(pngs["rdf"])  # not the report's
+    write_report(folder, "t", metrics, figures=[ReportFigure("new", pngs["rdf"])])
+    assert not (folder / "old.png").exists()
+    assert (folder / "new.png").is_file() and (folder / "mine.png").is_file()

@@ -35,6 +35,7 @@ from __future__ import annotations
 import base64
 import dataclasses
 import html
+import json
 import math
 import os
 import re
@@ -309,10 +310,15 @@ _NUMERIC = re.compile(r"^\s*([−+-]?[\d.]|–|$)")
 
 
 def _html_table(headers: list[str], rows: list[list[str]], css: str = "") -> str:
+    if len(headers) >= 10:  # many columns: a smaller font, and a scroll bar before overflow
+        css = f"{css} wide".strip()
     cls = f' class="{css}"' if css else ""
     head = "".join(f"<th>{_esc(h)}</th>" for h in headers)
     body = "\n".join("<tr>" + "".join(_html_cell(c) for c in row) + "</tr>" for row in rows)
-    return f"<table{cls}>\n<thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n</tbody>\n</table>"
+    return (
+        f'<div class="scroll"><table{cls}>\n<thead><tr>{head}</tr></thead>\n<tbody>\n{body}\n'
+        "</tbody>\n</table></div>"
+    )
 
 
 _CSS = """
@@ -332,6 +338,8 @@ table.headline td:last-child, table.headline th:last-child { text-align: left; }
 table.headline td:last-child { color: #555; font-size: .85em; white-space: normal;
   width: 20%; }
 td.text { text-align: left; }
+div.scroll { overflow-x: auto; }
+table.wide { font-size: .8em; }
 table.metrics td:last-child, table.info td { white-space: normal; }
 span.sub { font-size: .8em; color: #555; white-space: nowrap; }
 table.metrics td:last-child { text-align: left; }
@@ -489,11 +497,19 @@ def _what_sentence(cg: Mapping[str, Any]) -> str:
 
 
 def _dt_text(value: Any) -> str:
+    """A time step: a number (ps) or a mapping with ``value`` or ``dt`` (None: no step met
+    the rule of ``metrics.recommended_dt``)."""
     if isinstance(value, Mapping):
         v = value.get("value", value.get("dt"))
-        rule = value.get("rule")
-        return f"{fmt(v)} ps" + (f" ({rule})" if rule else "")
+        if v is None:
+            return "none (no swept Δt meets the rule)"
+        return f"{fmt(v)} ps"
     return f"{fmt(value)} ps" if _finite(value) else str(value)
+
+
+def _first(metrics: Mapping[str, Any], key: str, fallback: Any) -> Any:
+    v = metrics.get(key)
+    return fallback if v is None else v
 
 
 def _model_sentence(metrics: Mapping[str, Any], cg: Mapping[str, Any]) -> str:
@@ -518,13 +534,13 @@ def _model_sentence(metrics: Mapping[str, Any], cg: Mapping[str, Any]) -> str:
     elif friction:
         names = {"green_kubo": "Green–Kubo pair friction (Markovian DPD)", "none": "no friction"}
         parts.append("friction " + names.get(str(friction), str(friction)))
-    dt_cg = metrics.get("dt_cg", cg.get("dt_cg_ps"))
+    dt_cg = _first(metrics, "dt_cg", cg.get("dt_cg_ps"))
     if dt_cg is not None:
         text = f"Δt_CG = {_dt_text(dt_cg)}"
         if cg.get("integrator"):
             text += f" ({cg['integrator']})"
         parts.append(text)
-    dt_md = metrics.get("dt_md", cg.get("dt_md_ps"))
+    dt_md = _first(metrics, "dt_md", cg.get("dt_md_ps"))
     if dt_md is not None:
         parts.append(f"Δt_MD = {_dt_text(dt_md)}")
     if metrics.get("recommended_dt") is not None:
@@ -536,7 +552,11 @@ def _model_sentence(metrics: Mapping[str, Any], cg: Mapping[str, Any]) -> str:
         parts.append(f"CG run {cg['cg_ps']:.4g} ps")
     kt = _scalar(metrics, "kT")
     if _finite(kt):
-        parts.append(f"k_BT = {kt:.4g} kJ/mol")
+        nominal = _scalar(metrics, "kT_nominal")
+        if _finite(nominal) and abs(nominal - kt) > 1e-12 * abs(nominal):
+            parts.append(f"k_BT = {kt:.5g} kJ/mol (the MD's measured; nominal {nominal:.5g})")
+        else:
+            parts.append(f"k_BT = {kt:.4g} kJ/mol")
     return "Model: " + "; ".join(parts) + "." if parts else ""
 
 
@@ -595,6 +615,17 @@ def _verdict_blocks(
         )
     )
     blocks.append(_Block("caption", _RULE.format(**tol)))
+    parts = metrics.get("speedup_parts")
+    if isinstance(parts, Mapping) and parts.get("definition"):
+        blocks.append(_Block("caption", f"Speed-up: {parts['definition']}"))
+    recommended = metrics.get("recommended_dt")
+    if isinstance(recommended, Mapping) and (recommended.get("rule") or recommended.get("reason")):
+        text = "Recommended Δt_CG: " + _dt_text(recommended)
+        if recommended.get("reason"):
+            text += f" — {recommended['reason']}"
+        if recommended.get("rule"):
+            text += f". Rule: {recommended['rule']}."
+        blocks.append(_Block("caption", text))
     if notes:
         blocks.append(_Block("notes", "Notes and warnings", items=tuple(notes)))
     blocks.append(_Block("section_end"))
@@ -669,6 +700,17 @@ def _metrics_blocks(metrics: Mapping[str, Any]) -> list[_Block]:
     return blocks
 
 
+_MEMORY_LABELS = {
+    "rdf_error": "RDF error",
+    "diffusion_cg": "D_CG (nm²/ps)",
+    "diffusion_rel_error": "|D_CG/D_MD − 1|",
+    "vacf_error": "VACF error",
+    "pressure_cg": "P_CG (kJ mol⁻¹ nm⁻³)",
+    "pressure_cg_conservative": "P_CG conservative (kJ mol⁻¹ nm⁻³)",
+    "pressure_rel_error": "|P_CG/P_MD − 1|",
+}
+
+
 def _memory_blocks(memory: Any) -> list[_Block]:
     if not isinstance(memory, Mapping) or not memory:
         return []
@@ -689,7 +731,7 @@ def _memory_blocks(memory: Any) -> list[_Block]:
             keys += [k for k in memory[s] if k not in keys and not k.endswith("_err")]
         rows = []
         for k in keys:
-            line = [k]
+            line = [_MEMORY_LABELS.get(k, k)]
             for s in sides:
                 entry = memory[s]
                 v, e = value_error(entry, k)
@@ -751,6 +793,21 @@ def _run_info_blocks(info: Mapping[str, Any]) -> list[_Block]:
 
 
 # ---------------------------------------------------------------------------------------------
+
+
+def _remove_old_figures(folder: Path, keep: set[str]) -> None:
+    """Delete the PNGs a previous report in ``folder`` listed in its ``metrics.json`` and this
+    one does not write (e.g. after ``mzdpd report RUN`` with another set of figures); files the
+    report did not write are never touched."""
+    try:
+        previous = json.loads((folder / "metrics.json").read_text())
+        files = [v["file"] for v in previous.get("figures", {}).values()]
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return
+    for name in files:
+        path = folder / str(name)
+        if str(name) not in keep and path.parent == folder and path.suffix == ".png":
+            path.unlink(missing_ok=True)
 
 
 def _check_metrics(metrics: Mapping[str, Any]) -> None:
@@ -869,6 +926,7 @@ def write_report(
     blocks += _run_info_blocks(info)
 
     folder.mkdir(parents=True, exist_ok=True)
+    _remove_old_figures(folder, {f"{slug}.png" for slug in slugs})
     figure_paths = []
     for f, slug in zip(figures, slugs, strict=True):
         path = folder / f"{slug}.png"
