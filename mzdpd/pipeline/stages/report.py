@@ -52,16 +52,6 @@ VARIANT_COLUMNS = (
     ("wall_s", "wall (s)"),
 )
 
-#: the side-by-side table of a model with memory (rows of the variants table)
-MEMORY_COLUMNS = (
-    ("friction", "friction"),
-    ("rdf_error", "RDF error"),
-    ("diffusion", "D (nm²/ps)"),
-    ("diffusion_rel_error", "|D_CG/D_MD − 1|"),
-    ("vacf_error", "VACF error"),
-    ("pressure", "P (kJ mol⁻¹ nm⁻³)"),
-)
-
 
 def _attr_range(group, name: str) -> tuple[float, float] | None:
     if name not in group.attrs:
@@ -315,26 +305,6 @@ def write(
     ):
         if rows:
             tables.append(rows_table(name, rows, columns, caption))
-    if isinstance(metrics.get("memory"), dict):
-        memory = metrics["memory"]
-        side = [
-            row
-            for row in metrics.get("variants", [])
-            if row["potential"] == memory.get("potential")
-            and row["friction"] in ("memory", "radial+transverse")
-        ]
-        tau = ", ".join(f"{t:.3g}" for t in memory.get("relaxation_times_ps", []))
-        if side:
-            tables.append(
-                rows_table(
-                    "Memory model and its Markovian limit",
-                    side,
-                    MEMORY_COLUMNS,
-                    f"{memory.get('n_modes')} memory modes (tau = {tau} ps) against the same "
-                    "potential with the Green-Kubo friction; same length, seed and dt (the memory "
-                    "force is not in the pressure yet)",
-                )
-            )
     stages = {}
     for p in sorted(run_dir.iterdir()):
         m = read_manifest(p) if p.is_dir() else None
