@@ -2,7 +2,11 @@
 
 * the MD reference from the mapped trajectory: g(r) (stage ``rdf``), MSD, D and VACF of the
   beads measured the same way as in the engine, the MD pressure;
-* the CG run of stage ``dpd``: RDF error, pressure, D, VACF error, speed-up;
+* the CG run of stage ``dpd``: RDF error, pressure, D, VACF error;
+* the speed-up (:func:`speedup_metrics`): the plain MD production stepping per ps against the
+  engine's stepping per ps at the dpd stage's Δt, with its parts; the time steps
+  (:func:`time_step_metrics`): ``dt_cg``, ``dt_md`` and the largest safe Δt of the engine
+  sweep (``recommended_dt``);
 * variants side by side: each potential route (``estimate.compare``) × each friction variant
   (``validate.friction_variants``: radial + transverse, radial only, rescaled so that D_CG
   matches D_MD), each one engine run of the ``dpd`` length;
