@@ -376,6 +376,26 @@ def test_recommended_dt_of_the_sweep_rejects_the_hot_and_the_unstable_steps(swee
     assert choice.as_dict()["dt"] == choice.dt
 
 
+def test_stepping_time_of_a_run_leaves_out_its_samplers():
+    """The CG side of the speed-up: the engine's stepping time excludes the samplers' (here
+    four samples of 50 ms of sleep)."""
+    import time
+
+    class Sleeper:
+        interval = 25
+
+        def sample(self, state):
+            time.sleep(0.05)
+
+    model = gw_model()
+    state = State.random(model, [64], 2.5, 1.0, 3)
+    engine = DPDEngine(model, integrator="shardlow", dt=0.02, kT=1.0, seed=1)
+    engine.run(state, 2)  # compiled before the timed run
+    run = engine.run(state, 100, samplers=[Sleeper()])
+    assert 0.0 < run.stepping_wall_time <= run.wall_time - 0.2
+    assert 0.0 < run.stepping_cpu_time
+
+
 def _row(dt, kT_error=0.0, rdf=0.05, d=1.0, status="ok"):
     return {
         "integrator": "shardlow",
