@@ -613,6 +613,23 @@ def test_check_refuses_a_scene_that_cannot_finish(lammps_run, tmp_path, capsys, 
     assert not (tmp_path / "run" / "map").exists()
 
 
+def test_check_refuses_memory_friction_without_pair_forces(lammps_run, tmp_path, capsys):
+    """method = "memory" needs the pair forces exactly as green_kubo does."""
+    import tomllib
+
+    import tomli_w
+
+    data, dump = lammps_run
+    scene = _scene(tmp_path, data, dump, **LJ_KEYS, frame_interval=FRAME_TAU)
+    content = tomllib.loads(scene.read_text())
+    content["estimate"]["friction"]["method"] = "memory"
+    scene.write_text(tomli_w.dumps(content))
+    assert main(["check", str(scene)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1, err
+    assert 'estimate.friction.method = "memory" needs the bead pair forces' in err, err
+
+
 def test_check_accepts_the_lj_scene_and_says_what_it_read(lammps_run, tmp_path, capsys):
     data, dump = lammps_run
     keys = {**LJ_KEYS, "frame_interval": FRAME_TAU, "pair_potential": WCA_TABLE}
