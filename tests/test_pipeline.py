@@ -562,6 +562,8 @@ def test_memory_friction_runs_through_the_pipeline_beside_its_markovian_limit(tm
     assert memory["memory"]["diffusion_rel_error"]["value"] == pytest.approx(
         metrics["diffusion_rel_error"]
     )  # the headline is the model's own run, the memory model
+    with h5py.File(run / "validate" / "curves.h5", "r") as f:
+        assert {"msd", "vacf", "g"} <= set(f["cg_markovian"]) and "cg" in f
     # a rerun of everything after the MD is bit-identical
     first = _memory_outputs(run)
     assert main(["run", str(scene), "--out", str(run), "--quiet", "--force", "friction"]) == 0

@@ -14,7 +14,8 @@
 * error against run time: the engine (integrator × Δt: errors of k_BT, g(r) and D against
   wall time) and the estimators (MD length used against the errors of g(r), γ and D).
 
-Writes ``validation.json`` (metrics, tables, notes) and ``curves.h5`` (what the figures plot).
+Writes ``validation.json`` (metrics, tables, notes) and ``curves.h5`` (what the figures plot;
+group ``cg_markovian`` the Markovian limit of a memory model, as ``cg``).
 """
 
 from __future__ import annotations
@@ -526,12 +527,18 @@ def _write_curves(context, md, cg, target, curves, sweep) -> None:
         g["msd_t"], g["msd"] = _curve(md["msd"], "lag_time"), _curve(md["msd"], "msd")
         if md["vacf"] is not None:
             g["vacf_t"], g["vacf"] = _curve(md["vacf"], "lag_time"), _curve(md["vacf"], "vacf")
-        g = f.create_group("cg")
-        g["r"], g["g"] = cg["rdf"]["r"], cg["rdf"]["g"][0, 0]
-        g["g_error"] = cg["rdf"]["g_error"][0, 0]
-        for name in ("msd", "vacf"):
-            data = cg[name][name]
-            g[f"{name}_t"], g[name] = cg[name]["lag_time"], data[0] if data.ndim > 1 else data
+        runs = [("cg", cg)]
+        markovian = context.folder / MARKOVIAN_FOLDER
+        if (markovian / "observables.h5").is_file():
+            # a memory model's Markovian limit, measured as the model's run (group "cg")
+            runs.append(("cg_markovian", _cg_observables(markovian)))
+        for group, run in runs:
+            g = f.create_group(group)
+            g["r"], g["g"] = run["rdf"]["r"], run["rdf"]["g"][0, 0]
+            g["g_error"] = run["rdf"]["g_error"][0, 0]
+            for name in ("msd", "vacf"):
+                data = run[name][name]
+                g[f"{name}_t"], g[name] = run[name]["lag_time"], data[0] if data.ndim > 1 else data
         for key, values in curves.items():
             grp = f.require_group(key)
             for name, value in values.items():
