@@ -564,6 +564,16 @@ def test_memory_friction_runs_through_the_pipeline_beside_its_markovian_limit(tm
     )  # the headline is the model's own run, the memory model
     with h5py.File(run / "validate" / "curves.h5", "r") as f:
         assert {"msd", "vacf", "g"} <= set(f["cg_markovian"]) and "cg" in f
+    # mzdpd export finds this run's validation and quotes the Markovian model's D error
+    deck = tmp_path / "lammps"
+    args = ["export", str(run / "model" / "model.h5"), "--to", "lammps", str(deck)]
+    assert main([*args, "--kT", "1.0", "--dt", "0.02", "--n-beads", "12", "--density", "0.08"]) == 0
+    header = (deck / "in.mzdpd").read_text().splitlines()[1]
+    d_markov = memory["markovian"]["diffusion_rel_error"]["value"]
+    assert (
+        header.startswith("# NOTE: LAMMPS has no pairwise memory") and "Markovian limit" in header
+    )
+    assert f"in this run's validation was {d_markov:.3g}" in header
     # a rerun of everything after the MD is bit-identical
     first = _memory_outputs(run)
     assert main(["run", str(scene), "--out", str(run), "--quiet", "--force", "friction"]) == 0
