@@ -54,6 +54,9 @@ CURVES_FILE = "curves.h5"
 MARKOVIAN_FOLDER = "markovian"
 #: friction column of the memory model's row in the variants table
 MEMORY_VARIANT = "memory"
+#: |Σ a τ / γ_plateau − 1| above which the validation notes that the memory's friction is not
+#: the Green–Kubo plateau's
+MARKOVIAN_LIMIT_TOLERANCE = 0.2
 
 
 def _curve(result, name: str) -> np.ndarray:
@@ -412,13 +415,23 @@ def _memory_side_by_side(context, cg, md, target, r_cut, p_md, notes) -> dict[st
         f"{mk['diffusion_rel_error']:.3g}; the memory force does not enter the engine's "
         "pressure (virial) yet"
     )
+    kernel = _kernel_summary(context)
+    for which, limit in kernel.get("markovian_limit", {}).items():
+        ratio = limit.get("sum_a_tau_over_plateau")
+        if ratio is not None and abs(ratio - 1.0) > MARKOVIAN_LIMIT_TOLERANCE:
+            notes.append(
+                f"memory: the friction of the memory, sum a tau ({which}), is {ratio:.3g} times "
+                "the Green–Kubo plateau: the fit gives a slow tail (or a fast part) a weight the "
+                "plateau does not; a tail beyond the plateau is left out with a shorter "
+                "estimate.friction.fit_max_lag_ps"
+            )
     return {
         "potential": route,
         "n_modes": model.memory.n_modes,
         "relaxation_times_ps": [float(t) for t in model.memory.relaxation_times],
         "markovian": _headline(measured["radial+transverse"], summaries["radial+transverse"]),
         "memory": _headline(measured[MEMORY_VARIANT], summaries[MEMORY_VARIANT]),
-        "kernel": _kernel_summary(context),
+        "kernel": kernel,
         "rows": rows,
     }
 
