@@ -18,7 +18,8 @@
 * error against run time: the engine (integrator × Δt: errors of k_BT, g(r) and D against
   wall time) and the estimators (MD length used against the errors of g(r), γ and D).
 
-Writes ``validation.json`` (metrics, tables, notes) and ``curves.h5`` (what the figures plot).
+Writes ``validation.json`` (metrics, tables, notes) and ``curves.h5`` (what the figures plot;
+group ``cg_markovian`` the Markovian limit of a memory model, as ``cg``).
 """
 
 from __future__ import annotations
@@ -57,6 +58,9 @@ CURVES_FILE = "curves.h5"
 MARKOVIAN_FOLDER = "markovian"
 #: friction column of the memory model's row in the variants table
 MEMORY_VARIANT = "memory"
+#: |Σ a τ / γ_plateau − 1| above which the validation notes that the memory's friction is not
+#: the Green–Kubo plateau's
+MARKOVIAN_LIMIT_TOLERANCE = 0.2
 
 
 def _curve(result, name: str) -> np.ndarray:
@@ -580,13 +584,23 @@ def _memory_side_by_side(context, cg, md, target, r_cut, p_md, notes) -> dict[st
         f"{mk['diffusion_rel_error']:.3g}; the memory force does not enter the engine's "
         "pressure (virial) yet"
     )
+    kernel = _kernel_summary(context)
+    for which, limit in kernel.get("markovian_limit", {}).items():
+        ratio = limit.get("sum_a_tau_over_plateau")
+        if ratio is not None and abs(ratio - 1.0) > MARKOVIAN_LIMIT_TOLERANCE:
+            notes.append(
+                f"memory: the friction of the memory, sum a tau ({which}), is {ratio:.3g} times "
+                "the Green–Kubo plateau: the fit gives a slow tail (or a fast part) a weight the "
+                "plateau does not; a tail beyond the plateau is left out with a shorter "
+                "estimate.friction.fit_max_lag_ps"
+            )
     return {
         "potential": route,
         "n_modes": model.memory.n_modes,
         "relaxation_times_ps": [float(t) for t in model.memory.relaxation_times],
         "markovian": _headline(measured["radial+transverse"], summaries["radial+transverse"]),
         "memory": _headline(measured[MEMORY_VARIANT], summaries[MEMORY_VARIANT]),
-        "kernel": _kernel_summary(context),
+        "kernel": kernel,
         "rows": rows,
     }
 
@@ -860,15 +874,21 @@ def _write_curves(context, md, cg, target, curves, sweep) -> None:
             if vacf_err is not None:
                 g["vacf_error"] = vacf_err
         g.attrs["diffusion_fit_range_ps"] = list(md["D"].fit_range)
-        g = f.create_group("cg")
-        g["r"], g["g"] = cg["rdf"]["r"], cg["rdf"]["g"][0, 0]
-        g["g_error"] = cg["rdf"]["g_error"][0, 0]
-        for name in ("msd", "vacf"):
-            data = cg[name][name]
-            g[f"{name}_t"], g[name] = cg[name]["lag_time"], data[0] if data.ndim > 1 else data
-        fit_cg = cg["summary"].get("diffusion_msd", {}).get("fit_range_ps")
-        if fit_cg is not None:
-            g.attrs["diffusion_fit_range_ps"] = list(fit_cg)
+        runs = [("cg", cg)]
+        markovian = context.folder / MARKOVIAN_FOLDER
+        if (markovian / "observables.h5").is_file():
+            # a memory model's Markovian limit, measured as the model's run (group "cg")
+            runs.append(("cg_markovian", _cg_observables(markovian)))
+        for group, run in runs:
+            g = f.create_group(group)
+            g["r"], g["g"] = run["rdf"]["r"], run["rdf"]["g"][0, 0]
+            g["g_error"] = run["rdf"]["g_error"][0, 0]
+            for name in ("msd", "vacf"):
+                data = run[name][name]
+                g[f"{name}_t"], g[name] = run[name]["lag_time"], data[0] if data.ndim > 1 else data
+            fit = run["summary"].get("diffusion_msd", {}).get("fit_range_ps")
+            if fit is not None:
+                g.attrs["diffusion_fit_range_ps"] = list(fit)
         for key, values in curves.items():
             grp = f.require_group(key)
             for name, value in values.items():
