@@ -241,6 +241,13 @@ def _export(args) -> int:
                 f"interpolation error {p.table_interpolation_error:.2g} (r^2-weighted), "
                 f"{p.table_interpolation_max_error:.2g} of max |f| at most (near r_in)"
             )
+        if p.table_energy_adjusted_points:
+            print(
+                f"  table {p.pair}: the force has {p.table_energy_adjusted_points} local extrema "
+                "on the grid, where U = int f fails LAMMPS's -dE/dr check; U is moved there by at "
+                f"most {p.table_energy_max_adjustment:.2g} (energy units) so that LAMMPS does not "
+                "flag them; the force is the engine's"
+            )
     print(f"  run: {result.shell_command(args.ranks)}")
     if args.run:
         run = run_lammps(result, n_ranks=args.ranks)

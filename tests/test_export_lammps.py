@@ -530,3 +530,56 @@ def test_lammps_run_matches_engine_temperature_and_pressure(tmp_path, monkeypatc
     assert dump.positions.shape == (16, 450, 3)
     assert np.allclose(dump.positions[0], state.positions, atol=1e-8)
     assert np.array_equal(dump.types, state.types)
+
+
+def test_lammps_reads_a_wiggly_force_table_without_a_dE_dr_warning(tmp_path, monkeypatch):
+    """LAMMPS flags a table point whose force lies outside both neighbouring secant slopes of
+    the energy; the exact integral U = ∫f fails that wherever the force has a local extremum (a
+    force-matched or noisy table has many: 278 of 5001 for star_melt_small's model). The export
+    writes the engine's force and the energy closest to ∫f that passes the check: LAMMPS reads
+    it without the warning, U moves by far less than k_BT, and LAMMPS's energy and forces of a
+    state stay the engine's."""
+    from mzdpd.export.lammps.tables import lammps_inconsistent_forces
+
+    rc = 1.0
+    r = np.linspace(0.0, rc, 401)
+    wiggle = 40.0 * (1.0 - r / rc) ** 1.5 + 3.0 * np.sin(60.0 * r) * (1.0 - r / rc)
+    model = CGModel(("W",), (1.0,), (PairInteraction("W", "W", rc, TabulatedForce(r, wiggle)),))
+    engine = DPDEngine(model, integrator="nve", dt=0.005, kT=KT, seed=1)
+    rng = np.random.default_rng(4)
+    n, box = 200, 4.0
+    state = State(
+        rng.uniform(0.0, box, (n, 3)),
+        rng.normal(0.0, 1.0, (n, 3)),
+        np.full(3, box),
+        np.zeros(n, dtype=np.int64),
+    )
+    state = engine.run(state, 100).state
+    ex = export_lammps(model, tmp_path, state=state, kT=KT, dt=0.005, steps=0, seed=1, units="lj")
+    pe_export = ex.pairs[0]
+    # the exact integral would have been flagged at the force's extrema (16 here); U moved by
+    # 1.6e-4 k_BT at most (measured)
+    assert pe_export.table_energy_adjusted_points >= 10
+    assert 0.0 < pe_export.table_energy_max_adjustment < 1e-3 * KT
+    _, t = parse_pair_tables(ex.pair_table_file)[pe_export.table_keyword]
+    assert lammps_inconsistent_forces(t[:, 1], t[:, 2], t[:, 3]).size == 0
+    log = tmp_path / "log.lammps"
+    lmp = open_lammps_library_with_log(log)
+    run_deck(lmp, ex, monkeypatch)
+    u = ex.units
+    m = lmp.get_natoms()
+    ids = np.asarray(lmp.numpy.extract_atom("id"))[:m].copy()
+    f = np.asarray(lmp.numpy.extract_atom("f"))[:m][np.argsort(ids)] / u.force
+    pe = lmp.get_thermo("pe") / u.energy
+    lmp.close()
+    text = log.read_text()
+    assert "PAIR_W_W" in text and "inconsistent with -dE/dr" not in text
+    expected = engine.forces(state)
+    assert np.abs(f - expected).max() < 1e-4 * np.abs(expected).max()
+    assert pe == pytest.approx(engine.run(state, 0).thermo.potential_energy[0], rel=1e-6)
+
+
+def open_lammps_library_with_log(log):
+    from mzdpd.export.lammps import open_lammps_library
+
+    return open_lammps_library(("-log", str(log), "-screen", "none"))

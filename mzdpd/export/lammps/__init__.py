@@ -38,7 +38,12 @@ section is written with ``N n RSQ r_in r_c``, n = N points uniform in r² from t
 r_in to the pair cutoff r_c, so that LAMMPS uses the written values without splining them
 (``match``). At every grid point the force is the built-in engine's own tabulated force
 (:meth:`CGModel.tabulate`, linear in r between its points) and the energy is its exact integral
-U(r) = ∫_r^{r_c} f(s) ds, so U(r_c) = 0 and U = ∫f to rounding. One exception: LAMMPS
+U(r) = ∫_r^{r_c} f(s) ds, so U(r_c) = 0 and U = ∫f to rounding, except where the sampled force
+has a local extremum: there the exact integral fails LAMMPS's check of f against the secant
+slopes of U ("N of M force values in table ... are inconsistent with -dE/dr"; 278 of 5001 for
+star_melt_small's model), and U takes the secant slopes closest to ∫f that pass it
+(:func:`~mzdpd.export.lammps.tables.check_consistent_energy`; U moves by ~1e-6 k_BT for that
+model, reported as ``table_energy_max_adjustment``). One exception for the force: LAMMPS
 interpolates f/r (not f) linearly in r², and on the first interval [r_in, r_1] of a soft core
 f/r ∝ 1/r changes by r_1/r_in ≈ 100×, so the chord would overshoot the force up to ~50 f(0); the
 first point is written as f(r_1) r_in/r_1, which makes f = f(r_1) r/r_1 there (bounded, no

@@ -240,6 +240,8 @@ def _pair_export(model: CGModel, row: int, section, friction, u) -> PairExport:
         gamma_perp=friction.gamma_perp,
         s=friction.s,
         s_perp=friction.s_perp,
+        table_energy_adjusted_points=None if section is None else section.energy_adjusted_points,
+        table_energy_max_adjustment=None if section is None else section.energy_max_adjustment,
     )
 
 

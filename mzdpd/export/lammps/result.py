@@ -30,6 +30,10 @@ class PairExport:
     gamma_perp: float
     s: float  # LAMMPS weight exponent, = mzdpd exponent / 2
     s_perp: float
+    #: points where U = ∫f alone would fail LAMMPS's −dE/dr check (the force's local extrema),
+    #: and the largest change of U that passing it took (LAMMPS energy units)
+    table_energy_adjusted_points: int | None = None
+    table_energy_max_adjustment: float | None = None
 
 
 @dataclass(frozen=True)
