@@ -585,3 +585,25 @@ def test_time_block_error_of_D_covers_collective_motion_the_subsets_miss():
         subset_hits += abs(fit.D - truth) < fit.D_error
     assert block_hits / trials > 0.55
     assert subset_hits / trials < 0.45
+
+
+def test_validation_says_when_the_md_is_too_short_for_D_or_P():
+    """A D_MD of relative error above 5 %, one from fewer than 2 time blocks, and an MD pressure
+    whose blocking found no plateau each get a note; a precise D and P get none."""
+    from mzdpd.analysis import DiffusionBlocks
+    from mzdpd.pipeline.stages.validate import md_length_notes
+    from mzdpd.validation.metrics import DiffusionMetric
+
+    def md(value, error, n_blocks):
+        blocks = DiffusionBlocks(np.full(n_blocks, value), 64.0, (8.0, 32.0), error, error)
+        return {"D": DiffusionMetric(value, error, fit_range=(8.0, 32.0)), "D_blocks": blocks}
+
+    good_p = {"pressure": {"mean": 4.8, "error": 0.02, "plateau": True, "n_blocks": 200}}
+    assert md_length_notes(md(0.0035, 0.0001, 3), good_p) == []
+    notes = md_length_notes(md(0.0035, 0.0006, 3), good_p)
+    assert len(notes) == 1 and "too short for D" in notes[0] and "17%" in notes[0]
+    notes = md_length_notes(md(0.0035, 0.0001, 1), good_p)
+    assert len(notes) == 1 and "1 time block(s)" in notes[0]
+    short_p = {"pressure": {"mean": 4.8, "error": 0.02, "plateau": False, "n_blocks": 4}}
+    notes = md_length_notes(md(0.0035, 0.0001, 3), short_p)
+    assert len(notes) == 1 and notes[0].startswith("P_MD") and "lower bound" in notes[0]

@@ -130,7 +130,7 @@ def run(context) -> dict[str, Any]:
             f"D_MD is fitted up to {md['D'].fit_range[1]:.3g} ps, D_CG up to "
             f"{0.8 * md_lag_ps:.3g} ps: the MD trajectory is too short for the CG lags"
         )
-    notes += _md_length_notes(md, sp)
+    notes += md_length_notes(md, sp)
     summary = cg["summary"]
     rdf_err = rdf_error(
         r,
@@ -287,7 +287,7 @@ def run(context) -> dict[str, Any]:
 D_RELATIVE_ERROR_NOTE = 0.05
 
 
-def _md_length_notes(md: dict[str, Any], sp: dict[str, Any]) -> list[str]:
+def md_length_notes(md: dict[str, Any], sp: dict[str, Any]) -> list[str]:
     """Notes where the MD is too short for a headline quantity's error bar: D_MD of relative
     error above 5 % or from fewer than 2 independent time blocks, a pressure series whose
     blocking found no plateau."""
