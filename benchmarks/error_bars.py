@@ -28,6 +28,19 @@ Reproduce (3 seeds of star_melt_small with a 50 ps equilibration; ~3 min per see
     nice python benchmarks/error_bars.py configs/star_melt_small.toml --seeds 1 2 3 \\
         --equilibration-steps 10000 --out benchmarks/out/error_bars
 
+Measured 2026-12-17 (5 seeds of star_melt_small, 50 ps equilibration, 200 ps NVE; loaded
+2-core machine, ~3 min per seed):
+
+* D_MD = 0.00373 ± 0.00034, 0.00308 ± 0.00057, 0.00299 ± 0.00070, 0.00362 ± 0.00023,
+  0.00387 ± 0.00073 nm²/ps (3 time blocks of 63.9 ps; the fit over 8–32 ps): χ² = 1.89 for
+  4 dof, worst pair 0.98 σ, covered. With the particle-subset errors (± 0.00015–0.00023):
+  χ² = 20.2 for 4 dof, worst pair 3.8 σ, not covered.
+* P_MD = 4.839 ± 0.019, 4.843 ± 0.021, 4.889 ± 0.022, 4.875 ± 0.022, 4.836 ± 0.022 kJ mol⁻¹
+  nm⁻³ (blocking: the 1 ps samples are uncorrelated): χ² = 4.90 for 4 dof, worst pair 1.7 σ,
+  covered (10 fixed blocks: χ² = 3.96).
+* T_NVE = 119.85, 119.43, 119.63, 120.27, 119.59 K (± 0.15 each; nominal 120.27 K); the NVE
+  start's E* has an error of 8–9 kJ/mol (≈ 0.4 K) from the 25 ps of equilibration it averages.
+
 The scene is copied with the seed (and any step override) into each run folder; runs already
 finished there are reused (the pipeline's stage cache), so a rerun only measures.
 """

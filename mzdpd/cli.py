@@ -243,8 +243,9 @@ def _export(args) -> int:
             )
         if p.table_energy_adjusted_points:
             print(
-                f"  table {p.pair}: the force has {p.table_energy_adjusted_points} local extrema "
-                "on the grid, where U = int f fails LAMMPS's -dE/dr check; U is moved there by at "
+                f"  table {p.pair}: the force has {p.table_energy_adjusted_points} local "
+                f"{'extremum' if p.table_energy_adjusted_points == 1 else 'extrema'} on the grid, "
+                "where U = int f fails LAMMPS's -dE/dr check; U is moved there by at "
                 f"most {p.table_energy_max_adjustment:.2g} (energy units) so that LAMMPS does not "
                 "flag them; the force is the engine's"
             )
