@@ -194,7 +194,7 @@ def run(context) -> dict[str, Any]:
             f"D_MD is fitted up to {md['D'].fit_range[1]:.3g} ps, D_CG up to "
             f"{0.8 * md_lag_ps:.3g} ps: the MD trajectory is too short for the CG lags"
         )
-    notes += _md_length_notes(md, sp)
+    notes += md_length_notes(md, sp)
     summary = cg["summary"]
     p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}
     measured = _measure(cg, md, target, r_cut, p_md)
@@ -639,7 +639,7 @@ def validation_of_model(model_path) -> dict[str, Any] | None:
 D_RELATIVE_ERROR_NOTE = 0.05
 
 
-def _md_length_notes(md: dict[str, Any], sp: dict[str, Any]) -> list[str]:
+def md_length_notes(md: dict[str, Any], sp: dict[str, Any]) -> list[str]:
     """Notes where the MD is too short for a headline quantity's error bar: D_MD of relative
     error above 5 % or from fewer than 2 independent time blocks, a pressure series whose
     blocking found no plateau."""
