@@ -40,7 +40,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -245,11 +245,12 @@ def match_pressure_ramp(
     n_sigma: float = 3.0,
     g_floor: float = 1e-3,
     smooth_window: int = 7,
-    log=None,
+    log: Callable[[str], None] | None = None,
 ) -> PressureMatchResult:
     """The ramp route (module docstring) from the structural model ``model``. ``target_g`` and
     ``target_g_error`` are (T, T, n) (or (n,) for one type) on the bin centres ``target_r``;
-    ``relaxation`` multiplies the Newton step of A; iteration k uses ``seed + k``."""
+    ``relaxation`` multiplies the Newton step of A; iteration k uses ``seed + k``; ``log``
+    gets one line per run."""
     r = np.asarray(target_r, dtype=np.float64)
     g_t = np.asarray(target_g, dtype=np.float64)
     ge_t = np.asarray(target_g_error, dtype=np.float64)
