@@ -568,6 +568,11 @@ def run_potential(context) -> dict[str, Any]:
             'estimate.potential = "best" needs the engine runs of a dynamics workflow; the '
             "static workflow has none: name a route (bi, ibi or fm)"
         )
+    if est.pressure.route != "none":
+        raise EstimatorError(
+            f'estimate.pressure.route = "{est.pressure.route}" needs the engine runs of a '
+            'dynamics workflow; the static workflow has none: set it to "none"'
+        )
     tables = {}
     for route in est.routes:
         for (a, b), table in load_potentials(context.input(route) / POTENTIAL_FILE).items():
