@@ -15,6 +15,7 @@ from mzdpd.config import ConfigError, parse_scene
 from mzdpd.dpd.engine import DPDEngine, State
 from mzdpd.estimators import EstimatorError
 from mzdpd.estimators.ibi.pressure_matching import (
+    corrected_model,
     match_pressure_ramp,
     measure_model,
     ramp_pressure_slope,
@@ -40,13 +41,12 @@ def test_slope_is_the_ramp_virial_of_a_frozen_configuration():
     configuration by A/(3 V r_c) Σ_{pairs r < r_c} r, which the slope formula gives from that
     configuration's g(r) up to the binning."""
     from mzdpd.analysis import RadialDistribution
-    from mzdpd.estimators.ibi.pressure_matching import _with_correction
 
     model = gw_model()
     state = State.random(model, [192], 4.0, 1.0, 3)
     state = DPDEngine(model, integrator="shardlow", dt=0.02, kT=1.0, seed=1).run(state, 200).state
     amplitude = 0.7
-    ramped = _with_correction(model, amplitude, {})
+    ramped = corrected_model(model, amplitude)
     p0, p1 = (
         DPDEngine(m, integrator="shardlow", dt=0.02, kT=1.0, seed=1)
         .run(state, 0)

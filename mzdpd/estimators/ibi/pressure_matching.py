@@ -52,8 +52,10 @@ from mzdpd.estimators.rdf import EstimatorError
 from mzdpd.model.cgmodel import CGModel, TabulatedForce
 
 __all__ = [
+    "MeasuredRun",
     "PressureMatchResult",
     "PressureMatchStep",
+    "corrected_model",
     "match_pressure_ramp",
     "measure_model",
     "ramp_pressure_slope",
@@ -113,7 +115,11 @@ class PressureMatchResult:
 
 
 @dataclass(frozen=True, eq=False)
-class _Measured:
+class MeasuredRun:
+    """What :func:`measure_model` measured: mean conservative pressure and its block error
+    (kJ mol⁻¹ nm⁻³), g and its errors (T, T, n), beads per type, the volume (nm³) and the
+    final state."""
+
     pressure: float
     pressure_error: float
     g: np.ndarray  # (T, T, n)
@@ -174,7 +180,7 @@ def measure_model(
     interval: int = 10,
     seed: int = 0,
     n_blocks: int = 5,
-) -> _Measured:
+) -> MeasuredRun:
     """One engine run of ``model`` from ``state``: mean conservative pressure with its block
     error, g(r) of every type pair in ``n_bins`` equal bins on [0, ``r_max``], the final state."""
     engine = DPDEngine(model, integrator=integrator, dt=dt, kT=kT, seed=seed)
@@ -191,7 +197,7 @@ def measure_model(
     blocks = np.array([b.mean() for b in np.array_split(p, n_blocks) if b.size])
     p_err = float(np.std(blocks, ddof=1) / math.sqrt(blocks.size)) if blocks.size > 1 else math.nan
     counts = np.bincount(np.asarray(run.state.types), minlength=len(model.bead_types))
-    return _Measured(
+    return MeasuredRun(
         float(p.mean()),
         p_err,
         np.array(res.g),
@@ -202,13 +208,16 @@ def measure_model(
     )
 
 
-def _with_correction(
-    model: CGModel, amplitude: float, corrections: dict[str, tuple[np.ndarray, np.ndarray]]
+def corrected_model(
+    model: CGModel,
+    amplitude: float,
+    corrections: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> CGModel:
     """``model`` with the ramp force A/r_c on every pair and the IBI force corrections
     (``corrections[pair name]`` = (grid, δf)) added to the conservative force, on the union of
     the pair's own table points below r_c and the correction grid."""
     pairs = []
+    corrections = corrections or {}
     for p in model.pairs:
         rc = p.cutoff
         grid, df = corrections.get(p.name, (np.array([0.0, rc]), np.zeros(2)))
@@ -295,7 +304,7 @@ def match_pressure_ramp(
             name: (grids[name][0], force_from_potential(grids[name][0], u))
             for name, u in potential.items()
         }
-        current = _with_correction(model, amplitude, corrections)
+        current = corrected_model(model, amplitude, corrections)
         m = measure_model(
             current,
             state,
