@@ -129,12 +129,14 @@ def _pressure_route(context, notes: list[str]) -> dict[str, Any]:
             f"{record['volume_pressure']:.4g} kJ/mol/nm^3 fitted to P_MD at this state point "
             "(no force; the compressibility is the pair model's, not the MD's)"
         )
+    elif record.get("message"):
+        notes.append(record["message"])
     else:
         notes.append(
             f"pressure: the model has a pressure ramp A (1 - r/r_c), A = "
-            f"{record['amplitude']:.4g} kJ/mol ({record['status']}); the variant runs use the "
-            "uncorrected potentials"
+            f"{record['amplitude']:.4g} kJ/mol ({record['status']})"
         )
+    notes.append("pressure: the variant runs use the models without the pressure correction")
     notes.append(
         "compressibility: not compared (a Kirkwood-Buff integral of the RDF of so few beads "
         "in a finite box is not a reliable estimate)"
