@@ -109,7 +109,7 @@ def test_dissipative_random_pressure_vanishes_as_dt_shrinks():
         artefact[dt] = block_average((th.pressure - th.pressure_conservative)[1:])
     big, big_err = artefact[0.04]
     small, small_err = artefact[0.01]
-    assert big > 4.0 * big_err
-    assert abs(small) < 4.0 * small_err + 0.1 * big
-    assert abs(small) < 0.25 * big
-    assert math.isfinite(small_err)
+    assert math.isfinite(small_err) and math.isfinite(big_err)
+    assert big > 4.0 * big_err  # a real artefact at the large step
+    assert abs(small) < 4.0 * small_err  # none beyond the noise at the small one
+    assert big - small > 4.0 * math.hypot(big_err, small_err)  # and it shrank
