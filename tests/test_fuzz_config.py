@@ -225,8 +225,25 @@ def _check_lines(err: ConfigError, source: str, data: Any = None) -> list[tuple]
     return named
 
 
+_FUZZ_ROOT: list[Path] = []
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _fuzz_folder(tmp_path_factory):
+    """Every example's scene goes below one pytest temporary folder (pytest keeps the last
+    three runs' and removes older ones): a folder per example in /tmp itself left 13 000
+    behind."""
+    _FUZZ_ROOT.append(tmp_path_factory.mktemp("fuzz"))
+    yield
+    _FUZZ_ROOT.pop()
+
+
+def _fuzz_root() -> Path:
+    return _FUZZ_ROOT[-1]
+
+
 def _load(text: str | bytes, name: str = "scene.toml") -> tuple[Path, Scene | ConfigError]:
-    folder = Path(tempfile.mkdtemp(prefix="mzdpd-fuzz-"))
+    folder = Path(tempfile.mkdtemp(prefix="scene-", dir=_fuzz_root()))
     path = folder / name
     if isinstance(text, str):
         path.write_text(text, encoding="utf-8")
@@ -541,7 +558,7 @@ def test_check_on_mutated_scenes_exits_0_or_2_with_one_line(base, draw):
     for _ in range(draw.draw(st.integers(1, 3))):
         path = draw.draw(st.sampled_from(_paths(data)))
         _set(data, path, draw.draw(_TREE))
-    folder = Path(tempfile.mkdtemp(prefix="mzdpd-fuzz-"))
+    folder = Path(tempfile.mkdtemp(prefix="scene-", dir=_fuzz_root()))
     scene = folder / "scene.toml"
     scene.write_text(to_toml(data), encoding="utf-8")
     code, out, err = _check_cli(scene)
