@@ -11,6 +11,7 @@ import math
 import h5py
 import numpy as np
 import pytest
+from scipy.linalg import expm
 
 from mzdpd.estimators.friction import friction_from_h5md
 from mzdpd.estimators.memory_kernel import (
@@ -21,6 +22,7 @@ from mzdpd.estimators.memory_kernel import (
     write_memory_kernel,
 )
 from mzdpd.io.h5md import H5MDWriter
+from mzdpd.model.memory_modes import mode_friction, oscillator_drift, slot_amplitudes
 
 RC, KT = 1.0, 2.5
 N_BINS = 4
@@ -35,12 +37,18 @@ def amplitudes_two_modes(r: np.ndarray) -> dict[str, list[np.ndarray]]:
     }
 
 
-def write_ou_pairs(path, taus, amplitudes, *, n_pairs=120, n_frames=4000, dt=0.01, seed=3):
+def write_ou_pairs(
+    path, taus, amplitudes, *, n_pairs=120, n_frames=4000, dt=0.01, seed=3, frequencies=None
+):
     """Static bead pairs (2p, 2p + 1) at distances r ∈ [0.05, 0.95) nm whose pair force is
     m(r) e + Σ_k ζ_k, each ζ_k an exact Ornstein–Uhlenbeck process with decay time τ_k and
     variance k_BT a∥k(r) along e, k_BT a⊥k(r) per transverse component: then
-    K∥ = Σ a∥k e^{−t/τ_k} and K⊥ = Σ a⊥k e^{−t/τ_k} exactly. Written as the mapping does:
-    particles/trajectory positions and pair_forces/ at the same steps. Returns r."""
+    K∥ = Σ a∥k e^{−t/τ_k} and K⊥ = Σ a⊥k e^{−t/τ_k} exactly. A mode with a frequency ω_k > 0
+    is instead b·s, s the exact 2-D OU process of its embedding (drift
+    :func:`oscillator_drift`, b² = :func:`slot_amplitudes` of a and the sine amplitude c in
+    ``amplitudes(r)["sine_" + X]``), so K_k = e^{−t/τ}(a cos ωt + c sin ωt/(ωτ)). Written as
+    the mapping does: particles/trajectory positions and pair_forces/ at the same steps.
+    Returns r."""
     rng = np.random.default_rng(seed)
     r = np.linspace(0.05, 0.95, n_pairs, endpoint=False) + 0.9 / n_pairs * rng.uniform(size=n_pairs)
     e = rng.normal(size=(n_pairs, 3))
@@ -55,20 +63,39 @@ def write_ou_pairs(path, taus, amplitudes, *, n_pairs=120, n_frames=4000, dt=0.0
     pos[1::2] = base
     pairs = np.stack([np.arange(0, 2 * n_pairs, 2), np.arange(1, 2 * n_pairs, 2)], axis=1)
     amp = amplitudes(r)
+    omegas = np.zeros(len(taus)) if frequencies is None else np.asarray(frequencies, float)
     sigma = []  # (P, 3) std of each mode in the pair frame
+    oscillators = {}  # mode k with ω_k > 0: couplings b (2, P, 3), one-step M, noise factor L
     for k in range(len(taus)):
         a_par, a_perp = amp["parallel"][k], amp["perpendicular"][k]
         sigma.append(np.sqrt(KT * np.stack([a_par, a_perp, a_perp], axis=1)))
+        if omegas[k] > 0.0:
+            bp = slot_amplitudes(a_par, amp["sine_parallel"][k])
+            bt = slot_amplitudes(a_perp, amp["sine_perpendicular"][k])
+            b = np.sqrt(KT * np.array([np.stack([bp[s], bt[s], bt[s]], axis=1) for s in (0, 1)]))
+            drift, _ = oscillator_drift(taus[k], omegas[k])
+            m = expm(drift * dt)
+            oscillators[k] = (b, m, np.linalg.cholesky(np.eye(2) - m @ m.T))
     q = [math.exp(-dt / tau) for tau in taus]
     zeta = [s * rng.normal(size=s.shape) for s in sigma]  # stationary start
+    aux = {k: rng.normal(size=(2, n_pairs, 3)) for k in oscillators}  # N(0, 1): stationary
     mean_force = (10.0 * (1.0 - r))[:, None] * e
     with H5MDWriter(path, n_particles=2 * n_pairs, box=np.full(3, 40.0), group="trajectory",
                     store=("position",)) as wr:  # fmt: skip
         for t in range(n_frames):
             if t:
                 for k in range(len(taus)):
+                    if k in oscillators:
+                        _, m, chol = oscillators[k]
+                        xi = rng.normal(size=aux[k].shape)
+                        aux[k] = np.einsum("ab,b...->a...", m, aux[k]) + np.einsum(
+                            "ab,b...->a...", chol, xi
+                        )
+                        continue
                     kick = math.sqrt(1.0 - q[k] ** 2) * sigma[k] * rng.normal(size=sigma[k].shape)
                     zeta[k] = q[k] * zeta[k] + kick
+            for k, (b, _, _) in oscillators.items():
+                zeta[k] = (b * aux[k]).sum(0)
             local = sum(zeta)
             force = mean_force + np.einsum("pa,pax->px", local, frame_axes)
             wr.append(10 * t, t * dt, pos)
@@ -157,13 +184,106 @@ def one_mode(path, tau, n_pairs=60, n_frames=1500):
     )
 
 
-def test_mode_selection_picks_one_mode_on_one_mode_data(tmp_path):
+@pytest.mark.parametrize("oscillatory", [False, True])
+def test_mode_selection_picks_one_mode_on_one_mode_data(tmp_path, oscillatory):
+    """One exponential mode: one exponential mode is chosen, also when oscillatory modes are
+    allowed (a damped oscillation has more parameters, and is not needed)."""
     path = tmp_path / "one.h5md"
     one_mode(path, 0.1)
-    res = PairMemoryKernel(RC, N_BINS, KT, 50, max_modes=3, n_blocks=8).compute(path, warn=False)
+    res = PairMemoryKernel(
+        RC, N_BINS, KT, 50, max_modes=3, n_blocks=8, oscillatory=oscillatory
+    ).compute(path, warn=False)
     assert res.sampling_resolved and res.fit.n_modes == 1, res.fit.candidate_chi2_reduced
+    assert res.fit.n_oscillatory == 0 and res.fit.frequency[0] == 0.0
     assert abs(res.fit.tau[0] - 0.1) < 3 * res.fit.tau_error[0]
     assert not any("too coarse" in w for w in res.warnings)
+    if oscillatory:  # the oscillatory candidates were tried
+        assert res.fit.candidate_oscillatory.max() >= 1
+
+
+TAU_OSC, OMEGA_OSC = 0.06, 20.0  # ps, rad/ps: the kernel overshoots below zero at ~0.1 ps
+
+
+def amplitudes_oscillatory(r: np.ndarray) -> dict[str, list[np.ndarray]]:
+    """A damped oscillation (c = 0.6 a ∥, 0.2 a ⊥) and a slow positive tail."""
+    a_par, a_perp = 500.0 * (1.2 - r), 250.0 * (1.1 - r)
+    return {
+        "parallel": [a_par, 30.0 * (0.4 + r)],
+        "perpendicular": [a_perp, 20.0 * (1.3 - r)],
+        "sine_parallel": [0.6 * a_par, 0.0 * r],
+        "sine_perpendicular": [0.2 * a_perp, 0.0 * r],
+    }
+
+
+def test_oscillatory_mode_recovered_within_errors(tmp_path):
+    """A kernel with an oscillatory mode (ω = 20 rad/ps, τ = 0.06 ps) and an exponential tail
+    (0.3 ps): no sum of positive exponentials fits it; the fit with oscillatory modes picks one
+    oscillatory and one exponential mode and recovers τ, ω, a, c and Σ a τ within errors."""
+    path = tmp_path / "osc.h5md"
+    r = write_ou_pairs(
+        path,
+        (TAU_OSC, TAU_SLOW),
+        amplitudes_oscillatory,
+        frequencies=(OMEGA_OSC, 0.0),
+        n_frames=3000,
+    )
+    res = PairMemoryKernel(RC, N_BINS, KT, 80, max_modes=2, oscillatory=True).compute(
+        path, warn=False
+    )
+    fit = res.fit
+    assert fit.n_modes == 2 and fit.n_oscillatory == 1, (
+        fit.candidate_modes,
+        fit.candidate_oscillatory,
+        fit.candidate_chi2_reduced,
+    )
+    # the exponential-only candidates cannot follow the overshoot
+    exp_only = fit.candidate_oscillatory == 0
+    assert fit.candidate_chi2_reduced[exp_only].min() > 5.0
+    assert fit.chi2_reduced < 1.5
+    osc = int(np.flatnonzero(fit.frequency > 0)[0])
+    tail = 1 - osc
+    for value, error, truth in (
+        (fit.tau[osc], fit.tau_error[osc], TAU_OSC),
+        (fit.frequency[osc], fit.frequency_error[osc], OMEGA_OSC),
+        (fit.tau[tail], fit.tau_error[tail], TAU_SLOW),
+    ):
+        assert abs(value - truth) < 3.5 * error and abs(value / truth - 1) < 0.1, (
+            value,
+            error,
+            truth,
+        )
+    truth = amplitudes_oscillatory(r)
+    for name in ("parallel", "perpendicular"):
+        a_true = bin_true(r, truth[name][0])
+        c_true = bin_true(r, truth[f"sine_{name}"][0])
+        a_fit = getattr(fit, f"amplitude_{name}")[osc]
+        a_err = getattr(fit, f"amplitude_{name}_error")[osc]
+        c_fit = getattr(fit, f"sine_amplitude_{name}")[osc]
+        c_err = getattr(fit, f"sine_amplitude_{name}_error")[osc]
+        assert np.all(np.abs(a_fit - a_true) < 4 * a_err), (name, a_fit, a_true, a_err)
+        assert np.all(np.abs(c_fit - c_true) < 4 * c_err), (name, c_fit, c_true, c_err)
+        assert np.all(np.abs(c_fit) <= a_fit * (1 + 1e-12))
+        # the Markovian limit: Σ τ (a + c)/(1 + ω²τ²) of the generating modes
+        gamma_true = bin_true(
+            r,
+            mode_friction(TAU_OSC, OMEGA_OSC, truth[name][0], truth[f"sine_{name}"][0])
+            + mode_friction(TAU_SLOW, 0.0, truth[name][1]),
+        )
+        mk, mk_err = getattr(fit, f"markovian_{name}"), getattr(fit, f"markovian_{name}_error")
+        assert np.all(np.abs(mk - gamma_true) < 4 * mk_err), (name, mk, gamma_true, mk_err)
+    # the fitted kernel goes below zero, as the data do
+    k = fit.kernel(res.r_mean, res.lag_time)
+    assert k.min() < 0.0 and res.kernel_parallel.min() < 0.0
+    # the fit as a model's memory: the same kernel (oscillatory modes carried)
+    modes = fit.memory_modes("A", "A", res.r_mean)
+    np.testing.assert_array_equal(modes.frequencies, fit.frequency)
+    k_model = modes.kernel(modes.pairs[0], res.r_mean, res.lag_time, cutoff=RC)
+    np.testing.assert_allclose(k_model, k, rtol=1e-9, atol=1e-9 * np.abs(k).max())
+    # and the file keeps ω and the sine amplitudes
+    back = read_memory_kernel(write_memory_kernel(res, tmp_path / "osc_kernel.h5"))
+    np.testing.assert_array_equal(back.fit.frequency, fit.frequency)
+    np.testing.assert_array_equal(back.fit.sine_amplitude_parallel, fit.sine_amplitude_parallel)
+    np.testing.assert_allclose(back.fit.kernel(res.r_mean, res.lag_time), k)
 
 
 def test_coarse_frames_are_reported(tmp_path):
@@ -226,6 +346,15 @@ def test_file_round_trip_with_units(two_modes, tmp_path):
         assert f["kernel_parallel"].attrs["unit"] == "amu ps-2"
         assert f["fit/tau"].attrs["unit"] == "ps"
         assert f["fit/markovian_parallel"].attrs["unit"] == "amu ps-1"
+    # a file written before oscillatory modes: read with ω = 0 and no sine amplitudes
+    with h5py.File(out, "a") as f:
+        for name in [n for n in f["fit"] if n.startswith("sine_") or n.startswith("frequency")]:
+            del f[f"fit/{name}"]
+    old = read_memory_kernel(out)
+    assert np.all(old.fit.frequency == 0.0) and np.all(old.fit.sine_amplitude_parallel == 0.0)
+    np.testing.assert_array_equal(
+        old.fit.kernel(res.r_mean, res.lag_time), res.fit.kernel(res.r_mean, res.lag_time)
+    )
     with pytest.raises(ValueError, match="not a memory-kernel file"):
         with h5py.File(tmp_path / "other.h5", "w"):
             pass

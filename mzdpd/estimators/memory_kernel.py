@@ -25,31 +25,42 @@ tail of ~5 % of K(0) for picoseconds, and its integral time at Δt_s = 0.05 ps, 
 decay over 0.05 ps). The kernel is resolved when Δt_s ≤ τ_F/5 (``COARSE_SAMPLING_RATIO``);
 τ_F of the pair-averaged kernel (the smaller of ∥ and ⊥) decides the warning.
 
-**Representation.** K_X(r, t) ≈ Σ_k a_Xk(r) e^{−t/τ_k}, decay times τ_k shared by every r and
-both X, amplitudes a_Xk(r) ≥ 0 smooth in r: each profile is a non-negative combination of
-cubic B-splines on the occupied range of bin radii, a_Xk(r) = Σ_m c_Xkm B_m(r), c ≥ 0 (a
-B-spline sum with non-negative coefficients is non-negative; the number of basis functions
-sets the smoothness). For fixed τ the c follow from non-negative least squares (NNLS)
-weighted by the kernel's block errors; the τ are fitted on top (variable projection: greedy
-start from a log grid, then a Nelder–Mead polish of log τ). Errors of τ, a and Σ a τ are
-jackknife errors over the error blocks (refit leaving one block out, from the full fit).
+**Representation.** K_X(r, t) ≈ Σ_k K_Xk(r, t), each mode exponential, a_Xk(r) e^{−t/τ_k}, or
+with ``oscillatory`` also damped-oscillatory, e^{−t/τ_k}[a_Xk(r) cos ω_k t + c_Xk(r) sin(ω_k t)/
+(ω_k τ_k)] with |c| ≤ a (the valid kernels of a 2-D Ornstein–Uhlenbeck embedding, see
+:mod:`mzdpd.model.memory_modes`; a kernel that overshoots below zero needs them). (τ_k, ω_k)
+are shared by every r and both X, amplitudes smooth in r: each profile is a non-negative
+combination of cubic B-splines on the occupied range of bin radii, a_Xk(r) = Σ_m c_Xkm B_m(r),
+c ≥ 0 (a B-spline sum with non-negative coefficients is non-negative; the number of basis
+functions sets the smoothness). An oscillatory mode is two such profiles p, q ≥ 0 on the edge
+kernels e^{−t/τ}(cos ωt ± sin ωt/(ωτ)), a = p + q, c = p − q, so |c| ≤ a holds everywhere. For
+fixed (τ, ω) the coefficients follow from non-negative least squares (NNLS) weighted by the
+kernel's block errors; τ and ω are fitted on top (variable projection: greedy start from a log
+grid of τ (and of ω), then a Nelder–Mead polish of log τ, log ω). Errors of τ, ω, a, c and
+Σ a τ are jackknife errors over the error blocks (refit leaving one block out, from the full
+fit).
 
-**Mode selection.** For n = 1 … ``max_modes`` modes, χ²(n) = Σ ((K − fit)/σ)² over the fitted
-lags and bins of both components, dof(n) = N − n (1 + 2M) (n decay times, 2M coefficients per
-mode, N data points). The chosen n is the fewest modes with
-χ²(n)/dof(n) ≤ s (1 + n_σ √(2/dof(n))), n_σ = ``selection_sigma`` (3), s = max(1, the smallest
-χ²/dof of all n): the fewest modes consistent with the block errors, the errors first scaled
-by the Birge ratio √s of the best fit when even that is above 1 (a kernel that is not exactly
-a sum of exponentials). An information criterion (BIC) picked a spurious third mode on
-two-mode data: the kernel's noise is correlated between lags, so an extra mode lowers χ²
-by far more than the p ln N an independent-noise criterion charges.
+**Mode selection.** Candidates: for n = 1 … ``max_modes`` the best n exponential modes and,
+with ``oscillatory``, the best n modes of either kind (each added greedily). χ² = Σ ((K −
+fit)/σ)² over the fitted lags and bins of both components, dof = N − p, p = (n + n_osc)(1 + 2M)
+parameters (a τ and M coefficients per component per mode; an oscillatory mode has an ω and
+twice the coefficients), N data points. The chosen candidate has the fewest parameters, then
+the fewest oscillatory modes, among those with χ²/dof ≤ s (1 + n_σ √(2/dof)), n_σ =
+``selection_sigma`` (3), s = max(1, the smallest χ²/dof of all candidates): the simplest model
+consistent with the block errors, the errors first scaled by the Birge ratio √s of the best fit
+when even that is above 1 (a kernel that is not exactly a sum of modes). An information
+criterion (BIC) picked a spurious third mode on two-mode data: the kernel's noise is
+correlated between lags, so an extra mode lowers χ² by far more than the p ln N an
+independent-noise criterion charges.
 
-**Markovian limit.** γ_X^fit(r) = ∫₀^∞ K_X dt = Σ_k a_Xk(r) τ_k, compared with the Green–Kubo
-plateau γ_X(r) where one was reached (a warning names the bins where they differ by more
-than 3 combined errors). The trapezoid sum of a mode, a Δt (1 + q)/(2(1 − q)), q = e^{−Δt/τ},
-exceeds a τ by (Δt/τ)²/12 only, so a resolved kernel (Δt_s ≤ τ_F/5) compares within 0.4 %.
+**Markovian limit.** γ_X^fit(r) = ∫₀^∞ K_X dt = Σ_k τ_k (a_Xk + c_Xk)/(1 + ω_k²τ_k²), compared
+with the Green–Kubo plateau γ_X(r) where one was reached (a warning names the bins where they
+differ by more than 3 combined errors). The trapezoid sum of an exponential mode,
+a Δt (1 + q)/(2(1 − q)), q = e^{−Δt/τ}, exceeds a τ by (Δt/τ)²/12 only, so a resolved
+kernel (Δt_s ≤ τ_F/5) compares within 0.4 %.
 A kernel with a negative tail (real dynamics: the plateau problem, docs/design.md §5) cannot be
-represented by positive modes; restrict the fit to the lags before the decay (``fit_max_lag``).
+represented by positive exponential modes: allow oscillatory ones, or restrict the fit to the
+lags before the decay (``fit_max_lag``).
 
 Units: nm, ps, amu, kJ/mol. Kernels amu ps⁻², friction amu ps⁻¹, τ ps.
 """
@@ -70,6 +81,7 @@ from mzdpd.estimators.friction import FrictionResult, GreenKuboFriction, GreenKu
 from mzdpd.estimators.friction.common import friction_dataset
 from mzdpd.io.atomic import atomic_h5
 from mzdpd.io.h5md import read_h5md, read_pair_forces
+from mzdpd.model.memory_modes import MemoryModes, PairMemoryModes, mode_kernel
 
 __all__ = [
     "COARSE_SAMPLING_RATIO",
@@ -87,6 +99,8 @@ __all__ = [
 COARSE_SAMPLING_RATIO = 5.0
 #: Log-spaced decay times tried for each new mode (the greedy start of the τ fit).
 TAU_GRID_POINTS = 32
+#: Log-spaced angular frequencies tried with each τ for a new oscillatory mode.
+OMEGA_GRID_POINTS = 10
 #: Disagreement (in combined errors) between Σ a τ and the plateau γ that is reported.
 MARKOVIAN_SIGMA = 3.0
 FILE_FORMAT = "mzdpd-pair-memory-kernel"
@@ -147,25 +161,85 @@ class MemoryKernelFit:
     fit_lags: int
     n_data: int
     tau_bounds: tuple[float, float] = (math.nan, math.nan)
+    frequency: np.ndarray | None = None
+    frequency_error: np.ndarray | None = None
+    sine_amplitude_parallel: np.ndarray | None = None
+    sine_amplitude_parallel_error: np.ndarray | None = None
+    sine_amplitude_perpendicular: np.ndarray | None = None
+    sine_amplitude_perpendicular_error: np.ndarray | None = None
+    sine_coefficients_parallel: np.ndarray | None = None
+    sine_coefficients_perpendicular: np.ndarray | None = None
+    candidate_oscillatory: np.ndarray | None = None
+    frequency_bounds: tuple[float, float] = (math.nan, math.nan)
+
+    def __post_init__(self) -> None:
+        # a fit without oscillatory modes (or read from a file written before them): ω = 0, c = 0
+        zeros = {
+            "frequency": np.zeros(self.tau.shape),
+            "frequency_error": np.zeros(self.tau.shape),
+            "sine_amplitude_parallel": np.zeros(self.amplitude_parallel.shape),
+            "sine_amplitude_parallel_error": np.zeros(self.amplitude_parallel.shape),
+            "sine_amplitude_perpendicular": np.zeros(self.amplitude_perpendicular.shape),
+            "sine_amplitude_perpendicular_error": np.zeros(self.amplitude_perpendicular.shape),
+            "sine_coefficients_parallel": np.zeros(self.coefficients_parallel.shape),
+            "sine_coefficients_perpendicular": np.zeros(self.coefficients_perpendicular.shape),
+            "candidate_oscillatory": np.zeros(self.candidate_modes.shape, dtype=np.int64),
+        }
+        for name, value in zeros.items():
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, _read_only(value))
 
     @property
     def n_modes(self) -> int:
         return int(self.tau.size)
 
-    def amplitude(self, r: np.ndarray, component: str = "parallel") -> np.ndarray:
-        """a_Xk(r) (n_modes, len(r)) amu ps⁻² on the smooth profiles (held constant outside
-        the fitted range of radii, where there were no data)."""
+    @property
+    def n_oscillatory(self) -> int:
+        """The number of modes with ω > 0."""
+        return int(np.count_nonzero(self.frequency))
+
+    def amplitude(
+        self, r: np.ndarray, component: str = "parallel", sine: bool = False
+    ) -> np.ndarray:
+        """a_Xk(r), or with ``sine`` the sine amplitudes c_Xk(r), (n_modes, len(r)) amu ps⁻² on
+        the smooth profiles (held constant outside the fitted range of radii, where there were
+        no data)."""
         if component not in COMPONENTS:
             raise ValueError(f"component {component!r}: must be one of {COMPONENTS}")
-        c = getattr(self, f"coefficients_{component}")
+        c = getattr(self, f"{'sine_' if sine else ''}coefficients_{component}")
         x = np.clip(np.asarray(r, dtype=np.float64), self.knots[0], self.knots[-1])
         return c @ _design(x, self.knots, self.degree).T
 
     def kernel(self, r: np.ndarray, t: np.ndarray, component: str = "parallel") -> np.ndarray:
         """The fitted K_X(r, t) (len(t), len(r)) amu ps⁻²."""
         a = self.amplitude(r, component)
-        decay = np.exp(-np.asarray(t, dtype=np.float64)[:, None] / self.tau[None, :])
-        return decay @ a
+        c = self.amplitude(r, component, sine=True)
+        t = np.asarray(t, dtype=np.float64)
+        out = np.zeros((t.size, a.shape[1]))
+        for k in range(self.n_modes):
+            out += mode_kernel(t, self.tau[k], self.frequency[k], a[k], c[k])
+        return out
+
+    def memory_modes(
+        self, type_a: str, type_b: str, r: np.ndarray, transverse: bool = True
+    ) -> MemoryModes:
+        """The fit as the memory of a model (one pair of bead types, profiles on the radii
+        ``r`` nm): τ, ω and a, c of both components (|c| ≤ a holds by construction; round-off
+        is clipped)."""
+        r = np.asarray(r, dtype=np.float64)
+        osc = self.n_oscillatory > 0
+        fields: dict[str, np.ndarray | None] = {}
+        for component in COMPONENTS:
+            if component == "perpendicular" and not transverse:
+                fields.update(amplitude_perpendicular=None, sine_amplitude_perpendicular=None)
+                continue
+            a = np.maximum(self.amplitude(r, component), 0.0)
+            c = np.clip(self.amplitude(r, component, sine=True), -a, a)
+            c[self.frequency == 0.0] = 0.0
+            fields[f"amplitude_{component}"] = a
+            fields[f"sine_amplitude_{component}"] = c if osc else None
+        pair = PairMemoryModes(type_a, type_b, r, **fields)
+        return MemoryModes(self.tau.copy(), (pair,), self.frequency.copy())
 
 
 @dataclass(frozen=True, eq=False)
@@ -292,8 +366,38 @@ def _basis(r_used: np.ndarray, n_basis: int) -> tuple[np.ndarray, int]:
     return np.concatenate([[lo] * (degree + 1), inner, [hi] * (degree + 1)]), degree
 
 
+def _mode_columns(t: np.ndarray, tau: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """The non-negative kernel shapes of the modes (L, G): e^{−t/τ} for an exponential mode,
+    the two edge kernels e^{−t/τ}(cos ωt ± sin ωt/(ωτ)) for an oscillatory one (their
+    non-negative combinations are exactly the valid kernels with those poles)."""
+    cols = []
+    for tk, wk in zip(tau, omega, strict=True):
+        decay = np.exp(-t / tk)
+        if wk == 0.0:
+            cols.append(decay)
+        else:
+            cos, sin = np.cos(wk * t), np.sin(wk * t) / (wk * tk)
+            cols.extend((decay * (cos + sin), decay * (cos - sin)))
+    return np.stack(cols, axis=1) if cols else np.zeros((t.size, 0))
+
+
+def _amplitude_coefficients(coef: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per mode the coefficients of a (p + q) and c (p − q) from those of the columns."""
+    a, c, g = [], [], 0
+    for wk in omega:
+        if wk == 0.0:
+            a.append(coef[g])
+            c.append(np.zeros_like(coef[g]))
+            g += 1
+        else:
+            a.append(coef[g] + coef[g + 1])
+            c.append(coef[g] - coef[g + 1])
+            g += 2
+    return np.array(a), np.array(c)
+
+
 class _Problem:
-    """Weighted NNLS of the amplitudes for given τ, both components, bins ``used``."""
+    """Weighted NNLS of the amplitudes for given τ (and ω), both components, bins ``used``."""
 
     def __init__(self, t, kernels, errors, design):
         from scipy.optimize import nnls
@@ -310,10 +414,15 @@ class _Problem:
             self.weights.append(w)
         self.n_data = int(sum(int((w > 0).sum()) for w in self.weights))
 
-    def solve(self, tau: np.ndarray, targets=None) -> tuple[float, list[np.ndarray]]:
-        """χ² and per component the coefficients (n_modes, M) ≥ 0."""
+    def solve(self, tau: np.ndarray, targets=None, omega=None):
+        """χ² and per component the (a, c) coefficients, each (n_modes, M), of the best
+        non-negative combination (c = 0 for exponential modes; |c| ≤ a coefficient-wise)."""
         targets = self.targets if targets is None else targets
-        decay = np.exp(-self.t[:, None] / tau[None, :])  # (L, n)
+        omega = np.zeros_like(tau) if omega is None else omega
+        if not np.any(omega):
+            decay = np.exp(-self.t[:, None] / tau[None, :])  # (L, n)
+        else:
+            decay = _mode_columns(self.t, tau, omega)
         # column (j, m): decay_j(t) B_m(r_b) over rows (t, b)
         cols = (decay[:, None, :, None] * self.design[None, :, None, :]).reshape(
             self.t.size * self.design.shape[0], -1
@@ -324,41 +433,100 @@ class _Problem:
             a = cols * wf[:, None]
             c, rnorm = self._nnls(a, (y * w).reshape(-1), maxiter=50 * a.shape[1])
             chi2 += rnorm**2
-            coefs.append(c.reshape(tau.size, self.design.shape[1]))
+            coefs.append(_amplitude_coefficients(c.reshape(-1, self.design.shape[1]), omega))
         return float(chi2), coefs
 
 
-def _polish(problem: _Problem, tau: np.ndarray, bounds: tuple[float, float], targets=None):
+def _polish(
+    problem: _Problem,
+    tau: np.ndarray,
+    bounds: tuple[float, float],
+    targets=None,
+    omega: np.ndarray | None = None,
+    omega_bounds: tuple[float, float] | None = None,
+):
+    """Nelder–Mead on log τ (and log ω of the oscillatory modes) from the given start; returns
+    (τ, ω) sorted by τ (ω alone when no mode oscillates: the exponential fit as before)."""
     from scipy.optimize import minimize
 
+    omega = np.zeros_like(tau) if omega is None else np.asarray(omega, dtype=np.float64)
+    osc = omega > 0.0
     lo, hi = math.log(bounds[0]), math.log(bounds[1])
+    if np.any(osc):
+        wlo, whi = (math.log(b) for b in omega_bounds)
+    else:
+        wlo, whi = 0.0, 0.0
+    n = tau.size
+    box = [(lo, hi)] * n + [(wlo, whi)] * int(osc.sum())
+    low = np.array([b[0] for b in box])
+    high = np.array([b[1] for b in box])
+
+    def unpack(x):
+        x = np.clip(x, low, high)
+        w = omega.copy()
+        w[osc] = np.exp(x[n:])
+        return np.exp(x[:n]), w
 
     def objective(x):
-        return problem.solve(np.exp(np.clip(x, lo, hi)), targets)[0]
+        t_, w_ = unpack(x)
+        return problem.solve(t_, targets, w_ if np.any(osc) else None)[0]
 
-    x0 = np.log(tau)
+    x0 = np.concatenate([np.log(tau), np.log(omega[osc])])
     opt = minimize(
         objective,
         x0,
         method="Nelder-Mead",
-        bounds=[(lo, hi)] * tau.size,
-        options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 400 * tau.size},
+        bounds=box,
+        options={"xatol": 1e-4, "fatol": 1e-6, "maxiter": 400 * x0.size},
     )
     x = opt.x if opt.fun <= objective(x0) else x0
-    return np.sort(np.exp(np.clip(x, lo, hi)))
+    t_, w_ = unpack(x)
+    order = np.argsort(t_, kind="stable")
+    return t_[order], w_[order]
 
 
-def _fit_n_modes(problem, n_max, bounds):
-    """Greedy + polish: the best τ sets for n = 1 … n_max and their χ²."""
+def _add_mode(problem, tau, omega, bounds, omega_bounds=None, oscillatory=False):
+    """One greedy step: the best (τ, ω) with one mode more, exponential (τ grid) or, with
+    ``oscillatory``, oscillatory ((τ, ω) grid, ω within ``omega_bounds``), polished; and its
+    χ²."""
     grid = np.geomspace(bounds[0], bounds[1], TAU_GRID_POINTS)
-    out = []
-    tau = np.zeros(0)
-    for _n in range(1, n_max + 1):
-        trials = [np.sort(np.append(tau, g)) for g in grid]
-        chi = [problem.solve(tr)[0] for tr in trials]
-        tau = _polish(problem, trials[int(np.argmin(chi))], bounds)
-        out.append((tau, problem.solve(tau)[0]))
-    return out
+    if not oscillatory:
+        trials = [(np.append(tau, g), np.append(omega, 0.0)) for g in grid]
+    else:
+        w_grid = np.geomspace(omega_bounds[0], omega_bounds[1], OMEGA_GRID_POINTS)
+        trials = [(np.append(tau, g), np.append(omega, w)) for g in grid for w in w_grid]
+    trials = [(tr[o], om[o]) for tr, om in trials for o in [np.argsort(tr, kind="stable")]]
+    chi = [problem.solve(tr, None, om if np.any(om) else None)[0] for tr, om in trials]
+    start_tau, start_omega = trials[int(np.argmin(chi))]
+    tau, omega = _polish(problem, start_tau, bounds, None, start_omega, omega_bounds)
+    return tau, omega, problem.solve(tau, None, omega if np.any(omega) else None)[0]
+
+
+def _fit_n_modes(problem, n_max, bounds, omega_bounds=None):
+    """Greedy + polish: the best τ sets of n = 1 … n_max exponential modes and their χ²;
+    with ``omega_bounds`` instead the best (τ, ω) set of every composition of n_exp
+    exponential and n_osc ≥ 1 oscillatory modes, n = n_exp + n_osc ≤ n_max, each grown by one
+    mode from the best of its two parent compositions (n_exp − 1, n_osc) and
+    (n_exp, n_osc − 1). A greedy step adding "any" mode would always pick an oscillatory one
+    (it has more freedom), so the kinds are kept apart and the selection rule decides."""
+    if omega_bounds is None:
+        out, tau, omega = [], np.zeros(0), np.zeros(0)
+        for _n in range(n_max):
+            tau, omega, chi2 = _add_mode(problem, tau, omega, bounds)
+            out.append((tau, omega, chi2))
+        return out
+    best: dict[tuple[int, int], tuple] = {(0, 0): (np.zeros(0), np.zeros(0), math.inf)}
+    for n in range(1, n_max + 1):
+        for n_osc in range(n + 1):
+            tries = []
+            if n_osc < n and (n - n_osc - 1, n_osc) in best:
+                tau, omega, _ = best[(n - n_osc - 1, n_osc)]
+                tries.append(_add_mode(problem, tau, omega, bounds, omega_bounds))
+            if n_osc >= 1 and (n - n_osc, n_osc - 1) in best:
+                tau, omega, _ = best[(n - n_osc, n_osc - 1)]
+                tries.append(_add_mode(problem, tau, omega, bounds, omega_bounds, True))
+            best[(n - n_osc, n_osc)] = min(tries, key=lambda f: f[2])
+    return [best[k] for k in sorted(best, key=lambda k: (k[0] + k[1], k[1])) if k[1] >= 1]
 
 
 def fit_memory_kernel(
@@ -375,16 +543,21 @@ def fit_memory_kernel(
     fit_max_lag: int | None = None,
     tau_bounds: tuple[float, float] | None = None,
     selection_sigma: float = 3.0,
+    oscillatory: bool = False,
+    frequency_bounds: tuple[float, float] | None = None,
 ) -> MemoryKernelFit:
-    """Fit K_X(r, t) (L + 1, n_bins) ± block errors by Σ_k a_Xk(r) e^{−t/τ_k} (module doc).
+    """Fit K_X(r, t) (L + 1, n_bins) ± block errors by a sum of modes (module doc).
 
     ``r`` (n_bins,) radii of the bins (their mean distances; NaN for bins without data, which
     are left out). ``block_kernels`` (K∥, K⊥), each (G, L + 1, n_bins) jackknife
-    (leave-one-block-out) kernels, give the errors of τ, a and Σ a τ (NaN without).
+    (leave-one-block-out) kernels, give the errors of τ, ω, a, c and Σ a τ (NaN without).
     ``max_modes`` largest n tried; ``n_basis`` B-splines per amplitude profile (default
     min(6, bins with data)); ``fit_max_lag`` last lag fitted (default all); ``tau_bounds``
     (ps) default (Δt/2, 2 t_max): a longer mode is a constant over the fitted lags, its
-    a τ undetermined.
+    a τ undetermined. ``oscillatory`` also tries modes with ω > 0 (e^{−t/τ}(a cos ωt +
+    c sin ωt/(ωτ)), |c| ≤ a), ω within ``frequency_bounds`` (rad/ps, default
+    (1/(2 t_max), π/Δt): from a quarter period beyond the fitted lags to the Nyquist
+    frequency of the frames).
     """
     t_all = np.asarray(lag_time, dtype=np.float64)
     r = np.asarray(r, dtype=np.float64)
@@ -412,27 +585,50 @@ def fit_memory_kernel(
     bounds = (0.5 * dt, 2.0 * float(t[-1])) if tau_bounds is None else tuple(map(float, tau_bounds))
     if not 0.0 < bounds[0] < bounds[1]:
         raise ValueError(f"tau_bounds = {tau_bounds}: need 0 < low < high (ps)")
+    omega_bounds = None
+    if oscillatory:
+        omega_bounds = (
+            (0.5 / float(t[-1]), math.pi / dt)
+            if frequency_bounds is None
+            else tuple(map(float, frequency_bounds))
+        )
+        if not 0.0 < omega_bounds[0] < omega_bounds[1]:
+            raise ValueError(f"frequency_bounds = {frequency_bounds}: need 0 < low < high (rad/ps)")
     knots, degree = _basis(r[used], m_basis)
     design = _design(r[used], knots, degree)
     sel = (slice(0, n_lags), used)
     problem = _Problem(t, (kp[sel], kt[sel]), (ep[sel], et[sel]), design)
 
     fits = _fit_n_modes(problem, int(max_modes), bounds)
-    chi2 = np.array([c for _, c in fits])
-    n_par = np.array([(n + 1) * (1 + 2 * m_basis) for n in range(len(fits))])
+    n_exp = len(fits)
+    if omega_bounds is not None:
+        fits += _fit_n_modes(problem, int(max_modes), bounds, omega_bounds)
+    chi2 = np.array([c for _, _, c in fits])
+    n_modes_c = np.array([tau_.size for tau_, _, _ in fits])
+    n_osc_c = np.array([int(np.count_nonzero(w_)) for _, w_, _ in fits])
+    # parameters: per mode τ and M coefficients per component; an oscillatory mode has ω and
+    # twice the coefficients
+    n_par = (n_modes_c + n_osc_c) * (1 + 2 * m_basis)
     dofs = problem.n_data - n_par
-    if np.any(dofs < 1):
+    if np.any(dofs[:n_exp] < 1):
         raise ValueError(
-            f"{problem.n_data} kernel points for up to {n_par[-1]} parameters: fit more lags "
-            "or fewer modes (max_modes) or basis functions (n_basis)"
+            f"{problem.n_data} kernel points for up to {n_par[n_exp - 1]} parameters: fit more "
+            "lags or fewer modes (max_modes) or basis functions (n_basis)"
         )
+    keep = dofs >= 1  # oscillatory candidates with more parameters than data are dropped
+    fits = [f for f, k in zip(fits, keep, strict=True) if k]
+    chi2, n_modes_c, n_osc_c, n_par, dofs = (
+        x[keep] for x in (chi2, n_modes_c, n_osc_c, n_par, dofs)
+    )
     chi2_red = chi2 / dofs
     # errors scaled by the Birge ratio of the best fit when even that one is above 1
     scale = max(1.0, float(chi2_red.min()))
     limit = scale * (1.0 + selection_sigma * np.sqrt(2.0 / dofs))
-    best = int(np.flatnonzero(chi2_red <= limit)[0])
-    tau = fits[best][0]
-    chi2_best, (c_par, c_perp) = problem.solve(tau)
+    passing = np.flatnonzero(chi2_red <= limit)
+    best = int(min(passing, key=lambda c: (n_par[c], n_osc_c[c], chi2[c])))
+    tau, omega, _ = fits[best]
+    osc_args = omega if np.any(omega) else None
+    chi2_best, ((c_par, s_par), (c_perp, s_perp)) = problem.solve(tau, None, osc_args)
     dof = int(dofs[best])
     n_b = r.size
 
@@ -442,19 +638,27 @@ def fit_memory_kernel(
         return full
 
     amp_par, amp_perp = per_bin(c_par), per_bin(c_perp)
+    sine_par, sine_perp = per_bin(s_par), per_bin(s_perp)
+
+    def model_kernel(a, c):
+        return sum(mode_kernel(t, tau[k], omega[k], a[k], c[k]) for k in range(tau.size))
+
     residual = []
-    for k, e, a in ((kp, ep, amp_par), (kt, et, amp_perp)):
-        model = np.exp(-t[:, None] / tau[None, :]) @ a
+    for k, e, a, c in ((kp, ep, amp_par, sine_par), (kt, et, amp_perp, sine_perp)):
+        model = model_kernel(a, c)
         with np.errstate(invalid="ignore", divide="ignore"):
             z = (k[:n_lags] - model) / e[:n_lags]
             finite = np.isfinite(z)
             rms = np.sqrt(np.where(finite, z * z, 0.0).sum(0) / finite.sum(0))
         residual.append(np.where(used, rms, np.nan))
 
+    weight = (tau / (1.0 + (omega * tau) ** 2))[:, None]  # ∫K of a mode is weight·(a + c)
+
     # jackknife over the error blocks: refit from this solution leaving one block out
     nan_modes = np.full(tau.size, np.nan)
     nan_amp = np.full((tau.size, n_b), np.nan)
-    errors = {"tau": nan_modes, "par": nan_amp, "perp": nan_amp,
+    errors = {"tau": nan_modes, "omega": nan_modes, "par": nan_amp, "perp": nan_amp,
+              "sine_par": nan_amp, "sine_perp": nan_amp,
               "friction_parallel": np.full(n_b, np.nan),
               "friction_perpendicular": np.full(n_b, np.nan)}  # fmt: skip
     if block_kernels is not None:
@@ -462,26 +666,33 @@ def fit_memory_kernel(
         g = jp.shape[0]
         if jp.shape != (g, *shape) or jt.shape != jp.shape or g < 2:
             raise ValueError(f"block_kernels must be two (G >= 2, {shape[0]}, {shape[1]}) arrays")
-        taus, apar, aperp = [], [], []
+        samples: dict[str, list] = {k: [] for k in errors}
         for b in range(g):
             targets = [np.where(np.isfinite(x), x, 0.0) for x in (jp[b][sel], jt[b][sel])]
-            tau_b = _polish(problem, tau, bounds, targets)
-            _, (cp, ct) = problem.solve(tau_b, targets)
-            taus.append(tau_b)
-            apar.append(per_bin(cp))
-            aperp.append(per_bin(ct))
-        taus, apar, aperp = np.array(taus), np.array(apar), np.array(aperp)
+            tau_b, omega_b = _polish(problem, tau, bounds, targets, omega, omega_bounds)
+            _, ((cp, sp), (ct, st)) = problem.solve(
+                tau_b, targets, omega_b if np.any(omega_b) else None
+            )
+            w_b = (tau_b / (1.0 + (omega_b * tau_b) ** 2))[:, None]
+            values = {
+                "tau": tau_b,
+                "omega": omega_b,
+                "par": per_bin(cp),
+                "perp": per_bin(ct),
+                "sine_par": per_bin(sp),
+                "sine_perp": per_bin(st),
+                "friction_parallel": (w_b * per_bin(cp + sp)).sum(0),
+                "friction_perpendicular": (w_b * per_bin(ct + st)).sum(0),
+            }
+            for name, value in values.items():
+                samples[name].append(value)
 
         def jack(x):
+            x = np.array(x)
             return np.sqrt((g - 1) / g * ((x - x.mean(0)) ** 2).sum(0))
 
-        errors = {
-            "tau": jack(taus),
-            "par": jack(apar),
-            "perp": jack(aperp),
-            "friction_parallel": jack(np.einsum("gk,gkb->gb", taus, apar)),
-            "friction_perpendicular": jack(np.einsum("gk,gkb->gb", taus, aperp)),
-        }
+        errors = {name: jack(v) for name, v in samples.items()}
+        errors["omega"] = np.where(omega > 0.0, errors["omega"], 0.0)
     return MemoryKernelFit(
         tau=_read_only(tau),
         tau_error=_read_only(errors["tau"]),
@@ -489,9 +700,9 @@ def fit_memory_kernel(
         amplitude_parallel_error=_read_only(errors["par"]),
         amplitude_perpendicular=_read_only(amp_perp),
         amplitude_perpendicular_error=_read_only(errors["perp"]),
-        markovian_parallel=_read_only(tau @ amp_par),
+        markovian_parallel=_read_only((weight * (amp_par + sine_par)).sum(0)),
         markovian_parallel_error=_read_only(errors["friction_parallel"]),
-        markovian_perpendicular=_read_only(tau @ amp_perp),
+        markovian_perpendicular=_read_only((weight * (amp_perp + sine_perp)).sum(0)),
         markovian_perpendicular_error=_read_only(errors["friction_perpendicular"]),
         chi2_reduced=float(chi2_best / dof) if dof > 0 else math.nan,
         residual_rms_parallel=_read_only(residual[0]),
@@ -500,17 +711,28 @@ def fit_memory_kernel(
         degree=int(degree),
         coefficients_parallel=_read_only(c_par),
         coefficients_perpendicular=_read_only(c_perp),
-        candidate_modes=_read_only(np.arange(1, len(fits) + 1)),
+        candidate_modes=_read_only(n_modes_c),
         candidate_chi2=_read_only(chi2),
         candidate_chi2_reduced=_read_only(chi2_red),
         selection_rule=(
-            f"fewest modes n with chi2/dof <= s (1 + {selection_sigma:g} sqrt(2/dof)), "
-            f"s = max(1, smallest chi2/dof of n = 1..{len(fits)}) = {scale:.4g}; "
-            f"dof = N - n (1 + 2 x {m_basis}), N = {problem.n_data}"
+            f"fewest parameters (then fewest oscillatory modes) with chi2/dof <= "
+            f"s (1 + {selection_sigma:g} sqrt(2/dof)), s = max(1, smallest chi2/dof of the "
+            f"{chi2.size} candidates) = {scale:.4g}; dof = N - (n + n_osc) (1 + 2 x {m_basis}), "
+            f"N = {problem.n_data}"
         ),
         fit_lags=int(n_lags),
         n_data=int(problem.n_data),
         tau_bounds=(float(bounds[0]), float(bounds[1])),
+        frequency=_read_only(omega),
+        frequency_error=_read_only(errors["omega"]),
+        sine_amplitude_parallel=_read_only(sine_par),
+        sine_amplitude_parallel_error=_read_only(errors["sine_par"]),
+        sine_amplitude_perpendicular=_read_only(sine_perp),
+        sine_amplitude_perpendicular_error=_read_only(errors["sine_perp"]),
+        sine_coefficients_parallel=_read_only(s_par),
+        sine_coefficients_perpendicular=_read_only(s_perp),
+        candidate_oscillatory=_read_only(n_osc_c),
+        frequency_bounds=(math.nan, math.nan) if omega_bounds is None else omega_bounds,
     )
 
 
@@ -530,6 +752,8 @@ class PairMemoryKernel:
     fit_max_lag : last lag fitted (default ``max_lag``).
     tau_bounds : (low, high) ps for the decay times (default (Δt_s/2, 2 t_fit)).
     selection_sigma : the mode-selection tolerance in σ of χ²/dof (see the module doc).
+    oscillatory : also try oscillatory modes (ω > 0; see the module doc).
+    frequency_bounds : (low, high) rad/ps for ω (default (1/(2 t_fit), π/Δt_s)).
     **options : the other :class:`GreenKuboFriction` options (``projection``, ``plateau``,
         ``window``, ``n_sigma``, ``n_blocks``, ``mean_force_bins``, ``sample_dt``).
     """
@@ -546,6 +770,8 @@ class PairMemoryKernel:
         fit_max_lag: int | None = None,
         tau_bounds: tuple[float, float] | None = None,
         selection_sigma: float = 3.0,
+        oscillatory: bool = False,
+        frequency_bounds: tuple[float, float] | None = None,
         **options: Any,
     ) -> None:
         if int(max_modes) < 0:
@@ -566,6 +792,8 @@ class PairMemoryKernel:
         self.fit_max_lag = fit_max_lag
         self.tau_bounds = tau_bounds
         self.selection_sigma = float(selection_sigma)
+        self.oscillatory = bool(oscillatory)
+        self.frequency_bounds = frequency_bounds
         self.options = dict(options)
 
     def accumulator(self, **extra: Any) -> GreenKuboFriction:
@@ -682,6 +910,8 @@ class PairMemoryKernel:
                     fit_max_lag=self.fit_max_lag,
                     tau_bounds=self.tau_bounds,
                     selection_sigma=self.selection_sigma,
+                    oscillatory=self.oscillatory,
+                    frequency_bounds=self.frequency_bounds,
                 )
             except ValueError as exc:
                 messages.append(f"no multi-exponential fit: {exc}")
@@ -690,7 +920,8 @@ class PairMemoryKernel:
                     messages.append(
                         f"the fit chose the largest number of modes tried ({self.max_modes}): "
                         "more may be needed (raise max_modes) or the kernel is not a sum of "
-                        "positive exponentials (a negative tail: lower fit_max_lag)"
+                        "positive exponentials (a negative tail: allow oscillatory modes, or "
+                        "lower fit_max_lag)"
                     )
                 lo, hi = fit.tau_bounds
                 pinned = [f"{t:.3g}" for t in fit.tau if t >= hi * 0.999 or t <= lo * 1.001]
@@ -795,6 +1026,15 @@ _FIT_UNITS = {
     "candidate_modes": "1",
     "candidate_chi2": "1",
     "candidate_chi2_reduced": "1",
+    "frequency": "ps-1",
+    "frequency_error": "ps-1",
+    "sine_amplitude_parallel": "amu ps-2",
+    "sine_amplitude_parallel_error": "amu ps-2",
+    "sine_amplitude_perpendicular": "amu ps-2",
+    "sine_amplitude_perpendicular_error": "amu ps-2",
+    "sine_coefficients_parallel": "amu ps-2",
+    "sine_coefficients_perpendicular": "amu ps-2",
+    "candidate_oscillatory": "1",
 }
 _FIT_ATTRS = ("chi2_reduced", "degree", "selection_rule", "fit_lags", "n_data")
 
@@ -825,6 +1065,8 @@ def write_memory_kernel(result: PairMemoryKernelResult, path: str | os.PathLike[
                 g.attrs[name] = getattr(result.fit, name)
             g.attrs["tau_bounds"] = np.asarray(result.fit.tau_bounds)
             g.attrs["tau_bounds_unit"] = "ps"
+            g.attrs["frequency_bounds"] = np.asarray(result.fit.frequency_bounds)
+            g.attrs["frequency_bounds_unit"] = "ps-1"
     return p
 
 
@@ -851,7 +1093,8 @@ def read_memory_kernel(path: str | os.PathLike[str]) -> PairMemoryKernelResult:
         fit = None
         if "fit" in f:
             g = f["fit"]
-            fit_fields: dict[str, Any] = {n: _read_only(g[n][()]) for n in _FIT_UNITS}
+            # files written before oscillatory modes lack frequency/sine_*: read as ω = 0, c = 0
+            fit_fields: dict[str, Any] = {n: _read_only(g[n][()]) for n in _FIT_UNITS if n in g}
             fit_fields["chi2_reduced"] = float(g.attrs["chi2_reduced"])
             fit_fields["degree"] = int(g.attrs["degree"])
             sr = g.attrs["selection_rule"]
@@ -859,5 +1102,9 @@ def read_memory_kernel(path: str | os.PathLike[str]) -> PairMemoryKernelResult:
             fit_fields["fit_lags"] = int(g.attrs["fit_lags"])
             fit_fields["n_data"] = int(g.attrs["n_data"])
             fit_fields["tau_bounds"] = tuple(float(x) for x in g.attrs["tau_bounds"])
+            if "frequency_bounds" in g.attrs:
+                fit_fields["frequency_bounds"] = tuple(
+                    float(x) for x in g.attrs["frequency_bounds"]
+                )
             fit = MemoryKernelFit(**fit_fields)
     return PairMemoryKernelResult(fit=fit, **fields)
