@@ -5,7 +5,9 @@ same sub-steps inside DPDEngine are tested in tests/test_memory_in_engine.py.
 Checked: the coupling sub-step is the exact flow of the linear equations; momentum; k_BT and
 equipartition of ζ with pairs entering and leaving (skin 0 and a skin); the pair force
 autocorrelation at frozen positions is the kernel Σ a_k e^{−t/τ_k}; stability and conservation of
-the coupling at huge Δt; determinism at 1 and 2 threads; zero modes change nothing."""
+the coupling at huge Δt; determinism at 1 and 2 threads; zero modes change nothing. Each also with
+an oscillatory mode (two auxiliary slots, e^{−t/τ}(a cos ωt + c sin ωt/(ωτ))), and a DPDEngine
+run of a model with one."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from scipy.linalg import expm
 
 from mzdpd.dpd.memory import MemoryKernelTables, PairMemory, PairMemoryError
 from mzdpd.kernels.memory import carry_over, sorted_pair_keys
+from mzdpd.model.memory_modes import mode_kernel
 
 RC = 1.0
 N_POINTS = 101
@@ -26,19 +29,46 @@ def kernel_tables(
     tau: tuple[float, ...] = (0.05, 0.5),
     a_par: tuple[float, ...] = (40.0, 4.0),
     a_perp: tuple[float, ...] | None = (20.0, 2.0),
+    omega: tuple[float, ...] | None = None,
+    c_par: tuple[float, ...] | None = None,
+    c_perp: tuple[float, ...] | None = None,
 ) -> MemoryKernelTables:
-    """a_Xk(r) = a_Xk(0) (1 − r/r_c)²: √a is linear in r, so the tables' interpolation is exact."""
+    """a_Xk(r) = a_Xk(0) (1 − r/r_c)² (and c_Xk alike): √a and √((a ± c)/2) are linear in r, so
+    the tables' interpolation is exact."""
     r = np.linspace(0.0, RC, N_POINTS)
     profile = np.concatenate([(1.0 - r / RC) ** 2, [0.0]])
-    par = np.asarray(a_par, dtype=float)[None, :, None] * profile[None, None, :]
-    perp = (
-        None
-        if a_perp is None
-        else np.asarray(a_perp, dtype=float)[None, :, None] * profile[None, None, :]
-    )
+
+    def table(values):
+        if values is None:
+            return None
+        return np.asarray(values, dtype=float)[None, :, None] * profile[None, None, :]
+
     return MemoryKernelTables(
-        np.asarray(tau, dtype=float), par, perp, np.zeros((1, 1), dtype=np.int64), np.array([RC])
+        np.asarray(tau, dtype=float),
+        table(a_par),
+        table(a_perp),
+        np.zeros((1, 1), dtype=np.int64),
+        np.array([RC]),
+        frequencies=None if omega is None else np.asarray(omega, dtype=float),
+        sine_amplitude_parallel=table(c_par),
+        sine_amplitude_perpendicular=table(c_perp),
     )
+
+
+def oscillatory_tables() -> MemoryKernelTables:
+    """A damped oscillation (τ = 0.05 ps, ω = 25 rad/ps: its kernel dips below zero at 0.1 ps)
+    and a slow exponential mode; three slots."""
+    return kernel_tables(
+        tau=(0.05, 0.5),
+        a_par=(40.0, 4.0),
+        a_perp=(20.0, 2.0),
+        omega=(25.0, 0.0),
+        c_par=(30.0, 0.0),
+        c_perp=(-12.0, 0.0),
+    )
+
+
+TABLES = {"exponential": kernel_tables, "oscillatory": oscillatory_tables}
 
 
 def minimum_image(positions: np.ndarray, box: np.ndarray) -> np.ndarray:
@@ -178,10 +208,11 @@ def test_coupling_is_the_exact_flow_of_the_linear_equations():
 # ---- (a) momentum ---------------------------------------------------------------------------
 
 
-def test_momentum_is_conserved_every_step_with_unequal_masses():
+@pytest.mark.parametrize("kind", TABLES)
+def test_momentum_is_conserved_every_step_with_unequal_masses(kind):
     rng = np.random.default_rng(11)
     masses = rng.uniform(0.5, 3.0, size=100)
-    driver = Driver(100, 3.0, kernel_tables(), masses=masses, dt=0.02)
+    driver = Driver(100, 3.0, TABLES[kind](), masses=masses, dt=0.02)
     p0 = (masses[:, None] * driver.velocities).sum(0)
     scale = np.abs(masses[:, None] * driver.velocities).sum()
     for _ in range(200):
@@ -194,18 +225,21 @@ def test_momentum_is_conserved_every_step_with_unequal_masses():
 # ---- (b) k_BT and equipartition of ζ, pairs entering and leaving ------------------------------
 
 
-@pytest.mark.parametrize("skin", [0.0, 0.3])
-def test_temperature_and_equipartition_of_auxiliary_variables(skin):
+@pytest.mark.parametrize(("skin", "kind"), [(0.0, "exponential"), (0.3, "exponential"),
+                                            (0.0, "oscillatory")])  # fmt: skip
+def test_temperature_and_equipartition_of_auxiliary_variables(skin, kind):
     """A soft fluid at density 3 with two parallel and transverse modes (Σ a τ = 2.2 + 1.1 amu/ps at
-    r = 0) stays at k_BT = 1, and ⟨ζ_k,α²⟩ = k_BT for every mode, with pairs continually entering
-    and leaving (fresh ζ for new pairs; kept within r_c + skin)."""
+    r = 0), or an oscillatory and an exponential one, stays at k_BT = 1, and ⟨ζ_k,α²⟩ = k_BT for
+    every auxiliary slot (both of an oscillatory mode), with pairs continually entering and
+    leaving (fresh ζ for new pairs; kept within r_c + skin)."""
     kT = 1.0
-    driver = Driver(125, 3.0, kernel_tables(), dt=0.01, kT=kT, skin=skin)
+    tables = TABLES[kind]()
+    driver = Driver(125, 3.0, tables, dt=0.01, kT=kT, skin=skin)
     for _ in range(200):
         driver.step()
     n_steps = 2000
     temperature = np.empty(n_steps)
-    moments = np.empty((n_steps, 2))
+    moments = np.empty((n_steps, tables.n_slots))
     fresh = dropped = 0
     for s in range(n_steps):
         turnover = driver.step()
@@ -225,14 +259,25 @@ def test_temperature_and_equipartition_of_auxiliary_variables(skin):
 # ---- (c) the kernel comes back ----------------------------------------------------------------
 
 
-def test_frozen_pair_force_autocorrelation_is_the_kernel():
+@pytest.mark.parametrize("kind", TABLES)
+def test_frozen_pair_force_autocorrelation_is_the_kernel(kind):
     """Positions frozen and particles so heavy that the back-coupling is negligible: the pair
-    force F = Σ B_k ζ_k is the fluctuating force, ⟨F_X(t) F_X(0)⟩/k_BT = Σ_k a_Xk(r) e^{−t/τ_k}."""
+    force F = Σ B_k ζ_k is the fluctuating force, ⟨F_X(t) F_X(0)⟩/k_BT = Σ_k a_Xk(r) e^{−t/τ_k};
+    with an oscillatory mode (ω = 25 rad/ps) its term is e^{−t/τ}(a cos ωt + c sin ωt/(ωτ)),
+    and the kernel dips below its exponential-only counterpart."""
     tau = np.array([0.05, 0.5])
     a_par = np.array([40.0, 4.0])
     a_perp = np.array([10.0, 6.0])
+    omega = np.array([25.0, 0.0]) if kind == "oscillatory" else np.zeros(2)
+    c_par = np.array([30.0, 0.0]) if kind == "oscillatory" else np.zeros(2)
+    c_perp = np.array([-8.0, 0.0]) if kind == "oscillatory" else np.zeros(2)
     kT = 2.5
-    tables = kernel_tables(tuple(tau), tuple(a_par), tuple(a_perp))
+    if kind == "oscillatory":
+        tables = kernel_tables(
+            tuple(tau), tuple(a_par), tuple(a_perp), tuple(omega), tuple(c_par), tuple(c_perp)
+        )
+    else:
+        tables = kernel_tables(tuple(tau), tuple(a_par), tuple(a_perp))
     driver = Driver(60, 2.2, tables, dt=0.01, kT=kT, masses=np.full(60, 1e9), conservative=False)
     frozen = driver.positions.copy()
     keys = driver.memory.keys.copy()
@@ -265,32 +310,48 @@ def test_frozen_pair_force_autocorrelation_is_the_kernel():
             [(flat[lag:] * flat[: flat.shape[0] - lag]).sum(-1).mean(0) for lag in lags]
         )
 
-    lags = np.array([0, 2, 5, 10, 25, 50, 100])
+    lags = np.array([0, 2, 5, 8, 10, 13, 25, 50, 100])
     profile = (1.0 - r[inside] / RC) ** 2
-    for force, amplitude, components in ((f_par, a_par, 1), (f_perp, a_perp, 2)):
+    for force, amplitude, sine, components in (
+        (f_par, a_par, c_par, 1),
+        (f_perp, a_perp, c_perp, 2),
+    ):
         measured = autocorrelation(force, lags) / (components * kT)
-        expected = np.array(
-            [profile * (amplitude * np.exp(-lag * 0.01 / tau)).sum() for lag in lags]
+        k_modes = sum(
+            mode_kernel(lags * 0.01, tau[k], omega[k], amplitude[k], sine[k]) for k in range(2)
         )
+        expected = k_modes[:, None] * profile[None, :]
         diff = measured - expected  # pairs are independent: their spread is the error
         error = diff.std(1, ddof=1) / np.sqrt(diff.shape[1])
         mean = diff.mean(1)
         scale = expected.mean(1)
         assert np.all(np.abs(mean) < 4.0 * error + 0.01 * scale[0]), (mean, error, scale)
         # and the two time scales are both seen: the short mode is gone by t = 0.25 ps
-        assert scale[4] < 0.5 * scale[0]
+        assert scale[6] < 0.5 * scale[0]
+        if kind == "oscillatory" and components == 1:
+            # the overshoot: at t = 0.1 ps the kernel lies far below its exponential-only
+            # counterpart Σ a e^{−t/τ}, by many errors
+            exponential = (amplitude * np.exp(-0.1 / tau)).sum() * profile
+            assert (exponential - measured[4]).mean() > 10 * error[4]
 
 
 # ---- (d) huge Δt ------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("kind", ["exponential", "oscillatory"])
 @pytest.mark.parametrize("h", [1e-3, 1.0, 1e4])
-def test_coupling_sweep_keeps_energy_and_momentum_at_any_step(h):
+def test_coupling_sweep_keeps_energy_and_momentum_at_any_step(h, kind):
     """The sweep conserves Σ ½ m v² + Σ ½|ζ|² and Σ m v to round-off for any h (γΔt/m up to
-    ~10⁶), and nothing grows: each pair update is a rotation."""
+    ~10⁶), and nothing grows: each pair update is a rotation (also with both slots of an
+    oscillatory mode coupled)."""
     rng = np.random.default_rng(3)
     masses = rng.uniform(0.5, 3.0, size=150)
-    tables = kernel_tables(tau=(0.02, 0.2, 2.0), a_par=(90.0, 9.0, 0.9), a_perp=(30.0, 3.0, 0.3))
+    omega = (40.0, 0.0, 2.0) if kind == "oscillatory" else None
+    c = (60.0, 0.0, -0.5) if kind == "oscillatory" else None
+    tables = kernel_tables(
+        tau=(0.02, 0.2, 2.0), a_par=(90.0, 9.0, 0.9), a_perp=(30.0, 3.0, 0.3), omega=omega,
+        c_par=c, c_perp=None if c is None else tuple(0.3 * x for x in c),
+    )  # fmt: skip
     driver = Driver(150, 3.0, tables, masses=masses)
     memory = driver.memory
 
@@ -312,8 +373,8 @@ def test_coupling_sweep_keeps_energy_and_momentum_at_any_step(h):
 # ---- (e) determinism -------------------------------------------------------------------------
 
 
-def run_bits(n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    driver = Driver(120, 3.0, kernel_tables(), dt=0.02, skin=0.2)
+def run_bits(n_steps: int, kind: str = "exponential") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    driver = Driver(120, 3.0, TABLES[kind](), dt=0.02, skin=0.2)
     driver.keys = lambda d: sorted_pair_keys(driver.positions, driver.box, RC + driver.skin)
     for _ in range(n_steps):
         driver.step()
@@ -321,9 +382,10 @@ def run_bits(n_steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return driver.velocities.copy(), driver.memory.zeta.copy(), driver.memory.keys.copy()
 
 
-def test_bit_identical_reruns_and_thread_counts():
-    first = run_bits(60)
-    again = run_bits(60)
+@pytest.mark.parametrize("kind", TABLES)
+def test_bit_identical_reruns_and_thread_counts(kind):
+    first = run_bits(60, kind)
+    again = run_bits(60, kind)
     for a, b in zip(first, again, strict=True):
         assert np.array_equal(a, b)
     if numba.config.NUMBA_NUM_THREADS < 2:
@@ -331,9 +393,9 @@ def test_bit_identical_reruns_and_thread_counts():
     threads = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
-        one = run_bits(60)
+        one = run_bits(60, kind)
         numba.set_num_threads(2)
-        two = run_bits(60)
+        two = run_bits(60, kind)
     finally:
         numba.set_num_threads(threads)
     for a, b, c in zip(first, one, two, strict=True):
@@ -409,3 +471,109 @@ def test_bad_tables_are_refused_with_the_field_name():
     # the Markovian limit of the tables
     gamma = good.friction(good.amplitude_parallel)
     assert gamma[0, 0] == pytest.approx(40.0 * 0.05 + 4.0 * 0.5)
+    osc = oscillatory_tables()
+    assert osc.n_slots == 3 and list(osc.slot_mode) == [0, 0, 1]
+    gamma = osc.friction(osc.amplitude_parallel, osc.sine_amplitude_parallel)
+    assert gamma[0, 0] == pytest.approx(0.05 * 70.0 / (1 + 1.25**2) + 4.0 * 0.5)
+    with pytest.raises(PairMemoryError, match="sine_amplitude_parallel"):
+        kernel_tables(omega=(25.0, 0.0), c_par=(41.0, 0.0))  # |c| > a
+    with pytest.raises(PairMemoryError, match="sine_amplitude_parallel"):
+        kernel_tables(omega=(25.0, 0.0), c_par=(1.0, 1.0))  # c on an exponential mode
+    with pytest.raises(PairMemoryError, match="frequencies"):
+        kernel_tables(omega=(-1.0, 0.0))
+
+
+def test_oscillatory_ou_step_is_exact():
+    """The OU block of an oscillatory mode over h is M = e^{Ah} with noise L Lᵀ = k_BT(1 − MMᵀ):
+    against scipy's expm and the covariance integral ∫₀ʰ e^{As} D e^{Aᵀs} ds (Van Loan)."""
+    from mzdpd.model.memory_modes import oscillator_drift
+
+    tables = oscillatory_tables()
+    kT, h = 2.0, 0.013
+    memory = PairMemory(tables, 10, kT, h)
+    ou, partner = memory.ou_step(h)
+    assert list(partner) == [1, 0, 2]
+    drift, noise = oscillator_drift(0.05, 25.0)
+    m = expm(drift * h)
+    block = expm(np.block([[-drift, kT * noise], [np.zeros((2, 2)), drift.T]]) * h)
+    q = block[2:, 2:].T @ block[:2, 2:]
+    np.testing.assert_allclose([[ou[0, 0], ou[0, 1]], [ou[1, 1], ou[1, 0]]], m, atol=1e-13)
+    root = np.array([[ou[0, 2], ou[0, 3]], [ou[1, 3], ou[1, 2]]])
+    np.testing.assert_allclose(root @ root.T, q, rtol=1e-9, atol=1e-13)
+    assert ou[2, 0] == np.exp(-h / 0.5) and ou[2, 1] == 0.0 and ou[2, 3] == 0.0
+
+
+# ---- the engine with an oscillatory mode -------------------------------------------------------
+
+
+def test_engine_runs_an_oscillatory_model_at_kT_with_momentum_and_thread_independent_bits():
+    """DPDEngine with a model whose memory has an oscillatory mode (three slots): k_BT = 1 and
+    ⟨ζ²⟩ = k_BT per slot over the run, momentum to round-off, the same bits for a serial and a
+    parallel run and at 1 and 2 threads."""
+    from dataclasses import replace
+
+    from cg_models import gw_model
+
+    from mzdpd.dpd.engine import DPDEngine, State
+    from mzdpd.model import MemoryModes, PairMemoryModes
+
+    r = np.linspace(0.0, RC, 21)
+    profile = (1.0 - r / RC) ** 2
+    pair = PairMemoryModes(
+        "A",
+        "A",
+        r,
+        np.outer([40.0, 4.0], profile),
+        np.outer([20.0, 2.0], profile),
+        np.outer([30.0, 0.0], profile),
+        np.outer([-12.0, 0.0], profile),
+    )
+    memory = MemoryModes(np.array([0.05, 0.5]), (pair,), np.array([25.0, 0.0]))
+    model = replace(gw_model(), memory=memory)
+    engine = DPDEngine(model, integrator="shardlow", dt=0.02, kT=1.0, seed=4)
+    state = engine.run(State.random(gw_model(), [192], 4.0, 1.0, 3), 150).state
+    assert state.memory_auxiliary.shape[1] == 3
+    masses = np.asarray(model.masses)[state.types]
+    kT, zeta2, momentum = [], [], []
+
+    class Probe:
+        interval = 5
+
+        def sample(self, s: State) -> None:
+            v = s.velocities
+            kT.append(float((masses[:, None] * v * v).sum() / (3 * s.n_particles - 3)))
+            z = s.memory_auxiliary
+            zeta2.append((z * z).sum(axis=(0, 2)) / (3 * z.shape[0]))
+            momentum.append((masses[:, None] * v).sum(0))
+
+    engine.run(state, 1000, samplers=[Probe()])
+    kT, zeta2 = np.array(kT), np.array(zeta2)
+    for value, error in (
+        (kT.mean(), block_error(kT)),
+        *zip(zeta2.mean(0), block_error(zeta2), strict=True),
+    ):
+        assert abs(value - 1.0) < 4.0 * error + 0.02, (value, error)
+    scale = np.abs(masses[:, None] * state.velocities).sum()
+    assert np.abs(np.array(momentum) - momentum[0]).max() < 1e-13 * scale
+
+    def bits(parallel: bool) -> State:
+        return engine.run(state, 30, parallel=parallel).state
+
+    names = ("positions", "velocities", "memory_pairs", "memory_auxiliary")
+    reference = bits(True)
+    for other in (bits(True), bits(False)):
+        for name in names:
+            assert np.array_equal(getattr(other, name), getattr(reference, name)), name
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has a single thread here")
+    threads = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = bits(True)
+        numba.set_num_threads(2)
+        two = bits(True)
+    finally:
+        numba.set_num_threads(threads)
+    for name in names:
+        assert np.array_equal(getattr(one, name), getattr(reference, name)), name
+        assert np.array_equal(getattr(two, name), getattr(reference, name)), name

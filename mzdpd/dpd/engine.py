@@ -263,6 +263,9 @@ class DPDEngine:
             tables.amplitude_perpendicular,
             self.tables.pair_table_index,
             self.tables.cutoff,
+            frequencies=tables.frequencies,
+            sine_amplitude_parallel=tables.sine_amplitude_parallel,
+            sine_amplitude_perpendicular=tables.sine_amplitude_perpendicular,
         )
 
     def _memory_keys(self, state: State, parallel: bool = True) -> np.ndarray:

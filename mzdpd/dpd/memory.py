@@ -7,6 +7,12 @@ around a caller's velocity-Verlet step. The equations, units and exact sub-steps
 
     K_X(r, t) = Σ_k a_Xk(r) e^{−t/τ_k}   (amu ps⁻², X = ∥, ⊥),   Σ_k a_Xk τ_k = γ_X(r),
 
+for exponential modes; an oscillatory mode (ω_k > 0) contributes
+e^{−t/τ_k}[a_Xk cos ω_k t + c_Xk sin(ω_k t)/(ω_k τ_k)] and τ_k(a + c)/(1 + ω_k²τ_k²) to γ, and
+takes two auxiliary slots (y, z) with couplings b_y = √((a + c)/2), b_z = √((a − c)/2) and the
+exact OU block update of its drift [[0, Ω], [−Ω, −2/τ]] (docs/design.md §11.4). ζ then has one
+row per slot: an exponential mode's slot, or an oscillatory mode's two, in mode order.
+
 and one step of Δt is
 
     [coupling Δt/2, pairs in key order]  velocity Verlet Δt  (new pair list, ζ carried over)
@@ -42,6 +48,7 @@ from mzdpd.kernels.memory import (
     relax_auxiliary,
 )
 from mzdpd.kernels.rng import mix64, step_key
+from mzdpd.model.memory_modes import oscillator_drift, slot_amplitudes
 
 # the memory noise stream is kept apart from the engine's pair noise of the same seed
 _MEMORY_STREAM = np.uint64(0x6D656D6F72790000)  # "memory"
@@ -60,7 +67,9 @@ class MemoryKernelTables:
     (n_type_pairs, K, n + 1) on the grid r_n = n Δr, Δr = r_c/(n − 1), with one padding column
     (the convention of :class:`mzdpd.model.cgmodel.ModelTables`); ``None`` for no transverse
     memory. ``pair_table_index`` (n_types, n_types) and ``cutoff`` (n_type_pairs,) nm as in the
-    model tables.
+    model tables. ``frequencies`` ω_k (K,) rad/ps (None: all 0, every mode exponential) and
+    the sine amplitudes c_Xk of oscillatory modes ``sine_amplitude_parallel``/``_perpendicular``
+    (the shapes of the amplitudes, |c| ≤ a, 0 where ω_k = 0; None: zero).
     """
 
     relaxation_times: np.ndarray
@@ -68,6 +77,9 @@ class MemoryKernelTables:
     amplitude_perpendicular: np.ndarray | None
     pair_table_index: np.ndarray
     cutoff: np.ndarray
+    frequencies: np.ndarray | None = None
+    sine_amplitude_parallel: np.ndarray | None = None
+    sine_amplitude_perpendicular: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         tau = np.asarray(self.relaxation_times, dtype=np.float64)
@@ -100,7 +112,32 @@ class MemoryKernelTables:
             raise PairMemoryError(
                 f"pair_table_index must be (n_types, n_types) with rows below {n_rows}"
             )
+        omega = (
+            np.zeros_like(tau)
+            if self.frequencies is None
+            else np.asarray(self.frequencies, dtype=np.float64)
+        )
+        if omega.shape != tau.shape or not np.all(np.isfinite(omega)) or np.any(omega < 0.0):
+            raise PairMemoryError(
+                f"frequencies {omega}: need one finite ω_k >= 0 rad/ps per relaxation time"
+            )
+        for component in ("parallel", "perpendicular"):
+            name = f"sine_amplitude_{component}"
+            if getattr(self, name) is None:
+                continue
+            a = tables.get(f"amplitude_{component}")
+            c = np.asarray(getattr(self, name), dtype=np.float64)
+            if a is None or c.shape != a.shape or not np.all(np.isfinite(c)):
+                raise PairMemoryError(
+                    f"{name}: need finite values of the shape of amplitude_{component}"
+                )
+            if np.any(np.abs(c) > a * (1.0 + 1e-12)) or np.any(c[:, omega == 0.0] != 0.0):
+                raise PairMemoryError(
+                    f"{name}: need |c_k(r)| <= a_k(r), and c = 0 for exponential modes (ω = 0)"
+                )
+            object.__setattr__(self, name, c)
         object.__setattr__(self, "relaxation_times", tau)
+        object.__setattr__(self, "frequencies", omega)
         object.__setattr__(self, "amplitude_parallel", par)
         object.__setattr__(self, "pair_table_index", index)
         object.__setattr__(self, "cutoff", cutoff)
@@ -110,6 +147,16 @@ class MemoryKernelTables:
     @property
     def n_modes(self) -> int:
         return int(self.relaxation_times.shape[0])
+
+    @property
+    def slot_mode(self) -> np.ndarray:
+        """The mode of each auxiliary slot (S,): one slot per exponential mode, two per
+        oscillatory one, in mode order."""
+        return np.repeat(np.arange(self.n_modes), np.where(self.frequencies > 0.0, 2, 1))
+
+    @property
+    def n_slots(self) -> int:
+        return int(self.slot_mode.shape[0])
 
     @property
     def n_points(self) -> int:
@@ -123,10 +170,36 @@ class MemoryKernelTables:
     def inv_dr(self) -> np.ndarray:
         return (self.n_points - 1) / self.cutoff
 
-    def friction(self, amplitude: np.ndarray) -> np.ndarray:
-        """The Markovian limit γ_X(r) = ∫₀^∞ K_X dt = Σ_k a_Xk(r) τ_k (amu/ps), (n_type_pairs,
-        n + 1), of one of the amplitude tables."""
-        return np.einsum("tkn,k->tn", amplitude, self.relaxation_times)
+    def friction(
+        self, amplitude: np.ndarray, sine_amplitude: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The Markovian limit γ_X(r) = ∫₀^∞ K_X dt = Σ_k τ_k (a_Xk + c_Xk)/(1 + ω_k²τ_k²)
+        (amu/ps), (n_type_pairs, n + 1), of one of the amplitude tables (and its sine table)."""
+        if sine_amplitude is None and not np.any(self.frequencies):
+            return np.einsum("tkn,k->tn", amplitude, self.relaxation_times)
+        total = amplitude if sine_amplitude is None else amplitude + sine_amplitude
+        tau = self.relaxation_times
+        return np.einsum("tkn,k->tn", total, tau / (1.0 + (self.frequencies * tau) ** 2))
+
+    def root_slot_amplitudes(self, component: str = "parallel") -> np.ndarray | None:
+        """The couplings b_Xk(r) of the slots (n_type_pairs, S, n + 1), √(amu) ps⁻¹: √a for an
+        exponential mode, √((a + c)/2) and √((a − c)/2) for an oscillatory one (None for
+        no transverse memory)."""
+        a = getattr(self, f"amplitude_{component}")
+        if a is None:
+            return None
+        if not np.any(self.frequencies):
+            return np.sqrt(a)
+        c = getattr(self, f"sine_amplitude_{component}")
+        c = np.zeros_like(a) if c is None else c
+        rows = []
+        for k in range(self.n_modes):
+            if self.frequencies[k] == 0.0:
+                rows.append(np.sqrt(a[:, k]))
+            else:
+                y, z = slot_amplitudes(a[:, k], c[:, k])
+                rows.extend((np.sqrt(y), np.sqrt(z)))
+        return np.stack(rows, axis=1)
 
 
 @dataclass(frozen=True)
@@ -140,8 +213,9 @@ class PairTurnover:
 
 
 class PairMemory:
-    """The auxiliary variables ζ (P, K, 3), √(kJ/mol), of the pair list ``keys`` (sorted int64
-    i·N + j, i < j) and the sub-steps that advance them.
+    """The auxiliary variables ζ (P, S, 3), √(kJ/mol), of the pair list ``keys`` (sorted int64
+    i·N + j, i < j; S slots, :attr:`MemoryKernelTables.slot_mode`) and the sub-steps that
+    advance them.
 
     ``kT`` (kJ/mol) is the bath of the OU part, ``dt`` (ps) the step of :meth:`step`, ``seed``
     the counter-based noise stream (the same seed, step and pair list give the same bits).
@@ -164,30 +238,32 @@ class PairMemory:
         self.dt = float(dt)
         self.seed = int(seed)
         self._stream = np.uint64(mix64(np.uint64(self.seed) ^ _MEMORY_STREAM))
-        self._root_par = np.sqrt(tables.amplitude_parallel)
-        self._root_perp = (
-            None
-            if tables.amplitude_perpendicular is None
-            else np.sqrt(tables.amplitude_perpendicular)
-        )
+        self._root_par = tables.root_slot_amplitudes("parallel")
+        self._root_perp = tables.root_slot_amplitudes("perpendicular")
         self._cutoff2 = tables.cutoff2
         self._inv_dr = tables.inv_dr
+        self.n_slots = tables.n_slots
         self.keys = np.empty(0, dtype=np.int64)
-        self.zeta = np.empty((0, tables.n_modes, 3))
+        self.zeta = np.empty((0, self.n_slots, 3))
         # i and j of each key, as the sweeps take them (no integer division per pair and sweep)
         self._first = np.empty(0, dtype=np.int64)
         self._second = np.empty(0, dtype=np.int64)
         self._ou_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        slot_mode = tables.slot_mode
+        self._partner = np.arange(self.n_slots, dtype=np.int64)
+        for s in range(1, self.n_slots):
+            if slot_mode[s] == slot_mode[s - 1]:  # the z slot of an oscillatory mode
+                self._partner[s - 1], self._partner[s] = s, s - 1
 
     def restore(self, keys: np.ndarray, zeta: np.ndarray) -> None:
         """Take over the pair list ``keys`` and its ζ (P, K, 3) of an earlier run (a state's
         ``memory_pairs``, ``memory_auxiliary``), to be carried over by :meth:`set_pairs`."""
         keys = np.ascontiguousarray(keys, dtype=np.int64)
         zeta = np.ascontiguousarray(zeta, dtype=np.float64)
-        if keys.ndim != 1 or zeta.shape != (keys.shape[0], self.tables.n_modes, 3):
+        if keys.ndim != 1 or zeta.shape != (keys.shape[0], self.n_slots, 3):
             raise PairMemoryError(
                 f"memory state: {keys.shape} pair keys and ζ of shape {zeta.shape}; need (P,) "
-                f"and (P, {self.tables.n_modes}, 3) (the state comes from a model with "
+                f"and (P, {self.n_slots}, 3) (the state comes from a model with "
                 "another number of memory modes: drop state.memory_pairs/memory_auxiliary)"
             )
         if keys.size and (
@@ -210,16 +286,40 @@ class PairMemory:
     def _fresh_key(self, step: int) -> np.uint64:
         return np.uint64(step_key(self._stream, np.int64(2 * step + 1)))
 
-    def _ou(self, duration: float) -> tuple[np.ndarray, np.ndarray]:
+    def ou_step(self, duration: float) -> tuple[np.ndarray, np.ndarray]:
+        """The exact OU step over ``duration`` per slot, ``ou`` (S, 4) = (M_kk, M_kq, L_kk,
+        L_kq) and ``partner`` (S,) as :func:`~mzdpd.kernels.memory.ou_update` takes them."""
         # the engine asks for the same two durations every step: keep them
         cached = self._ou_cache.get(duration)
         if cached is not None:
             return cached
-        decay = np.exp(-duration / self.tables.relaxation_times)
-        amplitude = np.sqrt(self.kT * -np.expm1(-2.0 * duration / self.tables.relaxation_times))
+        tau = self.tables.relaxation_times
+        decay = np.exp(-duration / tau)
+        amplitude = np.sqrt(self.kT * -np.expm1(-2.0 * duration / tau))
+        ou = np.zeros((self.n_slots, 4))
+        s = 0
+        for k in range(self.tables.n_modes):
+            omega = self.tables.frequencies[k]
+            if omega == 0.0:
+                ou[s, 0], ou[s, 2] = decay[k], amplitude[k]
+                s += 1
+                continue
+            # M = e^{Ah} = e^{−h/τ}[cos ωh 1 + (sin ωh/ω)(A + 1/τ)], L = √(k_BT(1 − M Mᵀ))
+            drift, _ = oscillator_drift(tau[k], omega)
+            shifted = drift + np.eye(2) / tau[k]
+            m = decay[k] * (
+                math.cos(omega * duration) * np.eye(2)
+                + (math.sin(omega * duration) / omega) * shifted
+            )
+            w, v = np.linalg.eigh(self.kT * (np.eye(2) - m @ m.T))
+            root = (v * np.sqrt(np.maximum(w, 0.0))) @ v.T  # symmetric square root
+            ou[s] = (m[0, 0], m[0, 1], root[0, 0], root[0, 1])
+            ou[s + 1] = (m[1, 1], m[1, 0], root[1, 1], root[1, 0])
+            s += 2
+        result = (ou, self._partner)
         if len(self._ou_cache) < 8:
-            self._ou_cache[duration] = (decay, amplitude)
-        return decay, amplitude
+            self._ou_cache[duration] = result
+        return result
 
     # ---- sub-steps -------------------------------------------------------------------------
     def set_pairs(self, keys: np.ndarray, step: int) -> PairTurnover:
@@ -261,7 +361,7 @@ class PairMemory:
         ``relax_step``, each pair's ζ also takes its OU update over ``relax_duration`` (ps,
         default ``duration``; noise keyed by that step): before its coupling in a forward
         sweep, after it in a reverse one."""
-        decay, amplitude = self._ou(duration if relax_duration is None else relax_duration)
+        ou, partner = self.ou_step(duration if relax_duration is None else relax_duration)
         memory_sweep(
             positions,
             velocities,
@@ -278,17 +378,15 @@ class PairMemory:
             self._root_perp,
             float(duration),
             bool(reverse),
-            decay,
-            amplitude,
+            ou,
+            partner,
             None if relax_step is None else self._relax_key(relax_step),
         )
 
     def relax(self, duration: float, step: int) -> None:
         """The exact OU update of every ζ over ``duration`` (ps), noise keyed by ``step``."""
-        decay, amplitude = self._ou(duration)
-        relax_auxiliary(
-            self.zeta, self._first, self._second, decay, amplitude, self._relax_key(step)
-        )
+        ou, partner = self.ou_step(duration)
+        relax_auxiliary(self.zeta, self._first, self._second, ou, partner, self._relax_key(step))
 
     def step(
         self,
@@ -329,7 +427,7 @@ class PairMemory:
         )
 
     def second_moments(self) -> np.ndarray:
-        """⟨ζ_k,α²⟩ over listed pairs and components per mode (kJ/mol): k_BT in equilibrium."""
+        """⟨ζ_k,α²⟩ over listed pairs and components per slot (kJ/mol): k_BT in equilibrium."""
         return auxiliary_second_moments(self.zeta)
 
     def auxiliary_energy(self) -> float:

@@ -21,7 +21,8 @@ class State:
     counter and time (ps). ``forces`` (N, 3), when present, are the total forces of this state,
     carried over so that a continued run is the same as an uninterrupted one. With a model
     with memory, ``memory_pairs`` (P,) int64 keys i·N + j (i < j) and ``memory_auxiliary``
-    (P, K, 3) √(kJ/mol) are the auxiliary variables ζ of those pairs (:mod:`mzdpd.dpd.memory`),
+    (P, S, 3) √(kJ/mol) are the auxiliary variables ζ of those pairs (:mod:`mzdpd.dpd.memory`;
+    S slots: one per exponential memory mode, two per oscillatory one),
     carried over the same way (None: drawn fresh from N(0, k_BT) at the start of a run)."""
 
     positions: np.ndarray

@@ -1,20 +1,27 @@
 """Pairwise memory by auxiliary variables (numba kernels: arrays in, arrays out).
 
 A pair (i, j), i < j, at distance r (r_ij = r_i − r_j, e = r_ij/r, v_ij = v_i − v_j, reduced
-mass μ = m_i m_j/(m_i + m_j)) carries K lab-frame 3-vectors ζ_k (units √(kJ/mol)). With
-B_k(r) = b∥k(r) ee + b⊥k(r) (1 − ee), b_Xk = √a_Xk (a_Xk in amu ps⁻²):
+mass μ = m_i m_j/(m_i + m_j)) carries S lab-frame 3-vectors ζ_k (units √(kJ/mol)), the
+auxiliary *slots*. With B_k(r) = b∥k(r) ee + b⊥k(r) (1 − ee) (b_Xk in √(amu) ps⁻¹):
 
     dp_i = F^C_i dt + Σ_j Σ_k B_k ζ_k,ij dt,        dp_j gets −B_k ζ_k,ij
-    dζ_k = −B_k v_ij dt − ζ_k/τ_k dt + √(2 k_BT/τ_k) dW_k
+    dζ = −B v_ij dt + A ζ dt + noise,     A block diagonal, stationary law N(0, k_BT 1)
 
-exp(−β(H + Σ|ζ|²/2)) is stationary, momentum is conserved pair by pair, and eliminating ζ
-gives the memory kernel K_X(r, t) = Σ_k a_Xk(r) e^{−t/τ_k} with noise correlation k_BT K.
+An exponential mode is one slot, A = −1/τ, b = √a: dζ_k = −B_k v dt − ζ_k/τ dt +
+√(2 k_BT/τ) dW_k and the kernel a e^{−t/τ}. An oscillatory mode is two slots (y, z) with
+A = [[0, Ω], [−Ω, −2/τ]] acting on them per spatial component, noise √(4 k_BT/τ) dW on z only,
+and couplings b = (b_y, b_z); its kernel is bᵀe^{At}b = e^{−t/τ}[a cos ωt + c sin ωt/(ωτ)]
+(:mod:`mzdpd.model.memory_modes` derives it). exp(−β(H + Σ|ζ|²/2)) is stationary, momentum is
+conserved pair by pair, and eliminating ζ gives the memory kernel with noise correlation
+k_BT K.
 
 Sub-steps at fixed positions, each exact:
 
-* Ornstein–Uhlenbeck, ζ_k ← f_k ζ_k + σ_k ξ, f_k = e^{−h/τ_k}, σ_k = √(k_BT (1 − f_k²)), ξ a
-  standard normal 3-vector keyed by (step, i, j, mode, component) (counter based, see
-  :mod:`mzdpd.kernels.rng`).
+* Ornstein–Uhlenbeck, ζ ← M ζ + L ξ per block, M = e^{Ah}, L Lᵀ = k_BT(1 − M Mᵀ) (for an
+  exponential slot f = e^{−h/τ}, σ = √(k_BT (1 − f²))), passed per slot as
+  ``ou[k] = (M_kk, M_kq, L_kk, L_kq)`` with ``partner[k] = q`` the other slot of its block
+  (q = k for an exponential slot); ξ a standard normal 3-vector keyed by (step, i, j, slot,
+  component) (counter based, see :mod:`mzdpd.kernels.rng`).
 * Coupling, one pair at a time (a sequential sweep, like Shardlow's). Along e, with
   x = √μ (v_ij·e), c_k = ζ_k·e and ω_k = b∥k/√μ (ps⁻¹):  dx/dt = Σ_k ω_k c_k, dc_k/dt = −ω_k x.
   The generator e₀wᵀ − weᵀ₀, w = (0, ω_1 … ω_K), is antisymmetric of rank 2 and its square is
@@ -104,12 +111,24 @@ def mode_lookup(table: np.ndarray, t: int, k: int, s: float) -> float:
 
 @nb.njit(cache=True, inline="always")
 def ou_update(
-    zeta: np.ndarray, p: int, decay: np.ndarray, amplitude: np.ndarray, normals: np.ndarray
+    zeta: np.ndarray, p: int, ou: np.ndarray, partner: np.ndarray, normals: np.ndarray
 ) -> None:
-    """ζ_k ← decay[k] ζ_k + amplitude[k] ξ_k for every mode of pair row ``p``."""
+    """The exact OU step of every slot of pair row ``p``: ζ_k ← ou[k, 0] ζ_k + ou[k, 2] ξ_k for
+    an exponential slot (partner[k] = k); for a block (k, q = partner[k]), k < q,
+    ζ_k ← M_kk ζ_k + M_kq ζ_q + L_kk ξ_k + L_kq ξ_q and likewise ζ_q, from the old values."""
     for k in range(zeta.shape[1]):
-        for a in range(3):
-            zeta[p, k, a] = decay[k] * zeta[p, k, a] + amplitude[k] * normals[3 * k + a]
+        q = partner[k]
+        if q == k:
+            for a in range(3):
+                zeta[p, k, a] = ou[k, 0] * zeta[p, k, a] + ou[k, 2] * normals[3 * k + a]
+        elif q > k:
+            for a in range(3):
+                z0 = zeta[p, k, a]
+                z1 = zeta[p, q, a]
+                x0 = normals[3 * k + a]
+                x1 = normals[3 * q + a]
+                zeta[p, k, a] = ou[k, 0] * z0 + ou[k, 1] * z1 + ou[k, 2] * x0 + ou[k, 3] * x1
+                zeta[p, q, a] = ou[q, 1] * z0 + ou[q, 0] * z1 + ou[q, 3] * x0 + ou[q, 2] * x1
 
 
 @nb.njit(cache=True, parallel=True)
@@ -117,20 +136,20 @@ def relax_auxiliary(
     zeta: np.ndarray,
     first: np.ndarray,
     second: np.ndarray,
-    decay: np.ndarray,
-    amplitude: np.ndarray,
+    ou: np.ndarray,
+    partner: np.ndarray,
     noise_key: np.uint64,
 ) -> None:
-    """Exact OU update of every pair and mode over one sub-step h, in place:
-    ζ_k ← decay[k] ζ_k + amplitude[k] ξ, decay = e^{−h/τ_k}, amplitude = √(k_BT(1 − decay²))
-    (√(kJ/mol)). Pairs are independent: parallel, and the same bits for any thread count."""
+    """Exact OU update of every pair and slot over one sub-step h, in place (:func:`ou_update`;
+    for an exponential slot ζ_k ← e^{−h/τ_k} ζ_k + √(k_BT(1 − e^{−2h/τ_k})) ξ, √(kJ/mol)).
+    Pairs are independent: parallel, and the same bits for any thread count."""
     n_modes = zeta.shape[1]
     for p in nb.prange(first.shape[0]):
         i = first[p]
         j = second[p]
         normals = np.empty(3 * n_modes)
         fill_normals(noise_key, i, j, normals)
-        ou_update(zeta, p, decay, amplitude, normals)
+        ou_update(zeta, p, ou, partner, normals)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -150,8 +169,8 @@ def memory_sweep(
     root_amplitude_perpendicular,
     h: float,
     reverse: bool,
-    decay: np.ndarray,
-    amplitude: np.ndarray,
+    ou: np.ndarray,
+    partner: np.ndarray,
     noise_key,
 ) -> None:
     """Exact coupling flow of each pair over ``h`` (ps), pair after pair, in place on
@@ -159,7 +178,7 @@ def memory_sweep(
     or in reverse pair order with ``reverse`` (the mirror image of the forward sweep).
 
     With a ``noise_key`` each pair's ζ also gets the OU update of :func:`relax_auxiliary`
-    (``decay``, ``amplitude`` for its sub-step): before its coupling in a forward sweep, after it
+    (``ou``, ``partner`` for its sub-step): before its coupling in a forward sweep, after it
     in a reverse one. The OU update of pair p touches only ζ_p, so it commutes with the coupling
     of every other pair: fused or in a separate pass, the result is the same.
     ``root_amplitude_perpendicular`` ``None`` compiles the transverse coupling out. Positions may
@@ -181,7 +200,7 @@ def memory_sweep(
         if noise_key is not None:
             if not reverse:
                 fill_normals(noise_key, i, j, normals)
-                ou_update(zeta, p, decay, amplitude, normals)
+                ou_update(zeta, p, ou, partner, normals)
         dx = positions[i, 0] - positions[j, 0]
         dy = positions[i, 1] - positions[j, 1]
         dz = positions[i, 2] - positions[j, 2]
@@ -278,7 +297,7 @@ def memory_sweep(
         if noise_key is not None:
             if reverse:
                 fill_normals(noise_key, i, j, normals)
-                ou_update(zeta, p, decay, amplitude, normals)
+                ou_update(zeta, p, ou, partner, normals)
 
 
 @nb.njit(cache=True)
@@ -432,7 +451,8 @@ def memory_pair_forces(
     root_amplitude_parallel: np.ndarray,
     root_amplitude_perpendicular,
 ) -> np.ndarray:
-    """The memory force on i of each pair, F_ij = Σ_k B_k(r) ζ_k (kJ mol⁻¹ nm⁻¹), (P, 3);
+    """The memory force on i of each pair, F_ij = Σ_k B_k(r) ζ_k over the slots k
+    (kJ mol⁻¹ nm⁻¹), (P, 3);
     j gets −F_ij. Zero for pairs at r ≥ r_c or r = 0. Serial: a diagnostic, O(P)."""
     n_pairs = first.shape[0]
     n_modes = zeta.shape[1]
@@ -480,7 +500,7 @@ def memory_pair_forces(
 
 @nb.njit(cache=True)
 def auxiliary_second_moments(zeta: np.ndarray) -> np.ndarray:
-    """⟨ζ_k,α²⟩ over pairs and the three components, per mode k (kJ/mol); k_BT in
+    """⟨ζ_k,α²⟩ over pairs and the three components, per slot k (kJ/mol); k_BT in
     equilibrium. Summed serially in pair order: the same bits every time."""
     n_pairs = zeta.shape[0]
     n_modes = zeta.shape[1]
