@@ -502,13 +502,14 @@ def _add_mode(problem, tau, omega, bounds, omega_bounds=None, oscillatory=False)
     return tau, omega, problem.solve(tau, None, omega if np.any(omega) else None)[0]
 
 
-def _fit_n_modes(problem, n_max, bounds, omega_bounds=None):
+def _fit_n_modes(problem, n_max, bounds, omega_bounds=None, exponential=None):
     """Greedy + polish: the best τ sets of n = 1 … n_max exponential modes and their χ²;
     with ``omega_bounds`` instead the best (τ, ω) set of every composition of n_exp
     exponential and n_osc ≥ 1 oscillatory modes, n = n_exp + n_osc ≤ n_max, each grown by one
     mode from the best of its two parent compositions (n_exp − 1, n_osc) and
     (n_exp, n_osc − 1). A greedy step adding "any" mode would always pick an oscillatory one
-    (it has more freedom), so the kinds are kept apart and the selection rule decides."""
+    (it has more freedom), so the kinds are kept apart and the selection rule decides.
+    ``exponential``: the exponential-only fits already made (the (n, 0) parents)."""
     if omega_bounds is None:
         out, tau, omega = [], np.zeros(0), np.zeros(0)
         for _n in range(n_max):
@@ -516,8 +517,12 @@ def _fit_n_modes(problem, n_max, bounds, omega_bounds=None):
             out.append((tau, omega, chi2))
         return out
     best: dict[tuple[int, int], tuple] = {(0, 0): (np.zeros(0), np.zeros(0), math.inf)}
+    for n, fit in enumerate(exponential or (), start=1):
+        best[(n, 0)] = fit
     for n in range(1, n_max + 1):
         for n_osc in range(n + 1):
+            if (n - n_osc, n_osc) in best:
+                continue
             tries = []
             if n_osc < n and (n - n_osc - 1, n_osc) in best:
                 tau, omega, _ = best[(n - n_osc - 1, n_osc)]
@@ -602,7 +607,7 @@ def fit_memory_kernel(
     fits = _fit_n_modes(problem, int(max_modes), bounds)
     n_exp = len(fits)
     if omega_bounds is not None:
-        fits += _fit_n_modes(problem, int(max_modes), bounds, omega_bounds)
+        fits += _fit_n_modes(problem, int(max_modes), bounds, omega_bounds, list(fits))
     chi2 = np.array([c for _, _, c in fits])
     n_modes_c = np.array([tau_.size for tau_, _, _ in fits])
     n_osc_c = np.array([int(np.count_nonzero(w_)) for _, w_, _ in fits])
