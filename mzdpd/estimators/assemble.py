@@ -630,6 +630,13 @@ def memory_modes_from_fit(
         raise ValueError(f"memory_modes_from_fit: cutoff = {cutoff} nm must be > 0")
     if fit.n_modes < 1:
         raise ValueError("memory_modes_from_fit: the fit has no modes")
+    if fit.n_oscillatory:
+        # the profiles below carry a_k only; an oscillatory mode needs ω_k and c_k too
+        # (MemoryKernelFit.memory_modes), and its friction tail is not yet pinned by the data
+        raise ValueError(
+            f"memory_modes_from_fit: the fit has {fit.n_oscillatory} oscillatory mode(s); the "
+            "pipeline builds exponential modes only (docs/design.md §11.5)"
+        )
     knots = np.asarray(fit.knots, dtype=np.float64)
     lo, hi = float(knots[0]), float(knots[-1])
     if not hi < rc:
