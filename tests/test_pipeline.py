@@ -700,3 +700,46 @@ def test_memory_friction_runs_through_the_pipeline_beside_its_markovian_limit(tm
     assert first.keys() == second.keys()
     for name in first:
         np.testing.assert_array_equal(first[name], second[name], err_msg=name)
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_volume_pressure_term_brings_the_cg_pressure_to_the_md_and_leaves_the_forces(
+    tiny_run, tmp_path
+):
+    """``[estimate.pressure] route = "volume"``: the model stage measures the pair model's
+    conservative pressure and stores Π₀ = P_MD − P_C in the model; the dpd run's conservative
+    pressure is then P_MD within the runs' errors, while g(r) and D are those of the same pair
+    model without the term (same seed, same forces: bit for bit)."""
+    import math
+    import shutil
+
+    from mzdpd.cli import main
+    from mzdpd.model import CGModel
+
+    scene, run = tiny_run
+    volume_run = tmp_path / "run"
+    shutil.copytree(run, volume_run)
+    text = scene.read_text().replace(
+        "[dpd]\n", '[estimate.pressure]\nroute = "volume"\nsteps = 2000\n\n[dpd]\n', 1
+    )
+    volume_scene = tmp_path / "volume.toml"
+    volume_scene.write_text(text)
+    assert main(["run", str(volume_scene), "--out", str(volume_run), "--quiet"]) == 0
+
+    record = json.loads((volume_run / "model" / "pressure_matching.json").read_text())
+    model = CGModel.load(volume_run / "model" / "model.h5")
+    plain = CGModel.load(run / "model" / "model.h5")
+    assert record["route"] == "volume" and plain.volume_pressure == 0.0
+    assert model.volume_pressure == pytest.approx(
+        record["pressure_md"] - record["pressure_cg_pair_model"], rel=1e-12
+    )
+    metrics = json.loads((volume_run / "validate" / "validation.json").read_text())["metrics"]
+    p_md, p_cg = metrics["pressure_md"], metrics["pressure_cg_conservative"]
+    sigma = math.hypot(p_cg["error"], record["pressure_cg_pair_model_error"])
+    assert abs(p_cg["value"] - p_md["value"]) < 4.0 * sigma + 1e-9
+    assert metrics["pressure_route"]["value"] == "volume"
+    before = json.loads((run / "validate" / "validation.json").read_text())["metrics"]
+    assert metrics["rdf_error"] == before["rdf_error"]
+    assert metrics["diffusion_cg"] == before["diffusion_cg"]
+    shift = p_cg["value"] - before["pressure_cg_conservative"]["value"]
+    assert shift == pytest.approx(model.volume_pressure, rel=1e-9)
