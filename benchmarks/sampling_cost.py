@@ -13,8 +13,14 @@ Each is timed ``repeats`` times (best kept: the machine may be shared), after a 
 loads the kernels. Sampling cost = (t_correlation − t_plain) / t_plain. Runs whichever ``mzdpd``
 is importable, so the linear correlator of an older tree can be timed with PYTHONPATH.
 
+Without a run folder it builds a star_melt_small-like model of its own: 32 beads of 25 amu in
+a cubic box of 9.81 nm (800 monomers at ρσ³ = 0.85), a soft Groot–Warren repulsion
+(a = 2 kJ mol⁻¹ nm⁻¹) and weight-function friction (γ = 25 amu/ps) to the cutoff 4.7 nm.
+
 Reproduce (after ``mzdpd run configs/star_melt_small.toml --out RUN --until dpd``):
     python benchmarks/sampling_cost.py RUN --threads 1
+    python benchmarks/sampling_cost.py --threads 1            # the model of its own
+    python benchmarks/sampling_cost.py --linear-lags 0        # every lag exactly (linear)
 """
 
 from __future__ import annotations
@@ -45,22 +51,43 @@ def _correlation_sampler(n: int, types, lags: int, interval: int, dt: float):
 
     kwargs = {"types": types}
     if "linear_lags" in inspect.signature(MeanSquaredDisplacement).parameters:
-        kwargs["linear_lags"] = ARGS.linear_lags
+        kwargs["linear_lags"] = ARGS.linear_lags or None
     msd = MeanSquaredDisplacement(n, lags, interval * dt, **kwargs)
     vacf = VelocityAutocorrelation(n, lags, interval * dt, **kwargs)
     return CorrelationSampler(msd, vacf, interval)
 
 
+def _own_model():
+    """32 star-like beads: the size, box, cutoff and mass of star_melt_small's CG model."""
+    from mzdpd.dpd.engine import State
+    from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
+
+    model = CGModel(
+        ("S",),
+        (25.0,),
+        (PairInteraction("S", "S", 4.7, GrootWarrenForce(2.0), WeightFriction(25.0)),),
+    )
+    box = (800 / 0.85) ** (1.0 / 3.0)
+    return model, State.random(model, [32], box, 1.0, 1)
+
+
 def main() -> None:
     global ARGS
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("run", type=Path, help="run folder with model/ and md/ (or map/)")
+    parser.add_argument(
+        "run",
+        type=Path,
+        nargs="?",
+        help="run folder with model/ and md/ (or map/); default: a star_melt_small-like model",
+    )
     parser.add_argument("--integrator", default="shardlow")
     parser.add_argument("--dt", type=float, default=0.02)
     parser.add_argument("--steps", type=int, default=20000)
     parser.add_argument("--interval", type=int, default=5)
     parser.add_argument("--lags", type=int, default=400)
-    parser.add_argument("--linear-lags", type=int, default=32)
+    parser.add_argument(
+        "--linear-lags", type=int, default=32, help="0: every lag exactly (the linear correlator)"
+    )
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     ARGS = args = parser.parse_args()
@@ -70,10 +97,13 @@ def main() -> None:
     from mzdpd.model import CGModel
 
     numba.set_num_threads(args.threads)
-    model = CGModel.load(args.run / "model" / "model.h5")
-    candidates = (args.run / "md" / "cg.h5md", args.run / "map" / "cg.h5md")
-    trajectory = next(p for p in candidates if p.is_file())
-    start = state_from_h5md(trajectory, group="trajectory", wrap=True)
+    if args.run is None:
+        model, start = _own_model()
+    else:
+        model = CGModel.load(args.run / "model" / "model.h5")
+        candidates = (args.run / "md" / "cg.h5md", args.run / "map" / "cg.h5md")
+        trajectory = next(p for p in candidates if p.is_file())
+        start = state_from_h5md(trajectory, group="trajectory", wrap=True)
     engine = DPDEngine(model, integrator=args.integrator, dt=args.dt, kT=1.0, seed=2026)
     start = engine.run(start, 200).state
 
@@ -101,6 +131,7 @@ def main() -> None:
     results = {name: timed(make) for name, make in modes.items()}
     plain_wall, plain_cpu = results["plain"]
     row = {
+        "model": str(args.run) if args.run is not None else "own (star_melt_small-like)",
         "n_particles": n,
         "threads": numba.get_num_threads(),
         "steps": args.steps,

@@ -14,6 +14,8 @@ from mzdpd.analysis import (
     VelocityAutocorrelation,
     diffusion_coefficient,
     green_kubo_diffusion,
+    msd_vacf_from_trajectory,
+    multiple_tau_lags,
 )
 
 # ---------------------------------------------------------------------------------------------
@@ -194,7 +196,7 @@ def test_random_walk_msd_and_diffusion_coefficient():
     rng = np.random.default_rng(6)
     n, dt, s, n_lags = 500, 0.2, 0.1, 40
     types = np.arange(n) % 2
-    msd = MeanSquaredDisplacement(n, n_lags, dt, types=types)
+    msd = MeanSquaredDisplacement(n, n_lags, dt, types=types, linear_lags=None)
     x = np.zeros((n, 3))
     for _ in range(1500):
         msd.accumulate(x)
@@ -246,11 +248,13 @@ def test_ornstein_uhlenbeck_vacf_and_green_kubo():
     np.testing.assert_allclose(res.normalized, np.exp(-gamma * res.lag_time), atol=0.015)
     gk = green_kubo_diffusion(res)
     d_true = kt / (mass * gamma)
-    assert gk.method == "green-kubo" and gk.fit_range == pytest.approx((0.0, (n_lags - 1) * dt))
+    t_max = res.lag_time[-1]  # the longest lag on the multiple-tau grid, <= (n_lags - 1) dt
+    assert (n_lags - 8) * dt <= t_max <= (n_lags - 1) * dt
+    assert gk.method == "green-kubo" and gk.fit_range == pytest.approx((0.0, t_max))
     assert gk.D == pytest.approx(d_true, rel=0.05)
     assert 0.0 < gk.D_error < 0.05 * d_true
     # the truncated integral is below by the tail e^{-γ t_max} / γ, plus noise
-    assert abs(gk.D - d_true * (1 - np.exp(-gamma * (n_lags - 1) * dt))) < 5 * gk.D_error
+    assert abs(gk.D - d_true * (1 - np.exp(-gamma * t_max))) < 5 * gk.D_error
 
 
 def test_correlators_bit_identical_across_thread_counts():
@@ -287,7 +291,10 @@ def test_memory_bounded_beyond_n_lags():
         x = x + rng.normal(size=(n, 3))
         msd.accumulate(x)
     assert msd.state_nbytes == nbytes
-    assert msd._ring.shape == (n_lags, n, 3)
+    # the multiple-tau state grows with the logarithm of the longest lag, the linear one with it
+    linear = MeanSquaredDisplacement(n, 4096, 1.0, linear_lags=None).state_nbytes
+    logarithmic = MeanSquaredDisplacement(n, 4096, 1.0, linear_lags=32).state_nbytes
+    assert logarithmic < linear / 10
     res = msd.result()
     assert res.msd.shape == (n_lags,)
     np.testing.assert_array_equal(res.n_origins, 10 * n_lags - np.arange(n_lags))
@@ -318,6 +325,106 @@ def test_correlator_validation():
         msd.accumulate(np.full((4, 3), np.nan))
     with pytest.raises(ValueError, match="sample_dt"):
         VelocityAutocorrelation(4, 3, 0.0)
+
+
+def _random_walk(n: int, n_frames: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.normal(0.0, 0.1, (n_frames, n, 3)), axis=0)
+
+
+def test_multiple_tau_lag_grid():
+    lags, block = multiple_tau_lags(400, linear_lags=32, block_length=16)
+    np.testing.assert_array_equal(lags[:32], np.arange(32))
+    np.testing.assert_array_equal(block[:32], 1)
+    assert np.all(np.diff(lags) > 0) and lags[-1] <= 399 and lags[-1] > 399 / 1.2
+    # beyond the linear lags: k 2^l with 8 <= k < 16, so the window 2^l is at most 1/8 of the lag
+    coarse = block > 1
+    assert np.all(lags[coarse] % block[coarse] == 0)
+    k = lags[coarse] // block[coarse]
+    assert k.min() >= 8 and k.max() <= 15
+    # all lags exactly when the linear part covers them
+    lags, block = multiple_tau_lags(20, linear_lags=32)
+    np.testing.assert_array_equal(lags, np.arange(20))
+    with pytest.raises(ValueError, match="linear_lags"):
+        multiple_tau_lags(400, linear_lags=8)
+
+
+def test_multiple_tau_linear_lags_equal_the_exact_estimator():
+    n, n_frames, n_lags, dt = 20, 1500, 400, 0.1
+    x = _random_walk(n, n_frames, 12)
+    v = np.diff(x, axis=0, prepend=x[:1])
+    msd = MeanSquaredDisplacement(n, n_lags, dt, linear_lags=32)
+    vacf = VelocityAutocorrelation(n, n_lags, dt, linear_lags=32)
+    for xf, vf in zip(x, v, strict=True):
+        msd.accumulate(xf)
+        vacf.accumulate(vf)
+    exact_msd, exact_vacf = msd_vacf_from_trajectory(x, v, dt, n_lags - 1)
+    m, c = msd.result(), vacf.result()
+    linear = m.block_samples == 1
+    assert linear.sum() == 32
+    np.testing.assert_allclose(m.msd[linear], exact_msd.msd[:32], rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(c.vacf[linear], exact_vacf.vacf[:32], rtol=1e-10, atol=1e-14)
+    np.testing.assert_array_equal(m.n_origins[linear], n_frames - np.arange(32))
+    # the coarse lags: a linear MSD is exact on the block means with their within-block spread,
+    # so they agree with the exact estimator on the same frames to within its (shared) noise
+    lag = np.rint(m.lag_time / dt).astype(int)
+    coarse = ~linear
+    np.testing.assert_allclose(m.msd[coarse], exact_msd.msd[lag[coarse]], rtol=0.01)
+    # and with the random walk's 3 s² τ (s = 0.1 nm per frame) within the statistical error
+    np.testing.assert_allclose(m.msd[coarse], 0.03 * lag[coarse], rtol=0.15)
+    # on the VACF a coarse lag is the triangle-weighted mean over the window: white noise
+    # velocities give zero there too
+    assert np.abs(c.vacf[coarse]).max() < 0.05 * c.vacf[0]
+
+
+def test_multiple_tau_coarse_lags_within_the_coarse_graining_error():
+    """A curved MSD (an Ornstein–Uhlenbeck position, MSD = 2σ²(1 − e^{−τ/τ_c})): each coarse lag
+    is the triangle-weighted mean of the exact MSD over its window, ± the statistical noise."""
+    rng = np.random.default_rng(13)
+    n, n_frames, n_lags, dt, tau_c = 200, 3000, 300, 1.0, 60.0
+    a = np.exp(-dt / tau_c)
+    x = rng.normal(size=(n, 3))
+    msd = MeanSquaredDisplacement(n, n_lags, dt)
+    frames = np.empty((n_frames, n, 3))
+    for f in range(n_frames):
+        frames[f] = x
+        msd.accumulate(x)
+        x = a * x + np.sqrt(1.0 - a * a) * rng.normal(size=(n, 3))
+    res = msd.result()
+    exact, _ = msd_vacf_from_trajectory(frames, None, dt, n_lags + 64)
+    for tau, b, value in zip(res.lag_time, res.block_samples, res.msd, strict=True):
+        lag = round(tau / dt)
+        d = np.arange(-b + 1, b)
+        weights = (b - np.abs(d)) / b**2
+        smoothed = float(weights @ exact.msd[lag + d]) if b > 1 else exact.msd[lag]
+        assert value == pytest.approx(smoothed, rel=0.01, abs=1e-12)
+
+
+def test_multiple_tau_bit_identical_across_thread_counts_and_kernels():
+    from mzdpd.analysis import correlation
+
+    n = correlation.PARALLEL_FROM_PARTICLES  # the threaded kernel on 2 threads
+    x = _random_walk(n, 140, 14)
+    types = np.arange(n) % 3
+    before = numba.get_num_threads()
+    results = []
+    try:
+        for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
+            numba.set_num_threads(threads)
+            msd = MeanSquaredDisplacement(n, 200, 0.1, types=types, linear_lags=16)
+            vacf = VelocityAutocorrelation(n, 200, 0.1, types=types, linear_lags=16)
+            for f in x:
+                msd.accumulate(f)
+                vacf.accumulate(f)
+            results.append((msd.result(), vacf.result()))
+    finally:
+        numba.set_num_threads(before)
+    (m1, v1), (m2, v2) = results
+    assert (m1.block_samples > 1).any()
+    for name in ("msd", "msd_by_type", "subset_msd"):
+        np.testing.assert_array_equal(getattr(m1, name), getattr(m2, name))
+    for name in ("vacf", "vacf_by_type", "subset_vacf"):
+        np.testing.assert_array_equal(getattr(v1, name), getattr(v2, name))
 
 
 def test_rdf_blocks_stay_bounded_and_contiguous():

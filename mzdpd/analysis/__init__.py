@@ -4,8 +4,9 @@
   (:func:`block_average`, :func:`block_error`, :class:`ContiguousBlocks`);
 * :mod:`mzdpd.analysis.rdf` — radial distribution functions by type pair
   (:class:`RadialDistribution` → :class:`RDFResult`);
-* :mod:`mzdpd.analysis.correlation` — MSD and VACF, streamed (:class:`MeanSquaredDisplacement`,
-  :class:`VelocityAutocorrelation`) or from a stored trajectory by FFT
+* :mod:`mzdpd.analysis.correlation` — MSD and VACF, streamed on a multiple-tau correlator
+  (:class:`MeanSquaredDisplacement`, :class:`VelocityAutocorrelation`,
+  :func:`multiple_tau_lags`) or from a stored trajectory by FFT
   (:func:`msd_vacf_from_trajectory`, :func:`unwrap_positions`), and
   :func:`summed_autocorrelation`;
 * :mod:`mzdpd.analysis.diffusion` — diffusion coefficients from the MSD (Einstein) and the VACF
@@ -24,6 +25,7 @@ from mzdpd.analysis.correlation import (
     VACFResult,
     VelocityAutocorrelation,
     msd_vacf_from_trajectory,
+    multiple_tau_lags,
     summed_autocorrelation,
     unwrap_positions,
 )
@@ -56,6 +58,7 @@ __all__ = [
     "einstein_fit_mask",
     "green_kubo_diffusion",
     "msd_vacf_from_trajectory",
+    "multiple_tau_lags",
     "summed_autocorrelation",
     "unwrap_positions",
 ]

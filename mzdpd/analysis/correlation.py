@@ -5,16 +5,17 @@ Two estimators of the same multiple-origin quantities, giving the same result ty
 type, by index), so a CG run and an MD trajectory mapped to CG beads are measured alike:
 
 * streaming, frame by frame: :class:`MeanSquaredDisplacement`, :class:`VelocityAutocorrelation`
-  (a ring buffer of the last ``n_lags`` frames; the lag sums are the numba kernels of
-  :mod:`mzdpd.kernels.correlators`)::
+  on a multiple-tau correlator (the first ``linear_lags`` lags exactly, then about
+  ``block_length / 2`` lags per doubling of the lag on block averages, at a cost per frame and a
+  memory independent of the longest lag; the kernels are :mod:`mzdpd.kernels.correlators`)::
 
-      msd = MeanSquaredDisplacement(n_particles=n, n_lags=200, sample_dt=0.1)
+      msd = MeanSquaredDisplacement(n_particles=n, n_lags=400, sample_dt=0.1)
       for frame in frames:
           msd.accumulate(frame.unwrapped_positions)
       result = msd.result()            # MSDResult
 
-* from a stored trajectory by FFT: :func:`msd_vacf_from_trajectory` (wrapped positions are
-  unwrapped by :func:`unwrap_positions`);
+* from a stored trajectory by FFT, every lag exactly: :func:`msd_vacf_from_trajectory`
+  (wrapped positions are unwrapped by :func:`unwrap_positions`);
 
 and :func:`summed_autocorrelation`, the multiple-origin autocorrelation of a whole series summed
 over particles and components (the time-scale diagnostic of the Green–Kubo friction).
@@ -33,15 +34,18 @@ import numba
 import numpy as np
 
 from mzdpd.analysis._arrays import divide_or_zero, read_only
-from mzdpd.kernels.correlators import dot_product_lag_sums, squared_displacement_lag_sums
+from mzdpd.kernels.correlators import multiple_tau_push_parallel, multiple_tau_push_serial
 
 __all__ = [
+    "BLOCK_LENGTH",
+    "DEFAULT_LINEAR_LAGS",
     "UNWRAP_WARN_FRACTION",
     "MSDResult",
     "MeanSquaredDisplacement",
     "VACFResult",
     "VelocityAutocorrelation",
     "msd_vacf_from_trajectory",
+    "multiple_tau_lags",
     "summed_autocorrelation",
     "unwrap_positions",
 ]
@@ -50,9 +54,16 @@ __all__ = [
 #: between frames (the minimum image fails beyond one half).
 UNWRAP_WARN_FRACTION = 0.4
 
-#: Below this many particles the streaming correlators' kernels run on one numba thread: waking
-#: a second thread for every frame cost 55 times the stepping of a 32-bead melt on 2 loaded
-#: cores (benchmarks/sampling_cost.py: 6.5 ms per step against 0.12 ms; 53 μs on one thread).
+#: Lags at the sampling resolution of the streaming correlators, by default.
+DEFAULT_LINEAR_LAGS = 32
+
+#: Block means kept per coarse level (Ramírez et al.'s p, with m = 2): lags k·2^l with
+#: p/2 <= k < p, a spacing of 2^(1/8) = 9 % and a coarse-graining window of at most 2/k = 1/4 of
+#: the lag.
+BLOCK_LENGTH = 16
+
+#: From this many particles on (and with more than one numba thread), the correlator's kernel
+#: runs threaded; below, thread scheduling costs more than it gives.
 PARALLEL_FROM_PARTICLES = 2000
 
 
@@ -60,20 +71,25 @@ PARALLEL_FROM_PARTICLES = 2000
 class MSDResult:
     """Mean squared displacement by the multiple-origin estimator.
 
-    ``msd(τ_k) = Σ_{t0} Σ_i |x_i(t0 + τ_k) − x_i(t0)|² / (N n_origins[k])`` over every accumulated
-    frame ``t0`` with ``t0 + τ_k`` also accumulated. Arrays cover the lags ``0 .. L − 1``,
-    ``L = min(n_frames, n_lags)``.
+    ``msd(τ_k) = Σ_{t0} Σ_i |x_i(t0 + τ_k) − x_i(t0)|² / (N n_origins[k])`` over the time
+    origins ``t0`` of lag ``τ_k``. On the linear lags (``block_samples == 1``) every accumulated
+    frame with ``t0 + τ_k`` also accumulated is an origin; on the coarse lags of a multiple-tau
+    correlator the origins are blocks of ``block_samples[k]`` consecutive frames and the value is
+    the mean over all pairs of frames of the two blocks (see :class:`MeanSquaredDisplacement`).
 
     Attributes
     ----------
-    lag_time : (L,) τ_k = k · sample_dt, ps.
+    lag_time : (L,) τ_k, increasing from 0, ps.
     msd : (L,) over all particles, nm².
-    n_origins : (L,) int, number of time origins behind each lag, ``n_frames − k``.
+    n_origins : (L,) int, number of time origins (frames, or blocks) behind each lag.
     msd_by_type : (n_types, L) over the particles of each type, nm² (0 for an absent type).
     subset_msd : (n_types, n_subsets, L) over each disjoint particle subset (the particles of
         each type dealt round-robin, by index, into ``n_subsets`` subsets), nm²; 0 where a subset
         is empty. These independent estimates give the error bars of the diffusion coefficient.
     subset_size : (n_types, n_subsets) int, number of particles in each subset.
+    block_samples : (L,) int, frames averaged into each origin of a lag: 1 on the linear lags,
+        2^l on level l of a multiple-tau correlator (its coarse-graining window is
+        ``block_samples · sample_dt`` either side of the lag).
     """
 
     lag_time: np.ndarray
@@ -82,25 +98,29 @@ class MSDResult:
     msd_by_type: np.ndarray
     subset_msd: np.ndarray
     subset_size: np.ndarray
+    block_samples: np.ndarray
 
 
 @dataclass(frozen=True)
 class VACFResult:
     """Velocity autocorrelation by the multiple-origin estimator.
 
-    ``vacf(τ_k) = ⟨v(t0 + τ_k) · v(t0)⟩ = Σ_{t0} Σ_i v_i(t0 + τ_k) · v_i(t0) / (N n_origins[k])``.
-    Arrays cover the lags ``0 .. L − 1``, ``L = min(n_frames, n_lags)``.
+    ``vacf(τ_k) = ⟨v(t0 + τ_k) · v(t0)⟩ = Σ_{t0} Σ_i v_i(t0 + τ_k) · v_i(t0) / (N n_origins[k])``
+    over the time origins of each lag, as in :class:`MSDResult` (on the coarse lags, the product
+    of the two blocks' mean velocities: the mean over all their pairs of frames).
 
     Attributes
     ----------
-    lag_time : (L,) τ_k = k · sample_dt, ps.
+    lag_time : (L,) τ_k, increasing from 0, ps.
     vacf : (L,) over all particles, nm²/ps² (``vacf[0] = ⟨|v|²⟩ = 3 k_B T / m`` at equilibrium).
     normalized : (L,) ``vacf / vacf[0]`` (zeros if ``vacf[0] == 0``).
-    n_origins : (L,) int, number of time origins behind each lag, ``n_frames − k``.
+    n_origins : (L,) int, number of time origins (frames, or blocks) behind each lag.
     vacf_by_type : (n_types, L) over the particles of each type, nm²/ps².
     subset_vacf : (n_types, n_subsets, L) over each disjoint particle subset (as in
         :class:`MSDResult`), nm²/ps²; 0 where a subset is empty.
     subset_size : (n_types, n_subsets) int, number of particles in each subset.
+    block_samples : (L,) int, frames averaged into each origin of a lag (as in
+        :class:`MSDResult`).
     """
 
     lag_time: np.ndarray
@@ -110,17 +130,74 @@ class VACFResult:
     vacf_by_type: np.ndarray
     subset_vacf: np.ndarray
     subset_size: np.ndarray
+    block_samples: np.ndarray
 
 
-class _RingCorrelator:
-    """Exact multiple-origin correlator over a ring buffer of the last ``n_lags`` frames.
+def multiple_tau_lags(
+    n_lags: int, linear_lags: int | None = DEFAULT_LINEAR_LAGS, block_length: int = BLOCK_LENGTH
+) -> tuple[np.ndarray, np.ndarray]:
+    """The lags (in samples) of a multiple-tau correlator and the samples averaged at each.
 
-    Each incoming frame is correlated with itself and the ``n_lags − 1`` frames before it, so
-    every frame serves as a time origin and each (origin, lag) pair is counted once. Memory:
-    ``n_lags × N × 3`` floats, whatever the run length; cost O(N · n_lags) per frame.
+    Lags ``0 .. p0 − 1`` (``p0 = min(linear_lags, n_lags)``; all ``n_lags`` if ``linear_lags``
+    is None) at the sampling resolution, then at each level l = 1, 2, … the lags ``k · 2^l``,
+    ``k < block_length``, beyond those of the levels below, up to the longest lag
+    ``n_lags − 1``. Returns ``(lags, block_samples)``, int64 arrays of the same length.
     """
+    levels = _levels(int(n_lags), linear_lags, int(block_length))
+    lags = [np.arange(levels.n_linear, dtype=np.int64)]
+    block = [np.ones(levels.n_linear, dtype=np.int64)]
+    for level, (k_lo, k_hi) in enumerate(zip(levels.first_k, levels.last_k, strict=True), 1):
+        k = np.arange(k_lo, k_hi + 1, dtype=np.int64)
+        lags.append(k << level)
+        block.append(np.full(k.size, 1 << level, dtype=np.int64))
+    return np.concatenate(lags), np.concatenate(block)
 
-    _kernel = staticmethod(squared_displacement_lag_sums)
+
+@dataclass(frozen=True)
+class _Levels:
+    n_linear: int
+    first_k: np.ndarray  # (L,) block lags evaluated at each coarse level
+    last_k: np.ndarray
+
+
+def _levels(n_lags: int, linear_lags: int | None, block_length: int) -> _Levels:
+    """Level 0 and the coarse levels needed to reach the lag ``n_lags − 1`` (see
+    :func:`multiple_tau_lags`)."""
+    if n_lags < 1:
+        raise ValueError(f"n_lags must be >= 1, got {n_lags}")
+    if block_length < 4 or block_length % 2:
+        raise ValueError(f"block_length must be even and >= 4, got {block_length}")
+    if linear_lags is None or int(linear_lags) >= n_lags:
+        return _Levels(n_lags, np.zeros(0, np.int64), np.zeros(0, np.int64))
+    n_linear = int(linear_lags)
+    if n_linear < block_length:
+        raise ValueError(
+            f"linear_lags = {n_linear} is below block_length = {block_length}: the first "
+            "coarse lags would average over more than a quarter of the lag; give at least "
+            f"{block_length} linear lags (or all n_lags = {n_lags})"
+        )
+    longest = n_lags - 1
+    covered = n_linear - 1
+    first, last = [], []
+    level = 0
+    while covered < longest:
+        level += 1
+        k_lo = (covered >> level) + 1
+        k_hi = min(block_length - 1, longest >> level)
+        if (longest >> level) < k_lo:
+            break  # no lag k 2^l <= longest beyond those covered: the grid ends here
+        first.append(k_lo)
+        last.append(k_hi)
+        if k_hi >= k_lo:
+            covered = k_hi << level
+    return _Levels(n_linear, np.array(first, np.int64), np.array(last, np.int64))
+
+
+class _MultipleTauCorrelator:
+    """Multiple-origin correlator over the lags of :func:`multiple_tau_lags`: the linear lags
+    exactly, the longer ones on block averages (:mod:`mzdpd.kernels.correlators`)."""
+
+    _squared = True
 
     def __init__(
         self,
@@ -130,6 +207,8 @@ class _RingCorrelator:
         *,
         types: np.ndarray | None = None,
         n_subsets: int = 5,
+        linear_lags: int | None = DEFAULT_LINEAR_LAGS,
+        block_length: int = BLOCK_LENGTH,
     ):
         self.n_particles = int(n_particles)
         self.n_lags = int(n_lags)
@@ -138,6 +217,8 @@ class _RingCorrelator:
             raise ValueError(f"n_particles and n_lags must be >= 1, got {n_particles}, {n_lags}")
         if not (math.isfinite(self.sample_dt) and self.sample_dt > 0.0):
             raise ValueError(f"sample_dt must be positive and finite, got {sample_dt} ps")
+        if linear_lags is not None and int(linear_lags) < 1:
+            raise ValueError(f"linear_lags must be >= 1 or None, got {linear_lags}")
         types = _particle_types(types, self.n_particles)
         if int(n_subsets) < 1:
             raise ValueError(f"n_subsets must be >= 1, got {n_subsets}")
@@ -147,9 +228,28 @@ class _RingCorrelator:
         )
         self.types = types
         self.types.flags.writeable = False
-        self._ring = np.zeros((self.n_lags, self.n_particles, 3))
-        self._sums = np.zeros((self.n_lags, self._n_groups))
-        self._n_origins = np.zeros(self.n_lags, dtype=np.int64)
+        levels = _levels(self.n_lags, linear_lags, int(block_length))
+        self.linear_lags = levels.n_linear
+        self.block_length = int(block_length)
+        self._lags, self._block_samples = multiple_tau_lags(
+            self.n_lags, linear_lags, self.block_length
+        )
+        n, n_levels = self.n_particles, levels.first_k.size
+        per_var = n if self._squared else 1  # the within-block spread only the MSD needs
+        self._first_k, self._last_k = levels.first_k, levels.last_k
+        sizes = np.maximum(levels.last_k - levels.first_k + 1, 0)
+        self._offsets = (self.linear_lags + np.concatenate([[0], np.cumsum(sizes)[:-1]])).astype(
+            np.int64
+        )
+        self._ring0 = np.zeros((self.linear_lags, n, 3))
+        self._rings = np.zeros((n_levels, self.block_length, n, 3))
+        self._block_var = np.zeros((max(n_levels, 1), self.block_length, per_var))
+        self._pending = np.zeros((n_levels, n, 3))
+        self._pending_var = np.zeros((max(n_levels, 1), per_var))
+        self._pending_full = np.zeros(n_levels, dtype=np.bool_)
+        self._counts = np.zeros(n_levels + 1, dtype=np.int64)
+        self._sums = np.zeros((self._lags.size, self._n_groups))
+        self._n_origins = np.zeros(self._lags.size, dtype=np.int64)
         self._n_frames = 0
 
     @property
@@ -158,85 +258,129 @@ class _RingCorrelator:
         return self._n_frames
 
     @property
+    def lags(self) -> np.ndarray:
+        """(n,) int, every lag evaluated, in samples (a copy)."""
+        return self._lags.copy()
+
+    @property
     def state_nbytes(self) -> int:
         """Bytes held by the accumulator state (fixed at construction)."""
-        return self._ring.nbytes + self._sums.nbytes + self._n_origins.nbytes + self._groups.nbytes
+        arrays = (
+            self._ring0,
+            self._rings,
+            self._block_var,
+            self._pending,
+            self._pending_var,
+            self._sums,
+            self._n_origins,
+            self._groups,
+        )
+        return sum(a.nbytes for a in arrays)
 
     def reset(self) -> None:
         """Forget all accumulated frames."""
-        self._ring[:] = 0.0
+        for a in (self._ring0, self._rings, self._block_var, self._pending, self._pending_var):
+            a[:] = 0.0
+        self._pending_full[:] = False
+        self._counts[:] = 0
         self._sums[:] = 0.0
         self._n_origins[:] = 0
         self._n_frames = 0
 
     def accumulate(self, values: np.ndarray) -> None:
         """Add the next frame, ``sample_dt`` after the previous one: (N, 3) array."""
-        values = np.asarray(values, dtype=np.float64)
+        values = np.ascontiguousarray(values, dtype=np.float64)
         if values.shape != (self.n_particles, 3):
             raise ValueError(f"expected shape ({self.n_particles}, 3), got {values.shape}")
-        if not np.all(np.isfinite(values)):
+        parallel = self.n_particles >= PARALLEL_FROM_PARTICLES and numba.get_num_threads() > 1
+        push = multiple_tau_push_parallel if parallel else multiple_tau_push_serial
+        finite = push(
+            values,
+            self._squared,
+            self._ring0,
+            self._rings,
+            self._block_var,
+            self._pending,
+            self._pending_var,
+            self._pending_full,
+            self._counts,
+            self._first_k,
+            self._last_k,
+            self._offsets,
+            self._groups,
+            self._sums,
+            self._n_origins,
+        )
+        if not finite:
             raise ValueError(f"frame {self._n_frames} contains NaN or inf")
-        head = self._n_frames % self.n_lags
-        self._ring[head] = values
-        n_valid = min(self._n_frames + 1, self.n_lags)
-        threads = numba.get_num_threads()
-        if self.n_particles < PARALLEL_FROM_PARTICLES and threads > 1:
-            numba.set_num_threads(1)  # the sums do not depend on the thread count
-        try:
-            sums = self._kernel(self._ring, head, n_valid, self._groups, self._n_groups)
-        finally:
-            numba.set_num_threads(threads)
-        self._sums += sums
-        self._n_origins[:n_valid] += 1
         self._n_frames += 1
 
-    def _curves(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """lag_time, overall, by type, by subset, n_origins over the lags that have data."""
+    def _curves(self) -> tuple[np.ndarray, ...]:
+        """lag_time, overall, by type, by subset, n_origins, block_samples over the lags that
+        have data."""
         if self._n_frames == 0:
             raise ValueError("no frames accumulated: call accumulate() first")
-        n_lags = min(self._n_frames, self.n_lags)
-        n_origins = self._n_origins[:n_lags]
-        overall, by_type, by_subset = _mean_curves(
-            self._sums[:n_lags], n_origins, self._subset_size
-        )
-        lag_time = np.arange(n_lags) * self.sample_dt
-        return lag_time, overall, by_type, by_subset, n_origins
+        have = self._n_origins > 0  # a prefix: a longer lag needs more frames
+        n_origins = self._n_origins[have]
+        overall, by_type, by_subset = _mean_curves(self._sums[have], n_origins, self._subset_size)
+        lag_time = self._lags[have] * self.sample_dt
+        return lag_time, overall, by_type, by_subset, n_origins, self._block_samples[have]
 
 
-class MeanSquaredDisplacement(_RingCorrelator):
+class MeanSquaredDisplacement(_MultipleTauCorrelator):
     """Mean squared displacement ``⟨|x(t0 + τ) − x(t0)|²⟩`` (nm²), streamed frame by frame.
 
-    Exact multiple-origin estimator over lags ``τ_k = k · sample_dt``, ``k = 0 .. n_lags − 1``:
-    every frame is a time origin; a ring buffer of the last ``n_lags`` frames bounds the memory.
+    Multiple-origin estimator on a multiple-tau correlator (Ramírez et al., J. Chem. Phys. 133,
+    154103 (2010)) over the lags of :func:`multiple_tau_lags`, up to ``(n_lags − 1) ·
+    sample_dt``:
+
+    * the first ``linear_lags`` lags ``k · sample_dt`` exactly, every frame a time origin (the
+      estimator of :func:`msd_vacf_from_trajectory`, to rounding);
+    * beyond, lags ``k 2^l · sample_dt`` (``block_length / 2 <= k < block_length`` at level l,
+      about ``block_length / 2`` lags per doubling of the lag) between blocks of ``2^l``
+      consecutive frames: the mean of |x_a − x_b|² over all pairs of frames of the two blocks,
+      i.e. the MSD averaged with triangle weights over the lags within ``2^l`` frames of
+      ``τ`` (a window of at most 2/k = 4/block_length of the lag either side). An MSD linear in
+      the lag (normal diffusion) is exact; a curved one is off by ½ MSD''(τ) σ², σ² = (4^l − 1)
+      sample_dt²/6 the window's variance, at most (τ MSD''/MSD') / (3 k²) relative.
+
+    Cost per frame O(N (linear_lags + block_length)), memory O(N (linear_lags + levels ·
+    block_length)), whatever the longest lag. ``linear_lags = None`` (or ≥ n_lags) gives the
+    linear correlator over all lags (cost and memory O(N n_lags)).
 
     Parameters
     ----------
     n_particles : N.
-    n_lags : number of lags (lag 0 included), the ring-buffer length.
+    n_lags : the longest lag is ``n_lags − 1`` frames.
     sample_dt : time between accumulated frames, ps.
     types : optional (N,) non-negative integer type of each particle, for per-type results.
     n_subsets : the particles of each type are dealt round-robin into this many disjoint subsets
         (at most N) whose separate MSDs give the error of :func:`diffusion_coefficient`.
+    linear_lags : lags at the sampling resolution (at least ``block_length``), or None for all.
+    block_length : block means kept per coarse level (even, >= 4).
 
     :meth:`accumulate` takes **unwrapped** positions (N, 3), nm; wrapped positions would make
     the displacements jump by a box length. Centre-of-mass drift is not removed.
     """
 
-    _kernel = staticmethod(squared_displacement_lag_sums)
+    _squared = True
 
     def result(self) -> MSDResult:
         """The MSD over the lags that have at least one origin."""
         return _msd_result(*self._curves(), self._subset_size)
 
 
-class VelocityAutocorrelation(_RingCorrelator):
+class VelocityAutocorrelation(_MultipleTauCorrelator):
     """Velocity autocorrelation ``⟨v(t0 + τ) · v(t0)⟩`` (nm²/ps²), streamed frame by frame.
 
-    Same estimator, parameters and memory bound as :class:`MeanSquaredDisplacement`;
-    :meth:`accumulate` takes velocities (N, 3), nm/ps.
+    Same correlator, lags, parameters, cost and memory as :class:`MeanSquaredDisplacement`;
+    :meth:`accumulate` takes velocities (N, 3), nm/ps. On the coarse lags the value is the
+    product of the blocks' mean velocities, i.e. the VACF averaged with triangle weights over
+    the lags within ``2^l`` frames of τ: its integral (the Green–Kubo D) is kept, its fast
+    features are smoothed, so ``linear_lags`` should cover the initial decay.
     """
 
-    _kernel = staticmethod(dot_product_lag_sums)
+    _squared = False
 
     def result(self) -> VACFResult:
         """The VACF over the lags that have at least one origin."""
@@ -297,6 +441,7 @@ def _msd_result(
     by_type: np.ndarray,
     by_subset: np.ndarray,
     n_origins: np.ndarray,
+    block_samples: np.ndarray,
     sizes: np.ndarray,
 ) -> MSDResult:
     return MSDResult(
@@ -306,6 +451,7 @@ def _msd_result(
         msd_by_type=read_only(by_type),
         subset_msd=read_only(by_subset),
         subset_size=read_only(sizes),
+        block_samples=read_only(block_samples),
     )
 
 
@@ -315,6 +461,7 @@ def _vacf_result(
     by_type: np.ndarray,
     by_subset: np.ndarray,
     n_origins: np.ndarray,
+    block_samples: np.ndarray,
     sizes: np.ndarray,
 ) -> VACFResult:
     normalized = overall / overall[0] if overall[0] != 0.0 else np.zeros_like(overall)
@@ -326,6 +473,7 @@ def _vacf_result(
         vacf_by_type=read_only(by_type),
         subset_vacf=read_only(by_subset),
         subset_size=read_only(sizes),
+        block_samples=read_only(block_samples),
     )
 
 
@@ -455,10 +603,10 @@ def msd_vacf_from_trajectory(
     particle subsets (round-robin within each type, by index), hence also ``D`` from
     :func:`~mzdpd.analysis.diffusion.diffusion_coefficient` and
     :func:`~mzdpd.analysis.diffusion.green_kubo_diffusion`, are those of the engine's streaming
-    :class:`MeanSquaredDisplacement` and
-    :class:`VelocityAutocorrelation` (they agree to rounding with
-    ``n_lags = max_lag + 1``), so an MD trajectory mapped to CG beads and a CG trajectory are
-    measured the same way.
+    :class:`MeanSquaredDisplacement` and :class:`VelocityAutocorrelation` (they agree to
+    rounding on the streaming correlators' linear lags, and at every lag with
+    ``linear_lags = None, n_lags = max_lag + 1``), so an MD trajectory mapped to CG beads and a
+    CG trajectory are measured the same way.
 
     Parameters
     ----------
@@ -503,11 +651,12 @@ def msd_vacf_from_trajectory(
     n_origins = n_t - np.arange(n_lags, dtype=np.int64)
 
     sums = _correlate(x, n_lags, groups, n_groups, True, chunk_bytes)
-    msd = _msd_result(lag_time, *_mean_curves(sums, n_origins, sizes), n_origins, sizes)
+    ones = np.ones(n_lags, dtype=np.int64)
+    msd = _msd_result(lag_time, *_mean_curves(sums, n_origins, sizes), n_origins, ones, sizes)
     if v is None:
         return msd, None
     sums = _correlate(v, n_lags, groups, n_groups, False, chunk_bytes)
-    vacf = _vacf_result(lag_time, *_mean_curves(sums, n_origins, sizes), n_origins, sizes)
+    vacf = _vacf_result(lag_time, *_mean_curves(sums, n_origins, sizes), n_origins, ones, sizes)
     return msd, vacf
 
 

@@ -607,7 +607,18 @@ class ObservablesTable(_Table):
         1, ge=1, le=_INT_MAX, description="steps between MSD/VACF samples"
     )
     correlation_lags: StrictInt = Field(
-        200, ge=2, le=_INT_MAX, description="number of MSD/VACF lags stored"
+        200,
+        ge=2,
+        le=_INT_MAX,
+        description="the longest MSD/VACF lag is correlation_lags - 1 samples",
+    )
+    correlation_linear_lags: StrictInt | None = Field(
+        32,
+        ge=16,
+        le=_INT_MAX,
+        description="MSD/VACF lags at the sampling resolution; beyond them a multiple-tau "
+        "correlator (block averages, about 8 lags per doubling of the lag, a cost per sample "
+        "independent of correlation_lags); none = every lag exactly (cost ~ correlation_lags)",
     )
 
 

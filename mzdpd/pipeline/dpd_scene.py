@@ -153,11 +153,19 @@ def run_cg(
     sample_dt = obs.correlation_interval * dpd.dt
     if obs.msd:
         msd = MeanSquaredDisplacement(
-            state.n_particles, obs.correlation_lags, sample_dt, types=state.types
+            state.n_particles,
+            obs.correlation_lags,
+            sample_dt,
+            types=state.types,
+            linear_lags=obs.correlation_linear_lags,
         )
     if obs.vacf:
         vacf = VelocityAutocorrelation(
-            state.n_particles, obs.correlation_lags, sample_dt, types=state.types
+            state.n_particles,
+            obs.correlation_lags,
+            sample_dt,
+            types=state.types,
+            linear_lags=obs.correlation_linear_lags,
         )
     if msd is not None or vacf is not None:
         samplers.append(CorrelationSampler(msd, vacf, obs.correlation_interval))
@@ -277,11 +285,13 @@ def _write_observables(path: Path, production: RunResult, rdf, msd, vacf, proven
             g = f.create_group("msd")
             g.create_dataset("lag_time", data=res.lag_time).attrs["unit"] = "ps"
             g.create_dataset("msd", data=res.msd).attrs["unit"] = "nm2"
+            g.create_dataset("block_samples", data=res.block_samples)
         if vacf is not None and vacf.n_frames:
             res = vacf.result()
             g = f.create_group("vacf")
             g.create_dataset("lag_time", data=res.lag_time).attrs["unit"] = "ps"
             g.create_dataset("vacf", data=res.vacf).attrs["unit"] = "nm2 ps-2"
+            g.create_dataset("block_samples", data=res.block_samples)
 
 
 def _sha256(path: Path) -> str:
