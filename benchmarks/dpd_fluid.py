@@ -57,6 +57,7 @@ def one_run(args: argparse.Namespace) -> dict:
         kT=1.0,
         seed=2026,
         conservative_substeps=args.substeps,
+        **({"sweep_at": args.sweep_at} if args.sweep_at != "start" else {}),
     )
     state = State.random(model, [args.n_particles], box, 1.0, 1)
     warm = engine.run(state, 1, thermo_interval=1)  # compile / load every kernel
@@ -74,6 +75,7 @@ def one_run(args: argparse.Namespace) -> dict:
         "integrator": args.integrator,
         "dt": args.dt,
         "conservative_substeps": args.substeps,
+        "sweep_at": args.sweep_at,
         "threads": numba.get_num_threads(),
         "n_particles": args.n_particles,
         "steps": args.steps,
@@ -106,6 +108,9 @@ def main() -> None:
     parser.add_argument("--integrators", default="vv,shardlow")
     parser.add_argument("--dts", default="0.01,0.04,0.06")
     parser.add_argument("--substeps", type=int, default=1)
+    parser.add_argument(
+        "--sweep-at", default="start", help="shardlow: the pair sweep at 'start' or 'middle'"
+    )
     parser.add_argument(
         "--also-substeps",
         type=int,

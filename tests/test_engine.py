@@ -117,6 +117,52 @@ def test_shardlow_holds_temperature_at_dt_004():
     assert abs(thermo.kT_kinetic.mean() - 1.0) < 0.02
 
 
+def _block_mean(series: np.ndarray) -> tuple[float, float]:
+    from mzdpd.analysis import block_average
+
+    mean, error = block_average(series)
+    return float(mean), float(error)
+
+
+def test_shardlow_sweep_in_the_middle_holds_both_temperatures_at_dt_004():
+    """With the sweep at the midpoint of the drift (B A O A B), the kinetic temperature of the
+    velocities the sweep leaves (the thermo's) is k_BT within its error at Δt = 0.04, and the
+    configurational one is much closer to k_BT than with the sweep at the start (1.05)."""
+    engine = DPDEngine(
+        gw_model(), integrator="shardlow", dt=0.04, kT=1.0, seed=12, sweep_at="middle"
+    )
+    warm = engine.run(fluid(box=6.0), 300, thermo_interval=10).state
+    thermo = engine.run(warm, 6000, thermo_interval=5).thermo
+    kT, kT_error = _block_mean(thermo.kT_kinetic[1:])
+    assert 0.0 < kT_error < 0.004
+    # issue 16's target, 0.5 %, beside the noise (seeds 12–14 give 0.994–0.999 ± 0.002 here)
+    assert abs(kT - 1.0) < 0.005 + 2.0 * kT_error, (kT, kT_error)
+    kT_conf, conf_error = _block_mean(thermo.kT_configurational[1:])
+    assert abs(kT_conf - 1.0) < 0.025 + 3.0 * conf_error, (kT_conf, conf_error)
+
+
+def test_sweep_at_is_validated():
+    with pytest.raises(EngineError, match="sweep_at"):
+        DPDEngine(gw_model(), integrator="shardlow", dt=0.04, kT=1.0, seed=1, sweep_at="end")
+    with pytest.raises(EngineError, match="conservative_substeps = 1"):
+        DPDEngine(
+            gw_model(),
+            integrator="shardlow",
+            dt=0.04,
+            kT=1.0,
+            seed=1,
+            sweep_at="middle",
+            conservative_substeps=2,
+        )
+
+
+def _scheme(integrator: str) -> dict:
+    """Engine keywords of a scheme name: an integrator, or 'shardlow-middle'."""
+    if integrator == "shardlow-middle":
+        return {"integrator": "shardlow", "sweep_at": "middle"}
+    return {"integrator": integrator}
+
+
 def test_maxwell_boltzmann_velocities_held():
     class Snapshots:
         interval = 25
@@ -174,7 +220,7 @@ def test_friction_without_temperature_draws_no_noise():
 # ---- determinism ---------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("integrator", ["vv", "shardlow"])
+@pytest.mark.parametrize("integrator", ["vv", "shardlow", "shardlow-middle"])
 @pytest.mark.parametrize("box", [4.0, 5.0, 3.0, 2.5])  # 4, 5 (odd), 3 and 2 cell layers
 def test_bit_identical_reruns_and_thread_counts(integrator, box):
     state = fluid(box=box)
@@ -184,12 +230,12 @@ def test_bit_identical_reruns_and_thread_counts(integrator, box):
     try:
         for n_threads in (1, max(2, threads), 1):
             numba.set_num_threads(min(n_threads, numba.config.NUMBA_NUM_THREADS))
-            engine = DPDEngine(model, integrator=integrator, dt=0.04, kT=1.0, seed=77)
+            engine = DPDEngine(model, **_scheme(integrator), dt=0.04, kT=1.0, seed=77)
             # the threaded compiled loop (a system this small would get the serial one)
             runs.append(engine.run(state, 60, parallel=True).state)
     finally:
         numba.set_num_threads(threads)
-    engine = DPDEngine(model, integrator=integrator, dt=0.04, kT=1.0, seed=77)
+    engine = DPDEngine(model, **_scheme(integrator), dt=0.04, kT=1.0, seed=77)
     runs.append(engine.run(state, 60, parallel=False).state)
     for other in runs[1:]:
         np.testing.assert_array_equal(other.positions, runs[0].positions)
@@ -207,14 +253,14 @@ class _PositionProbe:
         self.seen.append((state.step, state.positions.copy()))
 
 
-@pytest.mark.parametrize("integrator", ["vv", "shardlow"])
+@pytest.mark.parametrize("integrator", ["vv", "shardlow", "shardlow-middle"])
 def test_steps_per_call_and_serial_loop_change_nothing(integrator):
     """However the steps are split into compiled calls, and whether the threaded or the
     serial loop runs them, the trajectory, the thermo and what samplers see are the same."""
     state = fluid(box=4.0)
     results = []
     for parallel, per_call in ((False, None), (True, None), (False, 1), (True, 13)):
-        engine = DPDEngine(gw_model(gamma_perp=1.0), integrator=integrator, dt=0.04, kT=1.0, seed=9)
+        engine = DPDEngine(gw_model(gamma_perp=1.0), **_scheme(integrator), dt=0.04, kT=1.0, seed=9)
         probe = _PositionProbe(9)
         result = engine.run(
             state,

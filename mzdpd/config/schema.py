@@ -663,12 +663,29 @@ class DpdTable(_Table):
         le=1000,
         description="velocity-Verlet substeps of the conservative force per step (shardlow, nve)",
     )
+    sweep_at: Literal["start", "middle"] = Field(
+        "start",
+        description="shardlow: the pair sweep before the velocity-Verlet step (start, as "
+        "LAMMPS) or at the midpoint of its drift (middle, B A O A B: configurational "
+        "temperature closer to kT, kinetic temperature measured after the sweep)",
+    )
     observables: ObservablesTable = Field(
         default_factory=ObservablesTable, description="observables measured in production"
     )
 
     @model_validator(mode="after")
     def _substeps_need_splitting(self) -> DpdTable:
+        if self.conservative_substeps > 1 and self.sweep_at == "middle":
+            raise _Problems(
+                [
+                    _Problem(
+                        ("conservative_substeps",),
+                        'must be 1 with sweep_at = "middle" (the sweep splits the one '
+                        'velocity-Verlet step); use sweep_at = "start" to substep',
+                        self.conservative_substeps,
+                    )
+                ]
+            )
         if self.conservative_substeps > 1 and self.integrator == "vv":
             raise _Problems(
                 [

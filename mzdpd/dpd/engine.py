@@ -12,8 +12,16 @@ Integrators:
 * ``vv`` — Groot–Warren velocity Verlet: the dissipative force sees the predicted velocity
   ṽ = v + λΔt F/m (λ = 0.5 is plain velocity Verlet with a lagged friction).
 * ``shardlow`` — the dissipative–random part is advanced exactly, pair by pair, in a fixed
-  sweep order (an Ornstein–Uhlenbeck update of each pair's relative velocity), then velocity
-  Verlet advances the conservative part. Stable for any γΔt/m.
+  sweep order (an Ornstein–Uhlenbeck update of each pair's relative velocity), and velocity
+  Verlet advances the conservative part. Stable for any γΔt/m. ``sweep_at`` places the sweep:
+  ``"start"`` before the velocity-Verlet step (Shardlow's S1 splitting, as LAMMPS's
+  ``fix shardlow``), or ``"middle"``, at the midpoint of its drift
+  (kick ½, drift ½, sweep, drift ½, kick ½: the B A O A B splitting of Leimkuhler and
+  Matthews). On the Groot–Warren fluid at Δt = 0.04 (N = 3000) ``"start"`` gives
+  k_BT_kin = 1.0089(12), k_BT_conf = 1.050; ``"middle"`` k_BT_conf = 1.012 and, measured on the
+  velocities the sweep leaves (v − ½Δt F/m, which its thermo records use), k_BT_kin =
+  0.9976(13); its synchronous end-of-step velocities (the state's) give 0.981. Same cost per
+  step (one more cell sort).
 * ``nve`` — velocity Verlet with conservative (and bond) forces only.
 
 Random numbers are counter based: ξ_ij at step s is hash(seed, s, min(i, j), max(i, j)), so a
@@ -83,6 +91,9 @@ from .state import EngineError, State
 from .thermo import ThermoRecord, ThermoSeries, stack_records
 
 INTEGRATORS = ("vv", "shardlow", "nve")
+# where the Shardlow pair sweep sits in a step: before the velocity-Verlet step ("start",
+# Shardlow's S1 splitting as in LAMMPS) or at the midpoint of its drift ("middle", B A O A B)
+SWEEP_POSITIONS = ("start", "middle")
 
 # below this many particles the serial compiled loop is faster than the threaded one (the
 # threads' start and join, a few μs per parallel loop, outweigh the work: measured with
@@ -94,6 +105,7 @@ PARTICLE_STEPS_PER_CALL = 2_000_000
 
 __all__ = [
     "INTEGRATORS",
+    "SWEEP_POSITIONS",
     "DPDEngine",
     "EngineError",
     "RunResult",
@@ -142,7 +154,9 @@ class DPDEngine:
     kinetic temperature or the equivalent of the starting potential energy), stops the run;
     ``conservative_substeps`` n: with ``shardlow`` or ``nve``, the conservative part is advanced
     by n velocity-Verlet substeps of Δt/n per step (n force evaluations), which cuts its O(Δt²)
-    error, the whole time-step bias of ``shardlow`` (the pair thermostat is exact), by n².
+    error, the whole time-step bias of ``shardlow`` (the pair thermostat is exact), by n²;
+    ``sweep_at`` (``"start"`` or ``"middle"``, see above) where a ``shardlow`` step sweeps (with
+    ``"middle"``, ``conservative_substeps`` must be 1).
 
     Pairs are found from cell lists rebuilt every step (no Verlet list, so no skin to tune).
 
@@ -165,6 +179,7 @@ class DPDEngine:
         table_points: int = 2001,
         max_temperature_ratio: float = 10.0,
         conservative_substeps: int = 1,
+        sweep_at: str = "start",
     ) -> None:
         if integrator not in INTEGRATORS:
             raise EngineError(f"integrator {integrator!r}: must be one of {INTEGRATORS}")
@@ -189,6 +204,13 @@ class DPDEngine:
                 f"conservative_substeps = {conservative_substeps}: must be >= 1, and 1 with "
                 "'vv' (its friction acts inside the velocity-Verlet step)"
             )
+        if sweep_at not in SWEEP_POSITIONS:
+            raise EngineError(f"sweep_at = {sweep_at!r}: must be one of {SWEEP_POSITIONS}")
+        if sweep_at == "middle" and conservative_substeps > 1:
+            raise EngineError(
+                "sweep_at = 'middle' splits the one velocity-Verlet step of Δt around the pair "
+                "sweep: use conservative_substeps = 1 with it"
+            )
         if not 0 <= seed < 2**64:
             raise EngineError(f"seed = {seed}: must lie in [0, 2**64)")
         self.model = model
@@ -199,6 +221,7 @@ class DPDEngine:
         self.lambda_ = float(lambda_)
         self.max_temperature_ratio = float(max_temperature_ratio)
         self.conservative_substeps = int(conservative_substeps)
+        self.sweep_at = sweep_at
         self.tables = model.tabulate(table_points)
         self.bond_tables = model.tabulate_bonds(table_points) if model.bond_types else None
         self.masses = np.asarray(model.masses, dtype=np.float64)
@@ -627,10 +650,14 @@ class DPDEngine:
             )
         row = np.empty(RECORD_COLUMNS)
         self._reset_bond_accumulators_if_missing(state)
+        velocities = state.velocities
+        if self._sweep and self.sweep_at == "middle":
+            # as the compiled loop: the velocities the last sweep left, v − ½Δt F/m
+            velocities = velocities - (0.5 * self.dt / self._particle_masses)[:, None] * self._force
         thermo_record(
             row,
             state.time,
-            state.velocities,
+            velocities,
             self._particle_masses,
             state.box,
             self._energy,
@@ -758,7 +785,12 @@ class DPDEngine:
         # with bonds, the configurational temperature of a record is finished in Python
         stop_at_thermo = bool(state.bonds.shape[0])
         t = self.tables
-        integrator_flags = (self._vv_friction, self._sweep, self._has_conservative)
+        integrator_flags = (
+            self._vv_friction,
+            self._sweep,
+            self._has_conservative,
+            self._sweep and self.sweep_at == "middle",
+        )
         record_steps = np.empty(per_call // thermo_interval + 1, dtype=np.int64)
         rows = np.empty((record_steps.shape[0], RECORD_COLUMNS))
 

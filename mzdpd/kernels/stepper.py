@@ -11,9 +11,14 @@ it costs more than it gives). Their arithmetic is the same, so a trajectory is b
 whichever runs it, whatever the number of threads and however the steps are split into calls.
 
 Step s (λ: Groot–Warren; h = Δt/n_sub; F the total force, m the masses):
-    shardlow: the pair sweep over Δt (exact Ornstein–Uhlenbeck update, key of step s);
+    shardlow (sweep at the start): the pair sweep over Δt (exact Ornstein–Uhlenbeck update,
+        key of step s);
     n_sub times: v ← v + ½h F/m; x ← x + h v; sort into cells;
                  vv: F ← F(x, v + (λ − ½) Δt F/m), else F ← F(x); v ← v + ½h F/m.
+    shardlow with the sweep in the middle (n_sub = 1, B A O A B): v ← v + ½Δt F/m;
+        x ← x + ½Δt v; sort; the pair sweep over Δt; x ← x + ½Δt v; sort; F ← F(x);
+        v ← v + ½Δt F/m. Its thermo record takes the kinetic part (k_BT_kin, K, the kinetic
+        pressure) from the velocities the sweep left, v − ½Δt F/m.
 Sums over particles (pressure, energies, the configurational temperature) are numpy's own
 orders (pairwise for a sum over a 1-D array, row by row over an (N, k) array), so the thermo
 matches numpy's evaluation of the same formulas bit for bit.
@@ -125,6 +130,19 @@ def pairwise_sum(a: np.ndarray, first: int, n: int) -> float:
                 top += 1
                 break
             value = left_sum[top] + value
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def largest_step2(step2: np.ndarray) -> float:
+    """The largest squared step, NaN if any is not finite (or beyond 1e300)."""
+    largest = 0.0
+    for i in range(step2.shape[0]):
+        s2 = step2[i]
+        if not (s2 < 1e300):
+            return math.nan
+        if s2 > largest:
+            largest = s2
+    return largest
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
@@ -312,15 +330,17 @@ def _advance(
     """Advance by up to ``n_steps`` steps from step ``first_step`` at ``time`` (ps), in place.
 
     ``integrator_flags`` = (vv friction in the forces, Shardlow sweep, has conservative
-    forces); ``friction_flags`` = (vv friction, has γ⊥, has noise) for the force and sweep
-    evaluators. ``cell_geometry`` = (runs, n_runs, image shifts, unique images, parallel
-    layers); ``cell_buffers`` = (cell_of, cell_start, fill, order). Records go to rows of
+    forces, sweep in the middle of the drift); ``friction_flags`` = (vv friction, has γ⊥, has
+    noise) for the force and sweep evaluators. ``cell_geometry`` = (runs, n_runs, image
+    shifts, unique images, parallel layers); ``cell_buffers`` = (cell_of, cell_start, fill,
+    order). Records go to rows of
     ``records`` (``RECORD_COLUMNS`` each), their steps to ``record_steps``.
 
     Returns (steps done, records written, time, status, bad index, bad value); after a
     blow-up, the steps done before the step that blew up.
     """
-    forces_friction, sweep, has_conservative = integrator_flags
+    forces_friction, sweep, has_conservative, sweep_mid = integrator_flags
+    sweep_first = sweep and not sweep_mid
     runs, n_runs, image_shifts, unique_images, parallel_layers = cell_geometry
     cell_of, cell_start, fill, order = cell_buffers
     bond_kind, bond_params, bond_force_table, bond_energy_table = bond_tables
@@ -334,13 +354,15 @@ def _advance(
     no_rows = np.zeros((1, 2), dtype=np.int64)
     no_offsets = np.zeros(1, dtype=np.int64)
     step2 = np.empty(n)
+    # with the sweep in the middle, the thermo's velocities are those the sweep left (see below)
+    sweep_velocities = np.empty((n if sweep_mid else 0, 3))
     pair_tables = (pair_table_index, cutoff2, inv_dr, force_table, energy_table)
     n_records = 0
     for k in range(n_steps):
         step = first_step + k + 1
         observe = step % thermo_interval == 0
         noise_key = step_key(seed, np.int64(step))
-        if sweep:
+        if sweep_first:
             for p in nb.prange(n):
                 i = order[p]
                 sorted_vel[p, 0] = velocities[i, 0]
@@ -371,7 +393,9 @@ def _advance(
                 velocities[i, 1] = sorted_vel[p, 1]
                 velocities[i, 2] = sorted_vel[p, 2]
         for sub in range(n_sub):
-            # kick and drift; the largest squared step tells a jump (or a NaN) apart
+            # kick and drift (half the drift before a sweep in the middle of the step); the
+            # largest squared step of the whole drift tells a jump (or a NaN) apart
+            drift = half_h if sweep_mid else h
             for i in nb.prange(n):
                 a = half_h * inv_mass[i]
                 vx = velocities[i, 0] + a * force[i, 0]
@@ -380,20 +404,68 @@ def _advance(
                 velocities[i, 0] = vx
                 velocities[i, 1] = vy
                 velocities[i, 2] = vz
-                positions[i, 0] += h * vx
-                positions[i, 1] += h * vy
-                positions[i, 2] += h * vz
+                positions[i, 0] += drift * vx
+                positions[i, 1] += drift * vy
+                positions[i, 2] += drift * vz
                 step2[i] = h * h * (vx * vx + vy * vy + vz * vz)
-            largest = 0.0
-            for i in range(n):
-                s2 = step2[i]
-                if not (s2 < 1e300):
-                    largest = math.nan
-                    break
-                if s2 > largest:
-                    largest = s2
+            largest = largest_step2(step2)
             if not largest < max_step2:
                 return k, n_records, time, JUMP, -1, largest
+            if sweep_mid:
+                # the pair sweep at the midpoint of the drift (the 'O' of B A O A B)
+                sort_into_cells(
+                    positions,
+                    types,
+                    particle_masses,
+                    box,
+                    n_cells,
+                    cell_of,
+                    cell_start,
+                    fill,
+                    order,
+                    sorted_pos,
+                    sorted_types,
+                    sorted_masses,
+                )
+                for p in nb.prange(n):
+                    i = order[p]
+                    sorted_vel[p, 0] = velocities[i, 0]
+                    sorted_vel[p, 1] = velocities[i, 1]
+                    sorted_vel[p, 2] = velocities[i, 2]
+                sweep_layers(
+                    SWEEP,
+                    n_layers,
+                    cells_per_layer,
+                    parallel_layers,
+                    sorted_pos,
+                    sorted_vel,
+                    sorted_types,
+                    order,
+                    sorted_masses,
+                    box,
+                    (cell_start, runs, n_runs, image_shifts, unique_images),
+                    pair_tables,
+                    friction_tables,
+                    friction_flags,
+                    (noise_key, noise_scale, kT, dt),
+                    observe,
+                    (sorted_force, energy, sweep_virial, no_offsets, no_rows),
+                )
+                for p in nb.prange(n):
+                    i = order[p]
+                    vx = sorted_vel[p, 0]
+                    vy = sorted_vel[p, 1]
+                    vz = sorted_vel[p, 2]
+                    velocities[i, 0] = vx
+                    velocities[i, 1] = vy
+                    velocities[i, 2] = vz
+                    positions[i, 0] += half_h * vx
+                    positions[i, 1] += half_h * vy
+                    positions[i, 2] += half_h * vz
+                    step2[i] = h * h * (vx * vx + vy * vy + vz * vz)
+                largest = largest_step2(step2)
+                if not largest < max_step2:
+                    return k, n_records, time, JUMP, -1, largest
             sort_into_cells(
                 positions,
                 types,
@@ -497,10 +569,21 @@ def _advance(
                     (conservative_force, laplacian, virial, no_offsets, no_rows),
                 )
             record = records[n_records]
+            thermo_velocities = velocities
+            if sweep_mid:
+                # the kinetic part of the record is measured where the thermostat acts: the
+                # velocities just after the sweep, v − ½Δt F/m (a half-step velocity, as for a
+                # leapfrog or B A O A B scheme); the synchronous v is cooler by O(Δt²)
+                for i in nb.prange(n):
+                    a = half_h * inv_mass[i]
+                    sweep_velocities[i, 0] = velocities[i, 0] - a * force[i, 0]
+                    sweep_velocities[i, 1] = velocities[i, 1] - a * force[i, 1]
+                    sweep_velocities[i, 2] = velocities[i, 2] - a * force[i, 2]
+                thermo_velocities = sweep_velocities
             thermo_into(
                 record,
                 time,
-                velocities,
+                thermo_velocities,
                 particle_masses,
                 box,
                 energy,

@@ -125,6 +125,7 @@ def run_cg(
         table_points=table_points,
         max_temperature_ratio=dpd.max_temperature_ratio,
         conservative_substeps=dpd.conservative_substeps,
+        sweep_at=dpd.sweep_at,
     )
     log(
         f"mzdpd {__version__}: {name}: {state.n_particles} beads, "
