@@ -66,7 +66,9 @@ def one_run(args: argparse.Namespace) -> dict:
     if equilibration is None:
         equilibration = max(200, round(20.0 / args.dt))
     warm = engine.run(warm.state, equilibration, thermo_interval=10)
+    cpu0 = time.process_time()
     timed = engine.run(warm.state, args.steps, thermo_interval=10)
+    cpu = time.process_time() - cpu0
     th = timed.thermo
     T, T_err = block_average(th.kT_kinetic[1:])
     P, P_err = block_average(th.pressure[1:])
@@ -82,6 +84,7 @@ def one_run(args: argparse.Namespace) -> dict:
         "equilibration_steps": equilibration,
         "steps_per_s": round(timed.steps_per_second, 2),
         "particle_steps_per_s": round(timed.steps_per_second * args.n_particles),
+        "cpu_us_per_step": round(cpu / max(args.steps, 1) * 1e6, 3),
         "T_kin": round(T, 5),
         "T_kin_error": round(T_err, 5),
         "T_conf": round(Tc, 5),

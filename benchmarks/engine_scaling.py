@@ -11,11 +11,24 @@ memory per particle is (peak − baseline) / N.
 
 Prints one JSON row per integrator and N (μs per step, particle-steps per second, peak
 memory, memory per particle, ⟨k_BT⟩) and a summary per integrator: the exponent b of time per
-step ∝ N^b from a log-log fit (1 is linear) and the spread of the memory per particle.
+step ∝ N^b from a log-log fit (1 is linear), the spread of the memory per particle, and the
+**per-step overhead** at the smallest N (issue #16's target: below 5 μs at N = 32):
+
+    overhead = t(N_small) − N_small · t(N_large) / N_large
+
+the time per step beyond the per-particle (and, at the fluid's fixed density, per-pair) work
+that large N shows (N_large ≥ 10³: the run of the cheapest time per particle-step). At fixed
+density the work per step is proportional to N, so this is what a step costs beyond its
+particles and pairs: the compiled call's share, loop set-up, thread scheduling. It is given
+from wall time (``overhead_us_per_step``) and from CPU time (``cpu_overhead_us_per_step``,
+robust on a shared machine with ``--threads 1``; with more threads the CPU time of large N
+counts every thread). On a loaded machine the scatter of repeats exceeds a few μs: quote the
+best of several repeats.
 
 Reproduce:
-    python benchmarks/engine_scaling.py                  # 32 … 10⁴, vv and shardlow
-    python benchmarks/engine_scaling.py --sizes 10000,100000,1000000 --integrators shardlow
+    python benchmarks/engine_scaling.py                  # 32 … 10⁵, vv and shardlow
+    python benchmarks/engine_scaling.py --million        # also 10⁶
+    python benchmarks/engine_scaling.py --threads 1 --repeats 2 --particle-steps 2e6   # short
 """
 
 from __future__ import annotations
@@ -58,7 +71,8 @@ def run_one(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", default="32,100,1000,10000")
+    parser.add_argument("--sizes", default="32,100,1000,10000,100000")
+    parser.add_argument("--million", action="store_true", help="also N = 10⁶")
     parser.add_argument("--integrators", default="vv,shardlow")
     parser.add_argument("--repeats", type=int, default=3, help="best of this many runs")
     parser.add_argument("--baseline-size", type=int, default=1500)
@@ -81,7 +95,10 @@ def main() -> None:
     baseline_mb = base["peak_rss_mb"]
     for integrator in args.integrators.split(","):
         rows = []
-        for n in (int(float(x)) for x in args.sizes.split(",")):
+        sizes = [int(float(x)) for x in args.sizes.split(",")]
+        if args.million and 1_000_000 not in sizes:
+            sizes.append(1_000_000)
+        for n in sizes:
             steps = max(20, round(args.particle_steps / n))
             runs = [
                 run_one(n, steps, max(5, steps // 5), args.threads, args.dt, integrator)
@@ -98,6 +115,7 @@ def main() -> None:
                 "us_per_step": round(1e6 / row["steps_per_s"], 2),
                 "particle_steps_per_s": row["particle_steps_per_s"],
                 "us_per_step_all": [round(1e6 / r["steps_per_s"], 2) for r in runs],
+                "cpu_us_per_step": min(r.get("cpu_us_per_step", math.nan) for r in runs),
                 "peak_rss_mb": row["peak_rss_mb"],
                 "baseline_rss_mb": baseline_mb,
                 "bytes_per_particle": round(per_particle),
@@ -114,18 +132,33 @@ def main() -> None:
                 (x - mx) ** 2 for x in xs
             )
             per = [r["bytes_per_particle"] for r in rows]
-            print(
-                json.dumps(
+            summary = {
+                "summary": "engine_scaling",
+                "integrator": integrator,
+                "threads": rows[0]["threads"],
+                "time_per_step_exponent": round(slope, 3),
+                "bytes_per_particle_min": min(per),
+                "bytes_per_particle_max": max(per),
+            }
+            small = min(rows, key=lambda r: r["n_particles"])
+            large = [r for r in rows if r["n_particles"] >= 1000]
+            for key, label in (("us_per_step", ""), ("cpu_us_per_step", "cpu_")):
+                # the cheapest work per particle-step that N >= 10³ shows
+                ref = min(large, key=lambda r: r[key] / r["n_particles"], default=None)
+                if ref is None or not math.isfinite(ref[key]):
+                    continue
+                per_particle_us = ref[key] / ref["n_particles"]
+                work = small["n_particles"] * per_particle_us
+                summary.update(
                     {
-                        "summary": "engine_scaling",
-                        "integrator": integrator,
-                        "time_per_step_exponent": round(slope, 3),
-                        "bytes_per_particle_min": min(per),
-                        "bytes_per_particle_max": max(per),
+                        f"{label}overhead_us_per_step": round(small[key] - work, 2),
+                        f"{label}work_us_per_step": round(work, 2),
+                        f"{label}per_particle_ns": round(per_particle_us * 1e3, 1),
+                        f"{label}per_particle_from_n": ref["n_particles"],
                     }
-                ),
-                flush=True,
-            )
+                )
+            summary["overhead_n"] = small["n_particles"]
+            print(json.dumps(summary), flush=True)
 
 
 if __name__ == "__main__":
