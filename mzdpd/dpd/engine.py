@@ -34,7 +34,8 @@ Pairwise memory (a model with :class:`~mzdpd.model.MemoryModes`, issue 15): ever
 its cutoff carries auxiliary variables ζ_k (:mod:`mzdpd.dpd.memory`), and step s is the
 splitting
 
-    C(Δt/2) pairs in key order;  [shardlow: pair sweep Δt];  velocity Verlet Δt;
+    C(Δt/2) pairs in key order;  [shardlow: pair sweep Δt];  velocity Verlet Δt
+    (with ``sweep_at = "middle"`` the sweep sits inside it, at the midpoint of the drift);
     pair list of the new positions (ζ carried over, new pairs drawn from N(0, k_BT));
     C(Δt/2) in reverse key order, fused with the exact OU update of ζ over Δt,
 
