@@ -57,6 +57,7 @@ def one_run(args: argparse.Namespace) -> dict:
         kT=1.0,
         seed=2026,
         conservative_substeps=args.substeps,
+        **({"sweep_at": args.sweep_at} if args.sweep_at != "start" else {}),
     )
     state = State.random(model, [args.n_particles], box, 1.0, 1)
     warm = engine.run(state, 1, thermo_interval=1)  # compile / load every kernel
@@ -65,7 +66,9 @@ def one_run(args: argparse.Namespace) -> dict:
     if equilibration is None:
         equilibration = max(200, round(20.0 / args.dt))
     warm = engine.run(warm.state, equilibration, thermo_interval=10)
+    cpu0 = time.process_time()
     timed = engine.run(warm.state, args.steps, thermo_interval=10)
+    cpu = time.process_time() - cpu0
     th = timed.thermo
     T, T_err = block_average(th.kT_kinetic[1:])
     P, P_err = block_average(th.pressure[1:])
@@ -74,12 +77,14 @@ def one_run(args: argparse.Namespace) -> dict:
         "integrator": args.integrator,
         "dt": args.dt,
         "conservative_substeps": args.substeps,
+        "sweep_at": args.sweep_at,
         "threads": numba.get_num_threads(),
         "n_particles": args.n_particles,
         "steps": args.steps,
         "equilibration_steps": equilibration,
         "steps_per_s": round(timed.steps_per_second, 2),
         "particle_steps_per_s": round(timed.steps_per_second * args.n_particles),
+        "cpu_us_per_step": round(cpu / max(args.steps, 1) * 1e6, 3),
         "T_kin": round(T, 5),
         "T_kin_error": round(T_err, 5),
         "T_conf": round(Tc, 5),
@@ -106,6 +111,9 @@ def main() -> None:
     parser.add_argument("--integrators", default="vv,shardlow")
     parser.add_argument("--dts", default="0.01,0.04,0.06")
     parser.add_argument("--substeps", type=int, default=1)
+    parser.add_argument(
+        "--sweep-at", default="start", help="shardlow: the pair sweep at 'start' or 'middle'"
+    )
     parser.add_argument(
         "--also-substeps",
         type=int,

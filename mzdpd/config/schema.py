@@ -632,7 +632,18 @@ class ObservablesTable(_Table):
         1, ge=1, le=_INT_MAX, description="steps between MSD/VACF samples"
     )
     correlation_lags: StrictInt = Field(
-        200, ge=2, le=_INT_MAX, description="number of MSD/VACF lags stored"
+        200,
+        ge=2,
+        le=_INT_MAX,
+        description="the longest MSD/VACF lag is correlation_lags - 1 samples",
+    )
+    correlation_linear_lags: StrictInt | None = Field(
+        32,
+        ge=16,
+        le=_INT_MAX,
+        description="MSD/VACF lags at the sampling resolution; beyond them a multiple-tau "
+        "correlator (block averages, about 8 lags per doubling of the lag, a cost per sample "
+        "independent of correlation_lags); none = every lag exactly (cost ~ correlation_lags)",
     )
 
 
@@ -681,12 +692,29 @@ class DpdTable(_Table):
         le=1000,
         description="velocity-Verlet substeps of the conservative force per step (shardlow, nve)",
     )
+    sweep_at: Literal["start", "middle"] = Field(
+        "start",
+        description="shardlow: the pair sweep before the velocity-Verlet step (start, as "
+        "LAMMPS) or at the midpoint of its drift (middle, B A O A B: configurational "
+        "temperature closer to kT, kinetic temperature measured after the sweep)",
+    )
     observables: ObservablesTable = Field(
         default_factory=ObservablesTable, description="observables measured in production"
     )
 
     @model_validator(mode="after")
     def _substeps_need_splitting(self) -> DpdTable:
+        if self.conservative_substeps > 1 and self.sweep_at == "middle":
+            raise _Problems(
+                [
+                    _Problem(
+                        ("conservative_substeps",),
+                        'must be 1 with sweep_at = "middle" (the sweep splits the one '
+                        'velocity-Verlet step); use sweep_at = "start" to substep',
+                        self.conservative_substeps,
+                    )
+                ]
+            )
         if self.conservative_substeps > 1 and self.integrator == "vv":
             raise _Problems(
                 [
