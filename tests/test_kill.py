@@ -102,8 +102,13 @@ UNTIL = "validate"  # the report only draws the validation's numbers (and takes 
 STAGES = ("md", "rdf", "bi", "ibi", "friction", "model", "dpd", "validate")
 PRODUCTION_STEPS = 3000
 INTERRUPTED = "mzdpd: error: interrupted; finished outputs are kept, partial ones removed"
-# JSON keys that hold timings (they differ between any two runs)
-TIMING = re.compile(r"(seconds|_s|steps_per_s|speedup)$")
+# JSON keys that hold timings (they differ between any two runs), or records made of timings:
+# the speed-up's parts (the plain MD block runs until 1 CPU-s, so even its step count varies)
+# and the numba start-up (its cache is cold in one run and warm in the next)
+TIMING = re.compile(
+    r"(seconds|_s|steps_per_s|speedup|_per_ps|stage_cpu_ratio)$"
+    r"|^(plain_stepping|md_plain_stepping|stepping|startup|speedup_parts)$"
+)
 LEFTOVER = re.compile(r"\.(partial|probe|old)-\d+-[0-9a-f]+$")
 
 
