@@ -119,9 +119,13 @@ def _data_file(path: Path, style: str) -> None:
     path.write_text("\n".join([*head, *atoms, "", "Bonds", "", *bonds]) + "\n")
 
 
-def _run_lammps(folder: Path, style: str) -> tuple[Path, Path, list[float]]:
+def _run_lammps(
+    folder: Path, style: str, table: Path | None = None
+) -> tuple[Path, Path, list[float]]:
     """(data file, dump, kinetic energy of each dumped frame in the style's energy unit) of the
-    LAMMPS run described in the module docstring, in unit style ``style``."""
+    LAMMPS run described in the module docstring, in unit style ``style``; with ``table`` (lj
+    only), the pair style is then switched to ``pair_style table`` of that file (sections WCA
+    for the like pairs, SF for 1-2) and 100 more thermostatted steps run before the dump."""
     sc = STYLES[style]
     ell, tau_file = sc["length"], TAU / sc["ps"]  # σ and τ in the file's units
     temperature = 1.0 if style == "lj" else EPSILON / KB  # k_B T = ε
@@ -143,6 +147,7 @@ def _run_lammps(folder: Path, style: str) -> tuple[Path, Path, list[float]]:
         fix move all nve
         timestep {DT_LJ * tau_file!r}
         run 300
+        {_switch_to_table(table)}
         write_data {folder / "topo.data"}
         unfix heat
         compute kinetic all ke
@@ -151,13 +156,64 @@ def _run_lammps(folder: Path, style: str) -> tuple[Path, Path, list[float]]:
         run 0
     """
     for line in script.strip().splitlines():
-        lmp.command(line.strip())
+        if line.strip():
+            lmp.command(line.strip())
     kinetic = [lmp.extract_compute("kinetic", 0, 0)]
     for _ in range(4):
         lmp.command(f"run {DUMP_EVERY}")
         kinetic.append(lmp.extract_compute("kinetic", 0, 0))
     lmp.close()
     return folder / "topo.data", folder / "traj.dump", kinetic
+
+
+#: The tables of the table run, in lj units: WCA (ε = σ = 1) and, for the unlike pair, LJ with
+#: σ = 1.1, ε = 0.8, cut at 1.8 with shifted force (F(r_c) = 0), attractive beyond its minimum.
+TABLE_POINTS, TABLE_R0 = 5000, 0.5
+
+
+def _lj_force(r: np.ndarray, eps: float, sig: float) -> tuple[np.ndarray, np.ndarray]:
+    x6 = (sig / r) ** 6
+    return 4 * eps * (x6 * x6 - x6), 24 * eps * (2 * x6 * x6 - x6) / r
+
+
+def _table_sections() -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """{keyword: (r, U, F)} of the table run."""
+    out = {}
+    rc = 2 ** (1 / 6)
+    r = np.linspace(TABLE_R0, rc, TABLE_POINTS)
+    u, f = _lj_force(r, 1.0, 1.0)
+    out["WCA"] = (r, u + 1.0, f)
+    rc = 1.8
+    r = np.linspace(TABLE_R0, rc, TABLE_POINTS)
+    u, f = _lj_force(r, 0.8, 1.1)
+    uc, fc = _lj_force(np.array(rc), 0.8, 1.1)
+    out["SF"] = (r, u - uc + (r - rc) * fc, f - fc)
+    return out
+
+
+def _write_table(path: Path, sections: dict) -> Path:
+    lines = ["# pair_style table sections of the mzdpd test (units lj)", ""]
+    for key, (r, u, f) in sections.items():
+        lines += [key, f"N {len(r)} R {float(r[0])!r} {float(r[-1])!r}", ""]
+        lines += [
+            f"{i + 1} {a:.15g} {b:.15g} {c:.15g}"
+            for i, (a, b, c) in enumerate(zip(r, u, f, strict=True))
+        ]
+        lines.append("")
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _switch_to_table(table: Path | None) -> str:
+    if table is None:
+        return ""
+    return "\n".join([
+        f"pair_style table linear {TABLE_POINTS}",
+        f"pair_coeff 1 1 {table} WCA",
+        f"pair_coeff 2 2 {table} WCA",
+        f"pair_coeff 1 2 {table} SF",
+        "run 100",
+    ])  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -320,6 +376,139 @@ def test_lammps_unit_styles_give_nm_ps_kj(tmp_path, style) -> None:
         np.testing.assert_allclose(got, cg.force[t], atol=1e-4 * np.abs(cg.force[t]).max())
         ke = 0.5 * np.sum(masses[:, None] * cg.velocity[t] ** 2)  # amu nm²/ps² = kJ/mol
         assert math.isclose(ke, kinetic[t] * STYLES[style]["kj"], rel_tol=1e-5), (ke, kinetic)
+
+
+@pytest.fixture(scope="module")
+def lammps_table_run(tmp_path_factory) -> tuple[Path, Path, Path]:
+    """(data file, dump, table file) of the lj run switched to pair_style table."""
+    folder = tmp_path_factory.mktemp("lammps_table")
+    table = _write_table(folder / "pair.table", _table_sections())
+    data, dump, _ = _run_lammps(folder, "lj", table=table)
+    return data, dump, table
+
+
+def _table_potential(table: Path, **sections: str) -> PairPotential:
+    keys = {"1-1": "WCA", "2-2": "WCA", "1-2": "SF", **sections}
+    return PairPotential(
+        style="table",
+        tables={tuple(k.split("-")): (table, v) for k, v in keys.items()},
+        exclude="1-2",
+    )
+
+
+def _one_table(table: Path, keyword: str | None) -> PairPotential:
+    """The same table for every pair of the types 1, 2."""
+    pairs = [("1", "1"), ("1", "2"), ("2", "2")]
+    return PairPotential(style="table", tables=dict.fromkeys(pairs, (table, keyword)))
+
+
+def test_lammps_table_pair_forces_plus_bonded_forces_are_the_total_force(
+    lammps_table_run, tmp_path
+) -> None:
+    """pair_style table (WCA for the like pairs, an attractive shifted-force LJ to 1.8 σ for
+    1-2): mapped one bead per atom, the F_IJ from the same table file plus the bond forces are
+    each atom's LAMMPS force, to the interpolation error: LAMMPS interpolates F/r linearly in
+    r² between splined points, mzdpd F linearly in r; both O(Δr² F'') ~ 1e-6 of the largest
+    force at Δr = 1.2e-4 σ."""
+    data, dump, table = lammps_table_run
+    frames = _read_dump(dump)
+    n = len(frames[0]["id"])
+    masses = np.where(frames[0]["type"] == 2, 2.0, 1.0) * MASS
+    scheme = MappingScheme.from_groups([[i] for i in range(n)], masses)
+    out = tmp_path / "cg.h5md"
+    map_trajectory(
+        dump,
+        data,
+        scheme,
+        out,
+        units=UNITS,
+        frame_interval=FRAME_TAU,
+        pair_potential=_table_potential(table),
+        cg_cutoff=0.6,  # 2 σ, beyond the 1.8 σ of the longest table
+    )
+    cg = read_h5md(out, group="trajectory")
+    pf = read_pair_forces(out)
+    bonds = np.array([(3 * k + a, 3 * k + a + 1) for k in range(N_MOL) for a in (0, 1)])
+    worst = 0.0
+    for t, f in enumerate(frames):
+        total = _xyz(f, "f") * EPSILON / SIGMA
+        pair_sum = _sum_pairs(cg.position.shape[1], pf[t].pairs, pf[t].values)
+        x = _xyz(f, "x")
+        d = _min_image(x[bonds[:, 1]] - x[bonds[:, 0]])
+        r = np.linalg.norm(d, axis=1, keepdims=True)
+        on_first = 2 * BOND_K * (r - BOND_R0) * d / r * EPSILON / SIGMA
+        bonded = np.zeros_like(total)
+        np.add.at(bonded, bonds[:, 0], on_first)
+        np.add.at(bonded, bonds[:, 1], -on_first)
+        expected, got = total, pair_sum + bonded
+        scale = np.abs(expected).max()
+        worst = max(worst, np.abs(got - expected).max() / scale)
+        np.testing.assert_allclose(got, expected, atol=2e-5 * scale)
+    print(f"largest |F_mzdpd - F_LAMMPS| / max |F|: {worst:.2e}")
+    assert worst > 0.0  # a real interpolation difference, not the same numbers twice
+
+
+def test_wca_table_gives_the_wca_pair_forces(lammps_run, dump_mapped, tmp_path) -> None:
+    """The table evaluator of the same traversal, fed WCA on 5000 points, gives the analytic
+    WCA evaluator's F_IJ of the lj dump to the linear interpolation error."""
+    data, dump = lammps_run
+    table = _write_table(tmp_path / "wca.table", {"WCA": _table_sections()["WCA"]})
+    out = tmp_path / "cg.h5md"
+    pp = _one_table(table, "WCA")
+    map_trajectory(
+        dump,
+        data,
+        "molecule",
+        out,
+        units=UNITS,
+        frame_interval=FRAME_TAU,
+        pair_potential=pp,
+        cg_cutoff=0.96,
+    )
+    pa, pb = read_pair_forces(dump_mapped), read_pair_forces(out)
+    for t in range(len(pa)):
+        np.testing.assert_array_equal(pb[t].pairs, pa[t].pairs)
+        scale = np.abs(pa[t].values).max()
+        np.testing.assert_allclose(pb[t].values, pa[t].values, atol=1e-5 * scale)
+
+
+def test_pair_tables_refuse_what_the_kernel_cannot_interpolate(lammps_run, tmp_path) -> None:
+    """A table starting above the closest pair met names the pair and the distance; an RSQ
+    table, a missing section, a missing type pair and a non-uniform grid are one-line errors
+    naming the file."""
+    data, dump = lammps_run
+    r, u, f = _table_sections()["WCA"]
+    late = _write_table(tmp_path / "late.table", {"WCA": (r[r > 0.95], u[r > 0.95], f[r > 0.95])})
+    pp = _one_table(late, "WCA")
+    kw = {"units": UNITS, "frame_interval": FRAME_TAU, "cg_cutoff": 0.96}
+    out = tmp_path / "cg.h5md"
+    with pytest.raises(
+        MappingError, match=r'table "\d-\d" .*late\.table WCA.* starts at 0\.28'
+    ) as e:
+        map_trajectory(dump, data, "molecule", out, pair_potential=pp, **kw)
+    assert "\n" not in str(e.value)
+    closest = float(str(e.value).split("are ")[1].split(" nm")[0])
+    assert 0.2 < closest < 0.95 * SIGMA
+    rsq = tmp_path / "rsq.table"
+    rsq.write_text("WCA\nN 3 RSQ 0.8 1.1\n\n1 0.8 1 1\n2 0.9 1 1\n3 1.1 0 0\n")
+    plain = tmp_path / "plain.table"
+    plain.write_text("# r U F\n0.8 1 1\n0.9 1 1\n1.05 0 0\n")
+    cases = [
+        (_table_potential(rsq), r"rsq\.table \(keyword WCA\).*RSQ"),
+        (_table_potential(late, **{"1-2": "SF"}), r"late\.table \(keyword SF\): no section"),
+        (
+            PairPotential(style="table", tables={("1", "1"): (late, "WCA")}),
+            r'pairs has no "1-2" table',
+        ),
+        (
+            _one_table(plain, None),
+            r"plain\.table: the r grid is not uniform",
+        ),
+    ]
+    for potential, message in cases:
+        with pytest.raises(MappingError, match=message) as e:
+            map_trajectory(dump, data, "molecule", out, pair_potential=potential, **kw)
+        assert "\n" not in str(e.value)
 
 
 def test_pair_potential_table_builds_the_parameters_an_openmm_system_would(lammps_run) -> None:

@@ -832,11 +832,25 @@ class MappingTable(_Table):
 
 
 class LjPairCoefficients(_Table):
-    """``[trajectory.pair_potential.pairs."I-J"]``: Lennard-Jones coefficients of one pair of
-    atom types, in the trajectory's units (as LAMMPS's ``pair_coeff I J epsilon sigma``)."""
+    """``[trajectory.pair_potential.pairs."I-J"]``: the potential of one pair of atom types, in
+    the trajectory's units: Lennard-Jones coefficients (as LAMMPS's ``pair_coeff I J epsilon
+    sigma``) for style lj/wca, a table file (as ``pair_coeff I J file keyword`` of ``pair_style
+    table``) for style table."""
 
-    epsilon: Real = Field(ge=0, description="well depth in the trajectory's energy unit")
-    sigma: Real = Field(gt=0, description="zero of the potential in the trajectory's length unit")
+    epsilon: Real | None = Field(
+        None, ge=0, description="well depth in the trajectory's energy unit (lj, wca)"
+    )
+    sigma: Real | None = Field(
+        None, gt=0, description="zero of the potential in the trajectory's length unit (lj, wca)"
+    )
+    table: PathString | None = Field(
+        None,
+        description="style table: a file of r, U, F (a LAMMPS pair_style table file with "
+        "keyword, or three columns r U F), uniform in r, in the trajectory's units",
+    )
+    keyword: str | None = Field(
+        None, min_length=1, description="section of a LAMMPS table file (none: 3-column file)"
+    )
 
 
 class PairPotentialTable(_Table):
@@ -845,9 +859,10 @@ class PairPotentialTable(_Table):
     Atom types missing from ``pairs`` are read from the ``Pair Coeffs`` of a LAMMPS data
     topology."""
 
-    style: Literal["lj", "wca"] = Field(
+    style: Literal["lj", "wca", "table"] = Field(
         description="lj = 4 eps [(sigma/r)^12 - (sigma/r)^6] cut at cutoff; wca = the same cut "
-        "at 2^(1/6) sigma and shifted"
+        "at 2^(1/6) sigma and shifted; table = F(r) from a table file per pair, zero beyond its "
+        "last r"
     )
     cutoff: Real | None = Field(
         None, gt=0, description="cutoff of style lj in the trajectory's length unit"
@@ -881,6 +896,37 @@ class PairPotentialTable(_Table):
             raise _Problem(
                 ("cutoff",), 'style = "wca" is cut at 2^(1/6) sigma; remove cutoff', self.cutoff
             )
+        if self.style == "table":
+            if self.cutoff is not None:
+                raise _Problem(
+                    ("cutoff",), 'style = "table" ends at each table\'s last r; remove cutoff'
+                )
+            if not self.pairs:
+                raise _Problem(
+                    ("pairs",),
+                    'missing; style = "table" needs a table per pair of atom types, '
+                    'pairs."I-J" = {table = "file", keyword = "..."}',
+                    show=False,
+                )
+        for key, pair in self.pairs.items():
+            name = "-".join(key)
+            if self.style == "table":
+                if pair.table is None:
+                    raise _Problem(("pairs", name, "table"), 'missing; style = "table"', show=False)
+                given = [k for k in ("epsilon", "sigma") if getattr(pair, k) is not None]
+                if given:
+                    raise _Problem(
+                        ("pairs", name, given[0]), 'is for style lj/wca; style = "table"'
+                    )
+            else:
+                for k in ("table", "keyword"):
+                    if getattr(pair, k) is not None:
+                        raise _Problem(("pairs", name, k), 'is for style = "table" only')
+                for k in ("epsilon", "sigma"):
+                    if getattr(pair, k) is None:
+                        raise _Problem(
+                            ("pairs", name, k), f"missing; style = {self.style!r}", show=False
+                        )
         return self
 
 

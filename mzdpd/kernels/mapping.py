@@ -19,12 +19,13 @@ that drives OpenMM runs on while a mapper thread is in a kernel:
 * :func:`bead_weighted_sums`: Σ_{i∈I} w_i x_i (w = m/M for velocities, 1 for forces).
 * :func:`bead_pairs_within`: the bead pairs I < J with |R_IJ| < r_c, from a cell list over bead
   centres; rows sorted by J, so the list does not depend on the cell order.
-* :func:`bead_pair_forces`: F_IJ = Σ_{i∈I, j∈J} f_ij of Lennard-Jones (or WCA) atom pairs, from
-  a cell list over atoms (atoms gathered into cell order) and the DPD engine's layered half
-  stencil (:func:`mzdpd.kernels.cells.layered_cell_runs`): each atom pair is visited
-  once, its force added with the sign of its bead order to the slot of (min(I, J), max(I, J))
-  in the bead-pair list (a binary search; atom pairs whose bead pair is not in the list are
-  dropped).
+* :func:`bead_pair_forces`: F_IJ = Σ_{i∈I, j∈J} f_ij of atom pairs, f_ij from one of the pair
+  evaluators (:data:`EVALUATOR_LJ`, :data:`EVALUATOR_WCA`, :data:`EVALUATOR_TABLE`) inside one
+  traversal, from a cell list over atoms (atoms gathered into cell order) and the DPD
+  engine's layered half stencil (:func:`mzdpd.kernels.cells.layered_cell_runs`): each atom
+  pair is visited once, its force added with the sign of its bead order to the slot of
+  (min(I, J), max(I, J)) in the bead-pair list (a binary search; atom pairs whose bead pair
+  is not in the list are dropped).
 """
 
 from __future__ import annotations
@@ -36,6 +37,12 @@ from .cells import wrapped
 
 #: 2^(1/3): the squared WCA cutoff is 2^(1/3) σ².
 _WCA_R2 = 2.0 ** (1.0 / 3.0)
+
+#: Pair evaluators of :func:`bead_pair_forces`: Lennard-Jones cut at the cutoff, the same cut at
+#: 2^(1/6) σ_ij (WCA), and a force table per atom-type pair.
+EVALUATOR_LJ = 0
+EVALUATOR_WCA = 1
+EVALUATOR_TABLE = 2
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
@@ -199,7 +206,13 @@ def bead_pair_forces(
     half_sigma: np.ndarray,
     sqrt_epsilon: np.ndarray,
     cutoff: float,
-    wca: bool,
+    evaluator: int,
+    atom_type: np.ndarray,
+    table_of_types: np.ndarray,
+    table_r0: np.ndarray,
+    table_inv_dr: np.ndarray,
+    table_r_end: np.ndarray,
+    table_force: np.ndarray,
     excl_start: np.ndarray,
     excl_atoms: np.ndarray,
     cell_of: np.ndarray,
@@ -211,18 +224,32 @@ def bead_pair_forces(
     unique_images: bool,
     pair_start: np.ndarray,
     pair_j: np.ndarray,
-) -> np.ndarray:
-    """Bead-pair forces F_IJ (P, 3), force on I from J, of Lennard-Jones atom pairs.
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bead-pair forces F_IJ (P, 3), force on I from J, and the closest distance met below the
+    start of each force table (K,).
 
-    Lorentz–Berthelot mixing: σ_ij = ``half_sigma[i] + half_sigma[j]``, ε_ij =
-    ``sqrt_epsilon[i] * sqrt_epsilon[j]``; f_ij = 24 ε_ij [2 (σ_ij/r)¹² − (σ_ij/r)⁶] r_ij / r² for
-    r < ``cutoff`` (and r < 2^(1/6) σ_ij if ``wca``). Atom pairs listed in the exclusion CSR
-    (``excl_atoms[excl_start[i]:excl_start[i + 1]]``) and pairs within one bead are skipped.
+    The pair force f_ij = F(r) r_ij / r (r < ``cutoff``) comes from the ``evaluator``:
+
+    * :data:`EVALUATOR_LJ`, :data:`EVALUATOR_WCA`: Lennard-Jones with Lorentz–Berthelot mixing,
+      σ_ij = ``half_sigma[i] + half_sigma[j]``, ε_ij = ``sqrt_epsilon[i] * sqrt_epsilon[j]``,
+      F(r) = 24 ε_ij [2 (σ_ij/r)¹² − (σ_ij/r)⁶] / r, and for WCA only r < 2^(1/6) σ_ij. An
+      atom with ``sqrt_epsilon`` 0 does not interact.
+    * :data:`EVALUATOR_TABLE`: the table k = ``table_of_types[atom_type[i], atom_type[j]]``
+      (−1: no interaction) of F on the uniform grid r_m = ``table_r0[k]`` + m / ``table_inv_dr[k]``
+      (``table_force[k, m]``, kJ/(mol nm)), interpolated linearly in r; zero from its last point
+      ``table_r_end[k]`` on. A pair closer than ``table_r0[k]`` adds nothing; the smallest such
+      r is returned in the second array (``inf`` where none), for the caller to refuse the table.
+      The per-atom σ, ε arrays are then unused (any values but zero ``sqrt_epsilon``).
+
+    LJ callers pass empty table arrays (``atom_type`` (0,), ``table_of_types`` (0, 0), ...).
+    Atom pairs listed in the exclusion CSR (``excl_atoms[excl_start[i]:excl_start[i + 1]]``)
+    and pairs within one bead are skipped.
 
     The atom cell list (``cell_of``, ``cell_start``, ``cell_members`` of
     :func:`mzdpd.kernels.cells.assign_cells`, cells of edge ≥ ``cutoff``) and its layered half
     stencil (``runs``, ``n_runs``, ``image_shifts``, ``unique_images`` of
-    :func:`mzdpd.kernels.cells.layered_cell_runs`) visit every atom pair once. The
+    :func:`mzdpd.kernels.cells.layered_cell_runs`) visit every atom pair once, whatever the
+    evaluator (one traversal; the evaluator is a branch on a constant). The
     bead-pair list (``pair_start``, ``pair_j``) is that of :func:`bead_pairs_within`; an atom
     pair i ∈ I, j ∈ J adds ±f_ij to the slot of (min(I, J), max(I, J)), found by binary search
     in that bead's row, and is dropped when the bead pair is not listed.
@@ -241,6 +268,8 @@ def bead_pair_forces(
     hs_s = np.empty(n_atoms, dtype=np.float64)
     se_s = np.empty(n_atoms, dtype=np.float64)
     cell_s = np.empty(n_atoms, dtype=np.int64)
+    tabulated = evaluator == EVALUATOR_TABLE
+    type_s = np.zeros(n_atoms if tabulated else 0, dtype=np.int64)
     for p in range(n_atoms):
         i = cell_members[p]
         for d in range(3):
@@ -249,7 +278,12 @@ def bead_pair_forces(
         hs_s[p] = half_sigma[i]
         se_s[p] = sqrt_epsilon[i]
         cell_s[p] = cell_of[i]
+        if tabulated:
+            type_s[p] = atom_type[i]
     out = np.zeros((n_pairs, 3), dtype=np.float64)
+    n_tables = table_r0.shape[0]
+    closest_short = np.full(n_tables, np.inf)
+    wca = evaluator == EVALUATOR_WCA
     bx, by, bz = box[0], box[1], box[2]
     ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
     rc2 = cutoff * cutoff
@@ -281,13 +315,21 @@ def bead_pair_forces(
                 # in the same bead (in a star melt three in four of the pairs in range)
                 if not ((r2 < rc2) & (bj != bi)):
                     continue
-                sig = hsi + hs_s[s]
-                sig2 = sig * sig
-                if wca and r2 >= _WCA_R2 * sig2:
-                    continue
-                eps = sei * se_s[s]
-                if eps == 0.0:
-                    continue
+                k = -1
+                sig2 = 0.0
+                eps = 0.0
+                if tabulated:
+                    k = table_of_types[type_s[p], type_s[s]]
+                    if k < 0 or r2 >= table_r_end[k] * table_r_end[k]:
+                        continue
+                else:
+                    sig = hsi + hs_s[s]
+                    sig2 = sig * sig
+                    if wca and r2 >= _WCA_R2 * sig2:
+                        continue
+                    eps = sei * se_s[s]
+                    if eps == 0.0:
+                        continue
                 if has_exclusions:
                     i = cell_members[p]
                     j = cell_members[s]
@@ -298,6 +340,17 @@ def bead_pair_forces(
                             break
                     if excluded:
                         continue
+                if tabulated:
+                    r = np.sqrt(r2)
+                    x = (r - table_r0[k]) * table_inv_dr[k]
+                    if x < 0.0:  # below the table: the caller names the pair and r
+                        if r < closest_short[k]:
+                            closest_short[k] = r
+                        continue
+                    m = min(int(x), table_force.shape[1] - 2)
+                    frac = x - m
+                    f_r = table_force[k, m] + frac * (table_force[k, m + 1] - table_force[k, m])
+                    eps = f_r / r  # F(r)/r, so that f_ij = eps * r_ij below
                 if bi < bj:
                     slot = _find_slot(pair_j, pair_start[bi], pair_start[bi + 1], bj)
                     sign = 1.0
@@ -306,10 +359,13 @@ def bead_pair_forces(
                     sign = -1.0
                 if slot < 0:
                     continue
-                s6 = sig2 / r2
-                s6 = s6 * s6 * s6
-                f = sign * 24.0 * eps * (2.0 * s6 * s6 - s6) / r2
+                if tabulated:
+                    f = sign * eps
+                else:
+                    s6 = sig2 / r2
+                    s6 = s6 * s6 * s6
+                    f = sign * 24.0 * eps * (2.0 * s6 * s6 - s6) / r2
                 out[slot, 0] += f * dx
                 out[slot, 1] += f * dy
                 out[slot, 2] += f * dz
-    return out
+    return out, closest_short

@@ -43,6 +43,9 @@ import numpy as np
 
 from mzdpd.kernels.cells import assign_cells, cell_grid, cell_neighbor_table, layered_cell_runs
 from mzdpd.kernels.mapping import (
+    EVALUATOR_LJ,
+    EVALUATOR_TABLE,
+    EVALUATOR_WCA,
     bead_centres,
     bead_pair_forces,
     bead_pairs_within,
@@ -200,12 +203,40 @@ class Mapper:
                     f"the non-bonded parameters are for {sigma.shape[0]} atoms but the mapping "
                     f"scheme has {n}; use the System of this trajectory"
                 )
-            if nonbonded.kind not in ("lj", "wca"):
-                raise MappingError(f"non-bonded kind must be 'lj' or 'wca', got {nonbonded.kind!r}")
-            self._half_sigma = 0.5 * sigma
-            self._sqrt_eps = np.sqrt(np.asarray(nonbonded.epsilon, dtype=np.float64))
+            kinds = {"lj": EVALUATOR_LJ, "wca": EVALUATOR_WCA, "table": EVALUATOR_TABLE}
+            if nonbonded.kind not in kinds:
+                raise MappingError(
+                    f"non-bonded kind must be 'lj', 'wca' or 'table', got {nonbonded.kind!r}"
+                )
+            self._evaluator = kinds[nonbonded.kind]
+            tables = getattr(nonbonded, "tables", None)
+            if self._evaluator == EVALUATOR_TABLE:
+                # every atom interacts through its type pair's table; sigma, epsilon unused
+                self._half_sigma = np.zeros(n)
+                self._sqrt_eps = np.ones(n)
+                self._table_labels = tables.labels
+                self._table_args = (
+                    tables.atom_type,
+                    tables.table_of_types,
+                    tables.r0,
+                    1.0 / tables.dr,
+                    tables.r_end,
+                    tables.force,
+                )
+            else:
+                self._half_sigma = 0.5 * sigma
+                self._sqrt_eps = np.sqrt(np.asarray(nonbonded.epsilon, dtype=np.float64))
+                self._table_labels = ()
+                none = np.zeros(0)
+                self._table_args = (
+                    np.zeros(0, dtype=np.int64),
+                    np.zeros((0, 0), dtype=np.int64),
+                    none,
+                    none,
+                    none,
+                    np.zeros((0, 2)),
+                )
             self._cutoff = float(nonbonded.cutoff)
-            self._wca = nonbonded.kind == "wca"
             self._excl_start, self._excl_atoms = self._exclusion_csr(
                 np.asarray(nonbonded.exclusions, dtype=np.int64).reshape(-1, 2)
             )
@@ -306,14 +337,15 @@ class Mapper:
             agrid = cell_grid(b, self._cutoff)
             a_cell_of, a_start, a_members = assign_cells(x, b, agrid)
             a_runs, a_n_runs, a_shifts, a_unique = self._stencil(agrid)
-            pair_force = bead_pair_forces(
+            pair_force, closest_short = bead_pair_forces(
                 x,
                 b,
                 self._bead_of_atom,
                 self._half_sigma,
                 self._sqrt_eps,
                 self._cutoff,
-                self._wca,
+                self._evaluator,
+                *self._table_args,
                 self._excl_start,
                 self._excl_atoms,
                 a_cell_of,
@@ -326,6 +358,15 @@ class Mapper:
                 pair_start,
                 pair_j,
             )
+            short = np.flatnonzero(np.isfinite(closest_short))
+            if short.size:
+                k = int(short[np.argmin(closest_short[short])])
+                raise MappingError(
+                    f"the pair force table {self._table_labels[k]} starts at "
+                    f"{self._table_args[2][k]:g} nm but two atoms of that pair are "
+                    f"{closest_short[k]:g} nm apart; give a table that starts below the "
+                    "closest distance of the trajectory"
+                )
         return CGFrame(
             positions=centres,
             velocities=vel,

@@ -20,7 +20,7 @@ import numpy as np
 
 from mzdpd.mapping.scheme import MappingError
 
-__all__ = ["NonbondedParameters", "load_system_xml", "nonbonded_from_openmm"]
+__all__ = ["NonbondedParameters", "PairForceTables", "load_system_xml", "nonbonded_from_openmm"]
 
 #: WCA cutoff 2^(1/6) σ.
 WCA_CUTOFF_FACTOR = 2.0 ** (1.0 / 6.0)
@@ -29,14 +29,73 @@ WCA_RTOL = 1e-4
 
 
 @dataclass(frozen=True, eq=False)
+class PairForceTables:
+    """Tabulated pair forces F(r) per atom-type pair, on uniform r grids (nm, kJ/(mol nm)).
+
+    Attributes
+    ----------
+    atom_type
+        (N,) int64 type index of each atom.
+    table_of_types
+        (T, T) int64 symmetric: the table of a type pair, −1 for a pair without interaction.
+    labels
+        (K,) what each table is, for error messages (the type pair and its file).
+    r0, dr
+        (K,) first grid point and spacing in nm: r_m = r0 + m dr.
+    r_end
+        (K,) last grid point in nm; F = 0 from there on.
+    force
+        (K, M) F(r_m) = −dU/dr in kJ/(mol nm) (positive repulsive), each row padded to the
+        longest table with its last value.
+    """
+
+    atom_type: np.ndarray
+    table_of_types: np.ndarray
+    labels: tuple[str, ...]
+    r0: np.ndarray
+    dr: np.ndarray
+    r_end: np.ndarray
+    force: np.ndarray
+
+    def __post_init__(self) -> None:
+        k = len(self.labels)
+        for name, dtype in (("atom_type", np.int64), ("table_of_types", np.int64)):
+            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), dtype=dtype))
+        for name in ("r0", "dr", "r_end", "force"):
+            value = np.ascontiguousarray(getattr(self, name), dtype=np.float64)
+            object.__setattr__(self, name, value)
+        if self.r0.shape != (k,) or self.dr.shape != (k,) or self.r_end.shape != (k,):
+            raise ValueError(f"r0, dr and r_end must be ({k},) arrays, one per label")
+        if self.force.ndim != 2 or self.force.shape[0] != k or self.force.shape[1] < 2:
+            raise ValueError(f"force must be a ({k}, M >= 2) array, got {self.force.shape}")
+        t = self.table_of_types
+        if t.ndim != 2 or t.shape[0] != t.shape[1] or not np.array_equal(t, t.T):
+            raise ValueError("table_of_types must be a symmetric (T, T) array")
+        if t.size and (t.min() < -1 or t.max() >= k):
+            raise ValueError(f"table_of_types names tables outside -1..{k - 1}")
+        if self.atom_type.size and (self.atom_type.min() < 0 or self.atom_type.max() >= len(t)):
+            raise ValueError(f"atom_type names types outside 0..{len(t) - 1}")
+        if not (np.all(self.dr > 0) and np.all(self.r0 >= 0) and np.all(self.r_end > self.r0)):
+            raise ValueError("every table needs r0 >= 0, dr > 0 and r_end > r0")
+        for name in ("atom_type", "table_of_types", "r0", "dr", "r_end", "force"):
+            getattr(self, name).setflags(write=False)
+
+    @property
+    def cutoff(self) -> float:
+        """The largest last grid point (nm): no table has a force beyond it."""
+        return float(self.r_end.max()) if self.r_end.size else 0.0
+
+
+@dataclass(frozen=True, eq=False)
 class NonbondedParameters:
-    """Lennard-Jones or WCA parameters of N atoms.
+    """Lennard-Jones, WCA or tabulated pair parameters of N atoms.
 
     Attributes
     ----------
     kind
         ``"lj"``: U = 4ε[(σ/r)¹² − (σ/r)⁶] for r < ``cutoff``; ``"wca"``: the same, cut at
-        min(``cutoff``, 2^(1/6) σ_ij) for each pair.
+        min(``cutoff``, 2^(1/6) σ_ij) for each pair; ``"table"``: F(r) from ``tables`` (σ and
+        ε are then unused; ``cutoff`` is the tables' largest r).
     sigma, epsilon
         (N,) per-atom σ (nm) and ε (kJ/mol); pairs mix as σ_ij = (σ_i + σ_j)/2,
         ε_ij = √(ε_i ε_j). An atom with ε = 0 does not interact.
@@ -47,6 +106,8 @@ class NonbondedParameters:
         :func:`nonbonded_from_openmm` as i < j, sorted.
     shifted
         Whether the pair energy is shifted to zero at the cutoff; forces do not depend on it.
+    tables
+        The force tables of ``kind = "table"`` (None otherwise).
     """
 
     kind: str
@@ -55,10 +116,15 @@ class NonbondedParameters:
     cutoff: float
     exclusions: np.ndarray
     shifted: bool
+    tables: PairForceTables | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in ("wca", "lj"):
-            raise ValueError(f"kind must be 'wca' or 'lj', got {self.kind!r}")
+        if self.kind not in ("wca", "lj", "table"):
+            raise ValueError(f"kind must be 'wca', 'lj' or 'table', got {self.kind!r}")
+        if (self.kind == "table") != (self.tables is not None):
+            raise ValueError('tables are given with kind = "table", and only then')
+        if self.tables is not None and self.tables.atom_type.shape != np.shape(self.sigma):
+            raise ValueError("tables.atom_type must have one type per atom (sigma's shape)")
         sigma = np.asarray(self.sigma, dtype=np.float64)
         epsilon = np.asarray(self.epsilon, dtype=np.float64)
         if sigma.ndim != 1 or epsilon.shape != sigma.shape:

@@ -21,6 +21,12 @@ instead as a table per atom-type pair, :class:`PairPotential`, in the trajectory
   default ``special_bonds lj 0 0 0``; ``"none"``).
 * Coefficients missing from the table are read from the ``Pair Coeffs`` (``i ε σ``) or
   ``PairIJ Coeffs`` (``i j ε σ``) section of a LAMMPS data file, where one is given.
+* ``style = "table"``: a force table per type pair, :func:`read_pair_table` (a section of a
+  LAMMPS ``pair_style table`` file, or a 3-column ``r U F`` file) on a grid uniform in r. The
+  kernel interpolates F linearly in r and sets it to zero from the table's last r on; a pair
+  met closer than the table's first r is an error naming the pair and r (the mapper's).
+  LAMMPS's ``pair_style table linear N`` interpolates F/r linearly in r² between points
+  splined from the file instead: the two agree to the interpolation error, O(Δr² F'').
 """
 
 from __future__ import annotations
@@ -33,22 +39,26 @@ from pathlib import Path
 
 import numpy as np
 
-from mzdpd.mapping.nonbonded import WCA_CUTOFF_FACTOR, NonbondedParameters
+from mzdpd.mapping.nonbonded import WCA_CUTOFF_FACTOR, NonbondedParameters, PairForceTables
 from mzdpd.mapping.scheme import MappingError
 from mzdpd.mapping.trajectory_units import TrajectoryUnits
 
 __all__ = [
     "EXCLUDE_RULES",
     "PairPotential",
+    "PairTable",
     "bonded_exclusions",
     "nonbonded_from_pair_potential",
     "read_lammps_pair_coeffs",
+    "read_pair_table",
 ]
 
 #: Bonded exclusion rules, and how many bonds apart excluded atoms may be.
 EXCLUDE_RULES = {"none": 0, "1-2": 1, "1-3": 2, "1-4": 3}
 _KEY = "trajectory.pair_potential"
 _RTOL = 1e-9  # relative tolerance for "a cross pair equals the Lorentz-Berthelot mix"
+#: How far (in grid spacings) a table's r may lie from the uniform grid: printed decimals only
+_GRID_TOL = 1e-5
 
 
 @dataclass(frozen=True)
@@ -58,7 +68,8 @@ class PairPotential:
     Attributes
     ----------
     style
-        ``"lj"`` (cut at ``cutoff``) or ``"wca"`` (cut at 2^(1/6) σ_ij and shifted).
+        ``"lj"`` (cut at ``cutoff``), ``"wca"`` (cut at 2^(1/6) σ_ij and shifted) or ``"table"``
+        (``tables``).
     coefficients
         ``{(type_i, type_j): (epsilon, sigma)}`` in the trajectory's energy and length units;
         types as the topology names them (a LAMMPS data file: ``"1"``, ``"2"``, ...).
@@ -73,6 +84,9 @@ class PairPotential:
         ``"arithmetic"`` (Lorentz–Berthelot).
     data_file
         A LAMMPS data file whose ``Pair Coeffs`` fill the types missing from ``coefficients``.
+    tables
+        ``{(type_i, type_j): (file, keyword)}`` of ``style = "table"``: a LAMMPS table file and
+        its section keyword, or a 3-column file and ``None`` (:func:`read_pair_table`).
     """
 
     style: str
@@ -82,10 +96,15 @@ class PairPotential:
     exclude: str = "1-2"
     mixing: str = "geometric"
     data_file: Path | None = None
+    tables: Mapping[tuple[str, str], tuple[Path, str | None]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.style not in ("lj", "wca"):
-            raise MappingError(f"{_KEY}.style = {self.style!r}: must be 'lj' or 'wca'")
+        if self.style not in ("lj", "wca", "table"):
+            raise MappingError(f"{_KEY}.style = {self.style!r}: must be 'lj', 'wca' or 'table'")
+        if (self.style == "table") != bool(self.tables):
+            raise MappingError(
+                f'{_KEY}: style = "table" needs pairs."I-J".table files, and only it takes them'
+            )
         if self.exclude not in EXCLUDE_RULES:
             raise MappingError(
                 f"{_KEY}.exclude = {self.exclude!r}: must be one of {', '.join(EXCLUDE_RULES)}"
@@ -138,6 +157,147 @@ def read_lammps_pair_coeffs(path: str | os.PathLike[str]) -> dict[tuple[str, str
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class PairTable:
+    """One pair force table as read from its file: ``r`` (M,), ``energy`` U (M,) and ``force``
+    F = −dU/dr (M,) in the file's units, r uniform and increasing."""
+
+    r: np.ndarray
+    energy: np.ndarray
+    force: np.ndarray
+
+
+def read_pair_table(path: str | os.PathLike[str], keyword: str | None = None) -> PairTable:
+    """Read a pair table: the section ``keyword`` of a LAMMPS ``pair_style table`` file
+    (``KEYWORD``, ``N n [R rlo rhi]``, then ``n`` lines ``i r U F``; with ``R`` the r are
+    LAMMPS's, rlo + (rhi − rlo) i/(n − 1)), or with ``keyword`` None a file of three columns
+    ``r U F`` (``#`` comments). The grid must be uniform in r (``RSQ`` and ``BITMAP`` tables
+    are not), increasing, with at least two points.
+
+    Raises
+    ------
+    MappingError
+        One line naming the file (and keyword) and what is wrong.
+    """
+    p = Path(path)
+    where = f"{p} (keyword {keyword})" if keyword is not None else str(p)
+    try:
+        lines = p.read_text(encoding="utf-8", errors="replace").splitlines()
+    except OSError as exc:
+        raise MappingError(
+            f"{p}: cannot read the pair table ({exc.strerror}); check {_KEY}.pairs.*.table"
+        ) from None
+    body = [(n, raw.split("#", 1)[0].split()) for n, raw in enumerate(lines, 1)]
+    body = [(n, words) for n, words in body if words]
+    r_given = None
+    if keyword is None:
+        rows = body
+        if rows and len(rows[0][1]) == 1:
+            raise MappingError(
+                f"{where}: line {rows[0][0]} is the keyword {rows[0][1][0]!r} of a LAMMPS table "
+                f"file; give it as {_KEY}.pairs.*.keyword"
+            )
+        columns = 3
+    else:
+        start = next((k for k, (_, w) in enumerate(body) if w == [keyword]), None)
+        if start is None:
+            keys = [w[0] for _, w in body if len(w) == 1]
+            raise MappingError(
+                f"{where}: no section {keyword!r} in the table file (sections: "
+                f"{', '.join(keys) or 'none'}); check {_KEY}.pairs.*.keyword"
+            )
+        if start + 1 >= len(body) or body[start + 1][1][0] != "N":
+            raise MappingError(f"{where}: the keyword line is not followed by 'N n ...'")
+        number, params = body[start + 1]
+        try:
+            n = int(params[1])
+            opts = params[2:]
+            if "RSQ" in opts or "BITMAP" in opts:
+                raise MappingError(
+                    f"{where}: line {number}: RSQ and BITMAP tables are not uniform in r, which "
+                    "the pair-force kernel needs; write the table with N n R rlo rhi"
+                )
+            if "R" in opts:
+                k = opts.index("R")
+                r_given = (float(opts[k + 1]), float(opts[k + 2]))
+        except (IndexError, ValueError):
+            raise MappingError(
+                f"{where}: line {number} is {' '.join(params)!r}; expected 'N n [R rlo rhi]'"
+            ) from None
+        rows = body[start + 2 : start + 2 + n]
+        if len(rows) < n:
+            raise MappingError(f"{where}: has {len(rows)} table lines of the N = {n} declared")
+        rows = [(num, w[1:]) for num, w in rows]
+        columns = 3
+    try:
+        data = np.array([[float(x) for x in w[:columns]] for _, w in rows], dtype=np.float64)
+    except ValueError:
+        data = np.zeros((0, columns))
+    if data.ndim != 2 or data.shape[0] < 2 or any(len(w) < columns for _, w in rows):
+        raise MappingError(
+            f"{where}: expected at least two lines of {'r U F' if keyword is None else 'i r U F'}"
+            " numbers"
+        )
+    r, energy, force = data[:, 0], data[:, 1], data[:, 2]
+    if r_given is not None:
+        r = np.linspace(r_given[0], r_given[1], len(r))
+    if not np.all(np.isfinite(data)) or not np.all(np.diff(r) > 0) or r[0] < 0:
+        raise MappingError(f"{where}: r must increase from >= 0, and U and F be finite numbers")
+    dr = (r[-1] - r[0]) / (len(r) - 1)
+    off = np.abs(r - (r[0] + dr * np.arange(len(r)))).max()
+    if off > _GRID_TOL * dr:
+        raise MappingError(
+            f"{where}: the r grid is not uniform (a point lies {off / dr:.3g} spacings off); "
+            "the pair-force kernel interpolates on a uniform grid in r"
+        )
+    return PairTable(r=r, energy=energy, force=force)
+
+
+def _force_tables(
+    potential: PairPotential, types: np.ndarray, units: TrajectoryUnits
+) -> PairForceTables:
+    """The :class:`PairForceTables` (nm, kJ/(mol nm)) of a ``style = "table"`` potential."""
+    present = sorted(set(types.tolist()), key=lambda t: (len(t), t))
+    index = {t: k for k, t in enumerate(present)}
+    given = {}
+    for (a, b), (path, keyword) in potential.tables.items():
+        given[(str(a), str(b))] = given[(str(b), str(a))] = (Path(path), keyword)
+    read: dict[tuple[Path, str | None], int] = {}
+    labels, tables = [], []
+    table_of_types = np.full((len(present), len(present)), -1, dtype=np.int64)
+    for ka, a in enumerate(present):
+        for b in present[ka:]:
+            if (a, b) not in given:
+                raise MappingError(
+                    f'{_KEY}.pairs has no "{a}-{b}" table for the atom types {a} and {b}; give '
+                    f"a table for every pair of types (types: {', '.join(present)})"
+                )
+            source = given[(a, b)]
+            if source not in read:
+                read[source] = len(tables)
+                tables.append(read_pair_table(*source))
+                kw = f" {source[1]}" if source[1] is not None else ""
+                labels.append(f'"{a}-{b}" ({source[0]}{kw})')
+            table_of_types[index[a], index[b]] = table_of_types[index[b], index[a]] = read[source]
+    width = max(len(t.r) for t in tables)
+    force = np.empty((len(tables), width))
+    for k, t in enumerate(tables):
+        force[k, : len(t.r)] = t.force * units.force
+        force[k, len(t.r) :] = force[k, len(t.r) - 1]  # padding, never interpolated into
+    r0 = np.array([t.r[0] for t in tables]) * units.length
+    r_end = np.array([t.r[-1] for t in tables]) * units.length
+    dr = (r_end - r0) / np.array([len(t.r) - 1 for t in tables])
+    return PairForceTables(
+        atom_type=np.array([index[t] for t in types], dtype=np.int64),
+        table_of_types=table_of_types,
+        labels=tuple(labels),
+        r0=r0,
+        dr=dr,
+        r_end=r_end,
+        force=force,
+    )
+
+
 def bonded_exclusions(n_atoms: int, bonds: np.ndarray, rule: str) -> np.ndarray:
     """Atom pairs (i < j, sorted) at most ``EXCLUDE_RULES[rule]`` bonds apart, (K, 2) int64."""
     import scipy.sparse as sp
@@ -176,6 +336,19 @@ def nonbonded_from_pair_potential(
         a cross pair the Lorentz–Berthelot kernel cannot reproduce.
     """
     types = np.asarray([str(t) for t in np.asarray(atom_types)])
+    # a topology without bonds (an atomic fluid) has nothing to exclude
+    bonds = np.zeros((0, 2), dtype=np.int64) if bonds is None else bonds
+    if potential.style == "table":
+        tables = _force_tables(potential, types, units)
+        return NonbondedParameters(
+            kind="table",
+            sigma=np.zeros(len(types)),
+            epsilon=np.ones(len(types)),
+            cutoff=tables.cutoff,
+            exclusions=bonded_exclusions(len(types), bonds, potential.exclude),
+            shifted=False,
+            tables=tables,
+        )
     table: dict[tuple[str, str], tuple[float, float]] = {}
     if potential.data_file is not None:
         table.update(read_lammps_pair_coeffs(potential.data_file))
@@ -228,8 +401,6 @@ def nonbonded_from_pair_potential(
     else:
         cutoff = float(potential.cutoff) * units.length
         shifted = potential.shift
-    # a topology without bonds (an atomic fluid) has nothing to exclude
-    bonds = np.zeros((0, 2), dtype=np.int64) if bonds is None else bonds
     excl = bonded_exclusions(len(types), bonds, potential.exclude)
     return NonbondedParameters(
         kind=potential.style,

@@ -38,9 +38,15 @@ def _inputs(scene) -> dict[str, Any]:
     pair_potential = None
     if t.pair_potential is not None:
         pp = t.pair_potential
+        tabulated = pp.style == "table"
         pair_potential = PairPotential(
             style=pp.style,
-            coefficients={k: (v.epsilon, v.sigma) for k, v in pp.pairs.items()},
+            coefficients={}
+            if tabulated
+            else {k: (v.epsilon, v.sigma) for k, v in pp.pairs.items()},
+            tables={k: (_resolve(scene, v.table), v.keyword) for k, v in pp.pairs.items()}
+            if tabulated
+            else {},
             cutoff=pp.cutoff,
             shift=pp.shift,
             exclude=pp.exclude,
