@@ -830,6 +830,29 @@ def test_check_accepts_the_lj_scene_and_says_what_it_read(lammps_run, tmp_path, 
     assert f"box {EDGE * SIGMA:g} x" in read and "pair forces atom cutoff" in read, read
 
 
+def test_check_reads_the_pair_tables_of_a_scene(lammps_run, tmp_path, capsys):
+    """``style = "table"`` through the scene: the table files resolve relative to the scene,
+    their largest r is the pair-force cutoff; a table that does not exist, or a table key with
+    style wca, is one line naming the key or the file."""
+    data, dump = lammps_run
+    _write_table(tmp_path / "wca.table", {"WCA": _table_sections()["WCA"]})
+    pairs = {k: {"table": "wca.table", "keyword": "WCA"} for k in ("1-1", "1-2", "2-2")}
+    keys = {**LJ_KEYS, "frame_interval": FRAME_TAU}
+    table = {"style": "table", "pairs": pairs}
+    assert main(["check", str(_scene(tmp_path, data, dump, **keys, pair_potential=table))]) == 0
+    read = capsys.readouterr().out.splitlines()[1]
+    assert f"pair forces atom cutoff {2 ** (1 / 6) * SIGMA:g} nm" in read, read
+    missing = {**pairs, "1-2": {"table": "none.table", "keyword": "WCA"}}
+    bad = [
+        ({"style": "table", "pairs": missing}, "none.table: cannot read the pair table"),
+        ({"style": "wca", "pairs": pairs}, 'pairs."1-1".table'),
+    ]
+    for pp, words in bad:
+        assert main(["check", str(_scene(tmp_path, data, dump, **keys, pair_potential=pp))]) != 0
+        err = capsys.readouterr().err.strip()
+        assert words in err and len(err.splitlines()) == 1, err
+
+
 def test_map_command_takes_the_units_as_flags(lammps_run, tmp_path, capsys):
     data, dump = lammps_run
     out = tmp_path / "cg.h5md"
