@@ -654,6 +654,13 @@ def test_gromacs_trr_with_gro_maps_like_the_dump(lammps_run, dump_mapped, tmp_pa
     out = tmp_path / "cg.h5md"
     map_trajectory(trr, gro, "molecule", out, system_xml=xml, cg_cutoff=0.96)
     _same_cg(dump_mapped, out)
+    # the TRR's times are single precision (uneven by 1e-7 of an interval here, 3e-5 at 30 ps,
+    # which the correlation estimators refuse): they come from the exact steps instead
+    with mda.coordinates.TRR.TRRReader(str(trr)) as reader:
+        stored = np.array([ts.time for ts in reader])
+    assert np.ptp(np.diff(stored)) > 0
+    dt = np.diff(read_h5md(out, group="trajectory").time)
+    assert np.ptp(dt) <= 1e-12 * dt[0] and math.isclose(dt[0], FRAME_TAU * TAU, rel_tol=1e-6)
     # units = "nm" reads the file's numbers as they are (MDAnalysis' nm -> Å conversion off)
     map_trajectory(trr, gro, "molecule", out, units="nm", system_xml=xml, cg_cutoff=0.96)
     _same_cg(dump_mapped, out)

@@ -460,14 +460,21 @@ class _FrameTimes:
     interval: float | None
     step0: int | None
     step_interval: int | None
+    #: the time of ``step0`` (ps), for times computed from steps
+    time0: float = 0.0
 
     def __call__(self, ts: Any) -> float:
         if self.from_file:
             return float(ts.time) * self.factor
         assert self.interval is not None
         if self.step0 is not None and self.step_interval:
-            return (int(ts.data["step"]) - self.step0) / self.step_interval * self.interval
+            steps = int(ts.data["step"]) - self.step0
+            return self.time0 + steps / self.step_interval * self.interval
         return float(ts.frame) * self.interval
+
+
+#: MDAnalysis formats whose frame times are stored in single precision (GROMACS TRR, XTC)
+_SINGLE_PRECISION_TIMES = {"TRR", "XTC"}
 
 
 _FRAME_INTERVAL_HINT = (
@@ -522,6 +529,19 @@ def _frame_times(u: Any, traj: Path, time_factor: float, frame_interval: float |
                     f"{traj}: frames are {file_interval:g} ps apart in the file but "
                     f"trajectory.frame_interval gives {frame_interval:g} ps; remove "
                     "trajectory.frame_interval (the file's times are used) or fix it"
+                )
+        fmt = getattr(reader, "format", "")
+        fmt = {fmt} if isinstance(fmt, str) else set(fmt)
+        if fmt & _SINGLE_PRECISION_TIMES and file_interval and "step" in reader[0].data:
+            # GROMACS stores each frame's time in single precision: 0.07348 ps frames are
+            # 2.6e-5 of an interval uneven by t = 30 ps, which the correlation estimators
+            # refuse. The steps are exact: the time is the first interval per step interval.
+            step0 = int(reader[0].data["step"])
+            step_interval = int(reader[1].data["step"]) - step0
+            reader[0]  # back to the first frame
+            if step_interval > 0:
+                return _FrameTimes(
+                    False, 1.0, file_interval, step0, step_interval, t[0] * time_factor
                 )
         return _FrameTimes(True, time_factor, file_interval, None, None)
     if frame_interval is None:
