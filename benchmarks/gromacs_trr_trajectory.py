@@ -14,10 +14,10 @@ bonds), as a GROMACS user would have them. The scene gives what a GRO lacks:
   bonded pairs lie within one bead, whose pairs the bead pair forces never include).
 
 No units and no frame interval are given: the TRR has both. ``mzdpd check`` and then
-``mzdpd run`` (map, RDF, BI, FM, IBI, Green–Kubo friction, DPD, validation, report) run on it;
-the headline metrics are printed as JSON. It takes about 5 minutes on 2 shared cores (mostly
-the validation stage), too long for a test; tests/test_trajectory_formats.py checks the TRR's
-mapping against the dump frame by frame.
+``mzdpd run`` (map, RDF, BI, Green–Kubo friction, model, DPD, validation, report) run on it;
+the headline metrics are printed as JSON. It takes 38 s wall on a quiet machine and 74 s beside
+another run (mostly the validation stage's engine sweep and variants), over the 60 s of a test;
+tests/test_trajectory_formats.py checks the TRR's mapping against the dump frame by frame.
 
 Reproduce:
     python benchmarks/gromacs_trr_trajectory.py --out /tmp/gromacs_trr
@@ -166,7 +166,7 @@ max_lag_ps = 2.0
 
 [dpd]
 integrator = "vv"
-dt = 0.01
+dt = 0.005                  # the engine sweep of this model rejects 0.01 ps (kT off by 6 %)
 steps = 2000
 """
 
