@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import importlib.metadata
+import json
 import math
 import warnings
 from dataclasses import replace
@@ -120,12 +121,13 @@ def _data_file(path: Path, style: str) -> None:
 
 
 def _run_lammps(
-    folder: Path, style: str, table: Path | None = None
+    folder: Path, style: str, table: Path | None = None, n_dumps: int = 4
 ) -> tuple[Path, Path, list[float]]:
     """(data file, dump, kinetic energy of each dumped frame in the style's energy unit) of the
     LAMMPS run described in the module docstring, in unit style ``style``; with ``table`` (lj
     only), the pair style is then switched to ``pair_style table`` of that file (sections WCA
-    for the like pairs, SF for 1-2) and 100 more thermostatted steps run before the dump."""
+    for the like pairs, SF for 1-2) and 100 more thermostatted steps run before the dump;
+    ``n_dumps`` + 1 frames are dumped."""
     sc = STYLES[style]
     ell, tau_file = sc["length"], TAU / sc["ps"]  # σ and τ in the file's units
     temperature = 1.0 if style == "lj" else EPSILON / KB  # k_B T = ε
@@ -159,7 +161,7 @@ def _run_lammps(
         if line.strip():
             lmp.command(line.strip())
     kinetic = [lmp.extract_compute("kinetic", 0, 0)]
-    for _ in range(4):
+    for _ in range(n_dumps):
         lmp.command(f"run {DUMP_EVERY}")
         kinetic.append(lmp.extract_compute("kinetic", 0, 0))
     lmp.close()
@@ -858,6 +860,55 @@ def test_check_reads_the_pair_tables_of_a_scene(lammps_run, tmp_path, capsys):
         assert main(["check", str(_scene(tmp_path, data, dump, **keys, pair_potential=pp))]) != 0
         err = capsys.readouterr().err.strip()
         assert words in err and len(err.splitlines()) == 1, err
+
+
+def test_gromacs_trr_runs_to_a_report_with_green_kubo(tmp_path) -> None:
+    """A TRR + GRO (401 frames, 5.9 ps of NVE) through ``mzdpd run`` of a from_trajectory scene:
+    masses from a scheme JSON, pair forces from a WCA table in nm and kJ/mol, Green–Kubo
+    friction, a small validation, a report. The CG diffusion with that friction is the MD's
+    within a factor 2 (1.35 measured; the 10x of a length read as Å or a guessed 1 ps frame
+    interval fails it), and the CG times are evenly spaced although the TRR's are single
+    precision (stored as they are, the Green–Kubo stage refuses them)."""
+    import MDAnalysis as mda
+    import tomli_w
+
+    data, dump, _ = _run_lammps(tmp_path, "lj", n_dumps=400)
+    u = _nm_universe(data, dump)
+    gro, trr = tmp_path / "conf.gro", tmp_path / "traj.trr"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        u.atoms.write(str(gro))
+        with mda.Writer(str(trr), u.atoms.n_atoms) as w:
+            for ts in u.trajectory:
+                ts.data["step"] = 300 + DUMP_EVERY * ts.frame
+                w.write(u.atoms)
+    masses = np.where(_read_dump(dump)[0]["type"] == 2, 2.0, 1.0) * MASS
+    groups = [[3 * m, 3 * m + 1, 3 * m + 2] for m in range(N_MOL)]
+    MappingScheme.from_groups(groups, masses).save(tmp_path / "trimers.json")
+    r, e, f = _table_sections()["WCA"]
+    _write_table(tmp_path / "wca.table", {"WCA": (r * SIGMA, e * EPSILON, f * EPSILON / SIGMA)})
+    table = {"table": "wca.table", "keyword": "WCA"}
+    scene = {
+        "scene": {"name": "trr", "workflow": "from_trajectory", "seed": 1,
+                  "output_dir": str(tmp_path / "run")},
+        "trajectory": {"file": "traj.trr", "topology": "conf.gro", "scheme": "trimers.json",
+                       "cg_cutoff": 0.96, "kT": EPSILON,
+                       "pair_potential": {"style": "table", "exclude": "none",
+                                          "pairs": dict.fromkeys(("A-A", "A-B", "B-B"), table)}},
+        "estimate": {"friction": {"method": "green_kubo", "max_lag_ps": 1.0}},
+        "dpd": {"integrator": "vv", "dt": 0.005, "steps": 1000},
+        "validate": {"friction_variants": ["radial+transverse"], "sweep_integrators": ["vv"],
+                     "sweep_dt": [0.005], "md_fractions": [1.0]},
+    }  # fmt: skip
+    path = tmp_path / "scene.toml"
+    path.write_text(tomli_w.dumps(scene))
+    assert main(["run", str(path), "--quiet"]) == 0
+    report = tmp_path / "run" / "report"
+    assert "Green–Kubo" in (report / "report.html").read_text()
+    metrics = json.loads((report / "metrics.json").read_text())["metrics"]
+    assert 0.5 < metrics["diffusion_cg"] / metrics["diffusion_md"] < 2.0, metrics
+    dt = np.diff(read_h5md(tmp_path / "run" / "map" / "cg.h5md", group="trajectory").time)
+    assert np.ptp(dt) <= 1e-12 * dt[0]
 
 
 def test_map_command_takes_the_units_as_flags(lammps_run, tmp_path, capsys):
