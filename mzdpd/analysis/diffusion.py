@@ -341,6 +341,8 @@ def diffusion_time_blocks(
     else:
         se = err = math.nan
     return DiffusionBlocks(d_blocks, block_frames * dt, (t_min, t_max), se, err)
+
+
 def local_msd_exponent(lag_time: np.ndarray, msd: np.ndarray) -> np.ndarray:
     """The local exponent of the MSD, α(t) = d ln MSD / d ln t (dimensionless).
 
