@@ -737,6 +737,17 @@ def test_the_verdict_rule_passes_warns_and_fails_by_the_tolerances():
     looser = {r.key: r for r in headline(metrics, {"diffusion_rel_error": 0.35})}
     assert looser["diffusion"].status == "pass"
     assert {r.key: r for r in headline(metrics, {"speedup_min": 20})}["speedup"].status == ("warn")
+    # a D that would pass is only a warning when an MSD is not diffusive over its fit window
+    windows = {"diffusive_window": {"md": {"diffusive": False}, "cg": {"diffusive": True}}}
+    subdiffusive = {
+        r.key: r for r in headline({**metrics, **windows}, {"diffusion_rel_error": 0.35})
+    }
+    assert subdiffusive["diffusion"].status == "warn"
+    assert "MD not diffusive" in subdiffusive["diffusion"].comment
+    # no MD cost (a trajectory from elsewhere): no speed-up and neither of its costs
+    parts = {"speedup_parts": {"cg_cpu_seconds_per_ps": 0.15}}
+    unmeasured = {r.key: r for r in headline({**metrics, "speedup": None, **parts})}["speedup"]
+    assert unmeasured.status == "n/a" and unmeasured.md == unmeasured.cg == "–"
 
 
 class _TextOf:

@@ -17,14 +17,16 @@ The rule (:func:`classify`), with the tolerances of ``[validate.tolerances]``
 Where the MD noise floor (the error a perfect model would show, from the MD reference's own
 noise) reaches the tolerance, the MD is too short to test the quantity at that tolerance: the
 row says so, and a failure no larger than warn_factor × the floor is only a warning. The speed-up
-passes at or above ``speedup_min``, warns between 1 and it, and fails below 1.
+passes at or above ``speedup_min``, warns between 1 and it, and fails below 1. A D that would
+pass is a warning when either MSD is not diffusive over its fit window (local exponent off 1 by
+more than the validation's tolerance): the agreement is of apparent, window-dependent values.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 from mzdpd.config.schema import ToleranceTable
@@ -274,6 +276,10 @@ def headline(
             ),
         )
     )
+    if not_diffusive and rows[-1].status == "pass":
+        # a D from a window that is not diffusive is an apparent, window-dependent value: the
+        # agreement does not carry over to the diffusive regime
+        rows[-1] = replace(rows[-1], status="warn")
     rows.append(
         _row(
             "vacf",
@@ -341,6 +347,8 @@ def headline(
     else:
         status = "fail"
     md_cost, cg_cost = _cost_per_ps(metrics, "md"), _cost_per_ps(metrics, "cg")
+    if status == "n/a":  # no MD cost (a trajectory from elsewhere): no ratio, no half of it
+        md_cost = cg_cost = math.nan
     rows.append(
         HeadlineRow(
             key="speedup",
