@@ -116,6 +116,8 @@ def test_volume_term_shifts_the_thermo_pressures_and_survives_a_file(tmp_path):
 def test_pressure_route_config_error_names_the_key():
     with open(ROOT / "configs" / "star_melt_small.toml", "rb") as fh:
         data = tomllib.load(fh)
+    assert parse_scene(data, "s.toml").estimate.pressure.route == "volume"  # as shipped
+    del data["estimate"]["pressure"]
     assert parse_scene(data, "s.toml").estimate.pressure.route == "none"  # the default
     data["estimate"]["pressure"] = {"route": "ramp", "iterations": 3}
     assert parse_scene(data, "s.toml").estimate.pressure.iterations == 3
