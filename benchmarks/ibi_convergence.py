@@ -25,14 +25,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 import tempfile
 import time
 import warnings
 from pathlib import Path
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "configs" / "star_melt_small.toml"
@@ -95,6 +94,19 @@ def target(args: argparse.Namespace, run_dir: Path):
     return rdf, sp, start
 
 
+TARGET_FACTOR = 2.0  # issue 17: ε <= 2 x noise floor ...
+TARGET_WALL_S = 100.0  # ... within 100 s of IBI wall time on 2 cores
+
+
+def measures(args) -> dict[str, tuple[float, float]]:
+    """The ranges [r_lo, r_hi) nm the target is checked over (issue 17): the first shell and the
+    cutoff range."""
+    return {
+        f"first shell [0, {args.shell:g} nm)": (0.0, args.shell),
+        f"[0, r_c = {args.cutoff:g} nm)": (0.0, args.cutoff),
+    }
+
+
 def run_rule(rule: str, args, rdf, sp, start) -> dict:
     from mzdpd.estimators import IterativeBoltzmannInversion
     from mzdpd.model import WeightFriction
@@ -119,39 +131,65 @@ def run_rule(rule: str, args, rdf, sp, start) -> dict:
         seed=2026,
         **options,
     )
-    r, g_md = np.asarray(rdf["r"]), np.asarray(rdf["g"][0, 0])
-    shell = r < args.shell
-    t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    t0, c0 = time.perf_counter(), time.process_time()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         result = ibi.run(start)
-    rows, wall = [], 0.0
+    wall_total, cpu_total = time.perf_counter() - t0, time.process_time() - c0
+    ranges = measures(args)
+    rows, wall, cpu = [], 0.0, 0.0
     for it in result.iterations:
         wall += it.wall_s
-        eps_shell = float(np.sum(np.abs(it.rdf_g[shell] - g_md[shell])) / np.sum(g_md[shell]))
-        rows.append(
-            {
-                "iteration": it.index,
-                "wall_s": round(wall, 2),
-                "production_steps": it.production_steps,
-                "error": round(it.error, 5),
-                "noise": round(it.error_noise, 5),
-                "error_first_shell": round(eps_shell, 5),
-            }
-        )
-        print(f"{rule:>4} {json.dumps(rows[-1])}", file=sys.stderr)
+        cpu += it.cpu_s
+        row = {
+            "iteration": it.index,
+            "wall_s": round(wall, 2),
+            "cpu_s": round(cpu, 2),
+            "production_steps": it.production_steps,
+            "error": round(it.error, 5),
+            "noise": round(it.error_noise, 5),
+        }
+        for name, (lo, hi) in ranges.items():
+            e = ibi.error_in_range(it.rdf_g, it.rdf_error, lo, hi)
+            row[name] = {"error": round(e.error, 5), "noise": round(e.noise, 5),
+                         "ratio": round(e.ratio, 3)}  # fmt: skip
+        rows.append(row)
+        print(f"{rule:>4} {json.dumps(row, ensure_ascii=False)}", file=sys.stderr)
     best = result.best
     return {
         "rule": rule,
         "status": result.status,
         "iterations": len(result.iterations),
-        "wall_s": round(time.perf_counter() - t0, 2),
+        "wall_s": round(wall_total, 2),
+        "cpu_s": round(cpu_total, 2),
         "best_iteration": result.best_index,
         "best_error": best.error,
-        "best_error_first_shell": rows[result.best_index]["error_first_shell"],
         "noise": best.error_noise,
+        "warnings": [str(w.message) for w in caught],
         "trace": rows,
     }
+
+
+def target_check(summary: dict, args, command: str) -> list[str]:
+    """One line per measure: the first iteration with ε <= 2 noise (else the one of smallest
+    ε/noise) with its ε, noise, ratio and the cumulative IBI wall and CPU seconds up to it;
+    PASS when it is reached within TARGET_WALL_S of wall time."""
+    lines = []
+    for name in measures(args):
+        trace = summary["trace"]
+        hit = [r for r in trace if r[name]["ratio"] <= TARGET_FACTOR]
+        row = hit[0] if hit else min(trace, key=lambda r: r[name]["ratio"])
+        m = row[name]
+        ok = bool(hit) and row["wall_s"] <= TARGET_WALL_S
+        lines.append(
+            f"TARGET {summary['rule']} {name}: ε = {m['error']:.4f}, noise = {m['noise']:.4f}, "
+            f"ε/noise = {m['ratio']:.2f} (<= {TARGET_FACTOR:g}), iteration {row['iteration']}, "
+            f"wall {row['wall_s']:.1f} s, CPU {row['cpu_s']:.1f} s (<= {TARGET_WALL_S:g} s "
+            f"wall): {'PASS' if ok else 'FAIL'}; stop {summary['status']} after "
+            f"{summary['iterations']} iterations; load {os.getloadavg()[0]:.1f} on "
+            f"{os.cpu_count()} cores; reproduce: {command}"
+        )
+    return lines
 
 
 def main(argv=None) -> int:
@@ -160,8 +198,18 @@ def main(argv=None) -> int:
         args.md_steps, args.md_equil, args.steps, args.max_iterations = 4000, 2000, 500, 3
     run_dir = args.run_dir or Path(tempfile.mkdtemp(prefix="ibi_convergence_"))
     rdf, sp, start = target(args, run_dir)
+    command = " ".join(
+        ["NUMBA_NUM_THREADS=1 OPENMM_CPU_THREADS=1 python benchmarks/ibi_convergence.py"]
+        + [a for a in (argv if argv is not None else sys.argv[1:])]
+        + ([] if args.run_dir else ["--run-dir", str(run_dir)])
+    )
+    summaries = []
     for rule in args.rules.split(","):
-        print(json.dumps(run_rule(rule.strip(), args, rdf, sp, start)))
+        summaries.append(run_rule(rule.strip(), args, rdf, sp, start))
+        print(json.dumps(summaries[-1], ensure_ascii=False))
+    for summary in summaries:
+        for line in target_check(summary, args, command):
+            print(line)
     return 0
 
 

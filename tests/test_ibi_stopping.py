@@ -140,3 +140,31 @@ def test_smoothing_keeps_the_height_of_a_peak_the_running_mean_flattens():
 def test_bad_rule_settings(bad):
     with pytest.raises(ValueError):
         rule(**bad)
+
+
+def test_noise_floor_is_the_mean_error_of_two_noisy_copies_over_any_range():
+    """rdf_error's noise is E[ε] when g and g_target differ only by independent Gaussian bin
+    noise (σ and σ_t per bin), over the whole range and over a sub-range (the first shell) alike,
+    and σ_ε bounds the scatter of ε between draws (first order: |g − g_t| moves by at most the
+    bin noise of g)."""
+    from mzdpd.estimators.ibi.stopping import rdf_error
+
+    rng = np.random.default_rng(7)
+    r = (np.arange(80) + 0.5) * 0.075
+    g_true = 1.0 + 0.4 * np.exp(-(((r - 1.2) / 0.3) ** 2))
+    s, s_t = 0.02 + 0.01 * r, 0.015 * np.ones_like(r)
+    shell = r < 3.5
+    for bins in (None, shell):
+        eps, expected, sigma = [], [], []
+        for _ in range(400):
+            g_t = g_true + s_t * rng.standard_normal(r.size)
+            g = g_true + s * rng.standard_normal(r.size)
+            e = rdf_error(g, s, g_t, s_t, 0.075, bins)
+            eps.append(e.error)
+            expected.append(e.noise)
+            sigma.append(e.sigma)
+        assert np.mean(eps) == pytest.approx(np.mean(expected), rel=0.03)
+        assert 0.3 * np.mean(sigma) < np.std(eps) < 1.5 * np.mean(sigma)
+    e_shell = rdf_error(g, s, g_t, s_t, 0.075, shell)
+    e_cut = rdf_error(g[shell], s[shell], g_t[shell], s_t[shell], 0.075)
+    assert e_shell == e_cut

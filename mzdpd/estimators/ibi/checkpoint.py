@@ -44,6 +44,7 @@ def save_iteration(
         "production_steps": it.production_steps,
         "equilibration_steps": it.equilibration_steps,
         "wall_s": it.wall_s,
+        "cpu_s": it.cpu_s,
         "positions": state.positions,
         "velocities": state.velocities,
         "box": state.box,
@@ -95,6 +96,7 @@ def load_iterations(
                         int(d["equilibration_steps"]) if "equilibration_steps" in d else 0
                     ),
                     wall_s=float(d["wall_s"]) if "wall_s" in d else 0.0,
+                    cpu_s=float(d["cpu_s"]) if "cpu_s" in d else 0.0,
                 )
             )
             if i == len(files) - 1:

@@ -84,7 +84,14 @@ from mzdpd.dpd.engine import DPDEngine, SimulationBlowUp, State
 from mzdpd.estimators.boltzmann import PotentialTable, boltzmann_inversion, to_pair_interaction
 from mzdpd.estimators.ibi.checkpoint import load_iterations, save_iteration
 from mzdpd.estimators.ibi.records import IBIIteration, IBIPairRecord, IBIResult
-from mzdpd.estimators.ibi.stopping import IterationErrors, StopRule, StopRuleName, error_sigma
+from mzdpd.estimators.ibi.stopping import (
+    IterationErrors,
+    RDFError,
+    StopRule,
+    StopRuleName,
+    error_sigma,
+    rdf_error,
+)
 from mzdpd.estimators.ibi.update import (
     damp_oscillations,
     force_from_potential,
@@ -460,10 +467,27 @@ class IterativeBoltzmannInversion:
 
     def pair_error(self, pair: int, g: np.ndarray, g_error: np.ndarray) -> tuple[float, float]:
         """(ε^p, noise^p) of a measured g of pair ``pair`` against its target."""
+        e = self.error_in_range(g, g_error, pair=pair)
+        return e.error, e.noise
+
+    def error_in_range(
+        self,
+        g: np.ndarray,
+        g_error: np.ndarray,
+        r_min: float = 0.0,
+        r_max: float | None = None,
+        pair: int = 0,
+    ) -> RDFError:
+        """ε, its noise floor and σ_ε (:func:`~mzdpd.estimators.ibi.stopping.rdf_error`) of a
+        measured g of pair ``pair`` over the target bins with centres in [r_min, r_max) nm
+        (None: to the end of the target); the same estimator as the stop rule's ε and noise."""
         p = self.pairs[pair]
-        eps = float(np.sum(np.abs(g - p.g_target)) * self.dr) / p.norm
-        noise = _SQRT_2_PI * float(np.sum(np.hypot(g_error, p.g_target_error)) * self.dr)
-        return eps, noise / p.norm
+        if r_min <= 0.0 and r_max is None:
+            bins: slice | np.ndarray = slice(None)
+        else:
+            hi = math.inf if r_max is None else float(r_max)
+            bins = (self.r >= r_min) & (self.r < hi)
+        return rdf_error(g, g_error, p.g_target, p.g_target_error, self.dr, bins)
 
     def pair_error_sigma(self, pair: int, g_error: np.ndarray) -> float:
         """σ^p of ε^p from the block errors of a measured g of pair ``pair`` (module docstring)."""
@@ -581,7 +605,7 @@ class IterativeBoltzmannInversion:
     def _iterate(
         self, index: int, potentials: list[np.ndarray], state: State, production_steps: int
     ) -> tuple[IBIIteration, list[np.ndarray], State]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         engine = DPDEngine(
             self._model(potentials),
             integrator="shardlow",
@@ -645,6 +669,7 @@ class IterativeBoltzmannInversion:
             production_steps=int(production_steps),
             equilibration_steps=self.equilibration_steps,
             wall_s=time.perf_counter() - t0,
+            cpu_s=time.process_time() - c0,
         )
         return record, u_next, run.state
 

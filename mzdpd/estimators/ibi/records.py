@@ -62,7 +62,8 @@ class IBIIteration:
     pressure_shift : amplitude A of the pressure ramp applied after this iteration (kJ/mol).
     production_steps, equilibration_steps : the engine steps of this iteration's run (0: not
         recorded, a checkpoint written before issue 17).
-    wall_s : wall-clock seconds of the iteration (engine runs and update).
+    wall_s, cpu_s : wall-clock and CPU (process, all threads) seconds of the iteration (engine
+        runs and update; 0: not recorded).
 
     ``r``, ``potential``, ``force``, ``rdf_g``, ``rdf_error`` and ``n_updated`` are those of the
     one pair of a single-type IBI (an error with several pairs: use :meth:`pair`).
@@ -78,6 +79,7 @@ class IBIIteration:
     production_steps: int = 0
     equilibration_steps: int = 0
     wall_s: float = 0.0
+    cpu_s: float = 0.0
 
     def pair(self, a: str, b: str) -> IBIPairRecord:
         """The record of bead types ``a`` and ``b`` (either order)."""

@@ -39,7 +39,7 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["IterationErrors", "StopRule", "error_sigma"]
+__all__ = ["IterationErrors", "RDFError", "StopRule", "error_sigma", "rdf_error"]
 
 StopRuleName = Literal["noise_difference", "target_noise"]
 
@@ -184,3 +184,46 @@ def error_sigma(g_error: np.ndarray, dr: float, norm: float) -> float:
     """σ of ε = ∫|g − g_t| dr / ∫ g_t dr from the block errors σ_j of g (first order, bins
     independent): σ_ε = dr √(Σ_j σ_j²) / ∫ g_t dr (dimensionless)."""
     return float(dr * math.sqrt(float(np.sum(np.square(g_error))))) / norm
+
+
+@dataclass(frozen=True)
+class RDFError:
+    """ε of a measured g against its target over a range of bins, with the noise floor and the
+    standard error of ε measured the same way (same bins, same normalisation)::
+
+        ε     = ∫ |g − g_t| dr / ∫ g_t dr
+        noise = √(2/π) ∫ √(σ² + σ_t²) dr / ∫ g_t dr      (E|X| = √(2/π) s, X ~ N(0, s²))
+        σ_ε   = dr √(Σ_j σ_j²) / ∫ g_t dr
+
+    all dimensionless; ∫ over the bins of the range. ``ratio`` = ε / noise.
+    """
+
+    error: float
+    noise: float
+    sigma: float
+
+    @property
+    def ratio(self) -> float:
+        return self.error / self.noise if self.noise > 0 else math.inf
+
+
+def rdf_error(
+    g: np.ndarray,
+    g_error: np.ndarray,
+    g_target: np.ndarray,
+    g_target_error: np.ndarray,
+    dr: float,
+    bins: np.ndarray | slice | None = None,
+) -> RDFError:
+    """:class:`RDFError` of ``g`` (block errors ``g_error``) against ``g_target`` over ``bins``
+    (a mask or slice of the target bins; None: all), bin width ``dr`` nm."""
+    sel = slice(None) if bins is None else bins
+    g, ge = np.asarray(g, dtype=np.float64)[sel], np.asarray(g_error, dtype=np.float64)[sel]
+    gt = np.asarray(g_target, dtype=np.float64)[sel]
+    gte = np.asarray(g_target_error, dtype=np.float64)[sel]
+    norm = float(np.sum(gt) * dr)
+    if norm <= 0.0:
+        raise ValueError("IBI: the target g is zero over the range of the error")
+    eps = float(np.sum(np.abs(g - gt)) * dr) / norm
+    noise = math.sqrt(2.0 / math.pi) * float(np.sum(np.hypot(ge, gte)) * dr) / norm
+    return RDFError(eps, noise, error_sigma(ge, dr, norm))
