@@ -18,6 +18,7 @@ For each it prints, per iteration, the cumulative wall time, the run length and
 
 Reproduce:
     python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench     # full (tens of minutes)
+    python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench --rules new   # reuses the MD
     python benchmarks/ibi_convergence.py --smoke                        # a 2-minute smoke run
 """
 
@@ -32,6 +33,8 @@ import tempfile
 import time
 import warnings
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENE = ROOT / "configs" / "star_melt_small.toml"
@@ -54,6 +57,18 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=20000, help="IBI production steps (first)")
     p.add_argument("--max-iterations", type=int, default=20)
     p.add_argument("--rules", default="old,new")
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="longest IBI production run of the new rule (default: the driver's, 8 x --steps)",
+    )
+    p.add_argument(
+        "--growth-sigmas",
+        type=float,
+        default=None,
+        help="new rule: double the run when the step is within this many σ_diff",
+    )
     p.add_argument("--smoke", action="store_true", help="tiny MD and IBI runs (a check only)")
     return p.parse_args(argv)
 
@@ -85,9 +100,15 @@ def target(args: argparse.Namespace, run_dir: Path):
 
     run_dir.mkdir(parents=True, exist_ok=True)
     path = run_dir / "ibi_convergence.toml"
-    path.write_text(scene_text(args))
-    scene = load_scene(path)
-    Pipeline(scene, run_dir / "run", until="rdf").run(echo=lambda m: print(m, file=sys.stderr))
+    done = [run_dir / "run" / "rdf" / "rdf.h5", run_dir / "run" / "md" / STATE_POINT]
+    if all(f.exists() for f in done) and path.read_text() == scene_text(args):
+        # reuse the MD and RDF of this folder as they are: through the pipeline an edit to any
+        # module in the md stage's import closure (the estimators among them) reruns the MD
+        print(f"reusing the md and rdf artifacts in {run_dir / 'run'}", file=sys.stderr)
+    else:
+        path.write_text(scene_text(args))
+        scene = load_scene(path)
+        Pipeline(scene, run_dir / "run", until="rdf").run(echo=lambda m: print(m, file=sys.stderr))
     rdf = load_rdf(run_dir / "run" / "rdf" / "rdf.h5")
     sp = json.loads((run_dir / "run" / "md" / STATE_POINT).read_text())
     start = state_from_h5md(run_dir / "run" / "md" / CG_TRAJECTORY, group="trajectory", wrap=True)
@@ -115,6 +136,10 @@ def run_rule(rule: str, args, rdf, sp, start) -> dict:
         "old": dict(alpha=0.2, stop_rule="target_noise", damp_oscillations=False, smooth_window=0),
         "new": dict(alpha=1.0, smooth_window=7),
     }[rule]
+    if rule == "new" and args.max_steps is not None:
+        options["max_production_steps"] = args.max_steps
+    if rule == "new" and args.growth_sigmas is not None:
+        options["growth_sigmas"] = args.growth_sigmas
     ibi = IterativeBoltzmannInversion(
         rdf["r"],
         rdf["g"][0, 0],
@@ -155,6 +180,16 @@ def run_rule(rule: str, args, rdf, sp, start) -> dict:
                          "ratio": round(e.ratio, 3)}  # fmt: skip
         rows.append(row)
         print(f"{rule:>4} {json.dumps(row, ensure_ascii=False)}", file=sys.stderr)
+    np.savez(
+        args.run_dir_used / f"ibi_{rule}.npz",
+        r=ibi.r,
+        g_target=ibi.g_target,
+        g_target_error=ibi.pairs[0].g_target_error,
+        rdf_g=np.stack([it.rdf_g for it in result.iterations]),
+        rdf_error=np.stack([it.rdf_error for it in result.iterations]),
+        potential=np.stack([it.potential for it in result.iterations]),
+        grid=ibi.grid,
+    )
     best = result.best
     return {
         "rule": rule,
@@ -197,6 +232,7 @@ def main(argv=None) -> int:
     if args.smoke:
         args.md_steps, args.md_equil, args.steps, args.max_iterations = 4000, 2000, 500, 3
     run_dir = args.run_dir or Path(tempfile.mkdtemp(prefix="ibi_convergence_"))
+    args.run_dir_used = run_dir
     rdf, sp, start = target(args, run_dir)
     command = " ".join(
         ["NUMBA_NUM_THREADS=1 OPENMM_CPU_THREADS=1 python benchmarks/ibi_convergence.py"]
