@@ -17,7 +17,8 @@ every g_k^p every ``rdf_interval`` steps in the bins of the target (block errors
 steps; the virial of the conservative forces, :class:`~mzdpd.dpd.thermo.ThermoSeries`). Then
 update every potential by the rule of :mod:`mzdpd.estimators.ibi.update` (damping α per bin,
 ``smooth_window``, the optional pressure ramp). n_0 = ``production_steps``; n_k doubles (at
-most ``max_production_steps``) when the last step's improvement is within a few noise units
+most ``max_production_steps``) when the last step's improvement is within the noise of the
+difference, or, once ε is within ``growth_reach`` x 2 of its floor, within a few noise units
 (:mod:`mzdpd.estimators.ibi.stopping`). With ``checkpoint_dir`` every finished iteration is
 saved (:mod:`mzdpd.estimators.ibi.checkpoint`) and a rerun resumes from the last.
 
@@ -179,7 +180,9 @@ class IterativeBoltzmannInversion:
         (None: no budget).
     stop_rule : ``"noise_difference"`` (default) or ``"target_noise"`` (the rule before issue
         17: fixed run length); see :mod:`mzdpd.estimators.ibi.stopping`.
-    growth_sigmas, stall_sigmas : the rule's thresholds in units of σ_diff.
+    growth_sigmas, stall_sigmas : the rule's thresholds in units of σ_diff; growth_reach: runs
+        grow on small steps only once ε <= growth_reach x convergence_factor x noise (else only
+        on steps within stall_sigmas σ_diff; :mod:`mzdpd.estimators.ibi.stopping`).
     pressure_target, pressure_alpha : the optional pressure ramp (None: off), one A for all
         pairs.
     smooth_window : running-mean window of the update ΔU in bins (0: off; see
@@ -214,6 +217,7 @@ class IterativeBoltzmannInversion:
         damp_oscillations: bool = True,
         growth_sigmas: float = 3.0,
         stall_sigmas: float = 1.0,
+        growth_reach: float = 1.5,
         pressure_target: float | None = None,
         pressure_alpha: float = 0.1,
         smooth_window: int = 0,
@@ -306,6 +310,7 @@ class IterativeBoltzmannInversion:
         self.damp_oscillating_bins = bool(damp_oscillations)
         self.growth_sigmas = float(growth_sigmas)
         self.stall_sigmas = float(stall_sigmas)
+        self.growth_reach = float(growth_reach)
 
         self.pairs: tuple[_Pair, ...] = tuple(
             self._make_pair(a, b, g_all[a, b], ge_all[a, b], cutoff, friction)
@@ -323,6 +328,7 @@ class IterativeBoltzmannInversion:
             convergence_factor=self.convergence_factor,
             growth_sigmas=self.growth_sigmas,
             stall_sigmas=self.stall_sigmas,
+            growth_reach=self.growth_reach,
             rule=stop_rule,
             target_noise=tuple(p.target_noise for p in self.pairs),
         )

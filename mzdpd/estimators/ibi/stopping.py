@@ -21,9 +21,14 @@ Rule ``"noise_difference"`` (the default). After iteration k, in this order:
   (Δ_k^p <= ``stall_sigmas`` · σ_diff and Δ_{k−1}^p <= ``stall_sigmas`` · σ_diff): at the
   longest run allowed, the residual is not moving (often a cutoff inside the structure);
 * otherwise go on. The next run is twice as long (at most ``max_steps``) when no open pair
-  improved by more than ``growth_sigmas`` · σ_diff in the last iteration: the step is within a
-  few noise units, so it is too small to be seen at this run length (σ ∝ 1/√n_k); else it
-  keeps its length.
+  improved by more than ``stall_sigmas`` · σ_diff in the last iteration (the step cannot be
+  seen at this run length, σ ∝ 1/√n_k, and the stall test needs to see it), or when the error
+  is within reach of the floor (some open pair has ε_k^p <= ``growth_reach`` ·
+  ``convergence_factor`` · noise_k^p) and no open pair improved by more than
+  ``growth_sigmas`` · σ_diff (near the floor a longer run lowers the floor and shows the last
+  small steps); else it keeps its length. Far above the floor the update steers by the large
+  residual, which a short run measures well enough: a longer run there costs time and buys
+  nothing (the floor is then often the target's own noise, which no CG run lowers).
 
 Rule ``"target_noise"`` (the rule before issue 17, kept for comparison): fixed run length;
 stalled when each of the last two changes of ε^p and their sum are within the target noise
@@ -69,6 +74,8 @@ class StopRule:
 
     base_steps, max_steps : the first run's production steps and the longest allowed.
     max_iterations : iteration budget. max_total_steps : engine-step budget (None: none).
+    growth_sigmas, stall_sigmas, growth_reach : the run-length and stall thresholds (module
+        docstring).
     target_noise : per pair noise_target^p (rule ``"target_noise"`` only).
     """
 
@@ -79,6 +86,7 @@ class StopRule:
     convergence_factor: float = 2.0
     growth_sigmas: float = 3.0
     stall_sigmas: float = 1.0
+    growth_reach: float = 1.5
     rule: StopRuleName = "noise_difference"
     target_noise: tuple[float, ...] = ()
 
@@ -170,10 +178,13 @@ class StopRule:
             return last.production_steps
         k = len(history) - 1
         open_pairs = self._open(last) or list(range(len(last.error)))
+        reach = self.growth_reach * self.convergence_factor
+        near = any(last.error[p] <= reach * last.noise[p] for p in open_pairs)
+        sigmas = self.growth_sigmas if near else self.stall_sigmas
         clear = False
         for p in open_pairs:
             delta, s = self._progress(history, k, p)
-            if delta > self.growth_sigmas * s:
+            if delta > sigmas * s:
                 clear = True
         if clear:
             return last.production_steps
