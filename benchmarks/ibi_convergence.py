@@ -134,7 +134,7 @@ def run_rule(rule: str, args, rdf, sp, start) -> dict:
 
     options = {
         "old": dict(alpha=0.2, stop_rule="target_noise", damp_oscillations=False, smooth_window=0),
-        "new": dict(alpha=1.0, smooth_window=7),
+        "new": dict(alpha=1.0, smooth_window=7, check_ranges=[(0.0, args.shell)]),
     }[rule]
     if rule == "new" and args.max_steps is not None:
         options["max_production_steps"] = args.max_steps

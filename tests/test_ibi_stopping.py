@@ -4,12 +4,14 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 
 from mzdpd.estimators.ibi.stopping import IterationErrors, StopRule
 from mzdpd.estimators.ibi.update import damp_oscillations, running_mean, savitzky_golay
+from mzdpd.estimators.rdf import EstimatorError
 
 BASE, MAX = 1000, 8000
 
@@ -186,3 +188,37 @@ def test_noise_floor_is_the_mean_error_of_two_noisy_copies_over_any_range():
     e_shell = rdf_error(g, s, g_t, s_t, 0.075, shell)
     e_cut = rdf_error(g[shell], s[shell], g_t[shell], s_t[shell], 0.075)
     assert e_shell == e_cut
+
+
+def test_check_range_keeps_a_run_open_until_that_range_is_within_its_own_noise():
+    """A g that misses its target only in the first shell: within 2 x noise over the whole
+    range (converged without check ranges), but not over [0, 1.5) nm, where ε and its noise are
+    both measured over that range alone; a check range there keeps the run open."""
+    from mzdpd.estimators.ibi import IterativeBoltzmannInversion
+    from mzdpd.estimators.ibi.records import IBIIteration, IBIPairRecord
+
+    r = (np.arange(60) + 0.5) * 0.05
+    g_t = np.where(r > 0.6, 1.0 + 0.3 * np.exp(-(((r - 1.1) / 0.2) ** 2)), 0.0)
+    s = np.where(g_t > 0, 0.01, 0.0)
+    g = g_t + np.where((r >= 1.0) & (r < 1.3), 0.15, 0.0)
+
+    def record(ibi):
+        e, noise = ibi.pair_error(0, g, s)
+        grid, u = ibi.grid, ibi.initial_potential
+        pair = IBIPairRecord("A", "A", grid, u, u, g, s, e, noise, 10)
+        return IBIIteration(0, (pair,), e, noise, 0.0, 0.0, 0.0, 1000, 100)
+
+    statuses = {}
+    for ranges in ((), ((0.0, 1.5),)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ibi = IterativeBoltzmannInversion(r, g_t, s, 1.0, 2.5, check_ranges=ranges)
+        rec = record(ibi)
+        statuses[ranges] = ibi.stop_rule.status(ibi.history([rec]))
+    whole = ibi.error_in_range(g, s)
+    shell = ibi.error_in_range(g, s, 0.0, 1.5)
+    assert whole.ratio <= 2.0 < shell.ratio, (whole, shell)
+    assert statuses[()] == "converged"
+    assert statuses[((0.0, 1.5),)] is None
+    with pytest.raises(EstimatorError, match="check range"):
+        IterativeBoltzmannInversion(r, g_t, s, 1.0, 2.5, check_ranges=[(3.5, 4.0)])

@@ -191,6 +191,10 @@ class IterativeBoltzmannInversion:
     seed : noise seed; iteration k uses ``seed + k``.
     n_blocks, n_sigma, g_floor, convergence_factor : error blocks, reliable-bin rule,
         converged threshold (module docstring).
+    check_ranges : extra ranges [r_lo, r_hi) nm (e.g. the first shell) where every pair must
+        also have ε <= convergence_factor x noise, both measured over that range alone
+        (:meth:`error_in_range`), before the run counts as converged; the stop and run-length
+        rules treat each range of each pair as one more measure.
 
     Raises
     ------
@@ -230,6 +234,7 @@ class IterativeBoltzmannInversion:
         n_sigma: float = 3.0,
         g_floor: float = 1e-3,
         convergence_factor: float = 2.0,
+        check_ranges: Sequence[tuple[float, float]] = (),
     ) -> None:
         self.r = np.asarray(target_r, dtype=np.float64)
         g_all = np.asarray(target_g, dtype=np.float64)
@@ -291,6 +296,13 @@ class IterativeBoltzmannInversion:
         self.n_sigma = float(n_sigma)
         self.g_floor = float(g_floor)
         self.convergence_factor = float(convergence_factor)
+        self.check_ranges = tuple((float(lo), float(hi)) for lo, hi in check_ranges)
+        for lo, hi in self.check_ranges:
+            if not (0.0 <= lo < hi and np.count_nonzero((self.r >= lo) & (self.r < hi)) > 0):
+                raise EstimatorError(
+                    f"IBI: check range [{lo:g}, {hi:g}) nm holds no target bin: give "
+                    f"0 <= r_lo < r_hi with bins between 0 and {self.r_max:g} nm"
+                )
         self.max_production_steps = int(
             8 * self.production_steps if max_production_steps is None else max_production_steps
         )
@@ -330,7 +342,8 @@ class IterativeBoltzmannInversion:
             stall_sigmas=self.stall_sigmas,
             growth_reach=self.growth_reach,
             rule=stop_rule,
-            target_noise=tuple(p.target_noise for p in self.pairs),
+            # the old rule's noise of a range measure: its pair's (the rule is for comparison)
+            target_noise=tuple(p.target_noise for p in self.pairs) * (1 + len(self.check_ranges)),
         )
         self._reset_damping()
 
@@ -713,13 +726,22 @@ class IterativeBoltzmannInversion:
             sigma = tuple(self.pair_error_sigma(i, rec.rdf_error) for i, rec in enumerate(it.pairs))
             # the aggregate's σ: pair weights as for ε, independent pairs
             agg_sigma = float(np.sqrt(np.sum((w * np.array(sigma)) ** 2)) / np.sum(w))
+            errors = [rec.error for rec in it.pairs]
+            noises = [rec.error_noise for rec in it.pairs]
+            sigmas = list(sigma)
+            for lo, hi in self.check_ranges:  # one more measure per pair and range
+                for i, rec in enumerate(it.pairs):
+                    e = self.error_in_range(rec.rdf_g, rec.rdf_error, lo, hi, pair=i)
+                    errors.append(e.error)
+                    noises.append(e.noise)
+                    sigmas.append(e.sigma)
             steps = it.production_steps or self.production_steps
             eq = it.equilibration_steps if it.production_steps else self.equilibration_steps
             out.append(
                 IterationErrors(
-                    error=tuple(rec.error for rec in it.pairs),
-                    noise=tuple(rec.error_noise for rec in it.pairs),
-                    sigma=sigma,
+                    error=tuple(errors),
+                    noise=tuple(noises),
+                    sigma=tuple(sigmas),
                     aggregate=it.error,
                     aggregate_sigma=agg_sigma,
                     production_steps=steps,
@@ -808,6 +830,14 @@ class IterativeBoltzmannInversion:
             for p, ok in zip(last.pairs, self._converged(last), strict=True)
             if not ok
         ]
+        for lo, hi in self.check_ranges:
+            for i, p in enumerate(last.pairs):
+                e = self.error_in_range(p.rdf_g, p.rdf_error, lo, hi, pair=i)
+                if not e.error <= self.convergence_factor * e.noise:
+                    open_pairs.append(
+                        f"{p.name} over [{lo:g}, {hi:g}) nm ({e.error:.3g} > "
+                        f"{self.convergence_factor:g} x {e.noise:.3g})"
+                    )
         if blow_up is not None:
             messages.append(
                 f"IBI diverged: the DPD run of iteration {blow_up[0]} blew up ({blow_up[1]}); "
