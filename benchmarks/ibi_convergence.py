@@ -69,6 +69,12 @@ def parse(argv=None) -> argparse.Namespace:
         default=None,
         help="new rule: double the run when the step is within this many σ_diff",
     )
+    p.add_argument(
+        "--smooth-window", type=int, default=7, help="new rule: Savitzky–Golay window (bins)"
+    )
+    p.add_argument(
+        "--no-damping", action="store_true", help="new rule: no per-bin damping of oscillations"
+    )
     p.add_argument("--smoke", action="store_true", help="tiny MD and IBI runs (a check only)")
     return p.parse_args(argv)
 
@@ -134,7 +140,12 @@ def run_rule(rule: str, args, rdf, sp, start) -> dict:
 
     options = {
         "old": dict(alpha=0.2, stop_rule="target_noise", damp_oscillations=False, smooth_window=0),
-        "new": dict(alpha=1.0, smooth_window=7, check_ranges=[(0.0, args.shell)]),
+        "new": dict(
+            alpha=1.0,
+            smooth_window=args.smooth_window,
+            damp_oscillations=not args.no_damping,
+            check_ranges=[(0.0, args.shell)],
+        ),
     }[rule]
     if rule == "new" and args.max_steps is not None:
         options["max_production_steps"] = args.max_steps

@@ -119,8 +119,9 @@ def test_run_length_grows_on_a_visible_step_only_near_the_floor():
     """A step of 2 σ_diff far above the floor (ε = 50 noise) keeps the run short: the residual
     steers the update and a longer run buys nothing; the same step within reach of the floor
     (ε = 2.5 noise <= 1.5 x 2 noise) doubles it; an invisible step (0.5 σ_diff) doubles it
-    anywhere, so that a stall can be seen."""
-    r = rule()
+    anywhere, so that a stall can be seen (growth_reach = 1.5; the default inf grows on
+    2 σ_diff everywhere)."""
+    r = rule(growth_reach=1.5)
     s = 0.001
     step = 2.0 * math.hypot(s, s)
 
@@ -131,6 +132,7 @@ def test_run_length_grows_on_a_visible_step_only_near_the_floor():
     assert r.next_steps(two(0.0025, 0.001, step)) == 2 * BASE
     assert r.next_steps(two(0.05, 0.001, 0.25 * step)) == 2 * BASE
     assert rule(growth_reach=0.0).next_steps(two(0.0025, 0.001, step)) == BASE
+    assert rule().next_steps(two(0.05, 0.001, step)) == 2 * BASE
 
 
 def test_damping_halves_alpha_only_where_the_update_oscillates():

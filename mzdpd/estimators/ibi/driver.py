@@ -18,7 +18,8 @@ steps; the virial of the conservative forces, :class:`~mzdpd.dpd.thermo.ThermoSe
 update every potential by the rule of :mod:`mzdpd.estimators.ibi.update` (damping α per bin,
 ``smooth_window``, the optional pressure ramp). n_0 = ``production_steps``; n_k doubles (at
 most ``max_production_steps``) when the last step's improvement is within the noise of the
-difference, or, once ε is within ``growth_reach`` x 2 of its floor, within a few noise units
+difference, or, once ε is within ``growth_reach`` x 2 of its floor (default: anywhere), within
+a few noise units
 (:mod:`mzdpd.estimators.ibi.stopping`). With ``checkpoint_dir`` every finished iteration is
 saved (:mod:`mzdpd.estimators.ibi.checkpoint`) and a rerun resumes from the last.
 
@@ -181,8 +182,9 @@ class IterativeBoltzmannInversion:
     stop_rule : ``"noise_difference"`` (default) or ``"target_noise"`` (the rule before issue
         17: fixed run length); see :mod:`mzdpd.estimators.ibi.stopping`.
     growth_sigmas, stall_sigmas : the rule's thresholds in units of σ_diff; growth_reach: runs
-        grow on small steps only once ε <= growth_reach x convergence_factor x noise (else only
-        on steps within stall_sigmas σ_diff; :mod:`mzdpd.estimators.ibi.stopping`).
+        grow on steps within growth_sigmas σ_diff only once ε <= growth_reach x
+        convergence_factor x noise (else only on steps within stall_sigmas σ_diff; default
+        inf: everywhere; :mod:`mzdpd.estimators.ibi.stopping`).
     pressure_target, pressure_alpha : the optional pressure ramp (None: off), one A for all
         pairs.
     smooth_window : running-mean window of the update ΔU in bins (0: off; see
@@ -221,7 +223,7 @@ class IterativeBoltzmannInversion:
         damp_oscillations: bool = True,
         growth_sigmas: float = 3.0,
         stall_sigmas: float = 1.0,
-        growth_reach: float = 1.5,
+        growth_reach: float = math.inf,
         pressure_target: float | None = None,
         pressure_alpha: float = 0.1,
         smooth_window: int = 0,

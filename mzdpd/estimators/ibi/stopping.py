@@ -28,7 +28,10 @@ Rule ``"noise_difference"`` (the default). After iteration k, in this order:
   ``growth_sigmas`` · σ_diff (near the floor a longer run lowers the floor and shows the last
   small steps); else it keeps its length. Far above the floor the update steers by the large
   residual, which a short run measures well enough: a longer run there costs time and buys
-  nothing (the floor is then often the target's own noise, which no CG run lowers).
+  nothing (the floor is then often the target's own noise, which no CG run lowers). The default
+  ``growth_reach`` = inf keeps the 3 σ_diff growth everywhere: with a finite reach a target IBI
+  cannot match (far above the floor, steps that wander by 1–3 σ_diff) kept short runs and ran
+  to ``max_iterations`` instead of stalling.
 
 Rule ``"target_noise"`` (the rule before issue 17, kept for comparison): fixed run length;
 stalled when each of the last two changes of ε^p and their sum are within the target noise
@@ -86,7 +89,7 @@ class StopRule:
     convergence_factor: float = 2.0
     growth_sigmas: float = 3.0
     stall_sigmas: float = 1.0
-    growth_reach: float = 1.5
+    growth_reach: float = math.inf
     rule: StopRuleName = "noise_difference"
     target_noise: tuple[float, ...] = ()
 
