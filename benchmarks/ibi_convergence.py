@@ -12,13 +12,24 @@ same BI potential and the same mapped MD frame, r_c = ``--cutoff`` (6 σ = 6 nm 
   (7 bins), runs that double (to 8×) when a step is within the noise of the difference, stalled
   only at the longest runs.
 
-For each it prints, per iteration, the cumulative wall time, the run length and
-ε = ∫|g_CG − g_MD| dr / ∫ g_MD dr over the whole target range and over the first shell
-[0, ``--shell``], then one JSON line per rule.
+The new rule also requires the first shell [0, ``--shell``) to be within 2 x its own noise
+(``check_ranges``). For each rule it prints (stderr), per iteration, the cumulative wall and
+CPU time, the run length and, over the first shell and over [0, r_c), ε = ∫|g_CG − g_MD| dr /
+∫ g_MD dr with its noise floor measured the same way (``error_in_range``), then one JSON line
+per rule and one TARGET line per measure: ε, noise, ratio, wall and CPU s up to the first
+iteration with ε <= 2 noise, PASS when that is within 100 s of wall time, and the command.
+The per-iteration g_k and U_k go to ``<run-dir>/ibi_<rule>.npz``.
+
+Measured (1 thread, load 2.5–4 on 2 cores, warm numba cache): ``--rules new --max-steps 20000
+--smooth-window 0`` PASS on both measures at iteration 9, 35 s wall (first shell ε/noise 1.98,
+[0, r_c) 1.54); the default growth to 8 x and the 7-bin smoothing take 106–263 s or plateau at
+ε/noise ≈ 2.05 in the first shell; ``old`` stalls after 3 iterations at 6–7 x the noise.
 
 Reproduce:
     python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench     # full (tens of minutes)
     python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench --rules new   # reuses the MD
+    python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench --rules new --max-steps 20000 \
+        --smooth-window 0                                               # the 35-s PASS
     python benchmarks/ibi_convergence.py --smoke                        # a 2-minute smoke run
 """
 
