@@ -12,12 +12,24 @@ same BI potential and the same mapped MD frame, r_c = ``--cutoff`` (6 σ = 6 nm 
   (7 bins), runs that double (to 8×) when a step is within the noise of the difference, stalled
   only at the longest runs.
 
-For each it prints, per iteration, the cumulative wall time, the run length and
-ε = ∫|g_CG − g_MD| dr / ∫ g_MD dr over the whole target range and over the first shell
-[0, ``--shell``], then one JSON line per rule.
+The new rule also requires the first shell [0, ``--shell``) to be within 2 x its own noise
+(``check_ranges``). For each rule it prints (stderr), per iteration, the cumulative wall and
+CPU time, the run length and, over the first shell and over [0, r_c), ε = ∫|g_CG − g_MD| dr /
+∫ g_MD dr with its noise floor measured the same way (``error_in_range``), then one JSON line
+per rule and one TARGET line per measure: ε, noise, ratio, wall and CPU s up to the first
+iteration with ε <= 2 noise, PASS when that is within 100 s of wall time, and the command.
+The per-iteration g_k and U_k go to ``<run-dir>/ibi_<rule>.npz``.
+
+Measured (1 thread, load 2.5–4 on 2 cores, warm numba cache): ``--rules new --max-steps 20000
+--smooth-window 0`` PASS on both measures at iteration 9, 35 s wall (first shell ε/noise 1.98,
+[0, r_c) 1.54); the default growth to 8 x and the 7-bin smoothing take 106–263 s or plateau at
+ε/noise ≈ 2.05 in the first shell; ``old`` stalls after 3 iterations at 6–7 x the noise.
 
 Reproduce:
     python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench     # full (tens of minutes)
+    python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench --rules new   # reuses the MD
+    python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench --rules new --max-steps 20000 \
+        --smooth-window 0                                               # the 35-s PASS
     python benchmarks/ibi_convergence.py --smoke                        # a 2-minute smoke run
 """
 
@@ -25,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import sys
 import tempfile
@@ -55,6 +68,24 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--steps", type=int, default=20000, help="IBI production steps (first)")
     p.add_argument("--max-iterations", type=int, default=20)
     p.add_argument("--rules", default="old,new")
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help="longest IBI production run of the new rule (default: the driver's, 8 x --steps)",
+    )
+    p.add_argument(
+        "--growth-sigmas",
+        type=float,
+        default=None,
+        help="new rule: double the run when the step is within this many σ_diff",
+    )
+    p.add_argument(
+        "--smooth-window", type=int, default=7, help="new rule: Savitzky–Golay window (bins)"
+    )
+    p.add_argument(
+        "--no-damping", action="store_true", help="new rule: no per-bin damping of oscillations"
+    )
     p.add_argument("--smoke", action="store_true", help="tiny MD and IBI runs (a check only)")
     return p.parse_args(argv)
 
@@ -86,13 +117,32 @@ def target(args: argparse.Namespace, run_dir: Path):
 
     run_dir.mkdir(parents=True, exist_ok=True)
     path = run_dir / "ibi_convergence.toml"
-    path.write_text(scene_text(args))
-    scene = load_scene(path)
-    Pipeline(scene, run_dir / "run", until="rdf").run(echo=lambda m: print(m, file=sys.stderr))
+    done = [run_dir / "run" / "rdf" / "rdf.h5", run_dir / "run" / "md" / STATE_POINT]
+    if all(f.exists() for f in done) and path.read_text() == scene_text(args):
+        # reuse the MD and RDF of this folder as they are: through the pipeline an edit to any
+        # module in the md stage's import closure (the estimators among them) reruns the MD
+        print(f"reusing the md and rdf artifacts in {run_dir / 'run'}", file=sys.stderr)
+    else:
+        path.write_text(scene_text(args))
+        scene = load_scene(path)
+        Pipeline(scene, run_dir / "run", until="rdf").run(echo=lambda m: print(m, file=sys.stderr))
     rdf = load_rdf(run_dir / "run" / "rdf" / "rdf.h5")
     sp = json.loads((run_dir / "run" / "md" / STATE_POINT).read_text())
     start = state_from_h5md(run_dir / "run" / "md" / CG_TRAJECTORY, group="trajectory", wrap=True)
     return rdf, sp, start
+
+
+TARGET_FACTOR = 2.0  # issue 17: ε <= 2 x noise floor ...
+TARGET_WALL_S = 100.0  # ... within 100 s of IBI wall time on 2 cores
+
+
+def measures(args) -> dict[str, tuple[float, float]]:
+    """The ranges [r_lo, r_hi) nm the target is checked over (issue 17): the first shell and the
+    cutoff range."""
+    return {
+        f"first shell [0, {args.shell:g} nm)": (0.0, args.shell),
+        f"[0, r_c = {args.cutoff:g} nm)": (0.0, args.cutoff),
+    }
 
 
 def run_rule(rule: str, args, rdf, sp, start) -> dict:
@@ -101,8 +151,17 @@ def run_rule(rule: str, args, rdf, sp, start) -> dict:
 
     options = {
         "old": dict(alpha=0.2, stop_rule="target_noise", damp_oscillations=False, smooth_window=0),
-        "new": dict(alpha=1.0, smooth_window=7),
+        "new": dict(
+            alpha=1.0,
+            smooth_window=args.smooth_window,
+            damp_oscillations=not args.no_damping,
+            check_ranges=[(0.0, args.shell)],
+        ),
     }[rule]
+    if rule == "new" and args.max_steps is not None:
+        options["max_production_steps"] = args.max_steps
+    if rule == "new" and args.growth_sigmas is not None:
+        options["growth_sigmas"] = args.growth_sigmas
     ibi = IterativeBoltzmannInversion(
         rdf["r"],
         rdf["g"][0, 0],
@@ -119,39 +178,75 @@ def run_rule(rule: str, args, rdf, sp, start) -> dict:
         seed=2026,
         **options,
     )
-    r, g_md = np.asarray(rdf["r"]), np.asarray(rdf["g"][0, 0])
-    shell = r < args.shell
-    t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+    t0, c0 = time.perf_counter(), time.process_time()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         result = ibi.run(start)
-    rows, wall = [], 0.0
+    wall_total, cpu_total = time.perf_counter() - t0, time.process_time() - c0
+    ranges = measures(args)
+    rows, wall, cpu = [], 0.0, 0.0
     for it in result.iterations:
         wall += it.wall_s
-        eps_shell = float(np.sum(np.abs(it.rdf_g[shell] - g_md[shell])) / np.sum(g_md[shell]))
-        rows.append(
-            {
-                "iteration": it.index,
-                "wall_s": round(wall, 2),
-                "production_steps": it.production_steps,
-                "error": round(it.error, 5),
-                "noise": round(it.error_noise, 5),
-                "error_first_shell": round(eps_shell, 5),
-            }
-        )
-        print(f"{rule:>4} {json.dumps(rows[-1])}", file=sys.stderr)
+        cpu += it.cpu_s
+        row = {
+            "iteration": it.index,
+            "wall_s": round(wall, 2),
+            "cpu_s": round(cpu, 2),
+            "production_steps": it.production_steps,
+            "error": round(it.error, 5),
+            "noise": round(it.error_noise, 5),
+        }
+        for name, (lo, hi) in ranges.items():
+            e = ibi.error_in_range(it.rdf_g, it.rdf_error, lo, hi)
+            row[name] = {"error": round(e.error, 5), "noise": round(e.noise, 5),
+                         "ratio": round(e.ratio, 3)}  # fmt: skip
+        rows.append(row)
+        print(f"{rule:>4} {json.dumps(row, ensure_ascii=False)}", file=sys.stderr)
+    np.savez(
+        args.run_dir_used / f"ibi_{rule}.npz",
+        r=ibi.r,
+        g_target=ibi.g_target,
+        g_target_error=ibi.pairs[0].g_target_error,
+        rdf_g=np.stack([it.rdf_g for it in result.iterations]),
+        rdf_error=np.stack([it.rdf_error for it in result.iterations]),
+        potential=np.stack([it.potential for it in result.iterations]),
+        grid=ibi.grid,
+    )
     best = result.best
     return {
         "rule": rule,
         "status": result.status,
         "iterations": len(result.iterations),
-        "wall_s": round(time.perf_counter() - t0, 2),
+        "wall_s": round(wall_total, 2),
+        "cpu_s": round(cpu_total, 2),
         "best_iteration": result.best_index,
         "best_error": best.error,
-        "best_error_first_shell": rows[result.best_index]["error_first_shell"],
         "noise": best.error_noise,
+        "warnings": [str(w.message) for w in caught],
         "trace": rows,
     }
+
+
+def target_check(summary: dict, args, command: str) -> list[str]:
+    """One line per measure: the first iteration with ε <= 2 noise (else the one of smallest
+    ε/noise) with its ε, noise, ratio and the cumulative IBI wall and CPU seconds up to it;
+    PASS when it is reached within TARGET_WALL_S of wall time."""
+    lines = []
+    for name in measures(args):
+        trace = summary["trace"]
+        hit = [r for r in trace if r[name]["ratio"] <= TARGET_FACTOR]
+        row = hit[0] if hit else min(trace, key=lambda r: r[name]["ratio"])
+        m = row[name]
+        ok = bool(hit) and row["wall_s"] <= TARGET_WALL_S
+        lines.append(
+            f"TARGET {summary['rule']} {name}: ε = {m['error']:.4f}, noise = {m['noise']:.4f}, "
+            f"ε/noise = {m['ratio']:.2f} (<= {TARGET_FACTOR:g}), iteration {row['iteration']}, "
+            f"wall {row['wall_s']:.1f} s, CPU {row['cpu_s']:.1f} s (<= {TARGET_WALL_S:g} s "
+            f"wall): {'PASS' if ok else 'FAIL'}; stop {summary['status']} after "
+            f"{summary['iterations']} iterations; load {os.getloadavg()[0]:.1f} on "
+            f"{os.cpu_count()} cores; reproduce: {command}"
+        )
+    return lines
 
 
 def main(argv=None) -> int:
@@ -159,9 +254,20 @@ def main(argv=None) -> int:
     if args.smoke:
         args.md_steps, args.md_equil, args.steps, args.max_iterations = 4000, 2000, 500, 3
     run_dir = args.run_dir or Path(tempfile.mkdtemp(prefix="ibi_convergence_"))
+    args.run_dir_used = run_dir
     rdf, sp, start = target(args, run_dir)
+    command = " ".join(
+        ["NUMBA_NUM_THREADS=1 OPENMM_CPU_THREADS=1 python benchmarks/ibi_convergence.py"]
+        + [a for a in (argv if argv is not None else sys.argv[1:])]
+        + ([] if args.run_dir else ["--run-dir", str(run_dir)])
+    )
+    summaries = []
     for rule in args.rules.split(","):
-        print(json.dumps(run_rule(rule.strip(), args, rdf, sp, start)))
+        summaries.append(run_rule(rule.strip(), args, rdf, sp, start))
+        print(json.dumps(summaries[-1], ensure_ascii=False))
+    for summary in summaries:
+        for line in target_check(summary, args, command):
+            print(line)
     return 0
 
 

@@ -4,12 +4,14 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 
 from mzdpd.estimators.ibi.stopping import IterationErrors, StopRule
 from mzdpd.estimators.ibi.update import damp_oscillations, running_mean, savitzky_golay
+from mzdpd.estimators.rdf import EstimatorError
 
 BASE, MAX = 1000, 8000
 
@@ -113,6 +115,26 @@ def test_run_length_doubles_only_when_the_step_is_within_the_noise():
     assert r.next_steps(two(0.2, 0.199, 0.001, n=MAX)) == MAX  # capped
 
 
+def test_run_length_grows_on_a_visible_step_only_near_the_floor():
+    """A step of 2 σ_diff far above the floor (ε = 50 noise) keeps the run short: the residual
+    steers the update and a longer run buys nothing; the same step within reach of the floor
+    (ε = 2.5 noise <= 1.5 x 2 noise) doubles it; an invisible step (0.5 σ_diff) doubles it
+    anywhere, so that a stall can be seen (growth_reach = 1.5; the default inf grows on
+    2 σ_diff everywhere)."""
+    r = rule(growth_reach=1.5)
+    s = 0.001
+    step = 2.0 * math.hypot(s, s)
+
+    def two(e1, noise, d):
+        return [IterationErrors((e,), (noise,), (s,), e, s, BASE, BASE) for e in (e1 + d, e1)]
+
+    assert r.next_steps(two(0.05, 0.001, step)) == BASE
+    assert r.next_steps(two(0.0025, 0.001, step)) == 2 * BASE
+    assert r.next_steps(two(0.05, 0.001, 0.25 * step)) == 2 * BASE
+    assert rule(growth_reach=0.0).next_steps(two(0.0025, 0.001, step)) == BASE
+    assert rule().next_steps(two(0.05, 0.001, step)) == 2 * BASE
+
+
 def test_damping_halves_alpha_only_where_the_update_oscillates():
     a = np.ones(5)
     # bins: same sign, flip, flip that shrank to a fifth (a dying overshoot), not updated, same
@@ -140,3 +162,65 @@ def test_smoothing_keeps_the_height_of_a_peak_the_running_mean_flattens():
 def test_bad_rule_settings(bad):
     with pytest.raises(ValueError):
         rule(**bad)
+
+
+def test_noise_floor_is_the_mean_error_of_two_noisy_copies_over_any_range():
+    """rdf_error's noise is E[ε] when g and g_target differ only by independent Gaussian bin
+    noise (σ and σ_t per bin), over the whole range and over a sub-range (the first shell) alike,
+    and σ_ε bounds the scatter of ε between draws (first order: |g − g_t| moves by at most the
+    bin noise of g)."""
+    from mzdpd.estimators.ibi.stopping import rdf_error
+
+    rng = np.random.default_rng(7)
+    r = (np.arange(80) + 0.5) * 0.075
+    g_true = 1.0 + 0.4 * np.exp(-(((r - 1.2) / 0.3) ** 2))
+    s, s_t = 0.02 + 0.01 * r, 0.015 * np.ones_like(r)
+    shell = r < 3.5
+    for bins in (None, shell):
+        eps, expected, sigma = [], [], []
+        for _ in range(400):
+            g_t = g_true + s_t * rng.standard_normal(r.size)
+            g = g_true + s * rng.standard_normal(r.size)
+            e = rdf_error(g, s, g_t, s_t, 0.075, bins)
+            eps.append(e.error)
+            expected.append(e.noise)
+            sigma.append(e.sigma)
+        assert np.mean(eps) == pytest.approx(np.mean(expected), rel=0.03)
+        assert 0.3 * np.mean(sigma) < np.std(eps) < 1.5 * np.mean(sigma)
+    e_shell = rdf_error(g, s, g_t, s_t, 0.075, shell)
+    e_cut = rdf_error(g[shell], s[shell], g_t[shell], s_t[shell], 0.075)
+    assert e_shell == e_cut
+
+
+def test_check_range_keeps_a_run_open_until_that_range_is_within_its_own_noise():
+    """A g that misses its target only in the first shell: within 2 x noise over the whole
+    range (converged without check ranges), but not over [0, 1.5) nm, where ε and its noise are
+    both measured over that range alone; a check range there keeps the run open."""
+    from mzdpd.estimators.ibi import IterativeBoltzmannInversion
+    from mzdpd.estimators.ibi.records import IBIIteration, IBIPairRecord
+
+    r = (np.arange(60) + 0.5) * 0.05
+    g_t = np.where(r > 0.6, 1.0 + 0.3 * np.exp(-(((r - 1.1) / 0.2) ** 2)), 0.0)
+    s = np.where(g_t > 0, 0.01, 0.0)
+    g = g_t + np.where((r >= 1.0) & (r < 1.3), 0.15, 0.0)
+
+    def record(ibi):
+        e, noise = ibi.pair_error(0, g, s)
+        grid, u = ibi.grid, ibi.initial_potential
+        pair = IBIPairRecord("A", "A", grid, u, u, g, s, e, noise, 10)
+        return IBIIteration(0, (pair,), e, noise, 0.0, 0.0, 0.0, 1000, 100)
+
+    statuses = {}
+    for ranges in ((), ((0.0, 1.5),)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ibi = IterativeBoltzmannInversion(r, g_t, s, 1.0, 2.5, check_ranges=ranges)
+        rec = record(ibi)
+        statuses[ranges] = ibi.stop_rule.status(ibi.history([rec]))
+    whole = ibi.error_in_range(g, s)
+    shell = ibi.error_in_range(g, s, 0.0, 1.5)
+    assert whole.ratio <= 2.0 < shell.ratio, (whole, shell)
+    assert statuses[()] == "converged"
+    assert statuses[((0.0, 1.5),)] is None
+    with pytest.raises(EstimatorError, match="check range"):
+        IterativeBoltzmannInversion(r, g_t, s, 1.0, 2.5, check_ranges=[(3.5, 4.0)])

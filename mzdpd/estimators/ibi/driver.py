@@ -17,7 +17,9 @@ every g_k^p every ``rdf_interval`` steps in the bins of the target (block errors
 steps; the virial of the conservative forces, :class:`~mzdpd.dpd.thermo.ThermoSeries`). Then
 update every potential by the rule of :mod:`mzdpd.estimators.ibi.update` (damping α per bin,
 ``smooth_window``, the optional pressure ramp). n_0 = ``production_steps``; n_k doubles (at
-most ``max_production_steps``) when the last step's improvement is within a few noise units
+most ``max_production_steps``) when the last step's improvement is within the noise of the
+difference, or, once ε is within ``growth_reach`` x 2 of its floor (default: anywhere), within
+a few noise units
 (:mod:`mzdpd.estimators.ibi.stopping`). With ``checkpoint_dir`` every finished iteration is
 saved (:mod:`mzdpd.estimators.ibi.checkpoint`) and a rerun resumes from the last.
 
@@ -84,7 +86,14 @@ from mzdpd.dpd.engine import DPDEngine, SimulationBlowUp, State
 from mzdpd.estimators.boltzmann import PotentialTable, boltzmann_inversion, to_pair_interaction
 from mzdpd.estimators.ibi.checkpoint import load_iterations, save_iteration
 from mzdpd.estimators.ibi.records import IBIIteration, IBIPairRecord, IBIResult
-from mzdpd.estimators.ibi.stopping import IterationErrors, StopRule, StopRuleName, error_sigma
+from mzdpd.estimators.ibi.stopping import (
+    IterationErrors,
+    RDFError,
+    StopRule,
+    StopRuleName,
+    error_sigma,
+    rdf_error,
+)
 from mzdpd.estimators.ibi.update import (
     damp_oscillations,
     force_from_potential,
@@ -172,7 +181,10 @@ class IterativeBoltzmannInversion:
         (None: no budget).
     stop_rule : ``"noise_difference"`` (default) or ``"target_noise"`` (the rule before issue
         17: fixed run length); see :mod:`mzdpd.estimators.ibi.stopping`.
-    growth_sigmas, stall_sigmas : the rule's thresholds in units of σ_diff.
+    growth_sigmas, stall_sigmas : the rule's thresholds in units of σ_diff; growth_reach: runs
+        grow on steps within growth_sigmas σ_diff only once ε <= growth_reach x
+        convergence_factor x noise (else only on steps within stall_sigmas σ_diff; default
+        inf: everywhere; :mod:`mzdpd.estimators.ibi.stopping`).
     pressure_target, pressure_alpha : the optional pressure ramp (None: off), one A for all
         pairs.
     smooth_window : running-mean window of the update ΔU in bins (0: off; see
@@ -181,6 +193,10 @@ class IterativeBoltzmannInversion:
     seed : noise seed; iteration k uses ``seed + k``.
     n_blocks, n_sigma, g_floor, convergence_factor : error blocks, reliable-bin rule,
         converged threshold (module docstring).
+    check_ranges : extra ranges [r_lo, r_hi) nm (e.g. the first shell) where every pair must
+        also have ε <= convergence_factor x noise, both measured over that range alone
+        (:meth:`error_in_range`), before the run counts as converged; the stop and run-length
+        rules treat each range of each pair as one more measure.
 
     Raises
     ------
@@ -207,6 +223,7 @@ class IterativeBoltzmannInversion:
         damp_oscillations: bool = True,
         growth_sigmas: float = 3.0,
         stall_sigmas: float = 1.0,
+        growth_reach: float = math.inf,
         pressure_target: float | None = None,
         pressure_alpha: float = 0.1,
         smooth_window: int = 0,
@@ -219,6 +236,7 @@ class IterativeBoltzmannInversion:
         n_sigma: float = 3.0,
         g_floor: float = 1e-3,
         convergence_factor: float = 2.0,
+        check_ranges: Sequence[tuple[float, float]] = (),
     ) -> None:
         self.r = np.asarray(target_r, dtype=np.float64)
         g_all = np.asarray(target_g, dtype=np.float64)
@@ -280,6 +298,13 @@ class IterativeBoltzmannInversion:
         self.n_sigma = float(n_sigma)
         self.g_floor = float(g_floor)
         self.convergence_factor = float(convergence_factor)
+        self.check_ranges = tuple((float(lo), float(hi)) for lo, hi in check_ranges)
+        for lo, hi in self.check_ranges:
+            if not (0.0 <= lo < hi and np.count_nonzero((self.r >= lo) & (self.r < hi)) > 0):
+                raise EstimatorError(
+                    f"IBI: check range [{lo:g}, {hi:g}) nm holds no target bin: give "
+                    f"0 <= r_lo < r_hi with bins between 0 and {self.r_max:g} nm"
+                )
         self.max_production_steps = int(
             8 * self.production_steps if max_production_steps is None else max_production_steps
         )
@@ -299,6 +324,7 @@ class IterativeBoltzmannInversion:
         self.damp_oscillating_bins = bool(damp_oscillations)
         self.growth_sigmas = float(growth_sigmas)
         self.stall_sigmas = float(stall_sigmas)
+        self.growth_reach = float(growth_reach)
 
         self.pairs: tuple[_Pair, ...] = tuple(
             self._make_pair(a, b, g_all[a, b], ge_all[a, b], cutoff, friction)
@@ -316,8 +342,10 @@ class IterativeBoltzmannInversion:
             convergence_factor=self.convergence_factor,
             growth_sigmas=self.growth_sigmas,
             stall_sigmas=self.stall_sigmas,
+            growth_reach=self.growth_reach,
             rule=stop_rule,
-            target_noise=tuple(p.target_noise for p in self.pairs),
+            # the old rule's noise of a range measure: its pair's (the rule is for comparison)
+            target_noise=tuple(p.target_noise for p in self.pairs) * (1 + len(self.check_ranges)),
         )
         self._reset_damping()
 
@@ -460,10 +488,27 @@ class IterativeBoltzmannInversion:
 
     def pair_error(self, pair: int, g: np.ndarray, g_error: np.ndarray) -> tuple[float, float]:
         """(ε^p, noise^p) of a measured g of pair ``pair`` against its target."""
+        e = self.error_in_range(g, g_error, pair=pair)
+        return e.error, e.noise
+
+    def error_in_range(
+        self,
+        g: np.ndarray,
+        g_error: np.ndarray,
+        r_min: float = 0.0,
+        r_max: float | None = None,
+        pair: int = 0,
+    ) -> RDFError:
+        """ε, its noise floor and σ_ε (:func:`~mzdpd.estimators.ibi.stopping.rdf_error`) of a
+        measured g of pair ``pair`` over the target bins with centres in [r_min, r_max) nm
+        (None: to the end of the target); the same estimator as the stop rule's ε and noise."""
         p = self.pairs[pair]
-        eps = float(np.sum(np.abs(g - p.g_target)) * self.dr) / p.norm
-        noise = _SQRT_2_PI * float(np.sum(np.hypot(g_error, p.g_target_error)) * self.dr)
-        return eps, noise / p.norm
+        if r_min <= 0.0 and r_max is None:
+            bins: slice | np.ndarray = slice(None)
+        else:
+            hi = math.inf if r_max is None else float(r_max)
+            bins = (self.r >= r_min) & (self.r < hi)
+        return rdf_error(g, g_error, p.g_target, p.g_target_error, self.dr, bins)
 
     def pair_error_sigma(self, pair: int, g_error: np.ndarray) -> float:
         """σ^p of ε^p from the block errors of a measured g of pair ``pair`` (module docstring)."""
@@ -581,7 +626,7 @@ class IterativeBoltzmannInversion:
     def _iterate(
         self, index: int, potentials: list[np.ndarray], state: State, production_steps: int
     ) -> tuple[IBIIteration, list[np.ndarray], State]:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         engine = DPDEngine(
             self._model(potentials),
             integrator="shardlow",
@@ -645,6 +690,7 @@ class IterativeBoltzmannInversion:
             production_steps=int(production_steps),
             equilibration_steps=self.equilibration_steps,
             wall_s=time.perf_counter() - t0,
+            cpu_s=time.process_time() - c0,
         )
         return record, u_next, run.state
 
@@ -682,13 +728,22 @@ class IterativeBoltzmannInversion:
             sigma = tuple(self.pair_error_sigma(i, rec.rdf_error) for i, rec in enumerate(it.pairs))
             # the aggregate's σ: pair weights as for ε, independent pairs
             agg_sigma = float(np.sqrt(np.sum((w * np.array(sigma)) ** 2)) / np.sum(w))
+            errors = [rec.error for rec in it.pairs]
+            noises = [rec.error_noise for rec in it.pairs]
+            sigmas = list(sigma)
+            for lo, hi in self.check_ranges:  # one more measure per pair and range
+                for i, rec in enumerate(it.pairs):
+                    e = self.error_in_range(rec.rdf_g, rec.rdf_error, lo, hi, pair=i)
+                    errors.append(e.error)
+                    noises.append(e.noise)
+                    sigmas.append(e.sigma)
             steps = it.production_steps or self.production_steps
             eq = it.equilibration_steps if it.production_steps else self.equilibration_steps
             out.append(
                 IterationErrors(
-                    error=tuple(rec.error for rec in it.pairs),
-                    noise=tuple(rec.error_noise for rec in it.pairs),
-                    sigma=sigma,
+                    error=tuple(errors),
+                    noise=tuple(noises),
+                    sigma=tuple(sigmas),
                     aggregate=it.error,
                     aggregate_sigma=agg_sigma,
                     production_steps=steps,
@@ -777,6 +832,14 @@ class IterativeBoltzmannInversion:
             for p, ok in zip(last.pairs, self._converged(last), strict=True)
             if not ok
         ]
+        for lo, hi in self.check_ranges:
+            for i, p in enumerate(last.pairs):
+                e = self.error_in_range(p.rdf_g, p.rdf_error, lo, hi, pair=i)
+                if not e.error <= self.convergence_factor * e.noise:
+                    open_pairs.append(
+                        f"{p.name} over [{lo:g}, {hi:g}) nm ({e.error:.3g} > "
+                        f"{self.convergence_factor:g} x {e.noise:.3g})"
+                    )
         if blow_up is not None:
             messages.append(
                 f"IBI diverged: the DPD run of iteration {blow_up[0]} blew up ({blow_up[1]}); "

@@ -21,9 +21,17 @@ Rule ``"noise_difference"`` (the default). After iteration k, in this order:
   (Δ_k^p <= ``stall_sigmas`` · σ_diff and Δ_{k−1}^p <= ``stall_sigmas`` · σ_diff): at the
   longest run allowed, the residual is not moving (often a cutoff inside the structure);
 * otherwise go on. The next run is twice as long (at most ``max_steps``) when no open pair
-  improved by more than ``growth_sigmas`` · σ_diff in the last iteration: the step is within a
-  few noise units, so it is too small to be seen at this run length (σ ∝ 1/√n_k); else it
-  keeps its length.
+  improved by more than ``stall_sigmas`` · σ_diff in the last iteration (the step cannot be
+  seen at this run length, σ ∝ 1/√n_k, and the stall test needs to see it), or when the error
+  is within reach of the floor (some open pair has ε_k^p <= ``growth_reach`` ·
+  ``convergence_factor`` · noise_k^p) and no open pair improved by more than
+  ``growth_sigmas`` · σ_diff (near the floor a longer run lowers the floor and shows the last
+  small steps); else it keeps its length. Far above the floor the update steers by the large
+  residual, which a short run measures well enough: a longer run there costs time and buys
+  nothing (the floor is then often the target's own noise, which no CG run lowers). The default
+  ``growth_reach`` = inf keeps the 3 σ_diff growth everywhere: with a finite reach a target IBI
+  cannot match (far above the floor, steps that wander by 1–3 σ_diff) kept short runs and ran
+  to ``max_iterations`` instead of stalling.
 
 Rule ``"target_noise"`` (the rule before issue 17, kept for comparison): fixed run length;
 stalled when each of the last two changes of ε^p and their sum are within the target noise
@@ -39,7 +47,7 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["IterationErrors", "StopRule", "error_sigma"]
+__all__ = ["IterationErrors", "RDFError", "StopRule", "error_sigma", "rdf_error"]
 
 StopRuleName = Literal["noise_difference", "target_noise"]
 
@@ -69,6 +77,8 @@ class StopRule:
 
     base_steps, max_steps : the first run's production steps and the longest allowed.
     max_iterations : iteration budget. max_total_steps : engine-step budget (None: none).
+    growth_sigmas, stall_sigmas, growth_reach : the run-length and stall thresholds (module
+        docstring).
     target_noise : per pair noise_target^p (rule ``"target_noise"`` only).
     """
 
@@ -79,6 +89,7 @@ class StopRule:
     convergence_factor: float = 2.0
     growth_sigmas: float = 3.0
     stall_sigmas: float = 1.0
+    growth_reach: float = math.inf
     rule: StopRuleName = "noise_difference"
     target_noise: tuple[float, ...] = ()
 
@@ -170,10 +181,13 @@ class StopRule:
             return last.production_steps
         k = len(history) - 1
         open_pairs = self._open(last) or list(range(len(last.error)))
+        reach = self.growth_reach * self.convergence_factor
+        near = any(last.error[p] <= reach * last.noise[p] for p in open_pairs)
+        sigmas = self.growth_sigmas if near else self.stall_sigmas
         clear = False
         for p in open_pairs:
             delta, s = self._progress(history, k, p)
-            if delta > self.growth_sigmas * s:
+            if delta > sigmas * s:
                 clear = True
         if clear:
             return last.production_steps
@@ -184,3 +198,46 @@ def error_sigma(g_error: np.ndarray, dr: float, norm: float) -> float:
     """σ of ε = ∫|g − g_t| dr / ∫ g_t dr from the block errors σ_j of g (first order, bins
     independent): σ_ε = dr √(Σ_j σ_j²) / ∫ g_t dr (dimensionless)."""
     return float(dr * math.sqrt(float(np.sum(np.square(g_error))))) / norm
+
+
+@dataclass(frozen=True)
+class RDFError:
+    """ε of a measured g against its target over a range of bins, with the noise floor and the
+    standard error of ε measured the same way (same bins, same normalisation)::
+
+        ε     = ∫ |g − g_t| dr / ∫ g_t dr
+        noise = √(2/π) ∫ √(σ² + σ_t²) dr / ∫ g_t dr      (E|X| = √(2/π) s, X ~ N(0, s²))
+        σ_ε   = dr √(Σ_j σ_j²) / ∫ g_t dr
+
+    all dimensionless; ∫ over the bins of the range. ``ratio`` = ε / noise.
+    """
+
+    error: float
+    noise: float
+    sigma: float
+
+    @property
+    def ratio(self) -> float:
+        return self.error / self.noise if self.noise > 0 else math.inf
+
+
+def rdf_error(
+    g: np.ndarray,
+    g_error: np.ndarray,
+    g_target: np.ndarray,
+    g_target_error: np.ndarray,
+    dr: float,
+    bins: np.ndarray | slice | None = None,
+) -> RDFError:
+    """:class:`RDFError` of ``g`` (block errors ``g_error``) against ``g_target`` over ``bins``
+    (a mask or slice of the target bins; None: all), bin width ``dr`` nm."""
+    sel = slice(None) if bins is None else bins
+    g, ge = np.asarray(g, dtype=np.float64)[sel], np.asarray(g_error, dtype=np.float64)[sel]
+    gt = np.asarray(g_target, dtype=np.float64)[sel]
+    gte = np.asarray(g_target_error, dtype=np.float64)[sel]
+    norm = float(np.sum(gt) * dr)
+    if norm <= 0.0:
+        raise ValueError("IBI: the target g is zero over the range of the error")
+    eps = float(np.sum(np.abs(g - gt)) * dr) / norm
+    noise = math.sqrt(2.0 / math.pi) * float(np.sum(np.hypot(ge, gte)) * dr) / norm
+    return RDFError(eps, noise, error_sigma(ge, dr, norm))
