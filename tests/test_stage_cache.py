@@ -62,7 +62,7 @@ def test_every_module_an_entry_point_imports_is_hashed(entry):
 def test_the_check_fails_when_a_module_is_left_out(monkeypatch):
     entry = "mzdpd.pipeline.stages.md"
     full = import_closure(entry)
-    dropped = "mzdpd.kernels.pair_forces"
+    dropped = "mzdpd.kernels.mapping"
     assert dropped in full  # the MD stage's mapping evaluates the mapped pair forces
 
     def without(name, root=None):
@@ -125,7 +125,7 @@ def test_editing_the_lammps_exporter_reruns_only_the_stages_that_import_it(tree_
 
 def test_editing_the_pair_force_kernels_reruns_the_md_stage(tree_copy):
     before = _hashes(tree_copy)
-    _edit(tree_copy / "kernels" / "pair_forces.py")
+    _edit(tree_copy / "kernels" / "mapping.py")  # the bead pair forces F_IJ of the mapping
     after = _hashes(tree_copy)
     for w in ("mzdpd", "static", "md"):
         assert before[f"{w}:md"] != after[f"{w}:md"]
@@ -133,3 +133,17 @@ def test_editing_the_pair_force_kernels_reruns_the_md_stage(tree_copy):
 
 def test_the_hash_does_not_depend_on_the_tree_location(tree_copy):
     assert _hashes(tree_copy) == _hashes(ROOT)
+
+
+@pytest.mark.parametrize("stage", ["md", "map"])
+def test_the_md_and_map_stages_do_not_hash_the_later_layers(stage):
+    """The MD stage is the expensive one: its code hash must cover the MD, mapping and what
+    they import, never the estimators, engine, validation or exporters that read its outputs
+    (through the shared stage helpers it once did, and an edit of an estimator reran a
+    12-minute MD)."""
+    closure = import_closure(f"mzdpd.pipeline.stages.{stage}")
+    later = ("estimators", "dpd", "model", "validation", "export", "workflows")
+    leaked = sorted(m for m in closure if m.split(".")[1:2] and m.split(".")[1] in later)
+    assert not leaked, leaked
+    if stage == "md":
+        assert "mzdpd.md.run" in closure and "mzdpd.kernels.mapping" in closure

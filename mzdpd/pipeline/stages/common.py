@@ -12,24 +12,15 @@ import h5py
 import numpy as np
 
 from mzdpd.estimators.boltzmann import PotentialTable
-from mzdpd.io.atomic import atomic_output, atomic_write_json, finite_or_none
+from mzdpd.io.atomic import atomic_output
 from mzdpd.io.errors import TableFileError, hdf5_problem
 from mzdpd.io.h5md import check_input_file
-
-STATE_POINT = "state_point.json"
-CG_TRAJECTORY = "cg.h5md"
-
-
-def write_state_point(folder: Path, **values: Any) -> None:
-    """``state_point.json`` of an MD or map stage: kT (kJ/mol), box (nm), bead types and masses
-    (amu), bead counts, the CG frame spacing (ps), the MD pressure (kJ mol⁻¹ nm⁻³) and
-    temperature (K) with errors, the simulated time (ps) and the MD CPU seconds."""
-    atomic_write_json(folder / STATE_POINT, finite_or_none(values))
-
-
-def state_point(context, *names: str) -> dict[str, Any]:
-    """The state point of the MD (or map) stage among the context's inputs."""
-    return json.loads((context.input(*(names or ("md", "map"))) / STATE_POINT).read_text())
+from mzdpd.pipeline.stages.state_point import (  # noqa: F401 (the stages' names for them)
+    CG_TRAJECTORY,
+    STATE_POINT,
+    state_point,
+    write_state_point,
+)
 
 
 def cg_trajectory(context) -> Path:

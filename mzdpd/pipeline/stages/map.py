@@ -12,7 +12,7 @@ import numpy as np
 
 from mzdpd.config.errors import ConfigError
 from mzdpd.io.h5md import read_h5md
-from mzdpd.pipeline.stages.common import CG_TRAJECTORY, write_state_point
+from mzdpd.pipeline.stages.state_point import CG_TRAJECTORY, write_state_point
 
 
 def _inputs(scene) -> dict[str, Any]:

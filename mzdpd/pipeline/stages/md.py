@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from mzdpd.pipeline.stages.common import write_state_point
+from mzdpd.pipeline.stages.state_point import write_state_point
 
 
 def run(context) -> dict[str, Any]:
