@@ -339,7 +339,8 @@ def test_run_script_holds_kT(tmp_path):
     assert data["pressure"].mean() == pytest.approx(23.0, rel=0.2)  # GW fluid, rho = 3, a = 25
     msd = data["msd"]
     assert msd.shape == (50,) and msd[0] == 0.0 and np.all(np.diff(msd) > 0)
-    ref = MeanSquaredDisplacement(192, 50, 4 * 0.04)  # the script's streamed MSD = mzdpd's
+    # the script streams the MSD at every lag, as mzdpd does with linear_lags = None
+    ref = MeanSquaredDisplacement(192, 50, 4 * 0.04, linear_lags=None)
     for x in data["positions"]:
         ref.accumulate(x)
     assert msd == pytest.approx(ref.result().msd, rel=1e-10)
