@@ -254,8 +254,9 @@ def test_fft_correlators_match_the_engine_streaming_correlators():
     v = rng.normal(size=(n_frames, n, 3))
     types = np.arange(n) % 3
     msd, vacf = msd_vacf_from_trajectory(x, v, dt, n_lags - 1, types=types, chunk_bytes=4096)
-    stream_msd = MeanSquaredDisplacement(n, n_lags, dt, types=types)
-    stream_vacf = VelocityAutocorrelation(n, n_lags, dt, types=types)
+    # every lag exactly (the FFT estimator's lags; the default is multiple-tau beyond 32)
+    stream_msd = MeanSquaredDisplacement(n, n_lags, dt, types=types, linear_lags=None)
+    stream_vacf = VelocityAutocorrelation(n, n_lags, dt, types=types, linear_lags=None)
     for k in range(n_frames):
         stream_msd.accumulate(x[k])
         stream_vacf.accumulate(v[k])
