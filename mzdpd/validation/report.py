@@ -754,11 +754,15 @@ def _speedup_blocks(parts: Any) -> list[_Block]:
         if k in ("units", "definition"):
             continue
         _flatten(k, v, flat, tables)
-    rows = [[k, _number(v), str(units.get(k, ""))] for k, v in flat]
+    # a long text (the projection's assumption) goes below the table: as a cell it widened the
+    # table past the page, and the right-aligned numbers scrolled out of sight
+    long = [(k, v) for k, v in flat if isinstance(v, str) and len(v) > 60]
+    rows = [[k, _number(v), str(units.get(k, ""))] for k, v in flat if (k, v) not in long]
     blocks = [_Block("h2", "Speed-up, in its parts")]
     if parts.get("definition"):
         blocks.append(_Block("p", str(parts["definition"])))
     blocks.append(_table_block(["part", "value", "unit"], rows))
+    blocks.extend(_Block("p", f"{k}: {v}") for k, v in long)
     return blocks
 
 
