@@ -199,12 +199,12 @@ def run(context) -> dict[str, Any]:
     notes += md_length_notes(md, sp)
     summary = cg["summary"]
     p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}
-    measured = _measure(cg, md, target, r_cut, p_md)
-    rdf_err, D_cg, diffusion_rel = measured["rdf"], measured["D_cg"], measured["D_rel"]
-    vacf, p_cg, p_err = measured["vacf"], summary["pressure"], measured["p_err"]
     if md["vacf"] is None:
         notes.append("VACF: the MD trajectory holds no velocities; not compared")
-    p_cons, p_err = _conservative_pressure(summary, p_md, notes)
+    measured = _measure(cg, md, target, r_cut, p_md, notes)  # (its pressure notes follow)
+    rdf_err, D_cg, diffusion_rel = measured["rdf"], measured["D_cg"], measured["D_rel"]
+    vacf, p_cg, p_err = measured["vacf"], summary["pressure"], measured["p_err"]
+    p_cons = measured["p_cons"]
     speed_metrics = speedup_metrics(context, sp, summary, notes)
     timescale = None
     if "friction" in context.inputs:
@@ -439,12 +439,12 @@ def time_step_metrics(
     return {"dt_cg": dpd.dt, "dt_md": sp.get("md_dt"), "recommended_dt": recommended}
 
 
-def _measure(cg, md, target, r_cut, p_md) -> dict[str, Any]:
+def _measure(cg, md, target, r_cut, p_md, notes: list[str] | None = None) -> dict[str, Any]:
     """The headline measurements of one CG run (observables and summary of
     :func:`_cg_observables`) against the MD: RDF error, D_CG (MSD fit of the run) and
     |D_CG/D_MD − 1|, VACF error (None without MD velocities), pressure error (None without an
     MD pressure)."""
-    from mzdpd.validation.metrics import pressure_error, rdf_error, relative_error
+    from mzdpd.validation.metrics import rdf_error, relative_error
     from mzdpd.validation.metrics import vacf_error as vacf_error_of
 
     summary = cg["summary"]
@@ -473,12 +473,10 @@ def _measure(cg, md, target, r_cut, p_md) -> dict[str, Any]:
             t_cg=cg["vacf"]["lag_time"],
             c_md_err=subset_error(md["vacf"].subset_vacf, md["vacf"].subset_size),
         )
-    # the model's pressure is the conservative virial's (the dissipative and random mean is a
-    # time-step artefact); a dpd summary from before it existed has only the total
-    p_cg = summary.get("pressure_conservative") or summary["pressure"]
-    out["p_err"] = None
-    if p_md["mean"] is not None and math.isfinite(p_md["mean"]) and p_md["mean"] != 0:
-        out["p_err"] = pressure_error(p_cg["mean"], p_cg["error"], p_md["mean"], p_md["error"])
+    # the model's pressure is the conservative virial's (:func:`_conservative_pressure`)
+    out["p_cons"], out["p_err"] = _conservative_pressure(
+        summary, p_md, notes if notes is not None else []
+    )
     return out
 
 
