@@ -17,6 +17,7 @@ from mzdpd.config import load_scene
 from mzdpd.io.h5md import read_connectivity, read_h5md
 from mzdpd.model import CGModel
 from mzdpd.pipeline.dpd_scene import run_dpd_scene
+from mzdpd.pipeline.stages.run_report import dpd_run_report
 
 EXTREME = Path(__file__).resolve().parents[1] / "configs" / "extreme"
 SCENES = sorted(p.name for p in EXTREME.glob("*.toml"))
@@ -54,7 +55,7 @@ def test_the_extreme_scenes_are_there():
 def test_extreme_scene_checks_and_runs(name, tmp_path, capsys, monkeypatch):
     path = EXTREME / name
     assert main(["check", str(path)]) == 0
-    assert "ok (dpd workflow; stages dpd)" in capsys.readouterr().out
+    assert "ok (dpd workflow; stages dpd, report)" in capsys.readouterr().out
     scene = load_scene(path)
     monkeypatch.setattr(numba, "set_num_threads", lambda n: None)  # keep one thread
     summary = run_dpd_scene(scene, tmp_path, progress=False, log=lambda *a, **k: None).summary
@@ -93,6 +94,9 @@ def test_extreme_scene_checks_and_runs(name, tmp_path, capsys, monkeypatch):
     elif name == "zero_friction_nve.toml":
         e = thermo["kinetic_energy"] + thermo["potential_energy"]
         assert np.abs(e - e[0]).max() / summary["n_particles"] < 5e-3  # kJ/mol per bead
+    # the run report copes with every degenerate case (one particle: no temperature; k_BT = 0)
+    dpd_run_report(tmp_path, tmp_path / "report", name)
+    assert "k_BT kinetic" in (tmp_path / "report" / "report.html").read_text()
 
 
 def test_stiff_dimer_inputs_are_what_the_generator_writes(tmp_path):

@@ -168,3 +168,14 @@ def dynamics(source: str) -> tuple[Stage, ...]:
             libraries=("matplotlib",),
         ),
     )
+
+
+def run_report(source: str) -> Stage:
+    """The report of a run without an MD reference (workflows md and dpd)."""
+    return Stage(
+        "report",
+        f"{_S}.run_report:run",
+        (source,),
+        libraries=("numpy", "matplotlib", "h5py"),
+        description="the run report: thermo, g(r), MSD and VACF with block errors",
+    )

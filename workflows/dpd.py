@@ -15,6 +15,7 @@ WORKFLOW = Workflow(
             config=("scene.seed", "system", "model", "dpd"),
             libraries=s.NUMERIC,
         ),
+        s.run_report("dpd"),
     ),
-    default_outputs=("dpd",),
+    default_outputs=("report",),
 )

@@ -8,6 +8,6 @@ WORKFLOW = Workflow(
     name="md",
     description="OpenMM MD mapped on the fly",
     tables=("md", "mapping"),
-    stages=(s.md(),),
-    default_outputs=("md",),
+    stages=(s.md(), s.run_report("md")),
+    default_outputs=("report",),
 )

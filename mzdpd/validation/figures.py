@@ -24,6 +24,7 @@ import numpy as np
 
 __all__ = [
     "Curve",
+    "TimeSeries",
     "engine_sweep_figure",
     "error_vs_runtime_figure",
     "friction_figure",
@@ -33,6 +34,7 @@ __all__ = [
     "potentials_figure",
     "rdf_figure",
     "sweep_series",
+    "thermo_figure",
     "vacf_figure",
 ]
 
@@ -722,3 +724,71 @@ def green_kubo_figure(
         mappable = cm.ScalarMappable(norm=norm, cmap=cmap)
         fig.colorbar(mappable, ax=[ax_k, ax_i], label="pair distance r (nm)", pad=0.01)
     return _finish(fig, [ax_k, ax_i], title)
+
+
+@dataclass(frozen=True, eq=False)
+class TimeSeries:
+    """One thermo quantity against time for :func:`thermo_figure`: ``name`` with its unit,
+    ``time`` (ps) and ``values`` (n,), and optionally the production ``mean`` with its standard
+    error ``error`` (drawn as a line with a ±1σ band) and a ``target`` (a dashed line, e.g. the
+    thermostat's k_BT)."""
+
+    name: str
+    unit: str
+    time: Any
+    values: Any
+    mean: float | None = None
+    error: float | None = None
+    target: float | None = None
+
+
+def thermo_figure(
+    series: Sequence[TimeSeries], *, title: str = "Thermodynamics of the run"
+) -> bytes:
+    """One panel per quantity, stacked with a shared time axis (ps): the sampled values (thin),
+    their running mean over the last ~10 % of samples (thick), the production mean with its ±1σ
+    standard error (a line and band) and the target, where given. A drift or a slow relaxation
+    shows as a running mean that leaves the band."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    series = list(series)
+    if not series:
+        raise ValueError("thermo_figure needs at least one series")
+    n = len(series)
+    fig = Figure(figsize=(_PANEL[0] * 1.6, 1.9 * n + 0.6), dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = []
+    for k, s in enumerate(series):
+        ax = fig.add_subplot(n, 1, k + 1, sharex=axes[0] if axes else None)
+        t = np.asarray(s.time, dtype=np.float64).reshape(-1)
+        y = np.asarray(s.values, dtype=np.float64).reshape(-1)
+        if t.shape != y.shape:
+            raise ValueError(f"series {s.name!r}: time has {t.size} points, values {y.size}")
+        keep = np.isfinite(t) & np.isfinite(y)
+        ax.plot(t[keep], y[keep], color="C0", lw=0.5, alpha=0.6, label="samples")
+        width = max(1, keep.sum() // 10)
+        if keep.sum() > 2 * width:
+            kernel = np.ones(width) / width
+            ax.plot(
+                t[keep][width - 1 :],
+                np.convolve(y[keep], kernel, mode="valid"),
+                color="C0",
+                lw=1.6,
+                label=f"running mean ({width} samples)",
+            )
+        if s.mean is not None and math.isfinite(s.mean):
+            e = float(s.error) if s.error is not None and math.isfinite(s.error) else 0.0
+            label = f"mean {s.mean:.5g}" + (f" ± {e:.2g}" if e else "")
+            ax.axhline(s.mean, color="black", lw=1.0, label=label)
+            if e:
+                ax.axhspan(s.mean - e, s.mean + e, color="black", alpha=0.2, lw=0)
+        if s.target is not None and math.isfinite(s.target):
+            ax.axhline(s.target, color="C3", lw=1.0, ls="--", label=f"target {s.target:.5g}")
+        ax.set_ylabel(f"{s.name}\n({s.unit})", fontsize=9)
+        ax.legend(fontsize=7, frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1))
+        ax.grid(alpha=0.3, lw=0.5)
+        axes.append(ax)
+    axes[-1].set_xlabel("t (ps)")
+    fig.suptitle(title)
+    return _png(fig)

@@ -57,8 +57,10 @@ __all__ = [
     "ReportFigure",
     "ReportFiles",
     "ReportTable",
+    "RunQuantity",
     "rows_table",
     "write_report",
+    "write_run_report",
 ]
 
 #: Metric keys every report must have (docs/design.md §7).
@@ -963,4 +965,131 @@ def write_report(
         markdown=markdown_path,
         metrics=metrics_path,
         figures=tuple(figure_paths),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# the report of a run without validation (the md and dpd workflows)
+
+
+@dataclass(frozen=True)
+class RunQuantity:
+    """One row of a run report's summary: a measured ``value`` with its standard ``error``
+    (None when there is none) and ``unit``, an optional ``reference`` value it is compared
+    with (e.g. the thermostat's k_BT) and ``how`` it was measured."""
+
+    name: str
+    value: float | int | str | None
+    unit: str = ""
+    error: float | None = None
+    reference: float | None = None
+    how: str = ""
+
+
+def _quantity_cells(q: RunQuantity) -> list[str]:
+    if isinstance(q.value, int | float) and not isinstance(q.value, bool):
+        value = pm(float(q.value), float(q.error)) if _finite(q.error) else fmt(q.value)
+    else:
+        value = "–" if q.value is None else str(q.value)
+    if q.reference is not None and _finite(q.reference) and _finite(q.value):
+        ref = fmt(q.reference)
+        if q.reference != 0.0:
+            dev = float(q.value) / float(q.reference) - 1.0
+            sig = ""
+            if _finite(q.error) and q.error > 0.0:
+                sig = f" ({abs(float(q.value) - float(q.reference)) / float(q.error):.1f} σ)"
+            ref += f"; {dev:+.2%}{sig}"
+    else:
+        ref = "–"
+    return [q.name, value, q.unit or "–", ref, q.how or "–"]
+
+
+def write_run_report(
+    folder: str | os.PathLike[str],
+    title: str,
+    summary: str,
+    quantities: Sequence[RunQuantity],
+    figures: Sequence[ReportFigure] = (),
+    notes: Sequence[str] = (),
+    run_info: Mapping[str, Any] | None = None,
+) -> ReportFiles:
+    """The report of a run that has no MD to validate against (the ``md`` and ``dpd``
+    workflows): ``summary`` (one sentence: what ran), a table of the measured ``quantities``
+    (value ± standard error, unit, the reference it is compared with and the relative and σ
+    deviation, how it was measured), the ``notes``, the ``figures`` and the run information.
+    Written as :func:`write_report` writes its files (``report.html``, ``report.md``, the
+    PNGs, ``metrics.json`` last, each under a temporary name first); ``metrics.json`` holds
+    ``"kind": "run"`` and the quantities.
+
+    Raises
+    ------
+    ValueError
+        If two figures share a file name, a figure is not PNG data or a name is reserved.
+        Nothing is written then.
+    """
+    folder = Path(folder)
+    figures = list(figures)
+    slugs = [_slug(f.name) for f in figures]
+    if len(set(slugs)) != len(slugs):
+        raise ValueError(f"figure names repeat (as file names): {slugs}")
+    for f in figures:
+        if not isinstance(f.png_bytes, bytes | bytearray) or not bytes(f.png_bytes).startswith(
+            _PNG_SIGNATURE
+        ):
+            raise ValueError(f"figure {f.name!r}: png_bytes is not PNG data")
+    if any(s in ("report", "metrics") for s in slugs):
+        raise ValueError("figure names 'report' and 'metrics' are reserved")
+    notes = [str(n) for n in notes]
+    info = finite_or_none(_plain(dict(run_info or {}), "run_info"))
+
+    blocks = [_Block("summary", summary), _Block("h2", "Summary")]
+    blocks.append(
+        _table_block(
+            ["quantity", "value ± σ", "unit", "reference; deviation", "how"],
+            [_quantity_cells(q) for q in quantities],
+            "metrics",
+        )
+    )
+    blocks.append(
+        _Block(
+            "caption",
+            "σ is the standard error of the mean (block averages, see 'how'); the deviation "
+            "from a reference is relative and in units of σ.",
+        )
+    )
+    if notes:
+        blocks.append(_Block("notes", "Notes and warnings", items=tuple(notes)))
+    if figures:
+        blocks.append(_Block("h2", "Figures"))
+        blocks += [
+            _Block("figure", figure=f, slug=slug) for f, slug in zip(figures, slugs, strict=True)
+        ]
+    blocks += _run_info_blocks(info)
+
+    folder.mkdir(parents=True, exist_ok=True)
+    _remove_old_figures(folder, {f"{slug}.png" for slug in slugs})
+    figure_paths = []
+    for f, slug in zip(figures, slugs, strict=True):
+        path = folder / f"{slug}.png"
+        with atomic_output(path) as tmp:
+            tmp.write_bytes(bytes(f.png_bytes))
+        figure_paths.append(path)
+    markdown_path = atomic_write_text(folder / "report.md", _render_markdown(title, blocks))
+    html_path = atomic_write_text(folder / "report.html", _render_html(title, blocks))
+    record = {
+        "title": str(title),
+        "kind": "run",
+        "mzdpd_version": __version__,
+        "summary": summary,
+        "quantities": finite_or_none([dataclasses.asdict(q) for q in quantities]),
+        "notes": notes,
+        "figures": {
+            f.name: {"file": f"{slug}.png", "caption": f.caption}
+            for f, slug in zip(figures, slugs, strict=True)
+        },
+        "run_info": info,
+    }
+    metrics_path = atomic_write_json(folder / "metrics.json", record)
+    return ReportFiles(
+        html=html_path, markdown=markdown_path, metrics=metrics_path, figures=tuple(figure_paths)
     )

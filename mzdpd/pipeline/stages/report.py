@@ -360,6 +360,11 @@ def rewrite_report(run_dir: Path) -> str:
     tolerances the report stage last used, else the defaults)."""
     run_dir = Path(run_dir)
     manifest = read_manifest(run_dir / "validate")
+    if manifest is None and any(read_manifest(run_dir / name) for name in ("md", "dpd")):
+        # a run of the md or dpd workflow: its report is the run report
+        from mzdpd.pipeline.stages.run_report import rewrite_run_report
+
+        return rewrite_run_report(run_dir)
     if manifest is None:
         from mzdpd.io.errors import MzdpdIOError
 
