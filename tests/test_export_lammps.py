@@ -583,3 +583,29 @@ def open_lammps_library_with_log(log):
     from mzdpd.export.lammps import open_lammps_library
 
     return open_lammps_library(("-log", str(log), "-screen", "none"))
+
+
+def test_volume_term_is_added_to_the_scripts_pressure(tmp_path, monkeypatch):
+    """A model with a volume term U0(V): LAMMPS runs the pair model (no force from U0) and the
+    script's v_p_model is LAMMPS's press plus Pi0, in LAMMPS units; the notes say so. Without
+    the term the script is unchanged."""
+    import dataclasses
+
+    plain = export_lammps(
+        gw_fluid(), tmp_path / "plain", kT=KT, dt=0.01, steps=0, n_beads=375, density=3.0, seed=2
+    )
+    assert "p_model" not in plain.input_script.read_text()
+    assert not any("volume term" in n for n in plain.notes)
+    model = dataclasses.replace(gw_fluid(), volume_pressure=3.5)
+    ex = export_lammps(
+        model, tmp_path / "vol", kT=KT, dt=0.01, steps=0, n_beads=375, density=3.0, seed=2
+    )
+    assert any("volume term" in n and "3.5" in n for n in ex.notes)
+    lmp = lammps_library()
+    run_deck(lmp, ex, monkeypatch)
+    press = lmp.get_thermo("press") / ex.units.pressure
+    p_model = lmp.extract_variable("p_model") / ex.units.pressure
+    lmp.close()
+    assert p_model - press == pytest.approx(3.5, rel=1e-9)
+    # the pairs' pressure alone: ~26.6 for GW beads placed at random (g = 1), 23.7 at equilibrium
+    assert 20.0 < press < 32.0

@@ -297,11 +297,13 @@ def test_openmm_pair_friction_is_the_engines(tmp_path):
 
 
 def test_run_script_holds_kT(tmp_path):
-    """The generated run_openmm.py runs a small GW fluid on the CPU platform and holds kT."""
+    """The generated run_openmm.py runs a small GW fluid on the CPU platform and holds kT; its
+    pressure is the model's, with the volume term Π₀ = 50 kJ mol⁻¹ nm⁻³ added."""
     model = CGModel(
         ("A",),
         (1.0,),
         (PairInteraction("A", "A", 1.0, GrootWarrenForce(25.0), WeightFriction(4.5)),),
+        volume_pressure=50.0,
     )
     out = export_openmm(
         model, tmp_path / "gw.xml", kT=1.0, dt=0.04, seed=11, n_beads=192, density=3.0
@@ -336,7 +338,9 @@ def test_run_script_holds_kT(tmp_path):
     assert summary["kT"] == pytest.approx(1.0, rel=0.1)
     data = np.load(tmp_path / "gw.run.npz")
     assert data["positions"].shape == (100, 192, 3)
-    assert data["pressure"].mean() == pytest.approx(23.0, rel=0.2)  # GW fluid, rho = 3, a = 25
+    # GW fluid, rho = 3, a = 25: about 23.7 from the pairs, plus Pi0
+    assert data["pressure"].mean() - 50.0 == pytest.approx(23.0, rel=0.2)
+    assert any("volume term" in n for n in out.notes)
     msd = data["msd"]
     assert msd.shape == (50,) and msd[0] == 0.0 and np.all(np.diff(msd) > 0)
     # the script streams the MSD at every lag, as mzdpd does with linear_lags = None

@@ -28,8 +28,9 @@ from mzdpd.export.lammps.input_script import (
 from mzdpd.export.lammps.result import LammpsExport, PairExport
 from mzdpd.export.lammps.state import starting_state
 from mzdpd.export.lammps.tables import pair_table_section, write_bond_tables, write_pair_tables
-from mzdpd.export.lammps.units import LAMMPS_UNITS
+from mzdpd.export.lammps.units import LAMMPS_UNITS, fmt
 from mzdpd.export.memory import without_memory
+from mzdpd.export.volume_term import volume_term_note
 from mzdpd.io.atomic import atomic_write_text
 from mzdpd.model.cgmodel import CGModel
 from mzdpd.model.friction_fit import fit_model_friction
@@ -165,6 +166,14 @@ def export_lammps(
         bond_lines=bond_style_lines(model, u, table_points),
         state_source=state_source,
     )
+    volume_note = volume_term_note(model, "LAMMPS", "the thermo column v_p_model")
+    if volume_note is not None:
+        notes = (*notes, volume_note)
+        at = script.index("thermo_style custom step time temp press pe ke etotal")
+        script[at : at + 1] = [
+            f"variable p_model equal press+{fmt(model.volume_pressure * u.pressure)}",
+            "thermo_style custom step time temp press v_p_model pe ke etotal",
+        ]
     script[1:1] = [f"# NOTE: {n}" for n in notes]
     input_script = write_input_script(out / "in.mzdpd", script)
     box = np.asarray(state.box, dtype=np.float64)

@@ -25,6 +25,7 @@ from mzdpd.export.openmm.integrator import (
 from mzdpd.export.openmm.runner import write_run_script
 from mzdpd.export.openmm.state import check_state, initial_state, openmm_state
 from mzdpd.export.openmm.system import build_system, import_openmm, pair_tables
+from mzdpd.export.volume_term import volume_term_note
 from mzdpd.io.atomic import atomic_write_text
 from mzdpd.model.cgmodel import CGModel
 from mzdpd.units import kT_to_kelvin
@@ -144,6 +145,9 @@ def export_openmm(
                     f"away from OpenMM's form gamma0 (1 - r/rc)^2, above max_friction_error = "
                     f"{max_friction_error:g}; the OpenMM friction would be wrong"
                 )
+    volume_note = volume_term_note(model, "OpenMM", "the run script's pressure")
+    if volume_note is not None:
+        notes = (*notes, volume_note)
     tables = pair_tables(model, int(table_points), int(engine_table_points))
     temperature = kT_to_kelvin(kT)
     system = build_system(openmm, model, state, tables, engine_table_points, virial=False)
@@ -222,6 +226,8 @@ def export_metadata(
         "openmm_seed": openmm_seed(result.seed),
         "minimize": bool(random_start),
         "max_cutoff": model.max_cutoff,
+        # Pi0 = -dU0/dV of the model's volume term (kJ mol-1 nm-3): the run script adds it
+        "volume_pressure": float(model.volume_pressure),
         "friction_model": "openmm.DPDIntegrator: friction_parallel(r) = 2 mu f (1 - r/rc)^2 per "
         "type pair, f in ps-1, mu the reduced mass; no friction_perpendicular",
         "units": {

@@ -175,7 +175,8 @@ def main():
         w = vcontext.getState(getEnergy=True).getPotentialEnergy()._value
         t[s] = st.getTime()._value
         kT[s] = mv2 / (3 * n - 3)
-        pressure[s] = (mv2 + w) / (3.0 * volume)
+        # + Pi0 of the model's volume term U0(V), which exerts no force (0 without one)
+        pressure[s] = (mv2 + w) / (3.0 * volume) + meta.get("volume_pressure", 0.0)
         potential[s] = st.getPotentialEnergy()._value
         ring.add(x)
         if args.save_positions:

@@ -33,16 +33,13 @@ def _value(summary: dict[str, Any], key: str) -> tuple[float | None, float | Non
     return entry, None
 
 
-def _stage_times(run_dir: Path, names: tuple[str, ...]) -> dict[str, Any]:
-    stages = {}
-    for name in names:
-        manifest = read_manifest(run_dir / name) or {}
-        if manifest:
-            stages[name] = {
-                "wall_s": manifest.get("wall_seconds"),
-                "cpu_s": manifest.get("cpu_seconds"),
-            }
-    return stages
+def _run_info(run_dir: Path, stage: str) -> dict[str, Any]:
+    """The wall and CPU time of ``stage`` from its manifest (nothing when it has none)."""
+    manifest = read_manifest(run_dir / stage) or {}
+    if not manifest:
+        return {}
+    times = {"wall_s": manifest.get("wall_seconds"), "cpu_s": manifest.get("cpu_seconds")}
+    return {"stages": {stage: times}}
 
 
 def _rdf_figure(r: np.ndarray, g: np.ndarray, g_error: np.ndarray | None, label: str, what: str):
@@ -189,7 +186,7 @@ def md_run_report(
         quantities,
         figures,
         notes,
-        {"stages": _stage_times(run_dir, ("md",))},
+        _run_info(run_dir, "md"),
     )
     return {
         "scene": scene_name,
@@ -231,8 +228,8 @@ def dpd_run_report(
         ("kT_configurational", "k_BT configurational"),
     ):
         v, e = _value(summary, key)
-        if v is not None:
-            quantities.append(RunQuantity(name, v, "kJ/mol", e, kT, _BLOCKING + "; target: k_BT"))
+        # shown even when undefined (one particle has no temperature: "–")
+        quantities.append(RunQuantity(name, v, "kJ/mol", e, kT, _BLOCKING + "; target: k_BT"))
     for key, name, how in (
         ("pressure", "pressure (total virial)", "includes the dissipative and random pair forces"),
         ("pressure_conservative", "pressure (conservative virial)", "the conservative forces only"),
@@ -349,7 +346,7 @@ def dpd_run_report(
         quantities,
         figures,
         notes,
-        {"stages": _stage_times(run_dir, ("dpd",))},
+        _run_info(run_dir, "dpd"),
     )
     v, _ = _value(summary, "kT_kinetic")
     return {"scene": scene_name, "report": str(folder / "report.html"), "kT_kinetic": v}
