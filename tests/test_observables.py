@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numba
 import numpy as np
@@ -13,6 +14,8 @@ from mzdpd.analysis import (
     RadialDistribution,
     VelocityAutocorrelation,
     diffusion_coefficient,
+    diffusion_msd_time_blocks,
+    diffusion_with_time_blocks,
     green_kubo_diffusion,
     msd_vacf_from_trajectory,
     multiple_tau_lags,
@@ -411,8 +414,11 @@ def test_multiple_tau_bit_identical_across_thread_counts_and_kernels():
     try:
         for threads in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
             numba.set_num_threads(threads)
-            msd = MeanSquaredDisplacement(n, 200, 0.1, types=types, linear_lags=16)
-            vacf = VelocityAutocorrelation(n, 200, 0.1, types=types, linear_lags=16)
+            # short time blocks, so that they merge pairwise during the run
+            kwargs = {"types": types, "linear_lags": 16}
+            kwargs.update(n_time_blocks=4, time_block_frames=10)
+            msd = MeanSquaredDisplacement(n, 200, 0.1, **kwargs)
+            vacf = VelocityAutocorrelation(n, 200, 0.1, **kwargs)
             for f in x:
                 msd.accumulate(f)
                 vacf.accumulate(f)
@@ -421,10 +427,119 @@ def test_multiple_tau_bit_identical_across_thread_counts_and_kernels():
         numba.set_num_threads(before)
     (m1, v1), (m2, v2) = results
     assert (m1.block_samples > 1).any()
-    for name in ("msd", "msd_by_type", "subset_msd"):
+    assert m1.time_block_frames == 40  # 10 → 20 → 40 frames: two merges
+    for name in ("msd", "msd_by_type", "subset_msd", "time_block_msd", "time_block_msd_by_type"):
         np.testing.assert_array_equal(getattr(m1, name), getattr(m2, name))
-    for name in ("vacf", "vacf_by_type", "subset_vacf"):
+    for name in ("vacf", "vacf_by_type", "subset_vacf", "time_block_vacf"):
         np.testing.assert_array_equal(getattr(v1, name), getattr(v2, name))
+
+
+# ---------------------------------------------------------------------------------------------
+# Time blocks of the streaming correlators
+# ---------------------------------------------------------------------------------------------
+
+
+def test_time_blocks_add_up_to_the_run_and_are_the_origins_in_each_block():
+    n, n_frames, n_lags, dt = 15, 700, 60, 0.1
+    x = _random_walk(n, n_frames, 21)
+    v = np.diff(x, axis=0, prepend=x[:1])
+    types = np.arange(n) % 2
+    runs = {}
+    for n_blocks in (1, 4, 16):
+        kwargs = {"types": types, "n_time_blocks": n_blocks, "time_block_frames": 30}
+        msd = MeanSquaredDisplacement(n, n_lags, dt, **kwargs)
+        vacf = VelocityAutocorrelation(n, n_lags, dt, **kwargs)
+        for xf, vf in zip(x, v, strict=True):
+            msd.accumulate(xf)
+            vacf.accumulate(vf)
+        runs[n_blocks] = (msd.result(), vacf.result())
+    one_msd, one_vacf = runs[1]
+    for n_blocks, (m, c) in runs.items():
+        # the blocks' origins and (origin-weighted) curves add up to the run's
+        np.testing.assert_array_equal(m.time_block_n_origins.sum(axis=0), m.n_origins)
+        back = (m.time_block_n_origins * m.time_block_msd).sum(axis=0) / m.n_origins
+        np.testing.assert_allclose(back, m.msd, rtol=1e-12, atol=1e-15)
+        back = (c.time_block_n_origins * c.time_block_vacf).sum(axis=0) / c.n_origins
+        np.testing.assert_allclose(back, c.vacf, rtol=1e-12, atol=1e-15)
+        per_type = (m.time_block_n_origins * m.time_block_msd_by_type).sum(axis=1) / m.n_origins
+        np.testing.assert_allclose(per_type, m.msd_by_type, rtol=1e-12, atol=1e-15)
+        # and the run's curves are those of one block, to rounding
+        np.testing.assert_allclose(m.msd, one_msd.msd, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(m.subset_msd, one_msd.subset_msd, rtol=1e-13, atol=1e-15)
+        np.testing.assert_allclose(c.vacf, one_vacf.vacf, rtol=1e-13, atol=1e-15)
+        np.testing.assert_array_equal(m.n_origins, one_msd.n_origins)
+        # 700 frames in at most n_blocks blocks, starting from 30 frames, doubling at a merge
+        frames = m.time_block_frames
+        merges = 0 if n_blocks == 1 else math.ceil(math.log2(700 / 30 / n_blocks))
+        assert frames == 30 * 2**merges
+        assert m.time_block_msd.shape == (n_blocks, m.lag_time.size)
+    # a block's linear lags are the multiple-origin MSD over the origins inside it, exactly
+    m = runs[4][0]
+    frames = m.time_block_frames
+    for b in range(4):
+        for k in range(1, 32):
+            origins = np.arange(b * frames, min((b + 1) * frames, n_frames - k))
+            if origins.size == 0:
+                assert m.time_block_n_origins[b, k] == 0
+                continue
+            direct = np.mean(np.sum((x[origins + k] - x[origins]) ** 2, axis=-1))
+            assert m.time_block_n_origins[b, k] == origins.size
+            assert m.time_block_msd[b, k] == pytest.approx(direct, rel=1e-12)
+    with pytest.raises(ValueError, match="n_time_blocks"):
+        MeanSquaredDisplacement(n, n_lags, dt, n_time_blocks=3)
+
+
+def test_time_block_error_of_d_covers_independent_runs():
+    """Random walkers that share a common random displacement (a collective motion, as the
+    centre-of-mass wander of a small periodic box): the particle subsets see only the walkers'
+    own noise and understate the scatter of D between independent runs; the time blocks see it
+    all. Known D = (s² + c²)/(2 Δt)."""
+    n, n_frames, n_lags, dt, s, c = 40, 6000, 100, 0.1, 0.1, 0.1
+    d_true = (s**2 + c**2) / (2 * dt)
+    rows = []
+    for seed in range(12):
+        rng = np.random.default_rng(100 + seed)
+        steps = rng.normal(0.0, s, (n_frames, n, 3)) + rng.normal(0.0, c, (n_frames, 1, 3))
+        x = np.cumsum(steps, axis=0)
+        msd = MeanSquaredDisplacement(n, n_lags, dt)
+        for f in x:
+            msd.accumulate(f)
+        res = msd.result()
+        fit, blocks = diffusion_with_time_blocks(res)
+        subsets = diffusion_coefficient(res)
+        assert 8 <= blocks.n_blocks <= 16  # merged pairwise from 160-frame blocks
+        assert blocks.block_ps == pytest.approx(res.time_block_frames * dt)
+        assert fit.error_method.startswith("time blocks")
+        rows.append((fit.D, fit.D_error, subsets.D_error))
+    d, err, err_subsets = (np.array(col) for col in zip(*rows, strict=True))
+    assert abs(d.mean() - d_true) < 4 * d.std(ddof=1) / math.sqrt(d.size)
+
+    def chi2_per_dof(errors: np.ndarray) -> float:
+        w = 1.0 / errors**2
+        mean = (w * d).sum() / w.sum()
+        return float(((d - mean) ** 2 * w).sum() / (d.size - 1))
+
+    # 11 dof: χ²/dof lies in [0.3, 2.0] with > 98 % probability for errors that describe the
+    # scatter (the Student-t factor makes the block errors about 6 % generous)
+    assert 0.3 < chi2_per_dof(err) < 2.0
+    assert chi2_per_dof(err_subsets) > 3.0
+
+
+def test_time_blocks_of_a_short_run_give_no_error():
+    x = _random_walk(10, 400, 22)
+    msd = MeanSquaredDisplacement(10, 100, 0.1)  # blocks of 160 frames: 2 complete, 1 partial
+    for f in x:
+        msd.accumulate(f)
+    blocks = diffusion_msd_time_blocks(msd.result())
+    assert blocks.n_blocks == 2 and math.isfinite(blocks.error)
+    msd = MeanSquaredDisplacement(10, 100, 0.1)
+    for f in x[:300]:
+        msd.accumulate(f)
+    res = msd.result()
+    blocks = diffusion_msd_time_blocks(res)
+    assert blocks.n_blocks == 1 and math.isnan(blocks.error)
+    fit, _ = diffusion_with_time_blocks(res)
+    assert fit.error_method == "particle subsets"  # what there is without two blocks
 
 
 def test_rdf_blocks_stay_bounded_and_contiguous():

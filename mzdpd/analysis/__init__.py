@@ -11,7 +11,7 @@
   (:func:`msd_vacf_from_trajectory`, :func:`unwrap_positions`), and
   :func:`summed_autocorrelation`;
 * :mod:`mzdpd.analysis.diffusion` — diffusion coefficients from the MSD (Einstein) and the VACF
-  (Green–Kubo);
+  (Green–Kubo), with errors from particle subsets and from time blocks;
 * :mod:`mzdpd.analysis.samplers` — engine samplers feeding the live state to the accumulators
   (:class:`RDFSampler`, :class:`CorrelationSampler`).
 
@@ -35,9 +35,12 @@ from mzdpd.analysis.diffusion import (
     DiffusionResult,
     diffusion_coefficient,
     diffusion_from_msd,
+    diffusion_msd_time_blocks,
     diffusion_time_blocks,
+    diffusion_with_time_blocks,
     einstein_fit_mask,
     green_kubo_diffusion,
+    with_time_block_error,
 )
 from mzdpd.analysis.rdf import RadialDistribution, RDFResult
 from mzdpd.analysis.samplers import CorrelationSampler, RDFSampler
@@ -68,7 +71,9 @@ __all__ = [
     "blocking_average",
     "diffusion_coefficient",
     "diffusion_from_msd",
+    "diffusion_msd_time_blocks",
     "diffusion_time_blocks",
+    "diffusion_with_time_blocks",
     "einstein_fit_mask",
     "green_kubo_diffusion",
     "msd_vacf_from_trajectory",
@@ -76,4 +81,5 @@ __all__ = [
     "student_t_factor",
     "summed_autocorrelation",
     "unwrap_positions",
+    "with_time_block_error",
 ]

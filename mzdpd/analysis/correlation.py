@@ -39,6 +39,8 @@ from mzdpd.kernels.correlators import multiple_tau_push_parallel, multiple_tau_p
 __all__ = [
     "BLOCK_LENGTH",
     "DEFAULT_LINEAR_LAGS",
+    "DEFAULT_TIME_BLOCKS",
+    "TIME_BLOCK_FACTOR",
     "UNWRAP_WARN_FRACTION",
     "MSDResult",
     "MeanSquaredDisplacement",
@@ -61,6 +63,14 @@ DEFAULT_LINEAR_LAGS = 32
 #: p/2 <= k < p, a spacing of 2^(1/8) = 9 % and a coarse-graining window of at most 2/k = 1/4 of
 #: the lag.
 BLOCK_LENGTH = 16
+
+#: Time blocks the streaming correlators keep by default (neighbours merge pairwise when the run
+#: outgrows them, so a finished run has between half this and this many complete blocks).
+DEFAULT_TIME_BLOCKS = 16
+
+#: The first time block is this many times the default Einstein fit's largest lag (80 % of the
+#: longest lag) long, as :func:`mzdpd.analysis.diffusion.diffusion_time_blocks` cuts the MD.
+TIME_BLOCK_FACTOR = 2.0
 
 #: From this many particles on (and with more than one numba thread), the correlator's kernel
 #: runs threaded; below, thread scheduling costs more than it gives.
@@ -90,6 +100,17 @@ class MSDResult:
     block_samples : (L,) int, frames averaged into each origin of a lag: 1 on the linear lags,
         2^l on level l of a multiple-tau correlator (its coarse-graining window is
         ``block_samples · sample_dt`` either side of the lag).
+    time_block_msd : (n_time_blocks, L) over all particles, from the origins in each contiguous
+        time block of the run (0 where a block has no origin), nm²: independent estimates
+        while the lag is well below the block length, whose scatter holds the time-correlated
+        and collective fluctuations the subsets miss
+        (:func:`~mzdpd.analysis.diffusion.diffusion_msd_time_blocks`). One block (the whole
+        run) for :func:`msd_vacf_from_trajectory`.
+    time_block_msd_by_type : (n_types, n_time_blocks, L) the same per particle type, nm².
+    time_block_n_origins : (n_time_blocks, L) int, origins of each block behind each lag (they
+        add up to ``n_origins``).
+    time_block_frames : frames per time block (the last block may be incomplete: its lag-0
+        origins fall short of this).
     """
 
     lag_time: np.ndarray
@@ -99,6 +120,10 @@ class MSDResult:
     subset_msd: np.ndarray
     subset_size: np.ndarray
     block_samples: np.ndarray
+    time_block_msd: np.ndarray
+    time_block_msd_by_type: np.ndarray
+    time_block_n_origins: np.ndarray
+    time_block_frames: int
 
 
 @dataclass(frozen=True)
@@ -121,6 +146,11 @@ class VACFResult:
     subset_size : (n_types, n_subsets) int, number of particles in each subset.
     block_samples : (L,) int, frames averaged into each origin of a lag (as in
         :class:`MSDResult`).
+    time_block_vacf : (n_time_blocks, L) from the origins in each contiguous time block
+        (as in :class:`MSDResult`), nm²/ps².
+    time_block_vacf_by_type : (n_types, n_time_blocks, L) the same per particle type.
+    time_block_n_origins : (n_time_blocks, L) int, origins of each block behind each lag.
+    time_block_frames : frames per time block.
     """
 
     lag_time: np.ndarray
@@ -131,6 +161,10 @@ class VACFResult:
     subset_vacf: np.ndarray
     subset_size: np.ndarray
     block_samples: np.ndarray
+    time_block_vacf: np.ndarray
+    time_block_vacf_by_type: np.ndarray
+    time_block_n_origins: np.ndarray
+    time_block_frames: int
 
 
 def multiple_tau_lags(
@@ -209,6 +243,8 @@ class _MultipleTauCorrelator:
         n_subsets: int = 5,
         linear_lags: int | None = DEFAULT_LINEAR_LAGS,
         block_length: int = BLOCK_LENGTH,
+        n_time_blocks: int = DEFAULT_TIME_BLOCKS,
+        time_block_frames: int | None = None,
     ):
         self.n_particles = int(n_particles)
         self.n_lags = int(n_lags)
@@ -248,8 +284,18 @@ class _MultipleTauCorrelator:
         self._pending_var = np.zeros((max(n_levels, 1), per_var))
         self._pending_full = np.zeros(n_levels, dtype=np.bool_)
         self._counts = np.zeros(n_levels + 1, dtype=np.int64)
-        self._sums = np.zeros((self._lags.size, self._n_groups))
-        self._n_origins = np.zeros(self._lags.size, dtype=np.int64)
+        self.n_time_blocks = int(n_time_blocks)
+        if self.n_time_blocks < 1 or (self.n_time_blocks > 1 and self.n_time_blocks % 2):
+            raise ValueError(f"n_time_blocks must be 1 or even, got {n_time_blocks}")
+        if time_block_frames is None:
+            # twice the default Einstein fit's largest lag (80 % of the longest), as for the MD
+            time_block_frames = math.ceil(TIME_BLOCK_FACTOR * 0.8 * (self.n_lags - 1)) + 1
+        if int(time_block_frames) < 1:
+            raise ValueError(f"time_block_frames must be >= 1, got {time_block_frames}")
+        self._initial_block_frames = int(time_block_frames)
+        self._time_block_frames = np.array([self._initial_block_frames], dtype=np.int64)
+        self._sums = np.zeros((self.n_time_blocks, self._lags.size, self._n_groups))
+        self._n_origins = np.zeros((self.n_time_blocks, self._lags.size), dtype=np.int64)
         self._n_frames = 0
 
     @property
@@ -274,6 +320,7 @@ class _MultipleTauCorrelator:
             self._sums,
             self._n_origins,
             self._groups,
+            self._time_block_frames,
         )
         return sum(a.nbytes for a in arrays)
 
@@ -285,7 +332,13 @@ class _MultipleTauCorrelator:
         self._counts[:] = 0
         self._sums[:] = 0.0
         self._n_origins[:] = 0
+        self._time_block_frames[0] = self._initial_block_frames
         self._n_frames = 0
+
+    @property
+    def time_block_frames(self) -> int:
+        """Frames per time block now (the initial length, doubled at each pairwise merge)."""
+        return int(self._time_block_frames[0])
 
     def accumulate(self, values: np.ndarray) -> None:
         """Add the next frame, ``sample_dt`` after the previous one: (N, 3) array."""
@@ -310,21 +363,27 @@ class _MultipleTauCorrelator:
             self._groups,
             self._sums,
             self._n_origins,
+            self._time_block_frames,
         )
         if not finite:
             raise ValueError(f"frame {self._n_frames} contains NaN or inf")
         self._n_frames += 1
 
-    def _curves(self) -> tuple[np.ndarray, ...]:
+    def _curves(self) -> tuple:
         """lag_time, overall, by type, by subset, n_origins, block_samples over the lags that
-        have data."""
+        have data, and the time blocks' curves (:class:`_TimeBlocks`)."""
         if self._n_frames == 0:
             raise ValueError("no frames accumulated: call accumulate() first")
-        have = self._n_origins > 0  # a prefix: a longer lag needs more frames
-        n_origins = self._n_origins[have]
-        overall, by_type, by_subset = _mean_curves(self._sums[have], n_origins, self._subset_size)
+        total_origins = self._n_origins.sum(axis=0)
+        have = total_origins > 0  # a prefix: a longer lag needs more frames
+        n_origins = total_origins[have]
+        sums = self._sums[:, have]
+        # the blocks' sums in block order: the sums over the run, to rounding
+        overall, by_type, by_subset = _mean_curves(sums.sum(axis=0), n_origins, self._subset_size)
         lag_time = self._lags[have] * self.sample_dt
-        return lag_time, overall, by_type, by_subset, n_origins, self._block_samples[have]
+        blocks = _time_block_curves(sums, self._n_origins[:, have], self._subset_size)
+        blocks = _TimeBlocks(*blocks, self.time_block_frames)
+        return lag_time, overall, by_type, by_subset, n_origins, self._block_samples[have], blocks
 
 
 class MeanSquaredDisplacement(_MultipleTauCorrelator):
@@ -358,6 +417,14 @@ class MeanSquaredDisplacement(_MultipleTauCorrelator):
         (at most N) whose separate MSDs give the error of :func:`diffusion_coefficient`.
     linear_lags : lags at the sampling resolution (at least ``block_length``), or None for all.
     block_length : block means kept per coarse level (even, >= 4).
+    n_time_blocks : contiguous time blocks whose lag sums are kept apart (1, or even): each
+        pair of frames counts in the block of its earlier frame (its origin), so the blocks'
+        curves add up to the run's; when the run outgrows the last block, neighbouring blocks
+        merge pairwise and the block length doubles (the state keeps its size).
+    time_block_frames : frames per time block at the start; default twice the default Einstein
+        fit's largest lag, ⌈1.6 (n_lags − 1)⌉ + 1 (the MD's blocks,
+        :func:`~mzdpd.analysis.diffusion.diffusion_time_blocks`). A block's curve is an
+        independent estimate only at lags well below its length.
 
     :meth:`accumulate` takes **unwrapped** positions (N, 3), nm; wrapped positions would make
     the displacements jump by a box length. Centre-of-mass drift is not removed.
@@ -419,6 +486,35 @@ def _subset_groups(types: np.ndarray, n_subsets: int) -> tuple[np.ndarray, np.nd
     return groups, sizes, n_types, n_groups
 
 
+@dataclass(frozen=True)
+class _TimeBlocks:
+    overall: np.ndarray  # (n_blocks, L)
+    by_type: np.ndarray  # (n_types, n_blocks, L)
+    n_origins: np.ndarray  # (n_blocks, L)
+    frames: int
+
+
+def _time_block_curves(
+    sums: np.ndarray, n_origins: np.ndarray, sizes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per time block, the mean over all particles (n_blocks, L) and per type (n_types,
+    n_blocks, L) from the blocks' per-group sums (n_blocks, L, n_groups); 0 where a block has no
+    origin. Returns (overall, by_type, n_origins)."""
+    n_blocks, n_lags = n_origins.shape
+    n_types, n_subsets = sizes.shape
+    s = sums.reshape(n_blocks, n_lags, n_types, n_subsets).sum(axis=3)  # (n_blocks, L, types)
+    origins = n_origins.astype(np.float64)
+    overall = divide_or_zero(s.sum(axis=2), sizes.sum() * origins)
+    n_by_type = sizes.sum(axis=1).astype(np.float64)
+    by_type = divide_or_zero(s.transpose(2, 0, 1), n_by_type[:, None, None] * origins[None])
+    return overall, by_type, n_origins.copy()
+
+
+def _single_block(overall: np.ndarray, by_type: np.ndarray, n_origins: np.ndarray) -> _TimeBlocks:
+    """The whole run as one time block."""
+    return _TimeBlocks(overall[None], by_type[:, None], n_origins[None], int(n_origins[0]))
+
+
 def _mean_curves(
     sums: np.ndarray, n_origins: np.ndarray, sizes: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -442,6 +538,7 @@ def _msd_result(
     by_subset: np.ndarray,
     n_origins: np.ndarray,
     block_samples: np.ndarray,
+    blocks: _TimeBlocks,
     sizes: np.ndarray,
 ) -> MSDResult:
     return MSDResult(
@@ -452,6 +549,10 @@ def _msd_result(
         subset_msd=read_only(by_subset),
         subset_size=read_only(sizes),
         block_samples=read_only(block_samples),
+        time_block_msd=read_only(blocks.overall),
+        time_block_msd_by_type=read_only(blocks.by_type),
+        time_block_n_origins=read_only(blocks.n_origins),
+        time_block_frames=int(blocks.frames),
     )
 
 
@@ -462,6 +563,7 @@ def _vacf_result(
     by_subset: np.ndarray,
     n_origins: np.ndarray,
     block_samples: np.ndarray,
+    blocks: _TimeBlocks,
     sizes: np.ndarray,
 ) -> VACFResult:
     normalized = overall / overall[0] if overall[0] != 0.0 else np.zeros_like(overall)
@@ -474,6 +576,10 @@ def _vacf_result(
         subset_vacf=read_only(by_subset),
         subset_size=read_only(sizes),
         block_samples=read_only(block_samples),
+        time_block_vacf=read_only(blocks.overall),
+        time_block_vacf_by_type=read_only(blocks.by_type),
+        time_block_n_origins=read_only(blocks.n_origins),
+        time_block_frames=int(blocks.frames),
     )
 
 
@@ -652,11 +758,15 @@ def msd_vacf_from_trajectory(
 
     sums = _correlate(x, n_lags, groups, n_groups, True, chunk_bytes)
     ones = np.ones(n_lags, dtype=np.int64)
-    msd = _msd_result(lag_time, *_mean_curves(sums, n_origins, sizes), n_origins, ones, sizes)
+    curves = _mean_curves(sums, n_origins, sizes)
+    whole = _single_block(curves[0], curves[1], n_origins)
+    msd = _msd_result(lag_time, *curves, n_origins, ones, whole, sizes)
     if v is None:
         return msd, None
     sums = _correlate(v, n_lags, groups, n_groups, False, chunk_bytes)
-    vacf = _vacf_result(lag_time, *_mean_curves(sums, n_origins, sizes), n_origins, ones, sizes)
+    curves = _mean_curves(sums, n_origins, sizes)
+    whole = _single_block(curves[0], curves[1], n_origins)
+    vacf = _vacf_result(lag_time, *curves, n_origins, ones, whole, sizes)
     return msd, vacf
 
 

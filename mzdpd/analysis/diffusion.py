@@ -7,7 +7,11 @@
   :class:`~mzdpd.analysis.correlation.VACFResult`;
 * :func:`einstein_fit_mask` — the lags of the Einstein fit (shared with the validation);
 * :func:`diffusion_time_blocks` — D in independent time blocks of a trajectory, the error of D
-  that covers a second run (time-correlated and collective fluctuations included).
+  that covers a second run (time-correlated and collective fluctuations included);
+* :func:`diffusion_msd_time_blocks` — the same from the time blocks a streamed
+  :class:`~mzdpd.analysis.correlation.MSDResult` keeps (the engine's runs);
+* :func:`with_time_block_error`, :func:`diffusion_with_time_blocks` — D with the larger of the
+  time-block and particle-subset errors (what the validation states for D_MD and D_CG).
 * :func:`local_msd_exponent`, :func:`diffusive_window` — α(t) = d ln MSD / d ln t and whether
   the fit window is diffusive (α within a tolerance of 1).
 
@@ -36,11 +40,14 @@ __all__ = [
     "DiffusiveWindow",
     "diffusion_coefficient",
     "diffusion_from_msd",
+    "diffusion_msd_time_blocks",
     "diffusion_time_blocks",
+    "diffusion_with_time_blocks",
     "diffusive_window",
     "einstein_fit_mask",
     "green_kubo_diffusion",
     "local_msd_exponent",
+    "with_time_block_error",
 ]
 
 
@@ -341,6 +348,69 @@ def diffusion_time_blocks(
     else:
         se = err = math.nan
     return DiffusionBlocks(d_blocks, block_frames * dt, (t_min, t_max), se, err)
+
+
+def diffusion_msd_time_blocks(
+    msd: MSDResult,
+    fit_range: tuple[float, float] | None = None,
+    *,
+    type_index: int | None = None,
+) -> DiffusionBlocks:
+    """Einstein D of each complete time block of a streamed MSD (nm²/ps).
+
+    The correlator keeps the lag sums of contiguous time blocks of the run apart
+    (``msd.time_block_msd``: each pair of frames in the block of its origin); each complete
+    block (``time_block_frames`` origins at lag 0; an incomplete last one is left out) is fitted
+    by MSD ≈ 6 D t + c over the lags of ``fit_range`` (default, as for
+    :func:`diffusion_coefficient`, 20–80 % of the longest lag). The blocks' scatter holds the
+    time-correlated and collective fluctuations a second run sees (the particle subsets miss
+    them): ``error = std(D_b, ddof=1)/√n × t_{0.84, n−1}``, as :func:`diffusion_time_blocks`
+    for the MD. Valid when the blocks are long against the fit's largest lag (the default
+    blocks are twice it); NaN errors with fewer than 2 complete blocks.
+    """
+    t = np.asarray(msd.lag_time)
+    mask = einstein_fit_mask(t, fit_range)
+    tm = t[mask]
+    if type_index is None:
+        curves = np.asarray(msd.time_block_msd)
+    else:
+        curves = np.asarray(msd.time_block_msd_by_type)[int(type_index)]
+    origins = np.asarray(msd.time_block_n_origins)
+    frames = int(msd.time_block_frames)
+    complete = (origins[:, 0] >= frames) & np.all(origins[:, mask] > 0, axis=1)
+    d_blocks = _slope(tm, curves[complete][:, mask])[0] / 6.0 if complete.any() else np.zeros(0)
+    d_blocks = np.asarray(d_blocks, dtype=np.float64).reshape(-1)
+    if d_blocks.size >= 2:
+        se = float(np.std(d_blocks, ddof=1) / math.sqrt(d_blocks.size))
+        err = se * student_t_factor(d_blocks.size)
+    else:
+        se = err = math.nan
+    dt = float(t[1] - t[0]) if t.size > 1 else math.nan  # the sampling interval (linear lags)
+    return DiffusionBlocks(d_blocks, frames * dt, (float(tm[0]), float(tm[-1])), se, err)
+
+
+def with_time_block_error(fit: DiffusionResult, blocks: DiffusionBlocks) -> DiffusionResult:
+    """``fit`` with the larger of its own (particle-subset) error and the time blocks' error
+    (``error_method`` says which: ``"time blocks (n of T ps, Student-t)"``); the fit as it is
+    when fewer than 2 blocks exist."""
+    if math.isfinite(blocks.error) and blocks.error >= fit.D_error:
+        method = f"time blocks ({blocks.n_blocks} of {blocks.block_ps:.3g} ps, Student-t)"
+        return replace(fit, D_error=float(blocks.error), error_method=method)
+    return fit
+
+
+def diffusion_with_time_blocks(
+    msd: MSDResult,
+    fit_range: tuple[float, float] | None = None,
+    *,
+    type_index: int | None = None,
+) -> tuple[DiffusionResult, DiffusionBlocks]:
+    """:func:`diffusion_coefficient` with the error that covers a second run: the larger of the
+    particle-subset and the time-block error (:func:`diffusion_msd_time_blocks`), as the
+    validation states D_MD's; also the blocks."""
+    fit = diffusion_coefficient(msd, fit_range, type_index=type_index)
+    blocks = diffusion_msd_time_blocks(msd, fit.fit_range, type_index=type_index)
+    return with_time_block_error(fit, blocks), blocks
 
 
 def local_msd_exponent(lag_time: np.ndarray, msd: np.ndarray) -> np.ndarray:

@@ -28,6 +28,16 @@ weights (2^l − |d|)/4^l (a coarse-graining over a window 2/k of the lag, at mo
   ``|ā − b̄|² + s_a² + s_b² = (1/n²) Σ_{j,k} |a_j − b_k|²``; an MSD linear in the lag (diffusion)
   is then exact at every level.
 
+Time blocks: the lag sums are kept separately for contiguous segments of the run, each pair of
+samples counted in the segment of its earlier sample (its time origin): segment
+``origin // time_block_frames[0]``, where a coarse block of level l with index j starts at sample
+``j 2^l``. The segments' sums add up to the sums over the whole run, and a segment's curve is
+that of the origins in it (the later sample of a pair may lie in the next segment), an
+independent estimate when the lag is well below the segment length. Their number is fixed
+(``sums.shape[0]``, even or 1): when the run reaches the end of the last segment, neighbouring
+segments are merged pairwise and ``time_block_frames[0]`` doubles (as in Flyvbjerg–Petersen
+blocking), so the state stays the same size however long the run.
+
 Each lag sums its particles sequentially in index order into its own row of ``sums``; no two
 threads write the same element and every sum has a fixed order, so the result is bit-identical
 for any number of numba threads and for the serial and the parallel compilation.
@@ -60,6 +70,7 @@ def _multiple_tau_push(
     groups: np.ndarray,
     sums: np.ndarray,
     n_origins: np.ndarray,
+    time_block_frames: np.ndarray,
 ) -> bool:
     """Add one sample to a multiple-tau correlator, in place; False (nothing changed) if the
     sample holds a NaN or an infinity.
@@ -79,8 +90,11 @@ def _multiple_tau_push(
     offsets : (L,) int64, row of ``sums`` of the lag ``first_k`` of each coarse level (rows
         0 .. n_linear − 1 are the linear lags).
     groups : (N,) int64 group of each particle, in [0, n_groups).
-    sums : (n_rows, n_groups) float64, Σ over origins and the particles of a group, by lag.
-    n_origins : (n_rows,) int64, origins behind each row.
+    sums : (n_time_blocks, n_rows, n_groups) float64, Σ over the origins of a time block and
+        the particles of a group, by lag (``n_time_blocks`` 1 or even).
+    n_origins : (n_time_blocks, n_rows) int64, origins behind each row, by time block.
+    time_block_frames : (1,) int64, samples per time block (doubled in place when the blocks
+        are merged pairwise).
     """
     n = frame.shape[0]
     for i in range(n):
@@ -88,6 +102,23 @@ def _multiple_tau_push(
             return False
         if not math.isfinite(frame[i, 2]):
             return False
+    # the time block of the new sample (the latest origin): past the last one, merge pairwise
+    n_time_blocks = sums.shape[0]
+    frame_index = counts[0]
+    if n_time_blocks > 1 and frame_index // time_block_frames[0] >= n_time_blocks:
+        half = n_time_blocks // 2
+        for row in nb.prange(sums.shape[1]):
+            for b in range(half):
+                n_origins[b, row] = n_origins[2 * b, row] + n_origins[2 * b + 1, row]
+                for g in range(sums.shape[2]):
+                    sums[b, row, g] = sums[2 * b, row, g] + sums[2 * b + 1, row, g]
+            for b in range(half, n_time_blocks):
+                n_origins[b, row] = 0
+                for g in range(sums.shape[2]):
+                    sums[b, row, g] = 0.0
+        time_block_frames[0] *= 2
+    block_frames = time_block_frames[0]
+    last_block = n_time_blocks - 1
     n_linear = ring0.shape[0]
     head = counts[0] % n_linear
     for i in nb.prange(n):
@@ -100,20 +131,21 @@ def _multiple_tau_push(
         s = head - lag
         if s < 0:
             s += n_linear
+        tb = min((frame_index - lag) // block_frames, last_block)
         for i in range(n):
             if squared:
                 dx = ring0[head, i, 0] - ring0[s, i, 0]
                 dy = ring0[head, i, 1] - ring0[s, i, 1]
                 dz = ring0[head, i, 2] - ring0[s, i, 2]
-                sums[lag, groups[i]] += dx * dx + dy * dy + dz * dz
+                sums[tb, lag, groups[i]] += dx * dx + dy * dy + dz * dz
             else:
-                sums[lag, groups[i]] += (
+                sums[tb, lag, groups[i]] += (
                     ring0[head, i, 0] * ring0[s, i, 0]
                     + ring0[head, i, 1] * ring0[s, i, 1]
                     + ring0[head, i, 2] * ring0[s, i, 2]
                 )
     for lag in range(n_valid):
-        n_origins[lag] += 1
+        n_origins[min((frame_index - lag) // block_frames, last_block), lag] += 1
 
     # the cascade: a sample (then a block) completes a block of the next level every second time
     n_levels = rings.shape[0]
@@ -160,6 +192,7 @@ def _multiple_tau_push(
                 if level > 0:
                     inner = pending_var[level, i] + block_var[level - 1, prev, i]
                 block_var[level, h, i] = 0.5 * inner + spread
+        block_index = counts[level + 1]  # of the new block: it holds samples from j 2^(level+1)
         counts[level + 1] += 1
         k_lo = first_k[level]
         k_hi = min(last_k[level], counts[level + 1] - 1)
@@ -169,21 +202,23 @@ def _multiple_tau_push(
             if s < 0:
                 s += n_block
             row = offsets[level] + kk
+            tb = min(((block_index - k) << (level + 1)) // block_frames, last_block)
             for i in range(n):
                 if squared:
                     dx = rings[level, h, i, 0] - rings[level, s, i, 0]
                     dy = rings[level, h, i, 1] - rings[level, s, i, 1]
                     dz = rings[level, h, i, 2] - rings[level, s, i, 2]
                     spread = block_var[level, h, i] + block_var[level, s, i]
-                    sums[row, groups[i]] += dx * dx + dy * dy + dz * dz + spread
+                    sums[tb, row, groups[i]] += dx * dx + dy * dy + dz * dz + spread
                 else:
-                    sums[row, groups[i]] += (
+                    sums[tb, row, groups[i]] += (
                         rings[level, h, i, 0] * rings[level, s, i, 0]
                         + rings[level, h, i, 1] * rings[level, s, i, 1]
                         + rings[level, h, i, 2] * rings[level, s, i, 2]
                     )
         for kk in range(max(k_hi - k_lo + 1, 0)):
-            n_origins[offsets[level] + kk] += 1
+            origin = (block_index - k_lo - kk) << (level + 1)
+            n_origins[min(origin // block_frames, last_block), offsets[level] + kk] += 1
         prev = h
     return True
 
