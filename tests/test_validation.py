@@ -998,3 +998,35 @@ def test_validation_says_when_the_md_is_too_short_for_D_or_P():
     short_p = {"pressure": {"mean": 4.8, "error": 0.02, "plateau": False, "n_blocks": 4}}
     notes = md_length_notes(md(0.0035, 0.0001, 3), short_p)
     assert len(notes) == 1 and notes[0].startswith("P_MD") and "lower bound" in notes[0]
+
+
+def test_validation_says_when_the_cg_run_is_too_short_for_D():
+    """The CG counterpart: a D_CG from fewer than 2 time blocks, and a D_CG whose relative error
+    is above 5 % and at least D_MD's (the CG run is the limit), each get a note; the D row of
+    the verdict names each side's error method."""
+    from mzdpd.pipeline.stages.validate import cg_length_notes, diffusion_error_note
+    from mzdpd.validation.metrics import DiffusionMetric
+    from mzdpd.validation.verdict import headline
+
+    d_md = DiffusionMetric(0.0035, 0.0001, fit_range=(8.0, 32.0), error_method="time blocks")
+
+    def cg(error, n_blocks, method="time blocks (6 of 64 ps, Student-t)"):
+        blocks = {"n_blocks": n_blocks, "block_ps": 64.0, "D": [0.0034] * n_blocks}
+        return {"D": 0.0034, "error": error, "error_method": method, "time_blocks": blocks}
+
+    assert cg_length_notes(cg(0.0001, 6), d_md) == []
+    notes = cg_length_notes(cg(0.0004, 6), d_md)
+    assert len(notes) == 1 and "CG run is too short for D" in notes[0] and "12%" in notes[0]
+    notes = cg_length_notes(cg(0.0001, 1, "particle subsets"), d_md)
+    assert len(notes) == 1 and "1 complete time block(s)" in notes[0]
+    # the MD is the limit: its own note says so, not the CG's
+    noisy_md = DiffusionMetric(0.0035, 0.0007, fit_range=(8.0, 32.0))
+    assert cg_length_notes(cg(0.0004, 6), noisy_md) == []
+    assert "CG time blocks (6 of 64 ps" in diffusion_error_note(d_md, cg(0.0001, 6))
+    metrics = {
+        "diffusion_md": {"value": 0.0035, "error": 0.0001, "error_method": "time blocks (3)"},
+        "diffusion_cg": {"value": 0.0034, "error": 0.0002, "error_method": "particle subsets"},
+        "diffusion_rel_error": {"value": 0.03, "error": 0.06},
+    }
+    row = {r.key: r for r in headline(metrics)}["diffusion"]
+    assert "errors: MD time blocks (3), CG particle subsets" in row.comment

@@ -35,6 +35,7 @@ from mzdpd.analysis import (
     VelocityAutocorrelation,
     block_average,
     diffusion_coefficient,
+    diffusion_with_time_blocks,
     green_kubo_diffusion,
 )
 from mzdpd.dpd.engine import DPDEngine, RunResult, State
@@ -309,6 +310,28 @@ def plain_stepping_cost(
         return None
 
 
+def diffusion_summary(msd) -> dict[str, Any]:
+    """``summary.diffusion_msd`` of an :class:`~mzdpd.analysis.MSDResult`: the Einstein D over
+    20–80 % of the lags, its error the larger of the time-block (the correlator's blocks,
+    Student-t) and the particle-subset errors, as the validation states D_MD's
+    (``error_method`` says which), both errors and the blocks' D."""
+    fit, blocks = diffusion_with_time_blocks(msd)
+    subsets = diffusion_coefficient(msd)
+    return {
+        "D": fit.D,
+        "error": fit.D_error,
+        "error_method": fit.error_method,
+        "fit_range_ps": list(fit.fit_range),
+        "subset_error": subsets.D_error,
+        "time_blocks": {
+            "n_blocks": blocks.n_blocks,
+            "block_ps": blocks.block_ps,
+            "D": blocks.D_blocks.tolist(),
+            "error": blocks.error,
+        },
+    }
+
+
 def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
     th = production.thermo
     # drop the first record (the start of production): it is not a sample of the step average
@@ -329,8 +352,7 @@ def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
     out["kT_target"] = engine.kT
     out["momentum_max_abs"] = float(np.abs(th.momentum).max())
     if msd is not None and msd.n_frames >= 4:
-        d = diffusion_coefficient(msd.result())
-        out["diffusion_msd"] = {"D": d.D, "error": d.D_error, "fit_range_ps": list(d.fit_range)}
+        out["diffusion_msd"] = diffusion_summary(msd.result())
     if vacf is not None and vacf.n_frames >= 2:
         d = green_kubo_diffusion(vacf.result())
         out["diffusion_green_kubo"] = {"D": d.D, "error": d.D_error}
@@ -384,6 +406,11 @@ def _write_observables(path: Path, production: RunResult, rdf, msd, vacf, proven
             g.create_dataset("lag_time", data=res.lag_time).attrs["unit"] = "ps"
             g.create_dataset("msd", data=res.msd).attrs["unit"] = "nm2"
             g.create_dataset("block_samples", data=res.block_samples)
+            # the MSD of each contiguous time block (origins in it), the error of D_CG
+            blocks = g.create_dataset("time_block_msd", data=res.time_block_msd)
+            blocks.attrs["unit"] = "nm2"
+            blocks.attrs["block_frames"] = res.time_block_frames
+            g.create_dataset("time_block_n_origins", data=res.time_block_n_origins)
         if vacf is not None and vacf.n_frames:
             res = vacf.result()
             g = f.create_group("vacf")
@@ -421,7 +448,10 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append(f"  pressure (conserv.) {pm(summary['pressure_conservative'], 3)} kJ/mol/nm^3")
     if "diffusion_msd" in summary:
         d = summary["diffusion_msd"]
-        lines.append(f"  D (MSD)             {d['D']:.4g} ± {d['error']:.2g} nm^2/ps")
+        lines.append(
+            f"  D (MSD)             {d['D']:.4g} ± {d['error']:.2g} nm^2/ps "
+            f"({d.get('error_method', 'particle subsets')})"
+        )
     if "diffusion_green_kubo" in summary:
         d = summary["diffusion_green_kubo"]
         lines.append(f"  D (Green-Kubo)      {d['D']:.4g} nm^2/ps")

@@ -227,6 +227,17 @@ def _cost_per_ps(metrics: Mapping[str, Any], side: str) -> float:
     return float(v) if _finite(v) else math.nan
 
 
+def _diffusion_error_methods(metrics: Mapping[str, Any]) -> list[str]:
+    """["errors: MD <method>, CG <method>"] from the D metrics' ``error_method`` (time blocks
+    or particle subsets), [] when neither says."""
+    methods = []
+    for side in ("md", "cg"):
+        entry = metrics.get(f"diffusion_{side}")
+        if isinstance(entry, Mapping) and isinstance(entry.get("error_method"), str):
+            methods.append(f"{side.upper()} {entry['error_method']}")
+    return [f"errors: {', '.join(methods)}"] if methods else []
+
+
 def headline(
     metrics: Mapping[str, Any], tolerance: Mapping[str, Any] | None = None
 ) -> list[HeadlineRow]:
@@ -269,10 +280,13 @@ def headline(
             "diffusion_rel_error",
             tol,
             _relative_error(metrics, "diffusion_md"),
-            (
-                f"MSD of {' and '.join(not_diffusive)} not diffusive over the fit window"
-                if not_diffusive
-                else ""
+            "; ".join(
+                (
+                    [f"MSD of {' and '.join(not_diffusive)} not diffusive over the fit window"]
+                    if not_diffusive
+                    else []
+                )
+                + _diffusion_error_methods(metrics)
             ),
         )
     )

@@ -224,6 +224,7 @@ def md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
         diffusion_coefficient,
         diffusion_time_blocks,
         msd_vacf_from_trajectory,
+        with_time_block_error,
     )
     from mzdpd.estimators import EstimatorError
     from mzdpd.io.h5md import read_h5md
@@ -245,9 +246,8 @@ def md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
             "frames more often"
         ) from None
     blocks = diffusion_time_blocks(cg.position, dt, fit.fit_range, box=cg.box[0])
-    error, method = fit.D_error, fit.error_method
-    if math.isfinite(blocks.error) and blocks.error >= fit.D_error:
-        error = blocks.error
-        method = f"time blocks ({blocks.n_blocks} of {blocks.block_ps:.3g} ps, Student-t)"
-    d = DiffusionMetric(fit.D, error, fit_range=tuple(fit.fit_range), error_method=method)
+    fit = with_time_block_error(fit, blocks)  # the larger error, as for D_CG
+    d = DiffusionMetric(
+        fit.D, fit.D_error, fit_range=tuple(fit.fit_range), error_method=fit.error_method
+    )
     return {"msd": msd, "vacf": vacf, "D": d, "D_blocks": blocks, "n_frames": cg.n_frames}

@@ -198,6 +198,8 @@ def run(context) -> dict[str, Any]:
         )
     notes += md_length_notes(md, sp)
     summary = cg["summary"]
+    notes += cg_length_notes(summary.get("diffusion_msd", {}), D_md)
+    notes.append(diffusion_error_note(D_md, summary.get("diffusion_msd", {})))
     p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}
     if md["vacf"] is None:
         notes.append("VACF: the MD trajectory holds no velocities; not compared")
@@ -305,8 +307,12 @@ def run(context) -> dict[str, Any]:
         "pressure_cg_conservative": {"value": p_cons["mean"], "error": p_cons["error"]},
         "pressure_rel_error": _metric(p_err) if p_err is not None else None,
         "pressure_route": _pressure_route(context, notes),
-        "diffusion_md": _metric(D_md),
-        "diffusion_cg": {"value": D_cg.get("D", math.nan), "error": D_cg.get("error", math.nan)},
+        "diffusion_md": {**_metric(D_md), "error_method": D_md.error_method},
+        "diffusion_cg": {
+            "value": D_cg.get("D", math.nan),
+            "error": D_cg.get("error", math.nan),
+            "error_method": D_cg.get("error_method", "particle subsets"),
+        },
         "diffusion_rel_error": _metric(diffusion_rel),
         "vacf_error": _metric(vacf) if vacf is not None else None,
         **speed_metrics,
@@ -478,6 +484,16 @@ def _measure(cg, md, target, r_cut, p_md, notes: list[str] | None = None) -> dic
         summary, p_md, notes if notes is not None else []
     )
     return out
+
+
+def measure_cg_run(folder, md, target, r_cut, p_md, notes: list[str] | None = None):
+    """The headline measurements of the CG run in ``folder`` (the outputs of
+    :func:`mzdpd.pipeline.dpd_scene.run_cg`: ``observables.h5``, ``summary.json``) against the
+    MD (``md`` of :func:`~mzdpd.pipeline.stages.common.md_dynamics`, ``target`` the MD RDF,
+    ``p_md`` the MD pressure), as this stage measures the ``dpd`` stage's run: ``rdf``, ``D_cg``,
+    ``D_rel``, ``vacf`` (or None), ``p_cons``, ``p_err`` (or None); and ``summary``."""
+    cg = _cg_observables(folder)
+    return {**_measure(cg, md, target, r_cut, p_md, notes), "summary": cg["summary"]}
 
 
 def _headline(measured: dict[str, Any], summary: dict[str, Any]) -> dict[str, Any]:
@@ -665,6 +681,44 @@ def md_length_notes(md: dict[str, Any], sp: dict[str, Any]) -> list[str]:
             "is a lower bound; run the MD longer"
         )
     return notes
+
+
+def cg_length_notes(d_cg: dict[str, Any], d_md) -> list[str]:
+    """The CG counterpart of :func:`md_length_notes` for D (``d_cg`` the dpd summary's
+    ``diffusion_msd``, ``d_md`` the :class:`~mzdpd.validation.metrics.DiffusionMetric` of the
+    MD): the CG run holds fewer than 2 time blocks, or it is the limit of the D comparison (a
+    relative error of D_CG above 5 % and at least D_MD's)."""
+    notes: list[str] = []
+    value, error = d_cg.get("D"), d_cg.get("error")
+    if value is None or error is None or not math.isfinite(error):
+        return notes
+    blocks = d_cg.get("time_blocks")
+    if blocks is not None and blocks.get("n_blocks", 0) < 2:
+        notes.append(
+            f"D_CG: the CG run holds {blocks.get('n_blocks', 0)} complete time block(s) of "
+            f"{blocks.get('block_ps', math.nan):.3g} ps (twice the fit's largest lag): too short "
+            "for an error that covers a second run (the particle-subset error is given); run "
+            "the CG longer (dpd.steps)"
+        )
+    rel = abs(error / value) if value else math.inf
+    rel_md = abs(d_md.error / d_md.value) if d_md.value else math.inf
+    if rel > D_RELATIVE_ERROR_NOTE and rel >= rel_md:
+        method = d_cg.get("error_method", "particle subsets")
+        notes.append(
+            f"D_CG = {value:.4g} ± {error:.2g} nm²/ps ({method}): relative error {rel:.0%} > "
+            f"{D_RELATIVE_ERROR_NOTE:.0%} (D_MD's {rel_md:.0%}): the CG run is too short for D "
+            "and the limit of the comparison; run it longer (dpd.steps)"
+        )
+    return notes
+
+
+def diffusion_error_note(d_md, d_cg: dict[str, Any]) -> str:
+    """Which error each side's D has (the D row's σ combines both)."""
+    cg_method = d_cg.get("error_method", "particle subsets")
+    return (
+        f"D errors: MD {d_md.error_method or 'particle subsets'}; CG {cg_method} (the larger of "
+        "the time-block and particle-subset errors; |D_CG/D_MD - 1| propagates both)"
+    )
 
 
 def subset_error(subsets: np.ndarray, sizes: np.ndarray) -> np.ndarray | None:
