@@ -43,6 +43,22 @@ Measured 2026-12-17 (5 seeds of star_melt_small, 50 ps equilibration, 200 ps NVE
 
 The scene is copied with the seed (and any step override) into each run folder; runs already
 finished there are reused (the pipeline's stage cache), so a rerun only measures.
+
+``--cg-seeds``: do the CG side's error bars cover an independent CG run? One MD (``--run-dir``,
+the folder of a ``mzdpd run`` of the scene that has finished at least its ``model`` stage, e.g.
+``mzdpd run configs/star_melt_small.toml --until model``, a few minutes; the quick start's
+``runs/star_melt_small`` does), then one CG engine run of that run's model per seed (the ``dpd``
+stage's settings, start and length; only the seed differs), each measured as the validate
+stage measures the ``dpd`` stage's run (:func:`mzdpd.pipeline.stages.validate.measure_cg_run`):
+D_CG (the larger of the time-block and particle-subset errors), P_CG conservative (10 fixed
+blocks), the RDF error and the VACF error against the one MD, each with its stated error, and
+χ²/dof of the seeds about their weighted mean. The RDF and VACF errors' stated errors hold the
+MD reference's noise too, which all seeds share, so for them χ²/dof < 1 is expected.
+
+Reproduce (5 CG seeds on the quick start's run; ~1 min per seed on a loaded 2-core machine)::
+
+    nice python benchmarks/error_bars.py configs/star_melt_small.toml \
+        --run-dir runs/star_melt_small --cg-seeds 1 2 3 4 5 --out benchmarks/out/cg_seeds
 """
 
 from __future__ import annotations
@@ -182,6 +198,140 @@ def spread(values: np.ndarray, errors: np.ndarray) -> dict:
     }
 
 
+class _RunContext:
+    """The validate stage's view of a finished run folder: its scene, its stage folders as
+    inputs and their manifests (what :mod:`mzdpd.pipeline.stages.common` reads)."""
+
+    def __init__(self, scene, run_dir: Path, folder: Path) -> None:
+        from mzdpd.pipeline.runner import read_manifest
+
+        self.scene, self.run_dir, self.folder = scene, run_dir, folder
+        self.inputs = {
+            d.name: d for d in run_dir.iterdir() if d.is_dir() and read_manifest(d) is not None
+        }
+        self.manifests = {name: read_manifest(d) for name, d in self.inputs.items()}
+        self.progress = False
+
+    def input(self, *names: str) -> Path:
+        for name in names:
+            if name in self.inputs:
+                return self.inputs[name]
+        raise SystemExit(
+            f"{self.run_dir}: has no finished {' or '.join(names)} stage; make it with "
+            f"mzdpd run SCENE --out {self.run_dir} --until model"
+        )
+
+    def input_summary(self, name: str) -> dict:
+        return self.manifests[name].get("summary", {})
+
+    def log(self, message: str) -> None:
+        print(message, file=sys.stderr, flush=True)
+
+
+def cg_seed_runs(scene_path: Path, run_dir: Path, seeds: list[int], out: Path) -> list[dict]:
+    """One CG run of ``run_dir``'s model per seed, measured against its one MD."""
+    from mzdpd.config import load_scene
+    from mzdpd.model import CGModel
+    from mzdpd.pipeline.dpd_scene import run_cg
+    from mzdpd.pipeline.stages.common import (
+        cg_start_state,
+        load_rdf,
+        md_dynamics,
+        skipped_frames,
+        state_point,
+    )
+    from mzdpd.pipeline.stages.dpd import cg_settings
+    from mzdpd.pipeline.stages.estimate import MODEL_FILE, RDF_FILE
+    from mzdpd.pipeline.stages.validate import measure_cg_run
+
+    scene = load_scene(scene_path)
+    context = _RunContext(scene, run_dir.resolve(), out)
+    model = CGModel.load(context.input("model") / MODEL_FILE)
+    sp = state_point(context)
+    dpd = cg_settings(context)
+    obs = dpd.observables
+    md_lag_ps = (obs.correlation_lags - 1) * obs.correlation_interval * dpd.dt
+    md = md_dynamics(context, skipped_frames(context), max_lag_ps=md_lag_ps)
+    target = load_rdf(context.input("rdf") / RDF_FILE)
+    p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}
+    print(
+        json.dumps(
+            {
+                "row": "md",
+                "run_dir": str(run_dir),
+                "D_MD": md["D"].value,
+                "D_MD_error": md["D"].error,
+                "D_MD_error_method": md["D"].error_method,
+                "P_MD": p_md["mean"],
+                "P_MD_error": p_md["error"],
+            }
+        ),
+        flush=True,
+    )
+    rows = []
+    for seed in seeds:
+        folder = out / f"cg_seed{seed}"
+        if not (folder / "summary.json").is_file():
+            run_cg(
+                model,
+                cg_start_state(context),
+                folder,
+                kT=sp["kT"],
+                dpd=dpd,
+                seed=seed,
+                name=f"{scene.scene.name} (CG seed {seed})",
+                provenance={"benchmark": "error_bars --cg-seeds", "seed": seed},
+                progress=False,
+                log=context.log,
+            )
+        m = measure_cg_run(folder, md, target, scene.estimate.cutoff, p_md)
+        d = m["D_cg"]
+        row = {
+            "seed": seed,
+            "D_CG": d["D"],
+            "D_CG_error": d["error"],
+            "D_CG_error_method": d.get("error_method"),
+            "D_CG_subset_error": d.get("subset_error"),
+            "D_CG_blocks": d.get("time_blocks", {}).get("D"),
+            "P_CG_cons": m["p_cons"]["mean"],
+            "P_CG_cons_error": m["p_cons"]["error"],
+            "RDF_error": float(m["rdf"].value),
+            "RDF_error_error": float(m["rdf"].error),
+            "VACF_error": float(m["vacf"].value) if m["vacf"] is not None else math.nan,
+            "VACF_error_error": float(m["vacf"].error) if m["vacf"] is not None else math.nan,
+            "D_rel": float(m["D_rel"].value),
+            "D_rel_error": float(m["D_rel"].error),
+        }
+        rows.append(row)
+        print(json.dumps({"row": "cg_run", **row}), flush=True)
+    return rows
+
+
+def report_cg_seeds(rows: list[dict]) -> None:
+    for name, label in (
+        ("D_CG", "D_CG (nm^2/ps)"),
+        ("D_CG_subset", "D_CG, particle-subset errors only"),
+        ("P_CG_cons", "P_CG conservative (kJ/mol/nm^3)"),
+        ("RDF_error", "RDF error"),
+        ("VACF_error", "VACF error"),
+    ):
+        value_key = "D_CG" if name == "D_CG_subset" else name
+        values = np.array([r[value_key] for r in rows], dtype=float)
+        errors = np.array([r[f"{name}_error"] for r in rows], dtype=float)
+        if not np.all(np.isfinite(values)) or not np.all(np.isfinite(errors) & (errors > 0)):
+            print(f"{label}: not measured in every run")
+            continue
+        result = spread(values, errors)
+        print(json.dumps({"row": "spread", "quantity": name, **result}), flush=True)
+        text = ", ".join(f"{v:.4g} ± {e:.2g}" for v, e in zip(values, errors, strict=True))
+        print(
+            f"{label}: {text}; weighted mean {result['weighted_mean']:.4g}; chi2/dof = "
+            f"{result['chi2'] / result['dof']:.2f} ({result['chi2']:.2f} for {result['dof']} "
+            f"dof), worst pair {result['max_pair_sigma']:.2f} sigma: "
+            f"{'covered' if result['covered'] else 'NOT covered'}"
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description="Run the md stage of a scene for several seeds and check whether the "
@@ -196,7 +346,37 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--measure-only", action="store_true", help="measure the run folders already in --out"
     )
+    parser.add_argument(
+        "--cg-seeds",
+        type=int,
+        nargs="*",
+        help="CG mode: one CG engine run of --run-dir's model per seed (at least 3; default "
+        "1 2 3 4 5 when given without values), against --run-dir's one MD",
+    )
+    parser.add_argument(
+        "--run-dir",
+        type=Path,
+        help="CG mode: a mzdpd run folder of the scene with its md .. model stages finished "
+        "(make one with: mzdpd run SCENE --out DIR --until model)",
+    )
     args = parser.parse_args(argv)
+    if args.cg_seeds is not None:
+        seeds = args.cg_seeds or [1, 2, 3, 4, 5]
+        if len(seeds) < 3:
+            parser.error("--cg-seeds: give at least 3 seeds")
+        if args.run_dir is None or not args.run_dir.is_dir():
+            parser.error(
+                "--cg-seeds needs --run-dir, a finished mzdpd run folder of the scene (make one "
+                f"with: mzdpd run {args.scene} --out runs/{args.scene.stem} --until model)"
+            )
+        import numba
+
+        numba.set_num_threads(min(args.threads, numba.config.NUMBA_NUM_THREADS))
+        rows = cg_seed_runs(args.scene, args.run_dir, seeds, args.out)
+        report_cg_seeds(rows)
+        cmd = " ".join(["python", "benchmarks/error_bars.py", *(argv or sys.argv[1:])])
+        print(f"reproduce: nice {cmd}")
+        return 0
     if len(args.seeds) < 2:
         parser.error("--seeds: give at least 2 seeds")
     overrides = {"threads": args.threads}
