@@ -55,10 +55,32 @@ blocks), the RDF error and the VACF error against the one MD, each with its stat
 χ²/dof of the seeds about their weighted mean. The RDF and VACF errors' stated errors hold the
 MD reference's noise too, which all seeds share, so for them χ²/dof < 1 is expected.
 
-Reproduce (5 CG seeds on the quick start's run; ~1 min per seed on a loaded 2-core machine)::
+Besides χ²/dof and the worst pair, the CG mode prints scatter / rms(error), the seeds' standard
+deviation over the root-mean-square stated error: 1 when the errors describe the scatter,
+± 1/√(2(N − 1)). (Errors estimated from few blocks scatter themselves, which raises the weighted
+χ²: with ν-dof variance estimates E[χ²/dof] ≈ ν/(ν − 2), 1.7 for 6 blocks, less the Student-t
+factor's 1.23; and with N = 16 seeds, 120 pairs, a worst pair beyond 2.5 σ is expected.)
 
-    nice python benchmarks/error_bars.py configs/star_melt_small.toml \
+Reproduce (5 CG seeds on a quick-start run; ~20 s per seed of 400 ps on a loaded 2-core
+machine)::
+
+    nice mzdpd run configs/star_melt_small.toml --out runs/star_melt_small --until model
+    nice python benchmarks/error_bars.py configs/star_melt_small.toml \\
         --run-dir runs/star_melt_small --cg-seeds 1 2 3 4 5 --out benchmarks/out/cg_seeds
+
+Measured 2026-12-17 (star_melt_small, one MD: D_MD = 0.00403 ± 0.00104 nm²/ps, 3 time blocks
+of 63.9 ps; 16 CG seeds of 400 ps, 6 time blocks of 64 ps each; scatter / rms(error) ± 0.18):
+
+* D_CG = 0.00365–0.00459 nm²/ps, weighted mean 0.00393: χ²/dof = 1.50 (15 dof), scatter /
+  rms(error) = 1.15; with the particle-subset errors alone 2.35 and 1.34. Seeds 1–5 alone:
+  χ²/dof 2.18, ratio 1.69 ± 0.35 (seed 2, 0.00459 ± 0.00027, is the outlier).
+* P_CG conservative = 4.857–4.867 kJ mol⁻¹ nm⁻³: with 10 fixed blocks of 40 ps (before)
+  χ²/dof = 2.53, ratio 1.48 (the pressure's autocorrelation is 0.2 at 10 ps, 0.09 at 20 ps);
+  with the larger of that and the D time blocks' error (now) 1.77 and 1.17.
+* RDF error = 0.053–0.080 ± 0.009–0.010: χ²/dof 0.62, ratio 0.79 (the stated error holds the
+  MD reference's noise, which the seeds share).
+* VACF error = 0.079–0.095: with the MD curve's error only (before, ± 0.004) χ²/dof 1.39,
+  ratio 1.20; with the CG VACF's time-block error too (now, ± 0.005–0.006) 0.86 and 0.91.
 """
 
 from __future__ import annotations
@@ -322,12 +344,20 @@ def report_cg_seeds(rows: list[dict]) -> None:
             print(f"{label}: not measured in every run")
             continue
         result = spread(values, errors)
+        # the seeds' scatter against the typical stated error: 1 when the errors describe it,
+        # within about 1/sqrt(2 (N - 1)) (the scatter is itself estimated from N runs)
+        result["scatter_over_rms_error"] = float(
+            values.std(ddof=1) / math.sqrt(float(np.mean(errors**2)))
+        )
+        result["scatter_over_rms_error_uncertainty"] = 1.0 / math.sqrt(2.0 * (values.size - 1))
         print(json.dumps({"row": "spread", "quantity": name, **result}), flush=True)
         text = ", ".join(f"{v:.4g} ± {e:.2g}" for v, e in zip(values, errors, strict=True))
         print(
             f"{label}: {text}; weighted mean {result['weighted_mean']:.4g}; chi2/dof = "
             f"{result['chi2'] / result['dof']:.2f} ({result['chi2']:.2f} for {result['dof']} "
-            f"dof), worst pair {result['max_pair_sigma']:.2f} sigma: "
+            f"dof), worst pair {result['max_pair_sigma']:.2f} sigma, scatter / rms(error) = "
+            f"{result['scatter_over_rms_error']:.2f} ± "
+            f"{result['scatter_over_rms_error_uncertainty']:.2f}: "
             f"{'covered' if result['covered'] else 'NOT covered'}"
         )
 

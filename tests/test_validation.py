@@ -1030,3 +1030,53 @@ def test_validation_says_when_the_cg_run_is_too_short_for_D():
     }
     row = {r.key: r for r in headline(metrics)}["diffusion"]
     assert "errors: MD time blocks (3), CG particle subsets" in row.comment
+
+
+def test_cg_thermo_errors_cover_a_slowly_correlated_series():
+    """An AR(1) series of integrated correlation time ~130 samples (as the pressure of a small
+    CG box, correlated over tens of ps): 10 fixed blocks of a 1000-sample run understate the
+    scatter of the mean over independent runs; the larger of that and the time blocks' error
+    (blocks of 160 samples, Student-t) describes it."""
+    from scipy.signal import lfilter
+
+    from mzdpd.analysis import block_average
+    from mzdpd.pipeline.dpd_scene import thermo_average
+
+    rng = np.random.default_rng(3)
+    rho, n, runs = 0.985, 1000, 400
+    x = lfilter([1.0], [1.0, -rho], rng.normal(size=(runs, n + 500)), axis=1)[:, 500:]
+    t = np.arange(n) * 0.4  # ps
+    scatter = x.mean(axis=1).std(ddof=1)
+    stated = [thermo_average(s, t, 64.0) for s in x]
+    rms = math.sqrt(np.mean([s["error"] ** 2 for s in stated]))
+    rms_fixed = math.sqrt(np.mean([block_average(s)[1] ** 2 for s in x]))
+    assert 0.85 < scatter / rms < 1.2
+    assert scatter / rms_fixed > 1.25
+    assert any(s["error_method"].startswith("time blocks (6 of 64 ps") for s in stated)
+    # without time blocks (no MSD), or blocks that do not fit twice: the 10 fixed blocks
+    assert thermo_average(x[0], t, None)["error_method"] == "10 blocks"
+    assert thermo_average(x[0], t, 300.0)["error_method"] == "10 blocks"
+
+
+def test_cg_vacf_time_block_error_covers_independent_runs():
+    """Ornstein–Uhlenbeck velocities: the per-lag error of a streamed VACF from its time blocks
+    matches the scatter of the VACF over independent runs."""
+    from mzdpd.pipeline.dpd_scene import vacf_time_block_error
+
+    n, n_frames, dt, gamma = 20, 3000, 0.05, 2.0
+    decay = math.exp(-gamma * dt)
+    curves, errors = [], []
+    for seed in range(10):
+        rng = np.random.default_rng(300 + seed)
+        vacf = VelocityAutocorrelation(n, 40, dt)
+        v = rng.normal(size=(n, 3))
+        for _ in range(n_frames):
+            vacf.accumulate(v)
+            v = decay * v + math.sqrt(1 - decay**2) * rng.normal(size=(n, 3))
+        res = vacf.result()
+        curves.append(res.vacf)
+        errors.append(vacf_time_block_error(res))
+    scatter = np.std(curves, axis=0, ddof=1)
+    rms = np.sqrt(np.mean(np.square(errors), axis=0))
+    ratio = scatter[:20].mean() / rms[:20].mean()
+    assert 0.7 < ratio < 1.3

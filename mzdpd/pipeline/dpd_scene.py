@@ -34,9 +34,11 @@ from mzdpd.analysis import (
     RDFSampler,
     VelocityAutocorrelation,
     block_average,
+    block_error,
     diffusion_coefficient,
     diffusion_with_time_blocks,
     green_kubo_diffusion,
+    student_t_factor,
 )
 from mzdpd.dpd.engine import DPDEngine, RunResult, State
 from mzdpd.io.atomic import (
@@ -332,6 +334,27 @@ def diffusion_summary(msd) -> dict[str, Any]:
     }
 
 
+def thermo_average(series: np.ndarray, times: np.ndarray, block_ps: float | None) -> dict:
+    """{"mean", "error", "error_method"} of a thermo series (samples at ``times``, ps): the error
+    the larger of the 10-fixed-block error (:func:`~mzdpd.analysis.block_average`) and, given
+    ``block_ps``, the scatter of the means of contiguous blocks of ``block_ps`` (at least 2)
+    with the Student-t factor of their number, the time blocks of D_CG."""
+    mean, err = block_average(series)
+    method = "10 blocks"
+    x = np.asarray(series, dtype=np.float64)
+    if block_ps and x.size >= 2 and np.size(times) == x.size:
+        spacing = float(times[1] - times[0]) if x.size > 1 else math.nan
+        per_block = round(block_ps / spacing) if spacing > 0 else 0
+        n_blocks = x.size // per_block if per_block >= 1 else 0
+        if n_blocks >= 2:
+            means = x[: n_blocks * per_block].reshape(n_blocks, per_block).mean(axis=1)
+            t_err = float(means.std(ddof=1) / math.sqrt(n_blocks)) * student_t_factor(n_blocks)
+            if not math.isfinite(err) or t_err > err:
+                err = t_err
+                method = f"time blocks ({n_blocks} of {per_block * spacing:.3g} ps, Student-t)"
+    return {"mean": mean, "error": err, "error_method": method}
+
+
 def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
     th = production.thermo
     # drop the first record (the start of production): it is not a sample of the step average
@@ -340,6 +363,13 @@ def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
     out["dt"] = engine.dt
     out["n_particles"] = int(production.state.n_particles)
     out["steps"] = int(production.steps)
+    # the time blocks of the MSD (twice the D fit's largest lag) also bound the thermo errors:
+    # the pressure of a small CG box stays correlated over tens of ps, beyond 10 fixed blocks
+    # of a 400 ps run (benchmarks/error_bars.py --cg-seeds)
+    block_ps = None
+    if msd is not None and msd.n_frames:
+        block_ps = msd.time_block_frames * msd.sample_dt
+    times = np.asarray(th.time)[samples]
     for name in (
         "kT_kinetic",
         "kT_configurational",
@@ -347,8 +377,7 @@ def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
         "pressure_conservative",
         "potential_energy",
     ):
-        mean, err = block_average(getattr(th, name)[samples])
-        out[name] = {"mean": mean, "error": err}
+        out[name] = thermo_average(getattr(th, name)[samples], times, block_ps)
     out["kT_target"] = engine.kT
     out["momentum_max_abs"] = float(np.abs(th.momentum).max())
     if msd is not None and msd.n_frames >= 4:
@@ -417,6 +446,23 @@ def _write_observables(path: Path, production: RunResult, rdf, msd, vacf, proven
             g.create_dataset("lag_time", data=res.lag_time).attrs["unit"] = "ps"
             g.create_dataset("vacf", data=res.vacf).attrs["unit"] = "nm2 ps-2"
             g.create_dataset("block_samples", data=res.block_samples)
+            error = vacf_time_block_error(res)
+            if error is not None:  # the CG side of the VACF error's uncertainty
+                ds = g.create_dataset("vacf_error", data=error)
+                ds.attrs["unit"] = "nm2 ps-2"
+                ds.attrs["method"] = "time blocks, Student-t"
+
+
+def vacf_time_block_error(vacf) -> np.ndarray | None:
+    """Standard error per lag of a streamed VACF (nm²/ps²) from its complete time blocks,
+    std/√n times the Student-t factor of n (the error of D_CG's kind); None with fewer than 2."""
+    origins = np.asarray(vacf.time_block_n_origins)
+    complete = origins[:, 0] >= vacf.time_block_frames
+    n = int(complete.sum())
+    if n < 2:
+        return None
+    blocks = np.asarray(vacf.time_block_vacf)[complete]
+    return block_error(blocks) * student_t_factor(n)
 
 
 def _sha256(path: Path) -> str:

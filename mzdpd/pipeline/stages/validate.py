@@ -78,6 +78,8 @@ def _cg_observables(folder) -> dict[str, Any]:
         ):
             if group in f:
                 out[group] = {n: f[group][n][()] for n in names}
+        if "vacf" in f and "vacf_error" in f["vacf"]:  # the CG VACF's time-block error
+            out["vacf"]["vacf_error"] = f["vacf"]["vacf_error"][()]
     out["summary"] = json.loads((folder / "summary.json").read_text())
     return out
 
@@ -477,6 +479,7 @@ def _measure(cg, md, target, r_cut, p_md, notes: list[str] | None = None) -> dic
             cg["vacf"]["vacf"][0] if cg["vacf"]["vacf"].ndim > 1 else cg["vacf"]["vacf"],
             _curve(md["vacf"], "vacf"),
             t_cg=cg["vacf"]["lag_time"],
+            c_cg_err=cg["vacf"].get("vacf_error"),
             c_md_err=subset_error(md["vacf"].subset_vacf, md["vacf"].subset_size),
         )
     # the model's pressure is the conservative virial's (:func:`_conservative_pressure`)
