@@ -252,6 +252,7 @@ class _RunContext:
 
 def cg_seed_runs(scene_path: Path, run_dir: Path, seeds: list[int], out: Path) -> list[dict]:
     """One CG run of ``run_dir``'s model per seed, measured against its one MD."""
+    from mzdpd.analysis import multiple_tau_lags
     from mzdpd.config import load_scene
     from mzdpd.model import CGModel
     from mzdpd.pipeline.dpd_scene import run_cg
@@ -272,7 +273,9 @@ def cg_seed_runs(scene_path: Path, run_dir: Path, seeds: list[int], out: Path) -
     sp = state_point(context)
     dpd = cg_settings(context)
     obs = dpd.observables
-    md_lag_ps = (obs.correlation_lags - 1) * obs.correlation_interval * dpd.dt
+    # the longest lag of the CG MSD (its multiple-tau grid), as the validate stage takes it
+    lags, _ = multiple_tau_lags(obs.correlation_lags, obs.correlation_linear_lags)
+    md_lag_ps = float(lags[-1]) * obs.correlation_interval * dpd.dt
     md = md_dynamics(context, skipped_frames(context), max_lag_ps=md_lag_ps)
     target = load_rdf(context.input("rdf") / RDF_FILE)
     p_md = sp.get("pressure") or {"mean": math.nan, "error": math.nan}

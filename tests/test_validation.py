@@ -1030,6 +1030,16 @@ def test_validation_says_when_the_cg_run_is_too_short_for_D():
     }
     row = {r.key: r for r in headline(metrics)}["diffusion"]
     assert "errors: MD time blocks (3), CG particle subsets" in row.comment
+    # the report stage's flattened metrics carry the methods beside the values
+    flat = {
+        "diffusion_md": 0.0035,
+        "diffusion_cg": 0.0034,
+        "diffusion_md_error_method": "time blocks (3)",
+        "diffusion_cg_error_method": "time blocks (6)",
+        "diffusion_rel_error": 0.03,
+    }
+    row = {r.key: r for r in headline(flat)}["diffusion"]
+    assert "errors: MD time blocks (3), CG time blocks (6)" in row.comment
 
 
 def test_cg_thermo_errors_cover_a_slowly_correlated_series():

@@ -111,6 +111,8 @@ METRIC_DESCRIPTIONS = {
     "diffusion_md": "self-diffusion coefficient, MD (mapped beads)",
     "diffusion_cg": "self-diffusion coefficient, CG model",
     "diffusion_rel_error": "|D_CG / D_MD − 1|",
+    "diffusion_md_error_method": "error of D_MD: the larger of time blocks and particle subsets",
+    "diffusion_cg_error_method": "error of D_CG: the larger of time blocks and particle subsets",
     "vacf_error": "∫|Ĉ_CG − Ĉ_MD| dt / ∫|Ĉ_MD| dt over the first correlation times",
     "vacf_noise_floor": "VACF error expected from the MD VACF's noise alone",
     "vacf_decay_time_md": "first lag where Ĉ_MD < 1/e",

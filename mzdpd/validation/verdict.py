@@ -229,12 +229,15 @@ def _cost_per_ps(metrics: Mapping[str, Any], side: str) -> float:
 
 def _diffusion_error_methods(metrics: Mapping[str, Any]) -> list[str]:
     """["errors: MD <method>, CG <method>"] from the D metrics' ``error_method`` (time blocks
-    or particle subsets), [] when neither says."""
+    or particle subsets; in ``diffusion_<side>`` or, flattened, ``diffusion_<side>_error_method``),
+    [] when neither says."""
     methods = []
     for side in ("md", "cg"):
         entry = metrics.get(f"diffusion_{side}")
-        if isinstance(entry, Mapping) and isinstance(entry.get("error_method"), str):
-            methods.append(f"{side.upper()} {entry['error_method']}")
+        method = entry.get("error_method") if isinstance(entry, Mapping) else None
+        method = method or metrics.get(f"diffusion_{side}_error_method")
+        if isinstance(method, str) and method:
+            methods.append(f"{side.upper()} {method}")
     return [f"errors: {', '.join(methods)}"] if methods else []
 
 

@@ -278,6 +278,10 @@ def write(
     flat["uncertainties"] = {
         k: v.get("error") for k, v in metrics.items() if isinstance(v, dict) and "error" in v
     }
+    for side in ("md", "cg"):  # which error each D has (time blocks or particle subsets)
+        entry = metrics.get(f"diffusion_{side}")
+        if isinstance(entry, dict) and entry.get("error_method"):
+            flat[f"diffusion_{side}_error_method"] = entry["error_method"]
     tables: list[ReportTable] = []
     if flat["variants"]:
         tables.append(
