@@ -489,6 +489,22 @@ def test_time_blocks_add_up_to_the_run_and_are_the_origins_in_each_block():
         MeanSquaredDisplacement(n, n_lags, dt, n_time_blocks=3)
 
 
+def test_push_arguments_let_a_caller_push_frames_itself():
+    """A compiled loop that calls the push kernel on the correlator's state arrays
+    (push_arguments) gets the curves of accumulate(), bit for bit, time blocks included."""
+    from mzdpd.kernels.correlators import multiple_tau_push_serial
+
+    x = _random_walk(12, 300, 23)
+    by_method, by_kernel = (MeanSquaredDisplacement(12, 50, 0.1, n_time_blocks=4) for _ in "ab")
+    for f in x:
+        by_method.accumulate(f)
+        assert multiple_tau_push_serial(f, True, *by_kernel.push_arguments())
+    a, b = by_method.result(), by_kernel.result()
+    assert by_kernel.n_frames == 300 and by_kernel.time_block_frames == a.time_block_frames
+    for name in ("msd", "subset_msd", "time_block_msd", "time_block_n_origins"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
 def test_time_block_error_of_d_covers_independent_runs():
     """Random walkers that share a common random displacement (a collective motion, as the
     centre-of-mass wander of a small periodic box): the particle subsets see only the walkers'

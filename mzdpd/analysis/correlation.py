@@ -296,12 +296,11 @@ class _MultipleTauCorrelator:
         self._time_block_frames = np.array([self._initial_block_frames], dtype=np.int64)
         self._sums = np.zeros((self.n_time_blocks, self._lags.size, self._n_groups))
         self._n_origins = np.zeros((self.n_time_blocks, self._lags.size), dtype=np.int64)
-        self._n_frames = 0
 
     @property
     def n_frames(self) -> int:
-        """Number of frames accumulated so far."""
-        return self._n_frames
+        """Number of frames accumulated so far (the kernel's count, however they were pushed)."""
+        return int(self._counts[0])
 
     @property
     def lags(self) -> np.ndarray:
@@ -333,23 +332,18 @@ class _MultipleTauCorrelator:
         self._sums[:] = 0.0
         self._n_origins[:] = 0
         self._time_block_frames[0] = self._initial_block_frames
-        self._n_frames = 0
 
     @property
     def time_block_frames(self) -> int:
         """Frames per time block now (the initial length, doubled at each pairwise merge)."""
         return int(self._time_block_frames[0])
 
-    def accumulate(self, values: np.ndarray) -> None:
-        """Add the next frame, ``sample_dt`` after the previous one: (N, 3) array."""
-        values = np.ascontiguousarray(values, dtype=np.float64)
-        if values.shape != (self.n_particles, 3):
-            raise ValueError(f"expected shape ({self.n_particles}, 3), got {values.shape}")
-        parallel = self.n_particles >= PARALLEL_FROM_PARTICLES and numba.get_num_threads() > 1
-        push = multiple_tau_push_parallel if parallel else multiple_tau_push_serial
-        finite = push(
-            values,
-            self._squared,
+    def push_arguments(self) -> tuple[np.ndarray, ...]:
+        """The state arrays, in the order the push kernel
+        (:func:`mzdpd.kernels.correlators.multiple_tau_push_serial`) takes them after
+        ``(frame, squared)``: what a compiled loop that pushes the frames itself passes (the
+        kernel updates them in place, :attr:`n_frames` included)."""
+        return (
             self._ring0,
             self._rings,
             self._block_var,
@@ -365,14 +359,22 @@ class _MultipleTauCorrelator:
             self._n_origins,
             self._time_block_frames,
         )
+
+    def accumulate(self, values: np.ndarray) -> None:
+        """Add the next frame, ``sample_dt`` after the previous one: (N, 3) array."""
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        if values.shape != (self.n_particles, 3):
+            raise ValueError(f"expected shape ({self.n_particles}, 3), got {values.shape}")
+        parallel = self.n_particles >= PARALLEL_FROM_PARTICLES and numba.get_num_threads() > 1
+        push = multiple_tau_push_parallel if parallel else multiple_tau_push_serial
+        finite = push(values, self._squared, *self.push_arguments())
         if not finite:
-            raise ValueError(f"frame {self._n_frames} contains NaN or inf")
-        self._n_frames += 1
+            raise ValueError(f"frame {self.n_frames} contains NaN or inf")
 
     def _curves(self) -> tuple:
         """lag_time, overall, by type, by subset, n_origins, block_samples over the lags that
         have data, and the time blocks' curves (:class:`_TimeBlocks`)."""
-        if self._n_frames == 0:
+        if self.n_frames == 0:
             raise ValueError("no frames accumulated: call accumulate() first")
         total_origins = self._n_origins.sum(axis=0)
         have = total_origins > 0  # a prefix: a longer lag needs more frames
