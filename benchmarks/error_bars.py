@@ -68,8 +68,8 @@ machine)::
     nice python benchmarks/error_bars.py configs/star_melt_small.toml \\
         --run-dir runs/star_melt_small --cg-seeds 1 2 3 4 5 --out benchmarks/out/cg_seeds
 
-Measured 2026-12-17 (star_melt_small, one MD: D_MD = 0.00403 ± 0.00104 nm²/ps, 3 time blocks
-of 63.9 ps; 16 CG seeds of 400 ps, 6 time blocks of 64 ps each; scatter / rms(error) ± 0.18):
+Measured 2026-12-17 (star_melt_small, one MD: D_MD = 0.00405 ± 0.00104 nm²/ps, 3 time blocks
+of 61.5 ps; 16 CG seeds of 400 ps, 6 time blocks of 64 ps each; scatter / rms(error) ± 0.18):
 
 * D_CG = 0.00365–0.00459 nm²/ps, weighted mean 0.00393: χ²/dof = 1.50 (15 dof), scatter /
   rms(error) = 1.15; with the particle-subset errors alone 2.35 and 1.34. Seeds 1–5 alone:
