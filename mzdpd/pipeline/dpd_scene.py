@@ -34,8 +34,11 @@ from mzdpd.analysis import (
     RDFSampler,
     VelocityAutocorrelation,
     block_average,
+    block_error,
     diffusion_coefficient,
+    diffusion_with_time_blocks,
     green_kubo_diffusion,
+    student_t_factor,
 )
 from mzdpd.dpd.engine import DPDEngine, RunResult, State
 from mzdpd.io.atomic import (
@@ -309,6 +312,49 @@ def plain_stepping_cost(
         return None
 
 
+def diffusion_summary(msd) -> dict[str, Any]:
+    """``summary.diffusion_msd`` of an :class:`~mzdpd.analysis.MSDResult`: the Einstein D over
+    20–80 % of the lags, its error the larger of the time-block (the correlator's blocks,
+    Student-t) and the particle-subset errors, as the validation states D_MD's
+    (``error_method`` says which), both errors and the blocks' D."""
+    fit, blocks = diffusion_with_time_blocks(msd)
+    subsets = diffusion_coefficient(msd)
+    return {
+        "D": fit.D,
+        "error": fit.D_error,
+        "error_method": fit.error_method,
+        "fit_range_ps": list(fit.fit_range),
+        "subset_error": subsets.D_error,
+        "time_blocks": {
+            "n_blocks": blocks.n_blocks,
+            "block_ps": blocks.block_ps,
+            "D": blocks.D_blocks.tolist(),
+            "error": blocks.error,
+        },
+    }
+
+
+def thermo_average(series: np.ndarray, times: np.ndarray, block_ps: float | None) -> dict:
+    """{"mean", "error", "error_method"} of a thermo series (samples at ``times``, ps): the error
+    the larger of the 10-fixed-block error (:func:`~mzdpd.analysis.block_average`) and, given
+    ``block_ps``, the scatter of the means of contiguous blocks of ``block_ps`` (at least 2)
+    with the Student-t factor of their number, the time blocks of D_CG."""
+    mean, err = block_average(series)
+    method = "10 blocks"
+    x = np.asarray(series, dtype=np.float64)
+    if block_ps and x.size >= 2 and np.size(times) == x.size:
+        spacing = float(times[1] - times[0]) if x.size > 1 else math.nan
+        per_block = round(block_ps / spacing) if spacing > 0 else 0
+        n_blocks = x.size // per_block if per_block >= 1 else 0
+        if n_blocks >= 2:
+            means = x[: n_blocks * per_block].reshape(n_blocks, per_block).mean(axis=1)
+            t_err = float(means.std(ddof=1) / math.sqrt(n_blocks)) * student_t_factor(n_blocks)
+            if not math.isfinite(err) or t_err > err:
+                err = t_err
+                method = f"time blocks ({n_blocks} of {per_block * spacing:.3g} ps, Student-t)"
+    return {"mean": mean, "error": err, "error_method": method}
+
+
 def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
     th = production.thermo
     # drop the first record (the start of production): it is not a sample of the step average
@@ -317,6 +363,13 @@ def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
     out["dt"] = engine.dt
     out["n_particles"] = int(production.state.n_particles)
     out["steps"] = int(production.steps)
+    # the time blocks of the MSD (twice the D fit's largest lag) also bound the thermo errors:
+    # the pressure of a small CG box stays correlated over tens of ps, beyond 10 fixed blocks
+    # of a 400 ps run (benchmarks/error_bars.py --cg-seeds)
+    block_ps = None
+    if msd is not None and msd.n_frames:
+        block_ps = msd.time_block_frames * msd.sample_dt
+    times = np.asarray(th.time)[samples]
     for name in (
         "kT_kinetic",
         "kT_configurational",
@@ -324,13 +377,11 @@ def _summary(name, engine, production, rdf, msd, vacf, wall) -> dict[str, Any]:
         "pressure_conservative",
         "potential_energy",
     ):
-        mean, err = block_average(getattr(th, name)[samples])
-        out[name] = {"mean": mean, "error": err}
+        out[name] = thermo_average(getattr(th, name)[samples], times, block_ps)
     out["kT_target"] = engine.kT
     out["momentum_max_abs"] = float(np.abs(th.momentum).max())
     if msd is not None and msd.n_frames >= 4:
-        d = diffusion_coefficient(msd.result())
-        out["diffusion_msd"] = {"D": d.D, "error": d.D_error, "fit_range_ps": list(d.fit_range)}
+        out["diffusion_msd"] = diffusion_summary(msd.result())
     if vacf is not None and vacf.n_frames >= 2:
         d = green_kubo_diffusion(vacf.result())
         out["diffusion_green_kubo"] = {"D": d.D, "error": d.D_error}
@@ -384,12 +435,34 @@ def _write_observables(path: Path, production: RunResult, rdf, msd, vacf, proven
             g.create_dataset("lag_time", data=res.lag_time).attrs["unit"] = "ps"
             g.create_dataset("msd", data=res.msd).attrs["unit"] = "nm2"
             g.create_dataset("block_samples", data=res.block_samples)
+            # the MSD of each contiguous time block (origins in it), the error of D_CG
+            blocks = g.create_dataset("time_block_msd", data=res.time_block_msd)
+            blocks.attrs["unit"] = "nm2"
+            blocks.attrs["block_frames"] = res.time_block_frames
+            g.create_dataset("time_block_n_origins", data=res.time_block_n_origins)
         if vacf is not None and vacf.n_frames:
             res = vacf.result()
             g = f.create_group("vacf")
             g.create_dataset("lag_time", data=res.lag_time).attrs["unit"] = "ps"
             g.create_dataset("vacf", data=res.vacf).attrs["unit"] = "nm2 ps-2"
             g.create_dataset("block_samples", data=res.block_samples)
+            error = vacf_time_block_error(res)
+            if error is not None:  # the CG side of the VACF error's uncertainty
+                ds = g.create_dataset("vacf_error", data=error)
+                ds.attrs["unit"] = "nm2 ps-2"
+                ds.attrs["method"] = "time blocks, Student-t"
+
+
+def vacf_time_block_error(vacf) -> np.ndarray | None:
+    """Standard error per lag of a streamed VACF (nm²/ps²) from its complete time blocks,
+    std/√n times the Student-t factor of n (the error of D_CG's kind); None with fewer than 2."""
+    origins = np.asarray(vacf.time_block_n_origins)
+    complete = origins[:, 0] >= vacf.time_block_frames
+    n = int(complete.sum())
+    if n < 2:
+        return None
+    blocks = np.asarray(vacf.time_block_vacf)[complete]
+    return block_error(blocks) * student_t_factor(n)
 
 
 def _sha256(path: Path) -> str:
@@ -421,7 +494,10 @@ def format_summary(summary: dict[str, Any]) -> str:
         lines.append(f"  pressure (conserv.) {pm(summary['pressure_conservative'], 3)} kJ/mol/nm^3")
     if "diffusion_msd" in summary:
         d = summary["diffusion_msd"]
-        lines.append(f"  D (MSD)             {d['D']:.4g} ± {d['error']:.2g} nm^2/ps")
+        lines.append(
+            f"  D (MSD)             {d['D']:.4g} ± {d['error']:.2g} nm^2/ps "
+            f"({d.get('error_method', 'particle subsets')})"
+        )
     if "diffusion_green_kubo" in summary:
         d = summary["diffusion_green_kubo"]
         lines.append(f"  D (Green-Kubo)      {d['D']:.4g} nm^2/ps")

@@ -227,6 +227,20 @@ def _cost_per_ps(metrics: Mapping[str, Any], side: str) -> float:
     return float(v) if _finite(v) else math.nan
 
 
+def _diffusion_error_methods(metrics: Mapping[str, Any]) -> list[str]:
+    """["errors: MD <method>, CG <method>"] from the D metrics' ``error_method`` (time blocks
+    or particle subsets; in ``diffusion_<side>`` or, flattened, ``diffusion_<side>_error_method``),
+    [] when neither says."""
+    methods = []
+    for side in ("md", "cg"):
+        entry = metrics.get(f"diffusion_{side}")
+        method = entry.get("error_method") if isinstance(entry, Mapping) else None
+        method = method or metrics.get(f"diffusion_{side}_error_method")
+        if isinstance(method, str) and method:
+            methods.append(f"{side.upper()} {method}")
+    return [f"errors: {', '.join(methods)}"] if methods else []
+
+
 def headline(
     metrics: Mapping[str, Any], tolerance: Mapping[str, Any] | None = None
 ) -> list[HeadlineRow]:
@@ -269,10 +283,13 @@ def headline(
             "diffusion_rel_error",
             tol,
             _relative_error(metrics, "diffusion_md"),
-            (
-                f"MSD of {' and '.join(not_diffusive)} not diffusive over the fit window"
-                if not_diffusive
-                else ""
+            "; ".join(
+                (
+                    [f"MSD of {' and '.join(not_diffusive)} not diffusive over the fit window"]
+                    if not_diffusive
+                    else []
+                )
+                + _diffusion_error_methods(metrics)
             ),
         )
     )
