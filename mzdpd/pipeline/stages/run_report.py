@@ -245,6 +245,8 @@ def dpd_run_report(
         how = "Einstein fit of the MSD"
         if window:
             how += f" over {window[0]:g}–{window[1]:g} ps"
+        if msd.get("error_method"):
+            how += f"; σ: {msd['error_method']}"
         quantities.append(RunQuantity("D (MSD)", msd["D"], "nm²/ps", msd.get("error"), how=how))
     gk = summary.get("diffusion_green_kubo") or {}
     if gk.get("D") is not None:
