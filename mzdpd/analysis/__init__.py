@@ -12,6 +12,9 @@
   :func:`summed_autocorrelation`;
 * :mod:`mzdpd.analysis.diffusion` — diffusion coefficients from the MSD (Einstein) and the VACF
   (Green–Kubo);
+* :mod:`mzdpd.analysis.compressibility` — the static structure factor S(q) on a box's
+  wavevectors and the isothermal compressibility κ_T = S(q → 0)/(ρ k_BT) of a one-component
+  fluid (:class:`StructureFactor`, :func:`isothermal_compressibility`);
 * :mod:`mzdpd.analysis.samplers` — engine samplers feeding the live state to the accumulators
   (:class:`RDFSampler`, :class:`CorrelationSampler`).
 
@@ -20,6 +23,13 @@ live in :mod:`mzdpd.kernels`. The comparison of CG against MD (error metrics) is
 :mod:`mzdpd.validation`.
 """
 
+from mzdpd.analysis.compressibility import (
+    CompressibilityResult,
+    StructureFactor,
+    StructureFactorResult,
+    box_wavevectors,
+    isothermal_compressibility,
+)
 from mzdpd.analysis.correlation import (
     MeanSquaredDisplacement,
     MSDResult,
@@ -52,6 +62,7 @@ from mzdpd.analysis.statistics import (
 
 __all__ = [
     "BlockingResult",
+    "CompressibilityResult",
     "ContiguousBlocks",
     "CorrelationSampler",
     "DiffusionBlocks",
@@ -61,16 +72,20 @@ __all__ = [
     "RDFResult",
     "RDFSampler",
     "RadialDistribution",
+    "StructureFactor",
+    "StructureFactorResult",
     "VACFResult",
     "VelocityAutocorrelation",
     "block_average",
     "block_error",
     "blocking_average",
+    "box_wavevectors",
     "diffusion_coefficient",
     "diffusion_from_msd",
     "diffusion_time_blocks",
     "einstein_fit_mask",
     "green_kubo_diffusion",
+    "isothermal_compressibility",
     "msd_vacf_from_trajectory",
     "multiple_tau_lags",
     "student_t_factor",
