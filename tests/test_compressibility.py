@@ -131,3 +131,55 @@ def test_dpd_fluid_compressibility_matches_the_pressure_equation_of_state():
     assert kappa.kappa_T == pytest.approx(kappa.S0 / rho)  # κ_T = S₀/(ρ k_BT), k_BT = 1
     # S rises with q: the finite-box value at q_min lies above the extrapolation
     assert kappa.S_q_min > S0 + 2.0 * kappa.S_q_min_error
+
+
+def test_the_verdict_row_of_the_compressibility_warns_but_never_fails(tmp_path):
+    """κ_CG within the tolerance passes; far off (many σ) it warns, never fails, since no
+    pressure route fits κ_T; the row is there only when the validation measured κ_T, and the
+    report shows it with its values."""
+    import json
+
+    from mzdpd.validation.report import write_report
+    from mzdpd.validation.verdict import headline
+
+    base = {"pressure_md": {"value": 4.9, "error": 0.02}, "speedup": 16.5}
+    assert "compressibility" not in {r.key for r in headline(base)}
+    close = {
+        **base,
+        "compressibility_md": {"value": 0.32, "error": 0.04},
+        "compressibility_cg": {"value": 0.34, "error": 0.03},
+        "compressibility_rel_error": {"value": 0.0625, "error": 0.16},
+        "compressibility": {"compared": "kappa_T (q -> 0)"},
+    }
+    row = {r.key: r for r in headline(close)}["compressibility"]
+    assert row.status == "pass" and row.comment == "kappa_T (q -> 0)"
+    assert math.isclose(row.noise_floor, 0.04 / 0.32)
+    far = {
+        **close,
+        "compressibility_cg": {"value": 0.72, "error": 0.02},
+        "compressibility_rel_error": {"value": 1.25, "error": 0.1},
+    }
+    row = {r.key: r for r in headline(far)}["compressibility"]
+    assert row.status == "warn" and "never fails" in row.comment
+    # a tighter tolerance of [validate.tolerances] turns the close pair into a warning
+    tight = {r.key: r for r in headline(close, {"compressibility_rel_error": 0.01})}
+    assert tight["compressibility"].status == "warn"
+
+    metrics = {
+        **far,
+        "rdf_error": None,
+        "pressure_cg": None,
+        "diffusion_md": None,
+        "diffusion_cg": None,
+        "diffusion_rel_error": None,
+        "vacf_error": None,
+        "timescale_separation": None,
+        "error_vs_runtime": {},
+    }
+    files = write_report(tmp_path, "t", metrics)
+    page = files.html.read_text()
+    assert "κ_T (nm³ mol kJ⁻¹)" in page and "0.720 ± 0.020" in page
+    summary = json.loads(files.metrics.read_text())
+    verdict = {r["key"]: r["status"] for r in summary["verdict"]}
+    assert verdict["compressibility"] == "warn"
+    assert summary["units"]["compressibility_md"] == "nm3 mol kJ-1"

@@ -1299,6 +1299,12 @@ class ToleranceTable(_Table):
     pressure_rel_error: Real = Field(
         0.05, gt=0, description="tolerance of |P_CG/P_MD − 1|, the virial pressure"
     )
+    compressibility_rel_error: Real = Field(
+        0.2,
+        gt=0,
+        description="tolerance of |κ_CG/κ_MD − 1|, the isothermal compressibility (a larger "
+        "error only warns: the pressure routes fit P, not κ_T)",
+    )
     speedup_min: Real = Field(
         10.0, gt=0, description="the smallest speed-up (MD CPU s/ps over CG CPU s/ps) that passes"
     )

@@ -83,6 +83,9 @@ METRIC_UNITS = {
     "pressure_cg": "kJ mol-1 nm-3",
     "pressure_cg_conservative": "kJ mol-1 nm-3",
     "pressure_rel_error": "",
+    "compressibility_md": "nm3 mol kJ-1",
+    "compressibility_cg": "nm3 mol kJ-1",
+    "compressibility_rel_error": "",
     "diffusion_md": "nm2 ps-1",
     "diffusion_cg": "nm2 ps-1",
     "diffusion_rel_error": "",
@@ -108,6 +111,9 @@ METRIC_DESCRIPTIONS = {
     "pressure_cg": "virial pressure of the CG model (all pair forces)",
     "pressure_cg_conservative": "virial pressure of the CG model, conservative forces only",
     "pressure_rel_error": "|P_CG / P_MD − 1|",
+    "compressibility_md": "isothermal compressibility κ_T = S(q→0)/(ρ k_BT) of the MD beads",
+    "compressibility_cg": "isothermal compressibility κ_T = S(q→0)/(ρ k_BT) of the CG model",
+    "compressibility_rel_error": "|κ_CG / κ_MD − 1|",
     "diffusion_md": "self-diffusion coefficient, MD (mapped beads)",
     "diffusion_cg": "self-diffusion coefficient, CG model",
     "diffusion_rel_error": "|D_CG / D_MD − 1|",
@@ -564,7 +570,8 @@ _RULE = (
     "pass: error ≤ tolerance; warn: error ≤ {warn_factor:g} × tolerance, or within "
     "{n_sigma:g} σ of it (this run cannot tell); fail: otherwise. The MD noise floor is the "
     "error a perfect model would show from the MD reference's own noise; where it reaches the "
-    "tolerance, the MD is too short to test that quantity. Tolerances: [validate.tolerances]."
+    "tolerance, the MD is too short to test that quantity. κ_T warns instead of failing (no "
+    "pressure route fits it). Tolerances: [validate.tolerances]."
 )
 
 

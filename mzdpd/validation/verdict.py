@@ -3,8 +3,9 @@ reference, with its error, uncertainty, the MD noise floor and pass / warn / fai
 
 :func:`headline` reads the metrics (as the validate stage writes them: a number, or a mapping
 with ``value`` and ``error``; errors also from ``metrics["uncertainties"]``) and gives one
-:class:`HeadlineRow` per quantity: g(r), D, VACF, pressure and speed-up. Absent or unknown keys
-give a row marked ``"n/a"``, never an exception.
+:class:`HeadlineRow` per quantity: g(r), D, VACF, pressure, compressibility (when the metrics
+have ``compressibility_md``) and speed-up. Absent or unknown keys give a row marked ``"n/a"``,
+never an exception.
 
 The rule (:func:`classify`), with the tolerances of ``[validate.tolerances]``
 (:class:`~mzdpd.config.schema.ToleranceTable`): an error ε ± σ against its tolerance τ
@@ -17,7 +18,8 @@ The rule (:func:`classify`), with the tolerances of ``[validate.tolerances]``
 Where the MD noise floor (the error a perfect model would show, from the MD reference's own
 noise) reaches the tolerance, the MD is too short to test the quantity at that tolerance: the
 row says so, and a failure no larger than warn_factor × the floor is only a warning. The speed-up
-passes at or above ``speedup_min``, warns between 1 and it, and fails below 1. A D that would
+passes at or above ``speedup_min``, warns between 1 and it, and fails below 1. The
+compressibility κ_T never fails, it warns: the pressure routes fit P, not κ_T. A D that would
 pass is a warning when either MSD is not diffusive over its fit window (local exponent off 1 by
 more than the validation's tolerance): the agreement is of apparent, window-dependent values.
 """
@@ -230,7 +232,8 @@ def _cost_per_ps(metrics: Mapping[str, Any], side: str) -> float:
 def headline(
     metrics: Mapping[str, Any], tolerance: Mapping[str, Any] | None = None
 ) -> list[HeadlineRow]:
-    """The verdict's rows: g(r), D, VACF, pressure and speed-up (see the module doc)."""
+    """The verdict's rows: g(r), D, VACF, pressure, compressibility and speed-up (see the
+    module doc)."""
     tol = merge_tolerances(tolerance)
     rows = []
     rows.append(
@@ -337,6 +340,8 @@ def headline(
             which,
         )
     )
+    if "compressibility_md" in metrics:  # validations from before the estimator have no row
+        rows.append(_compressibility_row(metrics, tol))
     s, s_err = value_error(metrics, "speedup")
     if not _finite(s):
         status = "n/a"
@@ -366,3 +371,37 @@ def headline(
         )
     )
     return rows
+
+
+def _compressibility_row(metrics: Mapping[str, Any], tol: Mapping[str, float]) -> HeadlineRow:
+    """κ_T of the CG model against the MD's: classified as the others, but a failure is only a
+    warning, since no pressure route fits κ_T (the volume term fixes P, and adds no curvature)."""
+    k_md, k_md_err = value_error(metrics, "compressibility_md")
+    k_cg, k_cg_err = value_error(metrics, "compressibility_cg")
+    detail = _sub(metrics, "compressibility")
+    comment = str(detail.get("compared", ""))
+    row = _row(
+        "compressibility",
+        "κ_T",
+        "nm³ mol kJ⁻¹",
+        pm(k_md, k_md_err),
+        pm(k_cg, k_cg_err),
+        "|κ_CG/κ_MD − 1|",
+        metrics,
+        "compressibility_rel_error",
+        "compressibility_rel_error",
+        tol,
+        _relative_error(metrics, "compressibility_md"),
+        comment,
+    )
+    if row.status == "fail":
+        row = replace(
+            row,
+            status="warn",
+            comment="; ".join(
+                c
+                for c in (row.comment, "warns, never fails: the pressure route fixes P, not κ_T")
+                if c
+            ),
+        )
+    return row

@@ -135,8 +135,7 @@ def _conservative_pressure(summary: dict[str, Any], p_md: dict[str, Any], notes:
 def _pressure_route(context, notes: list[str]) -> dict[str, Any]:
     """The model's pressure correction (``[estimate.pressure]``, the model stage's record):
     ``value`` the route, with its correction (ramp amplitude A in kJ/mol, or the volume term
-    Π₀ = −dU₀/dV in kJ mol⁻¹ nm⁻³). The compressibility is not compared: a Kirkwood–Buff
-    integral of the RDFs of a box of a few dozen beads is dominated by its finite size."""
+    Π₀ = −dU₀/dV in kJ mol⁻¹ nm⁻³). The compressibility is :func:`compressibility_metrics`'s."""
     record = context.input_summary("model").get("pressure_correction")
     if record is None:
         return {"value": "none"}
@@ -145,7 +144,7 @@ def _pressure_route(context, notes: list[str]) -> dict[str, Any]:
         notes.append(
             f"pressure: the model has a volume term Pi0 = -dU0/dV = "
             f"{record['volume_pressure']:.4g} kJ/mol/nm^3 fitted to P_MD at this state point "
-            "(no force; the compressibility is the pair model's, not the MD's)"
+            "(no force; U0 is linear in V, so the model's compressibility is the pair model's)"
         )
     elif record.get("message"):
         notes.append(record["message"])
@@ -155,9 +154,122 @@ def _pressure_route(context, notes: list[str]) -> dict[str, Any]:
             f"{record['amplitude']:.4g} kJ/mol ({record['status']})"
         )
     notes.append("pressure: the variant runs use the models without the pressure correction")
+    return out
+
+
+#: Contiguous blocks of frames behind the compressibility's error (fewer with fewer frames).
+COMPRESSIBILITY_BLOCKS = 10
+#: Frames read at once from a trajectory for the structure factor.
+_FRAME_CHUNK = 500
+
+
+def _structure_factor(path, frames: slice, q_max: float):
+    """S(q) of the beads of a CG H5MD trajectory (group ``trajectory``) over ``frames``, read
+    in chunks; its box must be fixed."""
+    from mzdpd.analysis.compressibility import StructureFactor
+    from mzdpd.io.h5md import read_h5md
+
+    with h5py.File(path, "r") as f:
+        n_total = f["particles/trajectory/position/value"].shape[0]
+    index = np.arange(n_total)[frames]
+    sf = None
+    for start in range(0, index.size, _FRAME_CHUNK):
+        sel = index[start : start + _FRAME_CHUNK]
+        tr = read_h5md(path, "trajectory", frames=slice(int(sel[0]), int(sel[-1]) + 1))
+        if sf is None:
+            sf = StructureFactor(tr.box[0], q_max)
+        sf.accumulate(tr.position, tr.box)
+    return sf
+
+
+def compressibility_metrics(
+    context, frames: slice, sp: dict[str, Any], notes: list[str]
+) -> dict[str, Any]:
+    """κ_T of the MD (the mapped beads, ``frames`` of md/cg.h5md) and of the CG run (the dpd
+    stage's trajectory) from S(q → 0) = ρ k_BT κ_T (:mod:`mzdpd.analysis.compressibility`),
+    fitted over the shells |q| ≤ π/r_peak (half the main peak of S, r_peak the MD g(r)'s
+    peak). Where either side's box is too small to extrapolate to q → 0, both are compared at
+    the box's smallest wavevector, S(q_min)/(ρ k_BT), like for like, with a note. Keys
+    ``compressibility_md``, ``compressibility_cg`` (nm³ mol kJ⁻¹), ``compressibility_rel_error``
+    (|κ_CG/κ_MD − 1|) and ``compressibility`` (both estimates, what was compared, what the
+    model's κ_T includes); all None, with a note, where not measured. Only for one bead type
+    and one bead per molecule (a model without bonds): S(0) of beads bonded into molecules is
+    not ρ k_BT κ_T."""
+    from mzdpd.analysis.compressibility import isothermal_compressibility
+    from mzdpd.model import CGModel
+    from mzdpd.validation.metrics import relative_error
+
+    out: dict[str, Any] = {
+        "compressibility_md": None,
+        "compressibility_cg": None,
+        "compressibility_rel_error": None,
+        "compressibility": None,
+    }
+    model = CGModel.load(context.input("model") / MODEL_FILE)
+    cg_path = context.input("dpd") / "trajectory.h5md"
+    why = None
+    if len(sp.get("bead_types", [])) != 1 or model.bond_types:
+        why = "the beads are of several types or bonded into molecules"
+    elif not cg_path.is_file():
+        why = "the dpd stage stored no trajectory (dpd.trajectory_interval = 0)"
+    if why is not None:
+        notes.append(
+            f"compressibility: not measured ({why}; S(q → 0) = ρ k_BT κ_T needs one "
+            "bead per molecule of one type)"
+        )
+        return out
+    target = load_rdf(context.input("rdf") / RDF_FILE)
+    r_peak = _peak(target["r"], target["g"][0, 0])["r_nm"]
+    q_min = 2.0 * math.pi / float(max(sp["box"]))
+    q_fit = max(math.pi / r_peak, q_min * (1.0 + 1e-9))
+    kT = float(sp["kT"])
+    estimates = {}
+    for side, path, sel in (("md", cg_trajectory(context), frames), ("cg", cg_path, slice(None))):
+        sf = _structure_factor(path, sel, q_fit)
+        if sf is None or sf.n_frames < 4:
+            notes.append(
+                f"compressibility: the {side.upper()} trajectory has fewer than 4 "
+                "frames; not measured"
+            )
+            return out
+        sq = sf.result(n_blocks=min(COMPRESSIBILITY_BLOCKS, sf.n_frames // 2))
+        estimates[side] = isothermal_compressibility(sq, kT, q_fit)
+    md, cg = estimates["md"], estimates["cg"]
+    extrapolated = md.extrapolated and cg.extrapolated
+    key = "kappa_T" if extrapolated else "kappa_q_min"
+    value = {s: (getattr(e, key), getattr(e, f"{key}_error")) for s, e in estimates.items()}
+    out["compressibility_md"] = {"value": value["md"][0], "error": value["md"][1]}
+    out["compressibility_cg"] = {"value": value["cg"][0], "error": value["cg"][1]}
+    out["compressibility_rel_error"] = _metric(
+        relative_error(value["cg"][0], value["cg"][1], value["md"][0], value["md"][1])
+    )
+    volume = model.volume_pressure != 0.0
+    includes = (
+        "the pair model's: the volume term U0(V) is linear in V (fitted at one state point), "
+        "with no curvature to add to 1/kappa_T; the route fixes P, not kappa_T"
+        if volume
+        else "the pair model's (no volume term)"
+    )
+    out["compressibility"] = {
+        "compared": "kappa_T (q -> 0)" if extrapolated else "kappa(q_min) = S(q_min)/(rho kT)",
+        "method": "S(q) on the box's wavevectors, 1/S = 1/S0 + B q^2 over |q| <= pi/r_peak",
+        "includes": includes,
+        "md": md.as_dict(),
+        "cg": cg.as_dict(),
+    }
+    if not extrapolated:
+        short = [s.upper() for s, e in estimates.items() if not e.extrapolated]
+        notes.append(
+            f"compressibility: the box (L = {max(sp['box']):.3g} nm, q_min = {q_min:.3g} nm^-1) "
+            f"is too small to extrapolate S(q) to q -> 0 for {' and '.join(short)} (S(q_min)/S0 "
+            f"MD {md.S_q_min / md.S0 if md.S0 > 0 else math.nan:.3g}, CG "
+            f"{cg.S_q_min / cg.S0 if cg.S0 > 0 else math.nan:.3g}): compared "
+            "S(q_min)/(rho kT) of both, an upper bound on kappa_T, not kappa_T itself"
+        )
     notes.append(
-        "compressibility: not compared (a Kirkwood-Buff integral of the RDF of so few beads "
-        "in a finite box is not a reliable estimate)"
+        f"compressibility: {out['compressibility']['compared']} MD "
+        f"{value['md'][0]:.4g} +- {value['md'][1]:.2g}, CG {value['cg'][0]:.4g} +- "
+        f"{value['cg'][1]:.2g} nm^3 mol/kJ, from S(q) of the beads; the CG value is {includes}"
     )
     return out
 
@@ -305,6 +417,7 @@ def run(context) -> dict[str, Any]:
         "pressure_cg_conservative": {"value": p_cons["mean"], "error": p_cons["error"]},
         "pressure_rel_error": _metric(p_err) if p_err is not None else None,
         "pressure_route": _pressure_route(context, notes),
+        **compressibility_metrics(context, frames, sp, notes),
         "diffusion_md": _metric(D_md),
         "diffusion_cg": {"value": D_cg.get("D", math.nan), "error": D_cg.get("error", math.nan)},
         "diffusion_rel_error": _metric(diffusion_rel),
