@@ -48,6 +48,7 @@ from mzdpd.analysis._arrays import read_only
 from mzdpd.analysis.statistics import MAX_SUB_BLOCKS, ContiguousBlocks, block_error
 
 __all__ = [
+    "MAX_EXTRAPOLATION",
     "CompressibilityResult",
     "StructureFactor",
     "StructureFactorResult",

@@ -195,9 +195,10 @@ def compressibility_metrics(
     model's κ_T includes); all None, with a note, where not measured. Only for one bead type
     and one bead per molecule (a model without bonds): S(0) of beads bonded into molecules is
     not ρ k_BT κ_T."""
-    from mzdpd.analysis.compressibility import isothermal_compressibility
+    from mzdpd.analysis.compressibility import MAX_EXTRAPOLATION, isothermal_compressibility
     from mzdpd.model import CGModel
     from mzdpd.validation.metrics import relative_error
+    from mzdpd.validation.verdict import pm
 
     out: dict[str, Any] = {
         "compressibility_md": None,
@@ -245,13 +246,18 @@ def compressibility_metrics(
     )
     volume = model.volume_pressure != 0.0
     includes = (
-        "the pair model's: the volume term U0(V) is linear in V (fitted at one state point), "
-        "with no curvature to add to 1/kappa_T; the route fixes P, not kappa_T"
+        "the pair model's: the volume term U₀(V) is linear in V (fitted at one state point), "
+        "with no curvature to add to 1/κ_T; the route fixes P, not κ_T"
         if volume
         else "the pair model's (no volume term)"
     )
+    compared = (
+        "κ_T: S(q) extrapolated to q → 0"
+        if extrapolated
+        else "κ(q_min) = S(q_min)/(ρ k_BT): the box is too small for q → 0"
+    )
     out["compressibility"] = {
-        "compared": "kappa_T (q -> 0)" if extrapolated else "kappa(q_min) = S(q_min)/(rho kT)",
+        "compared": compared,
         "method": "S(q) on the box's wavevectors, 1/S = 1/S0 + B q^2 over |q| <= pi/r_peak",
         "includes": includes,
         "md": md.as_dict(),
@@ -259,17 +265,20 @@ def compressibility_metrics(
     }
     if not extrapolated:
         short = [s.upper() for s, e in estimates.items() if not e.extrapolated]
-        notes.append(
-            f"compressibility: the box (L = {max(sp['box']):.3g} nm, q_min = {q_min:.3g} nm^-1) "
-            f"is too small to extrapolate S(q) to q -> 0 for {' and '.join(short)} (S(q_min)/S0 "
-            f"MD {md.S_q_min / md.S0 if md.S0 > 0 else math.nan:.3g}, CG "
-            f"{cg.S_q_min / cg.S0 if cg.S0 > 0 else math.nan:.3g}): compared "
-            "S(q_min)/(rho kT) of both, an upper bound on kappa_T, not kappa_T itself"
+        ratios = ", ".join(
+            f"{e.S_q_min / e.S0 if e.S0 > 0 else math.nan:.3g} {s.upper()}"
+            for s, e in estimates.items()
         )
+        notes.append(
+            f"compressibility: the box (L = {max(sp['box']):.3g} nm, q_min = {q_min:.3g} nm⁻¹) "
+            f"is too small to extrapolate S(q) to q → 0 for {' and '.join(short)} "
+            f"(S(q_min)/S₀ = {ratios}; trusted up to {MAX_EXTRAPOLATION:g}): both are compared "
+            "at q_min, S(q_min)/(ρ k_BT), an upper bound on κ_T"
+        )
+    name = "κ_T" if extrapolated else "κ(q_min)"
     notes.append(
-        f"compressibility: {out['compressibility']['compared']} MD "
-        f"{value['md'][0]:.4g} +- {value['md'][1]:.2g}, CG {value['cg'][0]:.4g} +- "
-        f"{value['cg'][1]:.2g} nm^3 mol/kJ, from S(q) of the beads; the CG value is {includes}"
+        f"compressibility: {name} MD {pm(*value['md'])}, CG {pm(*value['cg'])} nm³ mol kJ⁻¹ "
+        f"(S(q) of the beads); the CG value is {includes}"
     )
     return out
 
