@@ -350,7 +350,11 @@ def test_the_report_of_the_tiny_run_opens_with_its_verdict_and_draws_the_dynamic
     _, run = tiny_run
     summary = json.loads((run / "report" / "metrics.json").read_text())
     verdict = {row["key"]: row for row in summary["verdict"]}
-    assert set(verdict) == {"rdf", "diffusion", "vacf", "pressure", "speedup"}
+    assert set(verdict) == {"rdf", "diffusion", "vacf", "pressure", "compressibility", "speedup"}
+    # κ_T needs the dpd stage's trajectory, which the tiny scene does not store
+    kappa = verdict.pop("compressibility")
+    assert kappa["status"] == "n/a"
+    assert any("compressibility: not measured" in n and "trajectory" in n for n in summary["notes"])
     assert all(row["status"] in ("pass", "warn", "fail") for row in verdict.values())
     assert summary["tolerances"]["rdf_error"] == 0.05  # the [validate.tolerances] default
     metrics = summary["metrics"]

@@ -33,6 +33,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from mzdpd.errors import MzdpdError
 from mzdpd.io.atomic import atomic_h5, atomic_write_json, finite_or_none
 from mzdpd.pipeline.stages.common import (
     cg_start_state,
@@ -159,13 +160,17 @@ def _pressure_route(context, notes: list[str]) -> dict[str, Any]:
 
 #: Contiguous blocks of frames behind the compressibility's error (fewer with fewer frames).
 COMPRESSIBILITY_BLOCKS = 10
+#: The compressibility's fit reaches at most this many times the box's smallest wavenumber.
+FIT_Q_MAX_OVER_Q_MIN = 6.0
 #: Frames read at once from a trajectory for the structure factor.
 _FRAME_CHUNK = 500
 
 
-def _structure_factor(path, frames: slice, q_max: float):
+def _structure_factor(path, frames: slice, q_fit: float):
     """S(q) of the beads of a CG H5MD trajectory (group ``trajectory``) over ``frames``, read
-    in chunks; its box must be fixed."""
+    in chunks, on the shells |q| ≤ ``q_fit``, at least the box's smallest q_min = 2π/L_max and
+    at most :data:`FIT_Q_MAX_OVER_Q_MIN` q_min (a g(r) peak at r → 0 would ask for every q); its box
+    must be fixed. None without frames."""
     from mzdpd.analysis.compressibility import StructureFactor
     from mzdpd.io.h5md import read_h5md
 
@@ -177,6 +182,8 @@ def _structure_factor(path, frames: slice, q_max: float):
         sel = index[start : start + _FRAME_CHUNK]
         tr = read_h5md(path, "trajectory", frames=slice(int(sel[0]), int(sel[-1]) + 1))
         if sf is None:
+            q_min = 2.0 * math.pi / float(np.max(tr.box[0]))
+            q_max = min(max(q_fit, q_min * (1.0 + 1e-9)), FIT_Q_MAX_OVER_Q_MIN * q_min)
             sf = StructureFactor(tr.box[0], q_max)
         sf.accumulate(tr.position, tr.box)
     return sf
@@ -210,31 +217,31 @@ def compressibility_metrics(
     cg_path = context.input("dpd") / "trajectory.h5md"
     why = None
     if len(sp.get("bead_types", [])) != 1 or model.bond_types:
-        why = "the beads are of several types or bonded into molecules"
-    elif not cg_path.is_file():
-        why = "the dpd stage stored no trajectory (dpd.trajectory_interval = 0)"
-    if why is not None:
-        notes.append(
-            f"compressibility: not measured ({why}; S(q → 0) = ρ k_BT κ_T needs one "
-            "bead per molecule of one type)"
+        why = (
+            "the beads are of several types or bonded into molecules; S(q → 0) = ρ k_BT κ_T "
+            "needs one bead per molecule of one type"
         )
+    elif not cg_path.is_file():
+        why = "the dpd stage stored no trajectory: set dpd.trajectory_interval"
+    if why is not None:
+        notes.append(f"compressibility: not measured ({why})")
         return out
     target = load_rdf(context.input("rdf") / RDF_FILE)
     r_peak = _peak(target["r"], target["g"][0, 0])["r_nm"]
-    q_min = 2.0 * math.pi / float(max(sp["box"]))
-    q_fit = max(math.pi / r_peak, q_min * (1.0 + 1e-9))
     kT = float(sp["kT"])
     estimates = {}
+    q_min = math.nan
     for side, path, sel in (("md", cg_trajectory(context), frames), ("cg", cg_path, slice(None))):
-        sf = _structure_factor(path, sel, q_fit)
-        if sf is None or sf.n_frames < 4:
-            notes.append(
-                f"compressibility: the {side.upper()} trajectory has fewer than 4 "
-                "frames; not measured"
-            )
+        try:
+            sf = _structure_factor(path, sel, math.pi / r_peak)
+            if sf is None or sf.n_frames < 4:
+                raise ValueError("fewer than 4 frames")
+            sq = sf.result(n_blocks=min(COMPRESSIBILITY_BLOCKS, sf.n_frames // 2))
+            estimates[side] = isothermal_compressibility(sq, kT, float(sf.shell_q[-1]))
+        except (ValueError, MzdpdError) as exc:  # e.g. an NPT trajectory: no fixed box
+            notes.append(f"compressibility: not measured (the {side.upper()} trajectory: {exc})")
             return out
-        sq = sf.result(n_blocks=min(COMPRESSIBILITY_BLOCKS, sf.n_frames // 2))
-        estimates[side] = isothermal_compressibility(sq, kT, q_fit)
+        q_min = float(sq.q[0])
     md, cg = estimates["md"], estimates["cg"]
     extrapolated = md.extrapolated and cg.extrapolated
     key = "kappa_T" if extrapolated else "kappa_q_min"
@@ -270,7 +277,8 @@ def compressibility_metrics(
             for s, e in estimates.items()
         )
         notes.append(
-            f"compressibility: the box (L = {max(sp['box']):.3g} nm, q_min = {q_min:.3g} nm⁻¹) "
+            f"compressibility: the box (L = {2.0 * math.pi / q_min:.3g} nm, q_min = 2π/L = "
+            f"{q_min:.3g} nm⁻¹) "
             f"is too small to extrapolate S(q) to q → 0 for {' and '.join(short)} "
             f"(S(q_min)/S₀ = {ratios}; trusted up to {MAX_EXTRAPOLATION:g}): both are compared "
             "at q_min, S(q_min)/(ρ k_BT), an upper bound on κ_T"
