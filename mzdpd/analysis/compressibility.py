@@ -8,26 +8,27 @@ For the centres of mass of a one-component (molecular) fluid the compressibility
 (ρ = N/V in nm⁻³, k_BT in kJ/mol, κ_T in nm³ mol kJ⁻¹, the inverse of a pressure in
 kJ mol⁻¹ nm⁻³). One canonical (NVT or NVE) trajectory in a fixed periodic box gives S(q)
 exactly on the box's wavevectors q = 2π (n_x/L_x, n_y/L_y, n_z/L_z), n ≠ 0; fixing N removes
-only the q = 0 term. The estimate is the intercept S₀ of the weighted least-squares fit
-S(q) = S₀ + S₂ q² over the shells of |q| ≤ ``q_fit_max`` (the small-q expansion of S, which is
-even and analytic in q for short-ranged correlations), and κ_T = S₀ / (ρ k_BT).
+only the q = 0 term. The estimate is S₀ from the weighted least-squares fit
+1/S(q) = 1/S₀ + B q² over the shells of |q| ≤ ``q_fit_max`` (1/S = 1 − ρ ĉ(q), ĉ the transform
+of the short-ranged direct correlation function, even and smooth in q), and κ_T = S₀ / (ρ k_BT).
+Beside it, the finite-box value S(q_min)/(ρ k_BT) at the box's smallest wavevector, and a flag
+(``extrapolated``) saying whether the box is large enough to trust the extrapolation.
 
 Why this route in a box of 32–100 beads (the star melts): the number variance of a sub-volume
 of the periodic box is exactly Σ_{q≠0} |θ_q|² N S(q), θ_q the sub-volume's Fourier
 coefficients, so the sub-volume fluctuations (Román et al.; Heidari et al. 2018) carry no more
 than the S(q) of these same wavevectors, blurred over them, and their extrapolation in the
 sub-volume size has one or two usable sizes in such a box. The Kirkwood–Buff route
-S₀ = 1 + ρ G needs G = ∫ h dV to a part in 10³ where S₀ ~ 10⁻³ (a dense melt), with the g(r)
+S₀ = 1 + ρ G needs G = ∫ h dV to a part in 10³ where S₀ ~ 10⁻² (a dense melt), with the g(r)
 of a few dozen beads cut at L/2: hopeless, even with the Krüger and Ganguly–van der Vegt
 corrections. S(q) at the box's smallest wavevectors is measured directly, is positive, and is
 the same in the MD and the CG box, so the two are compared like for like even where the q²
 extrapolation is rough.
 
 The error is the block error: the frames go into contiguous blocks, each block's shell means
-are fitted with the same (fixed) weights, and the standard error of the mean of the block
-intercepts is the error of S₀ (the fit is linear in S, so the mean of the block intercepts is
-the intercept of the mean). Blocks must be longer than the density relaxation time at the
-smallest q (a sound period or a collective-diffusion time, picoseconds for the systems here).
+are fitted with the same (fixed) weights, and the standard error of the block estimates of S₀
+is the error of S₀. Blocks must be longer than the density relaxation time at the smallest q
+(a sound period or a collective-diffusion time, picoseconds for the systems here).
 
 No numba kernel: per frame the cost is N × K complex exponentials (K wavevectors), a few numpy
 array operations on a chunk of frames.
