@@ -33,6 +33,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from mzdpd.errors import MzdpdError
 from mzdpd.io.atomic import atomic_h5, atomic_write_json, finite_or_none
 from mzdpd.pipeline.stages.common import (
     cg_start_state,
@@ -137,8 +138,7 @@ def _conservative_pressure(summary: dict[str, Any], p_md: dict[str, Any], notes:
 def _pressure_route(context, notes: list[str]) -> dict[str, Any]:
     """The model's pressure correction (``[estimate.pressure]``, the model stage's record):
     ``value`` the route, with its correction (ramp amplitude A in kJ/mol, or the volume term
-    Π₀ = −dU₀/dV in kJ mol⁻¹ nm⁻³). The compressibility is not compared: a Kirkwood–Buff
-    integral of the RDFs of a box of a few dozen beads is dominated by its finite size."""
+    Π₀ = −dU₀/dV in kJ mol⁻¹ nm⁻³). The compressibility is :func:`compressibility_metrics`'s."""
     record = context.input_summary("model").get("pressure_correction")
     if record is None:
         return {"value": "none"}
@@ -147,7 +147,7 @@ def _pressure_route(context, notes: list[str]) -> dict[str, Any]:
         notes.append(
             f"pressure: the model has a volume term Pi0 = -dU0/dV = "
             f"{record['volume_pressure']:.4g} kJ/mol/nm^3 fitted to P_MD at this state point "
-            "(no force; the compressibility is the pair model's, not the MD's)"
+            "(no force; U0 is linear in V, so the model's compressibility is the pair model's)"
         )
     elif record.get("message"):
         notes.append(record["message"])
@@ -157,9 +157,138 @@ def _pressure_route(context, notes: list[str]) -> dict[str, Any]:
             f"{record['amplitude']:.4g} kJ/mol ({record['status']})"
         )
     notes.append("pressure: the variant runs use the models without the pressure correction")
+    return out
+
+
+#: Contiguous blocks of frames behind the compressibility's error (fewer with fewer frames).
+COMPRESSIBILITY_BLOCKS = 10
+#: The compressibility's fit reaches at most this many times the box's smallest wavenumber.
+FIT_Q_MAX_OVER_Q_MIN = 6.0
+#: Frames read at once from a trajectory for the structure factor.
+_FRAME_CHUNK = 500
+
+
+def _structure_factor(path, frames: slice, q_fit: float):
+    """S(q) of the beads of a CG H5MD trajectory (group ``trajectory``) over ``frames``, read
+    in chunks, on the shells |q| ≤ ``q_fit``, at least the box's smallest q_min = 2π/L_max and
+    at most :data:`FIT_Q_MAX_OVER_Q_MIN` q_min (a g(r) peak at r → 0 would ask for every q); its box
+    must be fixed. None without frames."""
+    from mzdpd.analysis.compressibility import StructureFactor
+    from mzdpd.io.h5md import read_h5md
+
+    with h5py.File(path, "r") as f:
+        n_total = f["particles/trajectory/position/value"].shape[0]
+    index = np.arange(n_total)[frames]
+    sf = None
+    for start in range(0, index.size, _FRAME_CHUNK):
+        sel = index[start : start + _FRAME_CHUNK]
+        tr = read_h5md(path, "trajectory", frames=slice(int(sel[0]), int(sel[-1]) + 1))
+        if sf is None:
+            q_min = 2.0 * math.pi / float(np.max(tr.box[0]))
+            q_max = min(max(q_fit, q_min * (1.0 + 1e-9)), FIT_Q_MAX_OVER_Q_MIN * q_min)
+            sf = StructureFactor(tr.box[0], q_max)
+        sf.accumulate(tr.position, tr.box)
+    return sf
+
+
+def compressibility_metrics(
+    context, frames: slice, sp: dict[str, Any], notes: list[str]
+) -> dict[str, Any]:
+    """κ_T of the MD (the mapped beads, ``frames`` of md/cg.h5md) and of the CG run (the dpd
+    stage's trajectory) from S(q → 0) = ρ k_BT κ_T (:mod:`mzdpd.analysis.compressibility`),
+    fitted over the shells |q| ≤ π/r_peak (half the main peak of S, r_peak the MD g(r)'s
+    peak). Where either side's box is too small to extrapolate to q → 0, both are compared at
+    the box's smallest wavevector, S(q_min)/(ρ k_BT), like for like, with a note. Keys
+    ``compressibility_md``, ``compressibility_cg`` (nm³ mol kJ⁻¹), ``compressibility_rel_error``
+    (|κ_CG/κ_MD − 1|) and ``compressibility`` (both estimates, what was compared, what the
+    model's κ_T includes); all None, with a note, where not measured. Only for one bead type
+    and one bead per molecule (a model without bonds): S(0) of beads bonded into molecules is
+    not ρ k_BT κ_T."""
+    from mzdpd.analysis.compressibility import MAX_EXTRAPOLATION, isothermal_compressibility
+    from mzdpd.model import CGModel
+    from mzdpd.validation.metrics import relative_error
+    from mzdpd.validation.verdict import pm
+
+    out: dict[str, Any] = {
+        "compressibility_md": None,
+        "compressibility_cg": None,
+        "compressibility_rel_error": None,
+        "compressibility": None,
+    }
+    model = CGModel.load(context.input("model") / MODEL_FILE)
+    cg_path = context.input("dpd") / "trajectory.h5md"
+    why = None
+    if len(sp.get("bead_types", [])) != 1 or model.bond_types:
+        why = (
+            "the beads are of several types or bonded into molecules; S(q → 0) = ρ k_BT κ_T "
+            "needs one bead per molecule of one type"
+        )
+    elif not cg_path.is_file():
+        why = "the dpd stage stored no trajectory: set dpd.trajectory_interval"
+    if why is not None:
+        notes.append(f"compressibility: not measured ({why})")
+        return out
+    target = load_rdf(context.input("rdf") / RDF_FILE)
+    r_peak = _peak(target["r"], target["g"][0, 0])["r_nm"]
+    kT = float(sp["kT"])
+    estimates = {}
+    q_min = math.nan
+    for side, path, sel in (("md", cg_trajectory(context), frames), ("cg", cg_path, slice(None))):
+        try:
+            sf = _structure_factor(path, sel, math.pi / r_peak)
+            if sf is None or sf.n_frames < 4:
+                raise ValueError("fewer than 4 frames")
+            sq = sf.result(n_blocks=min(COMPRESSIBILITY_BLOCKS, sf.n_frames // 2))
+            estimates[side] = isothermal_compressibility(sq, kT, float(sf.shell_q[-1]))
+        except (ValueError, MzdpdError) as exc:  # e.g. an NPT trajectory: no fixed box
+            notes.append(f"compressibility: not measured (the {side.upper()} trajectory: {exc})")
+            return out
+        q_min = float(sq.q[0])
+    md, cg = estimates["md"], estimates["cg"]
+    extrapolated = md.extrapolated and cg.extrapolated
+    key = "kappa_T" if extrapolated else "kappa_q_min"
+    value = {s: (getattr(e, key), getattr(e, f"{key}_error")) for s, e in estimates.items()}
+    out["compressibility_md"] = {"value": value["md"][0], "error": value["md"][1]}
+    out["compressibility_cg"] = {"value": value["cg"][0], "error": value["cg"][1]}
+    out["compressibility_rel_error"] = _metric(
+        relative_error(value["cg"][0], value["cg"][1], value["md"][0], value["md"][1])
+    )
+    volume = model.volume_pressure != 0.0
+    includes = (
+        "the pair model's: the volume term U₀(V) is linear in V (fitted at one state point), "
+        "with no curvature to add to 1/κ_T; the route fixes P, not κ_T"
+        if volume
+        else "the pair model's (no volume term)"
+    )
+    compared = (
+        "κ_T: S(q) extrapolated to q → 0"
+        if extrapolated
+        else "κ(q_min) = S(q_min)/(ρ k_BT): the box is too small for q → 0"
+    )
+    out["compressibility"] = {
+        "compared": compared,
+        "method": "S(q) on the box's wavevectors, 1/S = 1/S0 + B q^2 over |q| <= pi/r_peak",
+        "includes": includes,
+        "md": md.as_dict(),
+        "cg": cg.as_dict(),
+    }
+    if not extrapolated:
+        short = [s.upper() for s, e in estimates.items() if not e.extrapolated]
+        ratios = ", ".join(
+            f"{e.S_q_min / e.S0 if e.S0 > 0 else math.nan:.3g} {s.upper()}"
+            for s, e in estimates.items()
+        )
+        notes.append(
+            f"compressibility: the box (L = {2.0 * math.pi / q_min:.3g} nm, q_min = 2π/L = "
+            f"{q_min:.3g} nm⁻¹) "
+            f"is too small to extrapolate S(q) to q → 0 for {' and '.join(short)} "
+            f"(S(q_min)/S₀ = {ratios}; trusted up to {MAX_EXTRAPOLATION:g}): both are compared "
+            "at q_min, S(q_min)/(ρ k_BT), an upper bound on κ_T"
+        )
+    name = "κ_T" if extrapolated else "κ(q_min)"
     notes.append(
-        "compressibility: not compared (a Kirkwood-Buff integral of the RDF of so few beads "
-        "in a finite box is not a reliable estimate)"
+        f"compressibility: {name} MD {pm(*value['md'])}, CG {pm(*value['cg'])} nm³ mol kJ⁻¹ "
+        f"(S(q) of the beads); the CG value is {includes}"
     )
     return out
 
@@ -309,6 +438,7 @@ def run(context) -> dict[str, Any]:
         "pressure_cg_conservative": {"value": p_cons["mean"], "error": p_cons["error"]},
         "pressure_rel_error": _metric(p_err) if p_err is not None else None,
         "pressure_route": _pressure_route(context, notes),
+        **compressibility_metrics(context, frames, sp, notes),
         "diffusion_md": {**_metric(D_md), "error_method": D_md.error_method},
         "diffusion_cg": {
             "value": D_cg.get("D", math.nan),
