@@ -72,6 +72,45 @@ def test_two_type_ideal_gas_cross_rdf_is_one():
     np.testing.assert_allclose(n_a * res.coordination[0, 1], n_b * res.coordination[1, 0])
 
 
+@pytest.mark.parametrize("with_molecules", [False, True])
+def test_all_pairs_histogram_equals_the_cell_list(monkeypatch, with_molecules):
+    # small systems (at most 3 cells per edge) take the serial loop over all pairs: it must
+    # count exactly the pairs the cell list counts, with and without molecule exclusions
+    import mzdpd.kernels.rdf as kernel
+
+    rng = np.random.default_rng(7)
+    n, edge = 300, 6.0
+    box = np.array([edge, 1.1 * edge, 0.9 * edge])
+    positions = rng.uniform(-edge, 2 * edge, (n, 3))  # unwrapped images too
+    types = rng.integers(0, 3, n)
+    molecule = rng.integers(0, 40, n) if with_molecules else None
+    for r_max in (2.6, 1.9):  # 2 and 3 cells along the shortest edge
+        fast = kernel.pair_distance_histogram(positions, box, types, 3, r_max, 40, molecule)
+        monkeypatch.setattr(kernel, "ALL_PAIRS_BELOW", 0)
+        cells = kernel.pair_distance_histogram(positions, box, types, 3, r_max, 40, molecule)
+        monkeypatch.undo()
+        np.testing.assert_array_equal(fast, cells)
+        assert fast.sum() > 0
+
+
+def test_rdf_normalisation_follows_the_types_of_each_frame():
+    # the per-type normalisation is kept between frames: a frame with other types must get its
+    # own; the result is the average of the per-frame g
+    rng = np.random.default_rng(8)
+    n, box = 200, np.full(3, 8.0)
+    frames = [rng.uniform(0.0, 8.0, (n, 3)) for _ in range(4)]
+    types = [rng.integers(0, 2, n) for _ in range(4)]
+    together = RadialDistribution(2, 3.0, 30)
+    g_each = []
+    for x, t in zip(frames, types, strict=True):
+        together.accumulate(x, box, t)
+        alone = RadialDistribution(2, 3.0, 30)
+        alone.accumulate(x, box, t)
+        g_each.append(alone.result(n_blocks=2).g)
+    mean = together.result(n_blocks=2).g
+    np.testing.assert_allclose(mean, np.mean(g_each, axis=0), rtol=1e-14, atol=1e-14)
+
+
 def test_simple_cubic_lattice_shells_and_coordination():
     a, m = 1.0, 8
     grid = np.arange(m) * a

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mzdpd.analysis._arrays import divide_or_zero, read_only
+from mzdpd.analysis._arrays import read_only
 from mzdpd.analysis.statistics import MAX_SUB_BLOCKS, ContiguousBlocks
 from mzdpd.kernels.rdf import pair_distance_histogram
 
@@ -118,6 +118,11 @@ class RadialDistribution:
             self._n_molecules = unique.size
         # per frame: g and the number of neighbours per a-particle in each shell
         self._blocks = ContiguousBlocks((2, self.n_types, self.n_types, self.n_bins))
+        # each unordered a–a pair gives a neighbour to two a-particles
+        self._multiplicity = (1.0 + np.eye(self.n_types))[:, :, None]
+        # the frame-independent parts of the normalisation, for the types of the last frame
+        self._norm_types: np.ndarray | None = None
+        self._norm: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def n_frames(self) -> int:
@@ -168,16 +173,23 @@ class RadialDistribution:
         counts = pair_distance_histogram(
             positions, box, types, self.n_types, self.r_max, self.n_bins, self.molecule
         )  # validates shapes, types and r_max against the box
-        n_by_type = np.bincount(types, minlength=self.n_types)
+        if self._norm_types is None or not np.array_equal(types, self._norm_types):
+            # P_ab and N_a depend on the types only: computed once for a run of equal frames
+            n_by_type = np.bincount(types, minlength=self.n_types)
+            pairs = self.reference_pairs(types)[:, :, None]
+            per_particle = n_by_type[:, None, None].astype(np.float64)
+            self._norm = (pairs, pairs > 0, per_particle, per_particle > 0)
+            self._norm_types = types.copy()
+        assert self._norm is not None
+        pairs, has_pairs, per_particle, has_particles = self._norm
         volume = float(np.prod(box))
-        ideal = self.reference_pairs(types)[:, :, None] * (self.shell_volume / volume)
-        g = divide_or_zero(counts, ideal)
-        # each unordered a–a pair gives a neighbour to two a-particles
-        multiplicity = 1.0 + np.eye(self.n_types)
-        neighbours = divide_or_zero(
-            counts * multiplicity[:, :, None], n_by_type[:, None, None].astype(np.float64)
-        )
-        self._blocks.add(np.stack([g, neighbours]))
+        ideal = pairs * (self.shell_volume / volume)
+        frame = np.zeros((2, self.n_types, self.n_types, self.n_bins))
+        # g = h / ideal and the neighbours per a-particle, 0 where there are no pairs or no
+        # a-particles (as divide_or_zero; the shell volumes are positive)
+        np.divide(counts, ideal, out=frame[0], where=has_pairs)
+        np.divide(counts * self._multiplicity, per_particle, out=frame[1], where=has_particles)
+        self._blocks.add(frame)
 
     def result(self, n_blocks: int = 5) -> RDFResult:
         """The frame-averaged g(r) with block-average errors over ``n_blocks`` contiguous blocks

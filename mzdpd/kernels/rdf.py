@@ -8,7 +8,9 @@ the sorted order) is visited exactly once: from the cell of ``i``, over the dist
 cells, taking only ``j > i``. The cells are split into a fixed number of contiguous chunks,
 independent of the number of threads; each chunk histograms into its own partial histogram and
 the partials are summed in chunk order. The counts are integers, so the result is exact and
-identical for any number of numba threads.
+identical for any number of numba threads. Small systems whose cell grid has at most 3 cells
+per edge (every pair is then visited anyway) take a serial loop over all pairs instead
+(:data:`ALL_PAIRS_BELOW`): the same pairs within ``r_max``, so the same counts.
 """
 
 from __future__ import annotations
@@ -20,6 +22,51 @@ from mzdpd.kernels.cells import assign_cells, cell_grid, cell_neighbor_table
 
 #: Upper bound on the number of per-chunk partial histograms (memory: chunks x n_types² x n_bins).
 MAX_CHUNKS = 64
+#: Below this many particles, with at most 3 cells per edge (every cell then neighbours every
+#: other, so the cell list visits all pairs anyway), a serial loop over all pairs replaces the
+#: cell list and the threaded kernel: at 32-100 particles their set-up cost tens of μs per frame
+#: against a few μs of pair work (the engine sweep histograms thousands of frames).
+ALL_PAIRS_BELOW = 2000
+
+
+@nb.njit(cache=True)
+def _pair_histogram_all_pairs(
+    positions: np.ndarray,
+    box: np.ndarray,
+    types: np.ndarray,
+    molecule: np.ndarray | None,
+    n_types: int,
+    r_max: float,
+    n_bins: int,
+) -> np.ndarray:
+    """Ordered-type histogram ``h[t_i, t_j, bin]`` of all unordered pairs ``i < j`` (serial)."""
+    n = positions.shape[0]
+    hist = np.zeros((n_types, n_types, n_bins), dtype=np.int64)
+    bx, by, bz = box[0], box[1], box[2]
+    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    r_max2 = r_max * r_max
+    inv_dr = n_bins / r_max
+    for i in range(n):
+        xi = positions[i, 0]
+        yi = positions[i, 1]
+        zi = positions[i, 2]
+        ti = types[i]
+        for j in range(i + 1, n):
+            if molecule is not None:
+                if molecule[i] == molecule[j]:
+                    continue
+            dx = xi - positions[j, 0]
+            dy = yi - positions[j, 1]
+            dz = zi - positions[j, 2]
+            dx -= bx * np.rint(dx * ibx)
+            dy -= by * np.rint(dy * iby)
+            dz -= bz * np.rint(dz * ibz)
+            r2 = dx * dx + dy * dy + dz * dz
+            if r2 < r_max2:
+                b = np.int64(np.sqrt(r2) * inv_dr)
+                if b < n_bins:
+                    hist[ti, types[j], b] += 1
+    return hist
 
 
 @nb.njit(cache=True, parallel=True)
@@ -156,6 +203,11 @@ def pair_distance_histogram(
             raise ValueError(f"molecule must have shape ({n},), got {molecule.shape}")
 
     n_cells = cell_grid(box, r_max)
+    if n < ALL_PAIRS_BELOW and np.all(n_cells <= 3):
+        # the same pairs as the cell list; integer counts, so the same histogram exactly
+        return _symmetrize(
+            _pair_histogram_all_pairs(positions, box, types, molecule, n_types, r_max, n_bins)
+        )
     _, cell_start, members = assign_cells(positions, box, n_cells)
     neighbors, n_neighbors = cell_neighbor_table(n_cells)
     n_chunks = int(min(cell_start.shape[0] - 1, MAX_CHUNKS))
