@@ -189,7 +189,9 @@ def run(context) -> dict[str, Any]:
     cg_ps = dpd.steps * dpd.dt
     # the MD MSD over the lags of the CG MSD, so both D come from the same fit range
     md_lag_ps = float(cg["msd"]["lag_time"][-1])
+    started = time.perf_counter()
     md = md_dynamics(context, frames, max_lag_ps=md_lag_ps)
+    md_seconds = time.perf_counter() - started
     D_md = md["D"]
     if abs(md["D"].fit_range[1] - 0.8 * md_lag_ps) > 0.05 * md_lag_ps:
         notes.append(
@@ -233,6 +235,7 @@ def run(context) -> dict[str, Any]:
     if scene.estimate.friction.method == "memory":
         memory = _memory_side_by_side(context, cg, md, target, r_cut, p_md, notes)
         variant_rows.extend(memory.pop("rows"))
+    variant_runs: dict[tuple[str, str, float], Any] = {}  # (route, friction, scale): its run
     for route in scene.estimate.routes:
         for variant in variants:
             if (
@@ -245,21 +248,28 @@ def run(context) -> dict[str, Any]:
             base = "radial+transverse" if variant == "rescaled" else variant
             row = None
             for attempt in range(2 if variant == "rescaled" else 1):
-                # the variants are Markovian models (the Green–Kubo friction)
-                model = build_cg_model(context, route, base, scale, memory=False)
-                result = engine_sweep(
-                    model,
-                    start,
-                    sp["kT"],
-                    [(dpd.integrator, dpd.dt)],
-                    cg_ps,
-                    seed=scene.scene.seed,
-                    reference_rdf=reference_rdf,
-                    reference_diffusion=reference_D,
-                    equilibration_ps=dpd.equilibration_steps * dpd.dt,
-                    rdf_r_max=float(target["edges"][-1]),
-                    **same_fit,
-                )
+                key = (route, base, scale)
+                if key in variant_runs:
+                    # the same model, seed, start and run as a variant already run (the first
+                    # step of "rescaled" is "radial+transverse" at scale 1): the engine is
+                    # deterministic, so its run is this one
+                    result = variant_runs[key]
+                else:
+                    # the variants are Markovian models (the Green–Kubo friction)
+                    model = build_cg_model(context, route, base, scale, memory=False)
+                    result = variant_runs[key] = engine_sweep(
+                        model,
+                        start,
+                        sp["kT"],
+                        [(dpd.integrator, dpd.dt)],
+                        cg_ps,
+                        seed=scene.scene.seed,
+                        reference_rdf=reference_rdf,
+                        reference_diffusion=reference_D,
+                        equilibration_ps=dpd.equilibration_steps * dpd.dt,
+                        rdf_r_max=float(target["edges"][-1]),
+                        **same_fit,
+                    )
                 row = result.rows[0]
                 if variant == "rescaled" and attempt == 0 and np.isfinite(row["diffusion"]):
                     # D ∝ 1/γ where friction dominates: one rescaling step toward D_MD
@@ -296,7 +306,9 @@ def run(context) -> dict[str, Any]:
     time_steps = time_step_metrics(context, sp, dpd, engine_rows, notes)
 
     # ---- error against run time: the estimators (MD length used) -------------------------
-    estimator_rows = _estimator_rows(context, val.md_fractions, target, D_md, frames, md_lag_ps)
+    estimator_rows = _estimator_rows(
+        context, val.md_fractions, target, D_md, frames, md_lag_ps, md_seconds
+    )
 
     metrics = {
         "rdf_error": _metric(rdf_err),
@@ -794,10 +806,21 @@ def _curve_1d(a: np.ndarray) -> np.ndarray:
 
 
 def _estimator_rows(
-    context, fractions, target, D_md, frames: slice, max_lag_ps: float
+    context,
+    fractions,
+    target,
+    D_md,
+    frames: slice,
+    max_lag_ps: float,
+    md_seconds: float | None = None,
 ) -> list[dict[str, Any]]:
     """Errors of g(r), γ∥ (Green–Kubo, if estimated) and D_MD from the first fraction f of the
-    MD trajectory against those from all of it, with the wall time of each estimate."""
+    MD trajectory against those from all of it, with the wall time of each estimate.
+
+    Fraction 1 is the estimate from all of it, which the ``rdf`` and ``friction`` stages and
+    the validation's D_MD (``md_seconds`` its wall time) already made with the same
+    parameters: its errors are 0 by definition, and its times are those of the stages (wall
+    seconds of their manifests), not of a second, identical estimate."""
     from mzdpd.estimators import friction_from_h5md, rdf_from_h5md
     from mzdpd.validation.metrics import rdf_error, relative_error
 
@@ -817,6 +840,9 @@ def _estimator_rows(
         n = max(8, round(fraction * n_used))
         sel = slice(first, first + n)
         row: dict[str, Any] = {"md_fraction": fraction, "md_ps": n * sp["cg_sample_dt"]}
+        if n == n_used and md_seconds is not None:
+            rows.append(_full_estimator_row(context, row, D_md, gamma_full, md_seconds))
+            continue
         t0 = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -858,6 +884,30 @@ def _estimator_rows(
             f"|d friction_parallel / friction_parallel| {row['friction_parallel_rel_error']:.3g}"
         )
     return rows
+
+
+def _full_estimator_row(
+    context, row: dict[str, Any], D_md, gamma_full: float | None, md_seconds: float
+) -> dict[str, Any]:
+    """The row of fraction 1 of :func:`_estimator_rows`: the stages' own estimates."""
+    rdf_seconds = context.manifests.get("rdf", {}).get("wall_seconds", math.nan)
+    row.update(rdf_error=0.0, rdf_s=float(rdf_seconds))
+    row.update(diffusion_md=D_md.value, diffusion_rel_error=0.0, diffusion_s=md_seconds)
+    row["friction_parallel_max"] = row["friction_parallel_rel_error"] = math.nan
+    row["friction_s"] = math.nan
+    if gamma_full is not None:
+        friction_seconds = context.manifests.get("friction", {}).get("wall_seconds", math.nan)
+        row.update(
+            friction_parallel_max=gamma_full,
+            friction_parallel_rel_error=0.0,
+            friction_s=float(friction_seconds),
+        )
+    context.log(
+        f"MD fraction 1: the estimates of stages rdf, friction and D_MD "
+        f"(rdf {row['rdf_s']:.3g} s, D {row['diffusion_s']:.3g} s, friction "
+        f"{row['friction_s']:.3g} s)"
+    )
+    return row
 
 
 def _write_curves(context, md, cg, target, curves, sweep) -> None:
