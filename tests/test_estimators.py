@@ -242,20 +242,25 @@ def _dense_normal_equations(fm, pos, box, types, forces):
     return design.T @ design, design.T @ forces.ravel()
 
 
-def test_fm_kernel_matches_the_dense_design_matrix_for_any_thread_count():
+def test_fm_kernel_matches_the_dense_design_matrix_for_any_thread_count(monkeypatch):
+    import mzdpd.estimators.force_matching as force_matching
+
     rng = np.random.default_rng(5)
     n, box = 80, np.array([3.0, 3.2, 3.5])
     pos = rng.random((n, 3)) * box
     types = rng.integers(0, 2, n)
     forces = rng.normal(size=(n, 3))
     results = []
-    for threads in (1, numba.config.NUMBA_NUM_THREADS):
+    # the threaded kernel at 1 and all threads, then the serial one small frames take
+    for serial_below, threads in ((0, 1), (0, numba.config.NUMBA_NUM_THREADS), (n + 1, 1)):
+        monkeypatch.setattr(force_matching, "SERIAL_BELOW", serial_below)
         numba.set_num_threads(threads)
         fm = ForceMatching(["A", "B"], 1.2, 6, r_min=0.1)
         fm.accumulate(pos, box, types, forces)
         results.append(fm._blocks.total.copy())
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     assert np.array_equal(results[0], results[1])  # bit-identical
+    assert np.array_equal(results[0], results[2])
     ata, atb, btb, n_rows = fm._unpack(results[0])
     ref_ata, ref_atb = _dense_normal_equations(fm, pos, box, types, forces)
     np.testing.assert_allclose(ata, ref_ata, atol=1e-12)

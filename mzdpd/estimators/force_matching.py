@@ -68,7 +68,12 @@ from mzdpd.estimators.rdf import (
     _warn,
 )
 from mzdpd.kernels.cells import assign_cells, cell_grid, cell_neighbor_table
-from mzdpd.kernels.fm import MAX_CHUNKS, fm_frame_normal_equations
+from mzdpd.kernels.fm import (
+    MAX_CHUNKS,
+    SERIAL_BELOW,
+    fm_frame_normal_equations,
+    fm_frame_normal_equations_serial,
+)
 
 __all__ = [
     "FMPairResult",
@@ -293,7 +298,9 @@ class ForceMatching:
         neighbors, n_neighbors = self._neighbor_tables[key]
         _, cell_start, order = assign_cells(pos, box, n_cells)
         n_chunks = int(min(cell_start.shape[0] - 1, MAX_CHUNKS))
-        ata, atb, btb, hist, r_lo, r_hi, n_below = fm_frame_normal_equations(
+        # the same chunks and sums either way; threads only pay off for large frames
+        kernel = fm_frame_normal_equations_serial if n < SERIAL_BELOW else fm_frame_normal_equations
+        ata, atb, btb, hist, r_lo, r_hi, n_below = kernel(
             pos[order],
             frc[order],
             types[order],
