@@ -613,6 +613,18 @@ def test_the_state_point_is_the_md_measured_kT_after_nve():
     assert state_point_kT(nan, "nve", 1.0) == (1.0, None)
 
 
+def test_student_t_factor_is_the_t_quantile():
+    # computed from scipy.special (scipy.stats is slow to import): the same quantiles
+    from scipy.stats import t
+
+    from mzdpd.analysis.statistics import ONE_SIGMA, student_t_factor
+
+    for n in (2, 3, 5, 11, 200):
+        assert student_t_factor(n) == pytest.approx(t.ppf(0.5 * (1 + ONE_SIGMA), n - 1), rel=1e-12)
+    assert student_t_factor(3) == pytest.approx(1.32, abs=0.005)
+    assert math.isnan(student_t_factor(1))
+
+
 def test_blocking_error_covers_the_spread_of_an_ar1_series():
     """An AR(1) series x_t = φ x_{t−1} + ε_t (φ = 0.95: correlation time ~20 samples) has the
     variance of its mean σ²/n · (1 + φ)/(1 − φ). The blocking error finds it (within its own

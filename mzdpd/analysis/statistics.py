@@ -63,11 +63,12 @@ def student_t_factor(n: int, coverage: float = ONE_SIGMA) -> float:
     independent estimates must grow to cover the true mean with probability ``coverage``
     (default one σ, 68.3 %) when s is itself estimated from the n values. 1.32 for n = 3, 1.15
     for n = 5, → 1 for large n; NaN for n < 2."""
-    from scipy.stats import t
+    # scipy.stats.t.ppf is this function (t_gen._ppf); scipy.stats costs ~1 CPU-s to import
+    from scipy.special import stdtrit
 
     if n < 2:
         return math.nan
-    return float(t.ppf(0.5 * (1.0 + coverage), n - 1))
+    return float(stdtrit(n - 1, 0.5 * (1.0 + coverage)))
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,9 @@ def blocking_average(series: np.ndarray) -> BlockingResult:
     show no lag-1 correlation. The error is that level's standard error times the Student-t
     factor of its n_j blocks (:func:`student_t_factor`). NaN samples are ignored.
     """
-    from scipy.stats import chi2
+    # the χ² quantile as scipy.stats.chi2.ppf computes it (chi2_gen._ppf), without importing
+    # scipy.stats (~1 CPU-s)
+    from scipy.special import gammaincinv
 
     x = np.asarray(series, dtype=np.float64)
     x = x[np.isfinite(x)]
@@ -139,7 +142,7 @@ def blocking_average(series: np.ndarray) -> BlockingResult:
     depth = len(levels)
     chosen, plateau = depth - 1, False
     for j in range(depth):
-        if m[j] < chi2.ppf(_BLOCKING_QUANTILE, depth - j):
+        if m[j] < 2.0 * gammaincinv(0.5 * (depth - j), _BLOCKING_QUANTILE):
             chosen, plateau = j, True
             break
     n_j = int(n_k[chosen])
