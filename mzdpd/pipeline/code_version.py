@@ -55,6 +55,12 @@ def _is_type_checking(test: ast.expr) -> bool:
     )
 
 
+#: The fields that hold statement lists (a match statement's cases hold them in turn): an
+#: import is a statement, so only these need walking, not the expressions that make up most of
+#: a syntax tree (walking every node cost ~0.5 CPU-s of each run's cache keys).
+_STATEMENT_FIELDS = ("body", "orelse", "finalbody", "handlers", "cases")
+
+
 def _imports(tree: ast.AST) -> list[ast.Import | ast.ImportFrom]:
     """Every import statement of ``tree`` (nested ones too), except under ``if TYPE_CHECKING``,
     which never runs."""
@@ -67,7 +73,9 @@ def _imports(tree: ast.AST) -> list[ast.Import | ast.ImportFrom]:
             continue
         if isinstance(node, ast.Import | ast.ImportFrom):
             out.append(node)
-        todo.extend(ast.iter_child_nodes(node))
+            continue
+        for field in _STATEMENT_FIELDS:
+            todo.extend(getattr(node, field, ()))
     return out
 
 
