@@ -278,7 +278,7 @@ thermo_interval = 10
 trajectory_interval = 0
 
 [validate]
-friction_variants = ["radial+transverse", "radial"]
+friction_variants = ["radial+transverse", "radial", "rescaled"]
 sweep_dt = [0.02, 0.04]
 sweep_ps = 10.0
 md_fractions = [0.5, 1.0]
@@ -341,6 +341,30 @@ def test_mzdpd_workflow_writes_a_report_with_finite_metrics(tiny_run):
     assert {v["potential"] for v in metrics["variants"]} == {"bi", "ibi"}
     ibi = json.loads((run / "ibi" / MANIFEST).read_text())["summary"]
     assert 1 <= ibi["iterations"] <= 2 and math.isfinite(ibi["rdf_error"])
+
+
+def test_rescaled_variant_and_the_full_md_fraction_reuse_what_was_estimated(tiny_run):
+    # "rescaled" starts from the radial+transverse run (not run twice): its one rescaling step
+    # is D of that run over D_MD; fraction 1 of the estimator rows is the stages' own estimate
+    import math
+
+    _, run = tiny_run
+    metrics = json.loads((run / "validate" / "validation.json").read_text())["metrics"]
+    d_md = metrics["diffusion_md"]["value"]
+    rows = {(v["potential"], v["friction"]): v for v in metrics["variants"]}
+    for route in ("bi", "ibi"):
+        full = rows[(route, "radial+transverse")]
+        rescaled = rows[(route, "rescaled")]
+        assert rescaled["friction_scale"] == pytest.approx(full["diffusion"] / d_md, rel=1e-12)
+        assert rescaled["friction_scale"] != 1.0
+    (whole,) = [r for r in metrics["error_vs_runtime"]["estimators"] if r["md_fraction"] == 1.0]
+    assert whole["rdf_error"] == 0.0 and whole["diffusion_rel_error"] == 0.0
+    assert whole["friction_parallel_rel_error"] == 0.0
+    assert whole["diffusion_md"] == d_md
+    for key in ("rdf_s", "diffusion_s", "friction_s"):
+        assert math.isfinite(whole[key]) and whole[key] > 0.0, key
+    (half,) = [r for r in metrics["error_vs_runtime"]["estimators"] if r["md_fraction"] == 0.5]
+    assert half["rdf_error"] > 0.0 and half["diffusion_rel_error"] > 0.0
 
 
 @pytest.mark.filterwarnings("ignore")
