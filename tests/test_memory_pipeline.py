@@ -65,6 +65,23 @@ def test_fit_to_memory_modes_keeps_sum_a_tau(fit_and_radii):
     assert np.all(pair.amplitude(grid[grid >= CUTOFF], CUTOFF) == 0.0)
 
 
+def test_modes_n_means_at_most_n():
+    """``[estimate.friction] modes = n`` is a cap: the fit takes the fewest of 1 … n modes that
+    fit (a clean two-mode kernel gets 2 under a cap of 3), and never more than n (1 under 1)."""
+    from mzdpd.config.schema import FrictionTable
+
+    r = np.linspace(0.1, 0.9, 8)
+    t = 0.005 * np.arange(161)
+    k_par, k_perp, _, _ = exact_kernels(r, t)
+    err = np.full_like(k_par, 0.5)
+    n_modes = {}
+    for cap in (1, 3):
+        modes = FrictionTable(method="memory", modes=cap).modes
+        fit = fit_memory_kernel(t, k_par, err, k_perp, err, r, max_modes=modes)
+        n_modes[cap] = fit.n_modes
+    assert n_modes == {1: 1, 3: 2}
+
+
 def memory_model(fit, r) -> CGModel:
     memory = memory_modes_from_fit(fit, "A", "A", CUTOFF, radii=r)
     pair = PairInteraction("A", "A", CUTOFF, GrootWarrenForce(25.0))

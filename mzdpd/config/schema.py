@@ -1126,9 +1126,9 @@ class FrictionTable(_Table):
     )
     modes: MemoryModesSetting = Field(
         "auto",
-        description='method = "memory": the number of exponential memory modes, or auto (up '
-        f"to {AUTO_MEMORY_MODES}, the fewest consistent with the kernel's block errors); a "
-        "number n fits up to n modes by the same rule",
+        description='method = "memory": the most exponential memory modes, n (at most n: '
+        "the fit takes the fewest of 1 … n consistent with the kernel's block errors, so it "
+        f"may choose fewer), or auto (the same rule up to {AUTO_MEMORY_MODES})",
     )
     fit_max_lag_ps: Real | None = Field(
         None,
