@@ -104,10 +104,11 @@ def model(source: str) -> Stage:
             "estimate.select_dt",
             "estimate.friction",
             "estimate.pressure",
+            "estimate.memory_correction",
             "scene.seed",
         ),
-        description="the CG model: chosen potential (or the best of compare), friction and "
-        "pressure correction",
+        description="the CG model: chosen potential (or the best of compare), friction, "
+        "memory correction and pressure correction",
         libraries=NUMERIC,
     )
 

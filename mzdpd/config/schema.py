@@ -1187,6 +1187,29 @@ class FrictionTable(_Table):
         return self.method in ("green_kubo", "memory")
 
 
+class MemoryCorrectionTable(_Table):
+    """``[estimate.memory_correction]``: the iterative memory reconstruction the model stage
+    applies to a memory model (opt-in; mzdpd.estimators.memory_correction, docs/design.md
+    §11.6). Its own table, so that the friction stage's cache key does not depend on it."""
+
+    iterations: StrictInt = Field(
+        0,
+        ge=0,
+        le=50,
+        description='with estimate.friction.method = "memory": at most this many IOMK updates '
+        "of the memory amplitudes from the CG VACF against the MD's, K <- K G_CG(t)/G_MD(t) "
+        "with G the running integral of the VACF, each followed by a CG run; stops when "
+        "|D_CG/D_MD - 1| is within its error. 0 (default) = none: the first-principles kernel. "
+        "The model then carries a reconstruction (labelled so), a fit to the MD's dynamics",
+    )
+    ps: Real = Field(
+        200.0,
+        gt=0,
+        description="ps of CG production per iteration (the MSD and VACF lags go to a fifth)",
+    )
+    dt: Real = Field(0.02, gt=0, description="engine time step of its runs in ps (Shardlow)")
+
+
 class PressureTable(_Table):
     """``[estimate.pressure]``: the pressure correction the model stage applies after the
     structural route (mzdpd.estimators.ibi.pressure_matching; docs/design.md §5)."""
@@ -1254,6 +1277,10 @@ class EstimateTable(_Table):
     pressure: PressureTable = Field(
         default_factory=PressureTable, description="pressure correction of the model"
     )
+    memory_correction: MemoryCorrectionTable = Field(
+        default_factory=MemoryCorrectionTable,
+        description="iterative memory reconstruction of a memory model (opt-in)",
+    )
 
     @model_validator(mode="after")
     def _best_needs_candidates(self) -> EstimateTable:
@@ -1263,6 +1290,13 @@ class EstimateTable(_Table):
                 'is empty; potential = "best" chooses among the routes of compare: list them, '
                 'e.g. compare = ["bi", "ibi", "fm"]',
                 show=False,
+            )
+        if self.memory_correction.iterations > 0 and self.friction.method != "memory":
+            raise _Problem(
+                ("memory_correction", "iterations"),
+                f'corrects memory modes, and estimate.friction.method is "{self.friction.method}"'
+                ': set method = "memory" or iterations = 0',
+                self.memory_correction.iterations,
             )
         return self
 

@@ -55,11 +55,12 @@ The engine integrates both with auxiliary variables per pair and mode (:mod:`mzd
 an oscillatory mode uses two of them). A :class:`MemoryModes` is an optional part of a
 :class:`~mzdpd.model.cgmodel.CGModel`; pairs it does not list have no memory.
 
-Saved in the model file as the group ``/cgmodel/memory`` (``relaxation_times`` in ps,
-``frequencies`` in ps-1 (rad/ps; absent in files written before oscillatory modes: all 0), one
-subgroup per pair with ``r`` in nm and ``amplitude_parallel``/``amplitude_perpendicular`` and,
-when a mode oscillates, ``sine_amplitude_parallel``/``sine_amplitude_perpendicular`` in
-amu ps-2); a file without the group is a model without memory.
+Saved in the model file as the group ``/cgmodel/memory`` (attribute ``origin``,
+``relaxation_times`` in ps, ``frequencies`` in ps-1 (rad/ps; absent in files written before
+oscillatory modes: all 0), one subgroup per pair with ``r`` in nm and
+``amplitude_parallel``/``amplitude_perpendicular`` and, when a mode oscillates,
+``sine_amplitude_parallel``/``sine_amplitude_perpendicular`` in amu ps-2); a file without
+the group is a model without memory.
 """
 
 from __future__ import annotations
@@ -243,17 +244,27 @@ class PairMemoryModes:
         return np.array([np.where(inside, np.interp(r, self.r, a), 0.0) for a in table])
 
 
+#: where a model's memory amplitudes come from (``MemoryModes.origin``)
+MEMORY_ORIGINS = ("first-principles", "reconstruction")
+
+
 @dataclass(frozen=True, eq=False)
 class MemoryModes:
     """The memory of a model: decay times ``relaxation_times`` τ_k (K,) ps and angular
     frequencies ``frequencies`` ω_k (K,) rad/ps (``None``: all 0, every mode exponential),
-    shared, and the amplitude profiles of the pairs that have memory."""
+    shared, and the amplitude profiles of the pairs that have memory. ``origin`` says where the
+    amplitudes come from: ``"first-principles"`` (the MD's pair force correlations) or
+    ``"reconstruction"`` (corrected from the CG dynamics against the MD's VACF,
+    :mod:`mzdpd.estimators.memory_correction`: a fit to the MD's dynamics)."""
 
     relaxation_times: np.ndarray
     pairs: tuple[PairMemoryModes, ...]
     frequencies: np.ndarray | None = None
+    origin: str = "first-principles"
 
     def __post_init__(self) -> None:
+        if self.origin not in MEMORY_ORIGINS:
+            raise ModelError(f"memory origin {self.origin!r}: must be one of {MEMORY_ORIGINS}")
         tau = np.atleast_1d(np.asarray(self.relaxation_times, dtype=np.float64))
         if tau.ndim != 1 or not np.all(np.isfinite(tau)) or np.any(tau <= 0.0):
             raise ModelError(
@@ -392,6 +403,7 @@ def write_memory(root: h5py.Group, memory: MemoryModes | None) -> None:
     if memory is None:
         return
     g = root.create_group("memory")
+    g.attrs["origin"] = memory.origin
     g.create_dataset("relaxation_times", data=memory.relaxation_times).attrs["unit"] = "ps"
     g.create_dataset("frequencies", data=memory.frequencies).attrs["unit"] = "ps-1"
     pairs = g.create_group("pairs")
@@ -456,7 +468,9 @@ def read_memory(root: h5py.Group) -> MemoryModes | None:
         )
     # files written before oscillatory modes have no frequencies: every mode exponential
     frequencies = read(g, "frequencies") if "frequencies" in g else None
-    return MemoryModes(read(g, "relaxation_times"), tuple(pairs), frequencies)
+    # files written before the origin was recorded hold first-principles memory
+    origin = str(g.attrs.get("origin", "first-principles"))
+    return MemoryModes(read(g, "relaxation_times"), tuple(pairs), frequencies, origin)
 
 
 def check_memory_types(memory: MemoryModes, bead_types: tuple[str, ...]) -> None:
@@ -470,6 +484,7 @@ def check_memory_types(memory: MemoryModes, bead_types: tuple[str, ...]) -> None
 
 
 __all__ = [
+    "MEMORY_ORIGINS",
     "MemoryModes",
     "MemoryTables",
     "PairMemoryModes",

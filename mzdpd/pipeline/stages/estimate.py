@@ -586,6 +586,9 @@ def run_model(context) -> dict[str, Any]:
         out["selection"] = {k: selection[k] for k in ("winner", "reason", "candidates")}
         context.log(f"best route: {selection['reason']}")
     model = build_cg_model(context, route)
+    if model.memory is not None and context.scene.estimate.memory_correction.iterations > 0:
+        model, correction = correct_memory(context, model, route)
+        out["memory_correction"] = correction
     model, pressure = correct_pressure(context, model)
     if pressure is not None:
         out["pressure_correction"] = pressure
@@ -593,6 +596,7 @@ def run_model(context) -> dict[str, Any]:
     if model.memory is not None:
         out["memory"] = {
             "n_modes": model.memory.n_modes,
+            "origin": model.memory.origin,
             "relaxation_times_ps": [float(t) for t in model.memory.relaxation_times],
             "markovian_friction": "none: the memory carries the whole friction",
         }
@@ -600,6 +604,85 @@ def run_model(context) -> dict[str, Any]:
 
 
 PRESSURE_FILE = "pressure_matching.json"
+MEMORY_CORRECTION_FILE = "memory_correction.json"
+
+
+def correct_memory(context, model, route: str):
+    """``[estimate.memory_correction] iterations = k`` (with ``method = "memory"``): the
+    iterative memory reconstruction of :mod:`mzdpd.estimators.memory_correction` (IOMK updates
+    of the mode amplitudes from CG runs of the model against the MD's VACF and D, on the time
+    grid the kernel was fitted on). It runs here, not in the friction stage, because it needs
+    the model's potential (chosen here for ``potential = "best"``). Writes the history to
+    ``memory_correction.json`` (a file of this stage's manifest) and returns the model with the
+    chosen iteration's memory (origin ``"reconstruction"``, also in its provenance) and the
+    summary for the manifest (the history without the amplitudes)."""
+    import dataclasses
+
+    from mzdpd.estimators.memory_correction import MemoryCorrection, TargetDynamics
+    from mzdpd.estimators.memory_kernel import read_memory_kernel
+    from mzdpd.io.atomic import atomic_write_json, finite_or_none
+    from mzdpd.pipeline.stages.common import md_dynamics
+    from mzdpd.pipeline.stages.validate import subset_error
+    from mzdpd.validation.metrics import vacf_error
+
+    scene, sp = context.scene, state_point(context)
+    mc = scene.estimate.memory_correction
+    md = md_dynamics(context, skipped_frames(context), max_lag_ps=mc.ps / 5.0)
+    vacf = md["vacf"]
+    if vacf is None:
+        raise EstimatorError(
+            "estimate.memory_correction.iterations needs the MD velocities (the VACF), and "
+            "this trajectory has none: set it to 0"
+        )
+    c_md, t_md = np.asarray(vacf.vacf), np.asarray(vacf.lag_time)
+    c_md_err = subset_error(vacf.subset_vacf, vacf.subset_size)
+
+    def vacf_metric(t, c, t_cg, c_cg):
+        m = vacf_error(t, c_cg, c, t_cg=t_cg, c_md_err=c_md_err)
+        return float(m.value), float(m.error)
+
+    kernel = read_memory_kernel(context.input("friction") / MEMORY_KERNEL_FILE)
+    grid = np.asarray(kernel.lag_time[: kernel.fit.fit_lags], dtype=np.float64)
+    d = md["D"]
+    correction = MemoryCorrection(
+        TargetDynamics(t_md, c_md, float(d.value), float(d.error), tuple(d.fit_range)),
+        sp["kT"],
+        iterations=mc.iterations,
+        time_grid=grid,
+        cutoff=scene.estimate.cutoff,
+        dt=mc.dt,
+        production_ps=mc.ps,
+        equilibration_ps=0.1 * mc.ps,
+        max_lag_ps=mc.ps / 5.0,
+        seed=scene.scene.seed,
+        vacf_error=vacf_metric,
+    )
+    # the Markovian limit (the Green–Kubo friction of the same stage), measured alike
+    markovian = build_cg_model(context, route, memory=False)
+    result = correction.run(model, cg_start_state(context), log=context.log, baseline=markovian)
+    record = result.record(scene.estimate.cutoff)
+    record["diffusion_md"] = {"value": float(d.value), "error": float(d.error)}
+    record["vacf_error_note"] = "the validation's VACF error (L1 of C/C(0) over its decay)"
+    atomic_write_json(context.folder / MEMORY_CORRECTION_FILE, finite_or_none(record))
+    context.log(
+        f"memory correction: {result.status}, iteration {result.chosen} of "
+        f"{len(result.iterations) - 1} kept (origin {result.memory.origin})"
+    )
+    corrected = dataclasses.replace(
+        model,
+        memory=result.memory,
+        provenance={
+            **model.provenance,
+            "memory_origin": result.memory.origin,
+            "memory_correction": {k: v for k, v in record.items() if k != "iterations"},
+        },
+    )
+    summary = {k: v for k, v in record.items() if k not in ("iterations", "time_grid_ps")}
+    summary["history"] = [
+        {k: v for k, v in row.items() if k not in ("amplitudes", "factor")}
+        for row in record["iterations"]
+    ]
+    return corrected, summary
 
 
 def correct_pressure(context, model):
