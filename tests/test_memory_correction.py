@@ -115,3 +115,78 @@ def test_correction_moves_d_toward_the_target(fit_and_radii):  # noqa: F811
     assert result.chosen > 0 and result.memory.origin == "reconstruction"
     record = json.loads(json.dumps(result.record(CUTOFF)))
     assert [row["iteration"] for row in record["iterations"]] == list(range(len(result.iterations)))
+
+
+def test_report_labels_the_reconstruction_and_shows_its_history(tmp_path):
+    from test_validation import report_metrics
+
+    from mzdpd.validation.report import write_report
+
+    side = {"diffusion_rel_error": {"value": 0.1, "error": 0.05}, "vacf_error": {"value": 0.2}}
+    history = [
+        {"iteration": 0, "diffusion_rel_error": 0.3, "diffusion_rel_error_err": 0.05,
+         "vacf_error": 0.28, "vacf_error_err": 0.01, "friction_ratio": 1.0},
+        {"iteration": 1, "diffusion_rel_error": 0.04, "diffusion_rel_error_err": 0.05,
+         "vacf_error": 0.21, "vacf_error_err": 0.01, "friction_ratio": 1.31},
+    ]  # fmt: skip
+    metrics = report_metrics()
+    metrics["memory"] = {
+        "n_modes": 2,
+        "origin": "reconstruction",
+        "relaxation_times_ps": [0.045, 0.072],
+        "markovian": side,
+        "memory": side,
+        "reconstruction": {
+            "method": "IOMK",
+            "status": "converged",
+            "chosen_iteration": 1,
+            "baseline": {"diffusion_rel_error": 0.17, "diffusion_rel_error_err": 0.1},
+            "history": history,
+        },
+    }
+    page = write_report(tmp_path / "r", "t", metrics).markdown.read_text()
+    assert "memory (reconstruction)" in page and "not the first-principles kernel" in page
+    section = page[page.index("Memory reconstruction history") :]
+    assert "0 (first principles)" in section and "1 ← kept" in section
+    assert "Markovian limit" in section and "0.040 ± 0.050" in section
+    first = dict(metrics["memory"], origin="first-principles")
+    del first["reconstruction"]
+    page = write_report(tmp_path / "s", "t", {**metrics, "memory": first}).markdown.read_text()
+    assert "first-principles kernel" in page and "reconstruction history" not in page
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_model_stage_writes_the_history_and_labels_the_model(tmp_path):
+    """The tiny melt of the memory pipeline test, with ``[estimate.memory_correction]``: the
+    model stage writes ``memory_correction.json`` (in its manifest), the model file's memory
+    says where it comes from, and the history starts from the first-principles kernel."""
+    import h5py
+    from test_pipeline import TINY_MEMORY
+
+    from mzdpd.cli import main
+    from mzdpd.pipeline.runner import MANIFEST
+
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(TINY_MEMORY + "\n[estimate.memory_correction]\niterations = 1\nps = 20.0\n")
+    run = tmp_path / "run"
+    assert main(["run", str(scene), "--out", str(run), "--until", "model", "--quiet"]) == 0
+    manifest = json.loads((run / "model" / MANIFEST).read_text())
+    assert "memory_correction.json" in manifest["files"]
+    record = json.loads((run / "model" / "memory_correction.json").read_text())
+    summary = manifest["summary"]["memory_correction"]
+    assert summary["status"] == record["status"] in ("converged", "max_iterations")
+    assert 1 <= len(record["iterations"]) <= 2
+    first = record["iterations"][0]
+    assert first["friction_ratio"] == 1.0 and first["amplitudes"]
+    for row in [record["baseline"], *record["iterations"]]:
+        assert np.isfinite(row["diffusion_rel_error"]) and np.isfinite(row["vacf_error"])
+    model = CGModel.load(run / "model" / "model.h5")
+    origin = "first-principles" if record["chosen_iteration"] == 0 else "reconstruction"
+    assert model.memory.origin == origin == manifest["summary"]["memory"]["origin"]
+    assert model.provenance["memory_origin"] == origin
+    with h5py.File(run / "model" / "model.h5", "r") as f:
+        assert f["cgmodel/memory"].attrs["origin"] == origin
+    chosen = record["iterations"][record["chosen_iteration"]]["amplitudes"]
+    np.testing.assert_allclose(
+        model.memory.pairs[0].amplitude_parallel, chosen[model.memory.pairs[0].name]["parallel"]
+    )

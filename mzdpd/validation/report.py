@@ -716,12 +716,18 @@ def _memory_blocks(memory: Any) -> list[_Block]:
         return []
     blocks = [_Block("h2", "Memory model against its Markovian limit")]
     taus = memory.get("relaxation_times_ps") or []
+    reconstruction = memory.get("origin") == "reconstruction"
     blocks.append(
         _Block(
             "p",
             f"{fmt(memory.get('n_modes'))} memory mode(s)"
             + (f", relaxation times {_number(taus)} ps" if taus else "")
-            + ".",
+            + (
+                "; the amplitudes are a reconstruction (iterative correction against the MD's "
+                "VACF), not the first-principles kernel: a fit to the MD's dynamics."
+                if reconstruction
+                else "; first-principles kernel (the MD's pair force correlations)."
+            ),
         )
     )
     sides = [s for s in ("markovian", "memory") if isinstance(memory.get(s), Mapping)]
@@ -737,10 +743,53 @@ def _memory_blocks(memory: Any) -> list[_Block]:
                 v, e = value_error(entry, k)
                 line.append(pm(v, e) if _finite(v) else _number(entry.get(k)))
             rows.append(line)
+        memory_label = "memory (reconstruction)" if reconstruction else "memory"
         headers = ["quantity"] + [
-            "Markovian (Green–Kubo)" if s == "markovian" else "memory" for s in sides
+            "Markovian (Green–Kubo)" if s == "markovian" else memory_label for s in sides
         ]
         blocks.append(_table_block(headers, rows))
+    blocks += _reconstruction_blocks(memory.get("reconstruction"))
+    return blocks
+
+
+def _reconstruction_blocks(record: Any) -> list[_Block]:
+    """The history of the iterative memory reconstruction (the model stage's
+    ``memory_correction`` summary): iteration 0 is the first-principles kernel."""
+    if not isinstance(record, Mapping) or not isinstance(record.get("history"), list):
+        return []
+    blocks = [_Block("h3", "Memory reconstruction history")]
+    blocks.append(
+        _Block(
+            "p",
+            f"{record.get('method', 'IOMK')}. Status {record.get('status')}, iteration "
+            f"{fmt(record.get('chosen_iteration'))} kept. Every row is a CG run of the same "
+            "length, seed and start against the same MD; iteration 0 is the first-principles "
+            "kernel, and the Markovian limit is measured alike.",
+        )
+    )
+
+    def row(name: str, entry: Mapping[str, Any]) -> list[str]:
+        d, d_err = entry.get("diffusion_rel_error"), entry.get("diffusion_rel_error_err")
+        v, v_err = entry.get("vacf_error"), entry.get("vacf_error_err")
+        return [
+            name,
+            pm(d, d_err) if _finite(d) and _finite(d_err) else _number(d),
+            pm(v, v_err) if _finite(v) and _finite(v_err) else _number(v),
+            _number(entry.get("friction_ratio")),
+        ]
+
+    rows = []
+    if isinstance(record.get("baseline"), Mapping):
+        rows.append(row("Markovian limit", record["baseline"]))
+    for entry in record["history"]:
+        if isinstance(entry, Mapping):
+            i = entry.get("iteration")
+            name = f"{fmt(i)} (first principles)" if i == 0 else fmt(i)
+            if i == record.get("chosen_iteration"):
+                name += " ← kept"
+            rows.append(row(name, entry))
+    headers = ["iteration", "D_CG/D_MD − 1", "VACF error", "Σ a τ / first principles"]
+    blocks.append(_table_block(headers, rows))
     return blocks
 
 

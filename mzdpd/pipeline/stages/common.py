@@ -251,3 +251,17 @@ def md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
         method = f"time blocks ({blocks.n_blocks} of {blocks.block_ps:.3g} ps, Student-t)"
     d = DiffusionMetric(fit.D, error, fit_range=tuple(fit.fit_range), error_method=method)
     return {"msd": msd, "vacf": vacf, "D": d, "D_blocks": blocks, "n_frames": cg.n_frames}
+
+
+def subset_error(subsets: np.ndarray, sizes: np.ndarray) -> np.ndarray | None:
+    """Standard error per lag of a correlation curve from its disjoint particle subsets
+    ((n_types, n_subsets, L) curves, (n_types, n_subsets) sizes; one type or all pooled with
+    particle-number weights): std(subset curves, ddof=1)/√n_subsets; None with < 2 subsets."""
+    subsets = np.asarray(subsets, dtype=np.float64)
+    sizes = np.asarray(sizes, dtype=np.float64)
+    weight = sizes.sum(axis=0)
+    keep = weight > 0
+    if keep.sum() < 2:
+        return None
+    pooled = (sizes[:, :, None] * subsets).sum(axis=0)[keep] / weight[keep][:, None]
+    return np.std(pooled, axis=0, ddof=1) / math.sqrt(pooled.shape[0])

@@ -621,8 +621,7 @@ def correct_memory(context, model, route: str):
     from mzdpd.estimators.memory_correction import MemoryCorrection, TargetDynamics
     from mzdpd.estimators.memory_kernel import read_memory_kernel
     from mzdpd.io.atomic import atomic_write_json, finite_or_none
-    from mzdpd.pipeline.stages.common import md_dynamics
-    from mzdpd.pipeline.stages.validate import subset_error
+    from mzdpd.pipeline.stages.common import md_dynamics, subset_error
     from mzdpd.validation.metrics import vacf_error
 
     scene, sp = context.scene, state_point(context)

@@ -41,6 +41,7 @@ from mzdpd.pipeline.stages.common import (
     md_dynamics,
     skipped_frames,
     state_point,
+    subset_error,
 )
 from mzdpd.pipeline.stages.estimate import (
     FRICTION_FILE,
@@ -576,8 +577,16 @@ def _memory_side_by_side(context, cg, md, target, r_cut, p_md, notes) -> dict[st
         f"limit: D error {mk['diffusion_rel_error']:.3g}, VACF error "
         f"{mk['vacf_error'] if mk['vacf_error'] is not None else math.nan:.3g}"
     )
+    origin = model.memory.origin
+    correction = context.input_summary("model").get("memory_correction")
+    if origin == "reconstruction":
+        notes.append(
+            "memory model: a reconstruction (iterative IOMK correction of the amplitudes "
+            "against the MD's VACF, estimate.memory_correction), not a first-principles kernel; "
+            "a fit to the MD's dynamics, so its D error is not a prediction"
+        )
     notes.append(
-        f"memory model ({model.memory.n_modes} modes, tau = "
+        f"memory model ({origin}; {model.memory.n_modes} modes, tau = "
         f"{', '.join(f'{t:.3g}' for t in model.memory.relaxation_times)} ps) against its "
         f"Markovian limit (Green–Kubo friction), same run length, seed and dt: "
         f"|D_CG/D_MD - 1| = {mem['diffusion_rel_error']:.3g} against "
@@ -597,6 +606,8 @@ def _memory_side_by_side(context, cg, md, target, r_cut, p_md, notes) -> dict[st
     return {
         "potential": route,
         "n_modes": model.memory.n_modes,
+        "origin": origin,
+        **({"reconstruction": correction} if correction else {}),
         "relaxation_times_ps": [float(t) for t in model.memory.relaxation_times],
         "markovian": _headline(measured["radial+transverse"], summaries["radial+transverse"]),
         "memory": _headline(measured[MEMORY_VARIANT], summaries[MEMORY_VARIANT]),
@@ -665,20 +676,6 @@ def md_length_notes(md: dict[str, Any], sp: dict[str, Any]) -> list[str]:
             "is a lower bound; run the MD longer"
         )
     return notes
-
-
-def subset_error(subsets: np.ndarray, sizes: np.ndarray) -> np.ndarray | None:
-    """Standard error per lag of a correlation curve from its disjoint particle subsets
-    ((n_types, n_subsets, L) curves, (n_types, n_subsets) sizes; one type or all pooled with
-    particle-number weights): std(subset curves, ddof=1)/√n_subsets; None with < 2 subsets."""
-    subsets = np.asarray(subsets, dtype=np.float64)
-    sizes = np.asarray(sizes, dtype=np.float64)
-    weight = sizes.sum(axis=0)
-    keep = weight > 0
-    if keep.sum() < 2:
-        return None
-    pooled = (sizes[:, :, None] * subsets).sum(axis=0)[keep] / weight[keep][:, None]
-    return np.std(pooled, axis=0, ddof=1) / math.sqrt(pooled.shape[0])
 
 
 #: The MSD is diffusive where its local exponent d ln MSD / d ln t lies within this of 1.
