@@ -3,6 +3,7 @@ the exporters' account of a memory model (issue 15 part 3; docs/design.md §11).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
@@ -121,6 +122,15 @@ def test_model_file_version_two_only_with_memory(fit_and_radii, tmp_path):
         back.memory.pairs[0].amplitude_parallel, model.memory.pairs[0].amplitude_parallel
     )
     assert CGModel.load(without).memory is None
+    assert back.memory.origin == "first-principles"
+    # a reconstruction says so in the file, and reads back as one
+    rebuilt = dataclasses.replace(
+        model, memory=dataclasses.replace(model.memory, origin="reconstruction")
+    )
+    path = rebuilt.save(tmp_path / "reconstruction.h5")
+    with h5py.File(path, "r") as f:
+        assert f["cgmodel/memory"].attrs["origin"] == "reconstruction"
+    assert CGModel.load(path).memory.origin == "reconstruction"
     with h5py.File(with_memory, "r+") as f:
         f["cgmodel"].attrs["format_version"] = FORMAT_VERSION + 1
     with pytest.raises(ModelFileError, match=r"format version 3; this mzdpd .* reads versions 1"):

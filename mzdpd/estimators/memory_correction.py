@@ -27,10 +27,12 @@ amplitudes' bound |c| ≤ a as well).
 Each iteration runs the CG engine (Shardlow, the same potential, the MD's k_BT, the same seed
 and start every time, so that run-to-run differences come from the model change) and measures
 D_CG (Einstein fit over the MD's fit range) and the VACF. It stops when |D_CG/D_MD − 1| is within
-its combined standard error (the MD's D noise and the CG run's), or after the given number of
-updates; the result carries the modes of the converged iteration, else of the iteration with
-the smallest |D_CG/D_MD − 1|. The reconstruction is a fit to the MD's dynamics, not a
-prediction: the pipeline labels it ``"reconstruction"`` (``MemoryModes.origin``).
+its combined standard error (the MD's D noise and the CG run's) and the VACF error within twice
+its noise floor, or after the given number of updates; the result carries the modes of the
+converged iteration, else, among the iterations with D within its noise, of the one with the
+smallest VACF error (none: the smallest |D_CG/D_MD − 1|). The reconstruction is a fit to the
+MD's dynamics, not a prediction: the pipeline labels it ``"reconstruction"``
+(``MemoryModes.origin``).
 
 Arrays in, frozen results out; the VACF error metric of the validation is passed in as a
 callable (``vacf_error``), since the validation layer sits above this one.
@@ -176,15 +178,27 @@ class CorrectionIteration:
     diffusion_rel_error_err: float
     vacf_error: float | None
     vacf_error_err: float | None
+    vacf_noise_floor: float | None
     friction_ratio: float
     lag_time: np.ndarray
     vacf: np.ndarray
     factor: np.ndarray | None = None
 
     @property
-    def within_noise(self) -> bool:
+    def diffusion_within_noise(self) -> bool:
         """|D_CG/D_MD − 1| within its combined standard error."""
         return abs(self.diffusion_rel_error) <= self.diffusion_rel_error_err
+
+    @property
+    def within_noise(self) -> bool:
+        """D within its noise and, when measured, the VACF error within twice its noise floor
+        (the value the MD's own noise alone gives; issue 15's target)."""
+        if not self.diffusion_within_noise:
+            return False
+        floor = self.vacf_noise_floor
+        if self.vacf_error is None or floor is None or not math.isfinite(floor):
+            return True
+        return self.vacf_error <= 2.0 * floor
 
     def record(self, cutoff: float) -> dict:
         """A JSON-able row of the history (amplitudes per pair on its radii, amu ps⁻²)."""
@@ -196,6 +210,7 @@ class CorrectionIteration:
             "diffusion_rel_error_err": self.diffusion_rel_error_err,
             "vacf_error": self.vacf_error,
             "vacf_error_err": self.vacf_error_err,
+            "vacf_noise_floor": self.vacf_noise_floor,
             "friction_ratio": self.friction_ratio,
             "within_noise": self.within_noise,
             "factor": None if self.factor is None else [float(x) for x in self.factor],
@@ -245,7 +260,17 @@ class MemoryCorrectionResult:
         }
 
 
-VacfErrorFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple[float, float]]
+#: (t_md, c_md, t_cg, c_cg) -> (VACF error, its standard error, its noise floor)
+VacfErrorFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], tuple[float, float, float]]
+
+
+def _best(history: list[CorrectionIteration]) -> int:
+    """Without convergence: among the iterations whose D is within its noise, the one of the
+    smallest VACF error; if none is, the one of the smallest |D_CG/D_MD − 1|."""
+    ok = [k for k, it in enumerate(history) if it.diffusion_within_noise]
+    if ok and all(history[k].vacf_error is not None for k in ok):
+        return min(ok, key=lambda k: history[k].vacf_error)
+    return min(range(len(history)), key=lambda k: abs(history[k].diffusion_rel_error))
 
 
 def _friction_sum(memory: MemoryModes) -> float:
@@ -254,15 +279,15 @@ def _friction_sum(memory: MemoryModes) -> float:
 
 
 class MemoryCorrection:
-    """Iterative memory reconstruction of a model with exponential memory modes.
+    """Iterative memory reconstruction of a model with exponential memory modes (module doc).
 
     Parameters: ``target`` the MD's dynamics; ``kT`` (kJ/mol, the MD's measured k_BT);
     ``iterations`` the most IOMK updates (each followed by a CG run); ``time_grid`` the kernel's
     time grid t_n (ps, from 0; the lags the first-principles modes were fitted on); ``dt`` (ps),
     ``production_ps`` and ``equilibration_ps`` of each Shardlow run; ``max_lag_ps`` the longest
     MSD/VACF lag (at least the end of ``target.fit_range``); ``seed`` of the engine noise (the
-    same in every iteration); ``vacf_error``: (t_md, c_md, t_cg, c_cg) → (error, its error), the
-    validation's VACF metric, for the history only; ``cutoff`` (nm) of the memory pairs.
+    same in every iteration); ``vacf_error``: (t_md, c_md, t_cg, c_cg) → (error, its error, its
+    noise floor), the validation's VACF metric; ``cutoff`` (nm) of the memory pairs.
     """
 
     def __init__(
@@ -333,9 +358,9 @@ class MemoryCorrection:
         d, d_err, lag, c = self.measure(model, start)
         ratio = d / t.diffusion
         rel_err = abs(ratio) * math.hypot(d_err / d, t.diffusion_error / t.diffusion)
-        v_err = v_err_err = None
+        v_err = v_err_err = v_floor = None
         if self.vacf_error is not None:
-            v_err, v_err_err = self.vacf_error(t.lag_time, t.vacf, lag, c)
+            v_err, v_err_err, v_floor = self.vacf_error(t.lag_time, t.vacf, lag, c)
         memory = model.memory
         return CorrectionIteration(
             iteration=i,
@@ -346,6 +371,7 @@ class MemoryCorrection:
             diffusion_rel_error_err=rel_err,
             vacf_error=v_err,
             vacf_error_err=v_err_err,
+            vacf_noise_floor=v_floor,
             friction_ratio=math.nan if memory is None else _friction_sum(memory) / reference,
             lag_time=lag,
             vacf=c,
@@ -376,6 +402,7 @@ class MemoryCorrection:
                     "diffusion_rel_error_err",
                     "vacf_error",
                     "vacf_error_err",
+                    "vacf_noise_floor",
                 )
             }
             if log is not None:
@@ -408,5 +435,5 @@ class MemoryCorrection:
         if status == "converged":
             chosen = len(history) - 1
         else:
-            chosen = min(range(len(history)), key=lambda k: abs(history[k].diffusion_rel_error))
+            chosen = _best(history)
         return MemoryCorrectionResult(tuple(history), chosen, status, self.time_grid, base)

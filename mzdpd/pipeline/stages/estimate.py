@@ -638,7 +638,7 @@ def correct_memory(context, model, route: str):
 
     def vacf_metric(t, c, t_cg, c_cg):
         m = vacf_error(t, c_cg, c, t_cg=t_cg, c_md_err=c_md_err)
-        return float(m.value), float(m.error)
+        return float(m.value), float(m.error), float(m.noise_floor)
 
     kernel = read_memory_kernel(context.input("friction") / MEMORY_KERNEL_FILE)
     grid = np.asarray(kernel.lag_time[: kernel.fit.fit_lags], dtype=np.float64)
