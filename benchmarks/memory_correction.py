@@ -130,7 +130,7 @@ def table(rows: list[dict]) -> str:
         vac = [r[name]["vacf_error"] for r in rows]
         n = len(rows)
         lines.append(
-            f"| mean of {n} | {name} | |·| = {sum(vals) / n:.3f} ± "
+            f"| mean of {n} | {name} | mean abs {sum(vals) / n:.3f} ± "
             f"{math.sqrt(sum(e * e for e in errs)) / n:.3f} | {sum(vac) / n:.3f} | | |"
         )
     return "\n".join(lines)

@@ -190,3 +190,19 @@ def test_model_stage_writes_the_history_and_labels_the_model(tmp_path):
     np.testing.assert_allclose(
         model.memory.pairs[0].amplitude_parallel, chosen[model.memory.pairs[0].name]["parallel"]
     )
+
+
+def test_memory_correction_keys():
+    from test_config import SRC, memory_scene, refused
+
+    from mzdpd.config import parse_scene
+
+    mc = parse_scene(memory_scene(), SRC).estimate.memory_correction
+    assert (mc.iterations, mc.ps, mc.dt) == (0, 200.0, 0.02)  # opt-in
+    data = memory_scene()
+    data["estimate"]["memory_correction"] = {"iterations": 3, "ps": 50.0}
+    assert parse_scene(data, SRC).estimate.memory_correction.iterations == 3
+    data["estimate"]["friction"]["method"] = "green_kubo"
+    err = str(refused(data))
+    assert err.startswith(f"{SRC}: estimate.memory_correction.iterations = 3: corrects memory")
+    assert 'set method = "memory"' in err and "\n" not in err
