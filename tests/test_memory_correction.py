@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from test_memory_pipeline import CUTOFF, fit_and_radii, memory_model  # noqa: F401 (fixture)
 
-from mzdpd.dpd import State
+from mzdpd.dpd import DPDEngine, State
+from mzdpd.estimators.assemble import memory_modes_from_fit
 from mzdpd.estimators.memory_correction import (
     MemoryCorrection,
     TargetDynamics,
@@ -18,7 +19,7 @@ from mzdpd.estimators.memory_correction import (
     iomk_update,
     running_integral,
 )
-from mzdpd.model import CGModel
+from mzdpd.model import CGModel, GrootWarrenForce, PairInteraction, WeightFriction
 
 KT = 1.0
 
@@ -74,44 +75,50 @@ def test_factor_is_the_ratio_of_running_integrals():
     expect = (0.3 * (1 - np.exp(-grid[1:] / 0.3))) / (0.2 * (1 - np.exp(-grid[1:] / 0.2)))
     np.testing.assert_allclose(f[1:], expect, rtol=1e-3)
     assert np.all(np.diff(f) > 0.0)
-    assert iomk_factor(grid, t, 10 * c_cg, t, c_md).max() == 2.0  # clipped
+    # the kinetic-temperature noise of C(0) cancels; a far too slow decay is clipped at 2
+    np.testing.assert_allclose(iomk_factor(grid, t, 1.1 * c_cg, t, c_md), f, rtol=1e-12)
+    assert iomk_factor(grid, t, 3.0 * np.exp(-t / 5.0), t, c_md).max() == 2.0
 
 
 def test_correction_moves_d_toward_the_target(fit_and_radii):  # noqa: F811
-    """Closed loop: the "MD" is a CG run of the two-mode memory model; the correction starts
-    from the same model with its memory cut to a third (too little friction: D too large) and
-    must bring D toward the target and the memory's friction up. A wrong sign of the update
-    would move both away."""
+    """Closed loop: the "MD" is a CG run of a memory model (the fixture's two-mode kernel, ten
+    times stronger, on light beads, so that the memory dominates D); the correction starts from
+    the same model with its memory cut to a third (too little friction: D too large). It must
+    see G_CG > G_MD, raise the memory's friction every iteration, and bring D to the target
+    (the friction near 3 times the start's). A wrong sign of the update would lower the
+    friction and move D away."""
     fit, r = fit_and_radii
-    truth = memory_model(fit, r)
-    n, box = 60, 3.0
-    start = State.random(truth, [n], box, KT, 11)
-    grid = 0.005 * np.arange(61)
-    probe = MemoryCorrection(
-        TargetDynamics(grid, np.ones_like(grid), 1.0, 0.0, (0.6, 2.4)),
-        KT,
-        iterations=0,
-        time_grid=grid,
-        cutoff=CUTOFF,
-        dt=0.01,
-        production_ps=15.0,
-        equilibration_ps=1.0,
+    pair = PairInteraction("A", "A", CUTOFF, GrootWarrenForce(25.0))
+    memory = memory_modes_from_fit(fit, "A", "A", CUTOFF, radii=r)
+    truth = scaled(CGModel(("A",), (5.0,), (pair,), memory=memory), 10.0)
+    # thermalised by a strong Markovian bath first: the memory alone cools a random start slowly
+    bath = CGModel(
+        ("A",), (5.0,), (PairInteraction("A", "A", CUTOFF, GrootWarrenForce(25.0),
+                                         WeightFriction(250.0), None),)
+    )  # fmt: skip
+    start = DPDEngine(bath, integrator="shardlow", dt=0.01, kT=KT, seed=1)
+    start = start.run(State.random(truth, [60], 4.0, KT, 11), 500).state
+    start.step, start.time = 0, 0.0
+    grid = 0.005 * np.arange(161)  # the fixture kernel's lags
+    runs = dict(
+        time_grid=grid, cutoff=CUTOFF, dt=0.01, production_ps=30.0, equilibration_ps=1.0,
         max_lag_ps=3.0,
-        seed=4,
-    )
+    )  # fmt: skip
+    window = (0.6, 2.4)
+    placeholder = TargetDynamics(grid, np.ones_like(grid), 1.0, 0.0, window)
+    probe = MemoryCorrection(placeholder, KT, iterations=0, seed=4, **runs)
     d, d_err, lag, c = probe.measure(truth, start)
-    target = TargetDynamics(lag, c, d, d_err, (0.6, 2.4))
-    correction = dataclasses.replace(probe) if False else probe
-    correction.target = target
-    correction.iterations = 2
-    correction.seed = 9  # another noise than the target's
+    target = TargetDynamics(lag, c, d, d_err, window)
+    # another noise than the target's
+    correction = MemoryCorrection(target, KT, iterations=6, seed=9, **runs)
     result = correction.run(scaled(truth, 1.0 / 3.0), start)
-    first = result.iterations[0]
+    first, last = result.iterations[0], result.iterations[-1]
     assert first.diffusion_rel_error > 3.0 * first.diffusion_rel_error_err > 0.0
-    later = result.iterations[1:]
-    assert later, "the first iteration cannot be within the noise"
-    assert abs(later[-1].diffusion_rel_error) < 0.7 * abs(first.diffusion_rel_error)
-    assert later[-1].friction_ratio > 1.2
+    assert first.factor[0] == 1.0 and np.all(first.factor[1:] > 1.0)
+    ratios = [it.friction_ratio for it in result.iterations]
+    assert np.all(np.diff(ratios) > 0.0)
+    assert 2.0 < ratios[-1] < 4.5
+    assert abs(last.diffusion_rel_error) < 0.3 * first.diffusion_rel_error
     assert result.chosen > 0 and result.memory.origin == "reconstruction"
     record = json.loads(json.dumps(result.record(CUTOFF)))
     assert [row["iteration"] for row in record["iterations"]] == list(range(len(result.iterations)))

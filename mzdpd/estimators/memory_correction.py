@@ -95,7 +95,8 @@ def iomk_factor(
     max_factor: float = MAX_FACTOR,
 ) -> np.ndarray:
     """G_CG(t)/G_MD(t) on ``time_grid`` (ps), each G the running integral of its VACF
-    (nm²/ps²) on its own lags, linearly interpolated; at t = 0 the limit C_CG(0)/C_MD(0).
+    (nm²/ps²) on its own lags normalised by its C(0) (the same 3k_BT/m in both at equilibrium),
+    linearly interpolated; 1 at t = 0.
     Clipped to [1/``max_factor``, ``max_factor``]; a grid beyond either VACF's lags is an error."""
     grid = np.asarray(time_grid, dtype=np.float64)
     if grid[-1] > min(t_cg[-1], t_md[-1]) * (1.0 + 1e-9):
@@ -103,11 +104,14 @@ def iomk_factor(
             f"memory correction: the kernel's time grid reaches {grid[-1]:.3g} ps, beyond the "
             f"VACF lags (CG {t_cg[-1]:.3g} ps, MD {t_md[-1]:.3g} ps)"
         )
-    g_cg = np.interp(grid, t_cg, running_integral(t_cg, vacf_cg))
-    g_md = np.interp(grid, t_md, running_integral(t_md, vacf_md))
+    # G of the normalised VACFs: both runs are at the same k_BT, C(0) = 3k_BT/m, so this is
+    # G_CG/G_MD without the finite runs' kinetic-temperature noise in C(0), which would
+    # otherwise dominate the ratio at short times
+    g_cg = np.interp(grid, t_cg, running_integral(t_cg, vacf_cg / vacf_cg[0]))
+    g_md = np.interp(grid, t_md, running_integral(t_md, vacf_md / vacf_md[0]))
     with np.errstate(divide="ignore", invalid="ignore"):
         factor = g_cg / g_md
-    factor[grid <= 0.0] = vacf_cg[0] / vacf_md[0]
+    factor[grid <= 0.0] = 1.0
     if not np.all(np.isfinite(factor)):
         raise EstimatorError(
             "memory correction: the MD VACF's running integral is zero or not finite on the "
