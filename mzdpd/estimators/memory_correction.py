@@ -16,7 +16,9 @@ the kernel of iteration i + 1 is, on the kernel's time grid t_n and at every rad
     K_{i+1}(r, t_n) = K_i(r, t_n) · G_CG,i(t_n) / G_MD(t_n)
 
 (a CG model that moves too far by time t gets more friction up to t, one that moves too little
-gets less; at t → 0 both G are C(0) t = 3k_BT t/m, the ratio 1). K_{i+1} is then refitted, radius
+gets less). Both G are of the normalised VACFs C/C(0): the runs are at the same k_BT, so this
+is the same ratio without the kinetic-temperature noise of finite runs in C(0), and it is 1 at
+t = 0. K_{i+1} is then refitted, radius
 by radius, to non-negative amplitudes a_Xk(r) ≥ 0 of the same exponential modes (common τ_k,
 non-negative least squares on e^{−t_n/τ_k}), so each iterate is again a valid Ornstein–Uhlenbeck
 embedding that obeys fluctuation–dissipation (docs/design.md §11.2). The factor G_CG/G_MD is
