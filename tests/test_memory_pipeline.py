@@ -3,6 +3,7 @@ the exporters' account of a memory model (issue 15 part 3; docs/design.md §11).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 
@@ -65,6 +66,23 @@ def test_fit_to_memory_modes_keeps_sum_a_tau(fit_and_radii):
     assert np.all(pair.amplitude(grid[grid >= CUTOFF], CUTOFF) == 0.0)
 
 
+def test_modes_n_means_at_most_n():
+    """``[estimate.friction] modes = n`` is a cap: the fit takes the fewest of 1 … n modes that
+    fit (a clean two-mode kernel gets 2 under a cap of 3), and never more than n (1 under 1)."""
+    from mzdpd.config.schema import FrictionTable
+
+    r = np.linspace(0.1, 0.9, 8)
+    t = 0.005 * np.arange(161)
+    k_par, k_perp, _, _ = exact_kernels(r, t)
+    err = np.full_like(k_par, 0.5)
+    n_modes = {}
+    for cap in (1, 3):
+        modes = FrictionTable(method="memory", modes=cap).modes
+        fit = fit_memory_kernel(t, k_par, err, k_perp, err, r, max_modes=modes)
+        n_modes[cap] = fit.n_modes
+    assert n_modes == {1: 1, 3: 2}
+
+
 def memory_model(fit, r) -> CGModel:
     memory = memory_modes_from_fit(fit, "A", "A", CUTOFF, radii=r)
     pair = PairInteraction("A", "A", CUTOFF, GrootWarrenForce(25.0))
@@ -104,6 +122,15 @@ def test_model_file_version_two_only_with_memory(fit_and_radii, tmp_path):
         back.memory.pairs[0].amplitude_parallel, model.memory.pairs[0].amplitude_parallel
     )
     assert CGModel.load(without).memory is None
+    assert back.memory.origin == "first-principles"
+    # a reconstruction says so in the file, and reads back as one
+    rebuilt = dataclasses.replace(
+        model, memory=dataclasses.replace(model.memory, origin="reconstruction")
+    )
+    path = rebuilt.save(tmp_path / "reconstruction.h5")
+    with h5py.File(path, "r") as f:
+        assert f["cgmodel/memory"].attrs["origin"] == "reconstruction"
+    assert CGModel.load(path).memory.origin == "reconstruction"
     with h5py.File(with_memory, "r+") as f:
         f["cgmodel"].attrs["format_version"] = FORMAT_VERSION + 1
     with pytest.raises(ModelFileError, match=r"format version 3; this mzdpd .* reads versions 1"):
