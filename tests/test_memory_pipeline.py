@@ -103,6 +103,9 @@ def test_markovian_limit_has_friction_sum_a_tau(fit_and_radii):
     )
     assert pair.friction_parallel.friction(np.array([CUTOFF]), CUTOFF)[0] == 0.0
     assert "markovian_limit_of_memory" in limit.provenance
+    # the same potential keeps its volume term (an export of the limit reports the model's P)
+    with_volume = markovian_limit(dataclasses.replace(model, volume_pressure=3.5))
+    assert with_volume.volume_pressure == 3.5 and with_volume.memory is None
     no_memory = CGModel(("A",), (100.0,), model.pairs)
     assert markovian_limit(no_memory) is no_memory
 

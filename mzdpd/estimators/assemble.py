@@ -51,6 +51,7 @@ amu ps⁻², decay times ps.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -723,6 +724,7 @@ def markovian_limit(model: CGModel) -> CGModel:
         "relaxation_times": [float(t) for t in memory.relaxation_times],
         "rule": "friction_X(r) = sum_k a_Xk(r) tau_k added to the Markovian friction",
     }
-    return CGModel(
-        model.bead_types, model.masses, tuple(pairs), model.bond_types, _jsonable(provenance)
+    # the same potential: its volume term Π₀ stays (dataclasses.replace keeps every other field)
+    return dataclasses.replace(
+        model, pairs=tuple(pairs), memory=None, provenance=_jsonable(provenance)
     )

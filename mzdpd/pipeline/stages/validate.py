@@ -24,6 +24,7 @@ group ``cg_markovian`` the Markovian limit of a memory model, as ``cg``).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -707,7 +708,10 @@ def _memory_side_by_side(context, cg, md, target, r_cut, p_md, notes) -> dict[st
     scene, sp = context.scene, state_point(context)
     model = CGModel.load(context.input("model") / MODEL_FILE)
     route = model_route(context)
-    markovian = build_cg_model(context, route, memory=False)
+    # the same potential as the memory model, so the same volume term Π₀ (fitted for it)
+    markovian = dataclasses.replace(
+        build_cg_model(context, route, memory=False), volume_pressure=model.volume_pressure
+    )
     folder = context.folder / MARKOVIAN_FOLDER
     run_cg(
         markovian,
