@@ -60,13 +60,38 @@ def parse(argv=None) -> argparse.Namespace:
         help="folder the benchmark makes its own MD run in (and reuses on a rerun); default: a "
         "new temporary folder",
     )
+    p.add_argument(
+        "--target-run",
+        type=Path,
+        default=None,
+        help="an existing pipeline run folder whose md/cg.h5md, md/state_point.json and "
+        "rdf/rdf.h5 are the target (read only; no MD); outputs go to --run-dir",
+    )
     p.add_argument("--stars", type=int, default=64)
-    p.add_argument("--cutoff", type=float, default=6.0, help="IBI cutoff r_c in nm (= σ)")
-    p.add_argument("--shell", type=float, default=3.5, help="end of the first shell in nm")
+    p.add_argument(
+        "--cutoff",
+        type=float,
+        default=None,
+        help="IBI cutoff r_c in nm (default 6 = 6 σ; with --target-run the scene's "
+        "estimate.cutoff from its manifest, else required)",
+    )
+    p.add_argument(
+        "--shell",
+        type=float,
+        default=None,
+        help="end of the first shell in nm (default 3.5 = 3.5 σ for the 64-star target, the "
+        "issue's; with --target-run the target g(r)'s first minimum, the driver's default)",
+    )
+    p.add_argument("--seed", type=int, default=2026, help="seed of the IBI's CG runs")
     p.add_argument("--md-steps", type=int, default=200000, help="MD production steps")
     p.add_argument("--md-equil", type=int, default=20000, help="MD equilibration steps")
-    p.add_argument("--steps", type=int, default=20000, help="IBI production steps (first)")
-    p.add_argument("--max-iterations", type=int, default=20)
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="IBI production steps of the first run (default: [estimate.ibi] steps)",
+    )
+    p.add_argument("--max-iterations", type=int, default=None)
     p.add_argument("--rules", default="old,new")
     p.add_argument(
         "--max-steps",
@@ -81,7 +106,15 @@ def parse(argv=None) -> argparse.Namespace:
         help="new rule: double the run when the step is within this many σ_diff",
     )
     p.add_argument(
-        "--smooth-window", type=int, default=7, help="new rule: Savitzky–Golay window (bins)"
+        "--smooth-window",
+        type=int,
+        default=None,
+        help="new rule: smoothing window in bins (default: [estimate.ibi] smooth_window)",
+    )
+    p.add_argument(
+        "--plain-smoothing",
+        action="store_true",
+        help="new rule: the smoothed update everywhere (not blended by its signal to noise)",
     )
     p.add_argument(
         "--no-damping", action="store_true", help="new rule: no per-bin damping of oscillations"
@@ -116,20 +149,36 @@ def target(args: argparse.Namespace, run_dir: Path):
     from mzdpd.pipeline.stages.common import CG_TRAJECTORY, STATE_POINT, load_rdf
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    path = run_dir / "ibi_convergence.toml"
-    done = [run_dir / "run" / "rdf" / "rdf.h5", run_dir / "run" / "md" / STATE_POINT]
-    if all(f.exists() for f in done) and path.read_text() == scene_text(args):
-        # reuse the MD and RDF of this folder as they are: through the pipeline an edit to any
-        # module in the md stage's import closure (the estimators among them) reruns the MD
-        print(f"reusing the md and rdf artifacts in {run_dir / 'run'}", file=sys.stderr)
+    if args.target_run is not None:  # an existing run's MD and RDF, read only
+        source = args.target_run
+        print(f"target: the md and rdf artifacts of {source}", file=sys.stderr)
     else:
-        path.write_text(scene_text(args))
-        scene = load_scene(path)
-        Pipeline(scene, run_dir / "run", until="rdf").run(echo=lambda m: print(m, file=sys.stderr))
-    rdf = load_rdf(run_dir / "run" / "rdf" / "rdf.h5")
-    sp = json.loads((run_dir / "run" / "md" / STATE_POINT).read_text())
-    start = state_from_h5md(run_dir / "run" / "md" / CG_TRAJECTORY, group="trajectory", wrap=True)
+        source = run_dir / "run"
+        path = run_dir / "ibi_convergence.toml"
+        done = [source / "rdf" / "rdf.h5", source / "md" / STATE_POINT]
+        if all(f.exists() for f in done) and path.read_text() == scene_text(args):
+            # reuse the MD and RDF of this folder as they are: through the pipeline an edit to
+            # any module in the md stage's import closure (the estimators among them) reruns MD
+            print(f"reusing the md and rdf artifacts in {source}", file=sys.stderr)
+        else:
+            path.write_text(scene_text(args))
+            scene = load_scene(path)
+            Pipeline(scene, source, until="rdf").run(echo=lambda m: print(m, file=sys.stderr))
+    rdf = load_rdf(source / "rdf" / "rdf.h5")
+    sp = json.loads((source / "md" / STATE_POINT).read_text())
+    start = state_from_h5md(source / "md" / CG_TRAJECTORY, group="trajectory", wrap=True)
     return rdf, sp, start
+
+
+def scene_cutoff(run: Path) -> float:
+    """estimate.cutoff of the scene a pipeline run folder was made from (the rdf stage's
+    manifest records it in its key), for --target-run without --cutoff."""
+    manifest = json.loads((run / "rdf" / "manifest.json").read_text())
+    found = [manifest.get("key_record", {}).get("config", {}).get("estimate.cutoff")]
+    found = [float(x) for x in found if x is not None]
+    if not found:
+        raise SystemExit(f"{run}/rdf/manifest.json: no estimate.cutoff; give --cutoff")
+    return found[0]
 
 
 TARGET_FACTOR = 2.0  # issue 17: ε <= 2 x noise floor ...
@@ -138,28 +187,39 @@ TARGET_WALL_S = 100.0  # ... within 100 s of IBI wall time on 2 cores
 
 def measures(args) -> dict[str, tuple[float, float]]:
     """The ranges [r_lo, r_hi) nm the target is checked over (issue 17): the first shell and the
-    cutoff range."""
+    cutoff range (``args.shell`` and ``args.cutoff``, resolved by :func:`main`)."""
     return {
-        f"first shell [0, {args.shell:g} nm)": (0.0, args.shell),
+        f"first shell [0, {args.shell:.3g} nm)": (0.0, args.shell),
         f"[0, r_c = {args.cutoff:g} nm)": (0.0, args.cutoff),
     }
 
 
 def run_rule(rule: str, args, rdf, sp, start) -> dict:
+    from mzdpd.config.schema import IbiTable
     from mzdpd.estimators import IterativeBoltzmannInversion
     from mzdpd.model import WeightFriction
 
+    table = IbiTable()  # the pipeline's defaults of [estimate.ibi]
+    steps = table.steps if args.steps is None else args.steps
     options = {
-        "old": dict(alpha=0.2, stop_rule="target_noise", damp_oscillations=False, smooth_window=0),
+        "old": dict(
+            alpha=0.2,
+            stop_rule="target_noise",
+            damp_oscillations=False,
+            smooth_window=0,
+            check_ranges=[],
+        ),
         "new": dict(
-            alpha=1.0,
-            smooth_window=args.smooth_window,
+            alpha=table.alpha,
+            smooth_window=table.smooth_window if args.smooth_window is None else args.smooth_window,
             damp_oscillations=not args.no_damping,
-            check_ranges=[(0.0, args.shell)],
+            noise_weighted_smoothing=not args.plain_smoothing,
+            max_production_steps=table.max_steps if args.max_steps is None else args.max_steps,
+            max_total_steps=table.max_total_steps,
         ),
     }[rule]
-    if rule == "new" and args.max_steps is not None:
-        options["max_production_steps"] = args.max_steps
+    if rule == "new":  # the same first shell as the measure (the driver's default: its minimum)
+        options["check_ranges"] = [(0.0, args.shell)]
     if rule == "new" and args.growth_sigmas is not None:
         options["growth_sigmas"] = args.growth_sigmas
     ibi = IterativeBoltzmannInversion(
@@ -170,12 +230,12 @@ def run_rule(rule: str, args, rdf, sp, start) -> dict:
         args.cutoff,
         bead_type=rdf["type_names"][0],
         mass=sp["bead_type_masses"][0],
-        friction=WeightFriction(10.0),
-        max_iterations=args.max_iterations,
-        dt=0.02,
-        equilibration_steps=args.steps // 10,
-        production_steps=args.steps,
-        seed=2026,
+        friction=WeightFriction(table.friction_parallel),
+        max_iterations=table.max_iterations if args.max_iterations is None else args.max_iterations,
+        dt=table.dt,
+        equilibration_steps=table.equilibration_steps if args.steps is None else steps // 10,
+        production_steps=steps,
+        seed=args.seed,
         **options,
     )
     t0, c0 = time.perf_counter(), time.process_time()
@@ -232,19 +292,29 @@ def target_check(summary: dict, args, command: str) -> list[str]:
     ε/noise) with its ε, noise, ratio and the cumulative IBI wall and CPU seconds up to it;
     PASS when it is reached within TARGET_WALL_S of wall time."""
     lines = []
-    for name in measures(args):
-        trace = summary["trace"]
-        hit = [r for r in trace if r[name]["ratio"] <= TARGET_FACTOR]
-        row = hit[0] if hit else min(trace, key=lambda r: r[name]["ratio"])
-        m = row[name]
+    names = list(measures(args))
+    trace = summary["trace"]
+    for name in [*names, None]:  # each measure, then both in the same iteration
+        group = names if name is None else [name]
+
+        def worst(r, group=group):
+            return max(r[n]["ratio"] for n in group)
+
+        hit = [r for r in trace if worst(r) <= TARGET_FACTOR]
+        row = hit[0] if hit else min(trace, key=worst)
         ok = bool(hit) and row["wall_s"] <= TARGET_WALL_S
+        figures = "; ".join(
+            f"ε = {row[n]['error']:.4f}, noise = {row[n]['noise']:.4f}, "
+            f"ε/noise = {row[n]['ratio']:.2f}"
+            for n in group
+        )
         lines.append(
-            f"TARGET {summary['rule']} {name}: ε = {m['error']:.4f}, noise = {m['noise']:.4f}, "
-            f"ε/noise = {m['ratio']:.2f} (<= {TARGET_FACTOR:g}), iteration {row['iteration']}, "
-            f"wall {row['wall_s']:.1f} s, CPU {row['cpu_s']:.1f} s (<= {TARGET_WALL_S:g} s "
-            f"wall): {'PASS' if ok else 'FAIL'}; stop {summary['status']} after "
-            f"{summary['iterations']} iterations; load {os.getloadavg()[0]:.1f} on "
-            f"{os.cpu_count()} cores; reproduce: {command}"
+            f"TARGET {summary['rule']} {name or 'both ranges'}: {figures} (<= "
+            f"{TARGET_FACTOR:g}), iteration {row['iteration']}, wall {row['wall_s']:.1f} s, CPU "
+            f"{row['cpu_s']:.1f} s (<= {TARGET_WALL_S:g} s wall): {'PASS' if ok else 'FAIL'}; "
+            f"stop {summary['status']} after {summary['iterations']} iterations "
+            f"({summary['wall_s']:.1f} s wall, {summary['cpu_s']:.1f} s CPU in all); load "
+            f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; reproduce: {command}"
         )
     return lines
 
@@ -255,7 +325,17 @@ def main(argv=None) -> int:
         args.md_steps, args.md_equil, args.steps, args.max_iterations = 4000, 2000, 500, 3
     run_dir = args.run_dir or Path(tempfile.mkdtemp(prefix="ibi_convergence_"))
     args.run_dir_used = run_dir
+    if args.cutoff is None:
+        args.cutoff = 6.0 if args.target_run is None else scene_cutoff(args.target_run)
+    if args.shell is None and args.target_run is None:
+        args.shell = 3.5  # the issue's first shell of the 64-star melt, [0, 3.5 σ]
     rdf, sp, start = target(args, run_dir)
+    if args.shell is None:  # the target's first minimum (the driver's default first shell)
+        from mzdpd.estimators.ibi.stopping import first_shell_end
+
+        args.shell = first_shell_end(rdf["r"], rdf["g"][0, 0], args.cutoff) or args.cutoff
+        print(f"first shell: [0, {args.shell:.3g} nm), to the target's first minimum",
+              file=sys.stderr)  # fmt: skip
     command = " ".join(
         ["NUMBA_NUM_THREADS=1 OPENMM_CPU_THREADS=1 python benchmarks/ibi_convergence.py"]
         + [a for a in (argv if argv is not None else sys.argv[1:])]

@@ -201,12 +201,17 @@ def test_cutoff_inside_the_structure_does_not_converge(mixture_target):
         stuck = inside.run(mixture_target[1])
         done = outside.run(mixture_target[1])
     assert done.status == "converged" and len(done.iterations) <= 6, done.errors
-    # its error wanders far above the noise: it stalls, or rises three times in a row and is
-    # stopped as diverged (which one depends on the noise of the runs)
-    assert not stuck.converged and stuck.status in ("stalled", "max_iterations", "diverged")
+    # its error wanders far above the noise: it stalls, spends its budget of engine steps (the
+    # default: max_iterations runs of the first length, which growing runs use up sooner), or
+    # rises three times in a row and is stopped as diverged (which one depends on the noise of
+    # the runs); it never runs on
+    stops = ("stalled", "max_iterations", "max_steps", "diverged")
+    assert not stuck.converged and stuck.status in stops, stuck.status
+    spent = sum(it.production_steps + it.equilibration_steps for it in stuck.iterations)
+    assert spent <= inside.max_total_steps + inside.max_production_steps + 200
     assert stuck.best.error > 3.0 * stuck.best.error_noise, stuck.errors
     assert stuck.best.error > 2.0 * done.best.error
-    if stuck.status in ("stalled", "max_iterations"):  # the warning gives g(r_c) of each pair
+    if stuck.status != "diverged":  # the warning gives g(r_c) of each pair
         text = " ".join(stuck.warnings)
         assert "g(r_c = 0.8 nm) = 1." in text and "inside the structure" in text, text
 
@@ -274,18 +279,23 @@ def test_update_pressure_ramp_is_one_amplitude_with_each_pairs_cutoff(mixture_ta
 
 def test_smoothing_keeps_a_linear_update_and_damps_bin_noise(mixture_target):
     """A smooth (linear) ln(g_k/g_target) passes the Savitzky–Golay smoothing unchanged, ends
-    included; white bin noise on it is damped by the local cubic's factor (0.50 for 9 bins)."""
+    included, blended or not; white bin noise on it is damped by the local cubic's factor (0.50
+    for 9 bins)."""
     res, _ = mixture_target
     rng = np.random.default_rng(0)
-    plain = make_mixture_ibi(mixture_target)
-    smooth = make_mixture_ibi(mixture_target, smooth_window=9)  # 2h + 1 = 9 bins
+    plain = make_mixture_ibi(mixture_target, smooth_window=0)
+    # 2h + 1 = 9 bins, the smoothed update everywhere (the default blends it with the raw one
+    # by the bins' stated errors, which this injected noise ignores)
+    smooth = make_mixture_ibi(mixture_target, smooth_window=9, noise_weighted_smoothing=False)
     u = [p.initial_potential for p in plain.pairs]
     trend = 0.05 * (res.r - 1.0)  # ΔU/α kT, linear in r
     g_lin = res.g * np.exp(trend)
     lin_plain, _, _ = plain.update(u, g_lin, res.g_error, 0.0, 1.5)
     lin_smooth, _, n_up = smooth.update(u, g_lin, res.g_error, 0.0, 1.5)
-    for a, b in zip(lin_plain, lin_smooth, strict=True):
+    lin_blend, _, _ = make_mixture_ibi(mixture_target).update(u, g_lin, res.g_error, 0.0, 1.5)
+    for a, b, c in zip(lin_plain, lin_smooth, lin_blend, strict=True):
         np.testing.assert_allclose(b, a, atol=1e-12)
+        np.testing.assert_allclose(c, a, atol=1e-12)
     rough_plain, rough_smooth = [], []
     for _ in range(20):
         noise = 0.05 * rng.standard_normal(res.g.shape)

@@ -9,8 +9,13 @@ import warnings
 import numpy as np
 import pytest
 
-from mzdpd.estimators.ibi.stopping import IterationErrors, StopRule
-from mzdpd.estimators.ibi.update import damp_oscillations, running_mean, savitzky_golay
+from mzdpd.estimators.ibi.stopping import IterationErrors, StopRule, first_shell_end
+from mzdpd.estimators.ibi.update import (
+    damp_oscillations,
+    noise_weighted_blend,
+    running_mean,
+    savitzky_golay,
+)
 from mzdpd.estimators.rdf import EstimatorError
 
 BASE, MAX = 1000, 8000
@@ -149,6 +154,66 @@ def test_damping_halves_alpha_only_where_the_update_oscillates():
     np.testing.assert_allclose(a2, 0.1)
 
 
+def test_overrelaxation_grows_alpha_where_the_residual_keeps_its_sign_and_rests_elsewhere():
+    """alpha_max = 2 alpha: a bin whose residual keeps its sign beyond the noise for many
+    iterations (IBI under-correcting: a dense fluid's first shell) reaches 2 alpha and no more; a
+    bin that flips is still halved; once a bin's residual is within the noise (0) its alpha goes
+    back to alpha, never below what damping left."""
+    a = np.ones(3)
+    kept, flip = np.array([1.0, 1.0, 1.0]), np.array([1.0, -1.0, 0.0])
+    for _ in range(10):
+        a = damp_oscillations(a, kept, kept, alpha_min=1 / 64, alpha_max=2.0, alpha_rest=1.0)
+    np.testing.assert_allclose(a, 2.0)
+    a = damp_oscillations(a, flip, kept, alpha_min=1 / 64, alpha_max=2.0, alpha_rest=1.0)
+    np.testing.assert_allclose(a, [2.0, 1.0, 1.6])  # kept (capped), halved, resting
+    for _ in range(10):
+        a = damp_oscillations(a, flip * 0, flip, alpha_min=1 / 64, alpha_max=2.0, alpha_rest=1.0)
+    np.testing.assert_allclose(a, [1.0, 1.0, 1.0])
+    low = damp_oscillations(np.array([0.25]), np.zeros(1), np.ones(1), alpha_min=0.01,
+                            alpha_max=2.0, alpha_rest=1.0)  # fmt: skip
+    assert low[0] == 0.25  # resting never raises a damped bin
+
+
+def test_noise_weighted_blend_keeps_a_many_sigma_update_and_smooths_the_noise():
+    """The Wiener weight w = max(0, 1 − σ²/raw²): an update of 10 σ is kept within 1 % of it
+    (the first peak far from its target is not rounded by the smoothing); an update within its
+    σ is replaced by the smoothed one; in between the weight is the formula's. On white noise
+    of the stated σ around a smooth update, the blend removes much of the noise (its rms
+    deviation from the truth is below 0.75 of the raw's)."""
+    raw = np.array([10.0, 0.5, -0.8, 2.0, 0.0])
+    smooth = np.array([7.0, 0.1, 0.1, 1.0, 0.3])
+    sigma = np.ones(5)
+    out = noise_weighted_blend(raw, smooth, sigma)
+    assert abs(out[0] - raw[0]) < 0.01 * raw[0]
+    np.testing.assert_allclose(out[[1, 2, 4]], smooth[[1, 2, 4]])
+    assert out[3] == pytest.approx(0.75 * 2.0 + 0.25 * 1.0)
+    rng = np.random.default_rng(3)
+    x = np.linspace(0, 1, 400)
+    truth = 0.3 * np.sin(2 * np.pi * x)
+    s = 0.2 * np.ones_like(x)
+    dev_raw, dev_blend = [], []
+    for _ in range(20):
+        noisy = truth + s * rng.standard_normal(x.size)
+        blend = noise_weighted_blend(noisy, savitzky_golay(noisy, 15), s)
+        dev_raw.append(np.sqrt(np.mean((noisy - truth) ** 2)))
+        dev_blend.append(np.sqrt(np.mean((blend - truth) ** 2)))
+    assert np.mean(dev_blend) < 0.75 * np.mean(dev_raw), (np.mean(dev_blend), np.mean(dev_raw))
+
+
+def test_first_shell_ends_at_the_first_minimum_of_a_liquid_g():
+    """A liquid-like g = 1 + A e^{−r/ξ} cos(2π (r − r_p)/λ) beyond a hard core (first peak at
+    r_p = 1, first minimum at r_p + λ/2 = 1.5 nm), with bin noise: the first shell ends within
+    two bins of 1.5 nm; a g without a peak above 1 has no shell."""
+    dr = 0.02
+    r = (np.arange(150) + 0.5) * dr
+    g = np.where(r > 0.8, 1 + 0.8 * np.exp(-(r - 1.0) / 0.8) * np.cos(2 * np.pi * (r - 1.0)), 0.0)
+    noisy = g + 0.01 * np.random.default_rng(0).standard_normal(r.size)
+    end = first_shell_end(r, noisy)
+    assert end == pytest.approx(1.5, abs=2 * dr)
+    assert first_shell_end(r, noisy, r_end=2.5) == end
+    assert first_shell_end(r, np.where(r > 0.8, 1.0 - 0.5 * np.exp(-(r - 0.8)), 0.0)) is None
+
+
 def test_smoothing_keeps_the_height_of_a_peak_the_running_mean_flattens():
     """A Gaussian first peak of ln(g/g_t) (4 bins wide) keeps its height within 3 % under the
     local-cubic smoothing over 7 bins; the running mean over 7 bins lowers it by > 8 %."""
@@ -193,9 +258,11 @@ def test_noise_floor_is_the_mean_error_of_two_noisy_copies_over_any_range():
 
 
 def test_check_range_keeps_a_run_open_until_that_range_is_within_its_own_noise():
-    """A g that misses its target only in the first shell: within 2 x noise over the whole
-    range (converged without check ranges), but not over [0, 1.5) nm, where ε and its noise are
-    both measured over that range alone; a check range there keeps the run open."""
+    """A g that misses its target only in the first shell: within 2 x noise over [0, r_c)
+    (converged with ``check_ranges = ()``), but not over [0, 1.5) nm, where ε and its noise are
+    both measured over that range alone; a check range there keeps the run open, and so does
+    the default, the first shell [0, first minimum of g_target) (here where the peak has
+    decayed to 1, 1.6–2 nm)."""
     from mzdpd.estimators.ibi import IterativeBoltzmannInversion
     from mzdpd.estimators.ibi.records import IBIIteration, IBIPairRecord
 
@@ -211,16 +278,20 @@ def test_check_range_keeps_a_run_open_until_that_range_is_within_its_own_noise()
         return IBIIteration(0, (pair,), e, noise, 0.0, 0.0, 0.0, 1000, 100)
 
     statuses = {}
-    for ranges in ((), ((0.0, 1.5),)):
+    cutoff = 2.95
+    for ranges in ((), ((0.0, 1.5),), None):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            ibi = IterativeBoltzmannInversion(r, g_t, s, 1.0, 2.5, check_ranges=ranges)
+            ibi = IterativeBoltzmannInversion(r, g_t, s, 1.0, cutoff, check_ranges=ranges)
         rec = record(ibi)
         statuses[ranges] = ibi.stop_rule.status(ibi.history([rec]))
-    whole = ibi.error_in_range(g, s)
+    assert ibi.ranges[0][0] == (0.0, cutoff)
+    assert 1.6 < ibi.ranges[0][1][1] < 2.1, ibi.ranges
+    whole = ibi.error_in_range(g, s, 0.0, cutoff)
     shell = ibi.error_in_range(g, s, 0.0, 1.5)
     assert whole.ratio <= 2.0 < shell.ratio, (whole, shell)
     assert statuses[()] == "converged"
     assert statuses[((0.0, 1.5),)] is None
+    assert statuses[None] is None
     with pytest.raises(EstimatorError, match="check range"):
         IterativeBoltzmannInversion(r, g_t, s, 1.0, 2.5, check_ranges=[(3.5, 4.0)])

@@ -1050,11 +1050,16 @@ class IbiTable(_Table):
         None,
         ge=100,
         le=_INT_MAX,
-        description="longest production run of an iteration, default 8 x steps (runs double "
+        description="longest production run of an iteration, default 2 x steps (runs double "
         "when the error's step is within the noise)",
     )
     max_total_steps: StrictInt | None = Field(
-        None, ge=100, le=_INT_MAX, description="engine-step budget of all iterations, default none"
+        None,
+        ge=100,
+        le=_INT_MAX,
+        description="engine-step budget of all iterations (production and equilibration), "
+        "default max_iterations x (steps + equilibration_steps): runs that grow do not add "
+        "engine time",
     )
     equilibration_steps: StrictInt = Field(
         2000, ge=0, le=_INT_MAX, description="engine steps discarded per iteration"
@@ -1073,7 +1078,8 @@ class IbiTable(_Table):
         ge=0,
         le=1000,
         description="window in bins of the local-cubic (Savitzky-Golay) smoothing of the "
-        "update, <= 3 = none",
+        "update, blended per bin with the raw update by its signal to noise (a bin whose update "
+        "is many sigma keeps it), <= 3 = none",
     )
 
     @model_validator(mode="after")

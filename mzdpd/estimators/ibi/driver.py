@@ -16,18 +16,25 @@ every g_k^p every ``rdf_interval`` steps in the bins of the target (block errors
 ``n_blocks`` blocks) and the mean conservative pressure P_k (thermo every ``rdf_interval``
 steps; the virial of the conservative forces, :class:`~mzdpd.dpd.thermo.ThermoSeries`). Then
 update every potential by the rule of :mod:`mzdpd.estimators.ibi.update` (damping α per bin,
-``smooth_window``, the optional pressure ramp). n_0 = ``production_steps``; n_k doubles (at
-most ``max_production_steps``) when the last step's improvement is within the noise of the
-difference, or, once ε is within ``growth_reach`` x 2 of its floor (default: anywhere), within
-a few noise units
-(:mod:`mzdpd.estimators.ibi.stopping`). With ``checkpoint_dir`` every finished iteration is
-saved (:mod:`mzdpd.estimators.ibi.checkpoint`) and a rerun resumes from the last.
+``smooth_window`` blended by the update's signal to noise, the optional pressure ramp).
+n_0 = ``production_steps``; n_k doubles (at most ``max_production_steps``, default 2 n_0) when
+the last step's improvement is within the noise of the difference, or, once ε is within
+``growth_reach`` x 2 of its floor (default: anywhere), within a few noise units
+(:mod:`mzdpd.estimators.ibi.stopping`). The whole IBI has a budget of ``max_total_steps``
+engine steps, by default max_iterations x (n_0 + ``equilibration_steps``): the engine time of
+max_iterations runs of the first length, so runs that grow cost iterations, not time (64-star
+melt, 20 x 22000 steps: about 65 s of one core). With ``checkpoint_dir`` every finished
+iteration is saved (:mod:`mzdpd.estimators.ibi.checkpoint`) and a rerun resumes from the last.
 
 Damping. α = ``alpha`` (default 1, the plain IBI step) in every bin, halved in the bins whose
 update changed sign since the previous iteration without shrinking below half its size,
 counting only bins where g_k − g_target is beyond 2 √(σ_k² + σ_target²) in both
 (``damp_oscillations``; a residual within the noise flips sign at random and is not an
-oscillation), and regrown by 1.25 (up to ``alpha``) where it kept its sign. The per-bin α is a
+oscillation), and regrown by 1.25 where it kept its sign, up to ``overrelaxation`` x ``alpha``
+(default 2): a residual that keeps its sign beyond the noise iteration after iteration is one
+that the plain step under-corrects (the rising edge of a dense melt's first peak lost only
+20–30 % of its residual per α = 1 step), and a longer step there is what a Newton step would
+take; where the residual is back within the noise α returns to ``alpha``. The per-bin α is a
 function of the recorded g_k, so a resumed run rebuilds it.
 
 Error and its noise. Per pair p, with ∫ over the target bins (r < r_max)::
@@ -48,12 +55,17 @@ Its standard error (the run's sampling noise alone, first order, bins independen
 
     σ_k^p = dr √(Σ_j σ_k,j^p²) / ∫ g_target^p dr        (aggregate: the same pair weights)
 
+Measures of convergence. ε^p and noise^p measured the same way over each range of the pair
+(:meth:`IterativeBoltzmannInversion.measures`): [0, r_c^p) (beyond r_c the potential is 0 and
+IBI does not control g) and the first shell [0, first minimum of g_target^p)
+(:func:`~mzdpd.estimators.ibi.stopping.first_shell_end`), or the given ``check_ranges``.
+
 Stopping (exact rules in :mod:`mzdpd.estimators.ibi.stopping`). ``stop_rule =
-"noise_difference"`` (default): converged when every pair has ε_k^p <= ``convergence_factor``
-· noise_k^p (default 2); stalled only when the last two runs had the maximum length and no open
-pair improved by more than σ_diff = √(σ_k² + σ_{k−1}²) (the noise of the *difference* of two
-runs) in either of the last two iterations; diverged when the aggregate ε grew beyond σ_diff
-3 iterations in a row, or when the engine run of an iteration blew up
+"noise_difference"`` (default): converged when every pair has ε^p <= ``convergence_factor`` ·
+noise^p (default 2) over each of its ranges; stalled only when the last two runs had the maximum
+length and no open measure improved by more than σ_diff = √(σ_k² + σ_{k−1}²) (the noise of the
+*difference* of two runs) in either of the last two iterations; diverged when the aggregate ε
+grew beyond σ_diff 3 iterations in a row, or when the engine run of an iteration blew up
 (:class:`~mzdpd.dpd.engine.SimulationBlowUp`, the updated potentials too steep for ``dt``; if
 that happens in the first iteration, with nothing to keep, the exception propagates); else stop
 after ``max_iterations`` runs or ``max_total_steps`` engine steps. ``stop_rule =
@@ -92,6 +104,7 @@ from mzdpd.estimators.ibi.stopping import (
     StopRule,
     StopRuleName,
     error_sigma,
+    first_shell_end,
     rdf_error,
 )
 from mzdpd.estimators.ibi.update import (
@@ -174,11 +187,15 @@ class IterativeBoltzmannInversion:
         pair (it does not change the static target, only how fast it is sampled).
     alpha : IBI damping α in (0, 1] (halved per bin where the update oscillates unless
         ``damp_oscillations`` is False).
+    overrelaxation : the per-bin α regrows (by 1.25 per iteration) up to overrelaxation x
+        ``alpha`` in bins whose residual keeps its sign beyond the noise, and falls back to
+        ``alpha`` where the residual is within the noise (default 2; 1: never above alpha).
     max_iterations : maximum number of engine runs (iterations), including resumed ones.
-    max_production_steps : longest production run of an iteration (default 8 x
+    max_production_steps : longest production run of an iteration (default 2 x
         ``production_steps``; equal to it: fixed length).
     max_total_steps : budget of engine steps (production + equilibration) over all iterations
-        (None: no budget).
+        (None: ``max_iterations`` x (``production_steps`` + ``equilibration_steps``), the
+        engine time of max_iterations runs of the first length).
     stop_rule : ``"noise_difference"`` (default) or ``"target_noise"`` (the rule before issue
         17: fixed run length); see :mod:`mzdpd.estimators.ibi.stopping`.
     growth_sigmas, stall_sigmas : the rule's thresholds in units of σ_diff; growth_reach: runs
@@ -187,16 +204,19 @@ class IterativeBoltzmannInversion:
         inf: everywhere; :mod:`mzdpd.estimators.ibi.stopping`).
     pressure_target, pressure_alpha : the optional pressure ramp (None: off), one A for all
         pairs.
-    smooth_window : running-mean window of the update ΔU in bins (0: off; see
-        :mod:`mzdpd.estimators.ibi.update`).
+    smooth_window, noise_weighted_smoothing : Savitzky–Golay window of the update ΔU in bins
+        (<= 3: off) and whether it is blended per bin with the raw update by its signal to
+        noise (default; see :mod:`mzdpd.estimators.ibi.update`).
     dt : time step, ps. equilibration_steps, production_steps, rdf_interval : per iteration.
     seed : noise seed; iteration k uses ``seed + k``.
     n_blocks, n_sigma, g_floor, convergence_factor : error blocks, reliable-bin rule,
         converged threshold (module docstring).
-    check_ranges : extra ranges [r_lo, r_hi) nm (e.g. the first shell) where every pair must
-        also have ε <= convergence_factor x noise, both measured over that range alone
+    check_ranges : the ranges [r_lo, r_hi) nm besides [0, r_c^p) where every pair must also
+        have ε <= convergence_factor x noise, both measured over that range alone
         (:meth:`error_in_range`), before the run counts as converged; the stop and run-length
-        rules treat each range of each pair as one more measure.
+        rules treat each range of each pair as one more measure. None (default): the first
+        shell of each pair, [0, first minimum of its target g) (:func:`first_shell_end`;
+        none when that is not inside r_c); ``()``: [0, r_c^p) alone.
 
     Raises
     ------
@@ -221,12 +241,14 @@ class IterativeBoltzmannInversion:
         max_total_steps: int | None = None,
         stop_rule: StopRuleName = "noise_difference",
         damp_oscillations: bool = True,
+        overrelaxation: float = 2.0,
         growth_sigmas: float = 3.0,
         stall_sigmas: float = 1.0,
         growth_reach: float = math.inf,
         pressure_target: float | None = None,
         pressure_alpha: float = 0.1,
-        smooth_window: int = 0,
+        smooth_window: int = 7,
+        noise_weighted_smoothing: bool = True,
         dt: float = 0.02,
         equilibration_steps: int = 500,
         production_steps: int = 2000,
@@ -236,7 +258,7 @@ class IterativeBoltzmannInversion:
         n_sigma: float = 3.0,
         g_floor: float = 1e-3,
         convergence_factor: float = 2.0,
-        check_ranges: Sequence[tuple[float, float]] = (),
+        check_ranges: Sequence[tuple[float, float]] | None = None,
     ) -> None:
         self.r = np.asarray(target_r, dtype=np.float64)
         g_all = np.asarray(target_g, dtype=np.float64)
@@ -289,6 +311,7 @@ class IterativeBoltzmannInversion:
         self.pressure_target = None if pressure_target is None else float(pressure_target)
         self.pressure_alpha = float(pressure_alpha)
         self.smooth_window = int(smooth_window)
+        self.noise_weighted_smoothing = bool(noise_weighted_smoothing)
         self.dt = float(dt)
         self.equilibration_steps = int(equilibration_steps)
         self.production_steps = int(production_steps)
@@ -298,15 +321,19 @@ class IterativeBoltzmannInversion:
         self.n_sigma = float(n_sigma)
         self.g_floor = float(g_floor)
         self.convergence_factor = float(convergence_factor)
-        self.check_ranges = tuple((float(lo), float(hi)) for lo, hi in check_ranges)
-        for lo, hi in self.check_ranges:
+        self.check_ranges = (
+            None
+            if check_ranges is None
+            else tuple((float(lo), float(hi)) for lo, hi in check_ranges)
+        )
+        for lo, hi in self.check_ranges or ():
             if not (0.0 <= lo < hi and np.count_nonzero((self.r >= lo) & (self.r < hi)) > 0):
                 raise EstimatorError(
                     f"IBI: check range [{lo:g}, {hi:g}) nm holds no target bin: give "
                     f"0 <= r_lo < r_hi with bins between 0 and {self.r_max:g} nm"
                 )
         self.max_production_steps = int(
-            8 * self.production_steps if max_production_steps is None else max_production_steps
+            2 * self.production_steps if max_production_steps is None else max_production_steps
         )
         if self.max_production_steps < self.production_steps:
             raise EstimatorError(
@@ -319,9 +346,18 @@ class IterativeBoltzmannInversion:
             )
         if max_total_steps is not None and max_total_steps < 1:
             raise EstimatorError(f"IBI: max_total_steps = {max_total_steps} must be >= 1")
-        self.max_total_steps = None if max_total_steps is None else int(max_total_steps)
+        # the default budget is that of max_iterations runs of the first length: runs that
+        # grow near the floor buy their lower noise with fewer iterations, not more time
+        self.max_total_steps = int(
+            self.max_iterations * (self.production_steps + self.equilibration_steps)
+            if max_total_steps is None
+            else max_total_steps
+        )
         self.stop_rule_name = stop_rule
         self.damp_oscillating_bins = bool(damp_oscillations)
+        if not 1.0 <= overrelaxation <= 4.0:
+            raise EstimatorError(f"IBI: overrelaxation = {overrelaxation} must lie in [1, 4]")
+        self.overrelaxation = float(overrelaxation)
         self.growth_sigmas = float(growth_sigmas)
         self.stall_sigmas = float(stall_sigmas)
         self.growth_reach = float(growth_reach)
@@ -331,6 +367,7 @@ class IterativeBoltzmannInversion:
             for a in range(n_types)
             for b in range(a, n_types)
         )
+        self.ranges = tuple(self._ranges_of(p) for p in self.pairs)
         self._counts = np.ones(len(self.pairs))  # pair counts P_p, set by run()
         self.stop_rule = StopRule(
             base_steps=self.production_steps,
@@ -345,7 +382,11 @@ class IterativeBoltzmannInversion:
             growth_reach=self.growth_reach,
             rule=stop_rule,
             # the old rule's noise of a range measure: its pair's (the rule is for comparison)
-            target_noise=tuple(p.target_noise for p in self.pairs) * (1 + len(self.check_ranges)),
+            target_noise=tuple(
+                p.target_noise
+                for p, ranges in zip(self.pairs, self.ranges, strict=True)
+                for _ in ranges
+            ),
         )
         self._reset_damping()
 
@@ -514,6 +555,24 @@ class IterativeBoltzmannInversion:
         """σ^p of ε^p from the block errors of a measured g of pair ``pair`` (module docstring)."""
         return error_sigma(np.asarray(g_error), self.dr, self.pairs[pair].norm)
 
+    def _ranges_of(self, p: _Pair) -> tuple[tuple[float, float], ...]:
+        """The ranges [r_lo, r_hi) nm over which pair p must be within its noise: [0, r_c^p)
+        and the first shell [0, first minimum of g_target^p) (or the given check ranges)."""
+        out = [(0.0, p.cutoff)]
+        if self.check_ranges is None:
+            shell = first_shell_end(self.r, p.g_target, p.cutoff)
+            extra = [] if shell is None or shell >= p.cutoff else [(0.0, shell)]
+        else:
+            extra = list(self.check_ranges)
+        out.extend(x for x in extra if x not in out)
+        return tuple(out)
+
+    def measures(self, pair: int, g: np.ndarray, g_error: np.ndarray) -> list[RDFError]:
+        """ε, noise and σ_ε of a measured g of pair ``pair`` over each of its ranges
+        (``ranges[pair]``: [0, r_c) first, then the first shell or the check ranges), each
+        measured over its range alone (:meth:`error_in_range`): what the stop rule reads."""
+        return [self.error_in_range(g, g_error, lo, hi, pair=pair) for lo, hi in self.ranges[pair]]
+
     # ---- per-bin damping -------------------------------------------------------------------
     def _reset_damping(self) -> None:
         self._alpha_bins = [np.full(p.k_end, self.alpha) for p in self.pairs]
@@ -537,7 +596,7 @@ class IterativeBoltzmannInversion:
         sign = np.where(significant, np.log(safe), 0.0)
         self._alpha_bins[i] = damp_oscillations(
             self._alpha_bins[i], sign, self._signs[i], alpha_min=self.alpha / 64.0,
-            alpha_max=self.alpha,
+            alpha_max=self.overrelaxation * self.alpha, alpha_rest=self.alpha,
         )  # fmt: skip
         self._signs[i] = sign
         return self._alpha_bins[i]
@@ -614,6 +673,7 @@ class IterativeBoltzmannInversion:
                 n_sigma=self.n_sigma,
                 g_floor=self.g_floor,
                 smooth_window=self.smooth_window,
+                noise_weighted=self.noise_weighted_smoothing,
             )
             if a != 0.0:
                 v = v + a * (1.0 - p.grid / p.cutoff)
@@ -728,12 +788,9 @@ class IterativeBoltzmannInversion:
             sigma = tuple(self.pair_error_sigma(i, rec.rdf_error) for i, rec in enumerate(it.pairs))
             # the aggregate's σ: pair weights as for ε, independent pairs
             agg_sigma = float(np.sqrt(np.sum((w * np.array(sigma)) ** 2)) / np.sum(w))
-            errors = [rec.error for rec in it.pairs]
-            noises = [rec.error_noise for rec in it.pairs]
-            sigmas = list(sigma)
-            for lo, hi in self.check_ranges:  # one more measure per pair and range
-                for i, rec in enumerate(it.pairs):
-                    e = self.error_in_range(rec.rdf_g, rec.rdf_error, lo, hi, pair=i)
+            errors, noises, sigmas = [], [], []
+            for i, rec in enumerate(it.pairs):  # one measure per pair and range
+                for e in self.measures(i, rec.rdf_g, rec.rdf_error):
                     errors.append(e.error)
                     noises.append(e.noise)
                     sigmas.append(e.sigma)
@@ -827,17 +884,14 @@ class IterativeBoltzmannInversion:
             status = self._status(records)
         best = int(np.argmin([it.error for it in records]))
         last = records[-1]
-        open_pairs = [
-            f"{p.name} ({p.error:.3g} > {self.convergence_factor:g} x {p.error_noise:.3g})"
-            for p, ok in zip(last.pairs, self._converged(last), strict=True)
-            if not ok
-        ]
-        for lo, hi in self.check_ranges:
-            for i, p in enumerate(last.pairs):
-                e = self.error_in_range(p.rdf_g, p.rdf_error, lo, hi, pair=i)
+        open_pairs = []
+        for i, p in enumerate(last.pairs):
+            for (lo, hi), e in zip(
+                self.ranges[i], self.measures(i, p.rdf_g, p.rdf_error), strict=True
+            ):
                 if not e.error <= self.convergence_factor * e.noise:
                     open_pairs.append(
-                        f"{p.name} over [{lo:g}, {hi:g}) nm ({e.error:.3g} > "
+                        f"{p.name} over [{lo:g}, {hi:.3g}) nm ({e.error:.3g} > "
                         f"{self.convergence_factor:g} x {e.noise:.3g})"
                     )
         if blow_up is not None:

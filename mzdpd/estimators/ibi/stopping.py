@@ -1,9 +1,11 @@
 """When IBI stops and how long each iteration runs (docs/design.md §5; issue 17).
 
-A pure rule over the history of an IBI run: per iteration k and pair p the error ε_k^p, its
+A pure rule over the history of an IBI run: per iteration k and measure p the error ε_k^p, its
 noise floor noise_k^p (the ε expected from sampling noise alone, see
 :mod:`mzdpd.estimators.ibi.driver`), the standard error σ_k^p of ε_k^p itself and the
-production steps n_k of the run. No engine: the driver feeds it its records, the tests feed it
+production steps n_k of the run. A measure is one pair over one range: the driver gives each
+pair [0, r_c) and its first shell [0, :func:`first_shell_end`), so "every pair" below reads
+"every pair over each of its ranges". No engine: the driver feeds it its records, the tests feed it
 synthetic sequences.
 
 Noise of a step. ε_k^p and ε_{k−1}^p come from independent runs, so the noise of their
@@ -47,7 +49,14 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["IterationErrors", "RDFError", "StopRule", "error_sigma", "rdf_error"]
+__all__ = [
+    "IterationErrors",
+    "RDFError",
+    "StopRule",
+    "error_sigma",
+    "first_shell_end",
+    "rdf_error",
+]
 
 StopRuleName = Literal["noise_difference", "target_noise"]
 
@@ -241,3 +250,33 @@ def rdf_error(
     eps = float(np.sum(np.abs(g - gt)) * dr) / norm
     noise = math.sqrt(2.0 / math.pi) * float(np.sum(np.hypot(ge, gte)) * dr) / norm
     return RDFError(eps, noise, error_sigma(ge, dr, norm))
+
+
+def first_shell_end(r: np.ndarray, g: np.ndarray, r_end: float | None = None) -> float | None:
+    """The end of the first coordination shell of a target g(r), nm: the upper edge of the bin
+    of the first minimum after the first peak (``r``: bin centres of equal bins from 0).
+
+    The peak is the largest value of g below ``r_end`` (default: all bins), the first peak of a
+    liquid; the minimum is the smallest value of g on (r_peak, min(1.8 r_peak, r_end)), where a
+    liquid's first minimum lies (about 1.4–1.5 r_peak; its second peak near 2 r_peak). g is
+    first smoothed by a local cubic over 7 bins so that bin noise on a flat minimum does not
+    move it to a spurious dip. None when g has no peak above 1 (no shell structure) or the
+    range after the peak is empty.
+    """
+    from scipy.signal import savgol_filter
+
+    r = np.asarray(r, dtype=np.float64)
+    g = np.asarray(g, dtype=np.float64)
+    end = r[-1] + 0.5 * (r[1] - r[0]) if r_end is None else float(r_end)
+    inside = r < end
+    if np.count_nonzero(inside) < 9:
+        return None
+    gs = savgol_filter(g[inside], 7, 3, mode="interp")
+    i_peak = int(np.argmax(gs))
+    if gs[i_peak] <= 1.0:
+        return None
+    window = np.flatnonzero((r[inside] > r[i_peak]) & (r[inside] < min(1.8 * r[i_peak], end)))
+    if window.size == 0:
+        return None
+    i_min = int(window[np.argmin(gs[window])])
+    return float(r[i_min] + 0.5 * (r[1] - r[0]))

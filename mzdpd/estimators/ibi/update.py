@@ -17,13 +17,23 @@ ln(g_k/g_target) changed sign since the last iteration without shrinking below h
 (down to ``alpha / 64``) and regrows it by 1.25 (up to ``alpha``) where it kept its sign, so a
 bin that overshoots is damped while the rest takes full steps.
 
-Smoothing (``smooth_window`` w, in bins; w <= 3: off). ΔU^p on the sequence of updated bins is
-replaced by its Savitzky–Golay fit, a local cubic over 2h + 1 bins, h = w // 2 (an even w is
-rounded up to w + 1; near the ends of the sequence the cubic of the first/last window). A local
-cubic reproduces a quadratic (or cubic) shape exactly, so the smoothing does not flatten the
-first peak of ln(g_k/g_target) the way a running mean does (that bias is O(h² ΔU'')), while it
-damps the bin-to-bin noise that otherwise accumulates in U over the iterations.
-:func:`running_mean` is the plain centred mean, kept for comparison.
+Smoothing (``smooth_window`` w, in bins; w <= 3: off), noise-weighted (issue 17). S_j = the
+Savitzky–Golay fit of ΔU^p on the sequence of updated bins, a local cubic over 2h + 1 bins,
+h = w // 2 (an even w is rounded up to w + 1; near the ends the cubic of the first/last window).
+Then per bin (:func:`noise_weighted_blend`)::
+
+    ΔU_j ← w_j ΔU_j + (1 − w_j) S_j,   w_j = max(0, 1 − σ_j² / ΔU_j²),
+    σ_j  = α_j k_BT √((σ_k,j / g_k,j)² + (σ_t,j / g_t,j)²)      (the standard error of ΔU_j)
+
+the Wiener shrinkage S²/(S² + σ²) with the signal power estimated as ΔU_j² − σ_j². Why this and
+not the smoothed update everywhere: while the first shell is far from its target its update
+is many σ, and there it is kept as it is; smoothing it (even a local cubic, which keeps a
+quadratic shape) rounds the steep rising edge of the first peak and left the 64-star melt's
+first shell stalled at 2.04–2.16 x its noise. Where the update is within its noise (the tail,
+the shell near convergence) it is smoothed, so the bins' noise is not fed back into U_{k+1}
+(with α = 1 and no smoothing, the residual at the fixed point is the noise of two runs, √2
+that of one). ``noise_weighted = False``: S_j everywhere (the rule before); :func:`running_mean`
+is the plain centred mean, kept for comparison (it flattens a peak by O(h² ΔU'')).
 
 Pressure correction (optional, ``pressure_target`` in kJ mol⁻¹ nm⁻³; Reith et al. 2003,
 Wang et al. 2009 ramp). One amplitude A per iteration, applied to **every** pair, each with its
@@ -48,6 +58,7 @@ import numpy as np
 __all__ = [
     "damp_oscillations",
     "force_from_potential",
+    "noise_weighted_blend",
     "pair_update",
     "pressure_ramp",
     "running_mean",
@@ -83,6 +94,19 @@ def savitzky_golay(x: np.ndarray, window: int) -> np.ndarray:
     return savgol_filter(x, n_window, 3, mode="interp")
 
 
+def noise_weighted_blend(raw: np.ndarray, smooth: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """w raw + (1 − w) smooth per bin, w = max(0, 1 − σ²/raw²) (σ: the raw value's standard
+    error): the shrinkage weight S²/(S² + σ²) of a Wiener filter with the signal power S²
+    estimated as raw² − σ². A bin whose update is many σ keeps it (w → 1: the first shell while
+    it is far from its target, where any smoothing would bias the peak), a bin within its
+    noise takes the smoothed one (w = 0 for |raw| <= σ: the noise is not fed back into U)."""
+    raw, smooth, sigma = (np.asarray(x, dtype=np.float64) for x in (raw, smooth, sigma))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = np.where(raw != 0.0, 1.0 - np.square(sigma / raw), 0.0)
+    w = np.clip(np.nan_to_num(w, nan=0.0), 0.0, 1.0)
+    return w * raw + (1.0 - w) * smooth
+
+
 def updated_bins(
     g: np.ndarray,
     g_error: np.ndarray,
@@ -107,12 +131,14 @@ def damp_oscillations(
     *,
     alpha_min: float,
     alpha_max: float | None = None,
+    alpha_rest: float | None = None,
 ) -> np.ndarray:
     """α per bin after one iteration, from the per-bin residual ln(g_k/g_target) of this and
     the previous iteration (0 where not updated or within the noise): halved (not below
     ``alpha_min``) where it changed sign without shrinking below half its size (an oscillation
     that does not die out), regrown by 1.25 (up to ``alpha_max``; default: left) where it kept
-    its sign, unchanged elsewhere."""
+    its sign, elsewhere (no residual beyond the noise now or before) unchanged, or, with
+    ``alpha_rest``, brought back toward it by the same factor where it is above it."""
     alpha_bins = np.asarray(alpha_bins, dtype=np.float64).copy()
     if update_before is None:
         return alpha_bins
@@ -123,6 +149,9 @@ def damp_oscillations(
     if alpha_max is not None:
         same = product > 0
         alpha_bins[same] = np.minimum(alpha_max, 1.25 * alpha_bins[same])
+    if alpha_rest is not None:
+        rest = (product == 0) & (alpha_bins > alpha_rest)
+        alpha_bins[rest] = np.maximum(alpha_rest, alpha_bins[rest] / 1.25)
     return alpha_bins
 
 
@@ -156,18 +185,26 @@ def pair_update(
     n_sigma: float,
     g_floor: float,
     smooth_window: int,
+    noise_weighted: bool = True,
 ) -> tuple[np.ndarray, int]:
     """U_k + ΔU of one pair (before the pressure ramp and the shift) on ``grid``, and the number
     of bins updated: the bins ``r[:k_end]`` below r_c where both g > max(n_sigma σ, g_floor).
-    ``alpha``: one damping, or one per bin ``r[:k_end]``."""
+    ``alpha``: one damping, or one per bin ``r[:k_end]``. ``noise_weighted``: blend the smoothed
+    and the raw update per bin by the update's signal to noise (:func:`noise_weighted_blend`);
+    False: the smoothed update everywhere."""
     k = k_end
     ok = updated_bins(g, g_error, g_target, g_target_error, k, n_sigma=n_sigma, g_floor=g_floor)
     du = np.zeros(grid.size)
     if np.any(ok):
         r_bins = r[:k][ok]
         a = np.broadcast_to(np.asarray(alpha, dtype=np.float64), (k,))[ok]
-        du_bins = a * kT * np.log(g[:k][ok] / g_target[:k][ok])
-        du_bins = savitzky_golay(du_bins, smooth_window)
+        gk, gt = g[:k][ok], g_target[:k][ok]
+        du_raw = a * kT * np.log(gk / gt)
+        du_bins = savitzky_golay(du_raw, smooth_window)
+        if noise_weighted:
+            # σ of α k_BT ln(g_k/g_t) from the bins' standard errors (first order)
+            du_sigma = a * kT * np.hypot(g_error[:k][ok] / gk, g_target_error[:k][ok] / gt)
+            du_bins = noise_weighted_blend(du_raw, du_bins, du_sigma)
         du = np.interp(grid, r_bins, du_bins)  # constant beyond the end bins
     return u + du, int(np.count_nonzero(ok))
 
