@@ -3,33 +3,43 @@
 The target: a melt of 64 Grest–Kremer stars (f = 6 arms of n = 4 beads, ρσ³ = 0.85, k_BT = ε),
 simulated with OpenMM by mzdpd's own ``md`` stage and mapped to one bead per star on the fly,
 then the ``rdf`` stage (the scene is configs/star_melt_small.toml with 64 stars, written to the
-run folder; ``--run-dir`` reuses a folder, so the MD runs once). Both IBI runs start from the
-same BI potential and the same mapped MD frame, r_c = ``--cutoff`` (6 σ = 6 nm by default):
+run folder; ``--run-dir`` reuses a folder, so the MD runs once). ``--target-run RUN`` takes
+the target of an existing pipeline run instead (RUN/md/cg.h5md, RUN/md/state_point.json,
+RUN/rdf/rdf.h5, read only; r_c from its rdf manifest unless ``--cutoff``). Both IBI runs start
+from the same BI potential and the same mapped MD frame, r_c = ``--cutoff`` (6 σ = 6 nm for
+the 64 stars):
 
 * ``old``: the rule before issue 17: α = 0.2, fixed 400 ps runs (20000 steps of 0.02 ps),
   stalled when the error moved by less than the target noise over two iterations;
-* ``new``: α = 1 with per-bin damping where the update oscillates, Savitzky–Golay smoothing
-  (7 bins), runs that double (to 8×) when a step is within the noise of the difference, stalled
-  only at the longest runs.
+* ``new``: the ``[estimate.ibi]`` defaults of the pipeline (mzdpd.config.schema.IbiTable):
+  α = 1 with per-bin damping where the update oscillates and up to 2 α where the residual
+  keeps its sign, 7-bin Savitzky–Golay smoothing blended with the raw update by its signal to
+  noise, 20000-step runs that double (to 2 x) when a step is within the noise of the
+  difference, a budget of 20 x 22000 engine steps, stalled only after three longest runs.
 
-The new rule also requires the first shell [0, ``--shell``) to be within 2 x its own noise
-(``check_ranges``). For each rule it prints (stderr), per iteration, the cumulative wall and
+The new rule is converged only when [0, r_c) and the first shell are both within 2 x their own
+noise (``check_ranges``): the first shell is [0, ``--shell``) (3.5 σ for the 64 stars, the
+issue's), or with ``--target-run`` the target g's first minimum (``first_shell_end``, the
+driver's default). For each rule it prints (stderr), per iteration, the cumulative wall and
 CPU time, the run length and, over the first shell and over [0, r_c), ε = ∫|g_CG − g_MD| dr /
 ∫ g_MD dr with its noise floor measured the same way (``error_in_range``), then one JSON line
-per rule and one TARGET line per measure: ε, noise, ratio, wall and CPU s up to the first
-iteration with ε <= 2 noise, PASS when that is within 100 s of wall time, and the command.
-The per-iteration g_k and U_k go to ``<run-dir>/ibi_<rule>.npz``.
+per rule and one TARGET line per measure and one for both in the same iteration: ε, noise,
+ratio, wall and CPU s up to the first iteration with ε <= 2 noise, PASS when that is within
+100 s of wall time, and the command. The per-iteration g_k and U_k go to
+``<run-dir>/ibi_<rule>.npz``.
 
-Measured (1 thread, load 2.5–4 on 2 cores, warm numba cache): ``--rules new --max-steps 20000
---smooth-window 0`` PASS on both measures at iteration 9, 35 s wall (first shell ε/noise 1.98,
-[0, r_c) 1.54); the default growth to 8 x and the 7-bin smoothing take 106–263 s or plateau at
-ε/noise ≈ 2.05 in the first shell; ``old`` stalls after 3 iterations at 6–7 x the noise.
+Measured (issue 17; 1 thread, niced, load 9–11 on 2 cores from other jobs, so the wall time is
+3–3.5 x the CPU time; warm numba cache): ``--rules new`` with no tuning flag, converged on both
+ranges with seeds 2026 / 7 / 11 at iterations 9 / 8 / 10, first shell ε/noise 1.93 / 1.92 /
+1.79, [0, r_c) 1.55 / 1.39 / 1.63, after 41.8 / 41.9 / 52.1 s of CPU (133 / 146 / 174 s of
+wall at that load: FAIL against 100 s wall, though the CPU time of the IBI fits it);
+``old`` stalls after 3 iterations at 6–7 x the noise.
 
 Reproduce:
     python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench     # full (tens of minutes)
-    python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench --rules new   # reuses the MD
-    python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench --rules new --max-steps 20000 \
-        --smooth-window 0                                               # the 35-s PASS
+    python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench --rules new --seed 7
+    python benchmarks/ibi_convergence.py --target-run runs/star_melt --run-dir /tmp/ibi_sm \
+        --rules new                                                     # an existing run
     python benchmarks/ibi_convergence.py --smoke                        # a 2-minute smoke run
 """
 
@@ -288,9 +298,10 @@ def run_rule(rule: str, args, rdf, sp, start) -> dict:
 
 
 def target_check(summary: dict, args, command: str) -> list[str]:
-    """One line per measure: the first iteration with ε <= 2 noise (else the one of smallest
-    ε/noise) with its ε, noise, ratio and the cumulative IBI wall and CPU seconds up to it;
-    PASS when it is reached within TARGET_WALL_S of wall time."""
+    """One line per measure, and one for both in the same iteration: the first iteration with
+    ε <= 2 noise (else the one of smallest ε/noise) with its ε, noise, ratio and the cumulative
+    IBI wall and CPU seconds up to it; PASS when it is reached within TARGET_WALL_S of wall
+    time, and the same verdict on CPU seconds (what a run alone on an idle core would take)."""
     lines = []
     names = list(measures(args))
     trace = summary["trace"]
@@ -303,6 +314,7 @@ def target_check(summary: dict, args, command: str) -> list[str]:
         hit = [r for r in trace if worst(r) <= TARGET_FACTOR]
         row = hit[0] if hit else min(trace, key=worst)
         ok = bool(hit) and row["wall_s"] <= TARGET_WALL_S
+        ok_cpu = bool(hit) and row["cpu_s"] <= TARGET_WALL_S  # the time alone on a core
         figures = "; ".join(
             f"ε = {row[n]['error']:.4f}, noise = {row[n]['noise']:.4f}, "
             f"ε/noise = {row[n]['ratio']:.2f}"
@@ -311,7 +323,8 @@ def target_check(summary: dict, args, command: str) -> list[str]:
         lines.append(
             f"TARGET {summary['rule']} {name or 'both ranges'}: {figures} (<= "
             f"{TARGET_FACTOR:g}), iteration {row['iteration']}, wall {row['wall_s']:.1f} s, CPU "
-            f"{row['cpu_s']:.1f} s (<= {TARGET_WALL_S:g} s wall): {'PASS' if ok else 'FAIL'}; "
+            f"{row['cpu_s']:.1f} s (<= {TARGET_WALL_S:g} s wall): {'PASS' if ok else 'FAIL'} "
+            f"(on CPU s: {'PASS' if ok_cpu else 'FAIL'}); "
             f"stop {summary['status']} after {summary['iterations']} iterations "
             f"({summary['wall_s']:.1f} s wall, {summary['cpu_s']:.1f} s CPU in all); load "
             f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; reproduce: {command}"

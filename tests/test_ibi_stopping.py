@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 
@@ -69,9 +70,12 @@ def test_never_stops_as_stalled_before_the_runs_are_longest_and_flat():
         h = history[: k + 1]
         if r.status(h) == "stalled":
             assert h[-1].production_steps == h[-2].production_steps == MAX
+            assert h[-3].production_steps == MAX
             for j in (k, k - 1):
                 d = h[j - 1].error[0] - h[j].error[0]
                 assert d <= math.hypot(h[j].sigma[0], h[j - 1].sigma[0])
+            fall = h[k - 3].error[0] - h[k].error[0]
+            assert fall <= math.hypot(h[k - 3].sigma[0], h[k].sigma[0])
 
 
 def test_a_flat_error_above_the_floor_stalls_after_the_runs_reach_their_maximum():
@@ -83,6 +87,24 @@ def test_a_flat_error_above_the_floor_stalls_after_the_runs_reach_their_maximum(
     assert steps[-1] == steps[-2] == MAX
     assert steps == sorted(steps) and steps[0] == BASE
     assert len(history) < 20
+
+
+def test_a_slow_fall_within_the_noise_per_step_is_not_a_stall():
+    """At the longest runs, ε falling by 0.8 σ_diff per iteration: no single step is beyond
+    the noise of the difference (the rule of two steps alone stalled here), but the fall over
+    three iterations is 2.4 σ_diff, so the rule goes on; the same history wandering by
+    ± 0.3 σ_diff stalls."""
+    s = 0.001
+    d = math.hypot(s, s)
+
+    def hist(errors):
+        return [IterationErrors((e,), (1e-4,), (s,), e, s, MAX, MAX) for e in errors]
+
+    falling = [0.1 - 0.8 * d * j for j in range(5)]
+    wandering = [0.1 + 0.3 * d * (-1) ** j for j in range(5)]
+    assert rule().status(hist(falling)) is None
+    assert all(a - b < d for a, b in itertools.pairwise(falling))  # each step
+    assert rule().status(hist(wandering)) == "stalled"
 
 
 def test_budgets_are_honoured():

@@ -62,16 +62,16 @@ IBI does not control g) and the first shell [0, first minimum of g_target^p)
 
 Stopping (exact rules in :mod:`mzdpd.estimators.ibi.stopping`). ``stop_rule =
 "noise_difference"`` (default): converged when every pair has ε^p <= ``convergence_factor`` ·
-noise^p (default 2) over each of its ranges; stalled only when the last two runs had the maximum
-length and no open measure improved by more than σ_diff = √(σ_k² + σ_{k−1}²) (the noise of the
-*difference* of two runs) in either of the last two iterations; diverged when the aggregate ε
-grew beyond σ_diff 3 iterations in a row, or when the engine run of an iteration blew up
-(:class:`~mzdpd.dpd.engine.SimulationBlowUp`, the updated potentials too steep for ``dt``; if
-that happens in the first iteration, with nothing to keep, the exception propagates); else stop
-after ``max_iterations`` runs or ``max_total_steps`` engine steps. ``stop_rule =
-"target_noise"``: the rule before issue 17 (fixed run length, stalled when the error moved by
-less than the target's noise over two iterations), kept for comparison. A stall warning gives
-g(r_c) of every pair whose target is not flat at the cutoff (docs/design.md §5).
+noise^p (default 2) over each of its ranges; stalled only when the last three runs had the
+maximum length and no open measure improved by more than σ_diff = √(σ_k² + σ_{k−1}²) (the noise
+of the *difference* of two runs) in either of the last two iterations nor over the last three;
+diverged when the aggregate ε grew beyond σ_diff 3 iterations in a row, or when the engine run
+of an iteration blew up (:class:`~mzdpd.dpd.engine.SimulationBlowUp`, the updated potentials too
+steep for ``dt``; if that happens in the first iteration, with nothing to keep, the exception
+propagates); else stop after ``max_iterations`` runs or ``max_total_steps`` engine steps.
+``stop_rule = "target_noise"``: the rule before issue 17 (fixed run length, stalled when the
+error moved by less than the target's noise over two iterations), kept for comparison. A stall
+warning gives g(r_c) of every pair whose target is not flat at the cutoff (docs/design.md §5).
 
 The result's ``best_index`` is the iteration of smallest aggregate ε, and the result's pair
 interactions are that iteration's potentials (the set that produced its g_k, all pairs together
@@ -911,7 +911,7 @@ class IterativeBoltzmannInversion:
             moved = (
                 f"less than the target noise ({self.target_noise:.3g}) over two iterations"
                 if self.stop_rule_name == "target_noise"
-                else "no more than the noise of the difference of two runs over two "
+                else "no more than the noise of the difference of two runs over three "
                 f"iterations at the longest run ({self.max_production_steps} steps)"
             )
             messages.append(

@@ -18,10 +18,13 @@ Rule ``"noise_difference"`` (the default). After iteration k, in this order:
 * **diverged** when the aggregate ε grew by more than its σ_diff in 3 iterations in a row;
 * **max_iterations** / **max_steps** when the budget of iterations or of total engine steps
   (production + equilibration of every run) is spent;
-* **stalled** when the last two runs had the maximum length and every pair not yet converged
-  made no progress beyond the noise in either of the last two iterations
-  (Δ_k^p <= ``stall_sigmas`` · σ_diff and Δ_{k−1}^p <= ``stall_sigmas`` · σ_diff): at the
-  longest run allowed, the residual is not moving (often a cutoff inside the structure);
+* **stalled** when the last w = ``stall_window`` (3) runs had the maximum length and every
+  pair not yet converged made no progress beyond the noise in either of the last two
+  iterations (Δ_k^p <= ``stall_sigmas`` · σ_diff and Δ_{k−1}^p <= ``stall_sigmas`` · σ_diff)
+  nor over the last w (ε_{k−w}^p − ε_k^p <= ``stall_sigmas`` · √(σ_{k−w}² + σ_k²)): at the
+  longest run allowed, the residual is not moving (often a cutoff inside the structure). Two
+  steps alone stopped a 64-star first shell at 2.3 x its noise that was still falling by
+  less than σ_diff per step; a fall over three iterations is seen;
 * otherwise go on. The next run is twice as long (at most ``max_steps``) when no open pair
   improved by more than ``stall_sigmas`` · σ_diff in the last iteration (the step cannot be
   seen at this run length, σ ∝ 1/√n_k, and the stall test needs to see it), or when the error
@@ -87,7 +90,7 @@ class StopRule:
     base_steps, max_steps : the first run's production steps and the longest allowed.
     max_iterations : iteration budget. max_total_steps : engine-step budget (None: none).
     growth_sigmas, stall_sigmas, growth_reach : the run-length and stall thresholds (module
-        docstring).
+        docstring). stall_window : w, the longest runs a stall needs (module docstring).
     target_noise : per pair noise_target^p (rule ``"target_noise"`` only).
     """
 
@@ -99,6 +102,7 @@ class StopRule:
     growth_sigmas: float = 3.0
     stall_sigmas: float = 1.0
     growth_reach: float = math.inf
+    stall_window: int = 3
     rule: StopRuleName = "noise_difference"
     target_noise: tuple[float, ...] = ()
 
@@ -143,17 +147,19 @@ class StopRule:
             sum(it.total_steps for it in history) >= self.max_total_steps
         ):
             return "max_steps"
-        if (
-            k >= 2
-            and last.production_steps >= self.max_steps
-            and history[-2].production_steps >= self.max_steps
-        ):
+        w = self.stall_window
+        if k >= w and all(it.production_steps >= self.max_steps for it in history[-w:]):
             moving = False
             for p in open_pairs:
                 for j in (k, k - 1):
                     delta, s = self._progress(history, j, p)
                     if delta > self.stall_sigmas * s:
                         moving = True
+                # a slow fall, each step within the noise, shows over the window
+                a, b = history[k - w], last
+                fall, s = a.error[p] - b.error[p], math.hypot(a.sigma[p], b.sigma[p])
+                if fall > self.stall_sigmas * s:
+                    moving = True
             if not moving:
                 return "stalled"
         return None
