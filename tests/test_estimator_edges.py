@@ -285,10 +285,13 @@ def test_ibi_that_blows_up_in_its_first_iteration_raises_naming_it(hard_core_tar
 
 
 def test_ibi_on_an_impossible_target_stops_and_says_so(hard_core_target):
-    # runs may double once (to 600 steps): the stall rule needs two runs at the longest length
-    with pytest.warns(EstimatorWarning, match=r"IBI stalled at error") as record:
+    # runs may double once (to 600 steps): the stall rule needs three runs at the longest
+    # length, and the default budget of engine steps (max_iterations runs of the first length)
+    # may be spent first; either way it stops, not converged, and says why
+    stop = r"IBI stalled at error|IBI did not converge in the budget of 2800 engine steps"
+    with pytest.warns(EstimatorWarning, match=stop) as record:
         result = run_ibi(hard_core_target, 0.02, max_production_steps=600)
-    assert result.status == "stalled" and not result.converged
+    assert result.status in ("stalled", "max_steps") and not result.converged
     assert result.best.error > 10 * result.best.error_noise  # far from the target: said
     assert any("pairs not converged: A-A" in str(w.message) for w in record)
     assert any("move estimate.cutoff out" in str(w.message) for w in record)  # what to do
