@@ -33,7 +33,12 @@ Measured (issue 17; 1 thread, niced, load 9–11 on 2 cores from other jobs, so 
 ranges with seeds 2026 / 7 / 11 at iterations 9 / 8 / 10, first shell ε/noise 1.93 / 1.92 /
 1.79, [0, r_c) 1.55 / 1.39 / 1.63, after 41.8 / 41.9 / 52.1 s of CPU (133 / 146 / 174 s of
 wall at that load: FAIL against 100 s wall, though the CPU time of the IBI fits it);
-``old`` stalls after 3 iterations at 6–7 x the noise.
+``old`` stalls after 3 iterations at 6–7 x the noise. The star_melt production run (100 stars
+of 12 x 5 beads, 2000 ps of MD, r_c = 7.6 nm; ``--target-run`` on its run folder; first shell
+[0, 6.38 nm) to the target's first minimum, g = 0.77 there after the peak of 1.73 at 4.4 nm),
+``--rules new`` on the defaults: converged on both ranges at iteration 6 with seeds 2026 / 7,
+first shell ε/noise 1.71 / 1.83, [0, r_c) 1.78 / 1.74, after 67.6 / 50.6 s of wall and 33.6 /
+31.9 s of CPU at load 8–9: PASS (the pipeline's old IBI stalled there at 5 x its noise).
 
 Reproduce:
     python benchmarks/ibi_convergence.py --run-dir /tmp/ibi_bench     # full (tens of minutes)
