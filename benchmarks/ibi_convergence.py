@@ -28,11 +28,12 @@ ratio, wall and CPU s up to the first iteration with ε <= 2 noise, PASS when th
 100 s of wall time, and the command. The per-iteration g_k and U_k go to
 ``<run-dir>/ibi_<rule>.npz``.
 
-Measured (issue 17; 1 thread, niced, load 9–11 on 2 cores from other jobs, so the wall time is
-3–3.5 x the CPU time; warm numba cache): ``--rules new`` with no tuning flag, converged on both
-ranges with seeds 2026 / 7 / 11 at iterations 9 / 8 / 10, first shell ε/noise 1.93 / 1.92 /
-1.79, [0, r_c) 1.55 / 1.39 / 1.63, after 41.8 / 41.9 / 52.1 s of CPU (133 / 146 / 174 s of
-wall at that load: FAIL against 100 s wall, though the CPU time of the IBI fits it);
+Measured (issue 17; 1 thread, niced, warm numba cache, other jobs on the 2 cores):
+``--rules new`` with no tuning flag, converged on both ranges with seeds 2026 / 7 / 11 at
+iterations 9 / 8 / 10, first shell ε/noise 1.93 / 1.92 / 1.79, [0, r_c) 1.55 / 1.39 / 1.63
+(the same figures on every rerun), after 39.0 / 39.6 / 47.9 s of CPU and 44.8 / 57.9 / 98.6 s
+of wall at load 8–9: PASS; during the star_melt MD (load 9–11) the same runs took 133–174 s
+of wall (FAIL on wall time, 42–52 s of CPU).
 ``old`` stalls after 3 iterations at 6–7 x the noise. The star_melt production run (100 stars
 of 12 x 5 beads, 2000 ps of MD, r_c = 7.6 nm; ``--target-run`` on its run folder; first shell
 [0, 6.38 nm) to the target's first minimum, g = 0.77 there after the peak of 1.73 at 4.4 nm),
