@@ -755,9 +755,6 @@ class IterativeBoltzmannInversion:
         return record, u_next, run.state
 
     # ---- the loop ----------------------------------------------------------------------------
-    def _converged(self, it: IBIIteration) -> list[bool]:
-        return [p.error <= self.convergence_factor * p.error_noise for p in it.pairs]
-
     def _cutoff_note(self) -> str:
         """g(r_c) of every pair (the target near its cutoff): IBI cannot flatten a g that is
         not 1 at r_c with a potential that is 0 there (docs/design.md §5)."""
