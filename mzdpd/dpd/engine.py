@@ -60,6 +60,7 @@ import numba
 import numpy as np
 from tqdm.auto import tqdm
 
+from mzdpd.analysis.samplers import idle_correlators
 from mzdpd.kernels.bonds import bond_forces
 from mzdpd.kernels.cells import (
     assign_cells,
@@ -127,7 +128,8 @@ class RunResult:
     steps: int
     wall_time: float  # s
     #: the time of the stepping alone: ``wall_time`` and the process CPU time of the run less
-    #: the time spent in the samplers (s; numba compilation on a first call is included)
+    #: the time spent in the samplers called from Python (s; numba compilation on a first call
+    #: is included, and so is the MSD/VACF sampling of the compiled loop)
     stepping_wall_time: float = math.nan
     stepping_cpu_time: float = math.nan
 
@@ -138,11 +140,24 @@ class RunResult:
 
 class Sampler(Protocol):
     """Anything with an ``interval`` (steps) and ``sample(state)``, called after every
-    ``interval``-th step with the live state (copy what you keep)."""
+    ``interval``-th step with the live state (copy what you keep).
+
+    A sampler that also has ``compiled_correlators()`` (MSD and VACF slots, see
+    :mod:`mzdpd.analysis.samplers`) and ``compiled_samples_done()`` is sampled inside the
+    compiled step loop instead: the run does not return to Python for it."""
 
     interval: int
 
     def sample(self, state: State) -> None: ...
+
+
+def _compiled_sampler(samplers: Sequence[Sampler]) -> Sampler | None:
+    """The first sampler that can run inside the compiled loop (one MSD/VACF pair at most: the
+    loop has one slot each), or None."""
+    for sampler in samplers:
+        if callable(getattr(sampler, "compiled_correlators", None)):
+            return sampler
+    return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -748,7 +763,10 @@ class DPDEngine:
         2·10⁶ particle-steps a call), each ending where a sampler is due; ``parallel`` chooses
         the threaded or the serial compiled loop (default: threaded from
         ``PARALLEL_FROM_PARTICLES`` particles on, when numba has more than one thread). Neither
-        changes the trajectory by a bit.
+        changes the trajectory by a bit. A sampler that can run compiled (an MSD/VACF
+        :class:`~mzdpd.analysis.CorrelationSampler`) is sampled inside the compiled loop and
+        does not end calls; its curves are the same to the last bit as when sampled from
+        Python, and its cost is part of the stepping time.
         """
         if steps < 0:
             raise EngineError(f"steps = {steps}: must be >= 0")
@@ -804,6 +822,15 @@ class DPDEngine:
             self._has_conservative,
             self._sweep and self.sweep_at == "middle",
         )
+        # MSD/VACF sampled in the compiled loop; the other samplers end its calls
+        compiled = _compiled_sampler(samplers)
+        if compiled is not None:
+            samplers = [s for s in samplers if s is not compiled]
+            correlators = compiled.compiled_correlators()
+            sample_interval = int(compiled.interval)
+        else:
+            correlators = idle_correlators()
+            sample_interval = 1
         record_steps = np.empty(per_call // thermo_interval + 1, dtype=np.int64)
         rows = np.empty((record_steps.shape[0], RECORD_COLUMNS))
 
@@ -882,7 +909,11 @@ class DPDEngine:
                     self._bond_virial,
                     record_steps,
                     rows,
+                    sample_interval,
+                    correlators,
                 )
+                if compiled is not None:
+                    compiled.compiled_samples_done()
                 for k in range(n_records):
                     records.append(self._record(record_steps[k], rows[k]))
                 state.step += done
@@ -955,10 +986,11 @@ class DPDEngine:
         if status == BOND_BROKEN:
             return self._bond_blow_up(step, state, index)
         if status == NON_FINITE:
+            what = "a sampled position or velocity" if index == -2 else "velocities or forces"
             return SimulationBlowUp(
                 step,
                 "kinetic temperature",
-                "velocities or forces became non-finite",
+                f"{what} became non-finite",
                 self._fix_advice(),
             )
         return SimulationBlowUp(

@@ -3,8 +3,10 @@
 :func:`advance_parallel` and :func:`advance_serial` run ``n_steps`` whole steps: the Shardlow
 sweep, the kicks and drift, the cell sort, the pair forces (one traversal,
 :mod:`mzdpd.kernels.traversal`), the bond forces, the thermo record of every
-``thermo_interval``-th step and the blow-up checks, and return to Python only when the steps
-are done, a blow-up stops them, or (``stop_at_thermo``) after a recorded step. Both are the
+``thermo_interval``-th step, the blow-up checks and the MSD/VACF sampling (every
+``sample_interval``-th step, into the multiple-tau correlators' state arrays, by their own push
+kernel :mod:`mzdpd.kernels.correlators`), and return to Python only when the steps are done, a
+blow-up stops them, or (``stop_at_thermo``) after a recorded step. Both are the
 same function, compiled twice: with ``parallel=True`` (the layers of one phase, and the particle
 loops, on the numba threads) and without (no thread scheduling at all, for small systems where
 it costs more than it gives). Their arithmetic is the same, so a trajectory is bit-identical
@@ -39,6 +41,7 @@ import numpy as np
 
 from .bonds import bond_forces
 from .cells import cell_index, wrapped
+from .correlators import multiple_tau_push_parallel, multiple_tau_push_serial
 from .rng import step_key
 from .traversal import CONSERVATIVE, FORCES, SWEEP, sweep_layers
 
@@ -286,6 +289,11 @@ def thermo_into(
     record[15] = (mv2 + w_conservative) / (3.0 * volume)
 
 
+#: the push kernel of the correlators :func:`_advance` samples into; the threaded build of the
+#: loop calls the threaded one instead (see :func:`_compiled`)
+correlator_push = multiple_tau_push_serial
+
+
 def _advance(
     n_steps: int,
     first_step: int,
@@ -335,6 +343,8 @@ def _advance(
     bond_virial: np.ndarray,
     record_steps: np.ndarray,
     records: np.ndarray,
+    sample_interval: int,
+    correlators: tuple,
 ) -> tuple[int, int, float, int, int, float]:
     """Advance by up to ``n_steps`` steps from step ``first_step`` at ``time`` (ps), in place.
 
@@ -344,6 +354,12 @@ def _advance(
     shifts, unique images, parallel layers); ``cell_buffers`` = (cell_of, cell_start, fill,
     order). Records go to rows of
     ``records`` (``RECORD_COLUMNS`` each), their steps to ``record_steps``.
+
+    ``correlators`` = ((on, squared, state), (on, squared, state)): the positions (MSD) and
+    the velocities (VACF) are pushed into the multiple-tau correlator whose kernel arrays are
+    ``state`` (the arguments of :func:`mzdpd.kernels.correlators.multiple_tau_push_serial`
+    after the frame and ``squared``), if ``on``, after every ``sample_interval``-th step (by
+    the absolute step counter), exactly as a sampler called from Python with the state would.
 
     Returns (steps done, records written, time, status, bad index, bad value); after a
     blow-up, the steps done before the step that blew up.
@@ -367,6 +383,9 @@ def _advance(
     sweep_velocities = np.empty((n if sweep_mid else 0, 3))
     pair_tables = (pair_table_index, cutoff2, inv_dr, force_table, energy_table)
     n_records = 0
+    msd_on, msd_squared, msd_state = correlators[0]
+    vacf_on, vacf_squared, vacf_state = correlators[1]
+    sampling = msd_on or vacf_on
     for k in range(n_steps):
         step = first_step + k + 1
         observe = step % thermo_interval == 0
@@ -612,15 +631,24 @@ def _advance(
                 return k, n_records, time, TOO_HOT, -1, record[1]
             record_steps[n_records] = step
             n_records += 1
-            if stop_at_thermo:
-                return k + 1, n_records, time, OK, -1, 0.0
+        if sampling and step % sample_interval == 0:
+            # the correlators' own push kernel (the serial or the threaded one, as this loop)
+            if msd_on and not correlator_push(positions, msd_squared, *msd_state):
+                return k, n_records, time, NON_FINITE, -2, math.nan
+            if vacf_on and not correlator_push(velocities, vacf_squared, *vacf_state):
+                return k, n_records, time, NON_FINITE, -2, math.nan
+        if observe and stop_at_thermo:
+            return k + 1, n_records, time, OK, -1, 0.0
     return n_steps, n_records, time, OK, -1, 0.0
 
 
 def _compiled(name: str, parallel: bool):
-    """``_advance`` compiled under its own name (so that each variant has its own cache)."""
+    """``_advance`` compiled under its own name (so that each variant has its own cache),
+    calling the correlator push kernel of the same kind (threaded or serial)."""
     code = _advance.__code__.replace(co_name=name, co_qualname=name)
-    function = types.FunctionType(code, _advance.__globals__, name, _advance.__defaults__)
+    push = multiple_tau_push_parallel if parallel else multiple_tau_push_serial
+    namespace = dict(_advance.__globals__, correlator_push=push)
+    function = types.FunctionType(code, namespace, name, _advance.__defaults__)
     function.__qualname__ = name
     function.__doc__ = _advance.__doc__
     return nb.njit(cache=True, parallel=parallel, error_model="numpy")(function)

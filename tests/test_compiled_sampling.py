@@ -1,0 +1,115 @@
+"""MSD/VACF sampled inside the engine's compiled step loop (issue 16): the curves are those of
+the same correlators fed from Python, to the last bit, whatever the loop (serial, threaded),
+the number of threads and the split of the steps into compiled calls."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import pytest
+from cg_models import gw_model
+
+from mzdpd.analysis import CorrelationSampler, MeanSquaredDisplacement, VelocityAutocorrelation
+from mzdpd.dpd.engine import DPDEngine, State
+
+STEPS = 240
+
+
+class _FromPython:
+    """The same sampler without its compiled slots: the engine calls ``sample`` from Python
+    (and ends a compiled call at each of its samples), as before issue 16."""
+
+    def __init__(self, inner: CorrelationSampler) -> None:
+        self.inner, self.interval = inner, inner.interval
+
+    def sample(self, state: State) -> None:
+        self.inner.sample(state)
+
+
+class _StepProbe:
+    """A Python sampler at another interval: the compiled calls end at its steps."""
+
+    def __init__(self, interval: int) -> None:
+        self.interval = interval
+        self.steps: list[int] = []
+
+    def sample(self, state: State) -> None:
+        self.steps.append(state.step)
+
+
+def _sampler(state: State, msd: bool = True, vacf: bool = True) -> CorrelationSampler:
+    # 60 lags: 16 linear, then three coarse levels (the cascade is exercised)
+    kwargs = {"types": state.types, "linear_lags": 16, "block_length": 8}
+    return CorrelationSampler(
+        MeanSquaredDisplacement(state.n_particles, 60, 0.12, **kwargs) if msd else None,
+        VelocityAutocorrelation(state.n_particles, 60, 0.12, **kwargs) if vacf else None,
+        3,
+    )
+
+
+def _run(integrator: str, state: State, sampler, **kwargs):
+    scheme = {"integrator": integrator}
+    if integrator == "shardlow-middle":
+        scheme = {"integrator": "shardlow", "sweep_at": "middle"}
+    engine = DPDEngine(gw_model(gamma_perp=1.0), **scheme, dt=0.04, kT=1.0, seed=11)
+    return engine.run(state, STEPS, thermo_interval=7, samplers=sampler, **kwargs)
+
+
+def _assert_same_curves(a: CorrelationSampler, b: CorrelationSampler) -> None:
+    for name in ("msd", "vacf"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert (x is None) == (y is None)
+        if x is None:
+            continue
+        assert x.n_frames == y.n_frames == STEPS // 3
+        rx, ry = x.result(), y.result()
+        for field in rx.__dataclass_fields__:
+            np.testing.assert_array_equal(getattr(rx, field), getattr(ry, field), err_msg=field)
+
+
+@pytest.mark.parametrize("integrator", ["vv", "shardlow", "shardlow-middle"])
+def test_compiled_sampling_equals_python_sampling(integrator):
+    state = State.random(gw_model(), [96], 4.0, 1.0, 5)
+    reference = _sampler(state)
+    expected = _run(integrator, state, [_FromPython(reference)], parallel=False)
+    threads = numba.get_num_threads()
+    cases = [(False, None, 1), (False, 1, 1), (True, 13, 1), (True, None, 2), (True, 5, 2)]
+    try:
+        for parallel, per_call, n_threads in cases:
+            numba.set_num_threads(min(n_threads, numba.config.NUMBA_NUM_THREADS))
+            compiled = _sampler(state)
+            probe = _StepProbe(17)  # ends calls off the sampling grid
+            result = _run(
+                integrator, state, [probe, compiled], parallel=parallel, steps_per_call=per_call
+            )
+            assert probe.steps == list(range(17, STEPS + 1, 17))
+            _assert_same_curves(compiled, reference)
+            np.testing.assert_array_equal(result.state.positions, expected.state.positions)
+            np.testing.assert_array_equal(result.state.velocities, expected.state.velocities)
+            np.testing.assert_array_equal(result.thermo.pressure, expected.thermo.pressure)
+    finally:
+        numba.set_num_threads(threads)
+
+
+@pytest.mark.parametrize(("msd", "vacf"), [(True, False), (False, True)])
+def test_one_correlator_alone(msd, vacf):
+    state = State.random(gw_model(), [96], 4.0, 1.0, 6)
+    reference, compiled = _sampler(state, msd, vacf), _sampler(state, msd, vacf)
+    _run("shardlow", state, [_FromPython(reference)])
+    _run("shardlow", state, [compiled])
+    _assert_same_curves(compiled, reference)
+
+
+def test_compiled_sampling_continues_across_runs():
+    """A run continued from its end state samples on where it stopped (the absolute step
+    counter), as one run of both lengths."""
+    state = State.random(gw_model(), [96], 4.0, 1.0, 7)
+    whole, split = _sampler(state), _sampler(state)
+    engine = DPDEngine(gw_model(), integrator="shardlow", dt=0.04, kT=1.0, seed=3)
+    engine.run(state, STEPS, samplers=[whole])
+    half = engine.run(state, STEPS // 2 - 1, samplers=[split]).state
+    engine.run(half, STEPS // 2 + 1, samplers=[split])
+    _assert_same_curves(split, whole)
+    # the diffusive MSD grows with the lag: the correlator saw moving particles
+    msd = whole.msd.result().msd
+    assert msd[0] == 0.0 and np.all(np.diff(msd) > 0.0)
