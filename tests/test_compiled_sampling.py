@@ -1,6 +1,6 @@
-"""MSD/VACF sampled inside the engine's compiled step loop (issue 16): the curves are those of
-the same correlators fed from Python, to the last bit, whatever the loop (serial, threaded),
-the number of threads and the split of the steps into compiled calls."""
+"""MSD, VACF and RDF sampled inside the engine's compiled step loop (issue 16): the curves are
+those of the same accumulators fed from Python, to the last bit, whatever the loop (serial,
+threaded), the number of threads and the split of the steps into compiled calls."""
 
 from __future__ import annotations
 
@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 from cg_models import gw_model
 
-from mzdpd.analysis import CorrelationSampler, MeanSquaredDisplacement, VelocityAutocorrelation
+from mzdpd.analysis import (
+    CorrelationSampler,
+    MeanSquaredDisplacement,
+    RadialDistribution,
+    RDFSampler,
+    VelocityAutocorrelation,
+)
+from mzdpd.analysis import samplers as sampler_module
 from mzdpd.dpd.engine import DPDEngine, State
 
 STEPS = 240
@@ -19,7 +26,7 @@ class _FromPython:
     """The same sampler without its compiled slots: the engine calls ``sample`` from Python
     (and ends a compiled call at each of its samples), as before issue 16."""
 
-    def __init__(self, inner: CorrelationSampler) -> None:
+    def __init__(self, inner: CorrelationSampler | RDFSampler) -> None:
         self.inner, self.interval = inner, inner.interval
 
     def sample(self, state: State) -> None:
@@ -47,6 +54,18 @@ def _sampler(state: State, msd: bool = True, vacf: bool = True) -> CorrelationSa
     )
 
 
+def _rdf_sampler() -> RDFSampler:
+    return RDFSampler(RadialDistribution(1, 1.9, 38), 4)
+
+
+def _assert_same_rdf(a: RDFSampler, b: RDFSampler) -> None:
+    assert a.rdf.n_frames == b.rdf.n_frames == STEPS // 4
+    ra, rb = a.rdf.result(), b.rdf.result()
+    for field in ("g", "g_error", "coordination"):
+        np.testing.assert_array_equal(getattr(ra, field), getattr(rb, field), err_msg=field)
+    assert ra.g.max() > 1.0  # the histogram saw the fluid's first shell
+
+
 def _run(integrator: str, state: State, sampler, **kwargs):
     scheme = {"integrator": integrator}
     if integrator == "shardlow-middle":
@@ -70,20 +89,27 @@ def _assert_same_curves(a: CorrelationSampler, b: CorrelationSampler) -> None:
 @pytest.mark.parametrize("integrator", ["vv", "shardlow", "shardlow-middle"])
 def test_compiled_sampling_equals_python_sampling(integrator):
     state = State.random(gw_model(), [96], 4.0, 1.0, 5)
-    reference = _sampler(state)
-    expected = _run(integrator, state, [_FromPython(reference)], parallel=False)
+    reference, reference_rdf = _sampler(state), _rdf_sampler()
+    expected = _run(
+        integrator, state, [_FromPython(reference), _FromPython(reference_rdf)], parallel=False
+    )
     threads = numba.get_num_threads()
     cases = [(False, None, 1), (False, 1, 1), (True, 13, 1), (True, None, 2), (True, 5, 2)]
     try:
         for parallel, per_call, n_threads in cases:
             numba.set_num_threads(min(n_threads, numba.config.NUMBA_NUM_THREADS))
-            compiled = _sampler(state)
+            compiled, rdf = _sampler(state), _rdf_sampler()
             probe = _StepProbe(17)  # ends calls off the sampling grid
             result = _run(
-                integrator, state, [probe, compiled], parallel=parallel, steps_per_call=per_call
+                integrator,
+                state,
+                [probe, compiled, rdf],
+                parallel=parallel,
+                steps_per_call=per_call,
             )
             assert probe.steps == list(range(17, STEPS + 1, 17))
             _assert_same_curves(compiled, reference)
+            _assert_same_rdf(rdf, reference_rdf)
             np.testing.assert_array_equal(result.state.positions, expected.state.positions)
             np.testing.assert_array_equal(result.state.velocities, expected.state.velocities)
             np.testing.assert_array_equal(result.thermo.pressure, expected.thermo.pressure)
@@ -113,3 +139,15 @@ def test_compiled_sampling_continues_across_runs():
     # the diffusive MSD grows with the lag: the correlator saw moving particles
     msd = whole.msd.result().msd
     assert msd[0] == 0.0 and np.all(np.diff(msd) > 0.0)
+
+
+def test_rdf_buffer_returns_full_frames(monkeypatch):
+    """A buffer of 3 histograms makes the loop return every 3 RDF frames: nothing is lost or
+    counted twice."""
+    monkeypatch.setattr(sampler_module, "RDF_BUFFER_FRAMES", 3)
+    state = State.random(gw_model(), [96], 4.0, 1.0, 8)
+    reference, compiled = _rdf_sampler(), _rdf_sampler()
+    _run("vv", state, [_FromPython(reference)])
+    _run("vv", state, [compiled])
+    assert compiled._frames.shape[0] == 3
+    _assert_same_rdf(compiled, reference)

@@ -168,6 +168,14 @@ class RadialDistribution:
         counts = pair_distance_histogram(
             positions, box, types, self.n_types, self.r_max, self.n_bins, self.molecule
         )  # validates shapes, types and r_max against the box
+        self.add_histograms(counts[None], box, types)
+
+    def add_histograms(self, counts: np.ndarray, box: np.ndarray, types: np.ndarray) -> None:
+        """Add frames by their pair histograms ``counts`` (F, n_types, n_types, n_bins), as
+        :func:`mzdpd.kernels.rdf.pair_distance_histogram` gives them (the engine's compiled
+        loop histograms its frames itself), all with the box edges ``box`` (3,) nm and the
+        particle types ``types`` (N,): the same as :meth:`accumulate` of each frame."""
+        types = np.asarray(types).astype(np.int64)
         n_by_type = np.bincount(types, minlength=self.n_types)
         volume = float(np.prod(box))
         ideal = self.reference_pairs(types)[:, :, None] * (self.shell_volume / volume)
@@ -177,7 +185,8 @@ class RadialDistribution:
         neighbours = divide_or_zero(
             counts * multiplicity[:, :, None], n_by_type[:, None, None].astype(np.float64)
         )
-        self._blocks.add(np.stack([g, neighbours]))
+        for frame in range(counts.shape[0]):
+            self._blocks.add(np.stack([g[frame], neighbours[frame]]))
 
     def result(self, n_blocks: int = 5) -> RDFResult:
         """The frame-averaged g(r) with block-average errors over ``n_blocks`` contiguous blocks

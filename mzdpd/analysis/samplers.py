@@ -13,12 +13,17 @@ correlators' own kernel on their own state arrays, and never returns to Python f
 
 from __future__ import annotations
 
+from types import SimpleNamespace
 from typing import Any
+
+import numpy as np
 
 from mzdpd.analysis.correlation import MeanSquaredDisplacement, VelocityAutocorrelation
 from mzdpd.analysis.rdf import RadialDistribution
+from mzdpd.kernels.cells import cell_grid, cell_neighbor_table
+from mzdpd.kernels.rdf import MAX_CHUNKS
 
-__all__ = ["CorrelationSampler", "RDFSampler", "idle_correlators"]
+__all__ = ["CorrelationSampler", "RDFSampler", "idle_correlators", "idle_rdf"]
 
 #: One correlator as the compiled loop takes it: (push it, squared displacements (MSD) or dot
 #: products (VACF), the arrays its push kernel takes after the frame and ``squared``).
@@ -48,7 +53,22 @@ def _kernel_state(correlator: MeanSquaredDisplacement | VelocityAutocorrelation)
     )
 
 
+#: The RDF as the compiled loop takes it: (sample it, interval, histogram geometry, frames,
+#: frames filled); see :meth:`RDFSampler.compiled_rdf`.
+RDFSlot = tuple[bool, int, tuple, np.ndarray, np.ndarray]
+
 _IDLE: tuple[KernelCorrelator, KernelCorrelator] | None = None
+_IDLE_RDF: RDFSlot | None = None
+
+
+def idle_rdf() -> RDFSlot:
+    """An RDF slot the compiled loop does not sample (of the types a real one has)."""
+    global _IDLE_RDF
+    if _IDLE_RDF is None:
+        frame = SimpleNamespace(box=np.full(3, 3.0), types=np.zeros(2, np.int64))
+        slot = RDFSampler(RadialDistribution(1, 1.0, 1), 1).compiled_rdf(frame)
+        _IDLE_RDF = (False, *slot[1:])
+    return _IDLE_RDF
 
 
 def idle_correlators() -> tuple[KernelCorrelator, KernelCorrelator]:
@@ -61,15 +81,63 @@ def idle_correlators() -> tuple[KernelCorrelator, KernelCorrelator]:
     return _IDLE
 
 
+#: Pair histograms the compiled loop buffers before it returns them (at most this many bytes)
+RDF_BUFFER_BYTES = 2**22
+RDF_BUFFER_FRAMES = 256
+
+
 class RDFSampler:
-    """Adds the state to ``rdf`` every ``interval`` steps."""
+    """Adds the state to ``rdf`` every ``interval`` steps. In the engine's compiled loop
+    (``compiled_rdf``) the loop histograms the frames itself into a buffer, which
+    ``compiled_rdf_done`` adds to ``rdf`` (:meth:`RadialDistribution.add_histograms`)."""
 
     def __init__(self, rdf: RadialDistribution, interval: int) -> None:
         self.rdf = rdf
         self.interval = int(interval)
+        self._frames = np.zeros((0, 0, 0, 0), dtype=np.int64)
+        self._fill = np.zeros(1, dtype=np.int64)
 
     def sample(self, state: Any) -> None:
         self.rdf.accumulate(state.positions, state.box, state.types)
+
+    def compiled_rdf(self, state: Any) -> RDFSlot:
+        """(on, interval, geometry, frames, fill) for the compiled loop, for the box and types
+        of ``state`` (fixed during a run); see :func:`mzdpd.kernels.stepper.rdf_histogram_into`."""
+        rdf, box = self.rdf, np.asarray(state.box, dtype=np.float64)
+        types = np.asarray(state.types, dtype=np.int64)
+        n = types.shape[0]
+        if not 0.0 < rdf.r_max < 0.5 * box.min():
+            raise ValueError(
+                f"r_max = {rdf.r_max} nm must be positive and below half the smallest box edge "
+                f"({0.5 * box.min()} nm) for the minimum image to be unique"
+            )
+        if n and (types.min() < 0 or types.max() >= rdf.n_types):
+            raise ValueError(f"types must lie in [0, {rdf.n_types}), got [{types.min()}, ...]")
+        if rdf.molecule is not None and rdf.molecule.shape[0] != n:
+            raise ValueError(
+                f"molecule has {rdf.molecule.shape[0]} entries but the frame has {n} particles"
+            )
+        n_cells = cell_grid(box, rdf.r_max)
+        neighbors, n_neighbors = cell_neighbor_table(n_cells)
+        n_chunks = int(min(int(np.prod(n_cells)), MAX_CHUNKS))
+        # all ids different: no pair excluded (the same counts as no molecules)
+        molecule = np.arange(n, dtype=np.int64) if rdf.molecule is None else rdf.molecule
+        geometry = (n_cells, neighbors, n_neighbors, n_chunks, rdf.n_types, rdf.r_max)
+        geometry += (rdf.n_bins, molecule)
+        frame_bytes = 8 * rdf.n_types**2 * rdf.n_bins
+        capacity = max(1, min(RDF_BUFFER_FRAMES, RDF_BUFFER_BYTES // frame_bytes))
+        shape = (capacity, rdf.n_types, rdf.n_types, rdf.n_bins)
+        if self._frames.shape != shape:
+            self._frames = np.zeros(shape, dtype=np.int64)
+        self._fill[0] = 0
+        return True, self.interval, geometry, self._frames, self._fill
+
+    def compiled_rdf_done(self, state: Any) -> None:
+        """Add the frames the compiled loop histogrammed since the last call to ``rdf``."""
+        n = int(self._fill[0])
+        if n:
+            self.rdf.add_histograms(self._frames[:n], state.box, state.types)
+        self._fill[0] = 0
 
 
 class CorrelationSampler:

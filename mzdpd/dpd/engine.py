@@ -60,7 +60,7 @@ import numba
 import numpy as np
 from tqdm.auto import tqdm
 
-from mzdpd.analysis.samplers import idle_correlators
+from mzdpd.analysis.samplers import idle_correlators, idle_rdf
 from mzdpd.kernels.bonds import bond_forces
 from mzdpd.kernels.cells import (
     assign_cells,
@@ -151,11 +151,12 @@ class Sampler(Protocol):
     def sample(self, state: State) -> None: ...
 
 
-def _compiled_sampler(samplers: Sequence[Sampler]) -> Sampler | None:
-    """The first sampler that can run inside the compiled loop (one MSD/VACF pair at most: the
-    loop has one slot each), or None."""
+def _compiled_sampler(samplers: Sequence[Sampler], method: str) -> Sampler | None:
+    """The first sampler that can run inside the compiled loop by ``method``
+    (``compiled_correlators``: an MSD/VACF pair, ``compiled_rdf``: an RDF; the loop has one
+    slot of each), or None."""
     for sampler in samplers:
-        if callable(getattr(sampler, "compiled_correlators", None)):
+        if callable(getattr(sampler, method, None)):
             return sampler
     return None
 
@@ -765,8 +766,9 @@ class DPDEngine:
         ``PARALLEL_FROM_PARTICLES`` particles on, when numba has more than one thread). Neither
         changes the trajectory by a bit. A sampler that can run compiled (an MSD/VACF
         :class:`~mzdpd.analysis.CorrelationSampler`) is sampled inside the compiled loop and
-        does not end calls; its curves are the same to the last bit as when sampled from
-        Python, and its cost is part of the stepping time.
+        does not end calls, nor does an :class:`~mzdpd.analysis.RDFSampler` (whose pair
+        histograms the loop buffers); their results are the same to the last bit as when
+        sampled from Python, and their cost is part of the stepping time.
         """
         if steps < 0:
             raise EngineError(f"steps = {steps}: must be >= 0")
@@ -823,7 +825,7 @@ class DPDEngine:
             self._sweep and self.sweep_at == "middle",
         )
         # MSD/VACF sampled in the compiled loop; the other samplers end its calls
-        compiled = _compiled_sampler(samplers)
+        compiled = _compiled_sampler(samplers, "compiled_correlators")
         if compiled is not None:
             samplers = [s for s in samplers if s is not compiled]
             correlators = compiled.compiled_correlators()
@@ -831,6 +833,11 @@ class DPDEngine:
         else:
             correlators = idle_correlators()
             sample_interval = 1
+        compiled_rdf = _compiled_sampler(samplers, "compiled_rdf")
+        rdf_sampling = idle_rdf()
+        if compiled_rdf is not None:
+            samplers = [s for s in samplers if s is not compiled_rdf]
+            rdf_sampling = compiled_rdf.compiled_rdf(state)
         record_steps = np.empty(per_call // thermo_interval + 1, dtype=np.int64)
         rows = np.empty((record_steps.shape[0], RECORD_COLUMNS))
 
@@ -911,9 +918,12 @@ class DPDEngine:
                     rows,
                     sample_interval,
                     correlators,
+                    rdf_sampling,
                 )
                 if compiled is not None:
                     compiled.compiled_samples_done()
+                if compiled_rdf is not None:
+                    compiled_rdf.compiled_rdf_done(state)
                 for k in range(n_records):
                     records.append(self._record(record_steps[k], rows[k]))
                 state.step += done

@@ -5,8 +5,9 @@ sweep, the kicks and drift, the cell sort, the pair forces (one traversal,
 :mod:`mzdpd.kernels.traversal`), the bond forces, the thermo record of every
 ``thermo_interval``-th step, the blow-up checks and the MSD/VACF sampling (every
 ``sample_interval``-th step, into the multiple-tau correlators' state arrays, by their own push
-kernel :mod:`mzdpd.kernels.correlators`), and return to Python only when the steps are done, a
-blow-up stops them, or (``stop_at_thermo``) after a recorded step. Both are the
+kernel :mod:`mzdpd.kernels.correlators`) and the RDF's pair histograms (into a buffer of
+frames), and return to Python only when the steps are done, a blow-up stops them, the buffer
+of histograms is full, or (``stop_at_thermo``) after a recorded step. Both are the
 same function, compiled twice: with ``parallel=True`` (the layers of one phase, and the particle
 loops, on the numba threads) and without (no thread scheduling at all, for small systems where
 it costs more than it gives). Their arithmetic is the same, so a trajectory is bit-identical
@@ -40,8 +41,9 @@ import numba as nb
 import numpy as np
 
 from .bonds import bond_forces
-from .cells import cell_index, wrapped
+from .cells import assign_cells, cell_index, wrapped
 from .correlators import multiple_tau_push_parallel, multiple_tau_push_serial
+from .rdf import _pair_histogram_sorted, _symmetrize
 from .rng import step_key
 from .traversal import CONSERVATIVE, FORCES, SWEEP, sweep_layers
 
@@ -289,6 +291,36 @@ def thermo_into(
     record[15] = (mv2 + w_conservative) / (3.0 * volume)
 
 
+@nb.njit(cache=True, error_model="numpy")
+def rdf_histogram_into(
+    out: np.ndarray,
+    positions: np.ndarray,
+    box: np.ndarray,
+    types: np.ndarray,
+    geometry: tuple,
+) -> None:
+    """The pair-distance histogram of :func:`mzdpd.kernels.rdf.pair_distance_histogram` into
+    ``out`` (n_types, n_types, n_bins), with its cells, stencil and chunks precomputed:
+    ``geometry`` = (n_cells, neighbors, n_neighbors, n_chunks, n_types, r_max, n_bins,
+    molecule); ``molecule`` all different ids when no pair is excluded (the same counts)."""
+    n_cells, neighbors, n_neighbors, n_chunks, n_types, r_max, n_bins, molecule = geometry
+    _, cell_start, members = assign_cells(positions, box, n_cells)
+    hist = _pair_histogram_sorted(
+        positions[members],
+        box,
+        types[members],
+        molecule[members],
+        cell_start,
+        neighbors,
+        n_neighbors,
+        n_types,
+        r_max,
+        n_bins,
+        n_chunks,
+    )
+    out[:] = _symmetrize(hist)
+
+
 #: the push kernel of the correlators :func:`_advance` samples into; the threaded build of the
 #: loop calls the threaded one instead (see :func:`_compiled`)
 correlator_push = multiple_tau_push_serial
@@ -345,6 +377,7 @@ def _advance(
     records: np.ndarray,
     sample_interval: int,
     correlators: tuple,
+    rdf_sampling: tuple,
 ) -> tuple[int, int, float, int, int, float]:
     """Advance by up to ``n_steps`` steps from step ``first_step`` at ``time`` (ps), in place.
 
@@ -360,6 +393,10 @@ def _advance(
     ``state`` (the arguments of :func:`mzdpd.kernels.correlators.multiple_tau_push_serial`
     after the frame and ``squared``), if ``on``, after every ``sample_interval``-th step (by
     the absolute step counter), exactly as a sampler called from Python with the state would.
+    ``rdf_sampling`` = (on, interval, geometry, frames, fill): the pair-distance histogram of
+    the positions (:func:`rdf_histogram_into`) after every ``interval``-th step into
+    ``frames[fill[0]]``, ``fill[0]`` counting them; the call returns after the step that fills
+    the last frame, for Python to take them.
 
     Returns (steps done, records written, time, status, bad index, bad value); after a
     blow-up, the steps done before the step that blew up.
@@ -386,6 +423,7 @@ def _advance(
     msd_on, msd_squared, msd_state = correlators[0]
     vacf_on, vacf_squared, vacf_state = correlators[1]
     sampling = msd_on or vacf_on
+    rdf_on, rdf_interval, rdf_geometry, rdf_frames, rdf_fill = rdf_sampling
     for k in range(n_steps):
         step = first_step + k + 1
         observe = step % thermo_interval == 0
@@ -637,7 +675,12 @@ def _advance(
                 return k, n_records, time, NON_FINITE, -2, math.nan
             if vacf_on and not correlator_push(velocities, vacf_squared, *vacf_state):
                 return k, n_records, time, NON_FINITE, -2, math.nan
-        if observe and stop_at_thermo:
+        frames_full = False
+        if rdf_on and step % rdf_interval == 0:
+            rdf_histogram_into(rdf_frames[rdf_fill[0]], positions, box, types, rdf_geometry)
+            rdf_fill[0] += 1
+            frames_full = rdf_fill[0] == rdf_frames.shape[0]
+        if (observe and stop_at_thermo) or frames_full:
             return k + 1, n_records, time, OK, -1, 0.0
     return n_steps, n_records, time, OK, -1, 0.0
 
