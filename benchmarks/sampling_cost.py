@@ -7,18 +7,24 @@ MSD and VACF every 5 steps over 400 lags), in one process, three ways:
 * ``plain``: no samplers (the stepping alone);
 * ``empty``: a sampler that does nothing, every ``interval`` steps (what breaking the compiled
   loop at each sample costs by itself);
-* ``correlation``: the MSD and VACF samplers the ``dpd`` stage builds.
+* ``correlation``: the MSD and VACF samplers the ``dpd`` stage builds (sampled inside the
+  compiled loop where the engine can, issue #16);
+* ``correlation_python``: the same sampler called from Python at each sample (as before the
+  compiled sampling: a wrapper without its compiled slots);
+* ``all`` / ``all_python``: the MSD/VACF and the RDF (every ``--rdf-interval`` steps, 100
+  bins to 0.49 of the box edge, the ``dpd`` stage's defaults), compiled / from Python.
 
 Each is timed ``repeats`` times (best kept: the machine may be shared), after a warm-up run that
-loads the kernels. Sampling cost = (t_correlation − t_plain) / t_plain. Runs whichever ``mzdpd``
-is importable, so the linear correlator of an older tree can be timed with PYTHONPATH.
+loads the kernels. Sampling cost of a mode = (t_mode − t_plain) / t_plain. Runs whichever
+``mzdpd`` is importable, so the linear correlator of an older tree can be timed with PYTHONPATH.
 
 Without ``--run-dir`` it builds a star_melt_small-like model of its own: 32 beads of 25 amu in
 a cubic box of 9.81 nm (800 monomers at ρσ³ = 0.85), a soft Groot–Warren repulsion
 (a = 2 kJ mol⁻¹ nm⁻¹) and weight-function friction (γ = 25 amu/ps) to the cutoff 4.7 nm.
 
 Reproduce (after ``mzdpd run configs/star_melt_small.toml --out RUN --until model``):
-    python benchmarks/sampling_cost.py --run-dir RUN --threads 1
+    nice -n 10 python benchmarks/sampling_cost.py --run-dir RUN --threads 1
+    nice -n 10 python benchmarks/sampling_cost.py --run-dir RUN --threads 2 --dt 0.08
     python benchmarks/sampling_cost.py --threads 1            # the model of its own
     python benchmarks/sampling_cost.py --linear-lags 0        # every lag exactly (linear)
 """
@@ -32,6 +38,22 @@ import time
 from pathlib import Path
 
 import numba
+
+
+class _FromPython:
+    """A sampler without its compiled slots: the engine calls it from Python."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.interval = inner, inner.interval
+
+    def sample(self, state) -> None:
+        self.inner.sample(state)
+
+
+def _rdf_sampler(n_types: int, box, interval: int):
+    from mzdpd.analysis import RadialDistribution, RDFSampler
+
+    return RDFSampler(RadialDistribution(n_types, 0.49 * float(min(box)), 100), interval)
 
 
 class _Empty:
@@ -86,6 +108,7 @@ def main() -> None:
     parser.add_argument("--dt", type=float, default=0.02)
     parser.add_argument("--steps", type=int, default=20000)
     parser.add_argument("--interval", type=int, default=5)
+    parser.add_argument("--rdf-interval", type=int, default=10)
     parser.add_argument("--lags", type=int, default=400)
     parser.add_argument(
         "--linear-lags", type=int, default=32, help="0: every lag exactly (the linear correlator)"
@@ -126,12 +149,21 @@ def main() -> None:
         return best_wall, best_cpu
 
     n = start.n_particles
+    n_types = len(model.bead_types)
+
+    def correlation():
+        return _correlation_sampler(n, start.types, args.lags, args.interval, args.dt)
+
+    def rdf():
+        return _rdf_sampler(n_types, start.box, args.rdf_interval)
+
     modes = {
         "plain": list,
         "empty": lambda: [_Empty(args.interval)],
-        "correlation": lambda: [
-            _correlation_sampler(n, start.types, args.lags, args.interval, args.dt)
-        ],
+        "correlation": lambda: [correlation()],
+        "correlation_python": lambda: [_FromPython(correlation())],
+        "all": lambda: [correlation(), rdf()],
+        "all_python": lambda: [_FromPython(correlation()), _FromPython(rdf())],
     }
     # load every kernel before timing
     for make in modes.values():
@@ -148,9 +180,18 @@ def main() -> None:
         "linear_lags": args.linear_lags,
         **{f"{k}_us_per_step": round(v[0] / args.steps * 1e6, 2) for k, v in results.items()},
         **{f"{k}_cpu_us_per_step": round(v[1] / args.steps * 1e6, 2) for k, v in results.items()},
+        "rdf_interval": args.rdf_interval,
+        "integrator": args.integrator,
+        "dt": args.dt,
         "loop_break_cost": round(results["empty"][0] / plain_wall - 1.0, 4),
-        "sampling_cost": round(results["correlation"][0] / plain_wall - 1.0, 4),
-        "sampling_cost_cpu": round(results["correlation"][1] / plain_cpu - 1.0, 4),
+        **{
+            f"sampling_cost_{k}": round(results[k][0] / plain_wall - 1.0, 4)
+            for k in ("correlation", "correlation_python", "all", "all_python")
+        },
+        **{
+            f"sampling_cost_cpu_{k}": round(results[k][1] / plain_cpu - 1.0, 4)
+            for k in ("correlation", "correlation_python", "all", "all_python")
+        },
     }
     print(json.dumps(row), flush=True)
 
