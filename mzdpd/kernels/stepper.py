@@ -291,8 +291,30 @@ def thermo_into(
     record[15] = (mv2 + w_conservative) / (3.0 * volume)
 
 
-@nb.njit(cache=True, error_model="numpy")
-def rdf_histogram_into(
+def _renamed(function, name: str, namespace: dict):
+    """``function`` under the name ``name`` (each compiled variant gets its own numba cache
+    entry) with the globals ``namespace`` (which kernels of the right kind it calls)."""
+    code = function.__code__.replace(co_name=name, co_qualname=name)
+    renamed = types.FunctionType(code, namespace, name, function.__defaults__)
+    renamed.__qualname__ = name
+    renamed.__doc__ = function.__doc__
+    return renamed
+
+
+#: the pair histogram of :mod:`mzdpd.kernels.rdf` compiled without threads, for the serial
+#: loop (the threaded one's start and join cost more than the pairs of a small system)
+pair_histogram_serial = nb.njit(cache=True)(
+    _renamed(
+        _pair_histogram_sorted.py_func,
+        "pair_histogram_serial",
+        _pair_histogram_sorted.py_func.__globals__,
+    )
+)
+#: the kernel :func:`_rdf_histogram_into` calls (the threaded build calls the threaded one)
+pair_histogram = pair_histogram_serial
+
+
+def _rdf_histogram_into(
     out: np.ndarray,
     positions: np.ndarray,
     box: np.ndarray,
@@ -305,7 +327,7 @@ def rdf_histogram_into(
     molecule); ``molecule`` all different ids when no pair is excluded (the same counts)."""
     n_cells, neighbors, n_neighbors, n_chunks, n_types, r_max, n_bins, molecule = geometry
     _, cell_start, members = assign_cells(positions, box, n_cells)
-    hist = _pair_histogram_sorted(
+    hist = pair_histogram(
         positions[members],
         box,
         types[members],
@@ -319,6 +341,18 @@ def rdf_histogram_into(
         n_chunks,
     )
     out[:] = _symmetrize(hist)
+
+
+def _histogram_variant(name: str, parallel: bool):
+    histogram = _pair_histogram_sorted if parallel else pair_histogram_serial
+    namespace = dict(_rdf_histogram_into.__globals__, pair_histogram=histogram)
+    return nb.njit(cache=True, error_model="numpy")(_renamed(_rdf_histogram_into, name, namespace))
+
+
+rdf_histogram_into_serial = _histogram_variant("rdf_histogram_into_serial", False)
+rdf_histogram_into_parallel = _histogram_variant("rdf_histogram_into_parallel", True)
+#: the histogram :func:`_advance` takes (the threaded build takes the threaded one)
+rdf_histogram_into = rdf_histogram_into_serial
 
 
 #: the push kernel of the correlators :func:`_advance` samples into; the threaded build of the
@@ -394,7 +428,7 @@ def _advance(
     after the frame and ``squared``), if ``on``, after every ``sample_interval``-th step (by
     the absolute step counter), exactly as a sampler called from Python with the state would.
     ``rdf_sampling`` = (on, interval, geometry, frames, fill): the pair-distance histogram of
-    the positions (:func:`rdf_histogram_into`) after every ``interval``-th step into
+    the positions (:func:`_rdf_histogram_into`) after every ``interval``-th step into
     ``frames[fill[0]]``, ``fill[0]`` counting them; the call returns after the step that fills
     the last frame, for Python to take them.
 
@@ -687,13 +721,14 @@ def _advance(
 
 def _compiled(name: str, parallel: bool):
     """``_advance`` compiled under its own name (so that each variant has its own cache),
-    calling the correlator push kernel of the same kind (threaded or serial)."""
-    code = _advance.__code__.replace(co_name=name, co_qualname=name)
-    push = multiple_tau_push_parallel if parallel else multiple_tau_push_serial
-    namespace = dict(_advance.__globals__, correlator_push=push)
-    function = types.FunctionType(code, namespace, name, _advance.__defaults__)
-    function.__qualname__ = name
-    function.__doc__ = _advance.__doc__
+    calling the correlator push kernel and the pair histogram of the same kind (threaded or
+    serial)."""
+    namespace = dict(
+        _advance.__globals__,
+        correlator_push=multiple_tau_push_parallel if parallel else multiple_tau_push_serial,
+        rdf_histogram_into=rdf_histogram_into_parallel if parallel else rdf_histogram_into_serial,
+    )
+    function = _renamed(_advance, name, namespace)
     return nb.njit(cache=True, parallel=parallel, error_model="numpy")(function)
 
 
