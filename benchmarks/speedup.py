@@ -10,6 +10,11 @@ the ``md`` stage after its production, no reporters, no mapping). CG side: the r
   ``--correlation-interval`` steps over ``--lags`` lags, RDF every ``--rdf-interval`` steps),
   which the engine samples inside its compiled loop: what ``metrics.speedup`` divides by.
 
+Before a run's ``model`` stage is done, ``--stand-in-friction γ`` builds the model from its
+force-matched force (``fm/potential.h5``, one bead type) with a weight-function friction γ
+(amu/ps): the engine's cost depends on the beads and pairs within the cutoff, not on the table
+values, so the cost (not the physics) is the model's.
+
 ``--dt auto`` takes the ``timestep`` stage's choice (``timestep/timestep.json``) if the run has
 one. A warm-up run loads (or compiles) the kernels first; start-up is benchmarks/cg_startup.py.
 Prints one JSON row per Δt with every part and the command that made it.
@@ -17,6 +22,8 @@ Prints one JSON row per Δt with every part and the command that made it.
 Reproduce:
     nice -n 10 env NUMBA_NUM_THREADS=1 python benchmarks/speedup.py --run-dir RUN \\
         --dt 0.02 0.04 0.08 0.16
+    nice -n 10 env NUMBA_NUM_THREADS=1 python benchmarks/speedup.py --run-dir runs/star_melt \\
+        --dt 0.02 0.08 0.16 0.32 --lags 1000 --stand-in-friction 25
 """
 
 from __future__ import annotations
@@ -31,6 +38,22 @@ from pathlib import Path
 import numba
 
 
+def _stand_in(run: Path, gamma: float):
+    """One bead type: the run's force-matched pair force and a weight friction γ."""
+    import h5py
+
+    from mzdpd.model import CGModel, PairInteraction, TabulatedForce, WeightFriction
+
+    point = json.loads((run / "md" / "state_point.json").read_text())
+    (name,), (mass,) = point["bead_types"], point["bead_type_masses"]
+    with h5py.File(run / "fm" / "potential.h5", "r") as f:
+        group = f[f"{name}-{name}"]
+        force = TabulatedForce(group["r"][:], group["force"][:])
+        cutoff = float(group.attrs["cutoff"])
+    pair = PairInteraction(name, name, cutoff, force, WeightFriction(gamma))
+    return CGModel((name,), (float(mass),), (pair,))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--run-dir", type=Path, required=True, help="a finished run folder")
@@ -41,6 +64,12 @@ def main() -> None:
     parser.add_argument("--lags", type=int, default=400)
     parser.add_argument("--rdf-interval", type=int, default=10)
     parser.add_argument("--seed", type=int, default=2026)
+    parser.add_argument(
+        "--stand-in-friction",
+        type=float,
+        default=None,
+        help="no model/model.h5 yet: fm/potential.h5's force with this weight friction (amu/ps)",
+    )
     args = parser.parse_args()
 
     from mzdpd.analysis import (
@@ -58,7 +87,10 @@ def main() -> None:
     run = args.run_dir
     md = json.loads((run / "md" / "md_summary.json").read_text())
     md_plain = md["plain_stepping"]
-    model = CGModel.load(run / "model" / "model.h5")
+    if args.stand_in_friction is None:
+        model = CGModel.load(run / "model" / "model.h5")
+    else:
+        model = _stand_in(run, args.stand_in_friction)
     start = state_from_h5md(run / "md" / "cg.h5md", group="trajectory", wrap=True)
     kT = float(md.get("kT_target") or 1.0)
     command = "python " + " ".join(shlex.quote(a) for a in sys.argv)
@@ -90,6 +122,9 @@ def main() -> None:
         sampled = stepping_cost(production, dt)
         row = {
             "run": str(run),
+            "model": "model/model.h5"
+            if args.stand_in_friction is None
+            else f"stand-in: fm force, weight friction {args.stand_in_friction:g} amu/ps",
             "integrator": args.integrator,
             "dt_ps": dt,
             "n_atoms": md.get("n_atoms"),
