@@ -173,6 +173,14 @@ class RadialDistribution:
         counts = pair_distance_histogram(
             positions, box, types, self.n_types, self.r_max, self.n_bins, self.molecule
         )  # validates shapes, types and r_max against the box
+        self.add_histograms(counts[None], box, types)
+
+    def add_histograms(self, counts: np.ndarray, box: np.ndarray, types: np.ndarray) -> None:
+        """Add frames by their pair histograms ``counts`` (F, n_types, n_types, n_bins), as
+        :func:`mzdpd.kernels.rdf.pair_distance_histogram` gives them (the engine's compiled
+        loop histograms its frames itself), all with the box edges ``box`` (3,) nm and the
+        particle types ``types`` (N,): the same as :meth:`accumulate` of each frame."""
+        types = np.asarray(types).astype(np.int64)
         if self._norm_types is None or not np.array_equal(types, self._norm_types):
             # P_ab and N_a depend on the types only: computed once for a run of equal frames
             n_by_type = np.bincount(types, minlength=self.n_types)
@@ -182,14 +190,17 @@ class RadialDistribution:
             self._norm_types = types.copy()
         assert self._norm is not None
         pairs, has_pairs, per_particle, has_particles = self._norm
-        volume = float(np.prod(box))
+        volume = float(np.prod(np.asarray(box, dtype=np.float64)))
         ideal = pairs * (self.shell_volume / volume)
-        frame = np.zeros((2, self.n_types, self.n_types, self.n_bins))
-        # g = h / ideal and the neighbours per a-particle, 0 where there are no pairs or no
-        # a-particles (as divide_or_zero; the shell volumes are positive)
-        np.divide(counts, ideal, out=frame[0], where=has_pairs)
-        np.divide(counts * self._multiplicity, per_particle, out=frame[1], where=has_particles)
-        self._blocks.add(frame)
+        for histogram in np.asarray(counts):
+            frame = np.zeros((2, self.n_types, self.n_types, self.n_bins))
+            # g = h / ideal and the neighbours per a-particle, 0 where there are no pairs or no
+            # a-particles (as divide_or_zero; the shell volumes are positive)
+            np.divide(histogram, ideal, out=frame[0], where=has_pairs)
+            np.divide(
+                histogram * self._multiplicity, per_particle, out=frame[1], where=has_particles
+            )
+            self._blocks.add(frame)
 
     def result(self, n_blocks: int = 5) -> RDFResult:
         """The frame-averaged g(r) with block-average errors over ``n_blocks`` contiguous blocks

@@ -3,8 +3,11 @@
 :func:`advance_parallel` and :func:`advance_serial` run ``n_steps`` whole steps: the Shardlow
 sweep, the kicks and drift, the cell sort, the pair forces (one traversal,
 :mod:`mzdpd.kernels.traversal`), the bond forces, the thermo record of every
-``thermo_interval``-th step and the blow-up checks, and return to Python only when the steps
-are done, a blow-up stops them, or (``stop_at_thermo``) after a recorded step. Both are the
+``thermo_interval``-th step, the blow-up checks and the MSD/VACF sampling (every
+``sample_interval``-th step, into the multiple-tau correlators' state arrays, by their own push
+kernel :mod:`mzdpd.kernels.correlators`) and the RDF's pair histograms (into a buffer of
+frames), and return to Python only when the steps are done, a blow-up stops them, the buffer
+of histograms is full, or (``stop_at_thermo``) after a recorded step. Both are the
 same function, compiled twice: with ``parallel=True`` (the layers of one phase, and the particle
 loops, on the numba threads) and without (no thread scheduling at all, for small systems where
 it costs more than it gives). Their arithmetic is the same, so a trajectory is bit-identical
@@ -38,7 +41,9 @@ import numba as nb
 import numpy as np
 
 from .bonds import bond_forces
-from .cells import cell_index, wrapped
+from .cells import assign_cells, cell_index, wrapped
+from .correlators import multiple_tau_push_parallel, multiple_tau_push_serial
+from .rdf import _pair_histogram_sorted, _symmetrize
 from .rng import step_key
 from .traversal import CONSERVATIVE, FORCES, SWEEP, sweep_layers
 
@@ -286,6 +291,75 @@ def thermo_into(
     record[15] = (mv2 + w_conservative) / (3.0 * volume)
 
 
+def _renamed(function, name: str, namespace: dict):
+    """``function`` under the name ``name`` (each compiled variant gets its own numba cache
+    entry) with the globals ``namespace`` (which kernels of the right kind it calls)."""
+    code = function.__code__.replace(co_name=name, co_qualname=name)
+    renamed = types.FunctionType(code, namespace, name, function.__defaults__)
+    renamed.__qualname__ = name
+    renamed.__doc__ = function.__doc__
+    return renamed
+
+
+#: the pair histogram of :mod:`mzdpd.kernels.rdf` compiled without threads, for the serial
+#: loop (the threaded one's start and join cost more than the pairs of a small system)
+pair_histogram_serial = nb.njit(cache=True)(
+    _renamed(
+        _pair_histogram_sorted.py_func,
+        "pair_histogram_serial",
+        _pair_histogram_sorted.py_func.__globals__,
+    )
+)
+#: the kernel :func:`_rdf_histogram_into` calls (the threaded build calls the threaded one)
+pair_histogram = pair_histogram_serial
+
+
+def _rdf_histogram_into(
+    out: np.ndarray,
+    positions: np.ndarray,
+    box: np.ndarray,
+    types: np.ndarray,
+    geometry: tuple,
+) -> None:
+    """The pair-distance histogram of :func:`mzdpd.kernels.rdf.pair_distance_histogram` into
+    ``out`` (n_types, n_types, n_bins), with its cells, stencil and chunks precomputed:
+    ``geometry`` = (n_cells, neighbors, n_neighbors, n_chunks, n_types, r_max, n_bins,
+    molecule); ``molecule`` all different ids when no pair is excluded (the same counts)."""
+    n_cells, neighbors, n_neighbors, n_chunks, n_types, r_max, n_bins, molecule = geometry
+    _, cell_start, members = assign_cells(positions, box, n_cells)
+    hist = pair_histogram(
+        positions[members],
+        box,
+        types[members],
+        molecule[members],
+        cell_start,
+        neighbors,
+        n_neighbors,
+        n_types,
+        r_max,
+        n_bins,
+        n_chunks,
+    )
+    out[:] = _symmetrize(hist)
+
+
+def _histogram_variant(name: str, parallel: bool):
+    histogram = _pair_histogram_sorted if parallel else pair_histogram_serial
+    namespace = dict(_rdf_histogram_into.__globals__, pair_histogram=histogram)
+    return nb.njit(cache=True, error_model="numpy")(_renamed(_rdf_histogram_into, name, namespace))
+
+
+rdf_histogram_into_serial = _histogram_variant("rdf_histogram_into_serial", False)
+rdf_histogram_into_parallel = _histogram_variant("rdf_histogram_into_parallel", True)
+#: the histogram :func:`_advance` takes (the threaded build takes the threaded one)
+rdf_histogram_into = rdf_histogram_into_serial
+
+
+#: the push kernel of the correlators :func:`_advance` samples into; the threaded build of the
+#: loop calls the threaded one instead (see :func:`_compiled`)
+correlator_push = multiple_tau_push_serial
+
+
 def _advance(
     n_steps: int,
     first_step: int,
@@ -335,6 +409,9 @@ def _advance(
     bond_virial: np.ndarray,
     record_steps: np.ndarray,
     records: np.ndarray,
+    sample_interval: int,
+    correlators: tuple,
+    rdf_sampling: tuple,
 ) -> tuple[int, int, float, int, int, float]:
     """Advance by up to ``n_steps`` steps from step ``first_step`` at ``time`` (ps), in place.
 
@@ -344,6 +421,16 @@ def _advance(
     shifts, unique images, parallel layers); ``cell_buffers`` = (cell_of, cell_start, fill,
     order). Records go to rows of
     ``records`` (``RECORD_COLUMNS`` each), their steps to ``record_steps``.
+
+    ``correlators`` = ((on, squared, state), (on, squared, state)): the positions (MSD) and
+    the velocities (VACF) are pushed into the multiple-tau correlator whose kernel arrays are
+    ``state`` (the arguments of :func:`mzdpd.kernels.correlators.multiple_tau_push_serial`
+    after the frame and ``squared``), if ``on``, after every ``sample_interval``-th step (by
+    the absolute step counter), exactly as a sampler called from Python with the state would.
+    ``rdf_sampling`` = (on, interval, geometry, frames, fill): the pair-distance histogram of
+    the positions (:func:`_rdf_histogram_into`) after every ``interval``-th step into
+    ``frames[fill[0]]``, ``fill[0]`` counting them; the call returns after the step that fills
+    the last frame, for Python to take them.
 
     Returns (steps done, records written, time, status, bad index, bad value); after a
     blow-up, the steps done before the step that blew up.
@@ -367,6 +454,10 @@ def _advance(
     sweep_velocities = np.empty((n if sweep_mid else 0, 3))
     pair_tables = (pair_table_index, cutoff2, inv_dr, force_table, energy_table)
     n_records = 0
+    msd_on, msd_squared, msd_state = correlators[0]
+    vacf_on, vacf_squared, vacf_state = correlators[1]
+    sampling = msd_on or vacf_on
+    rdf_on, rdf_interval, rdf_geometry, rdf_frames, rdf_fill = rdf_sampling
     for k in range(n_steps):
         step = first_step + k + 1
         observe = step % thermo_interval == 0
@@ -612,17 +703,32 @@ def _advance(
                 return k, n_records, time, TOO_HOT, -1, record[1]
             record_steps[n_records] = step
             n_records += 1
-            if stop_at_thermo:
-                return k + 1, n_records, time, OK, -1, 0.0
+        if sampling and step % sample_interval == 0:
+            # the correlators' own push kernel (the serial or the threaded one, as this loop)
+            if msd_on and not correlator_push(positions, msd_squared, *msd_state):
+                return k, n_records, time, NON_FINITE, -2, math.nan
+            if vacf_on and not correlator_push(velocities, vacf_squared, *vacf_state):
+                return k, n_records, time, NON_FINITE, -2, math.nan
+        frames_full = False
+        if rdf_on and step % rdf_interval == 0:
+            rdf_histogram_into(rdf_frames[rdf_fill[0]], positions, box, types, rdf_geometry)
+            rdf_fill[0] += 1
+            frames_full = rdf_fill[0] == rdf_frames.shape[0]
+        if (observe and stop_at_thermo) or frames_full:
+            return k + 1, n_records, time, OK, -1, 0.0
     return n_steps, n_records, time, OK, -1, 0.0
 
 
 def _compiled(name: str, parallel: bool):
-    """``_advance`` compiled under its own name (so that each variant has its own cache)."""
-    code = _advance.__code__.replace(co_name=name, co_qualname=name)
-    function = types.FunctionType(code, _advance.__globals__, name, _advance.__defaults__)
-    function.__qualname__ = name
-    function.__doc__ = _advance.__doc__
+    """``_advance`` compiled under its own name (so that each variant has its own cache),
+    calling the correlator push kernel and the pair histogram of the same kind (threaded or
+    serial)."""
+    namespace = dict(
+        _advance.__globals__,
+        correlator_push=multiple_tau_push_parallel if parallel else multiple_tau_push_serial,
+        rdf_histogram_into=rdf_histogram_into_parallel if parallel else rdf_histogram_into_serial,
+    )
+    function = _renamed(_advance, name, namespace)
     return nb.njit(cache=True, parallel=parallel, error_model="numpy")(function)
 
 
