@@ -12,7 +12,8 @@ Metrics
   correlation times.
 * :func:`speedup` — (MD CPU seconds per simulated ps) / (CG CPU seconds per simulated ps).
 * :func:`stepping_speedup` — the honest speed-up: :func:`speedup` of the production stepping
-  alone on both sides (plain MD, the CG engine at its Δt without compilation or observables),
+  alone on both sides (plain MD; the CG engine at its Δt without compilation, its compiled
+  in-loop observables (MSD, VACF, RDF) included),
   with its parts (per particle, projected to a large melt).
 
 The quantities compared (RDF, MSD, VACF, D) are computed by :mod:`mzdpd.analysis`, by the same
@@ -384,7 +385,7 @@ def speedup(
 STEPPING_SPEEDUP_DEFINITION = (
     "speed-up = (MD CPU-s per simulated ps, production stepping alone: no mapping, pressure or "
     "writing) / (CG CPU-s per simulated ps, the engine's stepping at the model's time step "
-    "without compilation or observables), CPU-s summed over threads"
+    "with its in-loop MSD, VACF and RDF sampling, without compilation), CPU-s summed over threads"
 )
 
 
