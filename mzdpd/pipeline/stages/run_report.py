@@ -213,7 +213,9 @@ def dpd_run_report(
     run_dir = dpd.parent if run_dir is None else Path(run_dir)
 
     summary = json.loads((dpd / "summary.json").read_text())
-    kT = summary.get("kT_target")
+    # an nve run has no thermostat: its temperature is the start's energy, not a target's
+    thermostatted = summary.get("integrator") != "nve"
+    kT = summary.get("kT_target") if thermostatted else None
     quantities = [
         RunQuantity("particles", summary.get("n_particles")),
         RunQuantity(
@@ -229,7 +231,8 @@ def dpd_run_report(
     ):
         v, e = _value(summary, key)
         # shown even when undefined (one particle has no temperature: "–")
-        quantities.append(RunQuantity(name, v, "kJ/mol", e, kT, _BLOCKING + "; target: k_BT"))
+        how = _BLOCKING + ("; target: k_BT" if thermostatted else "")
+        quantities.append(RunQuantity(name, v, "kJ/mol", e, kT, how))
     for key, name, how in (
         ("pressure", "pressure (total virial)", "includes the dissipative and random pair forces"),
         ("pressure_conservative", "pressure (conservative virial)", "the conservative forces only"),
@@ -259,7 +262,8 @@ def dpd_run_report(
                 "largest |total momentum|",
                 summary["momentum_max_abs"],
                 "amu nm/ps",
-                how="over the thermo records: conserved to round-off by pairwise forces",
+                how="over the thermo records: pairwise forces keep the total momentum at its start "
+                "value (zero for a thermalised start) to round-off",
             )
         )
     stepping = summary.get("stepping") or {}
@@ -298,6 +302,9 @@ def dpd_run_report(
                 if key in th:
                     mean, err = _value(summary, key)
                     panels.append(TimeSeries(name, unit, t, th[key][()], mean, err, target))
+            if not thermostatted and "kinetic_energy" in th and "potential_energy" in th:
+                total = th["kinetic_energy"][()] + th["potential_energy"][()]
+                panels.append(TimeSeries("E total", "kJ/mol", t, total))
             if panels:
                 figures.append(
                     ReportFigure(
@@ -331,6 +338,11 @@ def dpd_run_report(
                 )
             )
     notes = []
+    if not thermostatted:
+        notes.append(
+            "integrator nve: no thermostat, so the temperature is set by the start's energy and "
+            "is not compared with the scene's k_BT; the total energy is the quantity to watch"
+        )
     for key, name in (("kT_kinetic", "kinetic"), ("kT_configurational", "configurational")):
         v, e = _value(summary, key)
         if kT and v is not None and e and abs(v / kT - 1.0) > 0.01 and abs(v - kT) > 3.0 * e:
