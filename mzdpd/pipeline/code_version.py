@@ -121,6 +121,13 @@ def import_closure(entry: str, root: Path | None = None) -> dict[str, Path]:
         raise ValueError(f"stage entry point module {entry!r}: no such module")
     found: dict[str, Path] = {entry: start}
     todo = [entry]
+    # importing the entry runs its packages' __init__ modules first
+    for module in _with_parents(entry)[:-1]:
+        if module.split(".")[0] == PACKAGE and module not in found:
+            path = module_file(module, root)
+            if path is not None:
+                found[module] = path
+                todo.append(module)
     while todo:
         name = todo.pop()
         for imported in sorted(imported_names(name, found[name])):
