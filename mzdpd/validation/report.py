@@ -899,6 +899,43 @@ def _check_metrics(metrics: Mapping[str, Any]) -> None:
             )
 
 
+def _figure_slugs(figures: Sequence[ReportFigure]) -> list[str]:
+    """The figures' file names (without .png), checked: unique, PNG data, not reserved."""
+    slugs = [_slug(f.name) for f in figures]
+    if len(set(slugs)) != len(slugs):
+        raise ValueError(f"figure names repeat (as file names): {slugs}")
+    for f in figures:
+        if not isinstance(f.png_bytes, bytes | bytearray) or not bytes(f.png_bytes).startswith(
+            _PNG_SIGNATURE
+        ):
+            raise ValueError(f"figure {f.name!r}: png_bytes is not PNG data")
+    if any(s in ("report", "metrics") for s in slugs):
+        raise ValueError("figure names 'report' and 'metrics' are reserved")
+    return slugs
+
+
+def _write_pages(
+    folder: Path,
+    title: str,
+    blocks: Sequence[_Block],
+    figures: Sequence[ReportFigure],
+    slugs: Sequence[str],
+) -> tuple[list[Path], Path, Path]:
+    """Write the figure PNGs (removing those an earlier report listed and this one does not),
+    ``report.md`` and ``report.html`` into ``folder``, each atomically; their paths."""
+    folder.mkdir(parents=True, exist_ok=True)
+    _remove_old_figures(folder, {f"{slug}.png" for slug in slugs})
+    figure_paths = []
+    for f, slug in zip(figures, slugs, strict=True):
+        path = folder / f"{slug}.png"
+        with atomic_output(path) as tmp:
+            tmp.write_bytes(bytes(f.png_bytes))
+        figure_paths.append(path)
+    markdown_path = atomic_write_text(folder / "report.md", _render_markdown(title, blocks))
+    html_path = atomic_write_text(folder / "report.html", _render_html(title, blocks))
+    return figure_paths, markdown_path, html_path
+
+
 def write_report(
     folder: str | os.PathLike[str],
     title: str,
@@ -961,16 +998,7 @@ def write_report(
         }
         for t in tables
     }
-    slugs = [_slug(f.name) for f in figures]
-    if len(set(slugs)) != len(slugs):
-        raise ValueError(f"figure names repeat (as file names): {slugs}")
-    for f in figures:
-        if not isinstance(f.png_bytes, bytes | bytearray) or not bytes(f.png_bytes).startswith(
-            _PNG_SIGNATURE
-        ):
-            raise ValueError(f"figure {f.name!r}: png_bytes is not PNG data")
-    if any(s in ("report", "metrics") for s in slugs):
-        raise ValueError("figure names 'report' and 'metrics' are reserved")
+    slugs = _figure_slugs(figures)
 
     # NaN, not None, for absent values in the verdict's arithmetic
     verdict_blocks, verdict = _verdict_blocks(_plain(metrics, "metrics"), tol, notes)
@@ -989,16 +1017,7 @@ def write_report(
     blocks += _metrics_blocks(plain_metrics)
     blocks += _run_info_blocks(info)
 
-    folder.mkdir(parents=True, exist_ok=True)
-    _remove_old_figures(folder, {f"{slug}.png" for slug in slugs})
-    figure_paths = []
-    for f, slug in zip(figures, slugs, strict=True):
-        path = folder / f"{slug}.png"
-        with atomic_output(path) as tmp:
-            tmp.write_bytes(bytes(f.png_bytes))
-        figure_paths.append(path)
-    markdown_path = atomic_write_text(folder / "report.md", _render_markdown(title, blocks))
-    html_path = atomic_write_text(folder / "report.html", _render_html(title, blocks))
+    figure_paths, markdown_path, html_path = _write_pages(folder, title, blocks, figures, slugs)
 
     # ---- metrics.json, last
     units = {k: METRIC_UNITS[k] for k in plain_metrics if k in METRIC_UNITS}
@@ -1087,16 +1106,7 @@ def write_run_report(
     """
     folder = Path(folder)
     figures = list(figures)
-    slugs = [_slug(f.name) for f in figures]
-    if len(set(slugs)) != len(slugs):
-        raise ValueError(f"figure names repeat (as file names): {slugs}")
-    for f in figures:
-        if not isinstance(f.png_bytes, bytes | bytearray) or not bytes(f.png_bytes).startswith(
-            _PNG_SIGNATURE
-        ):
-            raise ValueError(f"figure {f.name!r}: png_bytes is not PNG data")
-    if any(s in ("report", "metrics") for s in slugs):
-        raise ValueError("figure names 'report' and 'metrics' are reserved")
+    slugs = _figure_slugs(figures)
     notes = [str(n) for n in notes]
     info = finite_or_none(_plain(dict(run_info or {}), "run_info"))
 
@@ -1124,16 +1134,7 @@ def write_run_report(
         ]
     blocks += _run_info_blocks(info)
 
-    folder.mkdir(parents=True, exist_ok=True)
-    _remove_old_figures(folder, {f"{slug}.png" for slug in slugs})
-    figure_paths = []
-    for f, slug in zip(figures, slugs, strict=True):
-        path = folder / f"{slug}.png"
-        with atomic_output(path) as tmp:
-            tmp.write_bytes(bytes(f.png_bytes))
-        figure_paths.append(path)
-    markdown_path = atomic_write_text(folder / "report.md", _render_markdown(title, blocks))
-    html_path = atomic_write_text(folder / "report.html", _render_html(title, blocks))
+    figure_paths, markdown_path, html_path = _write_pages(folder, title, blocks, figures, slugs)
     record = {
         "title": str(title),
         "kind": "run",
