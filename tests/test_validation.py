@@ -340,8 +340,13 @@ def test_engine_sweep_rows_are_finite_and_vv_kT_error_grows_with_dt(sweep):
             "diffusion_err",
             "diffusion_rel_error",
             "pressure",
+            "kT_configurational_err",
+            "block_ps",
         ):
             assert math.isfinite(row[key]), (row["integrator"], row["dt"], key)
+        # D's error is the dpd stage's: at least the particle-subset one, named
+        assert row["diffusion_error_method"]
+        assert math.isnan(row["vacf_error"])  # no reference VACF given
         assert row["simulated_ps"] == pytest.approx(40.0, rel=0.01)
         assert row["steps"] == round(40.0 / row["dt"])
         assert row["threads"] == 1
@@ -426,6 +431,33 @@ def test_recommended_dt_is_the_largest_of_an_unbroken_run_of_passing_steps():
     assert choice.dt is None and "sweep smaller time steps" in choice.reason
     with pytest.raises(ValueError, match="vv"):
         recommend_dt(rows, "vv")
+
+
+def test_recommended_dt_checks_the_configurational_temperature_and_the_vacf():
+    """A step whose kT_conf moved by more than 2 σ from the smallest step's, or whose VACF
+    error grew beyond the smallest step's + 2 σ, fails; the choice names what stopped it."""
+
+    def row(dt, conf=1.2, vacf=0.05):
+        return {
+            **_row(dt),
+            "kT_configurational": conf,
+            "kT_configurational_err": 0.01,
+            "vacf_error": vacf,
+            "vacf_error_err": 0.005,
+        }
+
+    # 1.2 -> 1.225: 2.5 σ_pair off (σ_pair = 0.01 √2 = 0.0141, 2σ = 0.028): passes;
+    # 1.2 -> 1.25: fails
+    rows = [row(0.01), row(0.02, conf=1.225), row(0.04, conf=1.25)]
+    choice = recommend_dt(rows, "shardlow")
+    assert choice.dt == 0.02 and choice.stopped_by == ("kT_configurational",)
+    assert "kT_configurational" in choice.reason
+    rows = [row(0.01), row(0.02, vacf=0.06), row(0.04, vacf=0.08)]
+    choice = recommend_dt(rows, "shardlow")
+    assert choice.dt == 0.02 and choice.stopped_by == ("vacf",)
+    assert choice.as_dict()["stopped_by"] == ["vacf"]
+    # the largest swept step passes: nothing stopped the rule
+    assert recommend_dt([row(0.01), row(0.02)], "shardlow").stopped_by == ()
 
 
 # ---- figures and report ------------------------------------------------------------------------

@@ -7,16 +7,24 @@ reference (the MD target, or the smallest-Δt run):
 * the thermostat error |⟨k_BT⟩/k_BT − 1| (the integrator's time-step bias of the kinetic
   temperature), with ⟨k_BT⟩ a block average over the thermo records;
 * the structural error :func:`~mzdpd.validation.metrics.rdf_error` against ``reference_rdf``;
+* the configurational temperature and the pressure, their errors the larger of 10 fixed blocks
+  and the scatter of time blocks as long as D's (Student-t), as the ``dpd`` stage states them;
 * the diffusion coefficient from the MSD (Einstein fit over the same lag-time window for every
-  variant) and |D/D_ref − 1| against ``reference_diffusion``;
-* the engine wall time (s), sampling excluded.
+  variant), its error the larger of the time-block (Student-t) and particle-subset errors (the
+  ``dpd`` stage's D error, which covers a second run), and |D/D_ref − 1| against
+  ``reference_diffusion``;
+* the VACF error :func:`~mzdpd.validation.metrics.vacf_error` against ``reference_vacf`` (the
+  CG curve's error from its time blocks);
+* the engine wall time (s) of the production, the observables sampled in its compiled loop.
 
 A run that blows up (:class:`~mzdpd.dpd.engine.SimulationBlowUp`) gives a row with
 ``status = "unstable"`` and the engine's message, not an exception.
 
 :func:`recommend_dt` reads the rows of one integrator and picks the largest (so the cheapest:
 the cost per simulated ps goes as 1/Δt) time step whose errors stay within the noise
-(:data:`DT_RULE`); ``dpd.dt = "auto"`` runs the dpd stage at it.
+(:data:`DT_RULE`): the kinetic and configurational temperatures and the RDF catch a step too
+large for the conservative forces, D and the VACF a poorly integrated friction; the choice says
+which check stopped it. ``dpd.dt = "auto"`` runs the dpd stage at it.
 
 Units: Δt and times ps, k_BT kJ/mol, pressure kJ mol⁻¹ nm⁻³, D nm²/ps, wall time s.
 """
@@ -33,18 +41,25 @@ import numba
 import numpy as np
 
 from mzdpd.analysis import (
+    CorrelationSampler,
     MeanSquaredDisplacement,
     MSDResult,
     RadialDistribution,
     RDFResult,
+    RDFSampler,
+    VACFResult,
+    VelocityAutocorrelation,
     block_average,
-    diffusion_coefficient,
+    block_error,
+    diffusion_with_time_blocks,
+    student_t_factor,
 )
 from mzdpd.dpd.engine import INTEGRATORS, DPDEngine, SimulationBlowUp, State, ThermoSeries
 from mzdpd.model.cgmodel import CGModel
-from mzdpd.validation.metrics import rdf_error, relative_error
+from mzdpd.validation.metrics import rdf_error, relative_error, vacf_error
 
 __all__ = [
+    "DT_CRITERIA",
     "DT_RULE",
     "SWEEP_COLUMNS",
     "SweepResult",
@@ -81,6 +96,10 @@ SWEEP_COLUMNS = (
     "diffusion_err",
     "diffusion_rel_error",
     "diffusion_rel_error_err",
+    "diffusion_error_method",
+    "vacf_error",
+    "vacf_error_err",
+    "block_ps",
     "message",
 )
 
@@ -100,13 +119,14 @@ SWEEP_UNITS = {
     "pressure_conservative_err": "kJ/mol/nm^3",
     "diffusion": "nm^2/ps",
     "diffusion_err": "nm^2/ps",
+    "block_ps": "ps",
 }
 
 
 @dataclass(frozen=True, eq=False)
 class SweepRun:
-    """The curves behind one row: the RDF (None without a reference RDF), the MSD and the thermo
-    series of the production run (all None for an unstable run)."""
+    """The curves behind one row: the RDF (None without a reference RDF), the MSD, the VACF and
+    the thermo series of the production run (all None for an unstable run)."""
 
     integrator: str
     dt: float
@@ -114,6 +134,7 @@ class SweepRun:
     rdf: RDFResult | None
     msd: MSDResult | None
     thermo: ThermoSeries | None
+    vacf: VACFResult | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -128,18 +149,35 @@ class SweepResult:
     units: dict[str, str] | None = None
 
 
-class _TimedSampler:
-    """A sampler that adds the time spent in it to ``seconds``."""
+def _time_block_average(
+    series: np.ndarray, times: np.ndarray, block_ps: float | None
+) -> tuple[float, float]:
+    """Mean of a thermo series and its error: the larger of 10 fixed blocks
+    (:func:`~mzdpd.analysis.block_average`) and, given ``block_ps``, the scatter of the means of
+    contiguous blocks of ``block_ps`` (at least 2) times the Student-t factor of their number (the
+    ``dpd`` stage's thermo error: a small CG box's pressure stays correlated for tens of ps)."""
+    mean, err = block_average(series)
+    x = np.asarray(series, dtype=np.float64)
+    if block_ps and x.size >= 4 and np.size(times) == x.size:
+        per_block = round(block_ps / float(times[1] - times[0]))
+        n_blocks = x.size // per_block if per_block >= 1 else 0
+        if n_blocks >= 2:
+            means = x[: n_blocks * per_block].reshape(n_blocks, per_block).mean(axis=1)
+            t_err = float(means.std(ddof=1) / math.sqrt(n_blocks)) * student_t_factor(n_blocks)
+            if not math.isfinite(err) or t_err > err:
+                err = t_err
+    return mean, err
 
-    def __init__(self, interval: int, sample) -> None:
-        self.interval = int(interval)
-        self._sample = sample
-        self.seconds = 0.0
 
-    def sample(self, state: State) -> None:
-        started = time.perf_counter()
-        self._sample(state)
-        self.seconds += time.perf_counter() - started
+def _vacf_curve_error(vacf: VACFResult) -> np.ndarray | None:
+    """Standard error per lag of a streamed VACF (nm²/ps²) from its complete time blocks, times
+    the Student-t factor of their number; None with fewer than 2 blocks."""
+    origins = np.asarray(vacf.time_block_n_origins)
+    complete = origins[:, 0] >= vacf.time_block_frames
+    n = int(complete.sum())
+    if n < 2:
+        return None
+    return block_error(np.asarray(vacf.time_block_vacf)[complete]) * student_t_factor(n)
 
 
 def _steps(duration_ps: float, dt: float) -> int:
@@ -226,6 +264,7 @@ def engine_sweep(
     seed: int,
     reference_rdf: tuple[Any, Any, Any] | None = None,
     reference_diffusion: tuple[float, float | None] | None = None,
+    reference_vacf: tuple[Any, Any, Any] | None = None,
     threads: int | None = None,
     equilibration_ps: float = 0.0,
     thermo_interval_ps: float = 0.1,
@@ -258,13 +297,20 @@ def engine_sweep(
       ``rdf_r_max`` or the model's largest cutoff (capped by the grids);
     * the MSD every ``correlation_interval_ps`` over lags up to ``max_lag_ps`` (default a
       quarter of the run), D (nm²/ps) from the Einstein fit over ``fit_range`` (ps; default 20%
-      to 80% of ``max_lag_ps``, the same window for every variant), and with
-      ``reference_diffusion = (D, dD)`` the error |D / D_ref − 1|.
+      to 80% of ``max_lag_ps``, the same window for every variant), its error the larger of
+      the time-block (contiguous blocks of twice the fit's largest lag, Student-t) and the
+      particle-subset errors (``diffusion_error_method`` says which), and with
+      ``reference_diffusion = (D, dD)`` the error |D / D_ref − 1|; the time blocks' length is
+      ``block_ps``, which also bounds the thermo errors from below (:func:`_time_block_average`);
+    * the VACF on the MSD's lags, and with ``reference_vacf = (t, C, C_err)`` (ps, nm²/ps²;
+      C_err may be None) the :func:`~mzdpd.validation.metrics.vacf_error` against it, the CG
+      curve's error from its time blocks.
 
-    ``wall_s`` is the engine time of the production run without the time spent in the samplers
-    (``sampling_s``); each engine first takes two untimed steps so that JIT compilation is not
-    timed. ``threads`` sets the numba thread count for the sweep (restored afterwards); the
-    default keeps the current one. CPU seconds are ``wall_s × threads``.
+    The observables are sampled inside the engine's compiled loop. ``wall_s`` is the engine's
+    stepping time of the production (the in-loop sampling included; ``sampling_s`` is what the
+    Python side spent beyond it); each engine first takes two untimed steps so that JIT
+    compilation is not timed. ``threads`` sets the numba thread count for the sweep (restored
+    afterwards); the default keeps the current one. CPU seconds are ``wall_s × threads``.
 
     Returns a :class:`SweepResult`: ``rows`` (dicts keyed by :data:`SWEEP_COLUMNS`) and ``runs``
     (the curves). A variant that blows up has ``status = "unstable"``, in ``message`` the phase
@@ -295,6 +341,15 @@ def engine_sweep(
             raise ValueError(f"{name} = {value}: must be positive (ps)")
     n_types = len(model.bead_types)
     ref_rdf = _reference_rdf(reference_rdf, n_types)
+    ref_vacf = None
+    if reference_vacf is not None:
+        if len(reference_vacf) != 3:
+            raise ValueError("reference_vacf must be (t, C, C_err); C_err may be None")
+        t_ref, c_ref = (np.asarray(x, dtype=np.float64).reshape(-1) for x in reference_vacf[:2])
+        c_ref_err = reference_vacf[2]
+        if c_ref_err is not None:
+            c_ref_err = np.asarray(c_ref_err, dtype=np.float64).reshape(-1)
+        ref_vacf = (t_ref, c_ref, c_ref_err)
     lag_ps = 0.25 * duration_ps if max_lag_ps is None else float(max_lag_ps)
     window = (0.2 * lag_ps, 0.8 * lag_ps) if fit_range is None else tuple(map(float, fit_range))
 
@@ -337,23 +392,18 @@ def engine_sweep(
             corr_every = _steps(correlation_interval_ps, dt)
             sample_dt = corr_every * dt
             n_lags = math.floor(lag_ps / sample_dt + 1e-9) + 1
-            msd = MeanSquaredDisplacement(
-                state.n_particles, max(n_lags, 2), sample_dt, types=state.types
-            )
-            samplers = [_TimedSampler(corr_every, lambda s, m=msd: m.accumulate(s.positions))]
+            n_lags = max(n_lags, 2)
+            msd = MeanSquaredDisplacement(state.n_particles, n_lags, sample_dt, types=state.types)
+            vacf = VelocityAutocorrelation(state.n_particles, n_lags, sample_dt, types=state.types)
+            samplers: list[Any] = [CorrelationSampler(msd, vacf, corr_every)]
             if rdf is not None:
-                samplers.append(
-                    _TimedSampler(
-                        _steps(rdf_interval_ps, dt),
-                        lambda s, g=rdf: g.accumulate(s.positions, s.box, s.types),
-                    )
-                )
+                samplers.append(RDFSampler(rdf, _steps(rdf_interval_ps, dt)))
             # the forces a state carries belong to the integrator and Δt that made it
             start = state.copy()
             start.forces = None
             production = None
             started = None
-            wall = 0.0
+            wall = sampling = 0.0
             phase = "warm-up"
             try:
                 engine.run(start, 2, thermo_interval=1)  # JIT warm-up, untimed
@@ -378,7 +428,8 @@ def engine_sweep(
                     progress=progress,
                     description=f"{integrator} dt={dt:g}",
                 )
-                wall = production.wall_time
+                wall = production.stepping_wall_time
+                sampling = production.wall_time - production.stepping_wall_time
             except SimulationBlowUp as exc:
                 wall = 0.0 if started is None else time.perf_counter() - started
                 completed = max(int(exc.step) - start.step - 1, 0) if started is not None else 0
@@ -388,24 +439,31 @@ def engine_sweep(
                     steps=completed,
                     simulated_ps=completed * dt,
                 )
-            sampling = sum(s.seconds for s in samplers)
-            row["wall_s"] = max(wall - sampling, 0.0)
-            row["sampling_s"] = sampling
+            row["wall_s"] = max(wall, 0.0)
+            row["sampling_s"] = max(sampling, 0.0)
             if production is None:
                 rows.append(row)
                 runs.append(SweepRun(integrator, dt, "unstable", None, None, None))
                 continue
             th = production.thermo
             records = slice(1, None) if th.step.size > 1 else slice(None)
-            kT_mean, kT_mean_err = block_average(th.kT_kinetic[records])
+            # the time blocks of the MSD (twice the D fit's largest lag) bound the thermo errors
+            block_ps = msd.time_block_frames * msd.sample_dt if msd.n_frames else None
+            row["block_ps"] = math.nan if block_ps is None else float(block_ps)
+            times = np.asarray(th.time)[records]
+
+            def average(series, records=records, times=times, block_ps=block_ps):
+                return _time_block_average(series[records], times, block_ps)
+
+            kT_mean, kT_mean_err = average(th.kT_kinetic)
             row["kT_mean"], row["kT_mean_err"] = kT_mean, kT_mean_err
             kT_err = relative_error(kT_mean, kT_mean_err, kT, 0.0)
             row["kT_error"], row["kT_error_err"] = kT_err.value, kT_err.error
-            conf, conf_err = block_average(th.kT_configurational[records])
+            conf, conf_err = average(th.kT_configurational)
             row["kT_configurational"], row["kT_configurational_err"] = conf, conf_err
-            pressure, pressure_err = block_average(th.pressure[records])
+            pressure, pressure_err = average(th.pressure)
             row["pressure"], row["pressure_err"] = pressure, pressure_err
-            p_cons, p_cons_err = block_average(th.pressure_conservative[records])
+            p_cons, p_cons_err = average(th.pressure_conservative)
             row["pressure_conservative"], row["pressure_conservative_err"] = p_cons, p_cons_err
 
             rdf_res = None
@@ -420,18 +478,34 @@ def engine_sweep(
             msd_res = msd.result() if msd.n_frames >= 3 else None
             if msd_res is not None:
                 try:
-                    d = diffusion_coefficient(msd_res, window)
+                    d, _ = diffusion_with_time_blocks(msd_res, window)
                 except ValueError as exc:
                     row["message"] = f"no diffusion coefficient: {exc}"
                 else:
                     row["diffusion"], row["diffusion_err"] = d.D, d.D_error
+                    row["diffusion_error_method"] = d.error_method
                     if reference_diffusion is not None:
                         d_ref, dd_ref = reference_diffusion
                         rel = relative_error(d.D, d.D_error, float(d_ref), dd_ref)
                         row["diffusion_rel_error"] = rel.value
                         row["diffusion_rel_error_err"] = rel.error
+            vacf_res = vacf.result() if vacf.n_frames >= 2 else None
+            if vacf_res is not None and ref_vacf is not None:
+                c_cg = vacf_res.vacf[0] if vacf_res.vacf.ndim > 1 else vacf_res.vacf
+                c_err = _vacf_curve_error(vacf_res)
+                if c_err is not None and c_err.ndim > 1:
+                    c_err = c_err[0]
+                m = vacf_error(
+                    ref_vacf[0],
+                    c_cg,
+                    ref_vacf[1],
+                    t_cg=vacf_res.lag_time,
+                    c_cg_err=c_err,
+                    c_md_err=ref_vacf[2],
+                )
+                row["vacf_error"], row["vacf_error_err"] = m.value, m.error
             rows.append(row)
-            runs.append(SweepRun(integrator, dt, "ok", rdf_res, msd_res, th))
+            runs.append(SweepRun(integrator, dt, "ok", rdf_res, msd_res, th, vacf_res))
     finally:
         numba.set_num_threads(previous_threads)
     return SweepResult(rows=rows, runs=runs, columns=SWEEP_COLUMNS, units=dict(SWEEP_UNITS))
@@ -448,10 +522,15 @@ NOISE_SIGMAS = 2.0
 #: The rule of :func:`recommend_dt`, in one sentence.
 DT_RULE = (
     "the largest swept time step (cost per ps goes as 1/dt, so the cheapest) at which it and "
-    "every smaller one ran stably with |<k_BT>/k_BT - 1| <= 1 % + 2 sigma, RDF error <= that "
-    "of the smallest dt + 2 sigma and |D - D(smallest dt)| <= 2 sigma, sigma combining the "
-    "standard errors of the runs compared"
+    "every smaller one ran stably with |<k_BT>/k_BT - 1| <= 1 % + 2 sigma, "
+    "|kT_conf - kT_conf(smallest dt)| <= 2 sigma, RDF error <= that of the smallest dt + "
+    "2 sigma, |D - D(smallest dt)| <= 2 sigma and VACF error <= that of the smallest dt + "
+    "2 sigma, sigma combining the errors of the runs compared (time blocks and particle "
+    "subsets, the larger, Student-t)"
 )
+
+#: The criteria of :func:`recommend_dt`, in the order it checks them: which error each compares.
+DT_CRITERIA = ("kT", "kT_configurational", "rdf", "diffusion", "vacf")
 
 
 @dataclass(frozen=True)
@@ -459,7 +538,9 @@ class TimeStepChoice:
     """What :func:`recommend_dt` chose: ``dt`` (ps; None when not even the smallest step meets
     the rule), the ``integrator``, the reference (smallest) step ``reference_dt``, the
     ``rule`` (one sentence), and per swept step a check ``{"dt", "passed", "failed"}`` with
-    ``failed`` the criteria it misses (``unstable``, ``kT``, ``rdf``, ``diffusion``)."""
+    ``failed`` the criteria it misses (``unstable`` or those of :data:`DT_CRITERIA`);
+    ``stopped_by`` the criteria the first failing step above the choice misses (empty when
+    the largest swept step passes)."""
 
     dt: float | None
     integrator: str
@@ -467,10 +548,12 @@ class TimeStepChoice:
     rule: str
     checks: tuple[dict[str, Any], ...]
     reason: str
+    stopped_by: tuple[str, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         return {
             "dt": self.dt,
+            "stopped_by": list(self.stopped_by),
             "integrator": self.integrator,
             "reference_dt": self.reference_dt,
             "rule": self.rule,
@@ -496,15 +579,20 @@ def _failed(row: dict[str, Any], ref: dict[str, Any], kT_tolerance: float, n: fl
     kT_err = row.get("kT_error")
     if not _finite(kT_err) or kT_err > kT_tolerance + n * _sigma(row.get("kT_error_err")):
         failed.append("kT")
-    if _finite(row.get("rdf_error")) and _finite(ref.get("rdf_error")):
-        slack = n * _sigma(row.get("rdf_error_err"), ref.get("rdf_error_err"))
-        if row["rdf_error"] > ref["rdf_error"] + slack:
-            failed.append("rdf")
-    if _finite(row.get("diffusion")) and _finite(ref.get("diffusion")):
-        slack = n * _sigma(row.get("diffusion_err"), ref.get("diffusion_err"))
-        if abs(row["diffusion"] - ref["diffusion"]) > slack:
-            failed.append("diffusion")
-    return failed
+    # a difference from the reference run within n σ of both
+    for name, key in (("kT_configurational", "kT_configurational"), ("diffusion", "diffusion")):
+        if _finite(row.get(key)) and _finite(ref.get(key)):
+            slack = n * _sigma(row.get(f"{key}_err"), ref.get(f"{key}_err"))
+            if abs(row[key] - ref[key]) > slack:
+                failed.append(name)
+    # an error against the MD no larger than the reference run's + n σ of both
+    for name, key in (("rdf", "rdf_error"), ("vacf", "vacf_error")):
+        if _finite(row.get(key)) and _finite(ref.get(key)):
+            slack = n * _sigma(row.get(f"{key}_err"), ref.get(f"{key}_err"))
+            if row[key] > ref[key] + slack:
+                failed.append(name)
+    order = {c: k for k, c in enumerate(DT_CRITERIA)}
+    return sorted(failed, key=order.__getitem__)
 
 
 def recommend_dt(
@@ -520,9 +608,14 @@ def recommend_dt(
     time-step error is the smallest there is). A step passes when its run was stable and
 
     * |⟨k_BT⟩/k_BT − 1| ≤ ``kT_tolerance`` + n σ (σ: that error's standard error);
+    * |k_BT_conf − k_BT_conf,ref| ≤ n σ: the configurational temperature (⟨|∇U|²⟩/⟨∇²U⟩ of
+      the conservative forces) is the first to feel a step too large for the forces;
     * its RDF error against the MD target ≤ that of the reference + n σ (σ combining both
       runs' standard errors): the time step adds no structural error beyond the model's own;
-    * |D − D_ref| ≤ n σ (both D errors combined);
+    * |D − D_ref| ≤ n σ (both D errors combined: time blocks and particle subsets, the
+      larger, Student-t, as the ``dpd`` stage states D_CG's), and
+    * its VACF error against the MD ≤ that of the reference + n σ: D and the VACF catch a
+      poorly integrated friction;
 
     with n = ``n_sigma``. The choice is the largest Δt such that it and every smaller step pass
     (a failure at some Δt is not forgiven by a pass at a larger one); the cost per simulated ps
@@ -542,13 +635,17 @@ def recommend_dt(
         prefix = prefix and not failed
         if prefix:
             chosen = float(row["dt"])
+    stopped_by: tuple[str, ...] = ()
     if chosen is None:
+        stopped_by = tuple(checks[0]["failed"])
         reason = (
             f"the smallest swept dt, {ref['dt']:g} ps, fails ({', '.join(checks[0]['failed'])}): "
             "sweep smaller time steps"
         )
     else:
         larger = [c for c in checks if c["dt"] > chosen]
+        if larger and larger[0]["failed"]:
+            stopped_by = tuple(larger[0]["failed"])
         reason = f"dt = {chosen:g} ps" + (
             f"; {larger[0]['dt']:g} ps fails ({', '.join(larger[0]['failed'])})"
             if larger and larger[0]["failed"]
@@ -561,4 +658,5 @@ def recommend_dt(
         rule=DT_RULE,
         checks=tuple(checks),
         reason=reason,
+        stopped_by=stopped_by,
     )

@@ -365,6 +365,14 @@ def run(context) -> dict[str, Any]:
     curves: dict[str, dict[str, np.ndarray]] = {}
     reference_rdf = (r, g_md, g_md_err)
     reference_D = (D_md.value, D_md.error)
+    # the MD VACF, for the sweep's and the variants' VACF errors (None without MD velocities)
+    reference_vacf = None
+    if md["vacf"] is not None:
+        reference_vacf = (
+            _curve(md["vacf"], "lag_time"),
+            _curve(md["vacf"], "vacf"),
+            subset_error(md["vacf"].subset_vacf, md["vacf"].subset_size),
+        )
     variants = val.friction_variants if scene.estimate.friction.method != "none" else ()
     memory = None
     if scene.estimate.friction.method == "memory":
@@ -401,6 +409,7 @@ def run(context) -> dict[str, Any]:
                         seed=scene.scene.seed,
                         reference_rdf=reference_rdf,
                         reference_diffusion=reference_D,
+                        reference_vacf=reference_vacf,
                         equilibration_ps=dpd.equilibration_steps * dpd.dt,
                         rdf_r_max=float(target["edges"][-1]),
                         **same_fit,
@@ -433,6 +442,7 @@ def run(context) -> dict[str, Any]:
         seed=scene.scene.seed,
         reference_rdf=reference_rdf,
         reference_diffusion=reference_D,
+        reference_vacf=reference_vacf,
         equilibration_ps=dpd.equilibration_steps * dpd.dt,
         rdf_r_max=float(target["edges"][-1]),
         **same_fit,
