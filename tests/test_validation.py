@@ -360,6 +360,33 @@ def test_engine_sweep_rows_are_finite_and_vv_kT_error_grows_with_dt(sweep):
     assert run.rdf is not None and run.msd is not None and run.thermo is not None
 
 
+def test_engine_sweep_vacf_error_against_a_reference_curve(sweep):
+    """Against the VACF of its own 0.01 run (same seed and start: the same trajectory), the
+    0.01 row's VACF error is 0; the hot vv 0.09 run's is not, with a finite error from its
+    time blocks."""
+    result, _ = sweep
+    model = gw_model()
+    state = State.random(model, [192], 4.0, 1.0, 5)
+    state = DPDEngine(model, integrator="shardlow", dt=0.02, kT=1.0, seed=1).run(state, 250).state
+    state.step, state.time = 0, 0.0
+    vacf = result.runs[0].vacf
+    again = engine_sweep(
+        model,
+        state,
+        1.0,
+        [("vv", 0.01), ("vv", 0.09)],
+        40.0,
+        seed=7,
+        reference_vacf=(vacf.lag_time, vacf.vacf, None),
+        threads=1,
+        equilibration_ps=1.0,
+    )
+    same, hot = again.rows
+    assert same["vacf_error"] == pytest.approx(0.0, abs=1e-12)
+    assert hot["vacf_error"] > 0.01 and math.isfinite(hot["vacf_error_err"])
+    assert hot["vacf_error_err"] > 0.0
+
+
 def test_engine_sweep_blow_up_is_an_unstable_row(sweep):
     result, _ = sweep
     row = result.rows[-1]
@@ -417,13 +444,19 @@ def _row(dt, kT_error=0.0, rdf=0.05, d=1.0, status="ok"):
 
 
 def test_recommended_dt_is_the_largest_of_an_unbroken_run_of_passing_steps():
-    rows = [_row(0.01), _row(0.02, 0.012), _row(0.04, rdf=0.07), _row(0.08)]
+    rows = [_row(0.01), _row(0.02, 0.015), _row(0.04, rdf=0.075), _row(0.08)]
     choice = recommend_dt(rows, "shardlow")
-    # 0.02: 1.2 % is within 1 % + 2 x 0.2 %; 0.04: RDF 0.07 > 0.05 + 2 x 0.007 fails, and the
+    # 0.02: 1.5 % is within 1 % + 3 x 0.2 %; 0.04: RDF 0.075 > 0.05 + 3 x 0.0071 fails, and the
     # passing 0.08 above it is not taken
     assert choice.dt == 0.02
     assert [c["failed"] for c in choice.checks] == [[], [], ["rdf"], []]
-    rows = [_row(0.01), _row(0.02, d=1.07), _row(0.04, status="unstable")]
+    # at 2 σ (n_sigma) 1.5 % is too hot
+    assert recommend_dt(rows, "shardlow", n_sigma=2.0).dt == 0.01
+    # each step is compared with the pooled passing steps below it: a noisy smallest step alone
+    # (D 1.0 ± 0.02) would fail 0.04 (D 1.09), the pooled 0.01 and 0.02 (1.04 ± 0.014) do not
+    rows = [_row(0.01), _row(0.02, d=1.08), _row(0.04, d=1.09)]
+    assert recommend_dt(rows, "shardlow").dt == 0.04
+    rows = [_row(0.01), _row(0.02, d=1.1), _row(0.04, status="unstable")]
     choice = recommend_dt(rows, "shardlow")
     assert choice.dt == 0.01 and choice.checks[1]["failed"] == ["diffusion"]
     # the reference itself too hot: no choice, and the reason says what to do
@@ -434,8 +467,8 @@ def test_recommended_dt_is_the_largest_of_an_unbroken_run_of_passing_steps():
 
 
 def test_recommended_dt_checks_the_configurational_temperature_and_the_vacf():
-    """A step whose kT_conf moved by more than 2 σ from the smallest step's, or whose VACF
-    error grew beyond the smallest step's + 2 σ, fails; the choice names what stopped it."""
+    """A step whose kT_conf moved by more than 3 σ from the smallest step's, or whose VACF
+    error grew beyond the smallest step's + 3 σ, fails; the choice names what stopped it."""
 
     def row(dt, conf=1.2, vacf=0.05):
         return {
@@ -446,13 +479,14 @@ def test_recommended_dt_checks_the_configurational_temperature_and_the_vacf():
             "vacf_error_err": 0.005,
         }
 
-    # 1.2 -> 1.225: 2.5 σ_pair off (σ_pair = 0.01 √2 = 0.0141, 2σ = 0.028): passes;
-    # 1.2 -> 1.25: fails
-    rows = [row(0.01), row(0.02, conf=1.225), row(0.04, conf=1.25)]
+    # 0.02: 1.2 -> 1.24, 2.8 σ off (σ = 0.01 √2 = 0.0141, 3σ = 0.042): passes; 0.04 against the
+    # pooled 0.01 and 0.02 (1.22 ± 0.0071): 1.27 is 4.1 σ off (σ = 0.0122), fails
+    rows = [row(0.01), row(0.02, conf=1.24), row(0.04, conf=1.27)]
     choice = recommend_dt(rows, "shardlow")
     assert choice.dt == 0.02 and choice.stopped_by == ("kT_configurational",)
     assert "kT_configurational" in choice.reason
-    rows = [row(0.01), row(0.02, vacf=0.06), row(0.04, vacf=0.08)]
+    # 0.07 within 0.05 + 3 x 0.0071; 0.085 above the pooled 0.06 + 3 x 0.0061
+    rows = [row(0.01), row(0.02, vacf=0.07), row(0.04, vacf=0.085)]
     choice = recommend_dt(rows, "shardlow")
     assert choice.dt == 0.02 and choice.stopped_by == ("vacf",)
     assert choice.as_dict()["stopped_by"] == ["vacf"]

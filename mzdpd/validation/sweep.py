@@ -14,7 +14,8 @@ reference (the MD target, or the smallest-Δt run):
   ``dpd`` stage's D error, which covers a second run), and |D/D_ref − 1| against
   ``reference_diffusion``;
 * the VACF error :func:`~mzdpd.validation.metrics.vacf_error` against ``reference_vacf`` (the
-  CG curve's error from its time blocks);
+  CG curve's error from its time blocks), its error the larger of the propagated one and the
+  scatter of the time blocks' own VACF errors (Student-t);
 * the engine wall time (s) of the production, the observables sampled in its compiled loop.
 
 A run that blows up (:class:`~mzdpd.dpd.engine.SimulationBlowUp`) gives a row with
@@ -182,6 +183,46 @@ def _vacf_curve_error(vacf: VACFResult) -> np.ndarray | None:
 
 def _steps(duration_ps: float, dt: float) -> int:
     return max(1, round(duration_ps / dt))
+
+
+def _vacf_metric(vacf: VACFResult, ref: tuple) -> tuple[Any, float]:
+    """The VACF error of a sweep run against the MD's (t, C, C_err), on the run's own lags.
+
+    Both curves are compared at the CG lags (the MD curve, sampled finer, interpolated onto
+    them): a run whose step (so its sampling interval) is long against the VACF's decay is
+    then judged on the lags it has, not on a straight line drawn between them. Its error is
+    the larger of the propagated one (:func:`~mzdpd.validation.metrics.vacf_error`, lags taken
+    as independent) and the scatter of the run's complete time blocks' own VACF errors over the
+    same window (std/√n times the Student-t factor of n): a block's curve moves as a whole, so
+    the propagation alone undercounts what a second run sees."""
+    t_cg = np.asarray(vacf.lag_time, dtype=np.float64)
+    c_cg = np.asarray(vacf.vacf, dtype=np.float64)
+    t_md, c_md, c_md_err = ref
+    keep = t_cg <= t_md[-1] + 1e-9
+    t = t_cg[keep]
+    c_md_on = np.interp(t, t_md, c_md)
+    md_err_on = None if c_md_err is None else np.interp(t, t_md, c_md_err)
+    c_err = _vacf_curve_error(vacf)
+    metric = vacf_error(
+        t,
+        c_cg[keep],
+        c_md_on,
+        c_cg_err=None if c_err is None else c_err[keep],
+        c_md_err=md_err_on,
+    )
+    origins = np.asarray(vacf.time_block_n_origins)[:, keep]
+    complete = origins[:, 0] >= vacf.time_block_frames
+    complete &= np.all(origins[:, t <= metric.t_max + 1e-9] > 0, axis=1)
+    scatter = math.nan
+    if complete.sum() >= 2:
+        values = [
+            vacf_error(t, curve[keep], c_md_on, metric.t_max).value
+            for curve in np.asarray(vacf.time_block_vacf)[complete]
+        ]
+        n = len(values)
+        scatter = float(np.std(values, ddof=1) / math.sqrt(n)) * student_t_factor(n)
+    errors = [e for e in (metric.error, scatter) if math.isfinite(e)]
+    return metric, max(errors) if errors else math.nan
 
 
 def _reference_rdf(
@@ -478,12 +519,18 @@ def engine_sweep(
             msd_res = msd.result() if msd.n_frames >= 3 else None
             if msd_res is not None:
                 try:
-                    d, _ = diffusion_with_time_blocks(msd_res, window)
+                    d, blocks = diffusion_with_time_blocks(msd_res, window)
                 except ValueError as exc:
                     row["message"] = f"no diffusion coefficient: {exc}"
                 else:
                     row["diffusion"], row["diffusion_err"] = d.D, d.D_error
                     row["diffusion_error_method"] = d.error_method
+                    if blocks.n_blocks < 2:
+                        # the subsets miss the slow collective noise a second run sees
+                        row["diffusion_error_method"] += (
+                            f" (only {blocks.n_blocks} time block of {blocks.block_ps:.3g} ps: "
+                            "too short a run for the error of a second run)"
+                        )
                     if reference_diffusion is not None:
                         d_ref, dd_ref = reference_diffusion
                         rel = relative_error(d.D, d.D_error, float(d_ref), dd_ref)
@@ -491,19 +538,8 @@ def engine_sweep(
                         row["diffusion_rel_error_err"] = rel.error
             vacf_res = vacf.result() if vacf.n_frames >= 2 else None
             if vacf_res is not None and ref_vacf is not None:
-                c_cg = vacf_res.vacf[0] if vacf_res.vacf.ndim > 1 else vacf_res.vacf
-                c_err = _vacf_curve_error(vacf_res)
-                if c_err is not None and c_err.ndim > 1:
-                    c_err = c_err[0]
-                m = vacf_error(
-                    ref_vacf[0],
-                    c_cg,
-                    ref_vacf[1],
-                    t_cg=vacf_res.lag_time,
-                    c_cg_err=c_err,
-                    c_md_err=ref_vacf[2],
-                )
-                row["vacf_error"], row["vacf_error_err"] = m.value, m.error
+                m, err = _vacf_metric(vacf_res, ref_vacf)
+                row["vacf_error"], row["vacf_error_err"] = m.value, err
             rows.append(row)
             runs.append(SweepRun(integrator, dt, "ok", rdf_res, msd_res, th, vacf_res))
     finally:
@@ -516,16 +552,19 @@ def engine_sweep(
 
 #: Tolerance of the thermostat error |⟨k_BT⟩/k_BT − 1| of :func:`recommend_dt`.
 KT_TOLERANCE = 0.01
-#: Standard errors of slack in every comparison of :func:`recommend_dt`.
-NOISE_SIGMAS = 2.0
+#: Standard errors of slack in every comparison of :func:`recommend_dt`. Three, not two: the rule
+#: makes five comparisons at each of ~6 swept steps, and at 2 σ each a sweep of a model with no
+#: time-step error at all stops early by chance most of the time (star_melt_small, 3 CG seeds
+#: of 400 ps at Δt = 0.01–0.64 ps: 2 σ picked 0.02, 0.02 and 0.16 ps; benchmarks/dt_limits.py)
+NOISE_SIGMAS = 3.0
 
 #: The rule of :func:`recommend_dt`, in one sentence.
 DT_RULE = (
     "the largest swept time step (cost per ps goes as 1/dt, so the cheapest) at which it and "
-    "every smaller one ran stably with |<k_BT>/k_BT - 1| <= 1 % + 2 sigma, "
-    "|kT_conf - kT_conf(smallest dt)| <= 2 sigma, RDF error <= that of the smallest dt + "
-    "2 sigma, |D - D(smallest dt)| <= 2 sigma and VACF error <= that of the smallest dt + "
-    "2 sigma, sigma combining the errors of the runs compared (time blocks and particle "
+    "every smaller one ran stably with |<k_BT>/k_BT - 1| <= 1 % + 3 sigma, and against the "
+    "smaller steps that passed (pooled, weighted by their errors) |kT_conf - kT_conf_ref| <= "
+    "3 sigma, |D - D_ref| <= 3 sigma, RDF error <= RDF error_ref + 3 sigma and VACF error <= "
+    "VACF error_ref + 3 sigma, sigma combining the errors compared (time blocks and particle "
     "subsets, the larger, Student-t)"
 )
 
@@ -572,6 +611,31 @@ def _sigma(*errors: Any) -> float:
     return math.sqrt(sum(float(e) ** 2 for e in errors if _finite(e)))
 
 
+#: the row entries :func:`recommend_dt` compares with the reference (its pooled passing steps)
+_COMPARED = ("kT_configurational", "diffusion", "rdf_error", "vacf_error")
+
+
+def _pooled(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The reference of :func:`recommend_dt`: per compared entry, the inverse-variance weighted
+    mean of the ``rows`` that have it and its error, (Σ w)^−½ (the rows' mean when an error is
+    missing, with the largest stated error)."""
+    out: dict[str, Any] = {}
+    for key in _COMPARED:
+        have = [r for r in rows if _finite(r.get(key))]
+        if not have:
+            continue
+        errors = [r.get(f"{key}_err") for r in have]
+        if all(_finite(e) and e > 0 for e in errors):
+            w = np.array([1.0 / float(e) ** 2 for e in errors])
+            x = np.array([float(r[key]) for r in have])
+            out[key], out[f"{key}_err"] = float((w * x).sum() / w.sum()), float(w.sum() ** -0.5)
+        else:
+            out[key] = float(np.mean([float(r[key]) for r in have]))
+            finite = [float(e) for e in errors if _finite(e)]
+            out[f"{key}_err"] = max(finite) if finite else math.nan
+    return out
+
+
 def _failed(row: dict[str, Any], ref: dict[str, Any], kT_tolerance: float, n: float) -> list[str]:
     if row.get("status") != "ok":
         return ["unstable"]
@@ -605,7 +669,10 @@ def recommend_dt(
     """The cheapest time step of an :func:`engine_sweep` whose errors stay within the noise.
 
     Of the ``rows`` of ``integrator``, sorted by Δt, the smallest Δt is the reference (its
-    time-step error is the smallest there is). A step passes when its run was stable and
+    time-step error is the smallest there is); each larger step is compared with the pooled
+    steps below it that passed (inverse-variance weighted means and their errors: they hold no
+    time-step error the rule can see, so pooling them takes the noise of a single reference run
+    out of every comparison). A step passes when its run was stable and
 
     * |⟨k_BT⟩/k_BT − 1| ≤ ``kT_tolerance`` + n σ (σ: that error's standard error);
     * |k_BT_conf − k_BT_conf,ref| ≤ n σ: the configurational temperature (⟨|∇U|²⟩/⟨∇²U⟩ of
@@ -629,12 +696,14 @@ def recommend_dt(
     checks: list[dict[str, Any]] = []
     chosen: float | None = None
     prefix = True
+    passing: list[dict[str, Any]] = []
     for row in mine:
-        failed = _failed(row, ref, kT_tolerance, n_sigma)
+        failed = _failed(row, _pooled(passing or [ref]), kT_tolerance, n_sigma)
         checks.append({"dt": float(row["dt"]), "passed": not failed, "failed": failed})
         prefix = prefix and not failed
         if prefix:
             chosen = float(row["dt"])
+            passing.append(row)
     stopped_by: tuple[str, ...] = ()
     if chosen is None:
         stopped_by = tuple(checks[0]["failed"])
