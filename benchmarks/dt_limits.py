@@ -6,8 +6,9 @@ the run's CG start, against its one MD: for each integrator, Δt and CG seed the
 configurational temperatures, the pressure, the RDF error, D (the error the larger of time
 blocks and particle subsets, Student-t, as the ``dpd`` stage states it) and the VACF error, each
 with its stated error; then :func:`~mzdpd.validation.sweep.recommend_dt` per (integrator, seed),
-and per (integrator, Δt) the seeds' scatter against the rule's stated errors (scatter /
-rms(error): 1 when the errors describe a second run, ± 1/√(2(n − 1))).
+per (integrator, Δt) the seeds' scatter against the rule's stated errors (scatter /
+rms(error): 1 when the errors describe a second run, ± 1/√(2(n − 1))), and with ≥ 3 seeds the
+rule on the seeds pooled (:func:`pooled_seed_rows`).
 
 Rows are printed as JSON lines (``row`` = ``sweep``, ``choice``, ``seeds``) and a table.
 
@@ -127,6 +128,11 @@ def main(argv: list[str] | None = None) -> int:
     seeds_rows = _seed_scatter(rows, args.integrators, args.dt)
     for row in seeds_rows:
         print(json.dumps(row), flush=True)
+    if len(args.seeds) >= 3:
+        pooled = pooled_seed_rows(rows)
+        for integrator in args.integrators:
+            choice = recommend_dt(pooled, integrator)
+            print(json.dumps({"row": "choice_pooled_seeds", **choice.as_dict()}), flush=True)
     _table(rows, args.integrators, args.dt)
     if args.out is not None:
         args.out.write_text(json.dumps({"rows": rows, "seeds": seeds_rows}, default=float))
@@ -152,6 +158,33 @@ def _sweep(model, start, sp, dpd, variants, ps, seed, target, md, md_lag_ps, ref
         max_lag_ps=md_lag_ps,
         fit_range=tuple(md["D"].fit_range),
     )
+
+
+def pooled_seed_rows(rows: list[dict]) -> list[dict]:
+    """One row per (integrator, Δt) from the seeds' rows: each compared entry the seeds' mean,
+    its error the larger of the seeds' standard error (Student-t) and the rms stated error/√n;
+    unstable if any seed was."""
+    from mzdpd.analysis import student_t_factor
+
+    out = []
+    keys = sorted({(r["integrator"], r["dt"]) for r in rows})
+    for integrator, dt in keys:
+        mine = [r for r in rows if r["integrator"] == integrator and r["dt"] == dt]
+        row = {"integrator": integrator, "dt": dt, "status": "ok"}
+        if any(r["status"] != "ok" for r in mine):
+            out.append({**row, "status": "unstable"})
+            continue
+        n = len(mine)
+        for key, err in (*COMPARED, ("kT_error", "kT_error_err")):
+            x = np.array([r[key] for r in mine], dtype=float)
+            e = np.array([r[err] for r in mine], dtype=float)
+            if not np.all(np.isfinite(x)):
+                continue
+            seed_se = float(x.std(ddof=1) / math.sqrt(n)) * student_t_factor(n)
+            stated = float(np.sqrt(np.mean(e**2)) / math.sqrt(n)) if np.all(np.isfinite(e)) else 0
+            row[key], row[err] = float(x.mean()), max(seed_se, stated)
+        out.append(row)
+    return out
 
 
 def _seed_scatter(rows, integrators, dts) -> list[dict]:

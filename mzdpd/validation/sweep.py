@@ -186,37 +186,27 @@ def _steps(duration_ps: float, dt: float) -> int:
 
 
 def _vacf_metric(vacf: VACFResult, ref: tuple) -> tuple[Any, float]:
-    """The VACF error of a sweep run against the MD's (t, C, C_err), on the run's own lags.
-
-    Both curves are compared at the CG lags (the MD curve, sampled finer, interpolated onto
-    them): a run whose step (so its sampling interval) is long against the VACF's decay is
-    then judged on the lags it has, not on a straight line drawn between them. Its error is
-    the larger of the propagated one (:func:`~mzdpd.validation.metrics.vacf_error`, lags taken
-    as independent) and the scatter of the run's complete time blocks' own VACF errors over the
-    same window (std/√n times the Student-t factor of n): a block's curve moves as a whole, so
-    the propagation alone undercounts what a second run sees."""
+    """The VACF error of a sweep run against the MD's (t, C, C_err), as the validation measures
+    the ``dpd`` stage's (the CG curve interpolated onto the MD's lags): a step long against the
+    VACF's decay samples the decay too coarsely to follow it, and the check says so (the CG
+    curve's own lags would not: on a coarser grid the discrete L1 distance shrinks with the
+    step, a check that cannot fail). Its error is the larger of the propagated one
+    (:func:`~mzdpd.validation.metrics.vacf_error`, lags taken as independent) and the scatter
+    of the run's complete time blocks' own VACF errors over the same window (std/√n times the
+    Student-t factor of n): a block's curve moves as a whole, so the propagation alone
+    undercounts what a second run sees."""
     t_cg = np.asarray(vacf.lag_time, dtype=np.float64)
     c_cg = np.asarray(vacf.vacf, dtype=np.float64)
     t_md, c_md, c_md_err = ref
-    keep = t_cg <= t_md[-1] + 1e-9
-    t = t_cg[keep]
-    c_md_on = np.interp(t, t_md, c_md)
-    md_err_on = None if c_md_err is None else np.interp(t, t_md, c_md_err)
     c_err = _vacf_curve_error(vacf)
-    metric = vacf_error(
-        t,
-        c_cg[keep],
-        c_md_on,
-        c_cg_err=None if c_err is None else c_err[keep],
-        c_md_err=md_err_on,
-    )
-    origins = np.asarray(vacf.time_block_n_origins)[:, keep]
+    metric = vacf_error(t_md, c_cg, c_md, t_cg=t_cg, c_cg_err=c_err, c_md_err=c_md_err)
+    origins = np.asarray(vacf.time_block_n_origins)
     complete = origins[:, 0] >= vacf.time_block_frames
-    complete &= np.all(origins[:, t <= metric.t_max + 1e-9] > 0, axis=1)
+    complete &= np.all(origins[:, t_cg <= metric.t_max + 1e-9] > 0, axis=1)
     scatter = math.nan
     if complete.sum() >= 2:
         values = [
-            vacf_error(t, curve[keep], c_md_on, metric.t_max).value
+            vacf_error(t_md, curve, c_md, metric.t_max, t_cg=t_cg).value
             for curve in np.asarray(vacf.time_block_vacf)[complete]
         ]
         n = len(values)
