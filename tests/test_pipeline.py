@@ -328,6 +328,13 @@ def test_mzdpd_workflow_writes_a_report_with_finite_metrics(tiny_run):
     assert parts["md_timing"]["steps"] > 0 and parts["cg_timing"]["steps"] == 1000
     assert parts["cg_startup"]["numba_cache"] in ("cold", "warm", "in process")
     assert parts["cg_plain_timing"]["steps"] >= 200 and math.isfinite(parts["plain_speedup"])
+    # three CG timings, their scatter the error; the headline names the parts in one line
+    assert parts["cg_plain_timing"]["repeats"] == 3
+    assert len(parts["cg_plain_timing"]["cpu_seconds_per_ps_repeats"]) == 3
+    assert math.isfinite(parts["plain_speedup_cg_timing_error"])
+    headline = parts["headline"]
+    assert f"speed-up {metrics['speedup']:.0f}×" in headline and "Δt = 0.02 ps" in headline
+    assert "without observables" in headline and "start-up" in headline
     assert parts["projection"]["molecules"] == 1e5 and parts["projection"]["beads"] == 1e5
     # the whole-stage ratio counts mapping, writing, compilation and observables: lower
     assert math.isfinite(metrics["stage_cpu_ratio"])

@@ -221,7 +221,7 @@ def run_cg(
     summary = _summary(name, engine, production, rdf, msd, vacf, wall)
     summary["startup"] = startup
     summary["stepping"] = stepping_cost(production, engine.dt)
-    summary["plain_stepping"] = plain_stepping_cost(engine, production.state)
+    summary["plain_stepping"] = repeated_plain_stepping_cost(engine, production.state)
     _write_observables(out_dir / "observables.h5", production, rdf, msd, vacf, provenance)
     atomic_write_json(out_dir / "summary.json", finite_or_none(summary))
     return DPDSceneResult(out_dir, summary)
@@ -310,6 +310,33 @@ def plain_stepping_cost(
             steps = int(min(max_steps, max(2 * steps, wanted)))
     except SimulationBlowUp:
         return None
+
+
+#: timings of :func:`repeated_plain_stepping_cost`: the speed-up's error needs a second one
+PLAIN_STEPPING_REPEATS = 3
+
+
+def repeated_plain_stepping_cost(
+    engine: DPDEngine, state: State, repeats: int = PLAIN_STEPPING_REPEATS
+) -> dict[str, Any] | None:
+    """:func:`plain_stepping_cost` ``repeats`` times from the same ``state``: the last
+    timing's entries, with ``cpu_seconds_per_ps`` and ``wall_seconds_per_ps`` the means over
+    the repeats, ``*_sd`` their standard deviations (what a second timing on this machine
+    sees) and ``cpu_seconds_per_ps_repeats`` each; None if it blows up."""
+    timings = []
+    for _ in range(max(1, int(repeats))):
+        timing = plain_stepping_cost(engine, state)
+        if timing is None:
+            return None
+        timings.append(timing)
+    out = dict(timings[-1])
+    out["repeats"] = len(timings)
+    for kind in ("cpu", "wall"):
+        values = np.array([t[f"{kind}_seconds_per_ps"] for t in timings])
+        out[f"{kind}_seconds_per_ps"] = float(values.mean())
+        out[f"{kind}_seconds_per_ps_sd"] = float(values.std(ddof=1)) if values.size > 1 else None
+        out[f"{kind}_seconds_per_ps_repeats"] = values.tolist()
+    return out
 
 
 def diffusion_summary(msd) -> dict[str, Any]:

@@ -811,7 +811,7 @@ def _speedup_blocks(parts: Any) -> list[_Block]:
     flat: list[tuple[str, Any]] = []
     tables: list = []
     for k, v in parts.items():
-        if k in ("units", "definition"):
+        if k in ("units", "definition", "headline"):
             continue
         _flatten(k, v, flat, tables)
     # a long text (the projection's assumption) goes below the table: as a cell it widened the
@@ -819,6 +819,8 @@ def _speedup_blocks(parts: Any) -> list[_Block]:
     long = [(k, v) for k, v in flat if isinstance(v, str) and len(v) > 60]
     rows = [[k, _number(v), str(units.get(k, ""))] for k, v in flat if (k, v) not in long]
     blocks = [_Block("h2", "Speed-up, in its parts")]
+    if parts.get("headline"):
+        blocks.append(_Block("p", str(parts["headline"])))
     if parts.get("definition"):
         blocks.append(_Block("p", str(parts["definition"])))
     blocks.append(_table_block(["part", "value", "unit"], rows))

@@ -560,15 +560,49 @@ def speedup_metrics(
     # speed-up the dynamics alone gives
     cg_plain = summary.get("plain_stepping")
     parts["cg_plain_timing"] = cg_plain
-    parts["plain_speedup"] = None
+    parts["plain_speedup"] = parts["plain_speedup_cg_timing_error"] = None
     if cg_plain and cg_plain.get("cpu_seconds_per_ps"):
         parts["plain_speedup"] = plain["cpu_seconds_per_ps"] / cg_plain["cpu_seconds_per_ps"]
         parts["units"]["plain_speedup"] = "1"
+        sd = cg_plain.get("cpu_seconds_per_ps_sd")
+        if sd is not None and math.isfinite(sd):
+            # the CG side's timing scatter only: the md stage times the MD once
+            parts["plain_speedup_cg_timing_error"] = (
+                parts["plain_speedup"] * sd / float(cg_plain["cpu_seconds_per_ps"])
+            )
+            parts["units"]["plain_speedup_cg_timing_error"] = "1"
     parts["cg_startup"] = summary.get("startup")
     parts["stage_cpu_ratio"] = ratio.value
     parts["units"]["stage_cpu_ratio"] = "1"
+    parts["headline"] = speedup_headline(metric.value, parts, dt, context.scene.dpd.integrator)
     out["speedup"], out["speedup_parts"] = _metric(metric), parts
     return out
+
+
+def speedup_headline(value: float, parts: dict[str, Any], dt: float, integrator: str) -> str:
+    """The speed-up and its parts in one line: the plain MD's and the CG engine's stepping
+    CPU-s per ps at Δt, with and without the in-loop observables, the start-up apart."""
+    md, cg = parts["md_cpu_seconds_per_ps"], parts["cg_cpu_seconds_per_ps"]
+    line = (
+        f"speed-up {value:.0f}× = plain MD stepping {md:.3g} CPU-s/ps / CG stepping {cg:.3g} "
+        f"CPU-s/ps ({integrator}, Δt = {dt:g} ps, in-loop observables)"
+    )
+    plain = parts.get("cg_plain_timing") or {}
+    if parts.get("plain_speedup"):
+        error = parts.get("plain_speedup_cg_timing_error")
+        spread = f" ± {error:.0f} (CG timing scatter, {plain.get('repeats', 1)} timings)"
+        line += (
+            f"; without observables {parts['plain_speedup']:.0f}×"
+            + (spread if error is not None else "")
+            + f" (CG {plain['cpu_seconds_per_ps']:.3g} CPU-s/ps)"
+        )
+    startup = parts.get("cg_startup") or {}
+    if startup.get("cpu_seconds") is not None:
+        line += (
+            f"; CG start-up {startup['cpu_seconds']:.3g} CPU-s (numba cache "
+            f"{startup.get('numba_cache', '?')}), not in the ratio"
+        )
+    return line + "; the MD timed once (benchmarks/speedup.py repeats both sides)"
 
 
 def time_step_metrics(
