@@ -65,15 +65,15 @@ def one_run(args: argparse.Namespace) -> dict:
     equilibration = args.equilibration
     if equilibration is None:
         equilibration = max(200, round(20.0 / args.dt))
-    warm = engine.run(warm.state, equilibration, thermo_interval=10)
+    warm = engine.run(warm.state, equilibration, thermo_interval=args.thermo_interval)
     cpu0 = time.process_time()
-    timed = engine.run(warm.state, args.steps, thermo_interval=10)
+    timed = engine.run(warm.state, args.steps, thermo_interval=args.thermo_interval)
     cpu = time.process_time() - cpu0
     th = timed.thermo
     T, T_err = block_average(th.kT_kinetic[1:])
     P, P_err = block_average(th.pressure[1:])
     Tc, _ = block_average(th.kT_configurational[1:])
-    return {
+    row = {
         "integrator": args.integrator,
         "dt": args.dt,
         "conservative_substeps": args.substeps,
@@ -93,7 +93,14 @@ def one_run(args: argparse.Namespace) -> dict:
         "momentum_max": float(np.abs(th.momentum).max()),
         "startup_s": round(startup, 2),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
+        "thermo_interval": args.thermo_interval,
     }
+    if args.series:
+        # the records after the timed run's start (step 0 is the equilibrated state)
+        row["kT_kinetic_series"] = [float(x) for x in th.kT_kinetic[1:]]
+        row["pressure_series"] = [float(x) for x in th.pressure[1:]]
+        row["pressure_conservative_series"] = [float(x) for x in th.pressure_conservative[1:]]
+    return row
 
 
 def main() -> None:
@@ -108,6 +115,12 @@ def main() -> None:
         "the random start's heat in the averages)",
     )
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument(
+        "--thermo-interval", type=int, default=10, help="steps between thermo records"
+    )
+    parser.add_argument(
+        "--series", action="store_true", help="--single: also print the thermo series"
+    )
     parser.add_argument("--integrators", default="vv,shardlow")
     parser.add_argument("--dts", default="0.01,0.04,0.06")
     parser.add_argument("--substeps", type=int, default=1)
