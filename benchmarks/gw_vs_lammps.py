@@ -14,7 +14,9 @@ there) and 2 MPI ranks (``mpirun -np 2``, the same library through its Python mo
 ratio is taken against the faster of the two in the same round. LAMMPS uses its default
 neighbour settings for ``units lj``: skin 0.3 σ, ``bin``, ``neigh_modify every 1 delay 0 check
 yes`` (rebuilt when a particle moved more than half the skin); ``comm_modify vel yes`` as DPD
-requires. Our engine has no skin: it sorts particles into cells of edge ≥ r_c every step.
+requires. Both engines' OpenMP threads get the same ``OMP_WAIT_POLICY`` (``--omp-wait-policy``,
+default PASSIVE as mzdpd sets it; MPI ranks poll as mpich does). Our engine has no skin: it
+sorts particles into cells of edge ≥ r_c every step.
 
 Both sides start from random positions, run the same equilibration and timed steps, and record
 thermo every ``--thermo-interval`` steps (the virial is evaluated only on those steps, on both
@@ -201,7 +203,8 @@ def run_ours(args: argparse.Namespace, integrator: str) -> dict:
         "--thermo-interval",
         str(args.thermo_interval),
     ]
-    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    env = dict(os.environ, OMP_WAIT_POLICY=args.omp_wait_policy)
+    out = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     if out.returncode != 0:
         raise SystemExit(f"our {integrator} run failed:\n{out.stderr[-2000:]}")
     row = json.loads(out.stdout.strip().splitlines()[-1])
@@ -235,6 +238,7 @@ def run_lammps(args: argparse.Namespace, integrator: str, parallel: str) -> dict
             str(args.threads),
         ]
         env = dict(os.environ)
+        env["OMP_WAIT_POLICY"] = args.omp_wait_policy
         if parallel == "omp":
             env["OMP_NUM_THREADS"] = str(args.threads)
             cmd = inner
@@ -271,6 +275,11 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--integrators", default="vv,shardlow")
     parser.add_argument("--lammps-parallel", default="omp,mpi", help="omp, mpi or both")
+    parser.add_argument(
+        "--omp-wait-policy",
+        default="PASSIVE",
+        help="OMP_WAIT_POLICY of both engines' OpenMP threads (mzdpd's default: PASSIVE)",
+    )
     parser.add_argument(
         "--shardlow-omp",
         action="store_true",
