@@ -519,7 +519,8 @@ def test_a_change_in_the_code_a_stage_runs_makes_it_stale(tmp_path, monkeypatch)
     from mzdpd.pipeline.code_version import clear_caches
 
     module = tmp_path / "stage_code_under_test.py"
-    module.write_text("X = 1\n\ndef run(context):\n    return {}\n")
+    code = "X = 1\nY = 1\n\ndef run(context):\n    return {'x': X}\n"
+    module.write_text(code)
     monkeypatch.syspath_prepend(str(tmp_path))
     workflow = Workflow(
         name="coded",
@@ -530,7 +531,10 @@ def test_a_change_in_the_code_a_stage_runs_makes_it_stale(tmp_path, monkeypatch)
     pipeline = Pipeline(scene_with(), tmp_path / "run", workflow=workflow)
     pipeline.run(echo=lambda *_: None)
     assert [s.state for s in pipeline.status()] == ["done"]
-    module.write_text("X = 2\n\ndef run(context):\n    return {}\n")
+    module.write_text(code.replace("Y = 1", "Y = 2"))  # code the stage does not use
+    clear_caches()
+    assert Pipeline(scene_with(), tmp_path / "run", workflow=workflow).status()[0].state == "done"
+    module.write_text(code.replace("X = 1", "X = 2"))
     clear_caches()
     status = Pipeline(scene_with(), tmp_path / "run", workflow=workflow).status()[0]
     assert status.state == "stale" and "code changed" in status.reason

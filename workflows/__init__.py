@@ -13,6 +13,6 @@ it needs; a new file here is a new ``scene.workflow`` value:
 * ``md``: the MD stage alone; ``dpd``: the engine on a model the scene gives.
 
 A stage's ``config`` lists the dotted config paths it reads: they, its inputs' cache keys, the
-source of every mzdpd module its entry point imports (:mod:`mzdpd.pipeline.code_version`) and
+source of the mzdpd code its entry function can use (:mod:`mzdpd.pipeline.code_version`) and
 its ``libraries``' versions make its cache key.
 """

@@ -7,8 +7,8 @@ from mzdpd.pipeline.graph import Stage
 _S = "mzdpd.pipeline.stages"
 ESTIMATE = ("estimate.cutoff", "estimate.skip_ps")
 
-# the libraries whose installed version enters a stage's cache key (the mzdpd modules its entry
-# point imports enter it as a source hash: mzdpd.pipeline.code_version)
+# the libraries whose installed version enters a stage's cache key (the mzdpd code its entry
+# function can use enters it as a source hash: mzdpd.pipeline.code_version)
 NUMERIC = ("numpy", "scipy", "numba")
 
 

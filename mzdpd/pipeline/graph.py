@@ -33,9 +33,9 @@ class Stage:
     :class:`mzdpd.pipeline.runner.StageContext`, returning a JSON-able summary dict.
 
     ``version`` is bumped when the stage's outputs change meaning for the same inputs, so old
-    caches are not trusted. The SHA-256 of the source of every mzdpd module the ``run`` module
-    imports, transitively (:mod:`mzdpd.pipeline.code_version`), enters the key, so a fix in
-    them reruns the stage (and a change elsewhere does not); ``libraries`` names distributions
+    caches are not trusted. The SHA-256 of the source of the mzdpd code the ``run`` function
+    can use (its slice, :mod:`mzdpd.pipeline.code_version`) enters the key, so a fix in that
+    code reruns the stage (and a change elsewhere does not); ``libraries`` names distributions
     whose installed version enters it.
     ``resumable`` stages keep a half-finished folder for the next run to continue (MD
     checkpoints, IBI iterations); others start again from an empty folder.

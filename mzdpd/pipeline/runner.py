@@ -111,7 +111,7 @@ def stage_key(stage: Stage, scene, input_keys: dict[str, str]) -> tuple[str, dic
         "mzdpd_version": __version__,
         "config": {path: config_value(scene, path) for path in stage.config},
         "inputs": dict(sorted(input_keys.items())),
-        "code": code_hash(stage.module),
+        "code": code_hash(stage.run),
         "libraries": library_versions(tuple(stage.libraries)),
     }
     text = json.dumps(record, sort_keys=True, separators=(",", ":"), default=str)
