@@ -375,6 +375,21 @@ def function(self):
     return traced
 
 graph.Stage.function = function
+from numba.core import dispatcher
+
+def unprofiled(method):
+    # numba's compiler is Python: profiled, a cold cache takes many times as long
+    def call(self, *args, **kws):
+        sys.setprofile(None)
+        try:
+            return method(self, *args, **kws)
+        finally:
+            sys.setprofile(hook)
+    return call
+
+for cls, name in ((dispatcher._DispatcherBase, "_compile_for_args"),
+                  (dispatcher.Dispatcher, "compile")):
+    setattr(cls, name, unprofiled(getattr(cls, name)))
 from mzdpd.cli import main
 
 threading.setprofile(hook)
@@ -393,9 +408,13 @@ _MACHINERY = ("mzdpd.pipeline.runner", "mzdpd.cli")
 @pytest.fixture(scope="module")
 def traced_run(tmp_path_factory):
     """The functions (file, first line, name) each stage of the tiny mzdpd pipeline of
-    tests/test_pipeline.py ran, from a profile hook on every Python call of a fresh process."""
+    tests/test_pipeline.py ran, from a profile hook on every Python call of a fresh process
+    (about 6 minutes on a loaded 2-core machine)."""
     folder = tmp_path_factory.mktemp("traced")
-    (folder / "tiny.toml").write_text(TINY)
+    # fm among the compared routes, so the fm stage runs too
+    scene = TINY.replace('compare = ["ibi"]', 'compare = ["ibi", "fm"]')
+    assert scene != TINY
+    (folder / "tiny.toml").write_text(scene)
     (folder / "trace.py").write_text(TRACE)
     done = subprocess.run(
         [
@@ -437,9 +456,9 @@ def _outside(trace: dict, slice_of) -> dict[str, list[str]]:
 
 
 def test_every_function_a_stage_runs_is_in_its_code_hash(traced_run):
-    assert set(traced_run) == {stage.run for stage in load_workflow("mzdpd").stages}, (
-        "every stage of the workflow ran"
-    )
+    ran = set(traced_run)
+    # every stage of the workflow but the time-step choice (the tiny scene gives dpd.dt)
+    assert ran == {s.run for s in load_workflow("mzdpd").stages if s.name != "timestep"}
     assert _outside(traced_run, code_slice) == {}
 
 
