@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from mzdpd import __version__
+from mzdpd.io import h5md
 from mzdpd.io.errors import H5MDError
 from mzdpd.io.h5md import (
     H5MDWriter,
+    open_cg_frames,
     open_universe,
     read_extra,
     read_h5md,
@@ -265,3 +267,42 @@ def test_connectivity_round_trips_and_bad_bonds_are_refused(tmp_path):
     for bad in (np.array([[0, 4]]), np.array([0, 1]), np.array([[0.0, 1.0]])):
         with pytest.raises(ValueError, match="connectivity 'b'"):
             H5MDWriter(tmp_path / "x.h5md", n_particles=4, box=[2.0] * 3, connectivity={"b": bad})
+
+
+def test_cg_frames_stream_what_read_h5md_reads(tmp_path: Path, monkeypatch) -> None:
+    """The frame iterator the estimators and the run report read CG trajectories with: the
+    selected frames' positions, boxes and forces in float64, the same in chunks of one frame
+    as in one read, with the types and their names."""
+    path = tmp_path / "cg.h5md"
+    data = _frames(np.float32)
+    _write(path, data)
+    cg = open_cg_frames(path, frames=slice(1, None))
+    assert cg.group == "all" and cg.n_beads == N and cg.has_force  # the one group
+    assert cg.type_names == ("A", "B") and cg.types.tolist() == [0, 0, 1, 1, 1]
+    np.testing.assert_array_equal(cg.box, data["box"][1:])
+    whole = read_h5md(path, frames=slice(1, None))
+    monkeypatch.setattr(h5md, "_CG_CHUNK_BYTES", 1)  # one frame a read
+    frames = list(cg.iter_frames(force=True))
+    assert len(frames) == T - 1
+    for t, (position, box, force) in enumerate(frames):
+        assert position.dtype == force.dtype == np.float64
+        np.testing.assert_array_equal(position, whole.position[t])
+        np.testing.assert_array_equal(box, whole.box[t])
+        np.testing.assert_array_equal(force, whole.force[t])
+    assert all(f is None for _, _, f in cg.iter_frames())
+
+
+def test_cg_frames_raise_the_callers_error(tmp_path: Path) -> None:
+    path = tmp_path / "cg.h5md"
+    _write(path, _frames())
+
+    class CallersError(Exception):
+        pass
+
+    with pytest.raises(CallersError, match="selects no frame"):
+        open_cg_frames(path, frames=slice(T, None), error=CallersError)
+    assert open_cg_frames(path, frames=slice(T, None), allow_empty=True).frames.size == 0
+    with pytest.raises(H5MDError, match="no particle group 'beads'"):
+        open_cg_frames(path, group="beads")
+    with pytest.raises(CallersError, match="no such file"):
+        open_cg_frames(tmp_path / "missing.h5md", error=CallersError)

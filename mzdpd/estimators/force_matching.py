@@ -63,7 +63,6 @@ from mzdpd.estimators.boltzmann import PotentialTable, repulsive_core
 from mzdpd.estimators.rdf import (
     EstimatorError,
     EstimatorWarning,
-    _iter_frames,
     _open_cg,
     _warn,
 )
@@ -693,7 +692,7 @@ def force_matching_from_h5md(
         if mol is not None and np.unique(mol).size == mol.size:
             mol = None
     fm = ForceMatching(cg.type_names, cutoff, n_knots, r_min, smoothing, degree, molecule=mol)
-    for position, box, force in _iter_frames(cg, force=True):
+    for position, box, force in cg.iter_frames(force=True):
         assert force is not None
         fm.accumulate(position, box, cg.types, force)
     result = fm.solve(n_blocks, min_samples=min_samples)

@@ -22,17 +22,14 @@ from __future__ import annotations
 
 import os
 import warnings
-from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 
 from mzdpd.analysis import RadialDistribution, RDFResult
 from mzdpd.errors import EstimatorError, MzdpdWarning
-from mzdpd.io.h5md import read_h5md
+from mzdpd.io.h5md import CGFrames, open_cg_frames
 
 __all__ = [
     "EstimatorError",
@@ -40,12 +37,6 @@ __all__ = [
     "RDFEstimate",
     "rdf_from_h5md",
 ]
-
-#: Dataset of the CG file that holds each bead's molecule id (written by the offline mapper).
-MOLECULE_DATASET = "mapping/molecule_of_bead"
-
-#: Frames are read in chunks of about this many bytes of positions (and forces).
-_CHUNK_BYTES = 32 * 2**20
 
 
 class EstimatorWarning(MzdpdWarning):
@@ -58,130 +49,10 @@ def _warn(messages: list[str], message: str) -> None:
     warnings.warn(message, EstimatorWarning, stacklevel=3)
 
 
-# ---------------------------------------------------------------------------------------------
-# Reading CG files
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, eq=False)
-class _CGFile:
-    """What the estimators need to know of a CG H5MD file before streaming its frames."""
-
-    path: Path
-    group: str
-    frames: np.ndarray  # selected frame indices
-    box: np.ndarray  # (T_selected, 3) nm
-    n_beads: int
-    types: np.ndarray  # (N,) int64
-    type_names: tuple[str, ...]
-    molecule: np.ndarray | None  # (N,) int64 from mapping/molecule_of_bead
-    has_force: bool
-
-
-def _attr_str(value: Any) -> str:
-    return value.decode() if isinstance(value, bytes) else str(value)
-
-
-def _open_cg(path: str | os.PathLike[str], group: str | None, frames: Any) -> _CGFile:
-    """Inspect a CG H5MD file: particle group, selected frames, boxes, types, molecules."""
-    p = Path(path)
-    if not p.is_file():
-        raise EstimatorError(f"{p}: no such file; check the path or run the stage that writes it")
-    try:
-        f = h5py.File(p, "r")
-    except OSError as exc:
-        raise EstimatorError(f"{p}: not a readable HDF5 file ({exc}); regenerate it") from None
-    with f:
-        groups = sorted(f["particles"]) if "particles" in f else []
-        if group is None:
-            if len(groups) == 1:
-                group = groups[0]
-            elif "trajectory" in groups:
-                group = "trajectory"
-            else:
-                raise EstimatorError(
-                    f"{p}: particle groups {groups}; pass group= one of them (a CG trajectory "
-                    "has one group)"
-                )
-        if group not in groups:
-            raise EstimatorError(f"{p}: no particle group {group!r} (groups: {groups})")
-        g = f[f"particles/{group}"]
-        if "position/value" not in g or "box/edges" not in g:
-            raise EstimatorError(
-                f"{p}: particles/{group} has no position or box edges; not a CG trajectory"
-            )
-        pos = g["position/value"]
-        unit = pos.attrs.get("unit")
-        if unit is not None and _attr_str(unit) != "nm":
-            raise EstimatorError(
-                f"{p}: positions are in {_attr_str(unit)!r}, the estimators need nm; "
-                "convert the file (mzdpd writes nm)"
-            )
-        n_total, n_beads = int(pos.shape[0]), int(pos.shape[1])
-        try:
-            idx = np.atleast_1d(np.arange(n_total)[slice(None) if frames is None else frames])
-        except IndexError:
-            raise EstimatorError(
-                f"{p}: frames {frames!r} out of range for its {n_total} frames"
-            ) from None
-        if idx.size == 0:
-            raise EstimatorError(f"{p}: frames {frames!r} selects no frame; select at least one")
-        edges = g["box/edges"]
-        if isinstance(edges, h5py.Group):
-            box = np.asarray(edges["value"][()], dtype=np.float64)[idx]
-        else:
-            box = np.broadcast_to(np.asarray(edges[()], dtype=np.float64), (idx.size, 3)).copy()
-        if "species" in g:
-            types = np.asarray(g["species"][()]).astype(np.int64)
-            names_attr = g["species"].attrs.get("names")
-        else:
-            types = np.zeros(n_beads, dtype=np.int64)
-            names_attr = None
-        n_types = int(types.max()) + 1 if types.size else 1
-        if names_attr is not None:
-            names = tuple(_attr_str(s) for s in names_attr)
-            if len(names) < n_types:
-                raise EstimatorError(
-                    f"{p}: particles/{group}/species has {n_types} types but {len(names)} names; "
-                    "regenerate the file"
-                )
-        else:
-            names = tuple(str(t) for t in range(n_types))
-        molecule = None
-        if MOLECULE_DATASET in f:
-            molecule = np.asarray(f[MOLECULE_DATASET][()]).astype(np.int64)
-            if molecule.shape != (n_beads,):
-                raise EstimatorError(
-                    f"{p}: {MOLECULE_DATASET} has shape {molecule.shape}, the trajectory "
-                    f"{n_beads} beads; regenerate the file"
-                )
-        has_force = "force/value" in g
-        if has_force:
-            unit = g["force/value"].attrs.get("unit")
-            if unit is not None and _attr_str(unit) != "kJ mol-1 nm-1":
-                raise EstimatorError(
-                    f"{p}: forces are in {_attr_str(unit)!r}, the estimators need "
-                    "'kJ mol-1 nm-1'; convert the file (mzdpd writes kJ mol-1 nm-1)"
-                )
-    return _CGFile(p, group, idx, box, n_beads, types, names, molecule, has_force)
-
-
-def _iter_frames(
-    cg: _CGFile, *, force: bool
-) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
-    """Yield ``(position (N, 3) nm, box (3,) nm, force (N, 3) or None)`` of the selected frames,
-    reading ``_CHUNK_BYTES``-sized chunks."""
-    per_frame = cg.n_beads * 3 * 8 * (3 if force else 2)  # read_h5md reads every element
-    chunk = max(1, _CHUNK_BYTES // max(per_frame, 1))
-    for start in range(0, cg.frames.size, chunk):
-        sel = cg.frames[start : start + chunk]
-        traj = read_h5md(cg.path, group=cg.group, frames=sel)
-        for t in range(sel.size):
-            yield (
-                np.asarray(traj.position[t], dtype=np.float64),
-                np.asarray(traj.box[t], dtype=np.float64),
-                None if traj.force is None else np.asarray(traj.force[t], dtype=np.float64),
-            )
+def _open_cg(path: str | os.PathLike[str], group: str | None, frames: Any) -> CGFrames:
+    """The CG file ``path`` to stream (:func:`mzdpd.io.h5md.open_cg_frames`), its problems as
+    :class:`EstimatorError`."""
+    return open_cg_frames(path, group, frames, error=EstimatorError)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -280,7 +151,7 @@ def rdf_from_h5md(
         if mol is not None and np.unique(mol).size == mol.size:
             mol = None  # one bead per molecule: nothing to exclude, skip the test in the kernel
     rdf = RadialDistribution(len(cg.type_names), r_max, int(n_bins), molecule=mol)
-    for position, box, _ in _iter_frames(cg, force=False):
+    for position, box, _ in cg.iter_frames():
         rdf.accumulate(position, box, cg.types)
     res = rdf.result(n_blocks)
     if res.n_blocks == 0:

@@ -64,11 +64,14 @@ from mzdpd.io.atomic import AtomicOutput, abandon_h5, dumps_json
 from mzdpd.io.errors import H5MDError, hdf5_problem
 
 __all__ = [
+    "MOLECULE_DATASET",
+    "CGFrames",
     "H5MDTrajectory",
     "H5MDWriter",
     "PairForceFrame",
     "PairForceSeries",
     "check_input_file",
+    "open_cg_frames",
     "open_h5md",
     "open_universe",
     "read_extra",
@@ -759,6 +762,146 @@ def read_h5md(
         units={k: v for k, v in found.items() if v is not None},
         provenance=prov,
     )
+
+
+# --------------------------------------------------------------------------------------------
+# CG trajectories, frame by frame
+
+#: Dataset of a CG file that holds each bead's molecule id (written by the offline mapper).
+MOLECULE_DATASET = "mapping/molecule_of_bead"
+
+#: :meth:`CGFrames.iter_frames` reads frames in chunks of about this many bytes.
+_CG_CHUNK_BYTES = 32 * 2**20
+
+
+@dataclass(frozen=True, eq=False)
+class CGFrames:
+    """What a reader of a CG H5MD file needs to know before streaming its frames
+    (:func:`open_cg_frames`); :meth:`iter_frames` streams them in bounded memory."""
+
+    path: Path
+    group: str
+    frames: np.ndarray  # selected frame indices
+    box: np.ndarray  # (T_selected, 3) nm
+    n_beads: int
+    types: np.ndarray  # (N,) int64
+    type_names: tuple[str, ...]
+    molecule: np.ndarray | None  # (N,) int64 from mapping/molecule_of_bead
+    has_force: bool
+
+    def iter_frames(
+        self, *, force: bool = False
+    ) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray | None]]:
+        """Yield ``(position (N, 3) nm, box (3,) nm, force (N, 3) kJ mol⁻¹ nm⁻¹ or None)`` of
+        the selected frames (the force if ``force`` and the file has one), reading
+        ``_CG_CHUNK_BYTES``-sized chunks."""
+        per_frame = self.n_beads * 3 * 8 * (3 if force else 2)  # read_h5md reads every element
+        chunk = max(1, _CG_CHUNK_BYTES // max(per_frame, 1))
+        for start in range(0, self.frames.size, chunk):
+            sel = self.frames[start : start + chunk]
+            traj = read_h5md(self.path, group=self.group, frames=sel)
+            forces = traj.force if force else None
+            for t in range(sel.size):
+                yield (
+                    np.asarray(traj.position[t], dtype=np.float64),
+                    np.asarray(traj.box[t], dtype=np.float64),
+                    forces if forces is None else np.asarray(forces[t], dtype=np.float64),
+                )
+
+
+def _attr_str(value: Any) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def open_cg_frames(
+    path: str | os.PathLike[str],
+    group: str | None = None,
+    frames: Any = None,
+    *,
+    error: type[Exception] = H5MDError,
+    allow_empty: bool = False,
+) -> CGFrames:
+    """Inspect a CG H5MD file: particle group (``None``: the only one, or ``trajectory``),
+    selected frames (like a NumPy index; ``None``: all), boxes, bead types and their names,
+    molecule ids (:data:`MOLECULE_DATASET`), whether it holds forces. Every problem raises
+    ``error`` (the caller's layer's error class) with one line naming the file, a selection
+    of no frames too unless ``allow_empty``."""
+    p = Path(path)
+    if not p.is_file():
+        raise error(f"{p}: no such file; check the path or run the stage that writes it")
+    try:
+        f = h5py.File(p, "r")
+    except OSError as exc:
+        raise error(f"{p}: not a readable HDF5 file ({exc}); regenerate it") from None
+    with f:
+        groups = sorted(f["particles"]) if "particles" in f else []
+        if group is None:
+            if len(groups) == 1:
+                group = groups[0]
+            elif "trajectory" in groups:
+                group = "trajectory"
+            else:
+                raise error(
+                    f"{p}: particle groups {groups}; pass group= one of them (a CG trajectory "
+                    "has one group)"
+                )
+        if group not in groups:
+            raise error(f"{p}: no particle group {group!r} (groups: {groups})")
+        g = f[f"particles/{group}"]
+        if "position/value" not in g or "box/edges" not in g:
+            raise error(f"{p}: particles/{group} has no position or box edges; not a CG trajectory")
+        pos = g["position/value"]
+        unit = pos.attrs.get("unit")
+        if unit is not None and _attr_str(unit) != "nm":
+            raise error(
+                f"{p}: positions are in {_attr_str(unit)!r}, mzdpd reads nm; "
+                "convert the file (mzdpd writes nm)"
+            )
+        n_total, n_beads = int(pos.shape[0]), int(pos.shape[1])
+        try:
+            idx = np.atleast_1d(np.arange(n_total)[slice(None) if frames is None else frames])
+        except IndexError:
+            raise error(f"{p}: frames {frames!r} out of range for its {n_total} frames") from None
+        if idx.size == 0 and not allow_empty:
+            raise error(f"{p}: frames {frames!r} selects no frame; select at least one")
+        edges = g["box/edges"]
+        if isinstance(edges, h5py.Group):
+            box = np.asarray(edges["value"][()], dtype=np.float64)[idx]
+        else:
+            box = np.broadcast_to(np.asarray(edges[()], dtype=np.float64), (idx.size, 3)).copy()
+        if "species" in g:
+            types = np.asarray(g["species"][()]).astype(np.int64)
+            names_attr = g["species"].attrs.get("names")
+        else:
+            types = np.zeros(n_beads, dtype=np.int64)
+            names_attr = None
+        n_types = int(types.max()) + 1 if types.size else 1
+        if names_attr is not None:
+            names = tuple(_attr_str(s) for s in names_attr)
+            if len(names) < n_types:
+                raise error(
+                    f"{p}: particles/{group}/species has {n_types} types but {len(names)} names; "
+                    "regenerate the file"
+                )
+        else:
+            names = tuple(str(t) for t in range(n_types))
+        molecule = None
+        if MOLECULE_DATASET in f:
+            molecule = np.asarray(f[MOLECULE_DATASET][()]).astype(np.int64)
+            if molecule.shape != (n_beads,):
+                raise error(
+                    f"{p}: {MOLECULE_DATASET} has shape {molecule.shape}, the trajectory "
+                    f"{n_beads} beads; regenerate the file"
+                )
+        has_force = "force/value" in g
+        if has_force:
+            unit = g["force/value"].attrs.get("unit")
+            if unit is not None and _attr_str(unit) != "kJ mol-1 nm-1":
+                raise error(
+                    f"{p}: forces are in {_attr_str(unit)!r}, mzdpd reads "
+                    "'kJ mol-1 nm-1'; convert the file (mzdpd writes kJ mol-1 nm-1)"
+                )
+    return CGFrames(p, group, idx, box, n_beads, types, names, molecule, has_force)
 
 
 def read_observable(

@@ -74,26 +74,16 @@ def _bead_rdf(path: Path):
     (type names, :class:`~mzdpd.analysis.rdf.RDFResult`) of its bead centres to 0.49 of the
     smallest box edge, or None when it has no frames."""
     from mzdpd.analysis.rdf import RadialDistribution
+    from mzdpd.io.h5md import open_cg_frames
 
-    with h5py.File(path, "r") as f:
-        group = next(iter(f["particles"].values()))
-        positions = group["position/value"]
-        n_frames, n_beads = positions.shape[:2]
-        if n_frames == 0:
-            return n_beads, None
-        species = group["species"]
-        types = np.asarray(species[()], dtype=np.int64)
-        names = [str(n) for n in species.attrs.get("names", ["0"])]
-        edges = group["box/edges"]
-        boxes = edges["value"][()] if isinstance(edges, h5py.Group) else None
-        fixed = None if boxes is not None else np.asarray(edges[()], dtype=np.float64)
-        smallest = float(np.min(boxes)) if boxes is not None else float(np.min(fixed))
-        # below half the box: one image per pair
-        rdf = RadialDistribution(len(names), 0.49 * smallest, 100)
-        for k in range(n_frames):
-            box = boxes[k] if boxes is not None else fixed
-            rdf.accumulate(positions[k], np.asarray(box, dtype=np.float64), types)
-    return n_beads, (names, rdf.result())
+    cg = open_cg_frames(path, allow_empty=True)
+    if cg.frames.size == 0:
+        return cg.n_beads, None
+    # below half the box: one image per pair
+    rdf = RadialDistribution(len(cg.type_names), 0.49 * float(cg.box.min()), 100)
+    for position, box, _ in cg.iter_frames():
+        rdf.accumulate(position, box, cg.types)
+    return cg.n_beads, (list(cg.type_names), rdf.result())
 
 
 def md_run_report(
