@@ -20,6 +20,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from mzdpd.kernels.neighbors import separation
+from mzdpd.kernels.variants import renamed
+
 #: Upper bound on the number of per-chunk partial sums (memory: chunks × (n_pairs n_basis)²).
 MAX_CHUNKS = 16
 #: Frames of fewer beads take :func:`fm_frame_normal_equations_serial`: at 32 beads (about 500
@@ -121,8 +124,7 @@ def _chunk_normal_equations(
     n_basis = knots.shape[0] - degree - 1
     m_total = ata_p.shape[1]
     n_cells_total = cell_start.shape[0] - 1
-    bx, by, bz = box[0], box[1], box[2]
-    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    edges = (box[0], box[1], box[2], 1.0 / box[0], 1.0 / box[1], 1.0 / box[2])
     rc2 = cutoff * cutoff
     r_first = knots[degree]
     inv_dh = n_hist / (cutoff - hist_lo)
@@ -147,13 +149,7 @@ def _chunk_normal_equations(
                     if molecule is not None:
                         if molecule[i] == molecule[j]:
                             continue
-                    dx = xi - positions[j, 0]
-                    dy = yi - positions[j, 1]
-                    dz = zi - positions[j, 2]
-                    dx -= bx * np.rint(dx * ibx)
-                    dy -= by * np.rint(dy * iby)
-                    dz -= bz * np.rint(dz * ibz)
-                    r2 = dx * dx + dy * dy + dz * dz
+                    dx, dy, dz, r2 = separation(xi, yi, zi, positions, j, edges)
                     if r2 >= rc2 or r2 == 0.0:
                         continue
                     r = np.sqrt(r2)
@@ -240,8 +236,7 @@ def _reduce_chunks(
     return ata, atb, btb, hist, r_lo, r_hi, n_below
 
 
-@nb.njit(cache=True, parallel=True)
-def fm_frame_normal_equations(
+def _frame_normal_equations(
     positions: np.ndarray,
     forces: np.ndarray,
     types: np.ndarray,
@@ -259,7 +254,9 @@ def fm_frame_normal_equations(
     n_hist: int,
     n_chunks: int,
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray, np.ndarray, int]:
-    """Normal-equation sums of one frame.
+    """Normal-equation sums of one frame (compiled as :func:`fm_frame_normal_equations`,
+    threaded, and :func:`fm_frame_normal_equations_serial`: the same chunks summed in the same
+    order, so the same sums to the bit).
 
     Parameters
     ----------
@@ -320,57 +317,12 @@ def fm_frame_normal_equations(
     return _reduce_chunks(ata_p, atb_p, btb_p, hist_p, rlo_p, rhi_p, below_p)
 
 
-@nb.njit(cache=True)
-def fm_frame_normal_equations_serial(
-    positions: np.ndarray,
-    forces: np.ndarray,
-    types: np.ndarray,
-    molecule: np.ndarray | None,
-    box: np.ndarray,
-    cell_start: np.ndarray,
-    neighbors: np.ndarray,
-    n_neighbors: np.ndarray,
-    pair_index: np.ndarray,
-    n_type_pairs: int,
-    knots: np.ndarray,
-    degree: int,
-    cutoff: float,
-    hist_lo: float,
-    n_hist: int,
-    n_chunks: int,
-) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray, np.ndarray, int]:
-    """:func:`fm_frame_normal_equations` in one thread: the same chunks summed in the same
-    order, so the same sums to the bit. For small frames (tens to a few hundred beads), where
-    the threaded loop's start-up costs more than the pair work and its compilation several
-    seconds more."""
-    n_basis = knots.shape[0] - degree - 1
-    ata_p, atb_p, btb_p, hist_p, rlo_p, rhi_p, below_p = _partial_sums(
-        n_chunks, n_type_pairs * n_basis, n_type_pairs, n_hist
-    )
-    for chunk in range(n_chunks):
-        _chunk_normal_equations(
-            chunk,
-            positions,
-            forces,
-            types,
-            molecule,
-            box,
-            cell_start,
-            neighbors,
-            n_neighbors,
-            pair_index,
-            knots,
-            degree,
-            cutoff,
-            hist_lo,
-            n_hist,
-            n_chunks,
-            ata_p,
-            atb_p,
-            btb_p,
-            hist_p,
-            rlo_p,
-            rhi_p,
-            below_p,
-        )
-    return _reduce_chunks(ata_p, atb_p, btb_p, hist_p, rlo_p, rhi_p, below_p)
+#: the normal equations of a frame with the chunks on the numba threads
+fm_frame_normal_equations = nb.njit(cache=True, parallel=True)(
+    renamed(_frame_normal_equations, "fm_frame_normal_equations")
+)
+#: the same in one thread, for small frames (tens to a few hundred beads), where the threaded
+#: loop's start-up costs more than the pair work and its compilation several seconds more
+fm_frame_normal_equations_serial = nb.njit(cache=True)(
+    renamed(_frame_normal_equations, "fm_frame_normal_equations_serial")
+)

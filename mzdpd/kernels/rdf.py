@@ -19,6 +19,7 @@ import numba as nb
 import numpy as np
 
 from mzdpd.kernels.cells import assign_cells, cell_grid, cell_neighbor_table
+from mzdpd.kernels.neighbors import separation
 
 #: Upper bound on the number of per-chunk partial histograms (memory: chunks x n_types² x n_bins).
 MAX_CHUNKS = 64
@@ -27,6 +28,30 @@ MAX_CHUNKS = 64
 #: cell list and the threaded kernel: at 32-100 particles their set-up cost tens of μs per frame
 #: against a few μs of pair work (the engine sweep histograms thousands of frames).
 ALL_PAIRS_BELOW = 2000
+
+
+@nb.njit(cache=True, inline="always")
+def _distance_bin(
+    xi: float,
+    yi: float,
+    zi: float,
+    positions: np.ndarray,
+    j: int,
+    edges: tuple[float, float, float, float, float, float],
+    r_max2: float,
+    inv_dr: float,
+    n_bins: int,
+) -> int:
+    """The bin ``floor(r_ij / Δr)`` of the minimum-image distance of particle ``j`` from
+    ``(xi, yi, zi)``, or -1 beyond ``r_max`` (``r_max2 = r_max²``, ``inv_dr = 1 / Δr``);
+    ``edges`` = (L_x, L_y, L_z, 1/L_x, 1/L_y, 1/L_z). The one pair evaluation of both loops
+    (inlined into them by numba)."""
+    r2 = separation(xi, yi, zi, positions, j, edges)[3]
+    if r2 < r_max2:
+        b = np.int64(np.sqrt(r2) * inv_dr)
+        if b < n_bins:
+            return b
+    return -1
 
 
 @nb.njit(cache=True)
@@ -42,8 +67,7 @@ def _pair_histogram_all_pairs(
     """Ordered-type histogram ``h[t_i, t_j, bin]`` of all unordered pairs ``i < j`` (serial)."""
     n = positions.shape[0]
     hist = np.zeros((n_types, n_types, n_bins), dtype=np.int64)
-    bx, by, bz = box[0], box[1], box[2]
-    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    edges = (box[0], box[1], box[2], 1.0 / box[0], 1.0 / box[1], 1.0 / box[2])
     r_max2 = r_max * r_max
     inv_dr = n_bins / r_max
     for i in range(n):
@@ -55,17 +79,9 @@ def _pair_histogram_all_pairs(
             if molecule is not None:
                 if molecule[i] == molecule[j]:
                     continue
-            dx = xi - positions[j, 0]
-            dy = yi - positions[j, 1]
-            dz = zi - positions[j, 2]
-            dx -= bx * np.rint(dx * ibx)
-            dy -= by * np.rint(dy * iby)
-            dz -= bz * np.rint(dz * ibz)
-            r2 = dx * dx + dy * dy + dz * dz
-            if r2 < r_max2:
-                b = np.int64(np.sqrt(r2) * inv_dr)
-                if b < n_bins:
-                    hist[ti, types[j], b] += 1
+            b = _distance_bin(xi, yi, zi, positions, j, edges, r_max2, inv_dr, n_bins)
+            if b >= 0:
+                hist[ti, types[j], b] += 1
     return hist
 
 
@@ -91,8 +107,7 @@ def _pair_histogram_sorted(
     """
     n_total = cell_start.shape[0] - 1
     partial = np.zeros((n_chunks, n_types, n_types, n_bins), dtype=np.int64)
-    bx, by, bz = box[0], box[1], box[2]
-    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
+    edges = (box[0], box[1], box[2], 1.0 / box[0], 1.0 / box[1], 1.0 / box[2])
     r_max2 = r_max * r_max
     inv_dr = n_bins / r_max
     for chunk in nb.prange(n_chunks):
@@ -110,17 +125,9 @@ def _pair_histogram_sorted(
                         if molecule is not None:
                             if molecule[i] == molecule[j]:
                                 continue
-                        dx = xi - positions[j, 0]
-                        dy = yi - positions[j, 1]
-                        dz = zi - positions[j, 2]
-                        dx -= bx * np.rint(dx * ibx)
-                        dy -= by * np.rint(dy * iby)
-                        dz -= bz * np.rint(dz * ibz)
-                        r2 = dx * dx + dy * dy + dz * dz
-                        if r2 < r_max2:
-                            b = np.int64(np.sqrt(r2) * inv_dr)
-                            if b < n_bins:
-                                partial[chunk, ti, types[j], b] += 1
+                        b = _distance_bin(xi, yi, zi, positions, j, edges, r_max2, inv_dr, n_bins)
+                        if b >= 0:
+                            partial[chunk, ti, types[j], b] += 1
     hist = np.zeros((n_types, n_types, n_bins), dtype=np.int64)
     for chunk in range(n_chunks):
         hist += partial[chunk]
