@@ -295,6 +295,9 @@ _ALLOWED_STATEMENTS = {
     # definitions, imports or assignments to names; each binds only names of its own module
     ("mzdpd", "try"),  # __version__ from the installed distribution
     ("mzdpd.cli", "if"),  # if __name__ == "__main__"
+    # os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE"): how numba's threads wait at a
+    # barrier (speed only, no result changes); it binds no name of any module
+    ("mzdpd", "expr"),
 }
 
 
