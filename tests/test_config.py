@@ -642,3 +642,23 @@ def test_memory_keys_are_refused_without_method_memory():
     assert str(err).startswith(f"{SRC}: estimate.friction.modes = 2: is only read with method")
     err = refused(memory_scene(fit_max_lag_ps=5.0, max_lag_ps=1.0))
     assert str(err).startswith(f"{SRC}: estimate.friction.fit_max_lag_ps = 5.0: must be <=")
+
+
+def test_the_long_star_scene_is_the_quick_start_with_a_longer_md_and_memory():
+    """configs/star_melt_small_long.toml (issue 15's scene for the D target) loads and
+    validates, and is the quick start's system and mapping with 10x the NVE production, CG
+    frames every 0.01 ps (the memory kernel's resolution) and the memory route; the
+    validation's longer-scene note finds it beside the quick start."""
+    from mzdpd.pipeline.stages.validate import longer_scene
+
+    quick = load_scene(ROOT / "configs" / "star_melt_small.toml")
+    long = load_scene(ROOT / "configs" / "star_melt_small_long.toml")
+    assert long.md.star_melt == quick.md.star_melt and long.mapping == quick.mapping
+    assert long.md.production_steps == 10 * quick.md.production_steps
+    assert long.md.cg_interval * long.md.dt == pytest.approx(0.01)
+    assert long.estimate.friction.method == "memory"
+    assert long.dpd.steps * long.dpd.dt >= long.md.production_steps * long.md.dt
+    assert longer_scene(str(ROOT / "configs" / "star_melt_small.toml")) == str(
+        ROOT / "configs" / "star_melt_small_long.toml"
+    )
+    assert longer_scene(str(ROOT / "configs" / "star_melt.toml")) is None

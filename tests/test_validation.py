@@ -991,8 +991,10 @@ def test_a_rewritten_report_removes_only_its_own_old_figures(tmp_path, pngs):
 
 
 def test_validation_says_when_the_md_is_too_short_for_D_or_P():
-    """A D_MD of relative error above 5 %, one from fewer than 2 time blocks, and an MD pressure
-    whose blocking found no plateau each get a note; a precise D and P get none."""
+    """A D_MD of relative error above 5 % (too short for D), one above 2.5 % (too short for a
+    5 % D claim at 2σ; both say how much longer and name a longer scene), one from fewer than 2
+    time blocks, and an MD pressure whose blocking found no plateau each get a note; a precise
+    D and P get none."""
     from mzdpd.analysis import DiffusionBlocks
     from mzdpd.pipeline.stages.validate import md_length_notes
     from mzdpd.validation.metrics import DiffusionMetric
@@ -1002,13 +1004,17 @@ def test_validation_says_when_the_md_is_too_short_for_D_or_P():
         return {"D": DiffusionMetric(value, error, fit_range=(8.0, 32.0)), "D_blocks": blocks}
 
     good_p = {"pressure": {"mean": 4.8, "error": 0.02, "plateau": True, "n_blocks": 200}}
-    assert md_length_notes(md(0.0035, 0.0001, 3), good_p) == []
-    notes = md_length_notes(md(0.0035, 0.0006, 3), good_p)
+    assert md_length_notes(md(0.0035, 0.00008, 3), good_p) == []  # 2.3 %
+    notes = md_length_notes(md(0.0035, 0.0006, 3), good_p, "configs/x_long.toml")
     assert len(notes) == 1 and "too short for D" in notes[0] and "17%" in notes[0]
-    notes = md_length_notes(md(0.0035, 0.0001, 1), good_p)
+    # (0.1714 / 0.025)^2 = 47.02: 48 times the MD, and the longer scene named
+    assert "48 times this MD" in notes[0] and "configs/x_long.toml" in notes[0]
+    notes = md_length_notes(md(0.0035, 0.00014, 3), good_p)  # 4.0 %: enough for D, not a claim
+    assert len(notes) == 1 and "too short for a 5% D claim" in notes[0] and "3 times" in notes[0]
+    notes = md_length_notes(md(0.0035, 0.00008, 1), good_p)
     assert len(notes) == 1 and "1 time block(s)" in notes[0]
     short_p = {"pressure": {"mean": 4.8, "error": 0.02, "plateau": False, "n_blocks": 4}}
-    notes = md_length_notes(md(0.0035, 0.0001, 3), short_p)
+    notes = md_length_notes(md(0.0035, 0.00008, 3), short_p)
     assert len(notes) == 1 and notes[0].startswith("P_MD") and "lower bound" in notes[0]
 
 
@@ -1102,3 +1108,27 @@ def test_cg_vacf_time_block_error_covers_independent_runs():
     rms = np.sqrt(np.mean(np.square(errors), axis=0))
     ratio = scatter[:20].mean() / rms[:20].mean()
     assert 0.7 < ratio < 1.3
+
+
+def test_md_time_blocks_cover_the_whole_trajectory():
+    """D_MD's time blocks (md_time_block_factor with diffusion_time_blocks) cover the whole
+    MD: a short run keeps blocks of twice the fit's largest lag, a long one 8 longer blocks
+    that end at its last frames (not 8 of the short ones from its first quarter, whose scatter
+    would be the error of a quarter of the run)."""
+    from mzdpd.analysis import diffusion_time_blocks
+    from mzdpd.pipeline.stages.common import MD_TIME_BLOCKS, md_time_block_factor
+
+    assert md_time_block_factor(20_000, 0.01, 32.0) == 2.0  # 200 ps: 3 blocks of 64 ps
+    rng = np.random.default_rng(5)
+    dt, t_max = 0.5, 8.0
+    for n_frames in (70, 1_000, 4_001):
+        x = np.cumsum(rng.normal(0.0, 0.1, (n_frames, 4, 3)), axis=0)
+        factor = md_time_block_factor(n_frames, dt, t_max)
+        blocks = diffusion_time_blocks(
+            x, dt, (2.0, t_max), max_blocks=MD_TIME_BLOCKS, block_factor=factor
+        )
+        block_frames = round(blocks.block_ps / dt)
+        assert factor >= 2.0 and block_frames >= 2 * t_max / dt
+        if n_frames * dt >= MD_TIME_BLOCKS * 2 * t_max + 2 * dt:
+            assert blocks.n_blocks == MD_TIME_BLOCKS
+            assert n_frames - MD_TIME_BLOCKS * block_frames < MD_TIME_BLOCKS + 3

@@ -210,16 +210,34 @@ def type_pairs(type_names: tuple[str, ...]) -> list[tuple[int, int]]:
     return [(i, j) for i in range(n) for j in range(i, n)]
 
 
+#: the most time blocks D_MD's error is taken from (diffusion_time_blocks' default)
+MD_TIME_BLOCKS = 8
+
+
+def md_time_block_factor(n_frames: int, dt: float, t_max: float) -> float:
+    """The block length, in units of the Einstein fit's largest lag ``t_max`` (ps), that makes
+    ``MD_TIME_BLOCKS`` blocks of ``n_frames`` frames ``dt`` ps apart cover the whole trajectory,
+    and at least 2 (blocks of twice the largest lag, nearly independent).
+
+    :func:`~mzdpd.analysis.diffusion_time_blocks` cuts blocks of ``block_factor · t_max`` and
+    keeps at most ``max_blocks`` of them: with its default factor 2, a 2-ns trajectory fitted up
+    to 32 ps would give 8 blocks of 64 ps from its first 0.5 ns, and an error std/√8 that is the
+    error of a 0.5-ns run (twice that of the 2-ns D it is quoted for)."""
+    per_block = n_frames // MD_TIME_BLOCKS - 2  # frames: ceil(f t_max/dt) + 1 fit 8 times
+    return max(2.0, per_block * dt / t_max)
+
+
 def md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
     """MSD, D and VACF of the mapped MD beads, by the engine's estimator: the multiple-origin
     MSD up to ``max_lag_ps`` (at most a quarter of the frames), D from the Einstein fit over 20–80
     % of the longest lag (the CG side's default range when the lags match).
 
     D's error is the larger of the scatter of D over independent time blocks
-    (:func:`~mzdpd.analysis.diffusion_time_blocks`: blocks of twice the fit's largest lag,
+    (:func:`~mzdpd.analysis.diffusion_time_blocks`: at least twice the fit's largest lag long,
     Student-t factor; it holds the time-correlated and collective fluctuations a second run
     sees) and the particle-subset error; with fewer than 2 blocks only the latter exists and
-    ``"D_blocks"`` says so."""
+    ``"D_blocks"`` says so. The blocks cover the whole trajectory (:func:`md_time_block_factor`),
+    so the error is that of the D fitted to all of it."""
     from mzdpd.analysis import (
         diffusion_coefficient,
         diffusion_time_blocks,
@@ -245,7 +263,14 @@ def md_dynamics(context, frames: slice, max_lag_ps: float) -> dict[str, Any]:
             f"the MSD up to {max_lag_ps:g} ps ({exc}); map a longer trajectory or store "
             "frames more often"
         ) from None
-    blocks = diffusion_time_blocks(cg.position, dt, fit.fit_range, box=cg.box[0])
+    blocks = diffusion_time_blocks(
+        cg.position,
+        dt,
+        fit.fit_range,
+        box=cg.box[0],
+        max_blocks=MD_TIME_BLOCKS,
+        block_factor=md_time_block_factor(cg.n_frames, dt, fit.fit_range[1]),
+    )
     fit = with_time_block_error(fit, blocks)  # the larger error, as for D_CG
     d = DiffusionMetric(
         fit.D, fit.D_error, fit_range=tuple(fit.fit_range), error_method=fit.error_method

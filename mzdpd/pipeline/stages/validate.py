@@ -29,6 +29,7 @@ import json
 import math
 import time
 import warnings
+from pathlib import Path
 from typing import Any
 
 import h5py
@@ -331,7 +332,7 @@ def run(context) -> dict[str, Any]:
             f"D_MD is fitted up to {md['D'].fit_range[1]:.3g} ps, D_CG up to "
             f"{0.8 * md_lag_ps:.3g} ps: the MD trajectory is too short for the CG lags"
         )
-    notes += md_length_notes(md, sp)
+    notes += md_length_notes(md, sp, longer_scene(scene.source))
     summary = cg["summary"]
     notes += cg_length_notes(summary.get("diffusion_msd", {}), D_md)
     notes.append(diffusion_error_note(D_md, summary.get("diffusion_msd", {})))
@@ -813,25 +814,52 @@ def validation_of_model(model_path) -> dict[str, Any] | None:
 
 #: Relative error of D_MD above which the validation says the MD is too short for D.
 D_RELATIVE_ERROR_NOTE = 0.05
+#: The D agreement the project targets (issue 15): |D_CG/D_MD - 1| <= 0.05, shown at 2σ only
+#: when D_MD is known to half of it.
+D_TARGET = 0.05
 
 
-def md_length_notes(md: dict[str, Any], sp: dict[str, Any]) -> list[str]:
+def longer_scene(source: str) -> str | None:
+    """The scene file ``<stem>_long.toml`` beside scene file ``source`` (the same scene with an
+    MD long enough for D, e.g. configs/star_melt_small_long.toml), or None if there is none."""
+    path = Path(source)
+    longer = path.with_name(f"{path.stem}_long{path.suffix}")
+    return str(longer) if path.suffix == ".toml" and longer.is_file() else None
+
+
+def md_length_notes(md: dict[str, Any], sp: dict[str, Any], longer: str | None = None) -> list[str]:
     """Notes where the MD is too short for a headline quantity's error bar: D_MD of relative
-    error above 5 % or from fewer than 2 independent time blocks, a pressure series whose
-    blocking found no plateau."""
+    error above 5 % (too short for D) or above 2.5 % (too short to show |D_CG/D_MD − 1| ≤ 5 %
+    at 2σ; both say how many times longer the MD must be, error ∝ 1/√T, and name ``longer``,
+    a scene with a longer MD, if given) or from fewer than 2 independent time blocks, a
+    pressure series whose blocking found no plateau."""
     notes = []
     d, blocks = md["D"], md.get("D_blocks")
+    rel = abs(d.error / d.value) if d.value else math.nan
+    claim = D_TARGET / 2
+    need = (
+        f"a {D_TARGET:.0%} D agreement needs D_MD to {claim:.1%} (2σ), about "
+        f"{math.ceil((rel / claim) ** 2)} times this MD"
+        + (f" ({longer} is this scene with a longer MD)" if longer else "")
+        if math.isfinite(rel)
+        else ""
+    )
     if blocks is not None and blocks.n_blocks < 2:
         notes.append(
             f"D_MD: the MD holds {blocks.n_blocks} time block(s) of {blocks.block_ps:.3g} ps "
             f"(twice the fit's largest lag, {d.fit_range[1]:.3g} ps): too short for an error "
             "that covers a second run (the particle-subset error is given); run the MD longer"
         )
-    if d.value and abs(d.error / d.value) > D_RELATIVE_ERROR_NOTE:
+    if rel > D_RELATIVE_ERROR_NOTE:
         notes.append(
             f"D_MD = {d.value:.4g} ± {d.error:.2g} nm²/ps ({d.error_method}): relative error "
-            f"{abs(d.error / d.value):.0%} > {D_RELATIVE_ERROR_NOTE:.0%}, the MD is too short "
-            "for D; compare D_CG with care or run the MD longer"
+            f"{rel:.0%} > {D_RELATIVE_ERROR_NOTE:.0%}, the MD is too short "
+            f"for D; compare D_CG with care or run the MD longer: {need}"
+        )
+    elif rel > claim:
+        notes.append(
+            f"D_MD = {d.value:.4g} ± {d.error:.2g} nm²/ps ({d.error_method}): relative error "
+            f"{rel:.1%}, the MD is too short for a {D_TARGET:.0%} D claim: {need}"
         )
     p = sp.get("pressure") or {}
     if p.get("plateau") is False:
