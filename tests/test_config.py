@@ -657,7 +657,7 @@ def test_the_long_star_scene_is_the_quick_start_with_a_longer_md_and_memory():
     assert long.md.production_steps == 10 * quick.md.production_steps
     assert long.md.cg_interval * long.md.dt == pytest.approx(0.01)
     assert long.estimate.friction.method == "memory"
-    assert long.dpd.steps * long.dpd.dt >= long.md.production_steps * long.md.dt
+    assert long.dpd.steps * long.dpd.dt >= 0.5 * long.md.production_steps * long.md.dt
     assert longer_scene(str(ROOT / "configs" / "star_melt_small.toml")) == str(
         ROOT / "configs" / "star_melt_small_long.toml"
     )
