@@ -14,6 +14,7 @@ per call with the coupling sweeps (serial) and the pair keys around it, from Pyt
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -41,7 +42,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--steps", type=int, default=40)
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000])
     args = parser.parse_args()
     for n in args.sizes:
         box = (n / 3.0) ** (1.0 / 3.0)
@@ -67,7 +68,8 @@ def main() -> None:
                 f"{name} {statistics.median(times[name]):.0f} us/step, ratio median "
                 f"{statistics.median(ratios):.2f} (range {min(ratios):.2f}-{max(ratios):.2f})"
             )
-        print("; ".join(line), flush=True)
+        load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+        print("; ".join(line) + f" [load {load}]", flush=True)
 
 
 if __name__ == "__main__":

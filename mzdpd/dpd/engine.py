@@ -34,16 +34,20 @@ Pairwise memory (a model with :class:`~mzdpd.model.MemoryModes`, issue 15): ever
 its cutoff carries auxiliary variables ζ_k (:mod:`mzdpd.dpd.memory`), and step s is the
 splitting
 
-    C(Δt/2) pairs in key order;  [shardlow: pair sweep Δt];  velocity Verlet Δt
+    C(Δt/2) in sweep order;  [shardlow: pair sweep Δt];  velocity Verlet Δt
     (with ``sweep_at = "middle"`` the sweep sits inside it, at the midpoint of the drift);
     pair list of the new positions (ζ carried over, new pairs drawn from N(0, k_BT));
-    C(Δt/2) in reverse key order, fused with the exact OU update of ζ over Δt,
+    C(Δt/2) in sweep order, each pair's ζ then taking the exact OU update over Δt,
 
-C the exact coupling rotation of (v_ij, ζ) of :func:`mzdpd.kernels.memory.memory_sweep`. The
-pair list comes from the engine's own traversal (kind ``PAIR_KEYS``) over the cells the step
-has just sorted. The memory sub-steps run from Python around a compiled call of one step (the
-pair list changes every step and the coupling needs it); the thermo of a step is recorded
-before its last C(Δt/2). The memory force does not enter the virial (pressure) yet.
+C the exact coupling rotation of (v_ij, ζ) (:func:`mzdpd.kernels.memory_pair.couple_pair`), an
+evaluator of the engine's one pair traversal (kind ``MEMORY``), so the pairs are swept in
+traversal order, race-free phases of cell layers. The pair list comes from the same traversal
+(kinds ``PAIR_COUNT``, ``PAIR_KEYS``) over the cells the step has just sorted, ζ carried over by
+key (:func:`mzdpd.kernels.memory.memory_pair_rows`). All of it runs inside the compiled loop,
+many steps per call, as the Markovian steps do (:mod:`mzdpd.kernels.stepper`); the state
+carries the pair list in key order between runs. The thermo of a step is recorded before its
+last C(Δt/2), samplers see the state after it. The memory force does not enter the virial
+(pressure) yet.
 
 Units: nm, ps, amu, kJ/mol; kT in kJ/mol, pressure in kJ mol⁻¹ nm⁻³.
 """
@@ -70,7 +74,7 @@ from mzdpd.kernels.cells import (
     layered_cell_runs,
     scatter_rows,
 )
-from mzdpd.kernels.memory import traversal_pair_keys, traversal_pair_keys_serial
+from mzdpd.kernels.memory import memory_pair_rows, memory_pair_rows_serial
 from mzdpd.kernels.pair_list import cell_pair_counts, cell_pair_list
 from mzdpd.kernels.rng import step_key
 from mzdpd.kernels.stepper import (
@@ -93,6 +97,20 @@ from .state import EngineError, State
 from .thermo import ThermoRecord, ThermoSeries, stack_records
 
 INTEGRATORS = ("vv", "shardlow", "nve")
+# the compiled loop's memory argument for a model without memory (arrays of the types of a
+# real one, so that both run the same compiled loop)
+_IDLE_MEMORY = (
+    False,
+    np.uint64(0),
+    0.0,
+    (np.zeros((1, 0, 2)), np.zeros((1, 0, 2)), False, np.ones(1)),
+    np.zeros((0, 4)),
+    np.zeros(0, dtype=np.int64),
+    np.zeros(0, dtype=np.int64),
+    np.zeros((0, 0, 3)),
+    np.zeros(0, dtype=np.int64),
+    np.zeros(0, dtype=np.int64),
+)
 # where the Shardlow pair sweep sits in a step: before the velocity-Verlet step ("start",
 # Shardlow's S1 splitting as in LAMMPS) or at the midpoint of its drift ("middle", B A O A B)
 SWEEP_POSITIONS = ("start", "middle")
@@ -312,14 +330,25 @@ class DPDEngine:
             sine_amplitude_perpendicular=tables.sine_amplitude_perpendicular,
         )
 
-    def _memory_keys(self, state: State, parallel: bool = True) -> np.ndarray:
-        """Sorted keys i·N + j of the pairs within their cutoff, from the engine's traversal of
-        the cells as last sorted (the state's current positions); ``parallel`` as in
-        :meth:`run` (the same keys either way)."""
+    def _start_memory(self, state: State, parallel: bool) -> tuple:
+        """The memory argument of the compiled loop (see :func:`mzdpd.kernels.stepper.
+        _advance`): the pair list of the cells as last sorted (the state's positions) in
+        traversal order, with the state's ζ carried over (pairs it does not have drawn fresh
+        from N(0, k_BT), keyed by the state's step); the idle tuple without memory."""
+        if self.memory_tables is None:
+            return _IDLE_MEMORY
+        memory = PairMemory(self.memory_tables, state.n_particles, self.kT, self.dt, self.seed)
+        if state.memory_pairs is not None and state.memory_auxiliary is not None:
+            memory.restore(state.memory_pairs, state.memory_auxiliary)
+        n = state.n_particles
+        # the state's sorted keys are grouped by i: particle i owns the rows of its keys
+        first = memory.keys // n
+        start = np.searchsorted(first, np.arange(n)).astype(np.int64)
+        count = np.bincount(first, minlength=n).astype(np.int64)
         t = self.tables
         runs, n_runs, shifts, unique_images, parallel_layers = self._cell_geometry
-        kernel = traversal_pair_keys if parallel else traversal_pair_keys_serial
-        return kernel(
+        rows = memory_pair_rows if parallel else memory_pair_rows_serial
+        keys, zeta, start, count, _ = rows(
             self._n_cells[0],
             self._n_cells[1] * self._n_cells[2],
             parallel_layers,
@@ -331,23 +360,25 @@ class DPDEngine:
             state.box,
             (self._cell_buffers[1], runs, n_runs, shifts, unique_images),
             (t.pair_table_index, t.cutoff2, t.inv_dr, t.force, t.energy),
-            self._friction_tables,
-            self._friction_flags,
-            (self._noise_key(0), self._noise_scale, self.kT, self.dt),
+            memory.keys,
+            np.ascontiguousarray(memory.zeta),
+            start,
+            count,
+            memory.fresh_key(state.step),
+            self.kT,
         )
+        ou, partner = memory.ou_step(self.dt)
+        root_par, root_perp, has_perp = memory.root_amplitudes()
+        tables = (root_par, root_perp, has_perp, memory.tables.inv_dr)
+        return (True, memory.stream, self.kT, tables, ou, partner, keys, zeta, start, count)
 
-    def _start_memory(self, state: State, parallel: bool) -> PairMemory | None:
-        """The auxiliary variables of the run: the state's (carried over to the current pair
-        list), or drawn fresh from N(0, k_BT) (keyed by the state's step)."""
-        if self.memory_tables is None:
-            return None
-        memory = PairMemory(self.memory_tables, state.n_particles, self.kT, self.dt, self.seed)
-        if state.memory_pairs is not None and state.memory_auxiliary is not None:
-            memory.restore(state.memory_pairs, state.memory_auxiliary)
-        memory.set_pairs(self._memory_keys(state, parallel), state.step)
-        state.memory_pairs = memory.keys
-        state.memory_auxiliary = memory.zeta
-        return memory
+    @staticmethod
+    def _store_memory(state: State, pair_state: tuple) -> None:
+        """The compiled loop's pair list (traversal order) into the state, in key order."""
+        keys, zeta = pair_state[0], pair_state[1]
+        order = np.argsort(keys, kind="stable")
+        state.memory_pairs = keys[order]
+        state.memory_auxiliary = zeta[order]
 
     # ---- cells -----------------------------------------------------------------------------
     def _check_box(self, box: np.ndarray) -> None:
@@ -812,9 +843,9 @@ class DPDEngine:
         advance = advance_parallel if parallel else advance_serial
         per_call = steps_per_call or max(1, PARTICLE_STEPS_PER_CALL // n)
         memory = self._start_memory(state, parallel)
-        if memory is not None:
-            per_call = 1  # the memory sub-steps wrap each compiled step
-        half_dt = 0.5 * dt
+        has_memory = memory[0]
+        if has_memory:
+            self._store_memory(state, memory[6:])
         # with bonds, the configurational temperature of a record is finished in Python
         stop_at_thermo = bool(state.bonds.shape[0])
         t = self.tables
@@ -858,16 +889,7 @@ class DPDEngine:
                 chunk = min(remaining, per_call)
                 for sampler in samplers:
                     chunk = min(chunk, sampler.interval - state.step % sampler.interval)
-                if memory is not None:
-                    memory.couple(
-                        state.positions,
-                        state.velocities,
-                        self._particle_masses,
-                        state.types,
-                        state.box,
-                        half_dt,
-                    )
-                done, n_records, time, status, index, value = advance(
+                done, n_records, time, status, index, value, pair_state = advance(
                     chunk,
                     state.step,
                     state.time,
@@ -919,7 +941,10 @@ class DPDEngine:
                     sample_interval,
                     correlators,
                     rdf_sampling,
+                    memory,
                 )
+                if has_memory:
+                    memory = memory[:6] + pair_state
                 if compiled is not None:
                     compiled.compiled_samples_done()
                 if compiled_rdf is not None:
@@ -931,21 +956,8 @@ class DPDEngine:
                 remaining -= done
                 if status != OK:
                     raise self._blow_up(status, state, index, value, kT_reference)
-                if memory is not None:
-                    memory.set_pairs(self._memory_keys(state, parallel), state.step)
-                    memory.couple(
-                        state.positions,
-                        state.velocities,
-                        self._particle_masses,
-                        state.types,
-                        state.box,
-                        half_dt,
-                        True,
-                        state.step,
-                        dt,
-                    )
-                    state.memory_pairs = memory.keys
-                    state.memory_auxiliary = memory.zeta
+                if has_memory and (samplers or remaining == 0):
+                    self._store_memory(state, pair_state)
                 if stop_at_thermo and n_records and record_steps[n_records - 1] == state.step:
                     kT_conf = self._bonded_kT_configurational(state)
                     records[-1] = records[-1]._replace(kT_configurational=kT_conf)

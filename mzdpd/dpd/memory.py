@@ -22,7 +22,9 @@ Consecutive steps compose to the symmetric (Strang) splitting
 OU(Δt/2) C(Δt/2) VV(Δt) C(Δt/2) OU(Δt/2): two OU half steps in a row are one OU step of Δt in
 law. The OU sub-step of pair p commutes with the coupling of every other pair, so it is fused
 into the reverse sweep. :class:`~mzdpd.dpd.engine.DPDEngine` runs a model with memory modes
-this way, with its own pair traversal for the pair list (see its module doc).
+the same way inside its compiled loop, its pair list and coupling sweeps from its one pair
+traversal (in traversal order rather than key order; see its module doc); it uses this class
+for the tables, the noise keys and the OU coefficients.
 
 Pairs entering the list draw ζ fresh from N(0, k_BT). Under exp(−β(H + Σ|ζ|²/2)) each ζ_p is
 N(0, k_BT) and independent of everything else, whatever r, so a fresh draw is a Gibbs step on
@@ -280,11 +282,26 @@ class PairMemory:
         self._first, self._second = np.divmod(keys, self.n_particles)
 
     # ---- noise keys: one stream for the OU sub-steps, one for fresh draws ------------------
+    @property
+    def stream(self) -> np.uint64:
+        """The memory's noise stream: the OU noise of step s is keyed by
+        step_key(stream, 2s), the fresh draws of step s by step_key(stream, 2s + 1)."""
+        return self._stream
+
     def _relax_key(self, step: int) -> np.uint64:
         return np.uint64(step_key(self._stream, np.int64(2 * step)))
 
-    def _fresh_key(self, step: int) -> np.uint64:
+    def fresh_key(self, step: int) -> np.uint64:
+        """The noise key of the fresh draws of step ``step``."""
         return np.uint64(step_key(self._stream, np.int64(2 * step + 1)))
+
+    def root_amplitudes(self) -> tuple[np.ndarray, np.ndarray, bool]:
+        """(b∥, b⊥, has b⊥) as the kernels take them: the slot couplings (n_type_pairs, S,
+        n + 1), √(amu) ps⁻¹, b⊥ zero (and unused) without transverse memory."""
+        par = np.ascontiguousarray(self._root_par, dtype=np.float64)
+        if self._root_perp is None:
+            return par, np.zeros_like(par), False
+        return par, np.ascontiguousarray(self._root_perp, dtype=np.float64), True
 
     def ou_step(self, duration: float) -> tuple[np.ndarray, np.ndarray]:
         """The exact OU step over ``duration`` per slot, ``ou`` (S, 4) = (M_kk, M_kq, L_kk,
@@ -334,7 +351,7 @@ class PairMemory:
         if np.any(first >= second):
             raise PairMemoryError("pair keys must be i*N + j with i < j (each pair once)")
         zeta, kept = carry_over(
-            self.keys, self.zeta, keys, self.n_particles, self._fresh_key(step), self.kT
+            self.keys, self.zeta, keys, self.n_particles, self.fresh_key(step), self.kT
         )
         if kept < 0:
             raise PairMemoryError("pair keys must be strictly increasing (sorted, no duplicates)")
@@ -362,6 +379,7 @@ class PairMemory:
         default ``duration``; noise keyed by that step): before its coupling in a forward
         sweep, after it in a reverse one."""
         ou, partner = self.ou_step(duration if relax_duration is None else relax_duration)
+        root_par, root_perp, has_perp = self.root_amplitudes()
         memory_sweep(
             positions,
             velocities,
@@ -374,13 +392,15 @@ class PairMemory:
             self.tables.pair_table_index,
             self._cutoff2,
             self._inv_dr,
-            self._root_par,
-            self._root_perp,
+            root_par,
+            root_perp,
+            has_perp,
             float(duration),
             bool(reverse),
             ou,
             partner,
-            None if relax_step is None else self._relax_key(relax_step),
+            relax_step is not None,
+            np.uint64(0) if relax_step is None else self._relax_key(relax_step),
         )
 
     def relax(self, duration: float, step: int) -> None:
@@ -412,6 +432,7 @@ class PairMemory:
     # ---- diagnostics -----------------------------------------------------------------------
     def pair_forces(self, positions: np.ndarray, types: np.ndarray, box: np.ndarray) -> np.ndarray:
         """F_ij = Σ_k B_k ζ_k on i of each listed pair (kJ mol⁻¹ nm⁻¹), (P, 3)."""
+        root_par, root_perp, has_perp = self.root_amplitudes()
         return memory_pair_forces(
             positions,
             types,
@@ -422,8 +443,9 @@ class PairMemory:
             self.tables.pair_table_index,
             self._cutoff2,
             self._inv_dr,
-            self._root_par,
-            self._root_perp,
+            root_par,
+            root_perp,
+            has_perp,
         )
 
     def second_moments(self) -> np.ndarray:

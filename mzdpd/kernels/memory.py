@@ -50,85 +50,16 @@ import types
 import numba as nb
 import numpy as np
 
-from .cells import assign_cells, cell_neighbor_table
-from .rng import mix64, pair_key
-from .traversal import PAIR_COUNT, PAIR_KEYS, sweep_layers
-
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_S32 = np.uint64(32)
-_LOW32 = np.uint64(0xFFFFFFFF)
-_TWO_M31 = 1.0 / 2147483648.0  # 2**-31: a 32-bit word onto [0, 2)
-
-
-@nb.njit(cache=True, inline="always")
-def normal_pair(key: np.uint64, draw: np.int64) -> tuple[float, float]:
-    """Two independent standard normal deviates: Marsaglia's polar method on the two 32-bit
-    halves of one hash per attempt (accepted with probability π/4; the attempt counter keeps the
-    result a pure function of ``key`` and ``draw``). Tails reach about 9σ."""
-    attempt = np.uint64(0)
-    while True:
-        h = mix64(key + (np.uint64(draw) * np.uint64(64) + attempt) * _GOLDEN)
-        u = np.float64(h >> _S32) * _TWO_M31 - 1.0
-        v = np.float64(h & _LOW32) * _TWO_M31 - 1.0
-        s = u * u + v * v
-        if 0.0 < s < 1.0:
-            factor = math.sqrt(-2.0 * math.log(s) / s)
-            return u * factor, v * factor
-        attempt += np.uint64(1)
-
-
-@nb.njit(cache=True, inline="always")
-def fill_normals(noise_key: np.uint64, i: np.int64, j: np.int64, out: np.ndarray) -> None:
-    """``out[:]`` ← standard normals of pair {i, j} under ``noise_key`` (out[3k + α] is mode k,
-    component α); the same numbers whatever order the pairs are visited in."""
-    key = pair_key(noise_key, i, j)
-    n = out.shape[0]
-    for g in range(0, n, 2):
-        z0, z1 = normal_pair(key, g // 2)
-        out[g] = z0
-        if g + 1 < n:
-            out[g + 1] = z1
-
-
-@nb.njit(cache=True, inline="always")
-def cos_sin(angle: float) -> tuple[float, float]:
-    """(cos θ, sin θ) from one tangent, t = tan(θ/2): cos θ = (1 − t²)/(1 + t²),
-    sin θ = 2t/(1 + t²); cos² + sin² = 1 to round-off, also where t overflows to ±inf."""
-    t = math.tan(0.5 * angle)
-    if not abs(t) < 1e150:
-        return -1.0, 0.0
-    inv = 1.0 / (1.0 + t * t)
-    return (1.0 - t * t) * inv, 2.0 * t * inv
-
-
-@nb.njit(cache=True, inline="always", error_model="numpy")
-def mode_lookup(table: np.ndarray, t: int, k: int, s: float) -> float:
-    """Linear interpolation of ``table[t, k, :]`` at grid coordinate ``s = r/Δr``."""
-    b = int(s)
-    frac = s - b
-    return table[t, k, b] + (table[t, k, b + 1] - table[t, k, b]) * frac
-
-
-@nb.njit(cache=True, inline="always")
-def ou_update(
-    zeta: np.ndarray, p: int, ou: np.ndarray, partner: np.ndarray, normals: np.ndarray
-) -> None:
-    """The exact OU step of every slot of pair row ``p``: ζ_k ← ou[k, 0] ζ_k + ou[k, 2] ξ_k for
-    an exponential slot (partner[k] = k); for a block (k, q = partner[k]), k < q,
-    ζ_k ← M_kk ζ_k + M_kq ζ_q + L_kk ξ_k + L_kq ξ_q and likewise ζ_q, from the old values."""
-    for k in range(zeta.shape[1]):
-        q = partner[k]
-        if q == k:
-            for a in range(3):
-                zeta[p, k, a] = ou[k, 0] * zeta[p, k, a] + ou[k, 2] * normals[3 * k + a]
-        elif q > k:
-            for a in range(3):
-                z0 = zeta[p, k, a]
-                z1 = zeta[p, q, a]
-                x0 = normals[3 * k + a]
-                x1 = normals[3 * q + a]
-                zeta[p, k, a] = ou[k, 0] * z0 + ou[k, 1] * z1 + ou[k, 2] * x0 + ou[k, 3] * x1
-                zeta[p, q, a] = ou[q, 1] * z0 + ou[q, 0] * z1 + ou[q, 3] * x0 + ou[q, 2] * x1
+from .cells import assign_cells, cell_grid, gather_wrapped, layered_cell_runs
+from .memory_pair import (
+    couple_pair,
+    draw_equilibrium,
+    fill_normals,
+    idle_memory,
+    mode_lookup,
+    ou_update,
+)
+from .traversal import MEMORY, PAIR_COUNT, PAIR_KEYS, sweep_layers
 
 
 @nb.njit(cache=True, parallel=True)
@@ -166,23 +97,28 @@ def memory_sweep(
     cutoff2: np.ndarray,
     inv_dr: np.ndarray,
     root_amplitude_parallel: np.ndarray,
-    root_amplitude_perpendicular,
+    root_amplitude_perpendicular: np.ndarray,
+    has_perpendicular: bool,
     h: float,
     reverse: bool,
     ou: np.ndarray,
     partner: np.ndarray,
-    noise_key,
+    relax: bool,
+    noise_key: np.uint64,
 ) -> None:
-    """Exact coupling flow of each pair over ``h`` (ps), pair after pair, in place on
-    ``velocities`` (nm/ps, original order) and ``zeta`` (one row per pair), serially in pair order,
-    or in reverse pair order with ``reverse`` (the mirror image of the forward sweep).
+    """Exact coupling flow (:func:`~mzdpd.kernels.memory_pair.couple_pair`) of each listed
+    pair over ``h`` (ps), pair after pair, in place on ``velocities`` (nm/ps, original order)
+    and ``zeta`` (one row per pair), serially in pair order, or in reverse pair order with
+    ``reverse`` (the mirror image of the forward sweep). The engine sweeps its pairs in the
+    order of its pair traversal instead (kind ``MEMORY``); this sweep over a given pair list
+    serves :class:`~mzdpd.dpd.memory.PairMemory`.
 
-    With a ``noise_key`` each pair's ζ also gets the OU update of :func:`relax_auxiliary`
-    (``ou``, ``partner`` for its sub-step): before its coupling in a forward sweep, after it
-    in a reverse one. The OU update of pair p touches only ζ_p, so it commutes with the coupling
-    of every other pair: fused or in a separate pass, the result is the same.
-    ``root_amplitude_perpendicular`` ``None`` compiles the transverse coupling out. Positions may
-    be unwrapped; r_ij is the minimum image.
+    With ``relax`` each pair's ζ also gets the OU update of :func:`relax_auxiliary`
+    (``ou``, ``partner`` for its sub-step, noise under ``noise_key``): before its coupling in
+    a forward sweep, after it in a reverse one. The OU update of pair p touches only ζ_p, so it
+    commutes with the coupling of every other pair: fused or in a separate pass, the result is
+    the same. ``has_perpendicular`` False leaves the transverse coupling out. Positions may be
+    unwrapped; r_ij is the minimum image.
     """
     n_pairs = first.shape[0]
     n_modes = zeta.shape[1]
@@ -191,16 +127,21 @@ def memory_sweep(
     bx, by, bz = box[0], box[1], box[2]
     ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
     normals = np.empty(3 * n_modes)
-    w_par = np.empty(n_modes)
-    w_perp = np.empty(n_modes)
+    memory = (
+        zeta,
+        root_amplitude_parallel,
+        root_amplitude_perpendicular,
+        has_perpendicular,
+        inv_dr,
+        h,
+    )
     for q in range(n_pairs):
         p = n_pairs - 1 - q if reverse else q
         i = first[p]
         j = second[p]
-        if noise_key is not None:
-            if not reverse:
-                fill_normals(noise_key, i, j, normals)
-                ou_update(zeta, p, ou, partner, normals)
+        if relax and not reverse:
+            fill_normals(noise_key, i, j, normals)
+            ou_update(zeta, p, ou, partner, normals)
         dx = positions[i, 0] - positions[j, 0]
         dy = positions[i, 1] - positions[j, 1]
         dz = positions[i, 2] - positions[j, 2]
@@ -210,94 +151,10 @@ def memory_sweep(
         r2 = dx * dx + dy * dy + dz * dz
         t = pair_table_index[types[i], types[j]]
         if r2 < cutoff2[t] and r2 > 0.0:
-            r = math.sqrt(r2)
-            ex = dx / r
-            ey = dy / r
-            ez = dz / r
-            sg = r * inv_dr[t]
-            mi = masses[i]
-            mj = masses[j]
-            mu = mi * mj / (mi + mj)
-            root_mu = math.sqrt(mu)
-            ux = velocities[i, 0] - velocities[j, 0]
-            uy = velocities[i, 1] - velocities[j, 1]
-            uz = velocities[i, 2] - velocities[j, 2]
-            u_par = ex * ux + ey * uy + ez * uz
-            # along e: rotate (x, s) by Ω∥h
-            omega2 = 0.0
-            s_par = 0.0
-            for k in range(n_modes):
-                w = mode_lookup(root_amplitude_parallel, t, k, sg) / root_mu
-                w_par[k] = w
-                omega2 += w * w
-                s_par += w * (ex * zeta[p, k, 0] + ey * zeta[p, k, 1] + ez * zeta[p, k, 2])
-            du_x = 0.0
-            du_y = 0.0
-            du_z = 0.0
-            if omega2 > 0.0:
-                omega = math.sqrt(omega2)
-                s_par /= omega
-                x_par = root_mu * u_par
-                cs, sn = cos_sin(omega * h)
-                x_new = x_par * cs + s_par * sn
-                ds = (s_par * cs - x_par * sn) - s_par
-                for k in range(n_modes):
-                    g = ds * w_par[k] / omega
-                    zeta[p, k, 0] += g * ex
-                    zeta[p, k, 1] += g * ey
-                    zeta[p, k, 2] += g * ez
-                du_par = (x_new - x_par) / root_mu
-                du_x = du_par * ex
-                du_y = du_par * ey
-                du_z = du_par * ez
-            if root_amplitude_perpendicular is not None:
-                # across e: the same rotation, by Ω⊥h, of vectors orthogonal to e
-                omega2 = 0.0
-                sx = 0.0
-                sy = 0.0
-                sz = 0.0
-                for k in range(n_modes):
-                    w = mode_lookup(root_amplitude_perpendicular, t, k, sg) / root_mu
-                    w_perp[k] = w
-                    omega2 += w * w
-                    c_par = ex * zeta[p, k, 0] + ey * zeta[p, k, 1] + ez * zeta[p, k, 2]
-                    sx += w * (zeta[p, k, 0] - c_par * ex)
-                    sy += w * (zeta[p, k, 1] - c_par * ey)
-                    sz += w * (zeta[p, k, 2] - c_par * ez)
-                if omega2 > 0.0:
-                    omega = math.sqrt(omega2)
-                    sx /= omega
-                    sy /= omega
-                    sz /= omega
-                    xx = root_mu * (ux - u_par * ex)
-                    xy = root_mu * (uy - u_par * ey)
-                    xz = root_mu * (uz - u_par * ez)
-                    cs, sn = cos_sin(omega * h)
-                    dsx = (sx * cs - xx * sn) - sx
-                    dsy = (sy * cs - xy * sn) - sy
-                    dsz = (sz * cs - xz * sn) - sz
-                    for k in range(n_modes):
-                        g = w_perp[k] / omega
-                        zeta[p, k, 0] += g * dsx
-                        zeta[p, k, 1] += g * dsy
-                        zeta[p, k, 2] += g * dsz
-                    du_x += (xx * cs + sx * sn - xx) / root_mu
-                    du_y += (xy * cs + sy * sn - xy) / root_mu
-                    du_z += (xz * cs + sz * sn - xz) / root_mu
-            # the impulse μΔu on i, −μΔu on j: momentum is exact pair by pair
-            jx = mu * du_x
-            jy = mu * du_y
-            jz = mu * du_z
-            velocities[i, 0] += jx / mi
-            velocities[i, 1] += jy / mi
-            velocities[i, 2] += jz / mi
-            velocities[j, 0] -= jx / mj
-            velocities[j, 1] -= jy / mj
-            velocities[j, 2] -= jz / mj
-        if noise_key is not None:
-            if reverse:
-                fill_normals(noise_key, i, j, normals)
-                ou_update(zeta, p, ou, partner, normals)
+            couple_pair(p, i, j, dx, dy, dz, r2, t, velocities, masses, memory)
+        if relax and reverse:
+            fill_normals(noise_key, i, j, normals)
+            ou_update(zeta, p, ou, partner, normals)
 
 
 @nb.njit(cache=True)
@@ -322,7 +179,6 @@ def carry_over(
         if old_keys[a] <= old_keys[a - 1]:
             return np.empty((0, n_modes, 3)), -1
     zeta = np.empty((n_new, n_modes, 3))
-    normals = np.empty(3 * n_modes)
     root_kT = math.sqrt(kT)
     a = 0
     n_old = old_keys.shape[0]
@@ -339,102 +195,8 @@ def carry_over(
             kept += 1
         else:
             i = key // n_particles
-            fill_normals(noise_key, i, key - i * n_particles, normals)
-            for k in range(n_modes):
-                for c in range(3):
-                    zeta[b, k, c] = root_kT * normals[3 * k + c]
+            draw_equilibrium(zeta, b, noise_key, i, key - i * n_particles, root_kT)
     return zeta, kept
-
-
-@nb.njit(cache=True)
-def neighbor_cells(n_cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The 27 cells around each cell (itself included), periodic: the table of
-    :func:`~mzdpd.kernels.cells.cell_neighbor_table`, built directly when every dimension has
-    three or more cells (then the 27 are distinct and need no duplicate search)."""
-    nx, ny, nz = n_cells[0], n_cells[1], n_cells[2]
-    if nx < 3 or ny < 3 or nz < 3:
-        return cell_neighbor_table(n_cells, 1)
-    n_total = nx * ny * nz
-    neighbors = np.empty((n_total, 27), dtype=np.int64)
-    n_neighbors = np.full(n_total, 27, dtype=np.int64)
-    for cx in range(nx):
-        for cy in range(ny):
-            for cz in range(nz):
-                c = (cx * ny + cy) * nz + cz
-                k = 0
-                for dx in range(-1, 2):
-                    for dy in range(-1, 2):
-                        for dz in range(-1, 2):
-                            ox = (cx + dx) % nx
-                            oy = (cy + dy) % ny
-                            oz = (cz + dz) % nz
-                            neighbors[c, k] = (ox * ny + oy) * nz + oz
-                            k += 1
-    return neighbors, n_neighbors
-
-
-@nb.njit(cache=True, parallel=True)
-def sorted_pair_keys(positions: np.ndarray, box: np.ndarray, cutoff: float) -> np.ndarray:
-    """Keys i·N + j (i < j) of every pair closer than ``cutoff`` (nm, minimum image, below half
-    the smallest box edge), strictly increasing. Cell lists; two passes (count, then fill each
-    particle's own segment and sort it), parallel over particles and the same for any number of
-    threads."""
-    n = positions.shape[0]
-    n_cells = np.maximum(1, np.floor(box / cutoff)).astype(np.int64)
-    cell_of, cell_start, members = assign_cells(positions, box, n_cells)
-    neighbors, n_neighbors = neighbor_cells(n_cells)
-    bx, by, bz = box[0], box[1], box[2]
-    ibx, iby, ibz = 1.0 / bx, 1.0 / by, 1.0 / bz
-    cut2 = cutoff * cutoff
-    counts = np.zeros(n + 1, dtype=np.int64)
-    for i in nb.prange(n):
-        c = cell_of[i]
-        m = 0
-        for q in range(n_neighbors[c]):
-            other = neighbors[c, q]
-            for s in range(cell_start[other], cell_start[other + 1]):
-                j = members[s]
-                if j <= i:
-                    continue
-                dx = positions[i, 0] - positions[j, 0]
-                dy = positions[i, 1] - positions[j, 1]
-                dz = positions[i, 2] - positions[j, 2]
-                dx -= bx * np.rint(dx * ibx)
-                dy -= by * np.rint(dy * iby)
-                dz -= bz * np.rint(dz * ibz)
-                if dx * dx + dy * dy + dz * dz < cut2:
-                    m += 1
-        counts[i + 1] = m
-    for i in range(n):
-        counts[i + 1] += counts[i]
-    keys = np.empty(counts[n], dtype=np.int64)
-    for i in nb.prange(n):
-        c = cell_of[i]
-        w = counts[i]
-        for q in range(n_neighbors[c]):
-            other = neighbors[c, q]
-            for s in range(cell_start[other], cell_start[other + 1]):
-                j = members[s]
-                if j <= i:
-                    continue
-                dx = positions[i, 0] - positions[j, 0]
-                dy = positions[i, 1] - positions[j, 1]
-                dz = positions[i, 2] - positions[j, 2]
-                dx -= bx * np.rint(dx * ibx)
-                dy -= by * np.rint(dy * iby)
-                dz -= bz * np.rint(dz * ibz)
-                if dx * dx + dy * dy + dz * dz < cut2:
-                    keys[w] = i * n + j
-                    w += 1
-        # insertion sort of this particle's few keys: the whole list is then sorted
-        for a in range(counts[i] + 1, counts[i + 1]):
-            v = keys[a]
-            b = a - 1
-            while b >= counts[i] and keys[b] > v:
-                keys[b + 1] = keys[b]
-                b -= 1
-            keys[b + 1] = v
-    return keys
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -449,7 +211,8 @@ def memory_pair_forces(
     cutoff2: np.ndarray,
     inv_dr: np.ndarray,
     root_amplitude_parallel: np.ndarray,
-    root_amplitude_perpendicular,
+    root_amplitude_perpendicular: np.ndarray,
+    has_perpendicular: bool,
 ) -> np.ndarray:
     """The memory force on i of each pair, F_ij = Σ_k B_k(r) ζ_k over the slots k
     (kJ mol⁻¹ nm⁻¹), (P, 3);
@@ -483,7 +246,7 @@ def memory_pair_forces(
         for k in range(n_modes):
             c_par = ex * zeta[p, k, 0] + ey * zeta[p, k, 1] + ez * zeta[p, k, 2]
             b_par = mode_lookup(root_amplitude_parallel, t, k, sg)
-            if root_amplitude_perpendicular is None:
+            if not has_perpendicular:
                 fx += b_par * c_par * ex
                 fy += b_par * c_par * ey
                 fz += b_par * c_par * ez
@@ -513,7 +276,18 @@ def auxiliary_second_moments(zeta: np.ndarray) -> np.ndarray:
     return out / (3.0 * n_pairs)
 
 
-def _traversal_pair_keys(
+# ---- the engine's memory sub-steps over its one pair traversal ------------------------------
+#
+# The engine keeps its pair list in the order of its pair traversal over the current cell sort
+# (the rows of kind PAIR_KEYS: slot p's pairs at offsets[p], …), so that the coupling, an
+# evaluator of that traversal (kind MEMORY), finds the ζ of the m-th pair slot p owns at row
+# offsets[p] + m without a search. ``start``/``count`` (N,), by original index, say where the
+# rows of the pairs each particle owned lie, for the carry-over to the next list.
+
+_NO_FRICTION = (np.zeros((1, 1)),) * 7
+
+
+def _memory_pair_rows(
     n_layers: int,
     cells_per_layer: int,
     parallel_layers: bool,
@@ -525,26 +299,38 @@ def _traversal_pair_keys(
     box: np.ndarray,
     geometry: tuple,
     pair_tables: tuple,
-    friction_tables: tuple,
-    friction_flags: tuple,
-    parameters: tuple,
-) -> np.ndarray:
-    """The strictly increasing keys i·N + j (i < j, original indices) of every pair within its
-    cutoff, from the engine's own pair traversal (:func:`~mzdpd.kernels.traversal.sweep_layers`
-    with ``PAIR_COUNT``, then ``PAIR_KEYS``) over the cell-sorted state: arrays in cell order,
-    ``ids[p]`` the original index of slot p; the arguments are those of the engine's force pass.
+    old_keys: np.ndarray,
+    old_zeta: np.ndarray,
+    old_start: np.ndarray,
+    old_count: np.ndarray,
+    fresh_key: np.uint64,
+    kT: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The pair list of the cell-sorted state (arrays in cell order, ``ids[p]`` the original
+    index of slot p; ``geometry`` and ``pair_tables`` those of the engine's force pass) with
+    its auxiliary variables carried over from the old list.
 
-    The keys come out grouped by the slot that owns the pair; a counting sort by i (serial,
-    O(P)) and an insertion sort of each i's few keys (parallel over i) put them in key order,
-    the same bits for any number of threads. Compiled twice, like the engine's step loop:
-    :func:`traversal_pair_keys` (threads) and :func:`traversal_pair_keys_serial`.
+    Two passes of the one traversal (``PAIR_COUNT``, then ``PAIR_KEYS`` at the prefix sums)
+    give the keys i·N + j (i < j) in traversal order. A pair of the old list (``old_keys``,
+    ``old_zeta``, its rows by owner ``old_start``/``old_count``) keeps its ζ, found among the
+    rows of i or of j; a new pair draws ζ from N(0, k_BT) under ``fresh_key`` (keyed by i, j).
+    Each slot writes only its own rows, so the result is the same for any number of threads,
+    and it depends on the old list only through the map key → ζ (not on its order).
+
+    Returns (keys (P,), ζ (P, S, 3), start (N,), count (N,) by original index, offsets (N,)
+    by slot). Compiled twice: :func:`memory_pair_rows` (threads) and
+    :func:`memory_pair_rows_serial`.
     """
     n = positions.shape[0]
+    n_slots = old_zeta.shape[1]
     counts = np.zeros(n, dtype=np.int64)
-    rows = np.zeros((1, 1), dtype=np.int64)
     none3 = np.zeros((1, 3))
     none1 = np.zeros(1)
     none6 = np.zeros((1, 6))
+    no_rows = np.zeros((1, 1), dtype=np.int64)
+    parameters = (np.uint64(0), 0.0, 0.0, 1.0)
+    friction_flags = (False, False, False)
+    idle = idle_memory()
     sweep_layers(
         PAIR_COUNT,
         n_layers,
@@ -558,11 +344,12 @@ def _traversal_pair_keys(
         box,
         geometry,
         pair_tables,
-        friction_tables,
+        _NO_FRICTION,
         friction_flags,
         parameters,
         False,
-        (none3, none1, none6, counts, rows),
+        (none3, none1, none6, counts, no_rows),
+        idle,
     )
     offsets = np.empty(n, dtype=np.int64)
     total = 0
@@ -583,45 +370,138 @@ def _traversal_pair_keys(
         box,
         geometry,
         pair_tables,
-        friction_tables,
+        _NO_FRICTION,
         friction_flags,
         parameters,
         False,
         (none3, none1, none6, offsets, owned),
+        idle,
     )
-    # counting sort by the first index i = key // N
-    start = np.zeros(n + 1, dtype=np.int64)
-    for a in range(total):
-        start[owned[a, 0] // n + 1] += 1
-    for i in range(n):
-        start[i + 1] += start[i]
-    fill = start[:n].copy()
-    keys = np.empty(total, dtype=np.int64)
-    for a in range(total):
-        key = owned[a, 0]
-        i = key // n
-        keys[fill[i]] = key
-        fill[i] += 1
-    for i in nb.prange(n):
-        for a in range(start[i] + 1, start[i + 1]):
-            v = keys[a]
-            b = a - 1
-            while b >= start[i] and keys[b] > v:
-                keys[b + 1] = keys[b]
-                b -= 1
-            keys[b + 1] = v
-    return keys
+    keys = owned.reshape(total)
+    start = np.empty(n, dtype=np.int64)
+    count = np.empty(n, dtype=np.int64)
+    zeta = np.empty((total, n_slots, 3))
+    root_kT = math.sqrt(kT)
+    for p in nb.prange(n):
+        start[ids[p]] = offsets[p]
+        count[ids[p]] = counts[p]
+        for row in range(offsets[p], offsets[p] + counts[p]):
+            key = keys[row]
+            i = key // n
+            j = key - i * n
+            found = -1
+            for old in range(old_start[i], old_start[i] + old_count[i]):
+                if old_keys[old] == key:
+                    found = old
+                    break
+            if found < 0:
+                for old in range(old_start[j], old_start[j] + old_count[j]):
+                    if old_keys[old] == key:
+                        found = old
+                        break
+            if found >= 0:
+                for k in range(n_slots):
+                    for c in range(3):
+                        zeta[row, k, c] = old_zeta[found, k, c]
+            else:
+                draw_equilibrium(zeta, row, fresh_key, i, j, root_kT)
+    return keys, zeta, start, count, offsets
 
 
-def _compiled(name: str, parallel: bool):
-    """``_traversal_pair_keys`` compiled under its own name (each variant has its own cache)."""
-    source = _traversal_pair_keys
-    code = source.__code__.replace(co_name=name, co_qualname=name)
-    function = types.FunctionType(code, source.__globals__, name, source.__defaults__)
-    function.__qualname__ = name
-    function.__doc__ = source.__doc__
-    return nb.njit(cache=True, parallel=parallel, error_model="numpy")(function)
+def _memory_couple(
+    n_layers: int,
+    cells_per_layer: int,
+    parallel_layers: bool,
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    types: np.ndarray,
+    ids: np.ndarray,
+    masses: np.ndarray,
+    box: np.ndarray,
+    geometry: tuple,
+    pair_tables: tuple,
+    offsets: np.ndarray,
+    memory: tuple,
+) -> None:
+    """The coupling flow of every pair of the list (rows at ``offsets``, by slot, of the
+    current cell sort), then each pair's OU step if ``memory`` asks for it: the traversal's
+    ``MEMORY`` kind, in place on ``velocities`` (cell order) and ζ. Race-free phases of
+    layers, so the same bits for any number of threads. Compiled twice:
+    :func:`memory_couple` (threads) and :func:`memory_couple_serial`."""
+    sweep_layers(
+        MEMORY,
+        n_layers,
+        cells_per_layer,
+        parallel_layers,
+        positions,
+        velocities,
+        types,
+        ids,
+        masses,
+        box,
+        geometry,
+        pair_tables,
+        _NO_FRICTION,
+        (False, False, False),
+        (np.uint64(0), 0.0, 0.0, 1.0),
+        False,
+        (np.zeros((1, 3)), np.zeros(1), np.zeros((1, 6)), offsets, np.zeros((1, 1), np.int64)),
+        memory,
+    )
 
 
-traversal_pair_keys = _compiled("traversal_pair_keys", True)
-traversal_pair_keys_serial = _compiled("traversal_pair_keys_serial", False)
+def _compiled(function, name: str, parallel: bool):
+    """``function`` compiled under its own name (each variant has its own cache)."""
+    code = function.__code__.replace(co_name=name, co_qualname=name)
+    renamed = types.FunctionType(code, function.__globals__, name, function.__defaults__)
+    renamed.__qualname__ = name
+    renamed.__doc__ = function.__doc__
+    return nb.njit(cache=True, parallel=parallel, error_model="numpy")(renamed)
+
+
+memory_pair_rows = _compiled(_memory_pair_rows, "memory_pair_rows", True)
+memory_pair_rows_serial = _compiled(_memory_pair_rows, "memory_pair_rows_serial", False)
+memory_couple = _compiled(_memory_couple, "memory_couple", True)
+memory_couple_serial = _compiled(_memory_couple, "memory_couple_serial", False)
+
+
+def sorted_pair_keys(positions: np.ndarray, box: np.ndarray, cutoff: float) -> np.ndarray:
+    """Keys i·N + j (i < j) of every pair closer than ``cutoff`` (nm, minimum image, below half
+    the smallest box edge, r > 0), strictly increasing: the pair list of
+    :func:`memory_pair_rows_serial` (the one pair traversal over cells of edge ≥ ``cutoff``),
+    sorted. For a pair list from Python (:class:`~mzdpd.dpd.memory.PairMemory` drivers)."""
+    positions = np.ascontiguousarray(positions, dtype=np.float64)
+    box = np.ascontiguousarray(box, dtype=np.float64)
+    n = positions.shape[0]
+    n_cells = cell_grid(box, cutoff)
+    runs, n_runs, shifts, unique_images, parallel_layers = layered_cell_runs(n_cells)
+    _, cell_start, members = assign_cells(positions, box, n_cells)
+    sorted_pos = np.empty((n, 3))
+    gather_wrapped(positions, members, box, sorted_pos)
+    no_state = np.zeros(n, dtype=np.int64)
+    keys = memory_pair_rows_serial(
+        n_cells[0],
+        n_cells[1] * n_cells[2],
+        bool(parallel_layers),
+        sorted_pos,
+        np.zeros((n, 3)),
+        np.zeros(n, dtype=np.int64),
+        members,
+        np.ones(n),
+        box,
+        (cell_start, runs, n_runs, shifts, bool(unique_images)),
+        (
+            np.zeros((1, 1), dtype=np.int64),
+            np.array([float(cutoff) ** 2]),
+            np.ones(1),
+            np.zeros((1, 2)),
+            np.zeros((1, 2)),
+        ),
+        np.zeros(0, dtype=np.int64),
+        np.zeros((0, 0, 3)),
+        no_state,
+        no_state,
+        np.uint64(0),
+        0.0,
+    )[0]
+    return np.sort(keys)

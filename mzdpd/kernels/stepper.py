@@ -43,6 +43,8 @@ import numpy as np
 from .bonds import bond_forces
 from .cells import assign_cells, cell_index, wrapped
 from .correlators import multiple_tau_push_parallel, multiple_tau_push_serial
+from .memory import memory_couple, memory_couple_serial, memory_pair_rows, memory_pair_rows_serial
+from .memory_pair import idle_memory
 from .rdf import _pair_histogram_sorted, _symmetrize
 from .rng import step_key
 from .traversal import CONSERVATIVE, FORCES, SWEEP, sweep_layers
@@ -358,6 +360,9 @@ rdf_histogram_into = rdf_histogram_into_serial
 #: the push kernel of the correlators :func:`_advance` samples into; the threaded build of the
 #: loop calls the threaded one instead (see :func:`_compiled`)
 correlator_push = multiple_tau_push_serial
+#: the memory sub-steps :func:`_advance` calls (the threaded build calls the threaded ones)
+pair_rows = memory_pair_rows_serial
+couple = memory_couple_serial
 
 
 def _advance(
@@ -412,7 +417,8 @@ def _advance(
     sample_interval: int,
     correlators: tuple,
     rdf_sampling: tuple,
-) -> tuple[int, int, float, int, int, float]:
+    memory: tuple,
+) -> tuple:
     """Advance by up to ``n_steps`` steps from step ``first_step`` at ``time`` (ps), in place.
 
     ``integrator_flags`` = (vv friction in the forces, Shardlow sweep, has conservative
@@ -432,8 +438,18 @@ def _advance(
     ``frames[fill[0]]``, ``fill[0]`` counting them; the call returns after the step that fills
     the last frame, for Python to take them.
 
-    Returns (steps done, records written, time, status, bad index, bad value); after a
-    blow-up, the steps done before the step that blew up.
+    ``memory`` = (on, noise stream, k_BT, (b∥, b⊥, has b⊥, 1/Δr), ou, partner, keys, ζ,
+    start, count): the pairwise memory of :mod:`mzdpd.kernels.memory` (docs/design.md §11),
+    if ``on``. Its pair list (keys, ζ, and the rows each original index owns, start/count) is
+    that of the current cell sort in traversal order (:func:`~mzdpd.kernels.memory.
+    memory_pair_rows`). Step s is then C(Δt/2); [the step above]; the pair list of the new
+    cell sort, ζ carried over (fresh pairs drawn from N(0, k_BT) under step_key(stream, 2s + 1));
+    C(Δt/2) fused with each pair's exact OU step over Δt (noise under step_key(stream, 2s)),
+    C the exact coupling flow, the traversal's kind ``MEMORY``, in sweep order. The thermo
+    record of a step is taken before its last C(Δt/2), the samples after it.
+
+    Returns (steps done, records written, time, status, bad index, bad value, (keys, ζ, start,
+    count)); after a blow-up, the steps done before the step that blew up.
     """
     forces_friction, sweep, has_conservative, sweep_mid = integrator_flags
     sweep_first = sweep and not sweep_mid
@@ -458,16 +474,60 @@ def _advance(
     vacf_on, vacf_squared, vacf_state = correlators[1]
     sampling = msd_on or vacf_on
     rdf_on, rdf_interval, rdf_geometry, rdf_frames, rdf_fill = rdf_sampling
+    mem_on, mem_stream, mem_kT, mem_tables, mem_ou, mem_partner = memory[:6]
+    mem_keys, mem_zeta, mem_start, mem_count = memory[6:]
+    root_par, root_perp, has_perp, mem_inv_dr = mem_tables
+    idle = idle_memory()
+    geometry = (cell_start, runs, n_runs, image_shifts, unique_images)
+    half_dt = 0.5 * dt
+    # the arguments of the memory sub-steps' pair traversal (the cell-sorted state)
+    traversal = (
+        n_layers,
+        cells_per_layer,
+        parallel_layers,
+        sorted_pos,
+        sorted_vel,
+        sorted_types,
+        order,
+        sorted_masses,
+        box,
+        geometry,
+        pair_tables,
+    )
+    # the rows of the pairs each slot owns, for the cell sort the pair list was built on
+    mem_offsets = np.empty(n if mem_on else 0, dtype=np.int64)
+    if mem_on:
+        for p in nb.prange(n):
+            mem_offsets[p] = mem_start[order[p]]
     for k in range(n_steps):
         step = first_step + k + 1
         observe = step % thermo_interval == 0
         noise_key = step_key(seed, np.int64(step))
-        if sweep_first:
+        if sweep_first or mem_on:
             for p in nb.prange(n):
                 i = order[p]
                 sorted_vel[p, 0] = velocities[i, 0]
                 sorted_vel[p, 1] = velocities[i, 1]
                 sorted_vel[p, 2] = velocities[i, 2]
+        if mem_on:
+            # C(Δt/2) on the pair list of the last cell sort (the positions have not moved)
+            couple(
+                *traversal,
+                mem_offsets,
+                (
+                    mem_zeta,
+                    root_par,
+                    root_perp,
+                    has_perp,
+                    mem_inv_dr,
+                    half_dt,
+                    False,
+                    np.uint64(0),
+                    mem_ou,
+                    mem_partner,
+                ),
+            )
+        if sweep_first:
             sweep_layers(
                 SWEEP,
                 n_layers,
@@ -486,7 +546,9 @@ def _advance(
                 (noise_key, noise_scale, kT, dt),
                 observe,
                 (sorted_force, energy, sweep_virial, no_offsets, no_rows),
+                idle,
             )
+        if sweep_first or mem_on:
             for p in nb.prange(n):
                 i = order[p]
                 velocities[i, 0] = sorted_vel[p, 0]
@@ -510,7 +572,15 @@ def _advance(
                 step2[i] = h * h * (vx * vx + vy * vy + vz * vz)
             largest = largest_step2(step2)
             if not largest < max_step2:
-                return k, n_records, time, JUMP, -1, largest
+                return (
+                    k,
+                    n_records,
+                    time,
+                    JUMP,
+                    -1,
+                    largest,
+                    (mem_keys, mem_zeta, mem_start, mem_count),
+                )
             if sweep_mid:
                 # the pair sweep at the midpoint of the drift (the 'O' of B A O A B)
                 sort_into_cells(
@@ -550,6 +620,7 @@ def _advance(
                     (noise_key, noise_scale, kT, dt),
                     observe,
                     (sorted_force, energy, sweep_virial, no_offsets, no_rows),
+                    idle,
                 )
                 for p in nb.prange(n):
                     i = order[p]
@@ -565,7 +636,15 @@ def _advance(
                     step2[i] = h * h * (vx * vx + vy * vy + vz * vz)
                 largest = largest_step2(step2)
                 if not largest < max_step2:
-                    return k, n_records, time, JUMP, -1, largest
+                    return (
+                        k,
+                        n_records,
+                        time,
+                        JUMP,
+                        -1,
+                        largest,
+                        (mem_keys, mem_zeta, mem_start, mem_count),
+                    )
             sort_into_cells(
                 positions,
                 types,
@@ -614,6 +693,7 @@ def _advance(
                 (noise_key, noise_scale, kT, dt),
                 observe_forces,
                 (sorted_force, energy, virial, no_offsets, no_rows),
+                idle,
             )
             for p in nb.prange(n):
                 i = order[p]
@@ -635,7 +715,15 @@ def _advance(
                     bond_virial,
                 )
                 if broken >= 0:
-                    return k, n_records, time, BOND_BROKEN, broken, 0.0
+                    return (
+                        k,
+                        n_records,
+                        time,
+                        BOND_BROKEN,
+                        broken,
+                        0.0,
+                        (mem_keys, mem_zeta, mem_start, mem_count),
+                    )
             for i in nb.prange(n):
                 a = half_h * inv_mass[i]
                 velocities[i, 0] += a * force[i, 0]
@@ -667,6 +755,7 @@ def _advance(
                     (noise_key, noise_scale, kT, dt),
                     False,
                     (conservative_force, laplacian, virial, no_offsets, no_rows),
+                    idle,
                 )
             record = records[n_records]
             thermo_velocities = velocities
@@ -698,25 +787,94 @@ def _advance(
                 has_conservative,
             )
             if not (math.isfinite(record[11]) and math.isfinite(record[3])):
-                return k, n_records, time, NON_FINITE, -1, record[11]
+                return (
+                    k,
+                    n_records,
+                    time,
+                    NON_FINITE,
+                    -1,
+                    record[11],
+                    (mem_keys, mem_zeta, mem_start, mem_count),
+                )
             if record[1] > kT_limit:
-                return k, n_records, time, TOO_HOT, -1, record[1]
+                return (
+                    k,
+                    n_records,
+                    time,
+                    TOO_HOT,
+                    -1,
+                    record[1],
+                    (mem_keys, mem_zeta, mem_start, mem_count),
+                )
             record_steps[n_records] = step
             n_records += 1
+        if mem_on:
+            # the pair list of the new cell sort, ζ carried over; then C(Δt/2) with the OU step
+            mem_keys, mem_zeta, mem_start, mem_count, mem_offsets = pair_rows(
+                *traversal,
+                mem_keys,
+                mem_zeta,
+                mem_start,
+                mem_count,
+                step_key(mem_stream, np.int64(2 * step + 1)),
+                mem_kT,
+            )
+            for p in nb.prange(n):
+                i = order[p]
+                sorted_vel[p, 0] = velocities[i, 0]
+                sorted_vel[p, 1] = velocities[i, 1]
+                sorted_vel[p, 2] = velocities[i, 2]
+            couple(
+                *traversal,
+                mem_offsets,
+                (
+                    mem_zeta,
+                    root_par,
+                    root_perp,
+                    has_perp,
+                    mem_inv_dr,
+                    half_dt,
+                    True,
+                    step_key(mem_stream, np.int64(2 * step)),
+                    mem_ou,
+                    mem_partner,
+                ),
+            )
+            for p in nb.prange(n):
+                i = order[p]
+                velocities[i, 0] = sorted_vel[p, 0]
+                velocities[i, 1] = sorted_vel[p, 1]
+                velocities[i, 2] = sorted_vel[p, 2]
         if sampling and step % sample_interval == 0:
             # the correlators' own push kernel (the serial or the threaded one, as this loop)
             if msd_on and not correlator_push(positions, msd_squared, *msd_state):
-                return k, n_records, time, NON_FINITE, -2, math.nan
+                return (
+                    k,
+                    n_records,
+                    time,
+                    NON_FINITE,
+                    -2,
+                    math.nan,
+                    (mem_keys, mem_zeta, mem_start, mem_count),
+                )
             if vacf_on and not correlator_push(velocities, vacf_squared, *vacf_state):
-                return k, n_records, time, NON_FINITE, -2, math.nan
+                return (
+                    k,
+                    n_records,
+                    time,
+                    NON_FINITE,
+                    -2,
+                    math.nan,
+                    (mem_keys, mem_zeta, mem_start, mem_count),
+                )
         frames_full = False
         if rdf_on and step % rdf_interval == 0:
             rdf_histogram_into(rdf_frames[rdf_fill[0]], positions, box, types, rdf_geometry)
             rdf_fill[0] += 1
             frames_full = rdf_fill[0] == rdf_frames.shape[0]
         if (observe and stop_at_thermo) or frames_full:
-            return k + 1, n_records, time, OK, -1, 0.0
-    return n_steps, n_records, time, OK, -1, 0.0
+            return (k + 1, n_records, time, OK, -1, 0.0, (mem_keys, mem_zeta, mem_start, mem_count))
+    return (n_steps, n_records, time, OK, -1, 0.0, (mem_keys, mem_zeta, mem_start, mem_count))
 
 
 def _compiled(name: str, parallel: bool):
@@ -726,6 +884,8 @@ def _compiled(name: str, parallel: bool):
     namespace = dict(
         _advance.__globals__,
         correlator_push=multiple_tau_push_parallel if parallel else multiple_tau_push_serial,
+        pair_rows=memory_pair_rows if parallel else memory_pair_rows_serial,
+        couple=memory_couple if parallel else memory_couple_serial,
         rdf_histogram_into=rdf_histogram_into_parallel if parallel else rdf_histogram_into_serial,
     )
     function = _renamed(_advance, name, namespace)

@@ -20,6 +20,10 @@ cutoff test, and the type-pair row t. Each pair within its cutoff is handed to t
   each (force, distance, original indices) at the slot's offset.
 * ``PAIR_KEYS``: after ``PAIR_COUNT``, the key i·N + j (original indices, i < j) of each pair
   at the slot's offset: the pair list of the pairwise memory (:mod:`mzdpd.kernels.memory`).
+* ``MEMORY``: the exact coupling flow of the pair's relative velocity and auxiliary variables
+  (:func:`~mzdpd.kernels.memory_pair.couple_pair`) on the rows of the ``PAIR_KEYS`` list
+  built on the same cell sort (row ``offsets[p] + m`` for the m-th pair p owns), then, if the
+  ``memory`` tuple asks for it, the exact OU step of the pair's ζ; in place, in sweep order.
 
 ``kind`` is a constant at every call site and the traversal is inlined there, so the compiler
 folds the dispatch away: each kernel is the loop with its evaluator and nothing else. To add a
@@ -41,6 +45,7 @@ import numpy as np
 
 from .cells import layer_of_task, layer_phases
 from .integrate import shardlow_pair_update
+from .memory_pair import couple_pair, fill_normals, idle_memory, ou_update
 from .pair_forces import conservative_observables, pair_force, table_energy
 
 FORCES = 0
@@ -49,6 +54,7 @@ CONSERVATIVE = 2
 PAIR_COUNT = 3
 PAIR_ROWS = 4
 PAIR_KEYS = 5
+MEMORY = 6
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
@@ -69,6 +75,7 @@ def traverse_layer(
     parameters: tuple,
     observe: bool,
     outputs: tuple,
+    memory: tuple,
 ) -> None:
     """Visit every pair that the slots of ``layer`` own and apply the evaluator ``kind``.
 
@@ -86,7 +93,9 @@ def traverse_layer(
     the number of pairs p owns; PAIR_ROWS: rows ``offsets[p]``… of ``pair_ids`` (original
     indices), ``out3`` (force on the first from the second) and ``out1`` (distance);
     PAIR_KEYS: ``pair_ids[offsets[p] + m, 0]`` the key min·N + max of the original indices of
-    the m-th pair p owns (N = len(positions)).
+    the m-th pair p owns (N = len(positions)); MEMORY: ``velocities`` and ζ (``memory``, see
+    :mod:`mzdpd.kernels.memory_pair`) of row ``offsets[p] + m`` updated (pairs oriented from the
+    lower original index; the relax noise keyed by the two original indices).
     """
     cell_start, runs, n_runs, image_shifts, unique_images = geometry
     pair_table_index, cutoff2, inv_dr, force_table, energy_table = pair_tables
@@ -97,6 +106,8 @@ def traverse_layer(
     max_cutoff2 = cutoff2.max()
     inv_dt = 1.0 / dt
     first_cell = layer * cells_per_layer
+    # the OU normals of one pair (one buffer per layer: layers may run on different threads)
+    normals = np.empty(3 * memory[0].shape[1] if kind == MEMORY else 0)
     c = first_cell
     for p in range(cell_start[first_cell], cell_start[first_cell + cells_per_layer]):
         # the cell of slot p: slots run through the layer's cells in order
@@ -118,7 +129,7 @@ def traverse_layer(
         wyz = 0.0
         w_conservative = 0.0
         row = 0
-        if kind == PAIR_ROWS or kind == PAIR_KEYS:
+        if kind == PAIR_ROWS or kind == PAIR_KEYS or kind == MEMORY:
             row = offsets[p]
         for q in range(n_runs[c]):
             first = p + 1 if q == 0 else cell_start[runs[c, q, 0]]
@@ -152,6 +163,16 @@ def traverse_layer(
                         pair_ids[row, 0] = idi * positions.shape[0] + ids_s
                     else:
                         pair_ids[row, 0] = ids_s * positions.shape[0] + idi
+                    row += 1
+                elif kind == MEMORY:
+                    ids_s = ids[s]
+                    if idi < ids_s:
+                        couple_pair(row, p, s, dx, dy, dz, r2, t, velocities, masses, memory)
+                    else:
+                        couple_pair(row, s, p, -dx, -dy, -dz, r2, t, velocities, masses, memory)
+                    if memory[6]:
+                        fill_normals(memory[7], idi, ids_s, normals)
+                        ou_update(memory[0], row, memory[8], memory[9], normals)
                     row += 1
                 elif kind == FORCES or kind == PAIR_ROWS:
                     fx, fy, fz, sg, r = pair_force(
@@ -272,6 +293,7 @@ def sweep_layers(
     parameters: tuple,
     observe: bool,
     outputs: tuple,
+    memory: tuple,
 ) -> None:
     """:func:`traverse_layer` over every layer, phase by phase (the layers of one phase in
     parallel when compiled with ``parallel=True``, else in order)."""
@@ -298,6 +320,7 @@ def sweep_layers(
                 parameters,
                 observe,
                 outputs,
+                memory,
             )
 
 
@@ -350,4 +373,5 @@ def pair_kernel(
         parameters,
         observe,
         outputs,
+        idle_memory(),
     )
