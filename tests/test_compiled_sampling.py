@@ -151,3 +151,34 @@ def test_rdf_buffer_returns_full_frames(monkeypatch):
     _run("vv", state, [compiled])
     assert compiled._frames.shape[0] == 3
     _assert_same_rdf(compiled, reference)
+
+
+def test_compiled_sampling_with_pairwise_memory():
+    """A model with pairwise memory (issue 15) samples inside the compiled loop as well, after
+    each step's last coupling half-step: the curves, trajectory and auxiliary variables are
+    those of the same run sampled from Python (which ends a compiled call at every sample)."""
+    from dataclasses import replace
+
+    from cg_models import RC
+
+    from mzdpd.model import MemoryModes, PairMemoryModes
+
+    r = np.linspace(0.0, RC, 21)
+    a = np.outer([40.0, 4.0], (1.0 - r / RC) ** 2)
+    memory = MemoryModes(np.array([0.05, 0.5]), (PairMemoryModes("A", "A", r, a, 0.5 * a),))
+    engine = DPDEngine(
+        replace(gw_model(), memory=memory), integrator="shardlow", dt=0.04, kT=1.0, seed=4
+    )
+    state = State.random(gw_model(), [96], 4.0, 1.0, 9)
+    reference = _sampler(state)
+    expected = engine.run(state, STEPS, samplers=[_FromPython(reference)], parallel=False)
+    for per_call in (None, 13):
+        compiled = _sampler(state)
+        result = engine.run(
+            state, STEPS, samplers=[compiled], parallel=False, steps_per_call=per_call
+        )
+        _assert_same_curves(compiled, reference)
+        for name in ("positions", "velocities", "memory_pairs", "memory_auxiliary"):
+            got, want = getattr(result.state, name), getattr(expected.state, name)
+            np.testing.assert_array_equal(got, want, err_msg=name)
+    assert expected.state.memory_auxiliary.shape[1] == 2

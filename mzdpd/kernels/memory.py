@@ -33,8 +33,12 @@ Sub-steps at fixed positions, each exact:
   Δv_j = −(μ/m_j)Δu: momentum is exact and x² + Σ_k c_k² (the pair's relative kinetic energy
   plus its ½Σ|ζ|², times 2) is kept to round-off for any h.
 
-A pair list is kept as sorted int64 keys i·N + j (i < j, original particle indices); the sweeps
-take it as the arrays ``first`` = i and ``second`` = j of those keys, in key order. b_Xk are
+A pair list is kept as int64 keys i·N + j (i < j, original particle indices). The engine keeps
+it in the order of its one pair traversal (:func:`memory_pair_rows`, the coupling its
+``MEMORY`` evaluator, :func:`memory_couple`); a list from Python (:func:`sorted_pair_keys`,
+:class:`~mzdpd.dpd.memory.PairMemory`) is sorted, and its sweep :func:`memory_sweep` takes it as
+the arrays ``first`` = i and ``second`` = j of those keys, in key order. The per-pair parts
+(normals, the OU update, the coupling rotation) are in :mod:`mzdpd.kernels.memory_pair`. b_Xk are
 tabulated per type-pair row t as ``root_amplitude[t, k, :]`` on the grid r_n = n Δr of the model
 tables (Δr = r_c/(n − 1), one padding column), linearly interpolated: the kernel a pair sees is
 (interpolated b)², non-negative by construction. A pair at r ≥ r_c(t) has B = 0 (ζ still

@@ -27,7 +27,7 @@ cutoff test, and the type-pair row t. Each pair within its cutoff is handed to t
 
 ``kind`` is a constant at every call site and the traversal is inlined there, so the compiler
 folds the dispatch away: each kernel is the loop with its evaluator and nothing else. To add a
-pair evaluator (a pairwise memory kernel, say): give it a kind constant, its per-pair function
+pair evaluator: give it a kind constant, its per-pair function
 in its own module, and a branch in the pair body below; its per-particle outputs go through the
 ``out3``/``out1``/``out6`` arrays or new arguments.
 
