@@ -74,7 +74,7 @@ from mzdpd.kernels.cells import (
     layered_cell_runs,
     scatter_rows,
 )
-from mzdpd.kernels.memory import memory_pair_rows, memory_pair_rows_serial
+from mzdpd.kernels.memory import memory_pair_rows_serial
 from mzdpd.kernels.pair_list import cell_pair_counts, cell_pair_list
 from mzdpd.kernels.rng import step_key
 from mzdpd.kernels.stepper import (
@@ -347,8 +347,8 @@ class DPDEngine:
         count = np.bincount(first, minlength=n).astype(np.int64)
         t = self.tables
         runs, n_runs, shifts, unique_images, parallel_layers = self._cell_geometry
-        rows = memory_pair_rows if parallel else memory_pair_rows_serial
-        keys, zeta, start, count, _ = rows(
+        # the serial build, as the compiled loop uses (the same rows as the threaded one)
+        keys, zeta, start, count, _ = memory_pair_rows_serial(
             self._n_cells[0],
             self._n_cells[1] * self._n_cells[2],
             parallel_layers,

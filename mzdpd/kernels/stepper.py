@@ -43,7 +43,7 @@ import numpy as np
 from .bonds import bond_forces
 from .cells import assign_cells, cell_index, wrapped
 from .correlators import multiple_tau_push_parallel, multiple_tau_push_serial
-from .memory import memory_couple, memory_couple_serial, memory_pair_rows, memory_pair_rows_serial
+from .memory import memory_couple_serial, memory_pair_rows_serial
 from .memory_pair import idle_memory
 from .rdf import _pair_histogram_sorted, _symmetrize
 from .rng import step_key
@@ -360,7 +360,9 @@ rdf_histogram_into = rdf_histogram_into_serial
 #: the push kernel of the correlators :func:`_advance` samples into; the threaded build of the
 #: loop calls the threaded one instead (see :func:`_compiled`)
 correlator_push = multiple_tau_push_serial
-#: the memory sub-steps :func:`_advance` calls (the threaded build calls the threaded ones)
+#: the memory sub-steps :func:`_advance` calls: the serial builds in both loops (their threaded
+#: builds measured 4–10× slower at N = 10⁴ on the loaded 2-core machine, for reasons not found
+#: yet; the bits are the same either way)
 pair_rows = memory_pair_rows_serial
 couple = memory_couple_serial
 
@@ -884,8 +886,6 @@ def _compiled(name: str, parallel: bool):
     namespace = dict(
         _advance.__globals__,
         correlator_push=multiple_tau_push_parallel if parallel else multiple_tau_push_serial,
-        pair_rows=memory_pair_rows if parallel else memory_pair_rows_serial,
-        couple=memory_couple if parallel else memory_couple_serial,
         rdf_histogram_into=rdf_histogram_into_parallel if parallel else rdf_histogram_into_serial,
     )
     function = _renamed(_advance, name, namespace)
