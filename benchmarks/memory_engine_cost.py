@@ -5,10 +5,19 @@ rounds in one process and the ratio of each round's times is quoted (median over
 
     python benchmarks/memory_engine_cost.py [--rounds 5] [--steps 40]
 
-Measured 2026-12-17 on the shared 2-core machine (load ≈ 3.5), 5 rounds of 40 steps, median
-ratio memory/Markovian (range): N = 10³ K = 1 1.96 (1.85–2.32), K = 2 2.08 (1.93–2.28);
-N = 10⁴ K = 1 2.68 (2.38–8.62), K = 2 2.43 (2.22–9.68). The memory path runs one compiled step
-per call with the coupling sweeps (serial) and the pair keys around it, from Python.
+Before (2026-12-17, load ≈ 3.5, 5 rounds of 40 steps; the memory path then ran one compiled
+step per call with the coupling sweeps (serial) and the pair keys around it, from Python):
+N = 10³ K = 1 1.96 (1.85–2.32), K = 2 2.08 (1.93–2.28); N = 10⁴ K = 1 2.68 (2.38–8.62),
+K = 2 2.43 (2.22–9.68); N = 10⁵ not measured.
+
+After (2026-12-18, memory sub-steps inside the compiled loop, their serial builds; machine
+load 3.3–6 from other sessions, so single rounds scatter widely), median ratio (range):
+N = 10³ (serial loop) K = 1 1.90 (1.72–6.37), K = 2 3.31 (1.18–6.90);
+N = 10⁴ (2 threads) K = 1 1.71 (1.63–3.78), K = 2 1.72 (1.70–3.81); N = 10⁵: see the report.
+Under load the threaded Markovian step pays for its thread barriers, which flatters the ratio
+of the (serial) memory part: on one thread at N = 10⁴ (load 3.6) the memory step cost 2.34×
+the Markovian one (60 against 25.7 ms; one coupling half-step 9.6–12.6 ms, the pair list and
+carry-over 8 ms for 6·10⁴ pairs).
 """
 
 from __future__ import annotations
