@@ -13,9 +13,10 @@ K = 2 2.43 (2.22–9.68); N = 10⁵ not measured.
 After (2026-12-18, memory sub-steps inside the compiled loop, their serial builds; machine
 load 3.3–6 from other sessions, so single rounds scatter widely), median ratio (range):
 N = 10³ (serial loop) K = 1 1.90 (1.72–6.37), K = 2 3.31 (1.18–6.90);
-N = 10⁴ (2 threads) K = 1 1.71 (1.63–3.78), K = 2 1.72 (1.70–3.81); N = 10⁵ (2 threads, 3 rounds of 10 steps, load 6.5) K = 1 3.12
-(2.78–3.36), K = 2 3.68 (2.90–5.35): the serial memory sub-steps do not scale with the
-threads, so the ≤ 2× target is met at 10³ and 10⁴ (K = 1) but not at 10⁵.
+N = 10⁴ (2 threads) K = 1 1.71 (1.63–3.78), K = 2 1.72 (1.70–3.81);
+N = 10⁵ (2 threads, 3 rounds of 10 steps, load 6.5) K = 1 3.12 (2.78–3.36), K = 2 3.68
+(2.90–5.35). The serial memory sub-steps do not scale with the threads: the ≤ 2× target is met
+at 10⁴, at 10³ for K = 1 only (K = 2 scattered too widely to say), not at 10⁵.
 Under load the threaded Markovian step pays for its thread barriers, which flatters the ratio
 of the (serial) memory part: on one thread at N = 10⁴ (load 3.6) the memory step cost 2.34×
 the Markovian one (60 against 25.7 ms; one coupling half-step 9.6–12.6 ms, the pair list and
