@@ -226,7 +226,8 @@ def validation_row(run: Path, vacf_t_max: float) -> dict:
     for name, key in (("first_principles", "memory"), ("markovian", "markovian")):
         h = mem[key]
         row[name] = {
-            "D_rel_error": h["diffusion_rel_error"]["value"],
+            # signed: the validation's diffusion_rel_error is |D_CG/D_MD - 1|
+            "D_rel_error": h["diffusion_cg"]["value"] / d_md["value"] - 1.0,
             "D_rel_error_err": h["diffusion_rel_error"]["error"],
             "D_CG": _rel(h["diffusion_cg"]),
             "vacf_error": h["vacf_error"]["value"] if h.get("vacf_error") else math.nan,
