@@ -277,6 +277,17 @@ def test_dpd_dt_auto_needs_an_md_reference_and_a_bad_dt_names_the_key(base):
         assert 'or "auto"' in str(err)
 
 
+def test_best_potential_without_candidates_names_compare_as_missing_or_empty():
+    """potential = "best" needs estimate.compare: left out it is *missing* (the message must
+    not name a key the file lacks as if it were there), given as [] it is *empty*."""
+    with open(ROOT / "configs" / "star_melt_small.toml", "rb") as fh:
+        melt = tomllib.load(fh)
+    err = refused(mutate(melt, ("estimate", "compare"), delete=True))
+    assert str(err).startswith(f'{SRC}: estimate.compare: missing; potential = "best"')
+    err = refused(mutate(melt, ("estimate", "compare"), []))
+    assert str(err).startswith(f'{SRC}: estimate.compare: is empty; potential = "best"')
+
+
 def test_value_is_shortened(base):
     err = refused(mutate(base, ("dpd", "dt"), "x" * 500))
     value = str(err).split(" = ", 1)[1].split(": must", 1)[0]

@@ -1291,9 +1291,13 @@ class EstimateTable(_Table):
     @model_validator(mode="after")
     def _best_needs_candidates(self) -> EstimateTable:
         if self.potential == "best" and not self.compare:
+            # a compare the file leaves out is missing, not empty: the message names a key the
+            # file has, or says that it lacks one
+            given = "compare" in self.model_fields_set
             raise _Problem(
                 ("compare",),
-                'is empty; potential = "best" chooses among the routes of compare: list them, '
+                ("is empty" if given else "missing")
+                + '; potential = "best" chooses among the routes of compare: list them, '
                 'e.g. compare = ["bi", "ibi", "fm"]',
                 show=False,
             )
